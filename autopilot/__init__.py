@@ -1,0 +1,1 @@
+"""The autopilot: depth controllers (no sockets) and the fixed-rate vehicle process around them."""

@@ -1,0 +1,1 @@
+"""Ground-station library and the `taipan-gcs` command."""

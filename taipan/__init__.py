@@ -1,0 +1,1 @@
+"""TAIPAN SITL: the user-facing `taipan` command (design, compare, run, up, replay, log)."""

@@ -1,0 +1,5 @@
+import sys
+
+from taipan.cli import main
+
+sys.exit(main())
