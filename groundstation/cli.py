@@ -1,0 +1,203 @@
+"""`taipan-gcs`: a command-line ground station on the `groundstation.client` library.
+
+    taipan-gcs [--connect udp:127.0.0.1:14550] [--timeout 5] COMMAND ...
+      depth 2.0 [--frame local|global]       depth setpoint, m positive down
+      param get NAME | param set NAME VALUE | param list
+      arm [--force] | disarm [--force]
+      mode ALT_HOLD                           an ArduSub mode name
+      watch [--duration S] [--period S]       live depth, pitch, fins, mode, link health
+      profile FILE.csv [--clock vehicle|wall] (time s, depth m) rows, sent at their times
+
+Exit codes (also in docs/usage.md): 0 ok, 1 other failure (e.g. cannot open the port), 2 bad input
+(refused locally, or an unknown parameter), 3 timeout (no heartbeat or no answer after retries),
+4 denied by the vehicle, 5 unsupported by the vehicle, 130 interrupted.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+import time
+
+from groundstation.client import (
+    ARDUSUB_MODES, BadInput, CommandDenied, GcsError, GroundStation, LinkTimeout, MAX_DEPTH_M, Telemetry,
+    UnknownParameter, Unsupported,
+)
+
+EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_TIMEOUT, EXIT_DENIED, EXIT_UNSUPPORTED = 0, 1, 2, 3, 4, 5
+EXIT_INTERRUPTED = 130
+EXIT_CODES = [  # most specific first: BadInput is also a ValueError
+    (BadInput, EXIT_BAD_INPUT), (UnknownParameter, EXIT_BAD_INPUT), (LinkTimeout, EXIT_TIMEOUT),
+    (CommandDenied, EXIT_DENIED), (Unsupported, EXIT_UNSUPPORTED), (GcsError, EXIT_FAILURE),
+]
+
+# Rates `watch` asks for: enough for a readable live view without flooding a slow link.
+WATCH_RATES_HZ = {"ATTITUDE": 10, "LOCAL_POSITION_NED": 10, "SERVO_OUTPUT_RAW": 5, "SYS_STATUS": 1}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="taipan-gcs", description="Command-line MAVLink ground station "
+                                     "for the TAIPAN autopilot (or any ArduSub-like vehicle).")
+    parser.add_argument("--connect", default="udp:127.0.0.1:14550", metavar="URL",
+                        help="udp:HOST:PORT listens where the vehicle sends telemetry (default "
+                        "udp:127.0.0.1:14550); udpout:HOST:PORT sends to a vehicle listening there")
+    parser.add_argument("--timeout", type=float, default=5.0, metavar="S",
+                        help="seconds to wait for the vehicle's first heartbeat (default 5)")
+    commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    depth = commands.add_parser("depth", help="send a depth setpoint (m, positive down)")
+    depth.add_argument("depth_m", type=float)
+    depth.add_argument("--frame", choices=("local", "global"), default="local",
+                       help="SET_POSITION_TARGET_LOCAL_NED (z = depth) or _GLOBAL_INT (alt = -depth)")
+
+    param = commands.add_parser("param", help="get, set or list parameters")
+    actions = param.add_subparsers(dest="action", metavar="ACTION", required=True)
+    actions.add_parser("get", help="read one parameter").add_argument("name")
+    setter = actions.add_parser("set", help="write one parameter")
+    setter.add_argument("name")
+    setter.add_argument("value", type=float)
+    actions.add_parser("list", help="every parameter")
+
+    for name in ("arm", "disarm"):
+        cmd = commands.add_parser(name, help=f"{name} the vehicle")
+        cmd.add_argument("--force", action="store_true", help="override the vehicle's checks")
+
+    mode = commands.add_parser("mode", help=f"set the flight mode ({', '.join(ARDUSUB_MODES)})")
+    mode.add_argument("name")
+
+    watch = commands.add_parser("watch", help="live view of depth, pitch, fins, mode and link health")
+    watch.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
+    watch.add_argument("--period", type=float, default=0.2, metavar="S", help="refresh period (0.2 s)")
+
+    profile = commands.add_parser("profile", help="follow a depth profile from a CSV of (time s, depth m)")
+    profile.add_argument("file")
+    profile.add_argument("--clock", choices=("vehicle", "wall"), default="vehicle",
+                         help="time base of the CSV: the vehicle's reported time (simulation time under "
+                         "SITL, the default) or the wall clock")
+    profile.add_argument("--frame", choices=("local", "global"), default="local")
+    return parser
+
+
+def read_profile(path: str) -> list[tuple[float, float]]:
+    """(time s, depth m) rows from a CSV, an optional header first; `BadInput` naming the bad line."""
+    try:
+        with open(path, newline="") as handle:
+            rows = list(csv.reader(handle))
+    except OSError as exc:
+        raise BadInput(f"cannot read profile {path}: {exc.strerror}") from None
+    points: list[tuple[float, float]] = []
+    for line_number, row in enumerate(rows, start=1):
+        if not row or all(not cell.strip() for cell in row) or row[0].lstrip().startswith("#"):
+            continue
+        if len(row) != 2:
+            raise BadInput(f"{path}:{line_number}: expected 2 columns (time, depth), got {len(row)}")
+        try:
+            t, depth = float(row[0]), float(row[1])
+        except ValueError:
+            if not points and line_number == 1:
+                continue  # a header line
+            raise BadInput(f"{path}:{line_number}: not numbers: {row}") from None
+        if not (math.isfinite(t) and math.isfinite(depth)):
+            raise BadInput(f"{path}:{line_number}: time and depth must be finite")
+        if t < 0 or (points and t < points[-1][0]):
+            raise BadInput(f"{path}:{line_number}: times must start at >= 0 and never decrease")
+        if not 0.0 <= depth <= MAX_DEPTH_M:
+            raise BadInput(f"{path}:{line_number}: depth {depth} m outside 0..{MAX_DEPTH_M:g} m")
+        points.append((t, depth))
+    if not points:
+        raise BadInput(f"{path}: no (time, depth) rows")
+    return points
+
+
+def format_telemetry(t: Telemetry, now: float) -> str:
+    """One readable line of the vehicle's state and link health."""
+    def num(value, fmt, scale=1.0):
+        return "--" if value is None else format(value * scale, fmt)
+    age = t.heartbeat_age_s(now)
+    link = "NO LINK" if age is None else (f"hb {age:.1f}s ago" + (" STALE" if age > 3.0 else ""))
+    armed = {None: "?", True: "ARMED", False: "disarmed"}[t.armed]
+    fins = " ".join(str(pwm) for pwm in t.servo_raw[:3]) or "--"
+    named = " ".join(f"{name}={value:+.3f}" for name, value in sorted(t.named.items()))
+    return (f"t {num(t.vehicle_time_s, '7.2f')} s | {t.mode or '?':<9} {armed:<8} | depth "
+            f"{num(t.depth_m, '6.2f')} m | pitch {num(t.pitch_rad, '+6.1f', 180 / math.pi)} deg | "
+            f"servo {fins} us | {named} | {link}, {t.received} msgs, {t.lost} lost")
+
+
+def run_watch(gcs: GroundStation, duration_s: float | None, period_s: float, out=sys.stdout) -> None:
+    for message, rate in WATCH_RATES_HZ.items():
+        try:
+            gcs.set_message_interval(message, rate)
+        except (Unsupported, CommandDenied) as exc:  # a vehicle may fix its own rates; still watch
+            print(f"note: {exc}", file=sys.stderr)
+    live = out.isatty()
+    for telemetry in gcs.stream(duration_s=duration_s, period_s=period_s):
+        line = format_telemetry(telemetry, gcs.clock())
+        out.write(("\r\x1b[K" + line) if live else line + "\n")
+        out.flush()
+    if live:
+        out.write("\n")
+
+
+def run_profile(gcs: GroundStation, points, clock: str, frame: str, stall_s: float, out=sys.stdout) -> None:
+    """Send each setpoint when the chosen clock reaches its time (relative to the profile's start)."""
+    def now() -> float | None:
+        return gcs.telemetry.vehicle_time_s if clock == "vehicle" else gcs.clock()
+    deadline = gcs.clock() + stall_s
+    while now() is None:  # the vehicle's time comes with its telemetry
+        if gcs.clock() > deadline:
+            raise LinkTimeout(f"no vehicle time (ATTITUDE/LOCAL_POSITION_NED) within {stall_s:g} s")
+        gcs.pump(0.05)
+    start, last_seen, last_progress = now(), now(), gcs.clock()
+    for t, depth in points:
+        while now() - start < t:
+            gcs.pump(0.02)
+            if now() != last_seen:
+                last_seen, last_progress = now(), gcs.clock()
+            elif gcs.clock() - last_progress > stall_s:
+                raise LinkTimeout(f"{clock} time stopped advancing for {stall_s:g} s")
+        gcs.set_depth(depth, frame=frame)
+        print(f"t {now() - start:8.2f} s  depth setpoint {depth:.2f} m", file=out, flush=True)
+
+
+def execute(args, gcs: GroundStation) -> None:
+    if args.command == "depth":
+        gcs.set_depth(args.depth_m, frame=args.frame)
+        print(f"depth setpoint {args.depth_m:g} m sent ({args.frame} frame)")
+    elif args.command == "param" and args.action == "get":
+        print(f"{args.name} = {gcs.get_param(args.name):g}")
+    elif args.command == "param" and args.action == "set":
+        print(f"{args.name} = {gcs.set_param(args.name, args.value):g}")
+    elif args.command == "param":
+        for name, value in gcs.list_params().items():
+            print(f"{name:<16} {value:g}")
+    elif args.command in ("arm", "disarm"):
+        getattr(gcs, args.command)(force=args.force)
+        print(f"{args.command}ed")
+    elif args.command == "mode":
+        gcs.set_mode(args.name)
+        print(f"mode {args.name.upper()}")
+    elif args.command == "watch":
+        run_watch(gcs, args.duration, args.period)
+    elif args.command == "profile":
+        run_profile(gcs, read_profile(args.file), args.clock, args.frame, stall_s=args.timeout)
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        if args.command == "profile":
+            read_profile(args.file)  # bad input fails before any connection is made
+        with GroundStation.connect(args.connect) as gcs:
+            gcs.wait_heartbeat(args.timeout)
+            execute(args, gcs)
+        return EXIT_OK
+    except GcsError as exc:
+        print(f"taipan-gcs: {type(exc).__name__}: {exc}", file=sys.stderr)
+        return next(code for kind, code in EXIT_CODES if isinstance(exc, kind))
+    except KeyboardInterrupt:
+        return EXIT_INTERRUPTED
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,482 @@
+"""Ground-station library: drive a MAVLink vehicle (the TAIPAN autopilot, or any ArduSub-like vehicle).
+
+Everything a person does from MAVProxy or QGroundControl, as calls that either return or raise one of
+the errors below, so scripts and the `taipan-gcs` command can tell a lost link from a refusal:
+
+- `LinkTimeout`: nothing (or not the expected answer) arrived in time, after the retries.
+- `CommandDenied`: the vehicle answered and refused (`MAV_RESULT_DENIED`/`FAILED`/`TEMPORARILY_REJECTED`,
+  or a `PARAM_SET` answered with the old value).
+- `Unsupported`: the vehicle answered `MAV_RESULT_UNSUPPORTED`.
+- `UnknownParameter`: the link is alive but the vehicle never answers for that parameter name.
+- `BadInput`: refused locally before anything was sent (NaN, negative depth, unknown mode name ...).
+
+UDP loses datagrams, so every request that has an answer is retried (commands carry MAVLink's
+`confirmation` counter, parameters are re-requested by name or, in a listing, by missing index).
+Setpoints have no answer in MAVLink; `set_depth` sends them `repeat` times.
+"""
+from __future__ import annotations
+
+import math
+import struct
+import time
+from dataclasses import dataclass, field
+from typing import Callable, Iterator
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from taipan_link import MavlinkUdpLink
+
+# ArduSub's flight-mode numbers (ArduSub/mode.h), the `custom_mode` of HEARTBEAT and MAV_CMD_DO_SET_MODE,
+# so MAVProxy and QGroundControl show the same names (DESIGN §2).
+ARDUSUB_MODES = {
+    "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "CIRCLE": 7, "SURFACE": 9,
+    "POSHOLD": 16, "MANUAL": 19, "MOTOR_DETECT": 20, "SURFTRAK": 21,
+}
+MODE_NAMES = {number: name for name, number in ARDUSUB_MODES.items()}
+
+# MAVProxy's and QGroundControl's customary GCS identity.
+GCS_SYSTEM_ID = 255
+GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER  # 190
+
+# Bound on a depth setpoint: TAIPAN is a very-shallow-water AUV (paper ref. [12]); anything deeper than
+# this is a typo, refused before it reaches the vehicle (setpoints have no acknowledgement to refuse them).
+MAX_DEPTH_M = 100.0
+PARAM_NAME_MAX = 16  # MAVLink's char[16] param_id
+
+# Only z is honoured: ignore x, y, velocities, accelerations, yaw and yaw rate (POSITION_TARGET_TYPEMASK).
+DEPTH_ONLY_TYPE_MASK = (
+    mavlink.POSITION_TARGET_TYPEMASK_X_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_Y_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VX_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_VY_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_VZ_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AX_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_AY_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_AZ_IGNORE
+    | mavlink.POSITION_TARGET_TYPEMASK_YAW_IGNORE | mavlink.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE
+)
+
+ARM_FORCE_MAGIC = 21196  # MAV_CMD_COMPONENT_ARM_DISARM param2 that overrides pre-arm checks (ArduPilot, PX4)
+LINK_ALIVE_S = 3.0       # a heartbeat younger than this means the link is up (heartbeats are 1 Hz)
+
+
+class GcsError(Exception):
+    """Base of every ground-station failure."""
+
+
+class LinkTimeout(GcsError):
+    """No answer in time (after retries)."""
+
+
+class CommandDenied(GcsError):
+    """The vehicle answered and refused."""
+
+
+class Unsupported(GcsError):
+    """The vehicle does not implement the command."""
+
+
+class UnknownParameter(GcsError):
+    """The link is up, but the vehicle has no parameter of that name."""
+
+
+class BadInput(GcsError, ValueError):
+    """Refused locally, nothing sent."""
+
+
+def parse_connection(url: str) -> tuple[tuple[str, int], tuple[str, int] | None]:
+    """MAVProxy-style connection string -> (bind address, fixed remote or None).
+
+    ``udp:HOST:PORT`` / ``udpin:HOST:PORT`` listen on HOST:PORT and answer whoever talks (the vehicle
+    sends its telemetry there: ``udp:127.0.0.1:14550``); ``udpout:HOST:PORT`` sends to a vehicle that
+    listens on HOST:PORT, from an ephemeral local port.
+    """
+    scheme, _, rest = url.partition(":")
+    host, _, port_text = rest.rpartition(":")
+    if scheme not in ("udp", "udpin", "udpout") or not host or not port_text.isdigit():
+        raise BadInput(f"connection {url!r}: expected udp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT")
+    port = int(port_text)
+    if not 0 < port < 65536:
+        raise BadInput(f"connection {url!r}: port {port} out of 1..65535")
+    if scheme == "udpout":
+        return ("127.0.0.1" if host in ("127.0.0.1", "localhost") else "0.0.0.0", 0), (host, port)
+    return (host, port), None
+
+
+def _finite(name: str, value: float) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise BadInput(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(value):
+        raise BadInput(f"{name} must be finite, got {value}")
+    return value
+
+
+def _float32(value: float) -> float:
+    """The value as it survives a float32 MAVLink field."""
+    return struct.unpack("<f", struct.pack("<f", value))[0]
+
+
+def _param_name(name: str) -> str:
+    if not isinstance(name, str) or not name or len(name) > PARAM_NAME_MAX or not name.isascii():
+        raise BadInput(f"parameter name {name!r}: 1 to {PARAM_NAME_MAX} ASCII characters")
+    return name
+
+
+@dataclass
+class Telemetry:
+    """The latest known vehicle state, updated from whatever telemetry arrives."""
+    mode: str | None = None
+    armed: bool | None = None
+    depth_m: float | None = None
+    roll_rad: float | None = None
+    pitch_rad: float | None = None
+    yaw_rad: float | None = None
+    vehicle_time_s: float | None = None  # the vehicle's time_boot_ms: simulation time under SITL
+    servo_raw: tuple[int, ...] = ()      # SERVO_OUTPUT_RAW servo1..8 (fins, propeller) in microseconds
+    named: dict[str, float] = field(default_factory=dict)  # NAMED_VALUE_FLOAT (sigma, u, ...)
+    last_heartbeat: float | None = None  # local monotonic time
+    received: int = 0                    # messages from the vehicle
+    lost: int = 0                        # gaps in the vehicle's sequence numbers
+    statustext: str | None = None
+
+    def heartbeat_age_s(self, now: float | None = None) -> float | None:
+        if self.last_heartbeat is None:
+            return None
+        return (time.monotonic() if now is None else now) - self.last_heartbeat
+
+
+class GroundStation:
+    """A MAVLink ground station on one UDP link, talking to one vehicle."""
+
+    def __init__(self, link: MavlinkUdpLink, clock: Callable[[], float] = time.monotonic):
+        self.link = link
+        self.clock = clock
+        self.telemetry = Telemetry()
+        self.target_system: int | None = None
+        self.target_component: int = mavlink.MAV_COMP_ID_AUTOPILOT1
+        self.params: dict[str, float] = {}
+        self._last_seq: int | None = None
+        self._last_gcs_heartbeat = -math.inf
+        self._listeners: list[Callable] = []
+        self.latest: dict[str, object] = {}   # message type -> the last one received
+        self._arrivals: dict[str, int] = {}   # message type -> how many received
+
+    @classmethod
+    def connect(cls, url: str = "udp:127.0.0.1:14550", recorder=None) -> "GroundStation":
+        bind, remote = parse_connection(url)
+        try:
+            link = MavlinkUdpLink("gcs", bind, remote=remote, source_system=GCS_SYSTEM_ID,
+                                  source_component=GCS_COMPONENT_ID, recorder=recorder)
+        except OSError as exc:
+            raise GcsError(f"cannot open {url}: {exc}") from exc
+        return cls(link)
+
+    def close(self) -> None:
+        self.link.close()
+
+    def __enter__(self) -> "GroundStation":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # --- receiving ---------------------------------------------------------------------------------
+
+    def add_listener(self, callback: Callable) -> None:
+        """Call ``callback(msg)`` for every message from the vehicle (e.g. to log or display)."""
+        self._listeners.append(callback)
+
+    def pump(self, timeout_s: float = 0.0) -> list:
+        """Receive what has arrived (waiting up to ``timeout_s``), update `telemetry`, return the messages."""
+        self._heartbeat_if_due()
+        messages = [m for m in self.link.poll(timeout_s) if self._from_vehicle(m)]
+        for msg in messages:
+            self._update(msg)
+            for callback in self._listeners:
+                callback(msg)
+        return messages
+
+    def _from_vehicle(self, msg) -> bool:
+        if msg.get_type() == "BAD_DATA":
+            return False
+        if self.target_system is None:
+            return msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() != GCS_SYSTEM_ID
+        return msg.get_srcSystem() == self.target_system
+
+    def _update(self, msg) -> None:
+        t = self.telemetry
+        t.received += 1
+        seq = msg.get_seq()
+        if self._last_seq is not None:
+            t.lost += (seq - self._last_seq - 1) % 256
+        self._last_seq = seq
+        kind = msg.get_type()
+        self.latest[kind] = msg
+        self._arrivals[kind] = self._arrivals.get(kind, 0) + 1
+        if kind == "HEARTBEAT":
+            t.last_heartbeat = self.clock()
+            t.armed = bool(msg.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+            t.mode = MODE_NAMES.get(msg.custom_mode, f"MODE({msg.custom_mode})")
+        elif kind == "ATTITUDE":
+            t.roll_rad, t.pitch_rad, t.yaw_rad = msg.roll, msg.pitch, msg.yaw
+            t.vehicle_time_s = msg.time_boot_ms / 1000.0
+        elif kind == "LOCAL_POSITION_NED":
+            t.depth_m = msg.z
+            t.vehicle_time_s = msg.time_boot_ms / 1000.0
+        elif kind == "GLOBAL_POSITION_INT" and t.depth_m is None:
+            t.depth_m = -msg.relative_alt / 1000.0
+        elif kind == "SERVO_OUTPUT_RAW":
+            t.servo_raw = tuple(getattr(msg, f"servo{i}_raw") for i in range(1, 9))
+        elif kind == "NAMED_VALUE_FLOAT":
+            t.named[msg.name] = msg.value
+        elif kind == "STATUSTEXT":
+            t.statustext = msg.text
+        elif kind == "PARAM_VALUE":
+            self.params[msg.param_id] = msg.param_value
+
+    def _heartbeat_if_due(self) -> None:
+        """A 1 Hz GCS heartbeat, as MAVProxy sends: it also tells a listening vehicle where we are."""
+        now = self.clock()
+        if now - self._last_gcs_heartbeat >= 1.0:
+            self._last_gcs_heartbeat = now
+            self.link.send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+
+    def wait_for(self, accept: Callable, timeout_s: float, what: str):
+        """Pump until a message for which ``accept(msg)`` is true; `LinkTimeout` naming ``what`` if none."""
+        deadline = self.clock() + timeout_s
+        while True:
+            remaining = deadline - self.clock()
+            if remaining <= 0:
+                raise LinkTimeout(f"timed out after {timeout_s:g} s waiting for {what}")
+            for msg in self.pump(min(remaining, 0.05)):
+                if accept(msg):
+                    return msg
+
+    def wait_heartbeat(self, timeout_s: float = 5.0):
+        """Wait for the vehicle's heartbeat and lock onto its system id."""
+        msg = self.wait_for(lambda m: m.get_type() == "HEARTBEAT", timeout_s, "a vehicle HEARTBEAT")
+        if self.target_system is None:
+            self.target_system = msg.get_srcSystem()
+            self.target_component = msg.get_srcComponent()
+        return msg
+
+    def link_alive(self) -> bool:
+        age = self.telemetry.heartbeat_age_s(self.clock())
+        return age is not None and age < LINK_ALIVE_S
+
+    def _target(self) -> tuple[int, int]:
+        if self.target_system is None:
+            self.wait_heartbeat()
+        return self.target_system, self.target_component
+
+    # --- commands ----------------------------------------------------------------------------------
+
+    def command_long(self, command: int, params=(), timeout_s: float = 1.0, retries: int = 3) -> int:
+        """Send COMMAND_LONG and wait for its COMMAND_ACK; returns MAV_RESULT_ACCEPTED or raises."""
+        if len(params) > 7:
+            raise BadInput("COMMAND_LONG takes at most 7 parameters")
+        values = [_finite(f"param{i + 1}", p) for i, p in enumerate(params)] + [0.0] * (7 - len(params))
+        system, component = self._target()
+        name = mavlink.enums["MAV_CMD"][command].name if command in mavlink.enums["MAV_CMD"] else str(command)
+        for confirmation in range(retries + 1):
+            self.link.send(mavlink.MAVLink_command_long_message(
+                system, component, command, confirmation, *values))
+            try:
+                ack = self._wait_ack(command, timeout_s, name)
+            except LinkTimeout:
+                continue
+            return self._check_result(name, ack.result)
+        raise LinkTimeout(f"{name}: no COMMAND_ACK after {retries + 1} tries of {timeout_s:g} s")
+
+    def _wait_ack(self, command: int, timeout_s: float, name: str):
+        # IN_PROGRESS acks restart nothing: keep waiting for the final answer within the same window.
+        return self.wait_for(
+            lambda m: m.get_type() == "COMMAND_ACK" and m.command == command
+            and m.result != mavlink.MAV_RESULT_IN_PROGRESS, timeout_s, f"COMMAND_ACK for {name}")
+
+    @staticmethod
+    def _check_result(name: str, result: int) -> int:
+        if result == mavlink.MAV_RESULT_ACCEPTED:
+            return result
+        result_name = mavlink.enums["MAV_RESULT"][result].name if result in mavlink.enums["MAV_RESULT"] \
+            else str(result)
+        if result == mavlink.MAV_RESULT_UNSUPPORTED:
+            raise Unsupported(f"{name}: vehicle answered {result_name}")
+        raise CommandDenied(f"{name}: vehicle answered {result_name}")
+
+    def arm(self, force: bool = False) -> None:
+        self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (1, ARM_FORCE_MAGIC if force else 0))
+        self.telemetry.armed = True
+
+    def disarm(self, force: bool = False) -> None:
+        self.command_long(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, (0, ARM_FORCE_MAGIC if force else 0))
+        self.telemetry.armed = False
+
+    def set_mode(self, name: str) -> None:
+        """Switch to an ArduSub mode by name (``ALT_HOLD`` is depth hold)."""
+        key = str(name).upper()
+        if key not in ARDUSUB_MODES:
+            raise BadInput(f"unknown mode {name!r}; ArduSub modes: {', '.join(ARDUSUB_MODES)}")
+        self.command_long(mavlink.MAV_CMD_DO_SET_MODE,
+                          (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUSUB_MODES[key]))
+        self.telemetry.mode = key
+
+    def set_message_interval(self, message: str | int, rate_hz: float) -> None:
+        """Ask for a telemetry message at ``rate_hz`` (0 stops it), by name or id."""
+        msg_id = self._message_id(message)
+        rate_hz = _finite("rate", rate_hz)
+        if rate_hz < 0:
+            raise BadInput(f"rate must be >= 0 Hz, got {rate_hz}")
+        interval_us = -1 if rate_hz == 0 else 1e6 / rate_hz  # -1: disable (MAV_CMD_SET_MESSAGE_INTERVAL)
+        self.command_long(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, (msg_id, interval_us))
+
+    def request_message(self, message: str | int, timeout_s: float = 1.0):
+        """MAV_CMD_REQUEST_MESSAGE; returns the message (which may arrive before or after the ack)."""
+        msg_id = self._message_id(message)
+        name = mavlink.mavlink_map[msg_id].msgname
+        before = self._arrivals.get(name, 0)
+        self.command_long(mavlink.MAV_CMD_REQUEST_MESSAGE, (msg_id,))
+        if self._arrivals.get(name, 0) == before:
+            self.wait_for(lambda m: m.get_type() == name, timeout_s, f"message {name}")
+        return self.latest[name]
+
+    @staticmethod
+    def _message_id(message: str | int) -> int:
+        if isinstance(message, int):
+            if message not in mavlink.mavlink_map:
+                raise BadInput(f"unknown MAVLink message id {message}")
+            return message
+        for msg_id, cls in mavlink.mavlink_map.items():
+            if cls.msgname == str(message).upper():
+                return msg_id
+        raise BadInput(f"unknown MAVLink message {message!r}")
+
+    # --- setpoints ---------------------------------------------------------------------------------
+
+    def set_depth(self, depth_m: float, frame: str = "local", repeat: int = 3, confirm: bool = True) -> None:
+        """Depth setpoint (m, positive down): LOCAL_NED z = depth, or GLOBAL_INT alt = -depth (ArduSub).
+
+        MAVLink has no acknowledgement for setpoints, so the message is sent ``repeat`` times against
+        loss (it is idempotent), and with ``confirm`` the active setpoint is read back with
+        MAV_CMD_REQUEST_MESSAGE(POSITION_TARGET_LOCAL_NED): a different value means the vehicle refused it.
+        """
+        depth_m = _finite("depth", depth_m)
+        if not 0.0 <= depth_m <= MAX_DEPTH_M:
+            raise BadInput(f"depth {depth_m} m outside 0..{MAX_DEPTH_M:g} m (positive down)")
+        system, component = self._target()
+        if frame == "local":
+            msg = mavlink.MAVLink_set_position_target_local_ned_message(
+                0, system, component, mavlink.MAV_FRAME_LOCAL_NED, DEPTH_ONLY_TYPE_MASK,
+                0, 0, depth_m, 0, 0, 0, 0, 0, 0, 0, 0)
+        elif frame == "global":
+            msg = mavlink.MAVLink_set_position_target_global_int_message(
+                0, system, component, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, DEPTH_ONLY_TYPE_MASK,
+                0, 0, -depth_m, 0, 0, 0, 0, 0, 0, 0, 0)
+        else:
+            raise BadInput(f"frame {frame!r}: 'local' or 'global'")
+        before = self._arrivals.get("STATUSTEXT", 0)
+        for _ in range(max(1, repeat)):
+            self.link.send(msg)
+        if not confirm:
+            return
+        target = self.request_message("POSITION_TARGET_LOCAL_NED")
+        if target.z != _float32(depth_m):
+            reason = self.telemetry.statustext if self._arrivals.get("STATUSTEXT", 0) > before else None
+            raise CommandDenied(f"depth {depth_m:g} m: vehicle holds {target.z:g} m"
+                                + (f" ({reason})" if reason else ""))
+
+    # --- parameters --------------------------------------------------------------------------------
+
+    def get_param(self, name: str, timeout_s: float = 0.5, retries: int = 3) -> float:
+        name = _param_name(name)
+        system, component = self._target()
+        request = mavlink.MAVLink_param_request_read_message(system, component, name.encode(), -1)
+        return self._param_exchange(request, name, timeout_s, retries).param_value
+
+    def set_param(self, name: str, value: float, timeout_s: float = 0.5, retries: int = 3) -> float:
+        """Set a parameter; returns the value the vehicle now holds, or raises `CommandDenied`."""
+        name = _param_name(name)
+        value = _finite(name, value)
+        system, component = self._target()
+        request = mavlink.MAVLink_param_set_message(
+            system, component, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32)
+        before = self._arrivals.get("STATUSTEXT", 0)
+        answer = self._param_exchange(request, name, timeout_s, retries)
+        if answer.param_value != _float32(value):
+            # The vehicle explains a refusal in a STATUSTEXT; give it a moment to arrive.
+            try:
+                self.wait_for(lambda m: m.get_type() == "STATUSTEXT", 0.2, "STATUSTEXT")
+            except LinkTimeout:
+                pass
+            reason = self.telemetry.statustext if self._arrivals.get("STATUSTEXT", 0) > before else None
+            raise CommandDenied(f"{name}: vehicle kept {answer.param_value:g}, refused {value:g}"
+                                + (f" ({reason})" if reason else ""))
+        return answer.param_value
+
+    def _param_exchange(self, request, name: str, timeout_s: float, retries: int):
+        """Send ``request`` until a PARAM_VALUE for ``name`` comes back.
+
+        A vehicle answers an unknown name with silence (MAVLink's parameter protocol), ours also with a
+        STATUSTEXT naming it: either way, silence on a live link means `UnknownParameter`.
+        """
+        def answer(msg) -> bool:
+            if msg.get_type() == "STATUSTEXT" and name in msg.text and "unknown" in msg.text.lower():
+                raise UnknownParameter(f"vehicle has no parameter {name!r}: {msg.text}")
+            return msg.get_type() == "PARAM_VALUE" and msg.param_id == name
+
+        for _ in range(retries + 1):
+            self.link.send(request)
+            try:
+                return self.wait_for(answer, timeout_s, f"PARAM_VALUE {name}")
+            except LinkTimeout:
+                continue
+        if self.link_alive():
+            raise UnknownParameter(f"vehicle has no parameter {name!r} (link up, no answer)")
+        raise LinkTimeout(f"no PARAM_VALUE for {name} after {retries + 1} tries, and no heartbeat")
+
+    def list_params(self, gap_s: float = 1.0, retries: int = 3) -> dict[str, float]:
+        """Every parameter, by PARAM_REQUEST_LIST; indices lost on the way are re-read one by one.
+
+        The listing streams in; ``gap_s`` without a new PARAM_VALUE ends a round, after which what is
+        missing is requested again (``retries`` rounds at most).
+        """
+        system, component = self._target()
+        by_index: dict[int, tuple[str, float]] = {}
+        count: int | None = None
+        self.link.send(mavlink.MAVLink_param_request_list_message(system, component))
+        last_news = self.clock()
+        rounds = 0
+        while count is None or len(by_index) < count:
+            for msg in self.pump(0.05):
+                if msg.get_type() == "PARAM_VALUE" and msg.param_index < msg.param_count:
+                    count = msg.param_count
+                    if msg.param_index not in by_index:
+                        last_news = self.clock()
+                    by_index[msg.param_index] = (msg.param_id, msg.param_value)
+            if self.clock() - last_news < gap_s or (count is not None and len(by_index) >= count):
+                continue
+            rounds += 1
+            if rounds > retries:
+                got = f"{len(by_index)} of {count}" if count is not None else "no answer"
+                raise LinkTimeout(f"parameter list incomplete after {retries + 1} rounds: {got}")
+            last_news = self.clock()
+            if count is None:
+                self.link.send(mavlink.MAVLink_param_request_list_message(system, component))
+                continue
+            for index in sorted(set(range(count)) - set(by_index)):
+                self.link.send(mavlink.MAVLink_param_request_read_message(system, component, b"", index))
+        return dict(by_index[i] for i in range(count))
+
+    # --- telemetry ---------------------------------------------------------------------------------
+
+    def stream(self, rates_hz: dict[str, float] | None = None, duration_s: float | None = None,
+               period_s: float = 0.1) -> Iterator[Telemetry]:
+        """Request ``rates_hz`` (message name -> Hz), then yield `telemetry` every ``period_s``."""
+        for message, rate in (rates_hz or {}).items():
+            self.set_message_interval(message, rate)
+        end = math.inf if duration_s is None else self.clock() + duration_s
+        while self.clock() < end:
+            next_tick = self.clock() + period_s
+            while (remaining := next_tick - self.clock()) > 0:
+                self.pump(remaining)
+            yield self.telemetry
+
