@@ -230,3 +230,52 @@ def test_anti_windup_branch_pulls_u_back_inside_the_limit():
     assert u2 == pytest.approx(0.1) and u1_dot == pytest.approx(-1.3)
     # Outside sigma0 the root term saturates at lambda * sigma0^rho.
     assert ctl.super_twisting_terms(0.0, 3.0, 0.4, 1.0, 0.5, 0.05)[1] == pytest.approx(-math.sqrt(0.05))
+
+
+# --- depth hold: the whole ALT_HOLD law ---------------------------------------------------------------
+from autopilot.depth_hold import DepthHold, Observation, Setpoint, wrap_pi  # noqa: E402
+
+LEVEL = Observation(w=0.0, q=0.0, theta=0.0, z=0.0, u=1.0, psi=0.0, r=0.0)
+
+
+def test_depth_hold_combines_depth_heading_and_speed():
+    hold = DepthHold(make_controller("smc"), cruise_rpm=1000.0, cruise_speed=1.0)
+    out = hold.step(LEVEL, Setpoint(depth=2.0, heading=0.0))
+    expected = make_controller("smc").step([0, 0, 0, 0], 2.0)
+    assert (out.delta_s, out.sigma, out.u) == (expected.delta_s, expected.sigma, expected.u)
+    assert out.delta_r == 0.0 and out.rpm == 1000.0  # at cruise speed the feed-forward is the command
+    slow = hold.step(Observation(0, 0, 0, 0, 0.9, 0, 0), Setpoint(2.0))
+    assert slow.rpm == pytest.approx(1000.0 * (1 + 0.5 * 0.1))  # SPD_KP 0.5 on a 10 % deficit
+
+
+def test_heading_error_is_wrapped_and_rudder_turns_towards_the_setpoint():
+    assert wrap_pi(3 * math.pi / 2) == pytest.approx(-math.pi / 2)
+    hold = DepthHold(make_controller("pd"), cruise_rpm=1000.0, cruise_speed=1.0)
+    # Heading 350 deg, setpoint 10 deg: the error is -20 deg, not +340: turn to starboard (delta_r < 0).
+    assert hold.rudder(math.radians(350), 0.0, math.radians(10)) == pytest.approx(2.0 * math.radians(-20))
+    assert hold.rudder(0.1, 0.0, 0.0) > 0  # nose right of the setpoint: positive rudder yaws it to port
+
+
+def test_depth_hold_params_are_validated_all_or_nothing():
+    hold = DepthHold(make_controller("twisting"), cruise_rpm=1000.0, cruise_speed=1.0)
+    before = hold.params
+    for bad in ({"HDG_KP": float("nan")}, {"HDG_KP": 1.0, "TW_VM": -1}, {"SPD_KP": 1.0, "NOPE": 1.0},
+                {"HDG_KD": -0.1}):
+        with pytest.raises(ValueError):
+            hold.set_params(bad)
+        assert hold.params == before
+    hold.set_params({"HDG_KP": 1.5, "TW_VM": 0.3})
+    assert hold.params["HDG_KP"] == 1.5 and hold.controller.params["TW_VM"] == 0.3
+    with pytest.raises(ValueError):
+        DepthHold(make_controller("pd"), cruise_rpm=0.0, cruise_speed=1.0)
+
+
+def test_depth_hold_bad_observation_changes_no_state():
+    hold = DepthHold(make_controller("supertwisting"), cruise_rpm=1000.0, cruise_speed=1.0)
+    hold.step(LEVEL, Setpoint(2.0))
+    saved = hold.get_state()
+    for field_name in ("w", "u", "psi"):
+        bad = Observation(**{**LEVEL.__dict__, field_name: float("nan")})
+        with pytest.raises(ValueError):
+            hold.step(bad, Setpoint(2.0))
+    assert hold.get_state() == saved
