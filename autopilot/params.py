@@ -1,0 +1,184 @@
+"""The autopilot's parameter table: every name a ground station can read and set.
+
+One table, built from three places so each number keeps one home: the autopilot's own parameters (below),
+every gain of every depth controller (``autopilot.controllers``, which already names them as MAVLink does
+and states their sources), and the depth-hold loops (``autopilot.depth_hold``). A parameter shared by
+several controllers (the sliding surface S and nominal gains K) is one entry.
+
+Order is alphabetical and fixed for a run, so a PARAM_VALUE index means the same name throughout.
+Values are floats (MAVLink REAL32); enums and flags must hold integer values.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable, Iterable, Mapping
+
+from autopilot import controllers, depth_hold
+
+NAME_MAX = 16  # MAVLink param_id is char[16]
+
+# CTRL_TYPE values. Order is part of the MAVLink interface (docs/mavlink.md): append only.
+CONTROLLER_NAMES = ("pd", "smc", "smc_sign", "twisting", "supertwisting")
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    name: str
+    default: float
+    check: Callable[[float], bool]
+    rule: str          # what check accepts, in words (error messages, --list-params)
+    description: str
+    source: str        # where the default comes from
+    integer: bool = False
+
+
+def ranged(name, default, lo, hi, description, source, integer=False) -> ParamSpec:
+    """A parameter accepted on the closed interval [lo, hi]."""
+    return ParamSpec(name, float(default), lambda v: lo <= v <= hi, f"in [{lo:g}, {hi:g}]",
+                     description, source, integer)
+
+
+OWN_PARAMS = (
+    ranged("CTRL_TYPE", CONTROLLER_NAMES.index("smc"), 0, len(CONTROLLER_NAMES) - 1,
+           "depth controller: " + ", ".join(f"{i} {n}" for i, n in enumerate(CONTROLLER_NAMES)),
+           "paper §III-V; default smc, the paper's reference design (§IV)", integer=True),
+    ranged("DEPTH_MAX", 20.0, 0.5, 200.0, "deepest depth setpoint accepted (m)",
+           "choice: a safety envelope for a very-shallow-water AUV (Vaganay et al. 1998, paper ref. 12), "
+           "10x the paper's 2 m scenario"),
+    # What the autopilot must be told about its vehicle, as any autopilot is configured for its airframe.
+    # Defaults: the default vehicle, taipan_sitl/vehicles/taipan2003.toml (tests/test_autopilot_core.py
+    # checks they agree with the file and the model); the launcher sets them for another vehicle.
+    ranged("FIN_MAX_DEG", 20.0, 1.0, 60.0, "stern plane and rudder deflection limit (deg): controls = "
+           "delta / FIN_MAX", "taipan2003 fins.max_deg (MSS remus100.m +-20 deg, an assumption)"),
+    ranged("FIN_LIMIT", 1, 0, 1, "1: clip fin commands to +-FIN_MAX; 0: paper mode, unclipped (needs the "
+           "SITL's --paper)", "DESIGN.md §3: every comparison also runs unsaturated", integer=True),
+    ranged("RPM_MAX", 1525.0, 1.0, 10000.0, "propeller speed at controls[2] = 1 (rpm)",
+           "taipan2003 propeller.rpm_max (MSS remus100.m n_max)"),
+    ranged("RPM_CRUISE", 1013.89, 1.0, 10000.0, "propeller speed giving SPD_CRUISE at trim (rpm), the "
+           "speed hold's feed-forward", "taipan2003: TaipanModel.cruise_rpm"),
+    ranged("SPD_CRUISE", 1.0, 0.1, 3.0, "cruise speed held by the propeller (m/s)",
+           "paper §II.B: u0 = 1 m/s"),
+)
+
+
+def _controller_specs() -> list[ParamSpec]:
+    users: dict[str, list[str]] = {}
+    first: dict[str, controllers.Param] = {}
+    for cls in controllers.CONTROLLERS.values():
+        for p in cls.PARAMS:
+            users.setdefault(p.name, []).append(cls.NAME)
+            first.setdefault(p.name, p)
+    return [ParamSpec(n, p.default, p.check, p.rule, "gain of " + ", ".join(users[n]), p.source)
+            for n, p in first.items()]
+
+
+def depth_hold_params():
+    """The heading and speed hold gains of ``autopilot.depth_hold`` (its Param records)."""
+    return depth_hold.PARAMS
+
+
+def _depth_hold_specs() -> list[ParamSpec]:
+    return [ParamSpec(p.name, p.default, p.check, p.rule, "depth hold: heading / speed loop", p.source)
+            for p in depth_hold_params()]
+
+
+def default_specs() -> list[ParamSpec]:
+    return list(OWN_PARAMS) + _controller_specs() + _depth_hold_specs()
+
+
+class ParamTable:
+    """Validated parameter values. ``set`` raises ValueError and changes nothing on a bad value.
+
+    ``validators`` are whole-table checks (e.g. a controller's cross-parameter rule) run on the candidate
+    values before a change is accepted.
+    """
+
+    def __init__(self, specs: Iterable[ParamSpec] | None = None,
+                 validators: Iterable[Callable[[Mapping[str, float]], None]] = ()):
+        specs = list(default_specs() if specs is None else specs)
+        self._specs = {s.name: s for s in specs}
+        if len(self._specs) != len(specs):
+            raise ValueError("duplicate parameter names")
+        for s in specs:
+            if not 0 < len(s.name) <= NAME_MAX or not s.name.isascii():
+                raise ValueError(f"parameter name {s.name!r} must be 1..{NAME_MAX} ASCII characters")
+        self.names = sorted(self._specs)
+        self._index = {n: i for i, n in enumerate(self.names)}
+        self._validators = list(validators)
+        self._values = {s.name: s.default for s in specs}
+
+    def __contains__(self, name: str) -> bool:
+        return name in self._specs
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    def spec(self, name: str) -> ParamSpec:
+        return self._specs[name]
+
+    def index(self, name: str) -> int:
+        return self._index[name]
+
+    def get(self, name: str) -> float:
+        return self._values[name]
+
+    def values(self) -> dict[str, float]:
+        return dict(self._values)
+
+    def add_validator(self, validator: Callable[[Mapping[str, float]], None]) -> None:
+        self._validators.append(validator)
+
+    def set(self, name: str, value: float) -> float:
+        """Set one parameter; return the stored value. Raises ValueError (nothing changed)."""
+        return self.set_many({name: value})[name]
+
+    def set_many(self, changes: Mapping[str, float]) -> dict[str, float]:
+        candidate = dict(self._values)
+        for name, value in changes.items():
+            spec = self._specs.get(name)
+            if spec is None:
+                raise ValueError(f"unknown parameter {name!r}")
+            try:
+                v = float(value)
+            except (TypeError, ValueError):
+                raise ValueError(f"{name}: {value!r} is not a number") from None
+            if not math.isfinite(v):
+                raise ValueError(f"{name}: {v} is not finite")
+            if spec.integer and v != round(v):
+                raise ValueError(f"{name}: {v} must be an integer")
+            if not spec.check(v):
+                raise ValueError(f"{name}: {v:g} refused, must be {spec.rule}")
+            candidate[name] = v
+        for validate in self._validators:
+            validate(candidate)
+        self._values = candidate
+        return {n: candidate[n] for n in changes}
+
+    def describe(self) -> str:
+        """The table as text (``taipan-autopilot --list-params``)."""
+        lines = [f"{'NAME':<16} {'DEFAULT':>10}  {'RANGE':<28} DESCRIPTION [SOURCE]"]
+        for n in self.names:
+            s = self._specs[n]
+            lines.append(f"{n:<16} {s.default:>10.6g}  {s.rule:<28} {s.description} [{s.source}]")
+        return "\n".join(lines)
+
+
+def controller_validator(values: Mapping[str, float]) -> None:
+    """Every controller must accept its parameters as a set (e.g. TW_VMAX > TW_VM)."""
+    for cls in controllers.CONTROLLERS.values():
+        names = [p.name for p in cls.PARAMS]
+        cls(**{n: values[n] for n in names})
+
+
+def make_param_table() -> ParamTable:
+    return ParamTable(default_specs(), validators=[controller_validator])
+
+
+def controller_name(values: Mapping[str, float]) -> str:
+    return CONTROLLER_NAMES[int(values["CTRL_TYPE"])]
+
+
+def controller_params(name: str, values: Mapping[str, float]) -> dict[str, float]:
+    """The subset of the table that controller ``name`` takes."""
+    return {p.name: values[p.name] for p in controllers.CONTROLLERS[name].PARAMS}
