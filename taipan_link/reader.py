@@ -1,0 +1,254 @@
+"""Reading recordings: complete files and files cut short by a crash, through one set of functions.
+
+A complete file (footer and summary present) is read with mcap's indexed `make_reader`; a file without
+a footer (the process was killed) is read linearly with mcap's `StreamReader`, which yields every chunk
+that was written whole and stops at the torn tail. Both yield records in file order, which is the order
+the process recorded them in (log times from the wall clock may step backwards; the order never does).
+Every reader in the project goes through `iter_records`, `read_metadata` and `summarize`.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import struct
+import zlib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator, NamedTuple
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.records import Channel, DataEnd, Message, Metadata, Schema
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from taipan_link.recorder import FORMAT_VERSION, RECORDING_METADATA
+
+MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
+
+# What a torn tail can raise inside mcap's readers and decompressors.
+_TORN_TAIL_ERRORS = (McapError, EOFError, struct.error, ValueError, zlib.error, MemoryError)
+try:
+    import zstandard
+    _TORN_TAIL_ERRORS += (zstandard.ZstdError,)
+except ImportError:   # pragma: no cover - mcap's zstd support needs it; without it nothing reads anyway
+    pass
+
+
+class LogRecord(NamedTuple):
+    """One recorded frame. `data` is the JSON document with `_raw` turned back into bytes."""
+    topic: str
+    log_time: int
+    publish_time: int
+    data: dict
+
+    @property
+    def link(self) -> str:
+        return self.topic.split("/")[1]
+
+    @property
+    def direction(self) -> str:
+        return self.topic.split("/")[2]
+
+    @property
+    def msg_name(self) -> str:
+        return self.topic.split("/")[3]
+
+
+def is_complete(path: Path | str) -> bool:
+    """True if the file ends with a footer and a readable summary (it was closed properly)."""
+    with open(path, "rb") as stream:
+        return _summary_or_none(stream) is not None
+
+
+def _summary_or_none(stream):
+    stream.seek(0, 2)
+    if stream.tell() < 2 * len(MAGIC):
+        return None
+    stream.seek(-len(MAGIC), 2)
+    if stream.read(len(MAGIC)) != MAGIC:
+        return None
+    stream.seek(0)
+    try:
+        return make_reader(stream).get_summary()
+    except _TORN_TAIL_ERRORS:
+        return None
+
+
+@dataclass
+class _LinearScan:
+    """What a linear read found; `stopped` says why it ended early (None: it reached the footer)."""
+    stopped: str | None = None
+
+
+def _iter_mcap_records(stream, scan: _LinearScan) -> Iterator:
+    """Schema, Channel, Message and Metadata records of the data section in file order, up to the
+    first torn record (the summary section after DataEnd only repeats schemas and channels)."""
+    records = StreamReader(stream, validate_crcs=True).records
+    while True:
+        try:
+            record = next(records)
+        except StopIteration:
+            return
+        except _TORN_TAIL_ERRORS as exc:
+            scan.stopped = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            return
+        if isinstance(record, DataEnd):
+            return
+        if isinstance(record, (Schema, Channel, Message, Metadata)):
+            yield record
+
+
+def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
+                   scan: _LinearScan | None = None) -> Iterator[tuple[str, Message]]:
+    """(topic, mcap Message) in file order, complete or crashed file alike; `scan` gets why a crashed
+    file's reading stopped."""
+    wanted = None if topics is None else set(topics)
+    with open(path, "rb") as stream:
+        if _summary_or_none(stream) is not None:
+            stream.seek(0)
+            for _, channel, message in make_reader(stream).iter_messages(topics=wanted, log_time_order=False):
+                yield channel.topic, message
+            return
+        stream.seek(0)
+        channels: dict[int, str] = {}
+        for record in _iter_mcap_records(stream, scan or _LinearScan()):
+            if isinstance(record, Channel):
+                channels[record.id] = record.topic
+            elif isinstance(record, Message):
+                topic = channels.get(record.channel_id)
+                if topic is not None and (wanted is None or topic in wanted):
+                    yield topic, record
+
+
+def decode_data(data: bytes) -> dict:
+    """A recorded JSON document as a dict, `_raw` as bytes."""
+    document = json.loads(data)
+    document["_raw"] = base64.b64decode(document["_raw"])
+    return document
+
+
+def iter_records(path: Path | str, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
+    """Every recorded frame (optionally only some topics) in recording order, complete or crashed file."""
+    for topic, message in _iter_messages(path, topics):
+        yield LogRecord(topic, message.log_time, message.publish_time, decode_data(message.data))
+
+
+def read_metadata(path: Path | str) -> dict[str, dict[str, str]]:
+    """The file's metadata records, name -> key -> value (complete or crashed file)."""
+    with open(path, "rb") as stream:
+        if _summary_or_none(stream) is not None:
+            stream.seek(0)
+            return {m.name: dict(m.metadata) for m in make_reader(stream).iter_metadata()}
+        stream.seek(0)
+        return {r.name: dict(r.metadata) for r in _iter_mcap_records(stream, _LinearScan())
+                if isinstance(r, Metadata)}
+
+
+def check_format(metadata: dict[str, dict[str, str]]) -> None:
+    """ValueError saying what is incompatible if the file is not in this version's recording format."""
+    recording = metadata.get(RECORDING_METADATA)
+    if recording is None:
+        raise ValueError(f"not a taipan recording: no {RECORDING_METADATA!r} metadata")
+    found = recording.get("format_version")
+    if found != FORMAT_VERSION:
+        raise ValueError(f"recording format version {found!r}, this software reads version {FORMAT_VERSION!r}")
+
+
+@dataclass
+class TopicSummary:
+    count: int = 0
+    first_log_time: int = 0
+    last_log_time: int = 0
+
+
+@dataclass
+class LogSummary:
+    path: str
+    complete: bool
+    message_count: int
+    first_log_time: int | None
+    last_log_time: int | None
+    first_publish_time: int | None
+    last_publish_time: int | None
+    sim_time: bool               # publish times are simulation time (else they repeat the wall clock)
+    topics: dict[str, TopicSummary] = field(default_factory=dict)
+    metadata: dict[str, dict[str, str]] = field(default_factory=dict)
+    stopped: str | None = None   # why a crashed file's reading ended (the torn tail)
+
+    @property
+    def duration_s(self) -> float:
+        if self.first_log_time is None:
+            return 0.0
+        return (self.last_log_time - self.first_log_time) / 1e9
+
+
+def summarize(path: Path | str) -> LogSummary:
+    """Counts, time spans, metadata and completeness of one recording."""
+    complete = is_complete(path)
+    topics: dict[str, TopicSummary] = {}
+    first_log = last_log = first_pub = last_pub = None
+    all_wall = True
+    count = 0
+    scan = _LinearScan()
+    for topic, message in _iter_messages(path, scan=scan):
+        count += 1
+        t = message.log_time
+        summary = topics.get(topic)
+        if summary is None:
+            summary = topics[topic] = TopicSummary(0, t, t)
+        summary.count += 1
+        summary.first_log_time = min(summary.first_log_time, t)
+        summary.last_log_time = max(summary.last_log_time, t)
+        first_log = t if first_log is None else min(first_log, t)
+        last_log = t if last_log is None else max(last_log, t)
+        p = message.publish_time
+        first_pub = p if first_pub is None else min(first_pub, p)
+        last_pub = p if last_pub is None else max(last_pub, p)
+        all_wall = all_wall and p == t
+    stopped = None if complete else (scan.stopped or "no footer")
+    return LogSummary(str(path), complete, count, first_log, last_log, first_pub, last_pub,
+                      sim_time=count > 0 and not all_wall, topics=dict(sorted(topics.items())),
+                      metadata=read_metadata(path), stopped=stopped)
+
+
+@dataclass
+class RecoveryReport:
+    source: str
+    output: str
+    source_complete: bool
+    messages: int
+    stopped: str | None
+
+
+def recover(path: Path | str, output: Path | str) -> RecoveryReport:
+    """Write a complete, indexed copy of a recording with every message that can be read from it."""
+    path, output = Path(path), Path(output)
+    if output.resolve() == path.resolve():
+        raise ValueError("the recovered copy must be a different file from the source")
+    complete = is_complete(path)
+    scan = _LinearScan()
+    count = 0
+    with open(path, "rb") as stream, open(output, "xb") as out:
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="taipan-sitl recover")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        for record in _iter_mcap_records(stream, scan):
+            if isinstance(record, Schema):
+                schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
+            elif isinstance(record, Channel):
+                channel_ids[record.id] = writer.register_channel(
+                    record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0),
+                    dict(record.metadata))
+            elif isinstance(record, Metadata):
+                writer.add_metadata(record.name, dict(record.metadata))
+            elif record.channel_id in channel_ids:
+                writer.add_message(channel_ids[record.channel_id], record.log_time, record.data,
+                                   record.publish_time, record.sequence)
+                count += 1
+        writer.add_metadata("taipan.recovered", {
+            "source": path.name, "source_complete": json.dumps(complete), "messages": str(count),
+            "stopped": scan.stopped or ("footer reached" if complete else "end of file")})
+        writer.finish()
+    return RecoveryReport(str(path), str(output), complete, count, scan.stopped)

@@ -1,0 +1,214 @@
+"""MAVLink frames as JSON documents with a JSON schema, generated from pymavlink's message definitions.
+
+One `MessageCodec` per message type of the `common` dialect turns a raw MAVLink frame into the JSON
+the recorder stores: the decoded fields at the top level under their MAVLink names (arrays stay arrays,
+so Foxglove plots `controls[0]`), then the reserved keys `_sysid`, `_compid`, `_seq` and `_raw` (the frame,
+base64). MAVLink field names never start with `_`, so the reserved keys cannot collide.
+
+The fields are decoded from the frame bytes, never from the Python object that was sent: a sent float is
+rounded to float32 on the wire and a string longer than its field is cut, and the JSON must say what the
+frame says. NaN and infinity (MAVLink uses NaN for "not set") have no JSON form and are written as
+`null`; the raw frame keeps the exact bits.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import math
+import operator
+import struct
+from functools import lru_cache
+
+from pymavlink.dialects.v20 import common as mavlink
+
+RESERVED_KEYS = ("_sysid", "_compid", "_seq", "_raw")
+
+MAGIC_V2 = 0xFD
+MAGIC_V1 = 0xFE
+HEADER_LEN_V2 = 10
+HEADER_LEN_V1 = 6
+CHECKSUM_LEN = 2
+SIGNATURE_LEN = 13
+INCOMPAT_FLAG_SIGNED = 0x01
+
+# C type -> (JSON type, minimum, maximum); from the MAVLink type table (mavgen).
+_INTEGER_RANGES = {
+    "uint8_t": (0, 2**8 - 1), "int8_t": (-(2**7), 2**7 - 1),
+    "uint16_t": (0, 2**16 - 1), "int16_t": (-(2**15), 2**15 - 1),
+    "uint32_t": (0, 2**32 - 1), "int32_t": (-(2**31), 2**31 - 1),
+    "uint64_t": (0, 2**64 - 1), "int64_t": (-(2**63), 2**63 - 1),
+}
+_FLOAT_TYPES = ("float", "double")
+
+
+class FrameError(ValueError):
+    """A byte string that is not one whole MAVLink frame of a known message type."""
+
+
+def frame_length(data: bytes, start: int = 0) -> int:
+    """Length in bytes of the frame starting at `start`, from its header; FrameError if no frame starts there."""
+    if len(data) - start < 2:
+        raise FrameError("too short for a MAVLink header")
+    magic = data[start]
+    if magic == MAGIC_V2:
+        if len(data) - start < 3:
+            raise FrameError("too short for a MAVLink 2 header")
+        signed = data[start + 2] & INCOMPAT_FLAG_SIGNED
+        return HEADER_LEN_V2 + data[start + 1] + CHECKSUM_LEN + (SIGNATURE_LEN if signed else 0)
+    if magic == MAGIC_V1:
+        return HEADER_LEN_V1 + data[start + 1] + CHECKSUM_LEN
+    raise FrameError(f"no MAVLink start marker (0x{magic:02x})")
+
+
+def frame_header(raw: bytes) -> tuple[int, int, int, int]:
+    """(msgid, sysid, compid, seq) of a frame."""
+    if raw[0] == MAGIC_V2:
+        return raw[7] | raw[8] << 8 | raw[9] << 16, raw[5], raw[6], raw[4]
+    return raw[5], raw[3], raw[4], raw[2]
+
+
+def _field_schema(ctype: str, array_length: int, units: str, enum: str, display: str) -> dict:
+    notes = [f"{ctype}[{array_length}]" if array_length else ctype]
+    if units:
+        notes.append(f"[{units}]")
+    if enum:
+        notes.append(f"enum {enum}" + (" (bitmask)" if display == "bitmask" else ""))
+    description = " ".join(notes)
+    if ctype == "char":
+        return {"type": "string", "description": description}
+    if ctype in _FLOAT_TYPES:
+        item = {"type": ["number", "null"]}
+    else:
+        low, high = _INTEGER_RANGES[ctype]
+        item = {"type": "integer", "minimum": low, "maximum": high}
+    if not array_length:
+        return {**item, "description": description}
+    return {"type": "array", "items": item, "minItems": array_length, "maxItems": array_length,
+            "description": description}
+
+
+class MessageCodec:
+    """Frame -> JSON for one message type, with the JSON schema that describes the result.
+
+    The JSON is produced by one %-format per type (the field names are constant; only the values
+    change), which is several times faster than `json.dumps` and keeps recording cheap. `float` fields
+    are written with 9 significant digits, which identify a float32 exactly (IEEE 754: 9 digits
+    round-trip any binary32); `double` fields with `repr` (shortest round-trip).
+    """
+
+    def __init__(self, msg_class: type[mavlink.MAVLink_message]):
+        self.msgid = msg_class.id
+        self.name = msg_class.msgname
+        self._unpacker = msg_class.unpacker
+        # array_lengths follows the wire order; fieldnames/fieldtypes follow the XML order.
+        array_length = dict(zip(msg_class.ordered_fieldnames, msg_class.array_lengths))
+        # Where each field sits in the unpacked tuple (same arithmetic as pymavlink's decode).
+        starts = [sum(msg_class.lengths[:order]) for order in range(len(msg_class.lengths))]
+        slots = []       # index into the unpacked tuple, in JSON order
+        formats = []     # %-format of each slot
+        pieces = []      # the JSON text around the slots
+        self._char_slots = []
+        properties = {}
+        for name, ctype, order in zip(msg_class.fieldnames, msg_class.fieldtypes, msg_class.orders):
+            start, length = starts[order], msg_class.lengths[order]
+            fmt = {"char": "%s", "float": "%.9g", "double": "%r"}.get(ctype, "%d")
+            if ctype == "char":
+                self._char_slots.append(len(slots))
+            if ctype != "char" and array_length[name] > 0:
+                pieces.append(f'"{name}": [' + ", ".join([fmt] * length) + "]")
+            else:
+                pieces.append(f'"{name}": {fmt}')
+            slots.extend(range(start, start + length))
+            formats.extend([fmt] * length)
+            properties[name] = _field_schema(
+                ctype, array_length[name], msg_class.fieldunits_by_name.get(name, ""),
+                msg_class.fieldenums_by_name.get(name, ""), msg_class.fielddisplays_by_name.get(name, ""))
+        self._pick = operator.itemgetter(*slots) if len(slots) > 1 else (lambda values: (values[slots[0]],))
+        self._float_slots = [i for i, fmt in enumerate(formats) if fmt != "%d" and fmt != "%s"]
+        self._formats = formats
+        pieces.append('"_sysid": %d, "_compid": %d, "_seq": %d, "_raw": "%s"')
+        self._template = "{" + ", ".join(pieces) + "}"
+        self._text_template = self._template.replace("%.9g", "%s").replace("%r", "%s").replace("%d", "%s")
+        properties["_sysid"] = {"type": "integer", "minimum": 0, "maximum": 255,
+                                "description": "MAVLink system id of the sender"}
+        properties["_compid"] = {"type": "integer", "minimum": 0, "maximum": 255,
+                                 "description": "MAVLink component id of the sender"}
+        properties["_seq"] = {"type": "integer", "minimum": 0, "maximum": 255,
+                              "description": "MAVLink packet sequence number"}
+        properties["_raw"] = {"type": "string", "contentEncoding": "base64",
+                              "description": "the whole MAVLink frame as sent or received"}
+        self.schema = {
+            "$schema": "https://json-schema.org/draft/2020-12/schema",
+            "title": self.name,
+            "description": f"MAVLink 2 common message {self.name} (id {self.msgid})",
+            "type": "object",
+            "properties": properties,
+            "required": list(properties),
+        }
+
+    @property
+    def schema_bytes(self) -> bytes:
+        return json.dumps(self.schema, indent=1).encode()
+
+    def payload_values(self, raw: bytes) -> tuple:
+        """The unpacked payload, zero-padded first (MAVLink 2 trims trailing zero bytes)."""
+        header_len = HEADER_LEN_V2 if raw[0] == MAGIC_V2 else HEADER_LEN_V1
+        payload = raw[header_len:header_len + raw[1]]
+        size = self._unpacker.size
+        if len(payload) < size:
+            payload = bytes(payload) + bytes(size - len(payload))
+        return self._unpacker.unpack(payload[:size])
+
+    def to_json(self, raw: bytes) -> bytes:
+        """The JSON document for one frame of this type (the frame is trusted to be whole: callers check)."""
+        values = self.payload_values(raw)
+        slot_values = list(self._pick(values))
+        for i in self._char_slots:
+            # The same text pymavlink's message classes give (cut at the first NUL, ASCII).
+            slot_values[i] = json.dumps(slot_values[i].split(b"\x00", 1)[0].decode("ascii", errors="replace"))
+        _, sysid, compid, seq = frame_header(raw)
+        slot_values += (sysid, compid, seq, base64.b64encode(raw).decode())
+        text = self._template % tuple(slot_values)
+        if not self._float_slots or ("nan" not in text and "inf" not in text):
+            return text.encode()
+        # NaN / infinity (or those letters inside a string): JSON has no such numbers; write null.
+        for i, fmt in enumerate(self._formats):
+            if fmt == "%s":
+                continue
+            value = slot_values[i]
+            slot_values[i] = "null" if fmt != "%d" and not math.isfinite(value) else fmt % value
+        return (self._text_template % tuple(slot_values)).encode()
+
+
+@lru_cache(maxsize=None)
+def codec_for(msgid: int) -> MessageCodec:
+    """The codec of a `common` message id; FrameError for an id the dialect does not define."""
+    msg_class = mavlink.mavlink_map.get(msgid)
+    if msg_class is None:
+        raise FrameError(f"message id {msgid} is not in the MAVLink common dialect")
+    return MessageCodec(msg_class)
+
+
+def frame_to_json(raw: bytes) -> tuple[MessageCodec, bytes]:
+    """(codec, JSON) for one whole frame; FrameError if it is not one."""
+    if frame_length(raw) != len(raw):
+        raise FrameError(f"frame length {len(raw)} does not match its header ({frame_length(raw)})")
+    codec = codec_for(frame_header(raw)[0])
+    try:
+        return codec, codec.to_json(raw)
+    except struct.error as exc:  # pragma: no cover - unpack of a padded payload cannot fail
+        raise FrameError(str(exc)) from exc
+
+
+def decode_frame(raw: bytes) -> mavlink.MAVLink_message:
+    """The pymavlink message of one whole frame, CRC checked (what a receiver would see)."""
+    try:
+        msg = _DECODER.decode(bytearray(raw))
+    except mavlink.MAVError as exc:
+        raise FrameError(exc.message) from exc
+    if isinstance(msg, mavlink.MAVLink_unknown):
+        raise FrameError(f"message id {frame_header(raw)[0]} is not in the MAVLink common dialect")
+    return msg
+
+
+_DECODER = mavlink.MAVLink(None)
