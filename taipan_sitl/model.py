@@ -1,0 +1,345 @@
+"""TAIPAN's nonlinear 6-DOF model (the paper's eq. 1.1, Fossen): M nu_dot + C(nu) nu + D(nu) nu + g(eta) = tau.
+
+Equations, every coefficient's source and the calibration are in docs/model.md. In short:
+- M = M_RB + M_A with the CG at (0, 0, zg) below the origin (the centre of buoyancy);
+- C(nu) nu in Kirchhoff form from the same M (rigid-body Coriolis and the added-mass Munk terms);
+- damping: lift-like terms |u| (Z_uw w + Z_uq q) calibrated so that the numerical linearisation at trim
+  returns the vehicle file's total derivatives, plus quadratic cross-flow drag (zero slope at rest);
+- restoring forces from W, B and zg through the rotation matrix (no trig);
+- stern planes and rudder with force ~ u|u| delta, a deflection limit, a rate limit and a first-order servo;
+  a propeller T = k n|n| with a first-order motor lag; cruise rpm trims u0.
+
+State (leading batch dimension allowed): NED position, unit quaternion (scalar first), body velocities
+u v w p q r, actuator states (stern-plane and rudder angles, propeller rpm). The derivative is written
+in component form without trig, so the SAME function body runs on Python floats (one vehicle, fast) and
+on numpy columns (N vehicles at once).
+
+Signs: delta_s > 0 pitches the nose down (dives); delta_r > 0 pushes the stern to starboard and turns
+the nose to port (r < 0), Prestero's and MSS remus100's convention, the mirror image of delta_s.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from taipan_sitl.vehicle import Vehicle, load_vehicle, mass_matrix
+
+# State indices.
+POS_N, POS_E, POS_D = 0, 1, 2
+QUAT_W, QUAT_X, QUAT_Y, QUAT_Z = 3, 4, 5, 6
+VEL_U, VEL_V, VEL_W = 7, 8, 9
+RATE_P, RATE_Q, RATE_R = 10, 11, 12
+FIN_S, FIN_R, PROP_RPM = 13, 14, 15
+N_STATES = 16
+POS, QUAT, NU = slice(0, 3), slice(3, 7), slice(7, 13)
+STATE_NAMES = ("n", "e", "d", "qw", "qx", "qy", "qz", "u", "v", "w", "p", "q", "r",
+               "delta_s", "delta_r", "rpm")
+
+# Command indices: [delta_s_cmd (rad), delta_r_cmd (rad), rpm_cmd].
+CMD_STERN, CMD_RUDDER, CMD_RPM = 0, 1, 2
+N_COMMANDS = 3
+
+# Central-difference step for the calibration Jacobian: the cross-flow terms w|w| have zero slope but
+# their central difference is h, so h = 1e-7 keeps that bias (Zww h ~ 2e-5) below 1e-6 of Zw.
+CALIBRATION_STEP = 1e-7
+
+
+class TaipanModel:
+    """The vehicle's equations of motion and a fixed-step RK4 integrator."""
+
+    def __init__(self, vehicle: Vehicle | str | None = None, ideal_fins: bool = False):
+        if vehicle is None or isinstance(vehicle, str):
+            vehicle = load_vehicle(vehicle) if vehicle else load_vehicle()
+        self.vehicle = vehicle
+        self.ideal_fins = bool(ideal_fins)
+        p = vehicle.params
+        self.u0 = p["u0"]
+        self.fin_max_rad = math.radians(p["max_deg"])
+        self.fin_rate_max = math.radians(p["rate_max_deg_s"])
+        self.rpm_max = p["rpm_max"]
+        self.mass_matrix = mass_matrix(p)
+        # Thrust balances axial drag at u0 (the only surge forces at level, steady trim).
+        self.cruise_rpm = math.sqrt(-p["Xuu"] * self.u0 * abs(self.u0) / p["thrust_coeff"])
+        self.lift = self._calibrate_lift()
+        self._forces, self._rates = _build_equations(p, self.mass_matrix, self.lift, self.ideal_fins)
+
+    # -- states ------------------------------------------------------------------------------------------
+    def trim_state(self, depth: float = 0.0, heading: float = 0.0) -> np.ndarray:
+        """Level cruise at u0 with cruise rpm and neutral fins: an equilibrium of the model."""
+        s = np.zeros(N_STATES)
+        s[POS_D] = depth
+        s[QUAT] = quaternion_from_euler(0.0, 0.0, heading)
+        s[VEL_U] = self.u0
+        s[PROP_RPM] = self.cruise_rpm
+        return s
+
+    def trim_command(self) -> np.ndarray:
+        return np.array([0.0, 0.0, self.cruise_rpm])
+
+    # -- equations of motion -----------------------------------------------------------------------------
+    def actuator_targets(self, command):
+        """What the actuators move towards: the command, clipped to the limits (fins only when not
+        ideal). A (3,) command gives floats, an (N, 3) one arrays."""
+        if isinstance(command, np.ndarray) and command.ndim == 2:
+            if command.shape[1] != N_COMMANDS:
+                raise ValueError(f"command must have {N_COMMANDS} components, got shape {command.shape}")
+            ds, dr, rpm = command[:, 0], command[:, 1], command[:, 2]
+            if not self.ideal_fins:
+                ds = np.clip(ds, -self.fin_max_rad, self.fin_max_rad)
+                dr = np.clip(dr, -self.fin_max_rad, self.fin_max_rad)
+            return ds, dr, np.clip(rpm, -self.rpm_max, self.rpm_max)
+        values = command.tolist() if isinstance(command, np.ndarray) else list(command)
+        if len(values) != N_COMMANDS or not all(isinstance(x, (int, float)) for x in values):
+            raise ValueError(f"command must be {N_COMMANDS} numbers, got {command!r}")
+        ds, dr, rpm = (float(x) for x in values)
+        if not self.ideal_fins:
+            ds, dr = _clip(ds, self.fin_max_rad), _clip(dr, self.fin_max_rad)
+        return ds, dr, _clip(rpm, self.rpm_max)
+
+    def generalized_forces(self, state, command) -> np.ndarray:
+        """tau - C(nu) nu - D(nu) nu - g(eta): the right side of M nu_dot = f, body frame, [X Y Z K M N]."""
+        state = _checked_state(state)
+        targets = self.actuator_targets(command)
+        fins = targets[:2] if self.ideal_fins else (state[..., FIN_S], state[..., FIN_R])
+        columns = state.T if state.ndim == 2 else state.tolist()
+        return np.array(self._forces(columns, fins[0], fins[1])).T
+
+    def derivatives(self, state, command) -> np.ndarray:
+        state = _checked_state(state)
+        targets = self.actuator_targets(command)
+        if state.ndim == 1:
+            return np.array(self._rates(state.tolist(), targets))
+        return np.array(self._rates(list(state.T), targets)).T
+
+    def rk4_step(self, state, command, dt: float) -> np.ndarray:
+        """One classical RK4 step with the command held; returns a new state (quaternion renormalised,
+        fin angles held inside their end stops)."""
+        state = _checked_state(state)
+        if state.ndim == 1:
+            return np.array(self._rk4_single(state.tolist(), command, dt))
+        targets = self.actuator_targets(command)
+        out = _rk4_columns(self._rates, np.ascontiguousarray(state.T), targets, dt).T
+        out[..., QUAT] /= np.sqrt(np.sum(out[..., QUAT] ** 2, axis=-1, keepdims=True))
+        if self.ideal_fins:
+            out[..., FIN_S], out[..., FIN_R] = targets[0], targets[1]
+        else:
+            np.clip(out[..., FIN_S:FIN_R + 1], -self.fin_max_rad, self.fin_max_rad,
+                    out=out[..., FIN_S:FIN_R + 1])
+        return out
+
+    def _rk4_single(self, s: list, command, dt: float) -> list:
+        """The one-vehicle path on Python floats (numpy calls cost ~1 us each, more than the physics)."""
+        targets = self.actuator_targets(command)
+        out = _rk4_floats(self._rates, s, targets, dt)
+        e0, e1, e2, e3 = out[QUAT_W:QUAT_Z + 1]
+        scale = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
+        out[QUAT_W:QUAT_Z + 1] = e0 * scale, e1 * scale, e2 * scale, e3 * scale
+        if self.ideal_fins:
+            # Paper mode: the fins are where they were commanded, instantly.
+            out[FIN_S], out[FIN_R] = targets[0], targets[1]
+        else:
+            limit = self.fin_max_rad
+            out[FIN_S] = _clip(out[FIN_S], limit)
+            out[FIN_R] = _clip(out[FIN_R], limit)
+        return out
+
+    # -- calibration -------------------------------------------------------------------------------------
+    def _calibrate_lift(self) -> dict[str, float]:
+        """Lift-like coefficients = (total derivative from the vehicle file) minus (what every other term
+        of the model contributes at trim), per unit |u0|. The model is linear in these coefficients, so one
+        numerical Jacobian of the model without them fixes them exactly. The rigid-body m u0 q (and its
+        lateral mirror -m u0 r) is the paper's separate term, so it is added to the Zq target."""
+        p = self.vehicle.params
+        zero = dict.fromkeys(("zuw", "zuq", "muw", "muq", "yuv", "yur", "nuv", "nur"), 0.0)
+        forces, _ = _build_equations(p, self.mass_matrix, zero, ideal_fins=True)
+        trim = self.trim_state().tolist()
+
+        def total(force_index: int, state_index: int) -> float:
+            def f(x: float) -> float:
+                s = list(trim)
+                s[state_index] = x
+                return forces(s, 0.0, 0.0)[force_index]
+            return central_difference(f, trim[state_index], CALIBRATION_STEP)
+
+        m, u = p["mass"], abs(self.u0)
+        # Vertical targets: the vehicle file; lateral targets: their mirror images (docs/model.md §1).
+        targets = {
+            "zuw": (2, VEL_W, p["Zw"]), "zuq": (2, RATE_Q, p["Zq"] + m * self.u0),
+            "muw": (4, VEL_W, p["Mw"]), "muq": (4, RATE_Q, p["Mq"]),
+            "yuv": (1, VEL_V, p["Zw"]), "yur": (1, RATE_R, -p["Zq"] - m * self.u0),
+            "nuv": (5, VEL_V, -p["Mw"]), "nur": (5, RATE_R, p["Mq"]),
+        }
+        return {name: float(goal - total(fi, si)) / u for name, (fi, si, goal) in targets.items()}
+
+
+def central_difference(f, x0: float, h: float) -> float:
+    return (f(x0 + h) - f(x0 - h)) / (2.0 * h)
+
+
+def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float], ideal_fins: bool):
+    """Bind every constant as a closure variable (fast local access) and return (forces, rates).
+    Constants are plain floats: numpy scalars would make every single-vehicle operation ~5x slower."""
+    lon = np.linalg.inv(mm[np.ix_([0, 2, 4], [0, 2, 4])]).tolist()
+    lat = np.linalg.inv(mm[np.ix_([1, 3, 5], [1, 3, 5])]).tolist()
+    mm = mm.tolist()
+    lift = {k: float(v) for k, v in lift.items()}
+    # Momenta [p_lin; h] = M nu: only the non-zero entries of M.
+    m_uu, m_uq = mm[0][0], mm[0][4]
+    m_vv, m_vp, m_vr = mm[1][1], mm[1][3], mm[1][5]
+    m_ww, m_wq = mm[2][2], mm[2][4]
+    m_pv, m_pp = mm[3][1], mm[3][3]
+    m_qu, m_qw, m_qq = mm[4][0], mm[4][2], mm[4][4]
+    m_rv, m_rr = mm[5][1], mm[5][5]
+    # M is block diagonal in (u, w, q) and (v, p, r); each block was inverted once above.
+    (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = lon
+    (t00, t01, t02), (t10, t11, t12), (t20, t21, t22) = lat
+    zuw, zuq, muw, muq = lift["zuw"], lift["zuq"], lift["muw"], lift["muq"]
+    yuv, yur, nuv, nur = lift["yuv"], lift["yur"], lift["nuv"], lift["nur"]
+    # Roll damping of four fins at radius r_f, each a quarter of the stern-plane pair's lift slope
+    # (docs/model.md §1): K = -2 |Z_uu_delta| r_f^2 |u| p.
+    kup = -2.0 * abs(p["Zuu_delta"]) * p["fin_radius"] ** 2
+    xuu, zww, zqq, mww, mqq, kpp = (p[k] for k in ("Xuu", "Zww", "Zqq", "Mww", "Mqq", "Kpp"))
+    # Lateral cross-flow mirrors the vertical (docs/model.md §1).
+    yvv, yrr, nvv, nrr = zww, -zqq, -mww, mqq
+    zd, md = p["Zuu_delta"], p["Muu_delta"]
+    yd, nd = -zd, md                          # rudder: mirror of the stern planes, delta_r = -delta'
+    kt = p["thrust_coeff"]
+    w_minus_b = p["weight"] - p["buoyancy"]
+    w_zg = p["weight"] * p["zg"]
+    inv_servo, inv_motor, rate_max = 1.0 / p["servo_tau"], 1.0 / p["motor_tau"], math.radians(
+        p["rate_max_deg_s"])
+
+    def forces(s, fin_s, fin_r):
+        _, _, _, e0, e1, e2, e3, u, v, w, pr, q, r = s[:13]
+        # Down direction in body axes = third row of R(q) (body -> NED): restoring forces without trig.
+        gx = 2.0 * (e1 * e3 - e0 * e2)
+        gy = 2.0 * (e2 * e3 + e0 * e1)
+        gz = 1.0 - 2.0 * (e1 * e1 + e2 * e2)
+        # Kirchhoff: C(nu) nu = [w x p_lin ; v x p_lin + w x h] with [p_lin; h] = M nu.
+        px = m_uu * u + m_uq * q
+        py = m_vv * v + m_vp * pr + m_vr * r
+        pz = m_ww * w + m_wq * q
+        hx = m_pv * v + m_pp * pr
+        hy = m_qu * u + m_qw * w + m_qq * q
+        hz = m_rv * v + m_rr * r
+        au = abs(u)
+        uu = u * au
+        lift_w = au * w
+        lift_q = au * q
+        lift_v = au * v
+        lift_r = au * r
+        ww = w * abs(w)
+        qq = q * abs(q)
+        vv = v * abs(v)
+        rr = r * abs(r)
+        fx = r * py - q * pz + xuu * uu + kt * s[15] * abs(s[15]) + w_minus_b * gx
+        fy = (pr * pz - r * px + yuv * lift_v + yur * lift_r + yvv * vv + yrr * rr + yd * uu * fin_r
+              + w_minus_b * gy)
+        fz = (q * px - pr * py + zuw * lift_w + zuq * lift_q + zww * ww + zqq * qq + zd * uu * fin_s
+              + w_minus_b * gz)
+        mx = w * py - v * pz + r * hy - q * hz + kup * au * pr + kpp * pr * abs(pr) - w_zg * gy
+        my = (u * pz - w * px + pr * hz - r * hx + muw * lift_w + muq * lift_q + mww * ww + mqq * qq
+              + md * uu * fin_s + w_zg * gx)
+        mz = (v * px - u * py + q * hx - pr * hy + nuv * lift_v + nur * lift_r + nvv * vv + nrr * rr
+              + nd * uu * fin_r)
+        return fx, fy, fz, mx, my, mz
+
+    def rates(s, targets):
+        _, _, _, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = s
+        ts, tr, trpm = targets
+        if ideal_fins:
+            fx, fy, fz, mx, my, mz = forces(s, ts, tr)
+            dfs = dfr = 0.0 * fs        # fins follow the command instantly (set after each step)
+        else:
+            fx, fy, fz, mx, my, mz = forces(s, fs, fr)
+            dfs = _clip((ts - fs) * inv_servo, rate_max)
+            dfr = _clip((tr - fr) * inv_servo, rate_max)
+        # Position: R(q) v.
+        x2, y2, z2 = e1 + e1, e2 + e2, e3 + e3
+        wx, wy, wz = e0 * x2, e0 * y2, e0 * z2
+        xx, xy, xz = e1 * x2, e1 * y2, e1 * z2
+        yy, yz, zz = e2 * y2, e2 * z2, e3 * z2
+        dn = (1.0 - yy - zz) * u + (xy - wz) * v + (xz + wy) * w
+        de = (xy + wz) * u + (1.0 - xx - zz) * v + (yz - wx) * w
+        dd = (xz - wy) * u + (yz + wx) * v + (1.0 - xx - yy) * w
+        # Quaternion kinematics: q_dot = 1/2 q * (0, omega).
+        hp, hq, hr = 0.5 * pr, 0.5 * q, 0.5 * r
+        de0 = -e1 * hp - e2 * hq - e3 * hr
+        de1 = e0 * hp + e2 * hr - e3 * hq
+        de2 = e0 * hq + e3 * hp - e1 * hr
+        de3 = e0 * hr + e1 * hq - e2 * hp
+        return (dn, de, dd, de0, de1, de2, de3,
+                l00 * fx + l01 * fz + l02 * my,
+                t00 * fy + t01 * mx + t02 * mz,
+                l10 * fx + l11 * fz + l12 * my,
+                t10 * fy + t11 * mx + t12 * mz,
+                l20 * fx + l21 * fz + l22 * my,
+                t20 * fy + t21 * mx + t22 * mz,
+                dfs, dfr, (trpm - rpm) * inv_motor)
+
+    return forces, rates
+
+
+def _clip(x, limit):
+    """Symmetric clip for a float or an array (min/max do not broadcast over arrays)."""
+    if isinstance(x, float):
+        return -limit if x < -limit else (limit if x > limit else x)
+    return np.clip(x, -limit, limit)
+
+
+def _rk4_floats(rates, s: list, targets, h: float) -> list:
+    h2 = 0.5 * h
+    k1 = rates(s, targets)
+    k2 = rates([a + h2 * b for a, b in zip(s, k1)], targets)
+    k3 = rates([a + h2 * b for a, b in zip(s, k2)], targets)
+    k4 = rates([a + h * b for a, b in zip(s, k3)], targets)
+    h6 = h / 6.0
+    return [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
+
+
+def _rk4_columns(rates, s: np.ndarray, targets, h: float) -> np.ndarray:
+    """RK4 on a (N_STATES, N) array: the stage sums are whole-array operations."""
+    h2 = 0.5 * h
+    k1 = np.array(rates(list(s), targets))
+    k2 = np.array(rates(list(s + h2 * k1), targets))
+    k3 = np.array(rates(list(s + h2 * k2), targets))
+    k4 = np.array(rates(list(s + h * k3), targets))
+    return s + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+
+
+def _checked_state(state) -> np.ndarray:
+    state = np.asarray(state, dtype=float)
+    if state.ndim not in (1, 2) or state.shape[-1] != N_STATES:
+        raise ValueError(f"state must have shape ({N_STATES},) or (N, {N_STATES}), got {state.shape}")
+    return state
+
+
+# -- attitude helpers ------------------------------------------------------------------------------------
+def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Unit quaternion [w, x, y, z] of the zyx (yaw, pitch, roll) rotation, body -> NED."""
+    cr, sr = math.cos(phi / 2), math.sin(phi / 2)
+    cp, sp = math.cos(theta / 2), math.sin(theta / 2)
+    cy, sy = math.cos(psi / 2), math.sin(psi / 2)
+    return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+                     cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def euler_angles(state):
+    """(phi, theta, psi) in rad from the state's quaternion; psi in (-pi, pi]. Works on (N, N_STATES)."""
+    state = np.asarray(state, dtype=float)
+    e0, e1, e2, e3 = (state[..., i] for i in range(QUAT_W, QUAT_Z + 1))
+    phi = np.arctan2(2.0 * (e0 * e1 + e2 * e3), 1.0 - 2.0 * (e1 * e1 + e2 * e2))
+    theta = np.arcsin(np.clip(2.0 * (e0 * e2 - e3 * e1), -1.0, 1.0))
+    psi = np.arctan2(2.0 * (e0 * e3 + e1 * e2), 1.0 - 2.0 * (e2 * e2 + e3 * e3))
+    if state.ndim == 1:
+        return float(phi), float(theta), float(psi)
+    return phi, theta, psi
+
+
+def depth_plane_state(state) -> np.ndarray:
+    """The paper's x = [w, q, theta, z] (z = depth, positive down). Works on (N, N_STATES)."""
+    state = np.asarray(state, dtype=float)
+    _, theta, _ = euler_angles(state)
+    return np.stack([state[..., VEL_W], state[..., RATE_Q], np.asarray(theta), state[..., POS_D]],
+                    axis=-1)

@@ -1,0 +1,54 @@
+"""Fixed-rate simulation: an integer number of RK4 substeps per control period, the command held."""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from taipan_sitl.model import TaipanModel
+
+# 10 ms: tests/test_model.py::test_default_step_converged shows the paper's 0 -> 2 m dive at this step
+# stays within 1 mm of depth of a 10x finer step (measured figures in docs/model.md §5).
+DEFAULT_PHYSICS_DT = 0.01
+
+
+def substeps_per_period(control_rate_hz: float, physics_dt: float) -> int:
+    """Smallest integer n with period / n <= physics_dt (the step is never coarser than asked)."""
+    period = 1.0 / control_rate_hz
+    return max(1, math.ceil(period / physics_dt - 1e-9))
+
+
+class Simulation:
+    """One vehicle (or a batch: state (N, N_STATES)) advanced one control period at a time.
+
+    Time is kept as an integer count of periods, so it does not drift over long runs."""
+
+    def __init__(self, model: TaipanModel, control_rate_hz: float,
+                 physics_dt: float = DEFAULT_PHYSICS_DT, state=None):
+        if not (math.isfinite(control_rate_hz) and control_rate_hz > 0.0):
+            raise ValueError(f"control_rate_hz must be a positive number, got {control_rate_hz}")
+        if not (math.isfinite(physics_dt) and physics_dt > 0.0):
+            raise ValueError(f"physics_dt must be a positive number, got {physics_dt}")
+        self.model = model
+        self.control_rate_hz = float(control_rate_hz)
+        self.period = 1.0 / self.control_rate_hz
+        self.substeps = substeps_per_period(self.control_rate_hz, physics_dt)
+        self.dt = self.period / self.substeps
+        self.state = model.trim_state() if state is None else np.array(state, dtype=float)
+        self.periods = 0
+
+    @property
+    def time_s(self) -> float:
+        return self.periods * self.period
+
+    def advance(self, command) -> np.ndarray:
+        """Integrate one control period with `command` held; returns the new state."""
+        command = np.asarray(command, dtype=float)
+        if not np.all(np.isfinite(command)):
+            raise ValueError(f"command must be finite, got {command}")
+        state = self.state
+        for _ in range(self.substeps):
+            state = self.model.rk4_step(state, command, self.dt)
+        self.state = state
+        self.periods += 1
+        return state

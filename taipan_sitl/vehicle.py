@@ -1,0 +1,162 @@
+"""Vehicle files: TOML data with every number's source beside it, validated before anything is built.
+
+A vehicle file has `name`, `description` and sections of parameters, each written
+``key = { value = 1.0, unit = "kg", source = "where the number comes from" }``. Loading is
+all-or-nothing: every key is checked (present, a real finite number, sign where physics demands one,
+a non-empty source) and the first problem raises `VehicleError` naming the key as ``section.key``.
+Only then is a `Vehicle` returned, so nothing half-loads.
+
+The lateral plane is not in the file: it mirrors the vertical plane by the hull's symmetry, and
+`taipan_sitl.model` derives it (docs/model.md).
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+VEHICLE_DIR = Path(__file__).with_name("vehicles")
+DEFAULT_VEHICLE = "taipan2003"
+
+# Sign rule per key: "+" strictly positive, "-" at most zero (dissipative), "" any real number.
+SCHEMA: dict[str, dict[str, str]] = {
+    "rigid_body": {
+        "mass": "+", "weight": "+", "buoyancy": "+", "zg": "",
+        "Ix": "+", "Iy": "+", "Iz": "+",
+    },
+    "added_mass": {
+        "Xudot": "-", "Zwdot": "-", "Kpdot": "-", "Mqdot": "-", "Zqdot": "", "Mwdot": "",
+    },
+    "linear_derivatives": {
+        # Total hydrodynamic derivatives at the trim speed u0, as the paper's (2.4)-(2.5) use them.
+        "u0": "+", "Zw": "", "Zq": "", "Mw": "", "Mq": "",
+    },
+    "crossflow": {
+        "Xuu": "-", "Zww": "-", "Zqq": "", "Mww": "", "Mqq": "-", "Kpp": "-",
+    },
+    "fins": {
+        "Zuu_delta": "", "Muu_delta": "", "fin_radius": "+",
+        "max_deg": "+", "rate_max_deg_s": "+", "servo_tau": "+",
+    },
+    "propeller": {
+        "thrust_coeff": "+", "rpm_max": "+", "motor_tau": "+",
+    },
+}
+
+
+class VehicleError(ValueError):
+    """A vehicle file is missing, malformed or physically impossible; the message names the key."""
+
+
+@dataclass(frozen=True)
+class Vehicle:
+    name: str
+    description: str
+    path: Path
+    params: dict[str, float]          # flat: "mass", "Zw", ... (keys are unique across sections)
+    units: dict[str, str] = field(repr=False)
+    sources: dict[str, str] = field(repr=False)
+    sha256: str = ""                  # of the canonical (sorted JSON) content, for log metadata
+
+    def __getitem__(self, key: str) -> float:
+        return self.params[key]
+
+
+def list_vehicles() -> list[str]:
+    return sorted(p.stem for p in VEHICLE_DIR.glob("*.toml"))
+
+
+def vehicle_path(name_or_path: str | Path) -> Path:
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.parent != Path("."):
+        return candidate
+    return VEHICLE_DIR / f"{name_or_path}.toml"
+
+
+def load_vehicle(name_or_path: str | Path = DEFAULT_VEHICLE) -> Vehicle:
+    path = vehicle_path(name_or_path)
+    if not path.is_file():
+        raise VehicleError(f"no vehicle file {path} (known vehicles: {', '.join(list_vehicles())})")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise VehicleError(f"{path}: not valid TOML: {exc}") from exc
+    return parse_vehicle(data, path)
+
+
+def parse_vehicle(data: dict, path: Path = Path("<memory>")) -> Vehicle:
+    """Validate a parsed vehicle document completely, then build the Vehicle."""
+    for key in ("name", "description"):
+        if not isinstance(data.get(key), str) or not data[key].strip():
+            raise VehicleError(f"{path}: '{key}' must be a non-empty string")
+    unknown = set(data) - set(SCHEMA) - {"name", "description"}
+    if unknown:
+        raise VehicleError(f"{path}: unknown key '{sorted(unknown)[0]}'")
+    params, units, sources = {}, {}, {}
+    for section, keys in SCHEMA.items():
+        table = data.get(section)
+        if not isinstance(table, dict):
+            raise VehicleError(f"{path}: missing section '{section}'")
+        extra = set(table) - set(keys)
+        if extra:
+            raise VehicleError(f"{path}: unknown key '{section}.{sorted(extra)[0]}'")
+        for key, sign in keys.items():
+            params[key], units[key], sources[key] = _parse_entry(table, section, key, sign, path)
+    _check_physics(params, path)
+    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return Vehicle(name=data["name"], description=data["description"], path=path, params=params,
+                   units=units, sources=sources,
+                   sha256=hashlib.sha256(canonical.encode()).hexdigest())
+
+
+def _parse_entry(table: dict, section: str, key: str, sign: str, path: Path):
+    where = f"{path}: '{section}.{key}'"
+    if key not in table:
+        raise VehicleError(f"{where} is missing")
+    entry = table[key]
+    if not isinstance(entry, dict) or set(entry) - {"value", "unit", "source"}:
+        raise VehicleError(f"{where} must be a table {{ value = ..., unit = \"...\", source = \"...\" }}")
+    value = entry.get("value")
+    # bool is an int subclass in Python; a true/false here is a typo, not a number.
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise VehicleError(f"{where}: value must be a number, got {type(value).__name__}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise VehicleError(f"{where}: value must be finite, got {value}")
+    if sign == "+" and value <= 0.0:
+        raise VehicleError(f"{where}: value must be positive, got {value}")
+    if sign == "-" and value > 0.0:
+        raise VehicleError(f"{where}: value must be <= 0 (it removes energy), got {value}")
+    for text_key in ("unit", "source"):
+        if not isinstance(entry.get(text_key), str) or not entry[text_key].strip():
+            raise VehicleError(f"{where}: '{text_key}' must be a non-empty string")
+    return value, entry["unit"], entry["source"]
+
+
+def _check_physics(p: dict[str, float], path: Path) -> None:
+    # An ideal fluid's added-mass matrix is symmetric; the Kirchhoff form of C_A (model.py) needs it.
+    if not math.isclose(p["Zqdot"], p["Mwdot"], rel_tol=1e-9, abs_tol=1e-12):
+        raise VehicleError(f"{path}: 'added_mass.Mwdot' must equal added_mass.Zqdot (symmetric added mass)")
+    eigenvalues = np.linalg.eigvalsh(mass_matrix(p))
+    if eigenvalues.min() <= 0.0:
+        raise VehicleError(f"{path}: 'rigid_body' and 'added_mass' give a mass matrix M_RB + M_A that "
+                           f"is not positive definite (smallest eigenvalue {eigenvalues.min():.4g})")
+
+
+def mass_matrix(p: dict[str, float]) -> np.ndarray:
+    """M = M_RB + M_A (Fossen), nu = [u, v, w, p, q, r], origin at the centre of buoyancy, CG at
+    (0, 0, zg), no products of inertia. The lateral added masses mirror the vertical ones (a body of
+    revolution with cruciform fins): Yvdot = Zwdot, Yrdot = -Zqdot, Nvdot = -Mwdot, Nrdot = Mqdot."""
+    m, mzg = p["mass"], p["mass"] * p["zg"]
+    mm = np.diag([m - p["Xudot"], m - p["Zwdot"], m - p["Zwdot"],
+                  p["Ix"] - p["Kpdot"], p["Iy"] - p["Mqdot"], p["Iz"] - p["Mqdot"]])
+    mm[0, 4] = mm[4, 0] = mzg            # surge-pitch: -m S(r_g) with r_g = (0, 0, zg)
+    mm[1, 3] = mm[3, 1] = -mzg           # sway-roll
+    mm[2, 4], mm[4, 2] = -p["Zqdot"], -p["Mwdot"]
+    mm[1, 5], mm[5, 1] = p["Zqdot"], p["Mwdot"]      # -Yrdot, -Nvdot (mirrored)
+    return mm
