@@ -12,6 +12,7 @@ import sys
 
 SUBCOMMAND_MODULES = [
     "taipan.design_cmd",   # taipan design
+    "taipan.compare",      # taipan compare
 ]
 
 

@@ -1,0 +1,166 @@
+"""`taipan compare`: the paper's comparison of PD, SMC, Twisting and Super-Twisting, reproduced.
+
+Three separate steps, so a run's source does not matter downstream:
+1. a runner makes Trajectory records (default: taipan.inprocess, the model and the control law in this
+   process; a real-process runner can hand over its own records);
+2. ``build_report(trajectories)`` computes every metric and every claim verdict from those records;
+3. ``write_outputs`` writes the Markdown and JSON tables and the figures.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from taipan import figures
+from taipan.inprocess import MODES, run_in_process
+from taipan.metrics import FOUR, paper_claims, step_metrics
+from taipan.scenarios import SCENARIOS, get_scenario
+from taipan.trajectory import Trajectory
+from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
+
+CONTROLLERS = ("pd", "smc", "smc_sign", "twisting", "supertwisting")
+DEFAULT_OUT = Path("out/compare")
+TABLE_COLUMNS = (  # (metric key, column header, format)
+    ("rise_time_s", "rise 10-90 % (s)", "{:.2f}"), ("settling_time_s", "settling 2 % (s)", "{:.2f}"),
+    ("overshoot_pct", "overshoot (%)", "{:.2f}"), ("steady_state_error_m", "ss error (m)", "{:.1e}"),
+    ("peak_delta_s_deg", "peak |δs| (deg)", "{:.1f}"), ("peak_theta_deg", "peak |θ| (deg)", "{:.1f}"),
+    ("fin_travel_deg", "fin travel (deg)", "{:.0f}"), ("chattering_deg_s", "chattering (deg/s)", "{:.3g}"),
+    ("sigma_reach_time_s", "|σ|≤0.01 from (s)", "{:.2f}"),
+)
+
+
+# --- report ------------------------------------------------------------------------------------------
+def build_report(trajectories: list[Trajectory]) -> dict:
+    """{"runs": [...], "claims": [...], "robustness": [...]} computed from the records alone."""
+    runs, by_case = [], {}
+    for tr in trajectories:
+        m = step_metrics(tr)
+        runs.append({"controller": tr.controller, "mode": tr.mode, "scenario": tr.scenario,
+                     "source": tr.source, "metrics": m})
+        by_case.setdefault((tr.scenario, tr.mode), {})[tr.controller] = m
+    claims = [c for (scenario, mode), metrics in by_case.items() if scenario == "paper"
+              for c in paper_claims(metrics, scenario, mode)]
+    return {"runs": runs, "claims": claims, "robustness": _robustness(by_case)}
+
+
+def _robustness(by_case: dict) -> list[dict]:
+    """Per perturbed scenario and mode: how much each of the four loses against the paper scenario."""
+    rows = []
+    for (scenario, mode), metrics in by_case.items():
+        base = by_case.get(("paper", mode))
+        if scenario == "paper" or base is None:
+            continue
+        entry = {"scenario": scenario, "mode": mode, "controllers": {}}
+        for c in FOUR:
+            if c in metrics and c in base:
+                entry["controllers"][c] = {
+                    "steady_state_error_m": metrics[c]["steady_state_error_m"],
+                    "settling_time_s": metrics[c]["settling_time_s"],
+                    "extra_steady_state_error_m":
+                        metrics[c]["steady_state_error_m"] - base[c]["steady_state_error_m"],
+                }
+        if entry["controllers"]:
+            entry["least_degraded"] = min(entry["controllers"],
+                                          key=lambda c: entry["controllers"][c]["steady_state_error_m"])
+            rows.append(entry)
+    return rows
+
+
+def markdown(report: dict, header: str = "") -> str:
+    lines = [f"# TAIPAN controller comparison{header}", "",
+             "Computed by `taipan compare` from the trajectories; nothing here is written by hand.", ""]
+    cases = []
+    for r in report["runs"]:
+        if (r["scenario"], r["mode"]) not in cases:
+            cases.append((r["scenario"], r["mode"]))
+    for scenario, mode in cases:
+        lines += [f"## {scenario}, {mode} ({SCENARIOS[scenario].description if scenario in SCENARIOS else ''})", "",
+                  "| controller | " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |",
+                  "|---" * (len(TABLE_COLUMNS) + 1) + "|"]
+        for r in report["runs"]:
+            if (r["scenario"], r["mode"]) == (scenario, mode):
+                cells = [_cell(r["metrics"].get(k), fmt) for k, _, fmt in TABLE_COLUMNS]
+                lines.append(f"| {r['controller']} | " + " | ".join(cells) + " |")
+        lines.append("")
+    if report["claims"]:
+        lines += ["## The paper's claims", ""]
+        for c in report["claims"]:
+            verdict = {True: "HOLDS", False: "FAILS", None: "NOT EVALUATED"}[c["holds"]]
+            lines.append(f"- **{verdict}** ({c['mode']}): {c['claim']}. {c['evidence']}.")
+        lines.append("")
+    if report["robustness"]:
+        lines += ["## Robustness: steady-state error against the paper scenario", "",
+                  "| scenario | mode | " + " | ".join(FOUR) + " | least degraded |", "|---" * (len(FOUR) + 3) + "|"]
+        for row in report["robustness"]:
+            cells = [_cell(row["controllers"].get(c, {}).get("steady_state_error_m"), "{:.1e} m") for c in FOUR]
+            lines.append(f"| {row['scenario']} | {row['mode']} | " + " | ".join(cells) + f" | {row['least_degraded']} |")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def _cell(value, fmt: str) -> str:
+    return "—" if value is None else fmt.format(value)  # never happened, or not applicable (PD's sigma)
+
+
+# --- outputs -----------------------------------------------------------------------------------------
+def write_outputs(report: dict, trajectories: list[Trajectory], out_dir: Path,
+                  with_figures: bool = True) -> list[Path]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    written = [out_dir / "compare.md", out_dir / "compare.json"]
+    written[0].write_text(markdown(report), encoding="utf-8")
+    written[1].write_text(json.dumps(report, indent=1, allow_nan=False), encoding="utf-8")
+    if not with_figures:
+        return written
+    for scenario in dict.fromkeys(tr.scenario for tr in trajectories):
+        runs = [tr for tr in trajectories if tr.scenario == scenario]
+        modes = list(dict.fromkeys(tr.mode for tr in runs))
+        fin_max = next((tr.meta.get("fin_max_deg") for tr in runs if tr.meta.get("fin_max_deg")), None)
+        folder = out_dir if scenario == "paper" else out_dir / scenario
+        if scenario == "paper":  # the paper's Figs. 3-6, one per controller
+            for c in dict.fromkeys(tr.controller for tr in runs):
+                written.append(figures.controller_figure([tr for tr in runs if tr.controller == c],
+                                                         folder / f"{c}.png", fin_max))
+            written.append(figures.chattering_figure(runs, folder / "chattering.png", modes))
+        written.append(figures.overlay_figure([tr for tr in runs if tr.controller in FOUR],
+                                              folder / "overlay.png", modes))
+    return written
+
+
+# --- command line ------------------------------------------------------------------------------------
+def register(subparsers) -> None:
+    p = subparsers.add_parser("compare", help="reproduce the paper's controller comparison (in process)",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="vehicle name or TOML path (default %(default)s)")
+    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder (default %(default)s)")
+    p.add_argument("--json", action="store_true", help="print the JSON report on stdout")
+    p.add_argument("--scenario", default="paper", choices=[*SCENARIOS, "all"],
+                   help="scenario to run, or all (default %(default)s)")
+    p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.set_defaults(func=main)
+
+
+def main(args: argparse.Namespace) -> int:
+    started = time.perf_counter()
+    try:
+        vehicle = load_vehicle(args.vehicle)
+    except VehicleError as exc:
+        print(f"taipan compare: {exc}", file=sys.stderr)
+        return 2
+    names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
+    trajectories = []
+    for name in names:
+        trajectories += run_in_process(vehicle, get_scenario(name), CONTROLLERS, MODES)
+    report = build_report(trajectories)
+    report["vehicle"] = {"name": vehicle.name, "sha256": vehicle.sha256}
+    written = write_outputs(report, trajectories, args.out, with_figures=not args.no_figures)
+    if args.json:
+        print(json.dumps(report, indent=1, allow_nan=False))
+    else:
+        for c in report["claims"]:
+            verdict = {True: "holds", False: "FAILS", None: "n/a"}[c["holds"]]
+            print(f"[{verdict:5s}] {c['mode']:9s} {c['claim']}: {c['evidence']}")
+        print(f"wrote {len(written)} files to {args.out} in {time.perf_counter() - started:.1f} s")
+    return 0

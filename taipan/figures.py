@@ -1,0 +1,97 @@
+"""Figures of `taipan compare`: one per controller laid out like the paper's Figs. 3-6 (z, theta, q,
+delta_s against t), an overlay of the four controllers, and a close-up of the fins at the end of the run
+where chattering shows. Degrees on every angle axis a person reads."""
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")  # files only; never needs a display
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from taipan.trajectory import Trajectory  # noqa: E402
+
+TITLES = {"pd": "PD (Bjorn / NDRE)", "smc": "SMC, tanh boundary layer", "smc_sign": "SMC, sign (no boundary layer)",
+          "twisting": "Twisting", "supertwisting": "Super-Twisting"}
+MODE_LABELS = {"saturated": "vehicle fin limits", "paper": "paper mode (unsaturated)"}
+MODE_STYLE = {"saturated": dict(color="tab:blue", lw=1.4), "paper": dict(color="tab:orange", lw=1.1, ls="--")}
+CONTROLLER_COLOR = {"pd": "tab:gray", "smc": "tab:blue", "smc_sign": "tab:purple", "twisting": "tab:green",
+                    "supertwisting": "tab:red"}
+PANELS = (("z", "depth z (m)", 1.0), ("theta", "pitch θ (deg)", math.degrees(1.0)),
+          ("q", "pitch rate q (deg/s)", math.degrees(1.0)), ("delta_s", "stern planes δs (deg)", math.degrees(1.0)))
+
+
+def _depth_axis(ax, trs):
+    ax.invert_yaxis()  # depth grows downward, as the vehicle goes
+    ax.plot(trs[0].t, trs[0].z_ref, color="k", lw=0.8, ls=":", label="setpoint")
+
+
+def controller_figure(trs: list[Trajectory], path: Path, fin_max_deg: float | None) -> Path:
+    """z, theta, q, delta_s of one controller in every mode given (paper Figs. 3-6)."""
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True, constrained_layout=True)
+    for ax, (series, ylabel, scale) in zip(axes, PANELS):
+        for tr in trs:
+            ax.plot(tr.t, getattr(tr, series) * scale, label=MODE_LABELS.get(tr.mode, tr.mode), **MODE_STYLE.get(tr.mode, {}))
+        ax.set_ylabel(ylabel)
+        ax.grid(alpha=0.3)
+    _depth_axis(axes[0], trs)
+    if fin_max_deg is not None:
+        for sign in (-1, 1):
+            axes[3].axhline(sign * fin_max_deg, color="k", lw=0.7, ls=":")
+        axes[3].text(trs[0].t[-1], fin_max_deg, f" ±{fin_max_deg:g}° fin limit", va="bottom", ha="right", fontsize=8)
+    axes[0].legend(loc="lower right", fontsize=8)
+    axes[-1].set_xlabel("time t (s)")
+    fig.suptitle(f"{TITLES.get(trs[0].controller, trs[0].controller)}: {trs[0].scenario} scenario")
+    return _save(fig, path)
+
+
+def overlay_figure(trs: list[Trajectory], path: Path, modes: list[str]) -> Path:
+    """The controllers on shared axes, one column per mode."""
+    fig, axes = plt.subplots(4, len(modes), figsize=(6 * len(modes), 9), sharex=True, squeeze=False,
+                             constrained_layout=True)
+    for col, mode in enumerate(modes):
+        runs = [tr for tr in trs if tr.mode == mode]
+        for ax, (series, ylabel, scale) in zip(axes[:, col], PANELS):
+            for tr in runs:
+                ax.plot(tr.t, getattr(tr, series) * scale, lw=1.2, color=CONTROLLER_COLOR.get(tr.controller),
+                        label=TITLES.get(tr.controller, tr.controller))
+            ax.grid(alpha=0.3)
+            if col == 0:
+                ax.set_ylabel(ylabel)
+        if runs:
+            _depth_axis(axes[0, col], runs)
+        axes[0, col].set_title(MODE_LABELS.get(mode, mode))
+        axes[-1, col].set_xlabel("time t (s)")
+    axes[0, 0].legend(loc="lower right", fontsize=8)
+    fig.suptitle(f"PD, SMC, Twisting, Super-Twisting: {trs[0].scenario} scenario")
+    return _save(fig, path)
+
+
+def chattering_figure(trs: list[Trajectory], path: Path, modes: list[str], window_s: float = 2.0) -> Path:
+    """Stern planes over the last window_s seconds, offset removed: chattering at a readable scale."""
+    fig, axes = plt.subplots(1, len(modes), figsize=(6 * len(modes), 4), squeeze=False, constrained_layout=True)
+    for col, mode in enumerate(modes):
+        ax = axes[0, col]
+        for tr in (tr for tr in trs if tr.mode == mode):
+            tail = tr.t >= tr.t[-1] - window_s
+            d = np.degrees(tr.delta_s[tail])
+            ax.plot(tr.t[tail], d - d.mean(), lw=1.0, drawstyle="steps-post",
+                    color=CONTROLLER_COLOR.get(tr.controller), label=TITLES.get(tr.controller, tr.controller))
+        ax.set_title(f"last {window_s:g} s, {MODE_LABELS.get(mode, mode)}")
+        ax.set_xlabel("time t (s)")
+        ax.set_ylabel("δs minus its mean (deg)")
+        ax.set_yscale("symlog", linthresh=0.1)  # sign-SMC flips are 100x the others: keep both visible
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper left", fontsize=8)
+    fig.suptitle("Fin chattering at the end of the run (symmetric log scale)")
+    return _save(fig, path)
+
+
+def _save(fig, path: Path) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path

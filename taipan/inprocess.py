@@ -1,0 +1,121 @@
+"""The in-process closed loop: TAIPAN's nonlinear model and the ALT_HOLD law at a fixed control rate.
+
+No sockets and no processes: the same DepthHold the autopilot runs, fed with the model's ground truth
+(as the paper does), its command held over each control period while the model integrates (the
+simulator's Simulation: RK4, an integer number of substeps). This is the fast path of `taipan compare`;
+the real-process path builds the same Trajectory from recorded messages.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from autopilot.controllers import make_controller
+from autopilot.depth_hold import DepthHold, Observation, Setpoint
+from taipan.scenarios import Scenario
+from taipan.trajectory import Trajectory
+from taipan_sitl import model as mdl
+from taipan_sitl.model import TaipanModel, euler_angles
+from taipan_sitl.simulation import Simulation
+from taipan_sitl.vehicle import Vehicle
+
+MODES = ("saturated", "paper")  # vehicle fin limits; paper mode = ideal fins (TaipanModel ideal_fins)
+DEFAULT_RATE_HZ = 50.0          # DESIGN §1: control loop 50 Hz
+
+
+class DisturbedSimulation(Simulation):
+    """Simulation plus a constant earth-frame vertical current and a constant body pitch moment.
+
+    The model has no disturbance input, so both are added by operator splitting after every RK4
+    substep: the current moves the vehicle with the water (the model's velocities are relative to the
+    water, as its hydrodynamics need), exact for a constant current; the moment adds dt M^-1 tau to nu,
+    first order in the 10 ms substep against dynamics of about 1 s.
+    """
+
+    def __init__(self, model: TaipanModel, control_rate_hz: float, vertical_current: float,
+                 pitch_moment: float, **kw):
+        super().__init__(model, control_rate_hz, **kw)
+        self.vertical_current = vertical_current
+        tau = np.zeros(6)
+        tau[4] = pitch_moment
+        self.nu_dot = np.linalg.solve(model.mass_matrix, tau)
+
+    def advance(self, command) -> np.ndarray:
+        command = np.asarray(command, dtype=float)
+        if not np.all(np.isfinite(command)):
+            raise ValueError(f"command must be finite, got {command}")
+        state = self.state
+        for _ in range(self.substeps):
+            state = self.model.rk4_step(state, command, self.dt)
+            state[mdl.POS_D] += self.vertical_current * self.dt
+            state[mdl.NU] += self.nu_dot * self.dt
+        self.state = state
+        self.periods += 1
+        return state
+
+
+@dataclass(frozen=True)
+class Plant:
+    """Everything a run needs from the vehicle, built once per (vehicle, scenario, mode)."""
+    model: TaipanModel
+    cruise_rpm: float   # the NOMINAL vehicle's: the autopilot does not know the perturbed plant
+    cruise_speed: float
+
+
+def make_plant(vehicle: Vehicle, scenario: Scenario, mode: str) -> Plant:
+    if mode not in MODES:
+        raise ValueError(f"unknown mode {mode!r}; known: {MODES}")
+    nominal = TaipanModel(vehicle, ideal_fins=True)
+    model = TaipanModel(scenario.plant_vehicle(vehicle), ideal_fins=(mode == "paper"))
+    return Plant(model, nominal.cruise_rpm, nominal.u0)
+
+
+def observe(state: np.ndarray, vertical_current: float) -> tuple[np.ndarray, float, float, float]:
+    """Ground truth as the autopilot would get it: x = [w, q, theta, z] with w over ground (the body
+    heave component of the water velocity plus the current), u, psi, r."""
+    phi, theta, psi = euler_angles(state)
+    # Earth-down unit vector in body axes is R^T e_z; its body-z component is cos(phi) cos(theta).
+    w_ground = state[mdl.VEL_W] + vertical_current * np.cos(phi) * np.cos(theta)
+    x = np.array([w_ground, state[mdl.RATE_Q], theta, state[mdl.POS_D]])
+    return x, float(state[mdl.VEL_U]), float(psi), float(state[mdl.RATE_R])
+
+
+def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
+            rate_hz: float = DEFAULT_RATE_HZ, params: dict | None = None) -> Trajectory:
+    """One closed-loop run of the scenario's depth step."""
+    z0, z_ref = scenario.depth_step
+    hold = DepthHold(make_controller(controller, rate_hz, **(params or {})), plant.cruise_rpm,
+                     plant.cruise_speed)
+    sim = DisturbedSimulation(plant.model, rate_hz, scenario.vertical_current, scenario.pitch_moment,
+                              state=plant.model.trim_state(depth=z0))
+    rng = np.random.default_rng(scenario.seed)
+    n = int(round(scenario.duration_s * rate_hz))
+    rec = {k: np.empty(n) for k in ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch")}
+    setpoint = Setpoint(depth=z_ref, heading=0.0)
+    for k in range(n):
+        state = sim.state
+        x, u, psi, r = observe(state, scenario.vertical_current)
+        seen = x + rng.normal(0.0, scenario.noise_std) if scenario.noise_std else x
+        out = hold.step(Observation(w=seen[0], q=seen[1], theta=seen[2], z=seen[3], u=u, psi=psi, r=r),
+                        setpoint)
+        rec["w"][k], rec["q"][k], rec["theta"][k], rec["z"][k] = x
+        rec["u"][k] = u
+        rec["delta_s"][k] = state[mdl.FIN_S]
+        rec["delta_s_cmd"][k], rec["sigma"][k], rec["u_switch"][k] = out.delta_s, out.sigma, out.u
+        sim.advance((out.delta_s, out.delta_r, out.rpm))
+    meta = {"vehicle": plant.model.vehicle.name, "vehicle_sha256": plant.model.vehicle.sha256,
+            "rate_hz": rate_hz, "physics_dt": sim.dt, "fin_max_deg": None if mode == "paper"
+            else float(np.degrees(plant.model.fin_max_rad)), "params": hold.params}
+    return Trajectory(controller=controller, mode=mode, scenario=scenario.name,
+                      t=np.arange(n) / rate_hz, z_ref=np.full(n, z_ref), meta=meta, **rec)
+
+
+def run_in_process(vehicle: Vehicle, scenario: Scenario, controllers, modes=MODES,
+                   rate_hz: float = DEFAULT_RATE_HZ) -> list[Trajectory]:
+    """Every controller in every mode on one scenario: the runner `taipan compare` uses by default."""
+    runs = []
+    for mode in modes:
+        plant = make_plant(vehicle, scenario, mode)
+        runs += [run_one(plant, scenario, c, mode, rate_hz) for c in controllers]
+    return runs

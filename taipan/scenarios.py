@@ -1,0 +1,77 @@
+"""Comparison scenarios: the paper's, and the robustness cases the paper's claims are really about.
+
+Every scenario is the paper's step (u0 = 1 m/s, 0 -> 2 m, 60 s) with one thing changed. The controllers
+always keep their nominal design (gains from the nominal vehicle, cruise rpm of the nominal vehicle):
+only the plant or the measurements are off. Magnitudes and their reasons are beside each scenario.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+from dataclasses import dataclass
+
+from taipan_sitl.vehicle import Vehicle
+
+# Hydrodynamic coefficients (not rigid body, not the trim speed): what a model of an AUV gets wrong.
+HYDRO_KEYS = ("Xudot", "Zwdot", "Zqdot", "Mwdot", "Mqdot", "Kpdot",
+              "Zw", "Zq", "Mw", "Mq",
+              "Xuu", "Zww", "Zqq", "Mww", "Mqq", "Kpp",
+              "Zuu_delta", "Muu_delta")
+
+
+@dataclass(frozen=True)
+class Scenario:
+    name: str
+    description: str
+    derivative_scale: float = 1.0   # every HYDRO_KEYS coefficient of the plant times this
+    vertical_current: float = 0.0   # m/s, earth-frame, > 0 downward
+    pitch_moment: float = 0.0       # N m about body y, > 0 nose up
+    noise_std: tuple[float, float, float, float] | None = None  # on observed (w, q, theta, z)
+    seed: int = 0
+    depth_step: tuple[float, float] = (0.0, 2.0)  # paper §II.B: initial depth 0 m, objective 2 m
+    duration_s: float = 60.0                     # the paper's figures span 60 s
+
+    def plant_vehicle(self, vehicle: Vehicle) -> Vehicle:
+        """The vehicle the plant uses in this scenario (the nominal one when nothing is perturbed)."""
+        return perturbed(vehicle, self.derivative_scale) if self.derivative_scale != 1.0 else vehicle
+
+
+def perturbed(vehicle: Vehicle, scale: float) -> Vehicle:
+    """A copy of the vehicle with every hydrodynamic coefficient multiplied by scale (> 0).
+
+    Scaling by a positive factor keeps every sign rule of taipan_sitl.vehicle and the added-mass symmetry;
+    the mass matrix stays positive definite for the +-30 % used here (M_RB dominates the change).
+    """
+    if not scale > 0.0:
+        raise ValueError(f"derivative scale must be > 0, got {scale}")
+    params = dict(vehicle.params)
+    for key in HYDRO_KEYS:
+        params[key] = params[key] * scale
+    digest = hashlib.sha256(json.dumps({"base": vehicle.sha256, "hydro_scale": scale}).encode()).hexdigest()
+    return dataclasses.replace(vehicle, name=f"{vehicle.name}(hydro x{scale:g})", params=params, sha256=digest)
+
+
+SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
+    Scenario("paper", "the paper's scenario: nominal plant, no current, no disturbance, exact state"),
+    # +-30 %: the usual spread between semi-empirical estimates and tank tests of AUV derivatives
+    # (e.g. Prestero 2001's REMUS comparison), and DESIGN §3's calibrated-vs-geometric gap is larger still.
+    Scenario("hydro_plus30", "plant hydrodynamic derivatives +30 %", derivative_scale=1.3),
+    Scenario("hydro_minus30", "plant hydrodynamic derivatives -30 %", derivative_scale=0.7),
+    # 0.1 m/s downward: 10 % of the cruise speed, a strong down-welling or a buoyancy error's sink rate.
+    Scenario("current", "constant vertical current 0.1 m/s downward", vertical_current=0.1),
+    # 2 N m nose up: a 0.2 kg payload mass 1 m ahead of the centre of buoyancy (0.2 x 9.81 x 1), as large
+    # as the hydrostatic restoring moment W BG sin(theta) at 7 deg of pitch.
+    Scenario("pitch_moment", "constant pitch moment disturbance 2 N m nose up", pitch_moment=2.0),
+    # w 0.02 m/s (DVL class), q 0.5 deg/s and theta 0.3 deg (MEMS AHRS at 50 Hz), z 0.01 m (1 mbar of a
+    # pressure sensor); white, Gaussian, one draw per control period from a seeded generator.
+    Scenario("noise", "white Gaussian sensor noise on w, q, theta, z (seed 1)",
+             noise_std=(0.02, 0.00873, 0.00524, 0.01), seed=1),
+)}
+
+
+def get_scenario(name: str) -> Scenario:
+    try:
+        return SCENARIOS[name]
+    except KeyError:
+        raise ValueError(f"unknown scenario {name!r}; known: {', '.join(SCENARIOS)}") from None
