@@ -32,11 +32,6 @@ MODE_NAMES = {MANUAL: "MANUAL", STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", GU
               SURFACE: "SURFACE"}
 DEPTH_MODES = (ALT_HOLD, GUIDED, SURFACE)
 
-# Where the local NED origin is on Earth, for GLOBAL_POSITION_INT and HOME_POSITION: the sea off
-# Palavas-les-Flots, the nearest coast to LIRMM (Montpellier). Flat-earth conversion around it.
-ORIGIN_LAT_DEG, ORIGIN_LON_DEG = 43.52, 3.93
-EARTH_RADIUS_M = 6378137.0  # WGS-84 equatorial radius
-
 USEC = 1_000_000
 MIN_INTERVAL_US = 2_000      # fastest stream: 500 Hz, the top of the supported control rates
 
@@ -126,6 +121,7 @@ class AutopilotCore:
         self.intervals = {n: d for n, (d, _) in STREAMS.items()}
         self.next_due: dict[str, int] = {}
         self._statustext_id = 0
+        self.home: tuple | None = None
         self._hold = self._build_hold()
         self._hold_params = self._hold_param_values()
 
@@ -141,7 +137,11 @@ class AutopilotCore:
     def tick(self, now_us: int) -> list[tuple[str, object]]:
         """Real time: one scheduler deadline. Runs the control step on the latest observation."""
         self.clock_us = int(now_us)
-        out = self._control_step() if self._sim_link_open() else []
+        out = []
+        if self._sim_link_open():
+            out += self._control_step()
+            out.append((SIM, self._actuator_message(self.sensor_time_us or 0)))
+            out += self._sim_heartbeat()
         return out + self._due_telemetry()
 
     def idle(self) -> list[tuple[str, object]]:
@@ -184,10 +184,14 @@ class AutopilotCore:
             k = math.floor(t * self.rate_hz / USEC + 1e-9) + 1  # 1e-9: t = round(k / rate) exactly
             self._next_tick_us = round(k * USEC / self.rate_hz)
         out.append((SIM, self._actuator_message(t)))
-        if t >= self.next_due.get("SIM_HEARTBEAT", 0):
-            out.append((SIM, self._heartbeat()))
-            self.next_due["SIM_HEARTBEAT"] = t + USEC
-        return out + self._due_telemetry()
+        return out + self._sim_heartbeat() + self._due_telemetry()
+
+    def _sim_heartbeat(self) -> list:
+        """1 Hz on the autopilot's clock: the SITL hears its autopilot even when it is disarmed."""
+        if self.clock_us < self.next_due.get("SIM_HEARTBEAT", 0):
+            return []
+        self.next_due["SIM_HEARTBEAT"] = self.clock_us + USEC
+        return [(SIM, self._heartbeat())]
 
     def _actuator_message(self, time_usec: int):
         return mavlink.MAVLink_hil_actuator_controls_message(
@@ -450,7 +454,10 @@ class AutopilotCore:
         return mavlink.MAV_RESULT_ACCEPTED, [(GCS, m) for m in self._build("AUTOPILOT_VERSION")]
 
     def _cmd_home(self, p):
-        return mavlink.MAV_RESULT_ACCEPTED, [(GCS, m) for m in self._build("HOME_POSITION")]
+        home = self._build("HOME_POSITION")
+        if not home:  # no frame yet: like ArduPilot without a position fix
+            return mavlink.MAV_RESULT_FAILED, []
+        return mavlink.MAV_RESULT_ACCEPTED, [(GCS, m) for m in home]
 
     # ------------------------------------------------------------------ telemetry
     def _due_telemetry(self) -> list:
@@ -512,7 +519,9 @@ class AutopilotCore:
         o = self.estimator.observation
         if o is None:
             return []
-        lat, lon = local_to_global(o.north, o.east)
+        if o.lat_e7 is None:
+            return []
+        lat, lon = o.lat_e7, o.lon_e7
         alt_mm = _int_clip(-o.depth * 1000.0, -2**31, 2**31 - 1)
         vel = [_int_clip(v * 100.0, -32768, 32767) for v in o.vel_ned]
         return [mavlink.MAVLink_global_position_int_message(
@@ -554,8 +563,15 @@ class AutopilotCore:
             CAPABILITIES, firmware_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0, [0] * 18)]
 
     def _msg_home_position(self):
-        lat, lon = local_to_global(0.0, 0.0)
-        return [mavlink.MAVLink_home_position_message(lat, lon, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0,
+        """Home = where the vehicle was at its first observation with a geodetic position, at the surface
+        (the simulation starts at the local origin); nothing before that."""
+        if self.home is None:
+            o = self.estimator.observation
+            if o is None or o.lat_e7 is None:
+                return []
+            self.home = (o.lat_e7, o.lon_e7, o.north, o.east)
+        lat, lon, north, east = self.home
+        return [mavlink.MAVLink_home_position_message(lat, lon, 0, north, east, 0, [1, 0, 0, 0], 0, 0, 0,
                                                       self.clock_us)]
 
     # ------------------------------------------------------------------ STATUSTEXT
@@ -596,10 +612,3 @@ def _int_clip(value: float, lo: int, hi: int) -> int:
 
 def _heading_cdeg(yaw: float) -> int:
     return int(round(math.degrees(yaw) * 100.0)) % 36000
-
-
-def local_to_global(north: float, east: float) -> tuple[int, int]:
-    """Flat-earth lat/lon (degE7) of a local NED position around the origin."""
-    lat = ORIGIN_LAT_DEG + math.degrees(north / EARTH_RADIUS_M)
-    lon = ORIGIN_LON_DEG + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(ORIGIN_LAT_DEG))))
-    return int(round(lat * 1e7)), int(round(lon * 1e7))

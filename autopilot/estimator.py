@@ -28,6 +28,8 @@ class Observation:
     r: float
     vel_ned: tuple[float, float, float]    # m/s
     quaternion: tuple[float, float, float, float]  # w, x, y, z (body FRD -> NED)
+    lat_e7: int | None = None              # from the latest HIL_STATE_QUATERNION (degE7)
+    lon_e7: int | None = None
 
     @property
     def depth_plane(self) -> tuple[float, float, float, float]:
@@ -54,17 +56,22 @@ def rotate_body_to_ned(q: tuple[float, float, float, float], v: tuple[float, flo
 
 
 class GroundTruthEstimator:
-    """Observation = the last valid ODOMETRY. Invalid messages are counted and ignored."""
+    """Observation = the last valid ODOMETRY, with the geodetic position of the last HIL_STATE_QUATERNION
+    (the simulator owns the local origin's place on Earth). Invalid messages are counted and ignored."""
 
     def __init__(self):
         self.observation: Observation | None = None
         self.rejected = 0
-
-    def reset(self) -> None:
-        self.observation = None
+        self._latlon: tuple[int, int] | None = None
 
     def update(self, msg) -> bool:
         """Feed one sim-link message; True if the observation changed."""
+        if msg.get_type() == "HIL_STATE_QUATERNION":
+            if -900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000:
+                self._latlon = (int(msg.lat), int(msg.lon))
+            else:
+                self.rejected += 1
+            return False
         if msg.get_type() != "ODOMETRY":
             return False
         values = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed,
@@ -80,5 +87,6 @@ class GroundTruthEstimator:
             time_usec=int(msg.time_usec), north=float(msg.x), east=float(msg.y), depth=float(msg.z),
             roll=roll, pitch=pitch, yaw=yaw, u=body_vel[0], v=body_vel[1], w=body_vel[2],
             p=float(msg.rollspeed), q=float(msg.pitchspeed), r=float(msg.yawspeed),
-            vel_ned=rotate_body_to_ned(quat, body_vel), quaternion=quat)
+            vel_ned=rotate_body_to_ned(quat, body_vel), quaternion=quat,
+            lat_e7=self._latlon[0] if self._latlon else None, lon_e7=self._latlon[1] if self._latlon else None)
         return True

@@ -1,0 +1,149 @@
+"""`taipan-autopilot` (also `python -m autopilot`): the depth autopilot on a sim link and a GCS link.
+
+Flags and exit codes: docs/mavlink.md "Processes, ports and flags".
+"""
+from __future__ import annotations
+
+import argparse
+import signal
+import sys
+
+from autopilot.core import COMPONENT_ID, SYSTEM_ID, AutopilotCore
+from autopilot.params import CONTROLLER_NAMES, make_param_table
+from autopilot.process import AutopilotProcess
+from taipan_link.recorder import DEFAULT_LOG_DIR, McapRecorder, RecordingError, log_path, software_metadata
+from taipan_link.udp import LinkError, MavlinkUdpLink
+
+EXIT_USAGE = 2
+MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10..500 Hz is the supported, tested range (DESIGN.md §1)
+
+
+def host_port(text: str) -> tuple[str, int] | None:
+    if text == "none":
+        return None
+    host, sep, port = text.rpartition(":")
+    if not sep or not host or not port.isdigit() or not 0 < int(port) <= 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT or none, got {text!r}")
+    return host, int(port)
+
+
+def parse_args(argv):
+    p = argparse.ArgumentParser(prog="taipan-autopilot", description="TAIPAN depth autopilot: a MAVLink "
+                                "vehicle on the GCS link, PX4's simulator protocol on the sim link. "
+                                "See docs/mavlink.md.")
+    p.add_argument("--sim-port", type=int, default=4560, help="the SITL's UDP port on 127.0.0.1")
+    p.add_argument("--gcs-port", type=int, default=0, help="UDP port of the GCS link; 0 = ephemeral")
+    p.add_argument("--gcs-target", type=host_port, default=("127.0.0.1", 14550),
+                   help="where telemetry goes until a GCS talks to us (default 127.0.0.1:14550; none = "
+                   "only answer)")
+    p.add_argument("--rate", type=float, default=50.0, help="control rate in Hz (default %(default)s)")
+    p.add_argument("--realtime", action="store_true", help="wall-clock deadline scheduler (default: lockstep)")
+    p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None, help="initial CTRL_TYPE")
+    p.add_argument("--depth", type=float, default=0.0, help="initial depth setpoint in m")
+    p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter at start (repeatable)")
+    p.add_argument("--start-when-armed", action="store_true",
+                   help="contact the SITL only once armed (deterministic start, docs/mavlink.md)")
+    p.add_argument("--log-dir", default=DEFAULT_LOG_DIR, help="MCAP log directory (default %(default)s)")
+    p.add_argument("--no-log", action="store_true", help="do not record")
+    p.add_argument("--list-params", action="store_true", help="print the parameter table and exit")
+    args = p.parse_args(argv)
+    if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
+        p.error(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz")
+    for port in (args.sim_port, args.gcs_port):
+        if not 0 <= port <= 65535:
+            p.error("ports must be 0..65535")
+    return p, args
+
+
+def build_core(p: argparse.ArgumentParser, args) -> AutopilotCore:
+    table = make_param_table()
+    changes = {}
+    if args.controller is not None:
+        changes["CTRL_TYPE"] = CONTROLLER_NAMES.index(args.controller)
+    for item in args.param:
+        name, sep, value = item.partition("=")
+        if not sep:
+            p.error(f"--param {item!r}: expected NAME=VALUE")
+        changes[name] = value
+    try:
+        table.set_many(changes)
+        return AutopilotCore(rate_hz=args.rate, lockstep=not args.realtime, depth_setpoint=args.depth,
+                             start_when_armed=args.start_when_armed, table=table)
+    except ValueError as exc:
+        p.error(str(exc))
+
+
+def main(argv: list[str] | None = None) -> int:
+    p, args = parse_args(sys.argv[1:] if argv is None else argv)
+    core = build_core(p, args)
+    if args.list_params:
+        print(core.params.describe())
+        return 0
+    recorder = None
+    if not args.no_log:
+        metadata = {
+            "taipan.run": {"process": "taipan-autopilot", "rate_hz": args.rate,
+                           "mode": "realtime" if args.realtime else "lockstep",
+                           "controller": CONTROLLER_NAMES[int(core.params.get("CTRL_TYPE"))],
+                           "depth_setpoint": core.depth_ref, "start_when_armed": args.start_when_armed,
+                           "seed": 0, "seed_note": "no random inputs: the autopilot is deterministic"},
+            "taipan.params": core.params.values(),
+            "taipan.software": software_metadata(),
+        }
+        try:
+            recorder = McapRecorder(log_path("autopilot", args.log_dir), metadata)
+        except RecordingError as exc:
+            print(f"taipan-autopilot: {exc}", file=sys.stderr)
+            return EXIT_USAGE
+    links = []
+    try:
+        links.append(MavlinkUdpLink("sim", remote=("127.0.0.1", args.sim_port), source_system=SYSTEM_ID,
+                                    source_component=COMPONENT_ID, recorder=recorder))
+        links.append(MavlinkUdpLink("gcs", bind=("127.0.0.1", args.gcs_port), remote=args.gcs_target,
+                                    source_system=SYSTEM_ID, source_component=COMPONENT_ID, recorder=recorder,
+                                    reply_to_sender=True))
+    except LinkError as exc:
+        print(f"taipan-autopilot: {exc}", file=sys.stderr)
+        for link in links:
+            link.close()
+        if recorder:
+            recorder.close()
+        return EXIT_USAGE
+    sim_link, gcs_link = links
+    print(f"GCS_PORT {gcs_link.port}", flush=True)
+    if recorder:
+        print(f"LOG {recorder.path}", flush=True)
+    process = AutopilotProcess(core, sim_link, gcs_link, recorder)
+
+    def stop(signum, frame):
+        process.stopping = True
+
+    def report(signum, frame):
+        print(f"taipan-autopilot: {status_line(process)}", file=sys.stderr, flush=True)
+
+    signal.signal(signal.SIGINT, stop)
+    signal.signal(signal.SIGTERM, stop)
+    signal.signal(signal.SIGUSR1, report)
+    try:
+        code = process.run()
+    finally:
+        for link in links:
+            link.close()
+        if recorder:
+            recorder.close()
+    print(f"taipan-autopilot: {status_line(process)}", file=sys.stderr, flush=True)
+    return code
+
+
+def status_line(process: AutopilotProcess) -> str:
+    core = process.core
+    text = (f"t={core.clock_us / 1e6:.3f} s, {core.tick_count} control ticks, {core.link_errors} bad "
+            f"datagrams, {process.internal_errors} internal errors")
+    if not core.lockstep:
+        text += "; " + process.scheduler.report()
+    return text
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,164 @@
+"""The autopilot process: two UDP links around ``AutopilotCore`` and the loop that drives it.
+
+Lockstep: the loop only moves messages; the core steps when a HIL_SENSOR arrives, on simulation time.
+Real time: a deadline scheduler calls ``core.tick`` at start + k / rate (wall clock, monotonic). Deadlines
+are computed from k, never from the previous wake-up, so sleep error does not accumulate into drift; a
+tick that starts after the next deadline has passed skips the ticks it missed (counted) instead of
+bursting to catch up. Lateness and period statistics are printed at exit and on SIGUSR1.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from array import array
+from dataclasses import dataclass, field
+
+from autopilot.core import GCS, SIM, USEC, AutopilotCore
+
+IDLE_HEARTBEAT_S = 1.0   # wall-clock heartbeat while no frames flow (docs/mavlink.md)
+FRAME_SILENCE_S = 1.0    # frames this far apart mean the SITL is not running
+LOCKSTEP_POLL_S = 0.005  # how long the loop waits on the sim link before looking at the GCS link
+
+
+def percentile(sorted_values, fraction: float) -> float:
+    """Nearest-rank percentile of an already sorted sequence (nan if empty)."""
+    if not sorted_values:
+        return math.nan
+    rank = max(0, min(len(sorted_values) - 1, math.ceil(fraction * len(sorted_values)) - 1))
+    return sorted_values[rank]
+
+
+@dataclass
+class SchedulerStats:
+    """Real-time scheduler record: per tick, how late it started and how long since the previous one."""
+    period_s: float
+    lateness_us: array = field(default_factory=lambda: array("f"))
+    period_error_us: array = field(default_factory=lambda: array("f"))
+    missed: int = 0      # deadlines skipped because a tick started after the next deadline
+    overruns: int = 0    # ticks whose own work ran past the next deadline
+
+    def add(self, lateness_s: float, interval_s: float | None) -> None:
+        self.lateness_us.append(lateness_s * 1e6)
+        if interval_s is not None:
+            self.period_error_us.append((interval_s - self.period_s) * 1e6)
+
+    def summary(self) -> dict[str, float]:
+        late = sorted(self.lateness_us)
+        err = sorted(abs(e) for e in self.period_error_us)
+        return {
+            "ticks": len(late), "missed_deadlines": self.missed, "overruns": self.overruns,
+            "lateness_median_us": percentile(late, 0.5), "lateness_p99_us": percentile(late, 0.99),
+            "lateness_max_us": late[-1] if late else math.nan,
+            "period_error_median_us": percentile(err, 0.5), "period_error_p99_us": percentile(err, 0.99),
+            "period_error_max_us": err[-1] if err else math.nan,
+        }
+
+    def report(self) -> str:
+        s = self.summary()
+        return (f"{s['ticks']} ticks at {1.0 / self.period_s:g} Hz: start lateness median "
+                f"{s['lateness_median_us']:.0f} us, p99 {s['lateness_p99_us']:.0f} us, max "
+                f"{s['lateness_max_us']:.0f} us; |period error| median {s['period_error_median_us']:.0f} us, "
+                f"p99 {s['period_error_p99_us']:.0f} us; {s['missed_deadlines']} missed deadlines, "
+                f"{s['overruns']} overruns")
+
+
+class AutopilotProcess:
+    """Moves messages between the links and the core. Never lets one bad message stop the loop."""
+
+    def __init__(self, core: AutopilotCore, sim_link, gcs_link, recorder=None, stderr=sys.stderr):
+        self.core = core
+        self.links = {SIM: sim_link, GCS: gcs_link}
+        self.recorder = recorder
+        self.stderr = stderr
+        self.stopping = False
+        self.internal_errors = 0
+        self.scheduler = SchedulerStats(1.0 / core.rate_hz)
+
+    # ------------------------------------------------------------------ plumbing
+    def _send(self, outgoing) -> None:
+        if self.recorder is not None:
+            self.recorder.sim_time_ns = self.core.clock_us * 1000
+        for link, msg in outgoing:
+            try:
+                self.links[link].send(msg)
+            except ValueError as exc:  # a message we built cannot be encoded: our bug, not fatal
+                self._internal_error(f"not sent: {exc}")
+
+    def _handle(self, link: str, msg) -> None:
+        try:
+            outgoing = self.core.handle_message(link, msg)
+        except Exception as exc:  # noqa: BLE001 - network input must never stop the vehicle
+            self._internal_error(f"{msg.get_type()} on {link} dropped: {type(exc).__name__}: {exc}")
+            return
+        self._send(outgoing)
+
+    def _internal_error(self, text: str) -> None:
+        self.internal_errors += 1
+        if self.internal_errors <= 20:  # enough to diagnose, never a flood
+            print(f"taipan-autopilot: {text}", file=self.stderr, flush=True)
+
+    def _service(self, link: str, timeout_s: float) -> bool:
+        """Handle what is waiting on one link; True if a HIL_SENSOR came in."""
+        got_frame = False
+        for msg in self.links[link].poll(timeout_s):
+            got_frame |= msg.get_type() == "HIL_SENSOR"
+            self._handle(link, msg)
+        self.core.link_errors = sum(
+            l.stats.rx_malformed + l.stats.rx_truncated + l.stats.rx_bad_crc + l.stats.rx_unknown_id
+            for l in self.links.values())
+        return got_frame
+
+    # ------------------------------------------------------------------ loops
+    def run(self) -> int:
+        if self.core.lockstep:
+            self._run_lockstep()
+        else:
+            self._run_realtime()
+        return 0
+
+    def _run_lockstep(self) -> None:
+        last_frame = -math.inf
+        next_idle = time.monotonic()
+        while not self.stopping:
+            self._service(GCS, 0.0)
+            if self._service(SIM, LOCKSTEP_POLL_S):
+                last_frame = time.monotonic()
+            now = time.monotonic()
+            if now - last_frame > FRAME_SILENCE_S and now >= next_idle:
+                self._send(self.core.idle())
+                next_idle = now + IDLE_HEARTBEAT_S
+
+    def _run_realtime(self) -> None:
+        period = 1.0 / self.core.rate_hz
+        start = time.monotonic()
+        k = 0
+        previous_tick = None
+        while not self.stopping:
+            deadline = start + k * period
+            while True:  # service both links until the deadline
+                self._service(GCS, 0.0)
+                remaining = deadline - time.monotonic()
+                if remaining <= 0.0 or self.stopping:
+                    break
+                self._service(SIM, min(remaining, 0.002))
+            if self.stopping:
+                break
+            woke = time.monotonic()
+            self.scheduler.add(woke - deadline, None if previous_tick is None else woke - previous_tick)
+            previous_tick = woke
+            try:
+                outgoing = self.core.tick(round(k * period * USEC))
+            except Exception as exc:  # noqa: BLE001 - a control-law bug must not stop the loop
+                self._internal_error(f"tick {k} failed: {type(exc).__name__}: {exc}")
+                outgoing = []
+            self._send(outgoing)
+            done = time.monotonic()
+            next_k = k + 1
+            if done > start + next_k * period:
+                self.scheduler.overruns += 1
+            behind = math.floor((woke - start) / period) - k  # deadlines already past when this tick started
+            if behind > 0:
+                self.scheduler.missed += behind
+                next_k += behind
+            k = next_k

@@ -1,0 +1,265 @@
+"""The simulator process: the TAIPAN model behind PX4's simulator protocol on a UDP sim link.
+
+Per frame at simulation time t it sends HIL_STATE_QUATERNION, ODOMETRY and HIL_SENSOR (the tick the
+autopilot steps on), plus a HEARTBEAT once per simulated second, and applies the HIL_ACTUATOR_CONTROLS
+that answers it. Lockstep (default): wait for the answer echoing t, then integrate one period: as fast as
+the two processes allow, and deterministic. Real time: frames on a wall-clock deadline, the latest good
+command applied. docs/mavlink.md "Sim link" is the specification; this module knows nothing of the
+autopilot beyond those messages.
+"""
+from __future__ import annotations
+
+import math
+import sys
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from taipan_sitl import model as m
+from taipan_sitl.simulation import Simulation
+
+USEC = 1_000_000
+SYSTEM_ID, COMPONENT_ID = 1, mavlink.MAV_COMP_ID_IMU   # the simulator plays the vehicle's sensors
+
+# Environment (docs/mavlink.md "Sim link"): sea water, standard gravity and atmosphere.
+SEAWATER_DENSITY = 1025.0            # kg/m^3, DESIGN.md §2
+GRAVITY = 9.80665                    # m/s^2, standard gravity
+ATMOSPHERE_PA = 101325.0             # standard sea-level pressure
+WATER_TEMPERATURE_C = 15.0           # a constant: no thermocline is modelled
+# Earth's field near Montpellier (about 43.5 N, 3.9 E; NOAA WMM-2020 rounded): north, east, down in gauss.
+MAG_NED_GAUSS = (0.239, 0.006, 0.399)
+# Where the local NED origin is on Earth: the sea off Palavas-les-Flots, the coast nearest LIRMM.
+# Flat-earth conversion around it (WGS-84 equatorial radius).
+ORIGIN_LAT_DEG, ORIGIN_LON_DEG = 43.52, 3.93
+EARTH_RADIUS_M = 6378137.0
+
+SENSOR_FIELDS = 0x1BFF  # accel, gyro, mag (bits 0-8), abs_pressure (9), pressure_alt (11), temperature (12)
+USED_CHANNELS = 3       # controls[0] stern planes, [1] rudder, [2] propeller; the rest must be 0
+
+EXIT_OK, EXIT_USAGE, EXIT_PEER_LOST = 0, 2, 3
+
+
+def pressure_hpa(depth: float) -> float:
+    """Absolute pressure at depth (m, positive down) in hPa: atmosphere + rho g z."""
+    return (ATMOSPHERE_PA + SEAWATER_DENSITY * GRAVITY * depth) / 100.0
+
+
+def rotation_body_to_ned(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
+    return np.array([
+        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
+        [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
+        [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
+    ])
+
+
+def local_to_global(north: float, east: float) -> tuple[int, int]:
+    """Flat-earth lat/lon (degE7) of a local NED position around the origin."""
+    lat = ORIGIN_LAT_DEG + math.degrees(north / EARTH_RADIUS_M)
+    lon = ORIGIN_LON_DEG + math.degrees(east / (EARTH_RADIUS_M * math.cos(math.radians(ORIGIN_LAT_DEG))))
+    return int(round(lat * 1e7)), int(round(lon * 1e7))
+
+
+def _clip_int(value: float, lo: int, hi: int) -> int:
+    return int(max(lo, min(hi, round(value))))
+
+
+def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray, time_usec: int) -> list:
+    """HIL_STATE_QUATERNION, ODOMETRY, HIL_SENSOR for the state at time_usec (HIL_SENSOR last: the tick)."""
+    s = state
+    quat = [float(c) for c in s[m.QUAT]]
+    rot = rotation_body_to_ned(*quat)
+    vel_body = s[m.NU][:3]
+    rates = s[m.NU][3:]
+    vel_ned = rot @ vel_body
+    # Accelerometer: specific force in body axes, f = v_dot + omega x v - R^T g (-g on z at rest, level).
+    nu_dot = model.derivatives(s, command)[m.NU]
+    accel = nu_dot[:3] + np.cross(rates, vel_body) - rot.T @ np.array([0.0, 0.0, GRAVITY])
+    mag = rot.T @ np.array(MAG_NED_GAUSS)
+    depth = float(s[m.POS_D])
+    lat, lon = local_to_global(float(s[m.POS_N]), float(s[m.POS_E]))
+    mg = [_clip_int(a / GRAVITY * 1000.0, -32768, 32767) for a in accel]
+    cms = [_clip_int(v * 100.0, -32768, 32767) for v in vel_ned]
+    speed_cms = _clip_int(abs(float(vel_body[0])) * 100.0, 0, 65535)
+    nan21 = [math.nan] * 21  # covariances unknown (MAVLink: NaN first element = unknown)
+    return [
+        mavlink.MAVLink_hil_state_quaternion_message(
+            time_usec, quat, *map(float, rates), lat, lon, _clip_int(-depth * 1000.0, -2**31, 2**31 - 1),
+            *cms, speed_cms, speed_cms, *mg),
+        mavlink.MAVLink_odometry_message(
+            time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+            float(s[m.POS_N]), float(s[m.POS_E]), depth, quat, *map(float, vel_body), *map(float, rates),
+            nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100),
+        mavlink.MAVLink_hil_sensor_message(
+            time_usec, *map(float, accel), *map(float, rates), *map(float, mag), pressure_hpa(depth), 0.0,
+            -depth, WATER_TEMPERATURE_C, SENSOR_FIELDS, 0),
+    ]
+
+
+def command_from_controls(controls, fin_max_rad: float, rpm_max: float, paper: bool) -> np.ndarray:
+    """HIL_ACTUATOR_CONTROLS.controls -> model command [delta_s, delta_r, rpm]; ValueError if refused."""
+    values = [float(c) for c in controls]
+    if not all(map(math.isfinite, values)):
+        raise ValueError("non-finite actuator value")
+    if any(v != 0.0 for v in values[USED_CHANNELS:]):
+        raise ValueError("unused actuator channel set")
+    stern, rudder, prop = values[:USED_CHANNELS]
+    if abs(prop) > 1.0 or (not paper and (abs(stern) > 1.0 or abs(rudder) > 1.0)):
+        raise ValueError(f"actuator value beyond +-1: {values[:USED_CHANNELS]}")
+    return np.array([stern * fin_max_rad, rudder * fin_max_rad, prop * rpm_max])
+
+
+def frame_time_usec(frame: int, rate_hz: float) -> int:
+    """Simulation time of frame k: k / rate, rounded once (no accumulated drift)."""
+    return round(frame * USEC / rate_hz)
+
+
+@dataclass
+class SitlStats:
+    frames: int = 0
+    rejected_commands: int = 0   # NaN, out of range, unused channel set
+    stale_answers: int = 0       # lockstep: answers echoing another frame's time
+    late_frames: int = 0         # real time: deadlines missed
+    peer_lost: int = 0           # times the autopilot went quiet
+
+
+@dataclass
+class Sitl:
+    """The simulation loop around a sim link (anything with send(msg) and poll(timeout_s) -> list)."""
+
+    model: m.TaipanModel
+    link: object
+    rate_hz: float = 50.0
+    realtime: bool = False
+    duration_s: float | None = None
+    timeout_s: float = 5.0
+    initial_depth: float = 0.0
+    stderr: object = sys.stderr
+    recorder: object = None
+    stats: SitlStats = field(default_factory=SitlStats)
+
+    def __post_init__(self):
+        self.sim = Simulation(self.model, self.rate_hz, state=self.model.trim_state(depth=self.initial_depth))
+        self.command = self.model.trim_command()
+        self.paper = self.model.ideal_fins
+        self.stopping = False          # set by a signal handler: finish the frame, then stop
+        self._next_heartbeat_us = 0
+
+    # ---------------------------------------------------------------- helpers
+    @property
+    def time_usec(self) -> int:
+        return frame_time_usec(self.sim.periods, self.rate_hz)
+
+    def _finished(self) -> bool:
+        return self.stopping or (self.duration_s is not None and self.time_usec >= self.duration_s * USEC - 0.5)
+
+    def _set_clock(self) -> None:
+        if self.recorder is not None:
+            self.recorder.sim_time_ns = self.time_usec * 1000
+
+    def _send_frame(self) -> None:
+        t = self.time_usec
+        for msg in frame_messages(self.model, self.sim.state, self.command, t):
+            self.link.send(msg)
+        if t >= self._next_heartbeat_us:
+            self.link.send(mavlink.MAVLink_heartbeat_message(
+                mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
+            self._next_heartbeat_us = t + USEC
+        self.stats.frames += 1
+
+    def _accept(self, msg) -> bool:
+        """Apply one HIL_ACTUATOR_CONTROLS if valid; count and hold the last command if not."""
+        try:
+            self.command = command_from_controls(msg.controls, self.model.fin_max_rad, self.model.rpm_max,
+                                                 self.paper)
+            return True
+        except ValueError as exc:
+            self.stats.rejected_commands += 1
+            if self.stats.rejected_commands == 1:
+                self._warn(f"actuator command rejected ({exc}); holding the last good one")
+            return False
+
+    def _warn(self, text: str, severity=mavlink.MAV_SEVERITY_WARNING) -> None:
+        print(f"taipan-sitl: t={self.time_usec / USEC:.3f} s: {text}", file=self.stderr, flush=True)
+        self.link.send(mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0))
+
+    def _neutral(self) -> None:
+        self.command = np.array([0.0, 0.0, 0.0])
+
+    def _peer_lost(self, waited_s: float) -> None:
+        self.stats.peer_lost += 1
+        self._warn(f"autopilot stopped answering ({waited_s:.1f} s); fins neutral",
+                   mavlink.MAV_SEVERITY_CRITICAL)
+        self._neutral()
+
+    # ---------------------------------------------------------------- phases
+    def wait_for_autopilot(self) -> bool:
+        """No frames until the autopilot has said anything. False if told to stop meanwhile."""
+        while not self.stopping:
+            if self.link.poll(0.1):
+                return True
+        return False
+
+    def run(self) -> int:
+        if not self.wait_for_autopilot():
+            return EXIT_OK
+        return self._run_realtime() if self.realtime else self._run_lockstep()
+
+    def _run_lockstep(self) -> int:
+        """Frames for t = 0, 1/rate, ... up to and including the duration (so the autopilot sees the
+        final state), integrating one period after each answer."""
+        while True:
+            self._set_clock()
+            self._send_frame()
+            if not self._await_answer(self.time_usec):
+                return EXIT_OK if self.stopping else EXIT_PEER_LOST
+            if self._finished():
+                return EXIT_OK
+            self.sim.advance(self.command)
+
+    def _await_answer(self, t: int) -> bool:
+        """Wait for the HIL_ACTUATOR_CONTROLS echoing t. A rejected answer still counts as the answer."""
+        deadline = time.monotonic() + self.timeout_s
+        while True:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0.0 or self.stopping:
+                if not self.stopping:
+                    self._peer_lost(self.timeout_s)
+                return False
+            for msg in self.link.poll(min(remaining, 0.1)):
+                if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
+                    continue
+                if msg.time_usec != t:
+                    self.stats.stale_answers += 1
+                    continue
+                self._accept(msg)
+                return True
+
+    def _run_realtime(self) -> int:
+        period = 1.0 / self.rate_hz
+        start = time.monotonic()
+        last_answer = start
+        lost = False
+        while not self._finished():
+            self._set_clock()
+            self._send_frame()
+            deadline = start + self.sim.periods * period + period  # of the next frame: no drift
+            while True:
+                for msg in self.link.poll(max(0.0, deadline - time.monotonic())):
+                    if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and self._accept(msg):
+                        last_answer = time.monotonic()
+                        if lost:
+                            lost = False
+                            self._warn("autopilot answering again", mavlink.MAV_SEVERITY_NOTICE)
+                if time.monotonic() >= deadline or self.stopping:
+                    break
+            now = time.monotonic()
+            if not lost and now - last_answer > self.timeout_s:
+                lost = True
+                self._peer_lost(now - last_answer)
+            if now > deadline + period:
+                self.stats.late_frames += 1
+            self.sim.advance(self.command)
+        self._set_clock()
+        return EXIT_OK
