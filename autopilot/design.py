@@ -1,0 +1,83 @@
+"""The paper's controller design procedures, from a linear model (A, B). numpy and scipy only.
+
+- SMC (paper §IV, after Healey and Lienard): pole placement for [0, -0.5, -0.6, -0.7] gives K
+  (delta = -K x); S is the left eigenvector of Ac = A - B K for the pole at 0, scaled so S[0] = -1 as
+  printed. Then S^T Ac = 0, so on the linear model sigma_dot = (S^T B) * (switching term).
+- PD (paper §III, Bjorn's NDRE law delta = -G1 (z - zd) + G2 theta + G3 q): G2, G3 place the poles of
+  the reduced pitch model (3.1) at -3 +- 2j.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.signal import place_poles
+
+from autopilot.controllers import PAPER_K, PAPER_S, PDController
+
+SMC_POLES = (0.0, -0.5, -0.6, -0.7)           # paper §IV
+PD_PITCH_POLES = (-3.0 + 2.0j, -3.0 - 2.0j)   # paper §III
+PAPER_PD = {p.name: p.default for p in PDController.PARAMS}   # G1 = 2.0, G2 = 5.209, G3 = 12.963
+
+
+@dataclass(frozen=True)
+class SmcDesign:
+    K: np.ndarray              # delta = -K x
+    S: np.ndarray              # sigma = S^T x_err, S[0] = -1
+    closed_loop_poles: np.ndarray
+    StB: float                 # S^T B: the switching term must oppose its sign
+
+
+def smc_design(A, B, poles=SMC_POLES) -> SmcDesign:
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float).reshape(-1)
+    K = place_poles(A, B[:, None], np.asarray(poles)).gain_matrix[0]
+    ac = A - np.outer(B, K)
+    values, left = np.linalg.eig(ac.T)
+    zero = int(np.argmin(np.abs(values)))
+    S = left[:, zero].real
+    S = -S / S[0]
+    return SmcDesign(K=K, S=S, closed_loop_poles=sort_poles(np.linalg.eigvals(ac)), StB=float(S @ B))
+
+
+def pd_pitch_gains(A3, B3, poles=PD_PITCH_POLES) -> tuple[float, float]:
+    """(G2 on theta, G3 on q) for the reduced pitch model x = [q, theta, z] (3.1).
+
+    With q_dot = a q + b theta + c delta and delta = G2 theta + G3 q the characteristic polynomial is
+    s^2 - (a + c G3) s - (b + c G2); match it to prod(s - pole)."""
+    a, b, c = A3[0][0], A3[0][1], np.asarray(B3).reshape(-1)[0]
+    _, c1, c0 = np.real(np.poly(poles))          # s^2 + c1 s + c0
+    return float((-c0 - b) / c), float((-c1 - a) / c)
+
+
+def pd_gain_vector(G1: float, theta_gain: float, q_gain: float) -> np.ndarray:
+    """K with delta = -K x, x = [w, q, theta, z], for delta = -G1 z + theta_gain theta + q_gain q."""
+    return np.array([0.0, -q_gain, -theta_gain, G1])
+
+
+def pitch_closed_loop_poles(A3, B3, theta_gain: float, q_gain: float) -> np.ndarray:
+    """Poles of the pitch loop of (3.1) (the q, theta block) under delta = theta_gain theta + q_gain q."""
+    a = np.asarray(A3, dtype=float)[:2, :2]
+    b = np.asarray(B3, dtype=float).reshape(-1)[:2]
+    return sort_poles(np.linalg.eigvals(a + np.outer(b, [q_gain, theta_gain])))
+
+
+def closed_loop_poles(A, B, K) -> np.ndarray:
+    return sort_poles(np.linalg.eigvals(np.asarray(A) - np.outer(np.asarray(B).reshape(-1), K)))
+
+
+def sort_poles(poles) -> np.ndarray:
+    """Fastest last is hard to read; slowest (largest real part) first, conjugates positive imag first."""
+    poles = np.asarray(poles, dtype=complex)
+    return poles[np.lexsort((-poles.imag, -poles.real))]
+
+
+def relative_error(value, reference) -> float:
+    """Largest elementwise |value - reference| / |reference|; entries whose reference is 0 (K[3]) are
+    compared relative to the largest |reference| instead, so an exact zero can be checked."""
+    value, reference = np.asarray(value, dtype=float), np.asarray(reference, dtype=float)
+    scale = np.where(reference != 0.0, np.abs(reference), np.max(np.abs(reference)))
+    return float(np.max(np.abs(value - reference) / scale))
+
+
+def paper_errors(design: SmcDesign) -> dict[str, float]:
+    return {"K": relative_error(design.K, PAPER_K), "S": relative_error(design.S, PAPER_S)}
