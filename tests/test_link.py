@@ -1,0 +1,191 @@
+"""MavlinkUdpLink on real loopback sockets (ephemeral ports, so tests can run in parallel)."""
+import socket
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from taipan_link.udp import LinkError, MavlinkUdpLink
+
+LOOPBACK = ("127.0.0.1", 0)
+# Generous: a loopback datagram arrives in microseconds; this only bounds a hang on a loaded CI box.
+WAIT_S = 2.0
+
+
+def poll_until(link, count, timeout_s=WAIT_S):
+    """Collect at least `count` messages (or whatever came before the timeout)."""
+    got = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < count and time.monotonic() < deadline:
+        got += link.poll(0.05)
+    return got
+
+
+def actuator(i):
+    # Values exactly representable in float32, so equality after the float32 wire trip is exact.
+    return mavlink.MAVLink_hil_actuator_controls_message(
+        1_000_000 + i, [0.25 * i, -1.0, 0.5] + [0.0] * 13, mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 1)
+
+
+def frame(msg, sysid=7, compid=9, seq=0):
+    mav = mavlink.MAVLink(None, sysid, compid)
+    mav.seq = seq
+    return msg.pack(mav)
+
+
+@pytest.fixture
+def pair():
+    vehicle = MavlinkUdpLink("sim", bind=LOOPBACK, source_system=1, source_component=1)
+    client = MavlinkUdpLink("ap", remote=("127.0.0.1", vehicle.port), source_system=2, source_component=3)
+    yield vehicle, client
+    vehicle.close()
+    client.close()
+
+
+@pytest.fixture
+def raw_socket():
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    sock.bind(LOOPBACK)
+    yield sock
+    sock.close()
+
+
+def test_round_trip_keeps_fields_ids_and_sequence(pair):
+    vehicle, client = pair
+    for i in range(3):
+        assert client.send(actuator(i))
+    client.send(mavlink.MAVLink_named_value_float_message(42, b"sigma", 0.125))
+    got = poll_until(vehicle, 4)
+    assert [m.get_type() for m in got] == ["HIL_ACTUATOR_CONTROLS"] * 3 + ["NAMED_VALUE_FLOAT"]
+    for i, msg in enumerate(got[:3]):
+        assert msg.time_usec == 1_000_000 + i
+        assert msg.controls[:3] == [0.25 * i, -1.0, 0.5]
+        assert (msg.mode, msg.flags) == (mavlink.MAV_MODE_FLAG_SAFETY_ARMED, 1)
+        assert (msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq()) == (2, 3, i)
+    assert (got[3].name, got[3].value) == ("sigma", 0.125)
+    assert vehicle.stats.rx_messages == 4 and client.stats.tx_messages == 4
+    assert vehicle.stats.rx_bytes == client.stats.tx_bytes
+
+
+def test_garbage_is_counted_and_dropped_while_good_datagrams_still_arrive(pair, raw_socket):
+    vehicle, _ = pair
+    good = frame(actuator(1))
+    bad_crc = bytearray(good)
+    bad_crc[-1] ^= 0xFF
+    unknown_id = bytearray(frame(actuator(2)))
+    unknown_id[7:10] = (250, 250, 0)           # message id 64250: not in the common dialect
+    bad_flags = bytearray(good)
+    bad_flags[2] = 0x80                        # an incompat flag MAVLink 2 does not define
+    datagrams = [
+        good,
+        b"hello, not mavlink",                 # no start marker
+        good[: len(good) // 2],                # truncated
+        bytes([0xFD]),                         # a lone start marker
+        bytes(bad_crc),
+        bytes(unknown_id),
+        bytes(bad_flags),
+        b"",                                   # empty datagram
+        frame(actuator(3)) + frame(actuator(4)),  # two frames in one datagram: both count
+    ]
+    for data in datagrams:
+        raw_socket.sendto(data, ("127.0.0.1", vehicle.port))
+    got = poll_until(vehicle, 3)
+    assert [m.time_usec for m in got] == [1_000_001, 1_000_003, 1_000_004]
+    stats = vehicle.stats
+    assert stats.rx_datagrams == len(datagrams)
+    assert (stats.rx_malformed, stats.rx_truncated, stats.rx_bad_crc, stats.rx_unknown_id) == (2, 2, 1, 1)
+    assert stats.rx_messages == 3
+
+
+def test_random_bytes_never_raise(pair, raw_socket):
+    vehicle, _ = pair
+    import random
+    rnd = random.Random(5)
+    sent = 0
+    for _ in range(200):
+        size = rnd.randrange(1, 300)
+        data = bytes(rnd.randrange(256) for _ in range(size))
+        if rnd.random() < 0.5:
+            data = bytes([0xFD]) + data        # make it look like a frame start more often
+        raw_socket.sendto(data, ("127.0.0.1", vehicle.port))
+        sent += 1
+    raw_socket.sendto(frame(actuator(9)), ("127.0.0.1", vehicle.port))
+    got = poll_until(vehicle, 1)
+    assert got and got[-1].time_usec == 1_000_009
+    assert vehicle.stats.rx_datagrams == sent + 1
+
+
+def test_answers_whoever_last_sent_a_valid_message(pair, raw_socket):
+    vehicle, client = pair
+    other = MavlinkUdpLink("gcs2", remote=("127.0.0.1", vehicle.port))
+    try:
+        assert not vehicle.send(actuator(0)), "nobody has talked yet: nowhere to send"
+        assert vehicle.stats.tx_no_remote == 1
+        client.send(actuator(0))
+        poll_until(vehicle, 1)
+        assert vehicle.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 0, 3))
+        assert [m.get_type() for m in poll_until(client, 1)] == ["HEARTBEAT"]
+        other.send(actuator(1))
+        poll_until(vehicle, 1)
+        # Garbage from a third address must not steal the link.
+        raw_socket.sendto(b"garbage", ("127.0.0.1", vehicle.port))
+        vehicle.poll(0.2)
+        vehicle.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 0, 3))
+        assert [m.get_type() for m in poll_until(other, 1)] == ["HEARTBEAT"]
+        assert client.poll(0.1) == []
+        assert vehicle.remote == other.address
+    finally:
+        other.close()
+
+
+def test_fixed_remote_with_reply_to_sender_starts_there_then_follows(raw_socket):
+    default = MavlinkUdpLink("listener", bind=LOOPBACK)
+    gcs = MavlinkUdpLink("gcs", bind=LOOPBACK, remote=None)
+    vehicle = MavlinkUdpLink("gcs", bind=LOOPBACK, remote=("127.0.0.1", default.port), reply_to_sender=True)
+    try:
+        vehicle.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 0, 3))
+        assert len(poll_until(default, 1)) == 1
+        gcs.remote = ("127.0.0.1", vehicle.port)
+        gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        poll_until(vehicle, 1)
+        vehicle.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 0, 3))
+        assert len(poll_until(gcs, 1)) == 1
+    finally:
+        for link in (default, gcs, vehicle):
+            link.close()
+
+
+def test_poll_waits_at_most_its_timeout(pair):
+    vehicle, _ = pair
+    start = time.monotonic()
+    assert vehicle.poll(0.05) == []
+    # The bound is loose on purpose (a loaded machine); the point is that poll does not hang.
+    assert time.monotonic() - start < WAIT_S
+    start = time.monotonic()
+    assert vehicle.poll(0.0) == []
+    assert time.monotonic() - start < WAIT_S
+
+
+def test_unencodable_message_is_a_value_error_and_changes_nothing(pair):
+    vehicle, client = pair
+    bad = mavlink.MAVLink_heartbeat_message(300, 0, 0, 0, 0, 3)   # type is uint8_t
+    with pytest.raises(ValueError, match="HEARTBEAT"):
+        client.send(bad)
+    assert client.stats.tx_messages == 0 and client.mav.seq == 0
+    assert vehicle.poll(0.1) == []
+    client.send(actuator(0))
+    assert poll_until(vehicle, 1)[0].get_seq() == 0
+
+
+def test_bad_arguments_are_clear_errors(pair):
+    vehicle, _ = pair
+    with pytest.raises(ValueError, match="name"):
+        MavlinkUdpLink("a/b", bind=LOOPBACK)
+    with pytest.raises(ValueError, match="source_system"):
+        MavlinkUdpLink("x", bind=LOOPBACK, source_system=256)
+    with pytest.raises(ValueError, match="bind"):
+        MavlinkUdpLink("x", bind=("127.0.0.1", 70000))
+    with pytest.raises(ValueError):
+        MavlinkUdpLink("x")
+    with pytest.raises(LinkError, match=f"cannot bind UDP 127.0.0.1:{vehicle.port}"):
+        MavlinkUdpLink("x", bind=("127.0.0.1", vehicle.port))

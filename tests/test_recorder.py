@@ -1,0 +1,325 @@
+"""McapRecorder and the readers on real MCAP files, real sockets and real processes."""
+import json
+import math
+import os
+import shutil
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from pymavlink.dialects.v20 import common as mavlink
+
+from taipan_link.reader import is_complete, iter_records, read_metadata, recover, summarize
+from taipan_link.recorder import McapRecorder, RecordingError, log_path, software_metadata
+from taipan_link.schema import decode_frame
+from taipan_link.udp import MavlinkUdpLink
+
+HELPER = Path(__file__).parent / "helpers" / "steady_recorder.py"
+LOOPBACK = ("127.0.0.1", 0)
+
+
+def wait_for(link, count, timeout_s=2.0):
+    got = []
+    deadline = time.monotonic() + timeout_s
+    while len(got) < count and time.monotonic() < deadline:
+        got += link.poll(0.05)
+    return got
+
+
+def assert_json_matches_frame(document):
+    """Every field of the JSON equals what pymavlink decodes from the recorded frame: float32 fields
+    exactly once rounded to float32 (9 digits identify a float32; -0.0 may read back as 0, equal
+    numerically), NaN/inf as null, integers, arrays and strings exactly."""
+    msg = decode_frame(document["_raw"])
+    types = dict(zip(msg.fieldnames, msg.fieldtypes))
+
+    def same(ctype, decoded, stored):
+        if isinstance(decoded, float):
+            if not math.isfinite(decoded):
+                return stored is None
+            if ctype == "float":
+                return struct.unpack("<f", struct.pack("<f", stored))[0] == decoded
+            return decoded == stored
+        return decoded == stored
+
+    for name in msg.fieldnames:
+        decoded, stored = getattr(msg, name), document[name]
+        if isinstance(decoded, list):
+            assert len(decoded) == len(stored), name
+            assert all(same(types[name], a, b) for a, b in zip(decoded, stored)), (name, decoded, stored)
+        else:
+            assert same(types[name], decoded, stored), (name, decoded, stored)
+    assert (document["_sysid"], document["_compid"], document["_seq"]) == (
+        msg.get_srcSystem(), msg.get_srcComponent(), msg.get_seq())
+
+
+def sample_messages(i):
+    """A mix of types: arrays, strings, NaN (MAVLink's 'not set'), 64-bit integers."""
+    return [
+        mavlink.MAVLink_hil_actuator_controls_message(i * 20_000, [0.1 * i, -0.3, 0.7] + [0.0] * 13, 128, 1),
+        mavlink.MAVLink_odometry_message(i * 20_000, 1, 8, 0.1, 0.2, 2.0 + i * 1e-3, [1.0, 0.0, 0.01, 0.0],
+                                         1.0, 0.0, 0.05, 0.0, 0.01, 0.0, [math.nan] * 21, [math.nan] * 21,
+                                         0, 0, 100),
+        mavlink.MAVLink_named_value_float_message(i, b"sigma", -0.5 * i),
+        mavlink.MAVLink_statustext_message(6, b"nan and inf are words here", 0, 0),
+        mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1.0, math.inf, math.nan, 0, 0, 0, 0),
+    ]
+
+
+@pytest.fixture
+def recorded_run(tmp_path):
+    """Two linked endpoints in one recording, 20 rounds of every sample message both ways."""
+    path = tmp_path / "run.mcap"
+    with McapRecorder(path, {"vehicle": {"name": "taipan", "mass_kg": 40.0}}) as recorder:
+        vehicle = MavlinkUdpLink("sim", bind=LOOPBACK, source_system=1, source_component=1, recorder=recorder)
+        autopilot = MavlinkUdpLink("ap", remote=("127.0.0.1", vehicle.port), source_system=1,
+                                   source_component=2, recorder=recorder)
+        sent = 0
+        for i in range(20):
+            recorder.sim_time_ns = i * 20_000_000
+            for msg in sample_messages(i):
+                assert autopilot.send(msg)
+                sent += 1
+            assert len(wait_for(vehicle, 5)) == 5
+        vehicle.close()
+        autopilot.close()
+    assert recorder.ok and recorder.recorded == 2 * sent
+    return path, sent
+
+
+def test_mcap_reader_reads_every_frame_with_schema_and_topics(recorded_run):
+    path, sent = recorded_run
+    with open(path, "rb") as stream:
+        reader = make_reader(stream)
+        messages = list(reader.iter_messages())
+        summary = reader.get_summary()
+    assert len(messages) == 2 * sent
+    topics = {channel.topic for _, channel, _ in messages}
+    names = ["HIL_ACTUATOR_CONTROLS", "ODOMETRY", "NAMED_VALUE_FLOAT", "STATUSTEXT", "COMMAND_LONG"]
+    assert topics == {f"/ap/out/{n}" for n in names} | {f"/sim/in/{n}" for n in names}
+    for schema, channel, message in messages:
+        assert channel.message_encoding == "json" and schema.encoding == "jsonschema"
+        properties = json.loads(schema.data)["properties"]
+        document = json.loads(message.data)
+        assert list(document) == list(properties)          # every field, in schema order
+    controls = json.loads(next(s for s in summary.schemas.values() if s.name == "mavlink.HIL_ACTUATOR_CONTROLS").data)
+    assert controls["properties"]["controls"]["maxItems"] == 16
+    assert controls["properties"]["controls"]["items"]["type"] == ["number", "null"]
+
+
+def test_every_raw_frame_decodes_to_the_fields_of_its_json(recorded_run):
+    path, _ = recorded_run
+    records = list(iter_records(path))
+    for record in records:
+        assert_json_matches_frame(record.data)
+    sent = [r for r in records if r.direction == "out"]
+    received = [r for r in records if r.direction == "in"]
+    # What one end sent is, byte for byte, what the other received.
+    assert [r.data["_raw"] for r in sent] == [r.data["_raw"] for r in received]
+    command = next(r for r in sent if r.msg_name == "COMMAND_LONG")
+    assert (command.data["param2"], command.data["param3"]) == (None, None)   # inf, NaN -> null
+
+
+def test_times_sequence_and_metadata(recorded_run):
+    path, _ = recorded_run
+    records = list(iter_records(path))
+    assert [r.publish_time for r in records[:10]] == [0] * 10            # sim time of round 0
+    assert records[-1].publish_time == 19 * 20_000_000
+    log_times = [r.log_time for r in records]
+    assert abs(log_times[0] - time.time_ns()) < 60e9                       # wall clock, ns
+    with open(path, "rb") as stream:
+        sequences = [m.sequence for _, _, m in make_reader(stream).iter_messages(log_time_order=False)]
+    assert sequences == list(range(len(records)))                         # file order = recording order
+    metadata = read_metadata(path)
+    assert metadata["vehicle"] == {"name": "taipan", "mass_kg": "40.0"}
+    assert metadata["taipan.recording"]["format_version"] == "1"
+
+
+def test_without_sim_clock_publish_time_is_log_time(tmp_path):
+    with McapRecorder(tmp_path / "gcs.mcap") as recorder:
+        recorder.record("out", "gcs", mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None)))
+    (record,) = iter_records(tmp_path / "gcs.mcap")
+    assert record.publish_time == record.log_time and record.topic == "/gcs/out/HEARTBEAT"
+
+
+def test_software_metadata_and_log_path():
+    info = software_metadata()
+    assert info["pymavlink"] == "2.4.50" and sys.argv[0] in info["command_line"]
+    # 2026-12-14 03:15:02.123 UTC
+    path = log_path("autopilot", "logs", time_ns=1_797_218_102_123_000_000, pid=42)
+    assert path == Path("logs/20261214-031502.123-autopilot-42.mcap")
+    earlier = log_path("sitl", "logs", time_ns=1_797_218_101_999_000_000, pid=99999)
+    assert sorted([path.name, earlier.name]) == [earlier.name, path.name]   # names sort by time
+    with pytest.raises(ValueError):
+        log_path("auto pilot")
+
+
+def test_bad_metadata_is_refused_before_any_file_exists(tmp_path):
+    with pytest.raises(ValueError, match="vehicle.mass"):
+        McapRecorder(tmp_path / "a.mcap", {"vehicle": {"mass": math.nan}})
+    with pytest.raises(TypeError):
+        McapRecorder(tmp_path / "b.mcap", {"vehicle": ["not", "a", "mapping"]})
+    with pytest.raises(ValueError, match="reserved"):
+        McapRecorder(tmp_path / "c.mcap", {"taipan.recording": {}})
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("where", ["parent is a file", "read-only filesystem", "file exists"])
+def test_unwritable_destination_is_a_clear_error_at_start(tmp_path, where):
+    if where == "parent is a file":
+        (tmp_path / "logs").write_text("a file, not a directory")
+        path = tmp_path / "logs" / "run.mcap"
+    elif where == "read-only filesystem":
+        path = Path("/sys/taipan-test.mcap")   # sysfs refuses new files, even to root
+    else:
+        path = tmp_path / "run.mcap"
+        path.write_bytes(b"an earlier recording")
+    with pytest.raises(RecordingError) as error:
+        McapRecorder(path)
+    assert error.value.path == path and error.value.reason
+    assert str(path) in str(error.value)
+    if where == "file exists":
+        assert path.read_bytes() == b"an earlier recording"   # never overwritten
+
+
+def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, capfd):
+    """The recorder's file descriptor is pointed at /dev/full mid-run (dup2): every later write fails
+    with a real ENOSPC, as on a full disk."""
+    path = tmp_path / "full.mcap"
+    mav = mavlink.MAVLink(None, 1, 1)
+    recorder = McapRecorder(path, flush_interval_s=0.01)
+    frames = 0
+    for i in range(50):
+        recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
+        frames += 1
+    deadline = time.monotonic() + 5
+    while recorder.recorded < frames and time.monotonic() < deadline:
+        time.sleep(0.01)
+    full = os.open("/dev/full", os.O_WRONLY)
+    os.dup2(full, recorder._file.fileno())
+    os.close(full)
+    for i in range(50, 2000):                    # the "control loop" keeps going
+        recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
+        frames += 1
+        if i % 100 == 0:
+            time.sleep(0.02)
+    recorder.close()
+    assert recorder.failure and "No space left on device" in recorder.failure
+    assert not recorder.ok and "No space left on device" in recorder.health
+    assert recorder.recorded + recorder.dropped == frames      # nothing lost silently
+    assert recorder.dropped >= frames - 50
+    assert capfd.readouterr().err.count("failed: No space left on device") == 1   # reported once
+    kept = list(iter_records(path))
+    assert len(kept) == recorder.recorded and not is_complete(path)
+
+
+def test_record_after_close_is_counted(tmp_path):
+    recorder = McapRecorder(tmp_path / "x.mcap")
+    recorder.close()
+    recorder.close()                              # idempotent
+    recorder.record("out", "sim", mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None)))
+    assert recorder.dropped == 1 and is_complete(tmp_path / "x.mcap")
+
+
+def test_every_truncation_of_a_file_reads_a_prefix_without_error(recorded_run, tmp_path):
+    path, _ = recorded_run
+    full = [r.data["_raw"] for r in iter_records(path)]
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    step = max(1, len(data) // 150)
+    for size in list(range(0, len(data), step)) + [len(data) - 1]:
+        cut.write_bytes(data[:size])
+        if size < 8:
+            continue   # not even the MCAP magic: not a recording at all
+        got = [r.data["_raw"] for r in iter_records(cut)]
+        assert got == full[:len(got)]
+        assert not is_complete(cut)
+    # The data section alone (summary and footer cut off) still holds every message.
+    with open(path, "rb") as stream:
+        summary_start = make_reader(stream).get_summary() and _summary_start(path)
+    cut.write_bytes(data[:summary_start])
+    assert [r.data["_raw"] for r in iter_records(cut)] == full
+
+
+def _summary_start(path):
+    from mcap.records import Footer
+    from mcap.stream_reader import StreamReader
+    with open(path, "rb") as stream:
+        stream.seek(-(8 + 1 + 8 + 20), 2)
+        footer = next(StreamReader(stream, skip_magic=True).records)
+    assert isinstance(footer, Footer)
+    return footer.summary_start
+
+
+def start_helper(log, port):
+    proc = subprocess.Popen([sys.executable, str(HELPER), str(log), str(port), "--rate", "1000"],
+                            stdout=subprocess.PIPE, text=True)
+    assert proc.stdout.readline().strip() == "READY"
+    return proc
+
+
+def receive_for(link, seconds):
+    got = []
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline:
+        got += link.poll(0.05)
+    return got
+
+
+def test_sigkill_loses_at_most_the_last_second_and_recover_writes_a_complete_copy(tmp_path):
+    log = tmp_path / "killed.mcap"
+    with MavlinkUdpLink("test", bind=LOOPBACK) as receiver:
+        proc = start_helper(log, receiver.port)
+        received = receive_for(receiver, 2.5)
+        proc.kill()
+        proc.wait(10)
+        received += receive_for(receiver, 0.2)    # what was in flight when it died
+    assert len(received) > 1000, "the helper should have sent ~2500 messages"
+    assert not is_complete(log)
+    sent_frames = [bytes(m.get_msgbuf()) for m in received]
+    kept = [r.data["_raw"] for r in iter_records(log)]
+    assert kept == sent_frames[:len(kept)]                        # an exact prefix, nothing reordered
+    lost = len(sent_frames) - len(kept)
+    # 1000 messages/s: losing at most about 1 s (the contract) means at most ~1000 messages.
+    assert lost <= 1000, f"lost {lost} messages"
+    print(f"SIGKILL: {len(sent_frames)} sent, {len(kept)} recovered, {lost} lost")
+    out = tmp_path / "recovered.mcap"
+    report = recover(log, out)
+    assert report.messages == len(kept) and not report.source_complete
+    assert is_complete(out)
+    with open(out, "rb") as stream:
+        assert sum(1 for _ in make_reader(stream).iter_messages()) == len(kept)
+    assert read_metadata(out)["run"]["process"] == "steady_recorder"
+    assert [r.data["_raw"] for r in iter_records(out)] == kept
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_sigterm_and_sigint_finish_the_file_with_its_summary(tmp_path, signum):
+    log = tmp_path / "stopped.mcap"
+    with MavlinkUdpLink("test", bind=LOOPBACK) as receiver:
+        proc = start_helper(log, receiver.port)
+        received = receive_for(receiver, 1.0)
+        proc.send_signal(signum)
+        out, _ = proc.communicate(timeout=20)
+        received += receive_for(receiver, 0.2)
+    assert proc.returncode == 0
+    assert f"SENT {len(received)} RECORDED {len(received)} DROPPED 0" in out
+    assert is_complete(log)
+    summary = summarize(log)
+    assert summary.complete and summary.message_count == len(received) and summary.sim_time
+    assert [r.data["_raw"] for r in iter_records(log)] == [bytes(m.get_msgbuf()) for m in received]
+
+
+def test_recover_refuses_to_overwrite(recorded_run, tmp_path):
+    path, _ = recorded_run
+    with pytest.raises(ValueError):
+        recover(path, path)
+    existing = tmp_path / "exists.mcap"
+    shutil.copy(path, existing)
+    with pytest.raises(FileExistsError):
+        recover(path, existing)
