@@ -13,6 +13,7 @@ import sys
 SUBCOMMAND_MODULES = [
     "taipan.design_cmd",   # taipan design
     "taipan.compare",      # taipan compare
+    "taipan.logtools",     # taipan log info|plot|export|recover
 ]
 
 

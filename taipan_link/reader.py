@@ -55,9 +55,23 @@ class LogRecord(NamedTuple):
         return self.topic.split("/")[3]
 
 
+class NotARecording(ValueError):
+    """The file is not an MCAP file at all (no MCAP magic at its start)."""
+
+
+def _open(path: Path | str):
+    """Open a recording for reading; NotARecording if it does not even start like an MCAP file."""
+    stream = open(path, "rb")
+    if stream.read(len(MAGIC)) != MAGIC:
+        stream.close()
+        raise NotARecording(f"{path}: not an MCAP file")
+    stream.seek(0)
+    return stream
+
+
 def is_complete(path: Path | str) -> bool:
     """True if the file ends with a footer and a readable summary (it was closed properly)."""
-    with open(path, "rb") as stream:
+    with _open(path) as stream:
         return _summary_or_none(stream) is not None
 
 
@@ -104,7 +118,7 @@ def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
     """(topic, mcap Message) in file order, complete or crashed file alike; `scan` gets why a crashed
     file's reading stopped."""
     wanted = None if topics is None else set(topics)
-    with open(path, "rb") as stream:
+    with _open(path) as stream:
         if _summary_or_none(stream) is not None:
             stream.seek(0)
             for _, channel, message in make_reader(stream).iter_messages(topics=wanted, log_time_order=False):
@@ -136,7 +150,7 @@ def iter_records(path: Path | str, topics: Iterable[str] | None = None) -> Itera
 
 def read_metadata(path: Path | str) -> dict[str, dict[str, str]]:
     """The file's metadata records, name -> key -> value (complete or crashed file)."""
-    with open(path, "rb") as stream:
+    with _open(path) as stream:
         if _summary_or_none(stream) is not None:
             stream.seek(0)
             return {m.name: dict(m.metadata) for m in make_reader(stream).iter_metadata()}
@@ -229,7 +243,7 @@ def recover(path: Path | str, output: Path | str) -> RecoveryReport:
     complete = is_complete(path)
     scan = _LinearScan()
     count = 0
-    with open(path, "rb") as stream, open(output, "xb") as out:
+    with _open(path) as stream, open(output, "xb") as out:
         writer = Writer(out, compression=CompressionType.ZSTD)
         writer.start(profile="", library="taipan-sitl recover")
         schema_ids: dict[int, int] = {}

@@ -1,0 +1,285 @@
+"""`taipan log info|plot|export|recover`: look into MCAP recordings (complete or crashed alike).
+
+Everything reads through `taipan_link.reader`, so a file left by a killed process shows everything up
+to its last flushed chunk.
+"""
+from __future__ import annotations
+
+import csv
+import json
+import math
+import sys
+from dataclasses import asdict
+from datetime import datetime, timezone
+from pathlib import Path
+
+from taipan_link.reader import NotARecording, iter_records, recover, summarize
+
+# Which end a standard message is read from when a file has both (e.g. one process recording both
+# links): the autopilot's view, state and setpoints received, commands and internals sent.
+PREFERRED_DIRECTION = {
+    "ODOMETRY": "in", "HIL_STATE_QUATERNION": "in", "SET_POSITION_TARGET_LOCAL_NED": "in",
+    "SET_POSITION_TARGET_GLOBAL_INT": "in", "HIL_ACTUATOR_CONTROLS": "out", "NAMED_VALUE_FLOAT": "out",
+}
+POSITION_TARGET_IGNORE_Z = 4   # MAVLink POSITION_TARGET_TYPEMASK_Z_IGNORE (bit 2)
+FIN_CHANNELS = (("controls[0] stern plane", 0), ("controls[1] rudder", 1), ("controls[2] propeller", 2))
+
+
+def register(subparsers) -> None:
+    parser = subparsers.add_parser("log", help="inspect, plot, export or recover MCAP recordings",
+                                   description=__doc__.split("\n\n")[0])
+    verbs = parser.add_subparsers(dest="log_command", metavar="VERB", required=True)
+
+    info = verbs.add_parser("info", help="duration, message counts per topic, metadata, completeness")
+    info.add_argument("file", type=Path)
+    info.add_argument("--json", action="store_true", help="print one JSON object")
+    info.set_defaults(func=run_info)
+
+    plot = verbs.add_parser("plot", help="depth, setpoint, pitch, fins, sigma and u against time")
+    plot.add_argument("file", type=Path)
+    plot.add_argument("-o", "--output", type=Path, required=True, help="PNG file to write")
+    plot.set_defaults(func=run_plot)
+
+    export = verbs.add_parser("export", help="one CSV per topic, flat columns (controls_0, ...)")
+    export.add_argument("file", type=Path)
+    export.add_argument("--csv", action="store_true", required=True, help="write CSV (the one format)")
+    export.add_argument("-o", "--output", type=Path, help="directory (default: FILE's name + _csv)")
+    export.set_defaults(func=run_export)
+
+    rec = verbs.add_parser("recover", help="write a complete, indexed copy of a crashed recording")
+    rec.add_argument("file", type=Path)
+    rec.add_argument("-o", "--output", type=Path, help="default: FILE's name + .recovered.mcap")
+    rec.set_defaults(func=run_recover)
+
+
+def _fail(verb: str, message: str) -> int:
+    print(f"taipan log {verb}: {message}", file=sys.stderr)
+    return 2
+
+
+def _guard(verb: str, action, args) -> int:
+    """Turn the expected failures (missing file, not a recording, existing output) into exit 2."""
+    try:
+        return action(args)
+    except (FileNotFoundError, IsADirectoryError, PermissionError, FileExistsError) as exc:
+        return _fail(verb, f"{exc.strerror}: {exc.filename}")
+    except (NotARecording, ValueError) as exc:
+        return _fail(verb, str(exc))
+
+
+# -- info ------------------------------------------------------------------------------------------
+
+def run_info(args) -> int:
+    return _guard("info", _info, args)
+
+
+def _info(args) -> int:
+    summary = summarize(args.file)
+    if args.json:
+        document = asdict(summary)
+        document["duration_s"] = summary.duration_s
+        print(json.dumps(document, indent=2))
+        return 0
+    state = "complete" if summary.complete else f"INCOMPLETE (no summary; reading stopped: {summary.stopped})"
+    print(f"{summary.path}: {state}")
+    if summary.first_log_time is not None:
+        start = datetime.fromtimestamp(summary.first_log_time / 1e9, tz=timezone.utc)
+        print(f"  start     {start.isoformat(timespec='milliseconds')}")
+        print(f"  duration  {summary.duration_s:.3f} s wall clock", end="")
+        if summary.sim_time:
+            span = (summary.last_publish_time - summary.first_publish_time) / 1e9
+            print(f", {span:.3f} s simulation time", end="")
+        print()
+    print(f"  messages  {summary.message_count} on {len(summary.topics)} topics")
+    width = max((len(t) for t in summary.topics), default=0)
+    for topic, stats in summary.topics.items():
+        print(f"    {topic:<{width}}  {stats.count:>8}")
+    for name, values in summary.metadata.items():
+        print(f"  metadata {name}")
+        for key, value in values.items():
+            print(f"    {key} = {value}")
+    return 0
+
+
+# -- plot ------------------------------------------------------------------------------------------
+
+def _pitch_from_quaternion(q) -> float:
+    """theta (rad, > 0 nose up) from MAVLink's [w, x, y, z] body-to-NED quaternion (ZYX Euler)."""
+    w, x, y, z = q
+    return math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+
+
+def _choose_topics(topics, name):
+    """The topic to read `name` from: the preferred direction if recorded, else any other."""
+    candidates = sorted(t for t in topics if t.split("/")[-1] == name)
+    preferred = [t for t in candidates if t.split("/")[2] == PREFERRED_DIRECTION[name]]
+    return (preferred or candidates)[:1]
+
+
+def plot_series(path: Path | str) -> tuple[dict[str, tuple[list[float], list[float]]], dict[str, str], str]:
+    """(series name -> (t [s], values), absent quantity -> why, time axis label) from the standard
+    messages."""
+    summary = summarize(path)
+    chosen = {name: _choose_topics(summary.topics, name) for name in PREFERRED_DIRECTION}
+    wanted = {topic for topics in chosen.values() for topic in topics}
+    state_topic = (chosen["ODOMETRY"] or chosen["HIL_STATE_QUATERNION"])[:1]
+    if summary.sim_time:
+        label = "simulation time [s]"
+        def seconds(record):
+            # A frame recorded before the simulation clock started carries the wall clock: put it at t = 0.
+            return 0.0 if record.publish_time == record.log_time else record.publish_time / 1e9
+    else:
+        label = "wall time since first message [s]"
+        def seconds(record):
+            return (record.log_time - summary.first_log_time) / 1e9
+    series: dict[str, tuple[list[float], list[float]]] = {}
+
+    def add(name, t, value):
+        ts, vs = series.setdefault(name, ([], []))
+        ts.append(t)
+        vs.append(math.nan if value is None else value)
+
+    for record in iter_records(path, wanted):
+        t, data, name = seconds(record), record.data, record.msg_name
+        if record.topic in state_topic:
+            if name == "ODOMETRY":
+                add("depth", t, data["z"])
+                add("pitch_deg", t, math.degrees(_pitch_from_quaternion(data["q"])))
+            else:
+                add("depth", t, -data["alt"] / 1000.0)   # alt: mm, up
+                add("pitch_deg", t, math.degrees(_pitch_from_quaternion(data["attitude_quaternion"])))
+        elif name == "SET_POSITION_TARGET_LOCAL_NED" and not data["type_mask"] & POSITION_TARGET_IGNORE_Z:
+            add("setpoint", t, data["z"])
+        elif name == "SET_POSITION_TARGET_GLOBAL_INT" and not data["type_mask"] & POSITION_TARGET_IGNORE_Z:
+            add("setpoint", t, -data["alt"])              # ArduSub: alt = -depth
+        elif name == "HIL_ACTUATOR_CONTROLS":
+            for label_, index in FIN_CHANNELS:
+                add(label_, t, data["controls"][index])
+        elif name == "NAMED_VALUE_FLOAT" and data["name"] in ("sigma", "u"):
+            add(data["name"], t, data["value"])
+    absent = {}
+    if "depth" not in series:
+        absent["depth"] = absent["pitch_deg"] = "no ODOMETRY or HIL_STATE_QUATERNION"
+    if "setpoint" not in series:
+        absent["setpoint"] = "no SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT with z"
+    if FIN_CHANNELS[0][0] not in series:
+        absent["fins"] = "no HIL_ACTUATOR_CONTROLS"
+    for name in ("sigma", "u"):
+        if name not in series:
+            absent[name] = f"no NAMED_VALUE_FLOAT named {name!r}"
+    return series, absent, label
+
+
+def run_plot(args) -> int:
+    return _guard("plot", _plot, args)
+
+
+def _plot(args) -> int:
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    series, absent, label = plot_series(args.file)
+    if not series:
+        return _fail("plot", f"{args.file}: none of the standard messages ("
+                     + "; ".join(f"{k}: {v}" for k, v in absent.items()) + ")")
+    t_end = max(ts[-1] for ts, _ in series.values())
+    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(10, 10))
+    fins = [name for name, _ in FIN_CHANNELS]
+    panels = [  # (axes, quantities shown, series of each, y label)
+        (axes[0], {"depth": ["depth"], "setpoint": ["setpoint"]}, "depth [m]"),
+        (axes[1], {"pitch_deg": ["pitch_deg"]}, "pitch [deg]"),
+        (axes[2], {"fins": fins}, "command / fin limit [-]"),
+        (axes[3], {"sigma": ["sigma"], "u": ["u"]}, "sigma, u [-]"),
+    ]
+    for ax, quantities, ylabel in panels:
+        for names in quantities.values():
+            for name in names:
+                if name not in series:
+                    continue
+                ts, vs = series[name]
+                if name == "setpoint":   # a setpoint holds until the next one: a step to the end
+                    ax.step(ts + [t_end], vs + vs[-1:], where="post", linestyle="--", label=name)
+                else:
+                    ax.plot(ts, vs, label=name, linewidth=1)
+        missing = [f"{q}: {absent[q]}" for q in quantities if q in absent]
+        if missing:
+            ax.text(0.5, 0.5, "absent\n" + "\n".join(missing), transform=ax.transAxes,
+                    ha="center", va="center", color="gray")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        if ax.get_legend_handles_labels()[0]:
+            ax.legend(loc="best", fontsize="small")
+    axes[0].invert_yaxis()   # depth grows downwards
+    axes[-1].set_xlabel(label)
+    fig.suptitle(Path(args.file).name)
+    fig.tight_layout()
+    args.output.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(args.output, dpi=100)
+    plt.close(fig)
+    print(f"wrote {args.output}")
+    for quantity, why in absent.items():
+        print(f"absent: {quantity} ({why})")
+    return 0
+
+
+# -- export ----------------------------------------------------------------------------------------
+
+def flat_row(data: dict) -> dict[str, object]:
+    """One CSV row: arrays become name_0, name_1, ...; null (NaN) an empty cell; _raw base64."""
+    import base64
+    row: dict[str, object] = {}
+    for key, value in data.items():
+        if key == "_raw":
+            row[key] = base64.b64encode(value).decode()
+        elif isinstance(value, list):
+            for i, item in enumerate(value):
+                row[f"{key}_{i}"] = "" if item is None else item
+        else:
+            row[key] = "" if value is None else value
+    return row
+
+
+def run_export(args) -> int:
+    return _guard("export", _export, args)
+
+
+def _export(args) -> int:
+    out_dir = args.output or args.file.with_name(args.file.stem + "_csv")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    files, writers, counts = {}, {}, {}
+    try:
+        for record in iter_records(args.file):
+            row = {"log_time_ns": record.log_time, "publish_time_ns": record.publish_time, **flat_row(record.data)}
+            writer = writers.get(record.topic)
+            if writer is None:
+                name = record.topic.strip("/").replace("/", "_") + ".csv"
+                files[record.topic] = open(out_dir / name, "w", newline="")
+                writer = writers[record.topic] = csv.DictWriter(files[record.topic], fieldnames=list(row))
+                writer.writeheader()
+                counts[record.topic] = 0
+            writer.writerow(row)
+            counts[record.topic] += 1
+    finally:
+        for stream in files.values():
+            stream.close()
+    for topic, count in sorted(counts.items()):
+        print(f"{out_dir / (topic.strip('/').replace('/', '_') + '.csv')}: {count} rows")
+    return 0
+
+
+# -- recover ---------------------------------------------------------------------------------------
+
+def run_recover(args) -> int:
+    return _guard("recover", _recover, args)
+
+
+def _recover(args) -> int:
+    output = args.output or args.file.with_name(args.file.stem + ".recovered.mcap")
+    report = recover(args.file, output)
+    if report.source_complete:
+        print(f"{report.source} was already complete; copied {report.messages} messages to {report.output}")
+    else:
+        print(f"recovered {report.messages} messages from {report.source} into {report.output} "
+              f"(reading stopped: {report.stopped or 'end of file'})")
+    return 0
