@@ -144,13 +144,14 @@ class AutopilotCore:
             out += self._sim_heartbeat()
         return out + self._due_telemetry()
 
-    def idle(self) -> list[tuple[str, object]]:
+    def idle(self, sim_hello: bool = True) -> list[tuple[str, object]]:
         """No frames flowing (before the first, or the SITL went quiet): a heartbeat on each link.
 
         The process calls this once a wall second; it keeps a GCS informed and tells the SITL we are up.
+        ``sim_hello=False``: the process sent the SITL something within the last second already.
         """
         out = [(GCS, self._heartbeat())]
-        if self._sim_link_open():
+        if sim_hello and self._sim_link_open():
             out.append((SIM, self._heartbeat()))
         return out
 

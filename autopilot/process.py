@@ -73,6 +73,7 @@ class AutopilotProcess:
         self.stderr = stderr
         self.stopping = False
         self.internal_errors = 0
+        self.last_sim_send = -math.inf
         self.scheduler = SchedulerStats(1.0 / core.rate_hz)
 
     # ------------------------------------------------------------------ plumbing
@@ -80,6 +81,8 @@ class AutopilotProcess:
         if self.recorder is not None:
             self.recorder.sim_time_ns = self.core.clock_us * 1000
         for link, msg in outgoing:
+            if link == SIM:
+                self.last_sim_send = time.monotonic()
             try:
                 self.links[link].send(msg)
             except ValueError as exc:  # a message we built cannot be encoded: our bug, not fatal
@@ -126,7 +129,8 @@ class AutopilotProcess:
                 last_frame = time.monotonic()
             now = time.monotonic()
             if now - last_frame > FRAME_SILENCE_S and now >= next_idle:
-                self._send(self.core.idle())
+                # One hello a second at most, however it was triggered (arming sends one at once).
+                self._send(self.core.idle(sim_hello=now - self.last_sim_send >= IDLE_HEARTBEAT_S))
                 next_idle = now + IDLE_HEARTBEAT_S
 
     def _run_realtime(self) -> None:
