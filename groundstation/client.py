@@ -80,8 +80,8 @@ class BadInput(GcsError, ValueError):
     """Refused locally, nothing sent."""
 
 
-def parse_connection(url: str) -> tuple[tuple[str, int], tuple[str, int] | None]:
-    """MAVProxy-style connection string -> (bind address, fixed remote or None).
+def parse_connection(url: str) -> tuple[tuple[str, int] | None, tuple[str, int] | None]:
+    """MAVProxy-style connection string -> (bind address or None, fixed remote or None).
 
     ``udp:HOST:PORT`` / ``udpin:HOST:PORT`` listen on HOST:PORT and answer whoever talks (the vehicle
     sends its telemetry there: ``udp:127.0.0.1:14550``); ``udpout:HOST:PORT`` sends to a vehicle that
@@ -95,7 +95,7 @@ def parse_connection(url: str) -> tuple[tuple[str, int], tuple[str, int] | None]
     if not 0 < port < 65536:
         raise BadInput(f"connection {url!r}: port {port} out of 1..65535")
     if scheme == "udpout":
-        return ("127.0.0.1" if host in ("127.0.0.1", "localhost") else "0.0.0.0", 0), (host, port)
+        return None, (host, port)  # the link binds an ephemeral port on the interface reaching host
     return (host, port), None
 
 
@@ -252,7 +252,15 @@ class GroundStation:
                     return msg
 
     def wait_heartbeat(self, timeout_s: float = 5.0):
-        """Wait for the vehicle's heartbeat and lock onto its system id."""
+        """Wait for the vehicle's heartbeat and lock onto its system id.
+
+        A vehicle beats once a second; asking every system for a HEARTBEAT now (MAV_CMD_REQUEST_MESSAGE
+        broadcast, target 0) usually gets one at once. A vehicle without the command answers UNSUPPORTED
+        and the 1 Hz beat still arrives.
+        """
+        if self.link.remote is not None:
+            self.link.send(mavlink.MAVLink_command_long_message(
+                0, 0, mavlink.MAV_CMD_REQUEST_MESSAGE, 0, mavlink.MAVLINK_MSG_ID_HEARTBEAT, 0, 0, 0, 0, 0, 0))
         msg = self.wait_for(lambda m: m.get_type() == "HEARTBEAT", timeout_s, "a vehicle HEARTBEAT")
         if self.target_system is None:
             self.target_system = msg.get_srcSystem()

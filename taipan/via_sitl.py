@@ -1,0 +1,161 @@
+"""Real-process runs as `Trajectory` records: what `taipan run` reports and `taipan compare --via-sitl` uses.
+
+A run's trajectory is read back from the autopilot's MCAP log, one row per sim-link frame (full rate,
+stamped with simulation time), holding what the autopilot saw and did:
+- the state it observed: its own estimator (`autopilot.estimator.GroundTruthEstimator`) fed with the
+  recorded ODOMETRY frames, so z, theta, q, w, u are exactly its float32 inputs;
+- the command it answered with: HIL_ACTUATOR_CONTROLS `controls[0]` x FIN_MAX_DEG (as sent, so clipped
+  at the fin limit when FIN_LIMIT is on, where the in-process record keeps the law's unclipped value);
+- sigma, u and z_ref: its NAMED_VALUE_FLOAT telemetry, which the launcher requests at every control tick
+  (a lower rate is held between samples, as the autopilot holds its command).
+
+The fin angle the stern planes actually had is the simulator's internal state and is on no MAVLink
+message, so in lockstep it is recovered by replaying the simulator (`taipan_sitl.simulation`, the same
+vehicle file, checked by its sha256) on the commands it received; the replay must reproduce the recorded
+depth to float32 precision, or the log is refused. In real time the frames and the commands are not in
+lockstep, so no replay is possible: delta_s is then the commanded angle (meta["delta_s_source"] says so).
+"""
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.estimator import GroundTruthEstimator
+from taipan.trajectory import Trajectory
+from taipan_link import iter_records, read_metadata
+
+# The replayed simulator must give the recorded depths to this: ODOMETRY carries float32, whose spacing
+# near 2 m is 2.4e-7 m; 1e-5 m leaves room for that and nothing else (a wrong vehicle is off by cm).
+REPLAY_TOLERANCE_M = 1e-5
+SIM_TOPICS = ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_CONTROLS",
+              "/gcs/out/NAMED_VALUE_FLOAT", "/gcs/out/PARAM_VALUE")
+
+
+class LogError(ValueError):
+    """A log that cannot give a trajectory (missing messages, replay mismatch)."""
+
+
+def _decode(raw: bytes):
+    """The pymavlink message of one recorded frame (exactly what the process sent or received)."""
+    parser = mavlink.MAVLink(None)
+    parser.robust_parsing = True
+    return parser.parse_char(raw)
+
+
+def read_autopilot_log(path: str | Path) -> dict:
+    """Per-frame arrays from an autopilot log: t (s), z, theta, q, w, u, stern (controls[0]), sigma, u_sw,
+    z_ref, plus the autopilot's parameters as they were at the end of the run."""
+    metadata = read_metadata(path)
+    params = {name: float(value) for name, value in metadata.get("taipan.params", {}).items()}
+    estimator = GroundTruthEstimator()
+    frames: dict[int, tuple] = {}           # time_usec -> observation at that frame
+    stern: dict[int, float] = {}            # time_usec -> controls[0] answered
+    named: dict[str, dict[int, float]] = {"sigma": {}, "u": {}, "z_ref": {}}
+    fin_max_deg: dict[int, float] = {}      # time_usec -> FIN_MAX_DEG in force when it was answered
+    for record in iter_records(path, SIM_TOPICS):
+        data = record.data
+        if record.msg_name == "ODOMETRY":
+            estimator.update(_decode(data["_raw"]))
+        elif record.msg_name == "HIL_SENSOR":
+            obs = estimator.observation
+            if obs is not None and data["time_usec"] not in frames:
+                frames[data["time_usec"]] = (obs.depth, obs.pitch, obs.q, obs.w, obs.u)
+        elif record.msg_name == "HIL_ACTUATOR_CONTROLS":
+            stern.setdefault(data["time_usec"], data["controls"][0])
+            fin_max_deg.setdefault(data["time_usec"], params["FIN_MAX_DEG"])
+        elif record.msg_name == "NAMED_VALUE_FLOAT" and data["name"] in named:
+            named[data["name"]][record.publish_time // 1000] = data["value"]  # publish time = sim time
+        elif record.msg_name == "PARAM_VALUE":
+            params[data["param_id"]] = float(data["param_value"])
+    times = sorted(t for t in frames if t in stern)
+    if len(times) < 2:
+        raise LogError(f"{path}: fewer than 2 answered sim-link frames")
+    columns = {"t": np.array(times) / 1e6}
+    for i, key in enumerate(("z", "theta", "q", "w", "u")):
+        columns[key] = np.array([frames[t][i] for t in times])
+    columns["stern"] = np.array([stern[t] for t in times])
+    columns["delta_s_cmd"] = columns["stern"] * np.radians([fin_max_deg[t] for t in times])
+    for name, key in (("sigma", "sigma"), ("u", "u_switch"), ("z_ref", "z_ref")):
+        columns[key] = _held(named[name], times, name, path)
+    columns["params"] = params
+    columns["metadata"] = metadata
+    return columns
+
+
+def _held(samples: dict[int, float], times: list[int], name: str, path) -> np.ndarray:
+    """Value of a telemetry series at each frame time: the latest sample at or before it."""
+    if not samples or min(samples) > times[0]:
+        raise LogError(f"{path}: no NAMED_VALUE_FLOAT {name!r} at the first frame")
+    keys = sorted(samples)
+    idx = np.searchsorted(keys, times, side="right") - 1
+    return np.array([samples[keys[i]] for i in idx])
+
+
+def replay_fins(sitl_log: str | Path, run: dict, stern_by_frame, rudder_prop_by_frame,
+                recorded_z: np.ndarray) -> tuple[np.ndarray, float]:
+    """The stern-plane angle at each frame, by replaying the simulator on the commands it received;
+    also the largest depth difference between the replay and the recording."""
+    from taipan_sitl import model as mdl
+    from taipan_sitl.process import command_from_controls
+    from taipan_sitl.simulation import Simulation
+    from taipan_sitl.vehicle import load_vehicle
+
+    vehicle_meta, run_meta = run["taipan.vehicle"], run["taipan.run"]
+    vehicle = load_vehicle(vehicle_meta["path"])
+    if vehicle.sha256 != vehicle_meta["sha256"]:
+        raise LogError(f"{sitl_log}: vehicle file {vehicle_meta['path']} changed since the run")
+    paper = run_meta["paper"] == "true"
+    model = mdl.TaipanModel(vehicle, ideal_fins=paper)
+    sim = Simulation(model, float(run_meta["rate_hz"]), state=model.trim_state(depth=float(run_meta["initial_depth"])))
+    command = model.trim_command()
+    n = len(recorded_z)
+    fins, replayed_z = np.empty(n), np.empty(n)
+    for k in range(n):
+        fins[k], replayed_z[k] = sim.state[mdl.FIN_S], sim.state[mdl.POS_D]
+        controls = [stern_by_frame[k], *rudder_prop_by_frame[k]] + [0.0] * 13
+        try:  # the SITL's own conversion and checks; a refused command holds the last one, as it does
+            command = command_from_controls(controls, model.fin_max_rad, model.rpm_max, paper)
+        except ValueError:
+            pass
+        sim.advance(command)
+    error = float(np.max(np.abs(replayed_z - recorded_z)))
+    if error > REPLAY_TOLERANCE_M:
+        raise LogError(f"{sitl_log}: replaying the simulator misses the recorded depth by {error:.3g} m "
+                       f"(> {REPLAY_TOLERANCE_M:g} m): not a lockstep run of this vehicle")
+    return fins, error
+
+
+def _rudder_and_propeller(path, times: list[int]) -> list[tuple[float, float]]:
+    answers = {}
+    for record in iter_records(path, ["/sim/out/HIL_ACTUATOR_CONTROLS"]):
+        answers.setdefault(record.data["time_usec"], record.data["controls"][1:3])
+    return [tuple(answers[t]) for t in times]
+
+
+def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, controller: str,
+                         scenario: str) -> Trajectory:
+    """The Trajectory of one run from its two logs (the SITL's gives the vehicle, mode and clock)."""
+    cols = read_autopilot_log(autopilot_log)
+    params = cols.pop("params")
+    metadata = cols.pop("metadata")
+    stern = cols.pop("stern")
+    times_us = [round(t * 1e6) for t in cols["t"]]
+    sitl_run = read_metadata(sitl_log)
+    paper = sitl_run["taipan.run"]["paper"] == "true"
+    realtime = sitl_run["taipan.run"]["mode"] != "lockstep"
+    meta = {"rate_hz": float(metadata["taipan.run"]["rate_hz"]), "params": params,
+            "fin_max_deg": None if paper else params["FIN_MAX_DEG"],
+            "logs": {"autopilot": str(autopilot_log), "sitl": str(sitl_log)}}
+    if realtime:
+        cols["delta_s"] = cols["delta_s_cmd"].copy()
+        meta["delta_s_source"] = "commanded angle (real time: frames and commands not in lockstep)"
+    else:
+        cols["delta_s"], meta["replay_max_depth_error_m"] = replay_fins(
+            sitl_log, sitl_run, stern, _rudder_and_propeller(autopilot_log, times_us), cols["z"])
+        meta["delta_s_source"] = "simulator replay on the recorded commands"
+    return Trajectory(controller=controller, mode="paper" if paper else "saturated", scenario=scenario,
+                      source="sitl", meta=meta, **cols)
