@@ -14,6 +14,7 @@ SUBCOMMAND_MODULES = [
     "taipan.design_cmd",   # taipan design
     "taipan.compare",      # taipan compare
     "taipan.logtools",     # taipan log info|plot|export|recover
+    "taipan.launcher",     # taipan run, taipan up
 ]
 
 
