@@ -145,6 +145,7 @@ class Sitl:
         self.paper = self.model.ideal_fins
         self.stopping = False          # set by a signal handler: finish the frame, then stop
         self._next_heartbeat_us = 0
+        self._set_clock()  # sim time exists from the start: what arrives before frame 0 is at t = 0
 
     # ---------------------------------------------------------------- helpers
     @property
@@ -237,14 +238,18 @@ class Sitl:
                 return True
 
     def _run_realtime(self) -> int:
+        """Frame k at start + k / rate on the wall clock (computed from k: no drift), the latest good
+        command applied; frames up to and including the duration, like lockstep."""
         period = 1.0 / self.rate_hz
         start = time.monotonic()
         last_answer = start
         lost = False
-        while not self._finished():
+        while True:
             self._set_clock()
             self._send_frame()
-            deadline = start + self.sim.periods * period + period  # of the next frame: no drift
+            if self._finished():
+                return EXIT_OK
+            deadline = start + (self.sim.periods + 1) * period
             while True:
                 for msg in self.link.poll(max(0.0, deadline - time.monotonic())):
                     if msg.get_type() == "HIL_ACTUATOR_CONTROLS" and self._accept(msg):
@@ -261,5 +266,3 @@ class Sitl:
             if now > deadline + period:
                 self.stats.late_frames += 1
             self.sim.advance(self.command)
-        self._set_clock()
-        return EXIT_OK

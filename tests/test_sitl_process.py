@@ -1,0 +1,272 @@
+"""taipan-sitl as a real process on loopback, driven by a scripted autopilot on a real UDP link.
+
+The stand-in autopilot is a `MavlinkUdpLink` the test steers message by message, so each protocol rule
+(wait for the autopilot, frame order, lockstep handshake, rejected commands, peer loss) is seen from
+outside exactly as the real autopilot sees it. Ephemeral ports throughout: tests run in parallel.
+"""
+import math
+import signal
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from taipan.launcher import ManagedProcess
+from taipan_link import reader
+from taipan_link.udp import MavlinkUdpLink
+from taipan_sitl.model import TaipanModel
+from taipan_sitl.process import EXIT_PEER_LOST, Sitl, pressure_hpa
+
+NEUTRAL = [0.0] * 16
+CRUISE = [0.0, 0.0, 1013.8912 / 1525.0] + [0.0] * 13   # the trim rpm, normalised
+
+
+def start_sitl(tmp_path, *flags):
+    proc = ManagedProcess("taipan-sitl", [sys.executable, "-m", "taipan_sitl", "--sim-port", "0",
+                                          "--log-dir", str(tmp_path), *flags], echo_stderr=False)
+    return proc, proc.read_port("SIM_PORT")
+
+
+class StandIn:
+    """The autopilot's side of the sim link, scripted."""
+
+    def __init__(self, port):
+        self.link = MavlinkUdpLink("sim", remote=("127.0.0.1", port), source_system=1, source_component=1)
+
+    def hello(self):
+        self.link.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 3, 3))
+
+    def receive(self, timeout_s=5.0, until="HIL_SENSOR"):
+        """Messages up to and including the next `until` (or whatever came before the timeout)."""
+        got, deadline = [], time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            for msg in self.link.poll(0.05):
+                got.append(msg)
+                if msg.get_type() == until:
+                    return got
+        return got
+
+    def answer(self, t_us, controls=CRUISE):
+        self.link.send(mavlink.MAVLink_hil_actuator_controls_message(t_us, controls, 0, 1))
+
+    def close(self):
+        self.link.close()
+
+
+@pytest.fixture
+def sitl(tmp_path):
+    procs = []
+
+    def launch(*flags):
+        proc, port = start_sitl(tmp_path, *flags)
+        procs.append(proc)
+        return proc, StandIn(port)
+    yield launch
+    for proc in procs:
+        proc.stop(grace_s=2.0)
+
+
+def kinds(msgs):
+    return [m.get_type() for m in msgs]
+
+
+def test_waits_for_the_autopilot_then_sends_state_odometry_sensor_and_heartbeat(sitl):
+    proc, ap = sitl()
+    time.sleep(0.5)
+    assert proc.poll() is None          # still waiting, not exited, not timed out
+    ap.hello()
+    first = ap.receive()
+    assert kinds(first) == ["HIL_STATE_QUATERNION", "ODOMETRY", "HIL_SENSOR"]
+    assert {m.time_usec for m in first} == {0}
+    more = ap.receive(1.0, until="HEARTBEAT")   # 1 Hz heartbeat, sent with frame 0
+    assert kinds(more) == ["HEARTBEAT"] and more[0].type == mavlink.MAV_TYPE_SUBMARINE
+    hsq, odo, sensor = first
+    # Trim: level at the surface, u0 = 1 m/s along north, cruise rpm: an equilibrium, so the
+    # accelerometer reads -g on z (float32: 1e-6 relative).
+    assert odo.frame_id == mavlink.MAV_FRAME_LOCAL_NED and odo.child_frame_id == mavlink.MAV_FRAME_BODY_FRD
+    assert (odo.x, odo.y, odo.z, odo.vx, odo.vy, odo.vz) == pytest.approx((0, 0, 0, 1.0, 0, 0), abs=1e-7)
+    assert list(odo.q) == pytest.approx([1, 0, 0, 0], abs=1e-7)
+    assert sensor.zacc == pytest.approx(-9.80665, rel=1e-6) and abs(sensor.xacc) < 1e-6
+    assert sensor.abs_pressure == pytest.approx(1013.25, abs=1e-4)
+    assert sensor.fields_updated == 0x1BFF
+    assert (hsq.lat, hsq.lon, hsq.alt, hsq.vx, hsq.true_airspeed) == (435200000, 39300000, 0, 100, 100)
+    assert hsq.zacc == -1000  # -1 g in mG
+
+
+def test_lockstep_waits_for_the_answer_echoing_t_and_ignores_stale_ones(sitl):
+    proc, ap = sitl("--rate", "50")
+    ap.hello()
+    ap.receive()
+    assert kinds(ap.receive(0.3)) in ([], ["HEARTBEAT"])   # no answer: no next frame (only frame 0's heartbeat)
+    ap.answer(12345)                                  # echoes no frame: stale, ignored
+    assert "HIL_SENSOR" not in kinds(ap.receive(0.3))
+    ap.answer(0)
+    nxt = ap.receive()
+    assert kinds(nxt)[-1] == "HIL_SENSOR" and nxt[-1].time_usec == 20_000
+
+
+@pytest.mark.parametrize("rate, step_us", [(10, 100_000), (500, 2_000), (30, None)])
+def test_frame_times_are_k_over_rate_at_any_supported_rate(sitl, rate, step_us):
+    proc, ap = sitl("--rate", str(rate))
+    ap.hello()
+    times = []
+    for _ in range(40):
+        t = ap.receive()[-1].time_usec
+        times.append(t)
+        ap.answer(t)
+    assert times == [round(k * 1e6 / rate) for k in range(40)]  # integer k / rate, no drift
+    if step_us:
+        assert set(np.diff(times)) == {step_us}
+
+
+def test_pressure_follows_depth_with_seawater_density():
+    # 1025 kg/m^3 and standard gravity (DESIGN.md §2): 3 m of sea water is 301.55 hPa.
+    assert pressure_hpa(3.0) - pressure_hpa(0.0) == pytest.approx(1025 * 9.80665 * 3 / 100, rel=1e-12)
+
+
+def test_initial_depth_and_its_pressure(sitl):
+    proc, ap = sitl("--depth", "3")
+    ap.hello()
+    hsq, odo, sensor = ap.receive()
+    assert odo.z == pytest.approx(3.0, abs=1e-6)
+    # float32 at ~1300 hPa resolves 1e-4 hPa
+    assert sensor.abs_pressure == pytest.approx(pressure_hpa(3.0), abs=2e-4)
+    assert sensor.pressure_alt == pytest.approx(-3.0, abs=1e-6) and hsq.alt == -3000
+
+
+def test_garbage_and_bad_commands_neither_crash_nor_stall(sitl, tmp_path):
+    proc, ap = sitl("--duration", "0.2")
+    ap.hello()
+    raw = MavlinkUdpLink("raw", remote=("127.0.0.1", ap.link.remote[1]))
+    t = ap.receive()[-1].time_usec
+    raw._sock.sendto(b"\xfd\x09garbage-not-mavlink", ap.link.remote)   # a corrupt datagram
+    ap.answer(t, [math.nan] + [0.0] * 15)                                 # NaN: rejected, counted
+    t = ap.receive()[-1].time_usec
+    assert t == 20_000                       # a rejected answer still ends the wait: no stall
+    ap.answer(t, [1.5] + [0.0] * 15)         # beyond +-1 outside paper mode
+    t = ap.receive()[-1].time_usec
+    ap.answer(t, [0.0] * 5 + [0.3] + [0.0] * 10)   # an unused channel set
+    t = ap.receive()[-1].time_usec
+    while t < 200_000:
+        ap.answer(t)
+        t = ap.receive()[-1].time_usec
+    ap.answer(t)
+    assert proc.proc.wait(5) == 0
+    proc.stop()
+    summary = " ".join(proc.stderr_tail)
+    assert "3 commands rejected" in summary and "1 bad datagrams" in summary
+    assert "actuator command rejected" in summary    # reported once, with the reason
+    raw.close()
+
+
+def test_autopilot_going_quiet_is_reported_and_the_sitl_exits_non_zero(sitl):
+    proc, ap = sitl("--timeout", "0.5")
+    ap.hello()
+    for _ in range(3):
+        t = ap.receive()[-1].time_usec
+        ap.answer(t)
+    ap.receive()
+    started = time.monotonic()
+    report = ap.receive(5.0, until="STATUSTEXT")     # we stop answering; it tells us
+    assert report and report[-1].severity == mavlink.MAV_SEVERITY_CRITICAL
+    assert "stopped answering" in report[-1].text
+    assert proc.proc.wait(5) == EXIT_PEER_LOST
+    assert time.monotonic() - started < 4.0          # bounded by --timeout, not a hang (0.5 s asked)
+    proc.stop()
+    assert any("autopilot stopped answering" in line for line in proc.stderr_tail)
+
+
+def run_in_thread(sitl_obj):
+    result = {}
+    thread = threading.Thread(target=lambda: result.setdefault("code", sitl_obj.run()), daemon=True)
+    thread.start()
+    return thread, result
+
+
+def test_peer_loss_sets_fins_neutral_and_propeller_off_and_bad_commands_hold_the_last_good():
+    # In process (same code, a real UDP link each side) to look at the command the model receives.
+    model = TaipanModel()
+    link = MavlinkUdpLink("sim", bind=("127.0.0.1", 0))
+    sim = Sitl(model, link, timeout_s=0.3, stderr=open("/dev/null", "w"))
+    thread, result = run_in_thread(sim)
+    ap = StandIn(link.port)
+    ap.hello()
+    good = [0.25, -0.5, 0.6] + [0.0] * 13
+    ap.answer(ap.receive()[-1].time_usec, good)
+    ap.answer(ap.receive()[-1].time_usec, [math.nan] * 16)
+    ap.receive()
+    held = sim.command.copy()
+    np.testing.assert_allclose(held, [0.25 * model.fin_max_rad, -0.5 * model.fin_max_rad, 0.6 * model.rpm_max],
+                               rtol=1e-7)   # float32 controls on the wire
+    thread.join(5.0)
+    assert result["code"] == EXIT_PEER_LOST
+    assert list(sim.command) == [0.0, 0.0, 0.0]
+    assert sim.stats.rejected_commands == 1 and sim.stats.peer_lost == 1
+    link.close()
+    ap.close()
+
+
+def test_duration_ends_cleanly_with_a_complete_log(sitl, tmp_path):
+    proc, ap = sitl("--duration", "0.1")
+    log = proc.read_tag("LOG")
+    ap.hello()
+    times = []
+    while proc.poll() is None:
+        msgs = ap.receive(1.0)
+        if msgs and msgs[-1].get_type() == "HIL_SENSOR":
+            times.append(msgs[-1].time_usec)
+            ap.answer(msgs[-1].time_usec)
+    assert proc.proc.wait(5) == 0
+    assert times == [0, 20_000, 40_000, 60_000, 80_000, 100_000]   # the final state at t = duration too
+    summary = reader.summarize(log)
+    assert summary.complete
+    assert summary.topics["/sim/out/HIL_SENSOR"].count == 6
+    assert summary.topics["/sim/in/HIL_ACTUATOR_CONTROLS"].count == 6
+    assert summary.sim_time and summary.last_publish_time == 100_000_000
+    meta = summary.metadata
+    assert meta["taipan.vehicle"]["name"] == "taipan2003" and len(meta["taipan.vehicle"]["sha256"]) == 64
+    assert meta["taipan.run"]["mode"] == "lockstep" and meta["taipan.run"]["rate_hz"] == "50.0"
+
+
+def test_sigterm_while_waiting_and_while_running_stops_cleanly(sitl):
+    proc, ap = sitl()
+    log = proc.read_tag("LOG")
+    ap.hello()
+    ap.receive()
+    proc.proc.send_signal(signal.SIGTERM)
+    assert proc.proc.wait(5) == 0
+    assert reader.is_complete(log)
+    proc2, _ = sitl()
+    proc2.proc.send_signal(signal.SIGINT)       # before any autopilot
+    assert proc2.proc.wait(5) == 0
+
+
+def test_realtime_is_paced_by_the_wall_clock_and_survives_a_silent_autopilot(sitl):
+    proc, ap = sitl("--realtime", "--duration", "1.0", "--timeout", "0.3")
+    ap.hello()
+    started = time.monotonic()
+    got = []
+    while proc.poll() is None and time.monotonic() - started < 10:
+        got += ap.link.poll(0.05)
+    elapsed = time.monotonic() - started
+    assert proc.proc.wait(5) == 0                # not a lockstep peer: keeps running, ends at duration
+    sensors = [m for m in got if m.get_type() == "HIL_SENSOR"]
+    assert len(sensors) == 51                    # t = 0 .. 1 s at 50 Hz
+    assert elapsed > 0.9                         # paced, not free-running (lockstep would take ~10 ms)
+    texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
+    assert any("stopped answering" in t for t in texts)
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--rate", "0"], "--rate"), (["--vehicle", "no_such_vehicle"], "no_such_vehicle"),
+    (["--timeout", "-1"], "--timeout"),
+])
+def test_bad_command_line_exits_2_with_the_reason(tmp_path, flags, message):
+    proc = ManagedProcess("taipan-sitl", [sys.executable, "-m", "taipan_sitl", "--sim-port", "0",
+                                          "--log-dir", str(tmp_path), *flags], echo_stderr=False)
+    assert proc.proc.wait(10) == 2
+    proc.stop()
+    assert message in " ".join(proc.stderr_tail)
