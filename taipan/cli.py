@@ -15,6 +15,7 @@ SUBCOMMAND_MODULES = [
     "taipan.compare",      # taipan compare
     "taipan.logtools",     # taipan log info|plot|export|recover
     "taipan.launcher",     # taipan run, taipan up
+    "taipan.replay",       # taipan replay
 ]
 
 

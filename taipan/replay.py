@@ -1,0 +1,529 @@
+"""`taipan replay`: re-run a recorded process on its recorded inputs, in process, and compare its outputs.
+
+Autopilot log (`taipan replay FILE`): the autopilot's configuration is restored from the file's metadata
+(its own parameter table, control rate, lockstep or real time, initial depth setpoint, start-when-armed;
+nothing about the vehicle), then every message it received on both links (sensor frames, setpoints,
+parameter changes, commands) is fed in file order to a fresh `autopilot.core.AutopilotCore`, the same
+object the process runs, without sockets. Time is the log's: in lockstep the core steps on the
+simulation time inside HIL_SENSOR; in real time it is ticked at the recorded time of each tick (the
+publish time of the HIL_ACTUATOR_CONTROLS that tick sent). Every HIL_ACTUATOR_CONTROLS it produces is
+compared with the recorded one, all fields bit for bit (the frame minus its sequence number and CRC:
+the sequence also counts wall-clock-timed heartbeats, which are not inputs).
+
+SITL log (`taipan replay --sitl FILE`): the vehicle, rate, paper mode, duration and initial depth come
+from the metadata; the recorded HIL_ACTUATOR_CONTROLS (and everything else the SITL received) are fed
+through `taipan_sitl.process.Sitl`, the simulator's own loop, on a link that reads the log instead of a
+socket; every frame it sends is compared with the recorded one byte for byte (lockstep logs only).
+
+docs/replay.md has the report's fields, the compatibility rules and the exit codes.
+"""
+from __future__ import annotations
+
+import io
+import json
+import math
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Iterable, Iterator, Mapping
+
+from pymavlink.dialects.v20 import common as mavlink
+
+from taipan_link.reader import check_format, is_complete, iter_records, read_metadata
+from autopilot.core import COMPONENT_ID, SYSTEM_ID
+from taipan_link.schema import INCOMPAT_FLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, codec_for, frame_header
+
+EXIT_OK, EXIT_MISMATCH, EXIT_UNREPLAYABLE = 0, 1, 2
+ACTUATORS = "HIL_ACTUATOR_CONTROLS"
+AUTOPILOT, SITL = "taipan-autopilot", "taipan-sitl"
+REGENERATE_HINT = "python -m taipan.golden"
+
+
+class ReplayError(Exception):
+    """The log cannot be replayed by this software; the message says what is missing or incompatible."""
+
+
+# ---------------------------------------------------------------------------------------------- report
+
+@dataclass
+class Mismatch:
+    """The first output that differs: its position among the compared messages and the fields that differ."""
+    index: int
+    message: str
+    time_usec: int | None
+    fields: dict[str, dict]       # name -> {"recorded": ..., "replayed": ...}
+
+
+@dataclass
+class ReplayReport:
+    path: str
+    process: str
+    mode: str                      # lockstep | realtime
+    complete: bool                 # the file had its footer (else: read up to the torn tail)
+    inputs: int = 0                # messages fed to the replayed process
+    control_steps: int = 0         # autopilot: control ticks run; SITL: periods integrated
+    recorded: int = 0              # outputs in the log that are compared
+    replayed: int = 0              # outputs the replay produced
+    compared: int = 0
+    mismatches: int = 0
+    first_mismatch: Mismatch | None = None
+    max_difference: float = 0.0    # largest |recorded - replayed| over numeric fields of compared messages
+    max_difference_field: str | None = None
+    unrecorded_tail: int = 0       # crashed file: outputs produced after the last recorded one
+    wall_time_s: float = 0.0
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def ok(self) -> bool:
+        return (self.compared > 0 and self.mismatches == 0
+                and self.recorded == self.compared and self.replayed == self.compared + self.unrecorded_tail)
+
+    def as_dict(self) -> dict:
+        return {**asdict(self), "ok": self.ok}
+
+    def summary(self) -> str:
+        verdict = "AGREE" if self.ok else "DIFFER"
+        lines = [f"{verdict}: {self.process} {self.mode} log {self.path}",
+                 f"  {self.inputs} input messages, {self.control_steps} control steps, "
+                 f"{self.compared} outputs compared ({self.recorded} recorded, {self.replayed} replayed), "
+                 f"{self.mismatches} mismatches, largest difference {self.max_difference:.9g}"
+                 + (f" ({self.max_difference_field})" if self.max_difference_field else "")]
+        if self.first_mismatch is not None:
+            m = self.first_mismatch
+            diffs = ", ".join(f"{k}: recorded {v['recorded']!r} replayed {v['replayed']!r}"
+                              for k, v in list(m.fields.items())[:4])
+            lines.append(f"  first mismatch: output #{m.index} {m.message} time_usec={m.time_usec}: {diffs}")
+        if self.recorded != self.replayed - self.unrecorded_tail:
+            lines.append(f"  count differs: {self.recorded} recorded, {self.replayed} replayed")
+        if self.unrecorded_tail:
+            lines.append(f"  file is incomplete: {self.unrecorded_tail} outputs after its last recorded one "
+                         "not compared")
+        lines += [f"  note: {n}" for n in self.notes]
+        lines.append(f"  replayed in {self.wall_time_s:.3f} s")
+        return "\n".join(lines)
+
+
+# --------------------------------------------------------------------------------------------- frames
+
+def _decode_plan(msg_class) -> list[tuple[int, int]]:
+    """(start, length) in the unpacked payload tuple of each constructor argument, as pymavlink's decode."""
+    starts = [sum(msg_class.lengths[:order]) for order in range(len(msg_class.lengths))]
+    return [(starts[order], msg_class.lengths[order]) for order in msg_class.orders]
+
+
+_PLANS: dict[int, list[tuple[int, int]]] = {}
+
+
+def message_from_frame(raw: bytes):
+    """The pymavlink message of one recorded frame, as the link handed it to the process.
+
+    Equal to `taipan_link.schema.decode_frame` field for field (tests/test_replay.py checks it on every
+    golden frame) but without recomputing the CRC in Python, which is most of pymavlink's decode time:
+    the link only records frames whose CRC it checked, and the file's integrity is MCAP's concern.
+    """
+    msgid = frame_header(raw)[0]
+    codec = codec_for(msgid)
+    msg_class = mavlink.mavlink_map[msgid]
+    plan = _PLANS.get(msgid)
+    if plan is None:
+        plan = _PLANS[msgid] = _decode_plan(msg_class)
+    values = codec.payload_values(raw)
+    args = []
+    for start, length in plan:
+        value = values[start]
+        if isinstance(value, bytes):
+            value = value.rstrip(b"\x00")
+        elif length > 1:
+            value = list(values[start:start + length])
+        args.append(value)
+    msg = msg_class(*args)
+    # The attributes pymavlink's decode sets after construction.
+    v2 = raw[0] == MAGIC_V2
+    signature = SIGNATURE_LEN if v2 and raw[2] & INCOMPAT_FLAG_SIGNED else 0
+    _, sysid, compid, seq = frame_header(raw)
+    msg._msgbuf = bytearray(raw)
+    msg._payload = bytearray(raw[6:len(raw) - 2 - signature])
+    msg._crc = raw[len(raw) - 2 - signature] | raw[len(raw) - 1 - signature] << 8
+    msg._header = mavlink.MAVLink_header(msgid, raw[2] if v2 else 0, raw[3] if v2 else 0, raw[1], seq,
+                                         sysid, compid)
+    return msg
+
+
+def frame_identity(raw: bytes) -> bytes:
+    """Everything of a frame but its sequence number and CRC (which covers the sequence)."""
+    seq_at = 4 if raw[0] == MAGIC_V2 else 2
+    return bytes(raw[:seq_at]) + bytes(raw[seq_at + 1:-2])
+
+
+def frame_fields(raw: bytes) -> dict:
+    """Field name -> value of one frame (for reporting a difference)."""
+    msg = message_from_frame(raw)
+    return {name: getattr(msg, name) for name in msg.get_fieldnames()}
+
+
+def _numeric_differences(recorded: dict, replayed: dict) -> dict[str, float]:
+    """|recorded - replayed| per numeric field (array elements as name[i]); inf where one side is NaN."""
+    out = {}
+    for name, a in recorded.items():
+        b = replayed.get(name)
+        pairs = [(name, a, b)] if not isinstance(a, list) else \
+            [(f"{name}[{i}]", x, y) for i, (x, y) in enumerate(zip(a, b or []))]
+        for key, x, y in pairs:
+            if isinstance(x, (int, float)) and isinstance(y, (int, float)):
+                if math.isnan(x) and math.isnan(y):
+                    d = 0.0
+                elif math.isnan(x) or math.isnan(y):
+                    d = math.inf
+                else:
+                    d = abs(float(x) - float(y))
+                out[key] = d
+    return out
+
+
+class _Comparator:
+    """Pairs recorded and replayed outputs in order and keeps the report's statistics."""
+
+    def __init__(self, report: ReplayReport, identity=frame_identity):
+        self.report = report
+        self.identity = identity
+        self.recorded: list[bytes] = []
+        self.replayed: list[bytes] = []
+
+    def finish(self, complete: bool) -> None:
+        r = self.report
+        r.recorded, r.replayed = len(self.recorded), len(self.replayed)
+        for index, (rec, rep) in enumerate(zip(self.recorded, self.replayed)):
+            r.compared += 1
+            if self.identity(rec) == self.identity(rep):
+                continue
+            r.mismatches += 1
+            rec_fields, rep_fields = frame_fields(rec), frame_fields(rep)
+            diffs = _numeric_differences(rec_fields, rep_fields)
+            if frame_header(rec)[0] != frame_header(rep)[0]:
+                diffs["msgid"] = math.inf
+            worst = max(diffs, key=diffs.get, default=None)
+            if worst is not None and diffs[worst] > r.max_difference:
+                r.max_difference, r.max_difference_field = diffs[worst], worst
+            if r.first_mismatch is None:
+                differing = {k: {"recorded": rec_fields[k], "replayed": rep_fields.get(k)}
+                             for k in rec_fields if rec_fields[k] != rep_fields.get(k)}
+                if frame_header(rec)[0] != frame_header(rep)[0]:
+                    differing["message"] = {"recorded": codec_for(frame_header(rec)[0]).name,
+                                            "replayed": codec_for(frame_header(rep)[0]).name}
+                r.first_mismatch = Mismatch(index, codec_for(frame_header(rec)[0]).name,
+                                            rec_fields.get("time_usec"), differing)
+        extra = r.replayed - r.recorded
+        if not complete and extra > 0:
+            r.unrecorded_tail = extra   # lost with the torn chunk of a crashed file, not a disagreement
+
+
+# ------------------------------------------------------------------------------------------- metadata
+
+def _json_value(section: dict, key: str, where: str):
+    if key not in section:
+        raise ReplayError(f"{where} has no {key!r}: this log lacks what replay needs")
+    value = section[key]
+    try:
+        return json.loads(value)
+    except (TypeError, ValueError):
+        return value
+
+
+def _checked_metadata(path: Path, process: str) -> dict[str, dict[str, str]]:
+    try:
+        metadata = read_metadata(path)
+    except OSError as exc:
+        raise ReplayError(f"cannot read {path}: {exc.strerror or exc}") from exc
+    except Exception as exc:  # noqa: BLE001 - mcap raises many kinds on a file that is not MCAP
+        raise ReplayError(f"{path} is not a readable MCAP recording: {type(exc).__name__}: {exc}") from exc
+    try:
+        check_format(metadata)
+    except ValueError as exc:
+        written_by = metadata.get("taipan.software", {}).get("taipan_sitl", "unknown")
+        raise ReplayError(f"{path}: {exc} (written by taipan-sitl {written_by}); replay it with that "
+                          "version, or regenerate it") from None
+    run = metadata.get("taipan.run")
+    if run is None:
+        raise ReplayError(f"{path}: no 'taipan.run' metadata: not a taipan-sitl or taipan-autopilot log")
+    found = run.get("process")
+    if found != process:
+        hint = {SITL: " (a simulator log: use `taipan replay --sitl`)",
+                AUTOPILOT: " (an autopilot log: use `taipan replay` without --sitl)"}.get(found, "")
+        raise ReplayError(f"{path} was recorded by {found!r}, not {process}{hint}")
+    mode = run.get("mode")
+    if mode not in ("lockstep", "realtime"):
+        raise ReplayError(f"{path}: unknown run mode {mode!r} (expected lockstep or realtime)")
+    return metadata
+
+
+def restore_autopilot(metadata: Mapping[str, Mapping[str, str]],
+                      param_overrides: Mapping[str, float] | None = None, notes: list[str] | None = None):
+    """An `AutopilotCore` configured as the recorded one was at its start (plus `param_overrides`)."""
+    from autopilot.core import AutopilotCore
+    from autopilot.params import CONTROLLER_NAMES, make_param_table
+
+    notes = [] if notes is None else notes
+    run = metadata["taipan.run"]
+    logged = metadata.get("taipan.params")
+    if logged is None:
+        raise ReplayError("no 'taipan.params' metadata: the autopilot's parameters were not recorded")
+    table = make_param_table()
+    values = {name: _json_value(logged, name, "taipan.params") for name in logged}
+    unknown = sorted(set(values) - set(table.names))
+    if unknown:
+        raise ReplayError(f"the log sets parameters this autopilot does not have: {', '.join(unknown)} "
+                          "(renamed or removed since the log was written)")
+    missing = sorted(set(table.names) - set(values))
+    if missing:
+        notes.append(f"parameters not in the log (newer than it), defaults used: {', '.join(missing)}")
+    try:
+        table.set_many(values)
+    except ValueError as exc:
+        raise ReplayError(f"recorded parameters refused by this autopilot: {exc}") from None
+    controller = run.get("controller")
+    if controller is not None and controller != CONTROLLER_NAMES[int(table.get("CTRL_TYPE"))]:
+        raise ReplayError(f"taipan.run says controller {controller!r} but CTRL_TYPE is "
+                          f"{table.get('CTRL_TYPE'):g}: inconsistent metadata")
+    if param_overrides:
+        try:
+            table.set_many(dict(param_overrides))
+        except ValueError as exc:
+            raise ReplayError(f"--param: {exc}") from None
+        notes.append("parameters changed from the recorded ones: "
+                     + ", ".join(f"{k}={v:g}" for k, v in param_overrides.items()))
+    try:
+        return AutopilotCore(rate_hz=float(_json_value(run, "rate_hz", "taipan.run")),
+                             lockstep=run["mode"] == "lockstep",
+                             depth_setpoint=float(_json_value(run, "depth_setpoint", "taipan.run")),
+                             start_when_armed=bool(_json_value(run, "start_when_armed", "taipan.run")),
+                             table=table)
+    except (TypeError, ValueError) as exc:
+        raise ReplayError(f"recorded configuration refused: {exc}") from None
+
+
+# ----------------------------------------------------------------------------------------- autopilot
+
+def _frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, str, int, bytes]]:
+    """(link, direction, message name, publish time ns, raw frame) in recording order."""
+    for record in iter_records(path, topics):
+        _, link, direction, name = record.topic.split("/")
+        yield link, direction, name, record.publish_time, record.data["_raw"]
+
+
+def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | None = None) -> ReplayReport:
+    """Replay an autopilot log through `AutopilotCore` and compare its HIL_ACTUATOR_CONTROLS."""
+    path = Path(path)
+    started = time.perf_counter()
+    metadata = _checked_metadata(path, AUTOPILOT)
+    report = ReplayReport(str(path), AUTOPILOT, metadata["taipan.run"]["mode"], is_complete(path))
+    core = restore_autopilot(metadata, param_overrides, report.notes)
+    encoder = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+    compare = _Comparator(report)
+    dropped = 0
+    for link, direction, name, publish_time, raw in _frames(path):
+        if direction == "in":
+            report.inputs += 1
+            try:
+                outgoing = core.handle_message(link, message_from_frame(raw))
+            except Exception:  # noqa: BLE001 - as AutopilotProcess: a message that raises is dropped
+                dropped += 1
+                continue
+        elif link == "sim" and name == ACTUATORS:
+            compare.recorded.append(raw)
+            if core.lockstep:
+                continue
+            outgoing = core.tick(publish_time // 1000)   # real time: the recorded tick, on its own clock
+        else:
+            continue
+        for out_link, msg in outgoing:
+            if out_link == "sim" and msg.get_type() == ACTUATORS:
+                compare.replayed.append(bytes(msg.pack(encoder)))
+    if dropped:
+        report.notes.append(f"{dropped} input messages raised in the core and were dropped, as the process "
+                            "drops them")
+    report.control_steps = core.tick_count
+    compare.finish(report.complete)
+    report.wall_time_s = time.perf_counter() - started
+    return report
+
+
+
+# ---------------------------------------------------------------------------------------------- SITL
+
+class _RecordedLink:
+    """The SITL's sim link with the log in place of the socket: `poll` hands over the recorded inbound
+    messages one at a time, in order; `send` encodes as `MavlinkUdpLink.send` does (same ids, sequence
+    counted per sent frame) and keeps the frame. When the inputs run out, `on_exhausted` is called."""
+
+    def __init__(self, inbound: Iterator[bytes], source_system: int, source_component: int, on_exhausted):
+        self._inbound = inbound
+        self._mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self._on_exhausted = on_exhausted
+        self.sent: list[bytes] = []
+        self.received = 0
+
+    def send(self, msg) -> bool:
+        self.sent.append(bytes(msg.pack(self._mav)))
+        self._mav.seq = (self._mav.seq + 1) % 256
+        return True
+
+    def poll(self, timeout_s: float = 0.0) -> list:
+        raw = next(self._inbound, None)
+        if raw is None:
+            self._on_exhausted()
+            return []
+        self.received += 1
+        return [message_from_frame(raw)]
+
+
+def restore_vehicle(metadata: Mapping[str, Mapping[str, str]], notes: list[str]):
+    """The recorded vehicle, rebuilt from the parameters in the log (so a later edit of the vehicle file
+    does not change the replay); `notes` says whether today's file still has the recorded hash."""
+    from taipan_sitl.vehicle import SCHEMA, Vehicle, VehicleError, load_vehicle
+
+    section = metadata.get("taipan.vehicle")
+    if section is None:
+        raise ReplayError("no 'taipan.vehicle' metadata: the simulated vehicle was not recorded")
+    params = _json_value(section, "params", "taipan.vehicle")
+    expected = {key for keys in SCHEMA.values() for key in keys}
+    if not isinstance(params, dict) or set(params) != expected:
+        found = set(params) if isinstance(params, dict) else set()
+        raise ReplayError("the recorded vehicle parameters do not match this simulator's vehicle schema: "
+                          f"missing {sorted(expected - found)}, unknown {sorted(found - expected)}")
+    if not all(isinstance(v, (int, float)) and math.isfinite(v) for v in params.values()):
+        raise ReplayError("the recorded vehicle parameters are not all finite numbers")
+    name, sha = section.get("name", "?"), section.get("sha256", "")
+    try:
+        current = load_vehicle(name).sha256
+    except (VehicleError, OSError):
+        current = None
+    if current != sha:
+        notes.append(f"vehicle {name!r} rebuilt from the log's parameters (today's file "
+                     + ("is missing" if current is None else "has changed") + ")")
+    return Vehicle(name=name, description="restored from a log", path=Path(section.get("path", name)),
+                   params={k: float(v) for k, v in params.items()}, units={}, sources={}, sha256=sha)
+
+
+def replay_sitl(path: Path | str) -> ReplayReport:
+    """Replay a lockstep SITL log through `taipan_sitl.process.Sitl` and compare every frame it sent."""
+    from taipan_sitl.model import TaipanModel
+    from taipan_sitl.process import COMPONENT_ID as SITL_COMPONENT, SYSTEM_ID as SITL_SYSTEM, Sitl
+
+    path = Path(path)
+    started = time.perf_counter()
+    metadata = _checked_metadata(path, SITL)
+    run = metadata["taipan.run"]
+    report = ReplayReport(str(path), SITL, run["mode"], is_complete(path))
+    if run["mode"] != "lockstep":
+        raise ReplayError(f"{path}: a real-time SITL log is paced by the wall clock (which command a frame "
+                          "used depends on when it arrived), so it cannot be replayed exactly; "
+                          "only lockstep SITL logs replay")
+    model = TaipanModel(restore_vehicle(metadata, report.notes),
+                        ideal_fins=bool(_json_value(run, "paper", "taipan.run")))
+    recorded: list[bytes] = []
+
+    def inbound() -> Iterator[bytes]:
+        for link, direction, name, _, raw in _frames(path):
+            if direction == "in":
+                yield raw
+            else:
+                recorded.append(raw)
+
+    sitl: Sitl | None = None
+
+    def stop() -> None:
+        sitl.stopping = True
+
+    inputs = inbound()
+    link = _RecordedLink(inputs, SITL_SYSTEM, SITL_COMPONENT, stop)
+    duration = _json_value(run, "duration_s", "taipan.run")
+    try:
+        sitl = Sitl(model, link, rate_hz=float(_json_value(run, "rate_hz", "taipan.run")), realtime=False,
+                    duration_s=None if duration is None else float(duration),
+                    timeout_s=float(_json_value(run, "timeout_s", "taipan.run")),
+                    initial_depth=float(_json_value(run, "initial_depth", "taipan.run")), stderr=io.StringIO())
+    except (TypeError, ValueError) as exc:
+        raise ReplayError(f"recorded configuration refused: {exc}") from None
+    sitl.run()
+    unused = sum(1 for _ in inputs)   # the rest of the log: outputs to compare, inputs after the end
+    if unused:
+        report.notes.append(f"{unused} messages received after the simulation ended (not used)")
+    report.inputs = link.received
+    report.control_steps = sitl.sim.periods
+    compare = _Comparator(report, identity=bytes)   # the SITL's whole stream is deterministic: every byte
+    compare.recorded, compare.replayed = recorded, link.sent
+    compare.finish(report.complete)
+    report.wall_time_s = time.perf_counter() - started
+    return report
+
+
+# ----------------------------------------------------------------------------------------------- CLI
+
+def _jsonable(value):
+    """The report as strict JSON: bytes as text, NaN/infinity as strings."""
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, (bytes, bytearray)):
+        return bytes(value).decode("ascii", "replace")
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return value
+
+
+def _overrides(items: list[str] | None) -> dict[str, float]:
+    out = {}
+    for item in items or ():
+        name, sep, value = item.partition("=")
+        try:
+            out[name] = float(value)
+        except ValueError:
+            sep = ""
+        if not sep or not name:
+            raise ReplayError(f"--param {item!r}: expected NAME=NUMBER")
+    return out
+
+
+def replay_command(args) -> int:
+    if args.regenerate_golden:
+        from taipan.golden import regenerate
+        return regenerate()
+    if args.file is None:
+        print("taipan replay: a log FILE is required (or --regenerate-golden)", file=sys.stderr)
+        return EXIT_UNREPLAYABLE
+    try:
+        if args.sitl:
+            if args.param:
+                raise ReplayError("--param changes autopilot parameters: not with --sitl")
+            report = replay_sitl(args.file)
+        else:
+            report = replay_autopilot(args.file, _overrides(args.param))
+    except ReplayError as exc:
+        print(f"taipan replay: {exc}", file=sys.stderr)
+        return EXIT_UNREPLAYABLE
+    if args.json:
+        print(json.dumps(_jsonable(report.as_dict()), indent=2))
+    else:
+        print(report.summary())
+    return EXIT_OK if report.ok else EXIT_MISMATCH
+
+
+def register(subparsers) -> None:
+    p = subparsers.add_parser(
+        "replay", help="re-run a recorded autopilot (or --sitl simulator) on its logged inputs and compare",
+        description="Restore the recorded process's configuration from the log's metadata, feed it the "
+        "recorded inputs in log order on log time, in process, and compare its outputs with the recorded "
+        "ones (bit for bit for a lockstep log). Exit 0: they agree; 1: they differ; 2: the log cannot be "
+        "replayed. See docs/replay.md.")
+    p.add_argument("file", nargs="?", type=Path, help="an MCAP log written by taipan-autopilot (or taipan-sitl)")
+    p.add_argument("--sitl", action="store_true", help="FILE is a simulator log: recorded actuator commands "
+                   "in, recorded state frames compared")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
+    p.add_argument("--param", action="append", metavar="NAME=VALUE",
+                   help="replay with an autopilot parameter changed from the recorded value (repeatable); "
+                   "the outputs are then expected to differ")
+    p.add_argument("--regenerate-golden", action="store_true",
+                   help=f"rewrite logs/golden/ from fresh lockstep runs (same as `{REGENERATE_HINT}`)")
+    p.set_defaults(func=replay_command)
