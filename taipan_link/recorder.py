@@ -34,6 +34,10 @@ from taipan_link.schema import FrameError, frame_to_json
 
 FLUSH_INTERVAL_S = 0.5       # issue 5: at most about 1 s of messages at risk after a SIGKILL
 MAX_QUEUED_FRAMES = 200_000  # ~100 MB of JSON if the writer stalls (e.g. a hung disk); beyond: dropped, counted
+# The writer thread shares the GIL with the control loop. Python hands the GIL to a waiting thread only
+# every 5 ms (sys.getswitchinterval) unless the holder lets go, which could delay a 50 Hz loop's
+# deadline by 5 ms while a batch is written; yielding every 16 frames (~0.5 ms of work) bounds that.
+YIELD_EVERY_FRAMES = 16
 FORMAT_VERSION = "1"         # bump when the layout above changes, so readers can say what is incompatible
 RECORDING_METADATA = "taipan.recording"
 DEFAULT_LOG_DIR = "logs"
@@ -223,7 +227,11 @@ class McapRecorder:
 
     def _write_queued(self) -> None:
         queue = self._queue
+        written = 0
         while queue:
+            written += 1
+            if written % YIELD_EVERY_FRAMES == 0:
+                time.sleep(0)   # hand the GIL back now, not at the 5 ms switch interval: see YIELD_EVERY_FRAMES
             item = queue.popleft()
             is_frame = item[0] != "metadata"
             if self.failure is not None:

@@ -126,9 +126,8 @@ class MessageCodec:
         self._pick = operator.itemgetter(*slots) if len(slots) > 1 else (lambda values: (values[slots[0]],))
         self._float_slots = [i for i, fmt in enumerate(formats) if fmt != "%d" and fmt != "%s"]
         self._formats = formats
-        pieces.append('"_sysid": %d, "_compid": %d, "_seq": %d, "_raw": "%s"')
-        self._template = "{" + ", ".join(pieces) + "}"
-        self._text_template = self._template.replace("%.9g", "%s").replace("%r", "%s").replace("%d", "%s")
+        self._template = "{" + ", ".join(pieces) + ", "
+        self._text_template = self._template.replace("%.9g", "%s").replace("%r", "%s")
         properties["_sysid"] = {"type": "integer", "minimum": 0, "maximum": 255,
                                 "description": "MAVLink system id of the sender"}
         properties["_compid"] = {"type": "integer", "minimum": 0, "maximum": 255,
@@ -161,23 +160,31 @@ class MessageCodec:
 
     def to_json(self, raw: bytes) -> bytes:
         """The JSON document for one frame of this type (the frame is trusted to be whole: callers check)."""
-        values = self.payload_values(raw)
-        slot_values = list(self._pick(values))
+        slot_values = list(self._pick(self.payload_values(raw)))
         for i in self._char_slots:
             # The same text pymavlink's message classes give (cut at the first NUL, ASCII).
             slot_values[i] = json.dumps(slot_values[i].split(b"\x00", 1)[0].decode("ascii", errors="replace"))
-        _, sysid, compid, seq = frame_header(raw)
-        slot_values += (sysid, compid, seq, base64.b64encode(raw).decode())
         text = self._template % tuple(slot_values)
-        if not self._float_slots or ("nan" not in text and "inf" not in text):
-            return text.encode()
-        # NaN / infinity (or those letters inside a string): JSON has no such numbers; write null.
-        for i, fmt in enumerate(self._formats):
-            if fmt == "%s":
-                continue
-            value = slot_values[i]
-            slot_values[i] = "null" if fmt != "%d" and not math.isfinite(value) else fmt % value
-        return (self._text_template % tuple(slot_values)).encode()
+        if self._float_slots and ("nan" in text or "inf" in text):
+            # NaN / infinity have no JSON form: null. Without strings in the text, only numbers can
+            # spell nan/inf; with strings, format value by value.
+            if self._char_slots:
+                for i in self._float_slots:
+                    value = slot_values[i]
+                    slot_values[i] = self._formats[i] % value if math.isfinite(value) else "null"
+                text = self._text_template % tuple(slot_values)
+            else:
+                for token, null in _NON_FINITE:
+                    text = text.replace(token, null)
+        _, sysid, compid, seq = frame_header(raw)
+        return (f'{text}"_sysid": {sysid}, "_compid": {compid}, "_seq": {seq}, '
+                f'"_raw": "{base64.b64encode(raw).decode()}"}}').encode()
+
+
+# A non-finite number as %-formatting writes it, where a JSON value stands: after "[" or ", ", before
+# "," or "]". Keys are quoted and contain neither spaces nor brackets, so only values match.
+_NON_FINITE = [(f"{before}{word}{after}", f"{before}null{after}")
+               for word in ("-inf", "inf", "nan") for before in (" ", "[") for after in (",", "]")]
 
 
 @lru_cache(maxsize=None)
