@@ -87,6 +87,7 @@ def read_profile(path: str) -> list[tuple[float, float]]:
     except OSError as exc:
         raise BadInput(f"cannot read profile {path}: {exc.strerror}") from None
     points: list[tuple[float, float]] = []
+    header_allowed = True  # the first non-comment row may name the columns
     for line_number, row in enumerate(rows, start=1):
         if not row or all(not cell.strip() for cell in row) or row[0].lstrip().startswith("#"):
             continue
@@ -95,9 +96,11 @@ def read_profile(path: str) -> list[tuple[float, float]]:
         try:
             t, depth = float(row[0]), float(row[1])
         except ValueError:
-            if not points and line_number == 1:
-                continue  # a header line
+            if header_allowed:
+                header_allowed = False
+                continue
             raise BadInput(f"{path}:{line_number}: not numbers: {row}") from None
+        header_allowed = False
         if not (math.isfinite(t) and math.isfinite(depth)):
             raise BadInput(f"{path}:{line_number}: time and depth must be finite")
         if t < 0 or (points and t < points[-1][0]):
@@ -110,18 +113,27 @@ def read_profile(path: str) -> list[tuple[float, float]]:
     return points
 
 
-def format_telemetry(t: Telemetry, now: float) -> str:
-    """One readable line of the vehicle's state and link health."""
+def format_telemetry(t: Telemetry, now: float, fin_max_deg: float | None = None) -> str:
+    """One readable line of the vehicle's state and link health.
+
+    Fins come from SERVO_OUTPUT_RAW (1500 + 500 x delta / FIN_MAX us, docs/mavlink.md): in degrees when
+    FIN_MAX_DEG is known, else as the fraction of the fin limit.
+    """
     def num(value, fmt, scale=1.0):
         return "--" if value is None else format(value * scale, fmt)
     age = t.heartbeat_age_s(now)
     link = "NO LINK" if age is None else (f"hb {age:.1f}s ago" + (" STALE" if age > 3.0 else ""))
     armed = {None: "?", True: "ARMED", False: "disarmed"}[t.armed]
-    fins = " ".join(str(pwm) for pwm in t.servo_raw[:3]) or "--"
-    named = " ".join(f"{name}={value:+.3f}" for name, value in sorted(t.named.items()))
+    if len(t.servo_raw) >= 2:
+        stern, rudder = ((pwm - 1500) / 500.0 for pwm in t.servo_raw[:2])
+        scale, unit = (fin_max_deg, " deg") if fin_max_deg else (1.0, " of limit")
+        fins = f"stern {stern * scale:+5.1f} rudder {rudder * scale:+5.1f}{unit}"
+    else:
+        fins = "fins --"
+    named = " ".join(f"{name} {value:+.3f}" for name, value in sorted(t.named.items()))
     return (f"t {num(t.vehicle_time_s, '7.2f')} s | {t.mode or '?':<9} {armed:<8} | depth "
             f"{num(t.depth_m, '6.2f')} m | pitch {num(t.pitch_rad, '+6.1f', 180 / math.pi)} deg | "
-            f"servo {fins} us | {named} | {link}, {t.received} msgs, {t.lost} lost")
+            f"{fins} | {named} | {link}, {t.received} msgs, {t.lost} lost")
 
 
 def run_watch(gcs: GroundStation, duration_s: float | None, period_s: float, out=sys.stdout) -> None:
@@ -130,9 +142,13 @@ def run_watch(gcs: GroundStation, duration_s: float | None, period_s: float, out
             gcs.set_message_interval(message, rate)
         except (Unsupported, CommandDenied) as exc:  # a vehicle may fix its own rates; still watch
             print(f"note: {exc}", file=sys.stderr)
+    try:
+        fin_max_deg = gcs.get_param("FIN_MAX_DEG")
+    except GcsError:  # another vehicle: show the fins as a fraction of their limit
+        fin_max_deg = None
     live = out.isatty()
     for telemetry in gcs.stream(duration_s=duration_s, period_s=period_s):
-        line = format_telemetry(telemetry, gcs.clock())
+        line = format_telemetry(telemetry, gcs.clock(), fin_max_deg)
         out.write(("\r\x1b[K" + line) if live else line + "\n")
         out.flush()
     if live:

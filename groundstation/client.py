@@ -158,6 +158,7 @@ class GroundStation:
         self._listeners: list[Callable] = []
         self.latest: dict[str, object] = {}   # message type -> the last one received
         self._arrivals: dict[str, int] = {}   # message type -> how many received
+        self._text_id = 0                     # id of the STATUSTEXT being reassembled
 
     @classmethod
     def connect(cls, url: str = "udp:127.0.0.1:14550", recorder=None) -> "GroundStation":
@@ -228,7 +229,12 @@ class GroundStation:
         elif kind == "NAMED_VALUE_FLOAT":
             t.named[msg.name] = msg.value
         elif kind == "STATUSTEXT":
-            t.statustext = msg.text
+            # MAVLink 2 splits a long text into 50-character chunks sharing a non-zero id.
+            if msg.id == 0 or msg.chunk_seq == 0 or msg.id != self._text_id:
+                t.statustext = msg.text
+            else:
+                t.statustext += msg.text
+            self._text_id = msg.id
         elif kind == "PARAM_VALUE":
             self.params[msg.param_id] = msg.param_value
 
@@ -445,14 +451,15 @@ class GroundStation:
         """Every parameter, by PARAM_REQUEST_LIST; indices lost on the way are re-read one by one.
 
         The listing streams in; ``gap_s`` without a new PARAM_VALUE ends a round, after which what is
-        missing is requested again (``retries`` rounds at most).
+        missing is requested again. A round that brought nothing new counts against ``retries``; one
+        that made progress does not, so a lossy link still completes while a dead one fails fast.
         """
         system, component = self._target()
         by_index: dict[int, tuple[str, float]] = {}
         count: int | None = None
         self.link.send(mavlink.MAVLink_param_request_list_message(system, component))
         last_news = self.clock()
-        rounds = 0
+        fruitless, known_at_round = 0, 0
         while count is None or len(by_index) < count:
             for msg in self.pump(0.05):
                 if msg.get_type() == "PARAM_VALUE" and msg.param_index < msg.param_count:
@@ -462,10 +469,11 @@ class GroundStation:
                     by_index[msg.param_index] = (msg.param_id, msg.param_value)
             if self.clock() - last_news < gap_s or (count is not None and len(by_index) >= count):
                 continue
-            rounds += 1
-            if rounds > retries:
+            fruitless = 0 if len(by_index) > known_at_round else fruitless + 1
+            known_at_round = len(by_index)
+            if fruitless > retries:
                 got = f"{len(by_index)} of {count}" if count is not None else "no answer"
-                raise LinkTimeout(f"parameter list incomplete after {retries + 1} rounds: {got}")
+                raise LinkTimeout(f"parameter list incomplete, {retries + 1} rounds without progress: {got}")
             last_news = self.clock()
             if count is None:
                 self.link.send(mavlink.MAVLink_param_request_list_message(system, component))

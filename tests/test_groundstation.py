@@ -1,0 +1,314 @@
+"""The ground-station library and `taipan-gcs` against the real autopilot process on loopback.
+
+No fake vehicle: every test talks MAVLink over UDP to `taipan-autopilot` (with `taipan-sitl` behind it),
+on ephemeral ports, so tests can run in parallel. UDP loss is real too: a relay thread between the
+ground station and the autopilot drops datagrams in a fixed pattern.
+"""
+import math
+import re
+import socket
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from autopilot.params import make_param_table
+from groundstation.cli import (EXIT_BAD_INPUT, EXIT_DENIED, EXIT_OK, EXIT_TIMEOUT, format_telemetry,
+                               read_profile)
+from groundstation.client import (BadInput, CommandDenied, GroundStation, LinkTimeout, UnknownParameter,
+                                  Unsupported, parse_connection)
+from taipan.launcher import Processes, RunConfig
+
+
+def f32(value):
+    return struct.unpack("<f", struct.pack("<f", value))[0]
+
+
+def free_udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def idle_vehicle(tmp_path_factory):
+    """A lockstep pair that is never armed: the autopilot answers the GCS, the simulation never starts."""
+    cfg = RunConfig(log_dir=str(tmp_path_factory.mktemp("logs")), echo_stderr=False)
+    with Processes(cfg, start_when_armed=True, duration=False) as procs:
+        yield procs
+
+
+@pytest.fixture
+def gcs(idle_vehicle):
+    with GroundStation.connect(f"udpout:127.0.0.1:{idle_vehicle.gcs_port}") as station:
+        station.wait_heartbeat(5.0)
+        yield station
+
+
+def live_pair(tmp_path, gcs_target="none"):
+    """A real-time pair, simulating from the start (telemetry flows at once)."""
+    cfg = RunConfig(realtime=True, log_dir=str(tmp_path), echo_stderr=False)
+    return Processes(cfg, gcs_target=gcs_target, start_when_armed=False, duration=False)
+
+
+@pytest.fixture(scope="module")
+def live_vehicle(tmp_path_factory):
+    with live_pair(tmp_path_factory.mktemp("logs")) as procs:
+        yield procs
+
+
+def gcs_cli(*args, timeout=30):
+    return subprocess.run([sys.executable, "-m", "groundstation", *args], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+# --- library against the idle autopilot ------------------------------------------------------------
+
+def test_heartbeat_identifies_a_disarmed_submarine_in_manual(gcs):
+    hb = gcs.latest["HEARTBEAT"]
+    assert hb.type == mavlink.MAV_TYPE_SUBMARINE
+    assert (gcs.target_system, gcs.target_component) == (1, 1)
+    assert gcs.telemetry.mode == "MANUAL" and gcs.telemetry.armed is False
+
+
+def test_parameter_list_is_the_autopilots_whole_table(gcs):
+    table = make_param_table()
+    listed = gcs.list_params()
+    assert list(listed) == list(table.names)  # PARAM_VALUE index order is the table's (alphabetical)
+    for name, value in listed.items():
+        assert value == f32(table.get(name)), name
+
+
+def test_set_parameter_round_trips_and_a_bad_value_is_denied_and_changes_nothing(gcs):
+    assert gcs.set_param("SMC_ETA", 1.75) == 1.75
+    assert gcs.get_param("SMC_ETA") == 1.75
+    gcs.set_param("SMC_ETA", 2.5)
+    before = gcs.get_param("CTRL_TYPE")
+    with pytest.raises(CommandDenied, match="CTRL_TYPE.*refused 99"):
+        gcs.set_param("CTRL_TYPE", 99)
+    assert gcs.get_param("CTRL_TYPE") == before
+
+
+def test_unknown_parameter_is_reported_as_such(gcs):
+    started = time.monotonic()
+    with pytest.raises(UnknownParameter, match="NO_SUCH_PARAM"):
+        gcs.get_param("NO_SUCH_PARAM")
+    with pytest.raises(UnknownParameter):
+        gcs.set_param("NO_SUCH_PARAM", 1.0)
+    # The autopilot's STATUSTEXT answers at once: no waiting out the retries.
+    assert time.monotonic() - started < 1.0
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda g: g.set_depth(math.nan), "finite"),
+    (lambda g: g.set_depth(-0.5), "outside"),
+    (lambda g: g.set_depth(2.0, frame="body"), "frame"),
+    (lambda g: g.set_param("SMC_ETA", math.inf), "finite"),
+    (lambda g: g.set_param("A_NAME_LONGER_THAN_16", 1.0), "16"),
+    (lambda g: g.set_mode("FLY"), "unknown mode"),
+    (lambda g: g.set_message_interval("NOT_A_MESSAGE", 1.0), "unknown MAVLink message"),
+    (lambda g: g.set_message_interval("ATTITUDE", -1.0), ">= 0"),
+])
+def test_bad_input_is_refused_locally_and_nothing_is_sent(gcs, call, match):
+    sent = gcs.link.stats.tx_messages
+    with pytest.raises(BadInput, match=match):
+        call(gcs)
+    assert gcs.link.stats.tx_messages == sent
+
+
+def test_mode_change_is_acknowledged_and_shown_by_the_heartbeat(gcs):
+    gcs.set_mode("ALT_HOLD")
+    hb = gcs.request_message("HEARTBEAT")
+    assert hb.custom_mode == 2 and hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    gcs.set_mode("MANUAL")
+    assert gcs.request_message("HEARTBEAT").custom_mode == 19
+
+
+def test_depth_setpoints_in_both_frames_are_confirmed_and_an_out_of_range_one_is_denied(gcs):
+    gcs.set_depth(1.5)
+    assert gcs.latest["POSITION_TARGET_LOCAL_NED"].z == 1.5
+    gcs.set_depth(2.25, frame="global")  # GLOBAL_INT alt = -depth
+    assert gcs.latest["POSITION_TARGET_LOCAL_NED"].z == 2.25
+    depth_max = gcs.get_param("DEPTH_MAX")
+    with pytest.raises(CommandDenied, match="holds 2.25 m"):
+        gcs.set_depth(depth_max + 1.0)
+    # The refusal's reason is the autopilot's (chunked) STATUSTEXT, reassembled.
+    assert "DEPTH_MAX" in gcs.telemetry.statustext or "depth" in gcs.telemetry.statustext.lower()
+
+
+def test_unknown_command_is_acknowledged_as_unsupported(gcs):
+    with pytest.raises(Unsupported, match="MAV_CMD_NAV_TAKEOFF"):
+        gcs.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 10))
+
+
+def test_requested_messages_arrive_and_an_unstreamable_interval_is_denied(gcs):
+    version = gcs.request_message("AUTOPILOT_VERSION")
+    assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    with pytest.raises(CommandDenied, match="SET_MESSAGE_INTERVAL"):
+        gcs.set_message_interval("PARAM_VALUE", 10.0)
+
+
+def test_no_vehicle_means_a_timeout():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:  # a port that never answers
+        silent.bind(("127.0.0.1", 0))
+        with GroundStation.connect(f"udpout:127.0.0.1:{silent.getsockname()[1]}") as station:
+            with pytest.raises(LinkTimeout, match="HEARTBEAT"):
+                station.wait_heartbeat(0.3)
+
+
+class LossyRelay:
+    """A UDP relay between a GCS and the autopilot that drops every `drop_every`-th datagram each way."""
+
+    def __init__(self, vehicle_port, drop_every=3):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.05)
+        self.port = self.sock.getsockname()[1]
+        self.vehicle = ("127.0.0.1", vehicle_port)
+        self.drop_every = drop_every
+        self.client = None
+        self.counts = {"up": 0, "down": 0}
+        self.dropped = 0
+        self.running = True
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        while self.running:
+            try:
+                data, sender = self.sock.recvfrom(65535)
+            except socket.timeout:
+                continue
+            direction = "down" if sender == self.vehicle else "up"
+            if direction == "up":
+                self.client = sender
+            self.counts[direction] += 1
+            if self.counts[direction] % self.drop_every == 0:
+                self.dropped += 1
+                continue
+            target = self.client if direction == "down" else self.vehicle
+            if target is not None:
+                self.sock.sendto(data, target)
+
+    def close(self):
+        self.running = False
+        self.thread.join()
+        self.sock.close()
+
+
+def test_requests_survive_a_lossy_link(idle_vehicle):
+    relay = LossyRelay(idle_vehicle.gcs_port, drop_every=3)
+    try:
+        with GroundStation.connect(f"udpout:127.0.0.1:{relay.port}") as station:
+            station.wait_heartbeat(5.0)
+            # A third of the PARAM_VALUEs of the listing are lost: re-read by index until complete.
+            assert list(station.list_params(gap_s=0.3)) == list(make_param_table().names)
+            for value in (1.25, 2.5):
+                assert station.set_param("SMC_ETA", value) == value
+            station.set_mode("MANUAL")
+            assert station.telemetry.lost > 0  # the vehicle's sequence numbers show the gaps
+        assert relay.dropped > 10
+    finally:
+        relay.close()
+
+
+# --- library and CLI against the live (real-time) vehicle ------------------------------------------
+
+def test_arming_shows_in_the_heartbeat(live_vehicle):
+    with GroundStation.connect(f"udpout:127.0.0.1:{live_vehicle.gcs_port}") as station:
+        station.wait_heartbeat(5.0)
+        station.arm()
+        assert station.request_message("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+        station.disarm()
+        assert not station.request_message("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def test_watch_listens_where_the_vehicle_sends_and_shows_a_readable_view(tmp_path):
+    port = free_udp_port()
+    with live_pair(tmp_path, gcs_target=f"127.0.0.1:{port}"):
+        result = gcs_cli("--connect", f"udp:127.0.0.1:{port}", "watch", "--duration", "1.5", "--period", "0.5")
+    assert result.returncode == EXIT_OK, result.stderr
+    lines = result.stdout.strip().splitlines()
+    assert len(lines) >= 2  # one line per period, not a terminal: no cursor tricks
+    last = lines[-1]
+    assert "MANUAL" in last and "disarmed" in last and "NO LINK" not in last
+    assert "stern  +0.0 rudder  +0.0 deg" in last  # disarmed: fins neutral, shown in degrees
+    assert re.search(r"depth +-?0\.\d\d m", last)  # the vehicle floats at the surface, telemetry is live
+    assert "\x1b" not in result.stdout
+
+
+def test_profile_sends_each_setpoint_at_its_vehicle_time(live_vehicle, tmp_path):
+    csv = tmp_path / "profile.csv"
+    csv.write_text("time_s,depth_m\n0,0.5\n0.6,1.25\n")
+    started = time.monotonic()
+    result = gcs_cli("--connect", f"udpout:127.0.0.1:{live_vehicle.gcs_port}", "profile", str(csv))
+    assert result.returncode == EXIT_OK, result.stderr
+    # Real time: the second setpoint waited for 0.6 s of vehicle time (0.5 s of it at least, wall).
+    assert time.monotonic() - started >= 0.5
+    assert [line.split()[-2] for line in result.stdout.splitlines()] == ["0.50", "1.25"]
+    with GroundStation.connect(f"udpout:127.0.0.1:{live_vehicle.gcs_port}") as station:
+        station.wait_heartbeat(5.0)
+        assert station.request_message("POSITION_TARGET_LOCAL_NED").z == 1.25
+
+
+# --- CLI exit codes --------------------------------------------------------------------------------
+
+def test_cli_exit_codes(idle_vehicle, tmp_path):
+    vehicle = ["--connect", f"udpout:127.0.0.1:{idle_vehicle.gcs_port}"]
+    ok = gcs_cli(*vehicle, "param", "get", "SMC_PHI")
+    assert ok.returncode == EXIT_OK and ok.stdout.strip() == "SMC_PHI = 0.4"
+    assert gcs_cli(*vehicle, "param", "set", "CTRL_TYPE", "99").returncode == EXIT_DENIED
+    assert gcs_cli(*vehicle, "param", "get", "NO_SUCH_PARAM").returncode == EXIT_BAD_INPUT
+    assert gcs_cli(*vehicle, "mode", "FLY").returncode == EXIT_BAD_INPUT
+    assert gcs_cli(*vehicle, "depth", "nan").returncode == EXIT_BAD_INPUT
+    bad_csv = tmp_path / "bad.csv"
+    bad_csv.write_text("0,1\n2,1\n1,1\n")  # time goes backwards
+    bad = gcs_cli(*vehicle, "profile", str(bad_csv))
+    assert bad.returncode == EXIT_BAD_INPUT and "bad.csv:3" in bad.stderr
+    assert gcs_cli("--connect", "tcp:1.2.3.4", "arm").returncode == EXIT_BAD_INPUT
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
+        silent.bind(("127.0.0.1", 0))
+        timeout = gcs_cli("--connect", f"udpout:127.0.0.1:{silent.getsockname()[1]}", "--timeout", "0.3", "arm")
+    assert timeout.returncode == EXIT_TIMEOUT and "LinkTimeout" in timeout.stderr
+
+
+# --- pure functions -------------------------------------------------------------------------------
+
+def test_connection_strings():
+    assert parse_connection("udp:127.0.0.1:14550") == (("127.0.0.1", 14550), None)
+    assert parse_connection("udpin:0.0.0.0:14551") == (("0.0.0.0", 14551), None)
+    assert parse_connection("udpout:127.0.0.1:5760") == (None, ("127.0.0.1", 5760))
+    for bad in ("udp:127.0.0.1", "tcp:127.0.0.1:5760", "udp:host:99999", "udpout::14550"):
+        with pytest.raises(BadInput):
+            parse_connection(bad)
+
+
+def test_profile_csv_rules(tmp_path):
+    good = tmp_path / "good.csv"
+    good.write_text("# a dive\ntime,depth\n0, 0\n10, 2.0\n\n30, 1.5\n")
+    assert read_profile(str(good)) == [(0.0, 0.0), (10.0, 2.0), (30.0, 1.5)]
+    for text, match in [("0,1,2\n", "2 columns"), ("t,d\n0,abc\n", "not numbers"), ("-1,1\n", ">= 0"),
+                        ("0,-1\n", "outside"), ("0,inf\n", "finite"), ("# nothing\n", "no \\(time")]:
+        bad = tmp_path / "bad.csv"
+        bad.write_text(text)
+        with pytest.raises(BadInput, match=match):
+            read_profile(str(bad))
+    with pytest.raises(BadInput, match="cannot read"):
+        read_profile(str(tmp_path / "missing.csv"))
+
+
+def test_telemetry_line_says_when_the_link_is_stale():
+    from groundstation.client import Telemetry
+    t = Telemetry(mode="ALT_HOLD", armed=True, depth_m=1.234, pitch_rad=math.radians(-5.0),
+                  servo_raw=(1750, 1500, 1800), last_heartbeat=100.0, received=42)
+    line = format_telemetry(t, now=100.5, fin_max_deg=20.0)
+    assert "ALT_HOLD" in line and "ARMED" in line and "1.23 m" in line and "-5.0 deg" in line
+    assert "stern +10.0" in line  # 1750 us = half the fin limit
+    assert "stern  +0.5 rudder  +0.0 of limit" in format_telemetry(t, now=100.5)
+    assert "STALE" not in line
+    assert "STALE" in format_telemetry(t, now=110.0)
+    assert "NO LINK" in format_telemetry(Telemetry(), now=0.0)
