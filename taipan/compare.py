@@ -9,6 +9,7 @@ Three separate steps, so a run's source does not matter downstream:
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 import time
@@ -139,7 +140,25 @@ def register(subparsers) -> None:
     p.add_argument("--scenario", default="paper", choices=[*SCENARIOS, "all"],
                    help="scenario to run, or all (default %(default)s)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument("--duration", type=_duration, default=None,
+                   help="simulated seconds per run (default: the scenario's, 60 s as in the paper)")
+    p.add_argument("--jobs", type=_jobs, default=1,
+                   help="worker processes for the runs (default 1; results do not depend on it)")
     p.set_defaults(func=main)
+
+
+def _duration(text: str) -> float:
+    value = float(text)
+    if not 11.0 <= value <= 3600.0:  # the metrics need more than their 10 s tail
+        raise argparse.ArgumentTypeError(f"duration must be within [11, 3600] s, got {text}")
+    return value
+
+
+def _jobs(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"jobs must be >= 1, got {text}")
+    return value
 
 
 def main(args: argparse.Namespace) -> int:
@@ -150,9 +169,10 @@ def main(args: argparse.Namespace) -> int:
         print(f"taipan compare: {exc}", file=sys.stderr)
         return 2
     names = list(SCENARIOS) if args.scenario == "all" else [args.scenario]
-    trajectories = []
-    for name in names:
-        trajectories += run_in_process(vehicle, get_scenario(name), CONTROLLERS, MODES)
+    scenarios = [get_scenario(n) for n in names]
+    if args.duration is not None:
+        scenarios = [dataclasses.replace(s, duration_s=args.duration) for s in scenarios]
+    trajectories = run_in_process(vehicle, scenarios, CONTROLLERS, MODES, jobs=args.jobs)
     report = build_report(trajectories)
     report["vehicle"] = {"name": vehicle.name, "sha256": vehicle.sha256}
     written = write_outputs(report, trajectories, args.out, with_figures=not args.no_figures)

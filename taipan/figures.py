@@ -10,8 +10,10 @@ import matplotlib
 
 matplotlib.use("Agg")  # files only; never needs a display
 import matplotlib.pyplot as plt  # noqa: E402
+from matplotlib import ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
+from taipan.metrics import step_metrics  # noqa: E402
 from taipan.trajectory import Trajectory  # noqa: E402
 
 TITLES = {"pd": "PD (Bjorn / NDRE)", "smc": "SMC, tanh boundary layer", "smc_sign": "SMC, sign (no boundary layer)",
@@ -31,7 +33,7 @@ def _depth_axis(ax, trs):
 
 def controller_figure(trs: list[Trajectory], path: Path, fin_max_deg: float | None) -> Path:
     """z, theta, q, delta_s of one controller in every mode given (paper Figs. 3-6)."""
-    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True, constrained_layout=True)
+    fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     for ax, (series, ylabel, scale) in zip(axes, PANELS):
         for tr in trs:
             ax.plot(tr.t, getattr(tr, series) * scale, label=MODE_LABELS.get(tr.mode, tr.mode), **MODE_STYLE.get(tr.mode, {}))
@@ -50,8 +52,7 @@ def controller_figure(trs: list[Trajectory], path: Path, fin_max_deg: float | No
 
 def overlay_figure(trs: list[Trajectory], path: Path, modes: list[str]) -> Path:
     """The controllers on shared axes, one column per mode."""
-    fig, axes = plt.subplots(4, len(modes), figsize=(6 * len(modes), 9), sharex=True, squeeze=False,
-                             constrained_layout=True)
+    fig, axes = plt.subplots(4, len(modes), figsize=(6 * len(modes), 9), sharex=True, squeeze=False)
     for col, mode in enumerate(modes):
         runs = [tr for tr in trs if tr.mode == mode]
         for ax, (series, ylabel, scale) in zip(axes[:, col], PANELS):
@@ -71,27 +72,51 @@ def overlay_figure(trs: list[Trajectory], path: Path, modes: list[str]) -> Path:
 
 
 def chattering_figure(trs: list[Trajectory], path: Path, modes: list[str], window_s: float = 2.0) -> Path:
-    """Stern planes over the last window_s seconds, offset removed: chattering at a readable scale."""
-    fig, axes = plt.subplots(1, len(modes), figsize=(6 * len(modes), 4), squeeze=False, constrained_layout=True)
+    """Top: stern planes over the last window_s seconds, offset removed. Bottom: the chattering index
+    (fin travel per second over the last 10 s) on a log scale, where a sign law's 100x shows."""
+    fig, axes = plt.subplots(2, len(modes), figsize=(6 * len(modes), 7), squeeze=False)
     for col, mode in enumerate(modes):
+        runs = [tr for tr in trs if tr.mode == mode]
         ax = axes[0, col]
-        for tr in (tr for tr in trs if tr.mode == mode):
+        for tr in runs:
             tail = tr.t >= tr.t[-1] - window_s
             d = np.degrees(tr.delta_s[tail])
             ax.plot(tr.t[tail], d - d.mean(), lw=1.0, drawstyle="steps-post",
                     color=CONTROLLER_COLOR.get(tr.controller), label=TITLES.get(tr.controller, tr.controller))
-        ax.set_title(f"last {window_s:g} s, {MODE_LABELS.get(mode, mode)}")
+        amplitudes = [np.ptp(np.degrees(tr.delta_s[tr.t >= tr.t[-1] - window_s])) for tr in runs]
+        if max(amplitudes) > 20 * max(sorted(amplitudes)[-2], 1e-3):  # one law dwarfs the rest
+            ax.set_yscale("symlog", linthresh=0.1)
+            _plain_log_labels(ax)
+            ax.set_ylabel("δs minus its mean (deg, symlog)")
+        else:
+            ax.set_ylabel("δs minus its mean (deg)")
+        ax.set_title(f"fins over the last {window_s:g} s, {MODE_LABELS.get(mode, mode)}")
         ax.set_xlabel("time t (s)")
-        ax.set_ylabel("δs minus its mean (deg)")
-        ax.set_yscale("symlog", linthresh=0.1)  # sign-SMC flips are 100x the others: keep both visible
         ax.grid(alpha=0.3)
-    axes[0, 0].legend(loc="upper left", fontsize=8)
-    fig.suptitle("Fin chattering at the end of the run (symmetric log scale)")
+        bars = axes[1, col]
+        values = [max(step_metrics(tr)["chattering_deg_s"], 1e-6) for tr in runs]
+        bars.bar(range(len(runs)), values, color=[CONTROLLER_COLOR.get(tr.controller) for tr in runs])
+        for i, v in enumerate(values):
+            bars.text(i, v, f"{v:.3g}", ha="center", va="bottom", fontsize=8)
+        bars.set_xticks(range(len(runs)), [tr.controller for tr in runs])
+        bars.set_yscale("log")
+        _plain_log_labels(bars)
+        bars.set_ylabel("chattering index (deg/s, log)")
+        bars.grid(alpha=0.3, axis="y")
+    axes[0, 0].legend(loc="upper left", fontsize=7, framealpha=0.9)
+    fig.suptitle("Fin chattering after settling: close-up and index (fin travel per second, last 10 s)")
     return _save(fig, path)
+
+
+def _plain_log_labels(ax) -> None:
+    """Tick labels as plain numbers: matplotlib's default mathtext labels on log axes take seconds."""
+    ax.yaxis.set_major_formatter(ticker.FuncFormatter(lambda v, _: f"{v:g}"))
+    ax.yaxis.set_minor_formatter(ticker.NullFormatter())
 
 
 def _save(fig, path: Path) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path

@@ -7,6 +7,7 @@ the real-process path builds the same Trajectory from recorded messages.
 """
 from __future__ import annotations
 
+from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
 import numpy as np
@@ -29,8 +30,8 @@ class DisturbedSimulation(Simulation):
 
     The model has no disturbance input, so both are added by operator splitting after every RK4
     substep: the current moves the vehicle with the water (the model's velocities are relative to the
-    water, as its hydrodynamics need), exact for a constant current; the moment adds dt M^-1 tau to nu,
-    first order in the 10 ms substep against dynamics of about 1 s.
+    water, as its hydrodynamics need), exact for a constant current; the moment adds dt M^-1 tau to nu
+    in two symmetric half kicks (second order in the 10 ms substep).
     """
 
     def __init__(self, model: TaipanModel, control_rate_hz: float, vertical_current: float,
@@ -45,11 +46,15 @@ class DisturbedSimulation(Simulation):
         command = np.asarray(command, dtype=float)
         if not np.all(np.isfinite(command)):
             raise ValueError(f"command must be finite, got {command}")
-        state = self.state
+        state = self.state.copy()
+        half_kick = 0.5 * self.dt * self.nu_dot
         for _ in range(self.substeps):
+            # Strang splitting: half the moment's kick, the model's step, the other half. Symmetric, so
+            # an equilibrium of model + disturbance stays one (a one-sided kick drifts by O(dt)).
+            state[mdl.NU] += half_kick
             state = self.model.rk4_step(state, command, self.dt)
+            state[mdl.NU] += half_kick
             state[mdl.POS_D] += self.vertical_current * self.dt
-            state[mdl.NU] += self.nu_dot * self.dt
         self.state = state
         self.periods += 1
         return state
@@ -111,11 +116,23 @@ def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
                       t=np.arange(n) / rate_hz, z_ref=np.full(n, z_ref), meta=meta, **rec)
 
 
-def run_in_process(vehicle: Vehicle, scenario: Scenario, controllers, modes=MODES,
-                   rate_hz: float = DEFAULT_RATE_HZ) -> list[Trajectory]:
-    """Every controller in every mode on one scenario: the runner `taipan compare` uses by default."""
-    runs = []
-    for mode in modes:
-        plant = make_plant(vehicle, scenario, mode)
-        runs += [run_one(plant, scenario, c, mode, rate_hz) for c in controllers]
-    return runs
+def run_case(vehicle: Vehicle, scenario: Scenario, mode: str, controllers,
+             rate_hz: float = DEFAULT_RATE_HZ) -> list[Trajectory]:
+    """Every controller on one (scenario, mode): one plant, built once."""
+    plant = make_plant(vehicle, scenario, mode)
+    return [run_one(plant, scenario, c, mode, rate_hz) for c in controllers]
+
+
+def run_in_process(vehicle: Vehicle, scenarios, controllers, modes=MODES, rate_hz: float = DEFAULT_RATE_HZ,
+                   jobs: int = 1) -> list[Trajectory]:
+    """Every controller in every mode on every scenario: the runner `taipan compare` uses by default.
+
+    With jobs > 1 the (scenario, mode) cases run in worker processes; each case is deterministic and the
+    results come back in the order asked, so the output does not depend on jobs."""
+    cases = [(vehicle, s, m, tuple(controllers), rate_hz) for s in scenarios for m in modes]
+    if jobs <= 1 or len(cases) == 1:
+        results = [run_case(*c) for c in cases]
+    else:
+        with ProcessPoolExecutor(max_workers=min(jobs, len(cases))) as pool:
+            results = list(pool.map(run_case, *zip(*cases)))
+    return [tr for case in results for tr in case]

@@ -143,14 +143,19 @@ def paper_claims(metrics: dict[str, dict], scenario: str, mode: str) -> list[dic
         def gain(key):  # fractional improvement of the slower HOSMC over the better of PD and SMC
             best_classic = min(_late(m[c][key]) for c in ("pd", "smc"))
             worst_hosmc = max(_late(m[c][key]) for c in HOSMC)
+            if not math.isfinite(worst_hosmc):
+                return -math.inf
             if not math.isfinite(best_classic):
-                return 1.0 if math.isfinite(worst_hosmc) else 0.0
+                return 1.0
             return 1.0 - worst_hosmc / best_classic if best_classic > 0 else 0.0
+
+        def pct(g):
+            return "a HOSMC never settles" if g == -math.inf else f"{g:+.0%}"
         g = {k: gain(k) for k in ("settling_time_s", "theta_settling_time_s", "q_settling_time_s")}
         holds = min(g["theta_settling_time_s"], g["q_settling_time_s"]) > g["settling_time_s"]
-        return holds, ("settling-time improvement of the HOSMC over the better of PD and SMC: "
-                       f"z {g['settling_time_s']:+.0%}, theta {g['theta_settling_time_s']:+.0%}, "
-                       f"q {g['q_settling_time_s']:+.0%} (bands 2 %, {THETA_BAND_DEG} deg, {Q_BAND_DEG_S} deg/s)")
+        return holds, ("settling-time gain of the slower HOSMC over the better of PD and SMC: "
+                       f"z {pct(g['settling_time_s'])}, theta {pct(g['theta_settling_time_s'])}, "
+                       f"q {pct(g['q_settling_time_s'])} (bands 2 %, {THETA_BAND_DEG} deg, {Q_BAND_DEG_S} deg/s)")
 
     def st_faster():
         tw, st = m["twisting"]["sigma_reach_time_s"], m["supertwisting"]["sigma_reach_time_s"]

@@ -58,11 +58,13 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     # (e.g. Prestero 2001's REMUS comparison), and DESIGN §3's calibrated-vs-geometric gap is larger still.
     Scenario("hydro_plus30", "plant hydrodynamic derivatives +30 %", derivative_scale=1.3),
     Scenario("hydro_minus30", "plant hydrodynamic derivatives -30 %", derivative_scale=0.7),
-    # 0.1 m/s downward: 10 % of the cruise speed, a strong down-welling or a buoyancy error's sink rate.
-    Scenario("current", "constant vertical current 0.1 m/s downward", vertical_current=0.1),
-    # 2 N m nose up: a 0.2 kg payload mass 1 m ahead of the centre of buoyancy (0.2 x 9.81 x 1), as large
-    # as the hydrostatic restoring moment W BG sin(theta) at 7 deg of pitch.
-    Scenario("pitch_moment", "constant pitch moment disturbance 2 N m nose up", pitch_moment=2.0),
+    # 0.05 m/s downward: 5 % of the cruise speed; strong for natural down-welling, and about the sink
+    # rate of a vehicle trimmed 0.15 % heavy (0.6 N of a 392 N weight against Zw = -161 kg/s, DESIGN §3).
+    Scenario("current", "constant vertical current 0.05 m/s downward", vertical_current=0.05),
+    # 0.5 N m nose up: a 50 g payload mass 1 m ahead of the centre of buoyancy (0.05 x 9.81 x 1), a twelfth
+    # of the stern planes' 6.1 N m at 20 deg and 1 m/s (Muu_delta = -17.43 kg/rad); 2 N m already leaves
+    # the saturated vehicle unable to reach 2 m in 60 s (it dives at 3 cm/s).
+    Scenario("pitch_moment", "constant pitch moment disturbance 0.5 N m nose up", pitch_moment=0.5),
     # w 0.02 m/s (DVL class), q 0.5 deg/s and theta 0.3 deg (MEMS AHRS at 50 Hz), z 0.01 m (1 mbar of a
     # pressure sensor); white, Gaussian, one draw per control period from a seeded generator.
     Scenario("noise", "white Gaussian sensor noise on w, q, theta, z (seed 1)",

@@ -1,0 +1,287 @@
+"""`taipan compare` on the nonlinear taipan2003 model: the issue's acceptance, the metrics on signals
+with known answers, the disturbances' physics, determinism, and the command line."""
+import argparse
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+
+from taipan import compare
+from taipan.inprocess import DisturbedSimulation, make_plant, observe, run_in_process, run_one
+from taipan.metrics import paper_claims, step_metrics
+from taipan.scenarios import HYDRO_KEYS, SCENARIOS, get_scenario, perturbed
+from taipan.trajectory import Trajectory
+from taipan_sitl import model as mdl
+from taipan_sitl.model import TaipanModel
+from taipan_sitl.vehicle import load_vehicle
+
+FOUR = ("pd", "smc", "twisting", "supertwisting")
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    return load_vehicle("taipan2003")
+
+
+@pytest.fixture(scope="module")
+def paper_runs(vehicle):
+    """The paper scenario, every controller, both modes: 10 runs of 60 s (about 6 s)."""
+    runs = run_in_process(vehicle, [SCENARIOS["paper"]], compare.CONTROLLERS)
+    return {(tr.controller, tr.mode): tr for tr in runs}
+
+
+@pytest.fixture(scope="module")
+def paper_metrics(paper_runs):
+    return {key: step_metrics(tr) for key, tr in paper_runs.items()}
+
+
+# --- acceptance ----------------------------------------------------------------------------------------
+@pytest.mark.parametrize("mode", ["saturated", "paper"])
+@pytest.mark.parametrize("controller", FOUR)
+def test_four_controllers_reach_two_metres_and_settle(paper_metrics, controller, mode):
+    m = paper_metrics[(controller, mode)]
+    assert m["settled"], m
+    # Settled in the 2 % band (4 cm) with 15 s of the paper's 60 s to spare (slowest: PD, 37.5 s).
+    assert m["settling_time_s"] < 45.0
+    # Mean error over the last 10 s within 1 cm (a quarter of the band; PD's slow pole leaves 6 mm).
+    assert m["steady_state_error_m"] < 0.01
+    assert abs(m["final_depth_m"] - 2.0) < 0.04
+
+
+def test_fin_limit_is_respected_in_saturated_mode_and_absent_in_paper_mode(paper_metrics):
+    for c in FOUR:
+        assert paper_metrics[(c, "saturated")]["peak_delta_s_deg"] <= 20.0 + 1e-9  # taipan2003 max_deg
+    # Paper mode passes the PD's opening command G1 * 2 m = 4 rad = 229 deg straight to the fins.
+    assert paper_metrics[("pd", "paper")]["peak_delta_s_deg"] == pytest.approx(math.degrees(4.0), rel=1e-6)
+
+
+@pytest.mark.parametrize("mode, reach_max", [("saturated", 20.0), ("paper", 5.0)])
+def test_super_twisting_holds_sigma_in_a_small_band_after_finite_time(paper_runs, mode, reach_max):
+    tr = paper_runs[("supertwisting", mode)]
+    band = 0.01  # metrics.SIGMA_BAND: 1/150 of sigma(0) = -1.47
+    outside = np.nonzero(np.abs(tr.sigma) > band)[0]
+    reach = tr.t[outside[-1] + 1]
+    assert abs(tr.sigma[0]) > 1.0 and reach < reach_max  # measured 14.7 s (fins saturated), 2.5 s
+    after = tr.t >= reach
+    assert np.abs(tr.sigma[after]).max() <= band
+    # It keeps well inside: discrete super-twisting at 50 Hz holds |sigma| ~ 1e-3 (3e-3 with the servo).
+    assert np.abs(tr.sigma[tr.t >= 50.0]).max() < 0.005
+
+
+def test_sign_smc_chatters_many_times_more_than_twisting_and_super_twisting(paper_metrics):
+    def chat(c, mode):
+        return paper_metrics[(c, mode)]["chattering_deg_s"]
+    # Paper mode (ideal fins): +-2.5 rad flips every period against degree-sized HOSMC steps (measured
+    # 13900 vs 45 and 136 deg/s).
+    assert chat("smc_sign", "paper") > 50 * chat("twisting", "paper")
+    assert chat("smc_sign", "paper") > 50 * chat("supertwisting", "paper")
+    # With the vehicle's servo the sign law's fin runs at its 60 deg/s rate limit all the time (that
+    # caps it); the HOSMC limit cycles use a third of it (measured 22 and 24 deg/s).
+    assert chat("smc_sign", "saturated") == pytest.approx(60.0, rel=0.02)
+    assert chat("smc_sign", "saturated") > 2 * max(chat("twisting", "saturated"), chat("supertwisting", "saturated"))
+    # The tanh boundary layer is what removes chattering (measured 1e-5 deg/s).
+    assert chat("smc", "paper") < 0.01 and chat("smc", "saturated") < 0.01
+
+
+# --- claims are computed from numbers ------------------------------------------------------------------
+def test_every_paper_claim_gets_a_verdict_with_its_numbers(paper_runs):
+    report = compare.build_report(list(paper_runs.values()))
+    assert len(report["runs"]) == 10
+    assert {(c["id"], c["mode"]) for c in report["claims"]} >= {("pd_slow_exponential", "paper"),
+                                                               ("st_converges_faster", "saturated")}
+    for c in report["claims"]:
+        assert c["holds"] in (True, False) and any(ch.isdigit() for ch in c["evidence"]), c
+    json.dumps(report, allow_nan=False)  # valid JSON, no NaN
+
+
+def test_verdicts_follow_the_numbers(paper_metrics):
+    metrics = {c: dict(paper_metrics[(c, "paper")]) for c in compare.CONTROLLERS}
+    verdict = {c["id"]: c["holds"] for c in paper_claims(metrics, "paper", "paper")}
+    assert verdict["smc_faster_than_pd"] is True  # SMC 12.6 s, PD 35.3 s
+    metrics["pd"]["settling_time_s"], metrics["smc"]["settling_time_s"] = 1.0, None  # swap the facts
+    verdict = {c["id"]: c["holds"] for c in paper_claims(metrics, "paper", "paper")}
+    assert verdict["smc_faster_than_pd"] is False and verdict["pd_slow_exponential"] is False
+    del metrics["twisting"]
+    missing = {c["id"]: c for c in paper_claims(metrics, "paper", "paper")}
+    assert missing["st_converges_faster"]["holds"] is None
+    assert "twisting" in missing["st_converges_faster"]["evidence"]
+
+
+def test_outputs_tables_and_figures(paper_runs, tmp_path):
+    runs = [tr for (c, _), tr in paper_runs.items() if c in ("pd", "smc_sign")]  # two: PNGs are slow
+    report = compare.build_report(runs)
+    written = compare.write_outputs(report, runs, tmp_path)
+    names = {p.name for p in written}
+    assert names == {"compare.md", "compare.json", "overlay.png", "chattering.png", "pd.png", "smc_sign.png"}
+    for p in written:
+        if p.suffix == ".png":
+            assert p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and p.stat().st_size > 20_000
+    assert json.loads((tmp_path / "compare.json").read_text()) == json.loads(json.dumps(report))
+    md = (tmp_path / "compare.md").read_text()
+    assert "| pd |" in md and "| smc_sign |" in md
+    assert "NOT EVALUATED" in md  # claims about controllers that were not run say so
+
+
+# --- metrics on signals with known answers -------------------------------------------------------------
+def _trajectory(t, z, delta=None, sigma=None, controller="smc"):
+    zeros = np.zeros_like(t)
+    delta = zeros if delta is None else delta
+    return Trajectory(controller, "paper", "synthetic", t=t, z=z, z_ref=np.full_like(t, 2.0), theta=zeros,
+                      q=zeros, w=zeros, u=zeros + 1.0, delta_s_cmd=delta, delta_s=delta,
+                      sigma=zeros if sigma is None else sigma, u_switch=zeros)
+
+
+def test_first_order_step_metrics_match_the_closed_forms():
+    tau = 4.0
+    t = np.arange(0.0, 60.0, 0.001)
+    m = step_metrics(_trajectory(t, 2.0 * (1.0 - np.exp(-t / tau))))
+    # 10-90 % rise of a first-order lag is tau ln 9; entering the 2 % band for good is tau ln 50.
+    assert m["rise_time_s"] == pytest.approx(tau * math.log(9.0), abs=2e-3)
+    assert m["settling_time_s"] == pytest.approx(tau * math.log(50.0), abs=2e-3)
+    assert m["overshoot_pct"] == 0.0
+    tail = t >= t[-1] - 10.0
+    assert m["steady_state_error_m"] == pytest.approx(np.mean(2.0 * np.exp(-t[tail] / tau)), rel=1e-12)
+
+
+def test_overshoot_and_never_settling():
+    t = np.arange(0.0, 60.0, 0.01)
+    zeta, wn = 0.5, 1.0  # second order: overshoot exp(-pi zeta / sqrt(1 - zeta^2)) = 16.3 %
+    wd = wn * math.sqrt(1 - zeta ** 2)
+    z = 2.0 * (1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta ** 2) * np.sin(wd * t)))
+    assert step_metrics(_trajectory(t, z))["overshoot_pct"] == pytest.approx(16.30, abs=0.01)
+    m = step_metrics(_trajectory(t, 1.5 * np.minimum(t / 10.0, 1.0)))  # stops at 1.5 m
+    assert m["settling_time_s"] is None and m["settled"] is False and m["rise_time_s"] is None
+
+
+def test_chattering_index_is_fin_travel_per_second_in_degrees():
+    t = np.arange(0.0, 60.0, 0.02)
+    amp = math.radians(1.0)
+    square = amp * np.where(np.arange(len(t)) % 2 == 0, 1.0, -1.0)  # flips every 20 ms
+    m = step_metrics(_trajectory(t, np.minimum(t / 5.0, 1.0) * 2.0, delta=square))
+    # Every flip moves 2 deg, 50 flips per second: 100 deg/s (the 10 s window spans 499 of them in 9.98 s).
+    assert m["chattering_deg_s"] == pytest.approx(100.0, rel=1e-9)
+    assert m["fin_travel_deg"] == pytest.approx(2.0 * (len(t) - 1), rel=1e-9)
+
+
+def test_sigma_metric_only_for_sliding_controllers():
+    t = np.arange(0.0, 30.0, 0.02)
+    sigma = -np.exp(-t)
+    z = np.minimum(t / 5.0, 1.0) * 2.0
+    assert step_metrics(_trajectory(t, z, sigma=sigma))["sigma_reach_time_s"] == pytest.approx(
+        math.log(100.0), abs=0.02)
+    assert step_metrics(_trajectory(t, z, sigma=sigma, controller="pd"))["sigma_reach_time_s"] is None
+
+
+def test_trajectory_validates_and_round_trips():
+    t = np.arange(0.0, 1.0, 0.1)
+    tr = _trajectory(t, t.copy())
+    back = Trajectory.from_dict(json.loads(json.dumps(tr.to_dict())))
+    assert all(np.array_equal(getattr(back, k), getattr(tr, k)) for k in ("t", "z", "delta_s", "sigma"))
+    with pytest.raises(ValueError, match="samples"):
+        _trajectory(t, t[:-1])
+    with pytest.raises(ValueError, match="increasing"):
+        _trajectory(t[::-1].copy(), t.copy())
+
+
+# --- scenarios: the disturbances do what they say ------------------------------------------------------
+def test_vertical_current_carries_the_vehicle_and_shows_in_ground_heave(vehicle):
+    model = TaipanModel(vehicle, ideal_fins=True)
+    rest = model.trim_state(depth=1.0)
+    rest[mdl.VEL_U] = rest[mdl.PROP_RPM] = 0.0  # at rest, level, neutrally buoyant: an equilibrium
+    sim = DisturbedSimulation(model, 50.0, vertical_current=0.05, pitch_moment=0.0, state=rest)
+    for _ in range(250):
+        sim.advance((0.0, 0.0, 0.0))
+    assert sim.state[mdl.POS_D] == pytest.approx(1.0 + 0.05 * 5.0, abs=1e-9)  # drifts with the water
+    assert abs(sim.state[mdl.VEL_W]) < 1e-12  # and feels nothing of it
+    assert observe(sim.state, 0.05)[0][0] == pytest.approx(0.05, abs=1e-12)  # over-ground heave
+
+
+def test_pitch_moment_balances_the_hydrostatic_restoring_moment(vehicle):
+    """At rest the only pitch moments are the disturbance and W BG sin(theta): the vehicle stays at
+    theta = asin(M / (W BG)) nose up with the moment, and swings back without it."""
+    model = TaipanModel(vehicle, ideal_fins=True)
+    moment = 0.5
+    theta_eq = math.asin(moment / (vehicle["weight"] * vehicle["zg"]))  # 1.74 deg
+    start = model.trim_state(depth=1.0)
+    start[mdl.VEL_U] = start[mdl.PROP_RPM] = 0.0
+    start[mdl.QUAT] = mdl.quaternion_from_euler(0.0, theta_eq, 0.0)
+    held = DisturbedSimulation(model, 50.0, vertical_current=0.0, pitch_moment=moment, state=start.copy())
+    free = DisturbedSimulation(model, 50.0, vertical_current=0.0, pitch_moment=0.0, state=start.copy())
+    for _ in range(100):
+        held.advance((0.0, 0.0, 0.0))
+        free.advance((0.0, 0.0, 0.0))
+    # Strang splitting keeps the equilibrium to second order in the 10 ms substep: measured 3e-7 rad
+    # in 2 s, four orders below the free swing's departure.
+    assert mdl.euler_angles(held.state)[1] == pytest.approx(theta_eq, abs=1e-6)
+    assert mdl.euler_angles(free.state)[1] < theta_eq - 0.005  # nose comes down by > 0.3 deg in 2 s
+
+
+def test_perturbed_vehicle_scales_only_hydrodynamic_coefficients(vehicle):
+    plus = perturbed(vehicle, 1.3)
+    for key in vehicle.params:
+        expected = vehicle[key] * 1.3 if key in HYDRO_KEYS else vehicle[key]
+        assert plus[key] == pytest.approx(expected, rel=1e-12), key
+    assert plus.sha256 != vehicle.sha256 and vehicle["Zw"] == -160.87  # the original is untouched
+    TaipanModel(plus)  # still a valid model (positive-definite mass matrix, calibrated lift)
+    for bad in (0.0, -1.0, float("nan")):
+        with pytest.raises(ValueError):
+            perturbed(vehicle, bad)
+    with pytest.raises(ValueError, match="unknown scenario"):
+        get_scenario("tsunami")
+
+
+def test_the_controller_keeps_the_nominal_cruise_rpm_on_a_perturbed_plant(vehicle):
+    plant = make_plant(vehicle, SCENARIOS["hydro_plus30"], "saturated")
+    assert plant.cruise_rpm == pytest.approx(TaipanModel(vehicle).cruise_rpm, rel=1e-12)
+    assert plant.model.cruise_rpm != pytest.approx(plant.cruise_rpm, rel=1e-3)  # the plant's differs
+
+
+@pytest.mark.parametrize("name", ["pitch_moment", "current"])
+def test_constant_disturbances_cost_every_controller_depth(vehicle, paper_metrics, name):
+    """Neither the linear surface nor PD has integral action on depth: a constant current or pitch
+    moment leaves an offset (paper mode, measured 0.038-0.47 m against 0.7-4.5 mm undisturbed)."""
+    runs = run_in_process(vehicle, [SCENARIOS[name]], ("pd", "supertwisting"), modes=("paper",))
+    for tr in runs:
+        nominal = paper_metrics[(tr.controller, "paper")]["steady_state_error_m"]
+        assert step_metrics(tr)["steady_state_error_m"] > 10 * nominal + 0.02, tr.controller
+
+
+def test_noise_is_seeded_and_runs_are_deterministic(vehicle):
+    short = dataclasses.replace(SCENARIOS["noise"], duration_s=12.0)
+    plant = make_plant(vehicle, short, "saturated")
+    a, b = run_one(plant, short, "twisting", "saturated"), run_one(plant, short, "twisting", "saturated")
+    assert all(np.array_equal(getattr(a, k), getattr(b, k)) for k in ("z", "delta_s_cmd", "sigma"))
+    other = run_one(plant, dataclasses.replace(short, seed=2), "twisting", "saturated")
+    assert not np.array_equal(a.delta_s_cmd, other.delta_s_cmd)
+
+
+# --- command line --------------------------------------------------------------------------------------
+def _cli(argv):
+    parser = argparse.ArgumentParser(prog="taipan")
+    compare.register(parser.add_subparsers())
+    return parser.parse_args(["compare", *argv])
+
+
+def test_cli_writes_json_and_tables(tmp_path, capsys):
+    args = _cli(["--scenario", "pitch_moment", "--duration", "12", "--no-figures", "--json",
+                 "--out", str(tmp_path)])
+    assert args.func(args) == 0
+    report = json.loads(capsys.readouterr().out)
+    assert len(report["runs"]) == 10 and {r["scenario"] for r in report["runs"]} == {"pitch_moment"}
+    assert report["claims"] == []  # claims are about the paper scenario
+    assert (tmp_path / "compare.md").exists() and not list(tmp_path.glob("*.png"))
+
+
+@pytest.mark.parametrize("argv", [["--scenario", "nope"], ["--duration", "5"], ["--jobs", "0"],
+                                  ["--duration", "nan"]])
+def test_cli_rejects_bad_arguments(argv):
+    with pytest.raises(SystemExit):
+        _cli(argv)
+
+
+def test_cli_unknown_vehicle_is_a_clear_error(tmp_path, capsys):
+    args = _cli(["--vehicle", "no_such_vehicle", "--out", str(tmp_path)])
+    assert args.func(args) == 2
+    assert "no vehicle file" in capsys.readouterr().err
