@@ -35,6 +35,7 @@ class StandIn:
 
     def __init__(self, port):
         self.link = MavlinkUdpLink("sim", remote=("127.0.0.1", port), source_system=1, source_component=1)
+        self.pending = []   # polled but not yet handed out (a poll can return past `until`)
 
     def hello(self):
         self.link.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 3, 3))
@@ -42,12 +43,15 @@ class StandIn:
     def receive(self, timeout_s=5.0, until="HIL_SENSOR"):
         """Messages up to and including the next `until` (or whatever came before the timeout)."""
         got, deadline = [], time.monotonic() + timeout_s
-        while time.monotonic() < deadline:
-            for msg in self.link.poll(0.05):
+        while True:
+            while self.pending:
+                msg = self.pending.pop(0)
                 got.append(msg)
                 if msg.get_type() == until:
                     return got
-        return got
+            if time.monotonic() >= deadline:
+                return got
+            self.pending = self.link.poll(0.05)
 
     def answer(self, t_us, controls=CRUISE):
         self.link.send(mavlink.MAVLink_hil_actuator_controls_message(t_us, controls, 0, 1))
@@ -250,7 +254,7 @@ def test_realtime_is_paced_by_the_wall_clock_and_survives_a_silent_autopilot(sit
     started = time.monotonic()
     got = []
     while proc.poll() is None and time.monotonic() - started < 10:
-        got += ap.link.poll(0.05)
+        got += ap.receive(0.05, until=None)
     elapsed = time.monotonic() - started
     assert proc.proc.wait(5) == 0                # not a lockstep peer: keeps running, ends at duration
     sensors = [m for m in got if m.get_type() == "HIL_SENSOR"]
