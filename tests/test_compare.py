@@ -285,3 +285,31 @@ def test_cli_unknown_vehicle_is_a_clear_error(tmp_path, capsys):
     args = _cli(["--vehicle", "no_such_vehicle", "--out", str(tmp_path)])
     assert args.func(args) == 2
     assert "no vehicle file" in capsys.readouterr().err
+
+
+# --- heading hold on the nonlinear model: the rudder sign ---------------------------------------------
+def _heading_run(vehicle, rudder_sign, duration=20.0):
+    from autopilot.controllers import make_controller
+    from autopilot.depth_hold import DepthHold, Observation, Setpoint
+    from taipan_sitl.simulation import Simulation
+
+    model = TaipanModel(vehicle)
+    sim = Simulation(model, 50.0, state=model.trim_state(depth=1.0, heading=math.radians(20.0)))
+    hold = DepthHold(make_controller("smc"), model.cruise_rpm, model.u0)
+    psi_log = []
+    for _ in range(int(duration * 50)):
+        x, u, psi, r = observe(sim.state, 0.0)
+        out = hold.step(Observation(*x, u=u, psi=psi, r=r), Setpoint(depth=1.0, heading=0.0))
+        sim.advance((out.delta_s, rudder_sign * out.delta_r, out.rpm))
+        psi_log.append(psi)
+    return np.degrees(psi_log)
+
+
+def test_heading_hold_turns_towards_the_setpoint_on_the_model(vehicle):
+    psi = _heading_run(vehicle, +1.0)
+    # Designed heading poles -0.89 and -2.0 (docs/controllers.md); the sway coupling slows them a little:
+    # from 20 deg the error is below 0.5 deg after 15 s, and it never overshoots by more than 2 deg.
+    assert np.abs(psi[-250:]).max() < 0.5
+    assert psi.min() > -2.0
+    reversed_psi = _heading_run(vehicle, -1.0)  # the opposite rudder convention turns away
+    assert np.abs(reversed_psi[-250:]).max() > 20.0
