@@ -47,8 +47,15 @@ class Simulation:
         if not np.all(np.isfinite(command)):
             raise ValueError(f"command must be finite, got {command}")
         state = self.state
-        for _ in range(self.substeps):
-            state = self.model.rk4_step(state, command, self.dt)
+        if state.ndim == 1:
+            # Stay on Python floats across the substeps (the fast single-vehicle path).
+            values = state.tolist()
+            for _ in range(self.substeps):
+                values = self.model._rk4_single(values, command, self.dt)
+            state = np.array(values)
+        else:
+            for _ in range(self.substeps):
+                state = self.model.rk4_step(state, command, self.dt)
         self.state = state
         self.periods += 1
         return state
