@@ -22,14 +22,15 @@ from taipan.scenarios import SCENARIOS, get_scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
 
+MODE_TEXT = {"saturated": "the vehicle's fin limits", "paper": "paper mode, fins unsaturated and ideal"}
 CONTROLLERS = ("pd", "smc", "smc_sign", "twisting", "supertwisting")
 DEFAULT_OUT = Path("out/compare")
 TABLE_COLUMNS = (  # (metric key, column header, format)
     ("rise_time_s", "rise 10-90 % (s)", "{:.2f}"), ("settling_time_s", "settling 2 % (s)", "{:.2f}"),
     ("overshoot_pct", "overshoot (%)", "{:.2f}"), ("steady_state_error_m", "ss error (m)", "{:.1e}"),
-    ("peak_delta_s_deg", "peak |δs| (deg)", "{:.1f}"), ("peak_theta_deg", "peak |θ| (deg)", "{:.1f}"),
+    ("peak_delta_s_deg", "max δs (deg)", "{:.1f}"), ("peak_theta_deg", "max θ (deg)", "{:.1f}"),
     ("fin_travel_deg", "fin travel (deg)", "{:.0f}"), ("chattering_deg_s", "chattering (deg/s)", "{:.3g}"),
-    ("sigma_reach_time_s", "|σ|≤0.01 from (s)", "{:.2f}"),
+    ("sigma_reach_time_s", "σ within ±0.01 from (s)", "{:.2f}"),
 )
 
 
@@ -78,7 +79,8 @@ def markdown(report: dict, header: str = "") -> str:
         if (r["scenario"], r["mode"]) not in cases:
             cases.append((r["scenario"], r["mode"]))
     for scenario, mode in cases:
-        lines += [f"## {scenario}, {mode} ({SCENARIOS[scenario].description if scenario in SCENARIOS else ''})", "",
+        about = SCENARIOS[scenario].description if scenario in SCENARIOS else "external records"
+        lines += [f"## {scenario} scenario, {mode} mode", "", f"{about}; {MODE_TEXT.get(mode, mode)}.", "",
                   "| controller | " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |",
                   "|---" * (len(TABLE_COLUMNS) + 1) + "|"]
         for r in report["runs"]:
@@ -99,6 +101,8 @@ def markdown(report: dict, header: str = "") -> str:
             cells = [_cell(row["controllers"].get(c, {}).get("steady_state_error_m"), "{:.1e} m") for c in FOUR]
             lines.append(f"| {row['scenario']} | {row['mode']} | " + " | ".join(cells) + f" | {row['least_degraded']} |")
         lines.append("")
+    lines += ["Absolute values: max δs and max θ are peaks of |δs| and |θ|; — means never reached, or not "
+              "applicable (PD has no σ). Definitions: docs/controllers.md.", ""]
     return "\n".join(lines)
 
 

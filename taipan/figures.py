@@ -19,7 +19,9 @@ from taipan.trajectory import Trajectory  # noqa: E402
 TITLES = {"pd": "PD (Bjorn / NDRE)", "smc": "SMC, tanh boundary layer", "smc_sign": "SMC, sign (no boundary layer)",
           "twisting": "Twisting", "supertwisting": "Super-Twisting"}
 MODE_LABELS = {"saturated": "vehicle fin limits", "paper": "paper mode (unsaturated)"}
-MODE_STYLE = {"saturated": dict(color="tab:blue", lw=1.4), "paper": dict(color="tab:orange", lw=1.1, ls="--")}
+# Saturated drawn over paper mode: the paper-mode fins swing far wider and would hide it.
+MODE_STYLE = {"saturated": dict(color="tab:blue", lw=1.4, zorder=3),
+              "paper": dict(color="tab:orange", lw=1.1, ls="--", zorder=2)}
 CONTROLLER_COLOR = {"pd": "tab:gray", "smc": "tab:blue", "smc_sign": "tab:purple", "twisting": "tab:green",
                     "supertwisting": "tab:red"}
 PANELS = (("z", "depth z (m)", 1.0), ("theta", "pitch θ (deg)", math.degrees(1.0)),
