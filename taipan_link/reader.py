@@ -1,14 +1,17 @@
 """Reading recordings: complete files and files cut short by a crash, through one set of functions.
 
-A complete file (footer and summary present) is read with mcap's indexed `make_reader`; a file without
-a footer (the process was killed) is read linearly with mcap's `StreamReader`, which yields every chunk
-that was written whole and stops at the torn tail. Both yield records in file order, which is the order
-the process recorded them in (log times from the wall clock may step backwards; the order never does).
-Every reader in the project goes through `iter_records`, `read_metadata` and `summarize`.
+Messages are read linearly: mcap's `StreamReader` walks the file and yields whole records, which for a
+file without a footer (the process was killed) means every chunk that was written whole, stopping at
+the torn tail; for a complete file it is the same walk, ending at the data section's end. So both kinds
+of file give the same records in the same order, file order, which is the order the process recorded
+them in (log times from the wall clock may step backwards; the order never does). mcap's indexed
+`make_reader` is used for the summary (completeness) and metadata of complete files.
+Every reader in the project goes through `iter_records` / `iter_frames`, `read_metadata` and `summarize`.
 """
 from __future__ import annotations
 
 import base64
+import io
 import json
 import struct
 import zlib
@@ -18,7 +21,9 @@ from typing import Iterable, Iterator, NamedTuple
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, DataEnd, Message, Metadata, Schema
+from mcap.data_stream import ReadDataStream
+from mcap.opcode import Opcode
+from mcap.records import Channel, Chunk, DataEnd, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -26,13 +31,11 @@ from taipan_link.recorder import FORMAT_VERSION, RECORDING_METADATA
 
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 
-# What a torn tail can raise inside mcap's readers and decompressors.
-_TORN_TAIL_ERRORS = (McapError, EOFError, struct.error, ValueError, zlib.error, MemoryError)
-try:
-    import zstandard
-    _TORN_TAIL_ERRORS += (zstandard.ZstdError,)
-except ImportError:   # pragma: no cover - mcap's zstd support needs it; without it nothing reads anyway
-    pass
+import zstandard   # mcap's own zstd dependency (the recorder writes zstd chunks)
+
+# What a torn tail can raise inside mcap's readers and the decompressors.
+_TORN_TAIL_ERRORS = (McapError, EOFError, struct.error, ValueError, zlib.error, MemoryError,
+                     zstandard.ZstdError)
 
 
 class LogRecord(NamedTuple):
@@ -113,26 +116,84 @@ def _iter_mcap_records(stream, scan: _LinearScan) -> Iterator:
             yield record
 
 
+class _Message(NamedTuple):
+    topic: str
+    log_time: int
+    publish_time: int
+    sequence: int
+    data: bytes
+
+
+# MCAP record layouts (MCAP specification, "Records"): opcode uint8 + length uint64, then for a
+# Message: channel_id uint16, sequence uint32, log_time uint64, publish_time uint64, data.
+_RECORD_HEADER = struct.Struct("<BQ")
+_MESSAGE_HEADER = struct.Struct("<HIQQ")
+
+
+def _chunk_bytes(chunk: Chunk) -> bytes:
+    if chunk.compression == "zstd":
+        data = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+    elif chunk.compression == "lz4":
+        import lz4.frame
+        data = lz4.frame.decompress(chunk.data)
+    elif chunk.compression == "":
+        data = chunk.data
+    else:
+        raise McapError(f"unsupported chunk compression {chunk.compression!r}")
+    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        raise McapError("chunk CRC mismatch")
+    return data
+
+
 def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
-                   scan: _LinearScan | None = None) -> Iterator[tuple[str, Message]]:
-    """(topic, mcap Message) in file order, complete or crashed file alike; `scan` gets why a crashed
-    file's reading stopped."""
+                   scan: _LinearScan | None = None) -> Iterator[_Message]:
+    """Messages in file order, complete or crashed file alike; `scan` gets why a crashed file's reading
+    stopped. mcap's StreamReader walks the file and hands over whole chunks; the messages inside are
+    parsed here with one struct unpack each, several times faster than mcap's per-record objects
+    (replay reads every message of a log), and a topic filter skips a message before copying it."""
     wanted = None if topics is None else set(topics)
+    scan = scan or _LinearScan()
+    channels: dict[int, str] = {}
     with _open(path) as stream:
-        if _summary_or_none(stream) is not None:
-            stream.seek(0)
-            for _, channel, message in make_reader(stream).iter_messages(topics=wanted, log_time_order=False):
-                yield channel.topic, message
-            return
-        stream.seek(0)
-        channels: dict[int, str] = {}
-        for record in _iter_mcap_records(stream, scan or _LinearScan()):
+        records = StreamReader(stream, emit_chunks=True).records
+        while True:
+            try:
+                record = next(records)
+                if isinstance(record, Chunk):
+                    data = _chunk_bytes(record)
+            except StopIteration:
+                return
+            except _TORN_TAIL_ERRORS as exc:
+                scan.stopped = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                return
+            if isinstance(record, DataEnd):
+                return
             if isinstance(record, Channel):
                 channels[record.id] = record.topic
             elif isinstance(record, Message):
                 topic = channels.get(record.channel_id)
                 if topic is not None and (wanted is None or topic in wanted):
-                    yield topic, record
+                    yield _Message(topic, record.log_time, record.publish_time, record.sequence, record.data)
+            elif isinstance(record, Chunk):
+                yield from _chunk_messages(data, channels, wanted)
+
+
+def _chunk_messages(data: bytes, channels: dict[int, str], wanted: set[str] | None) -> Iterator[_Message]:
+    unpack_record, unpack_message = _RECORD_HEADER.unpack_from, _MESSAGE_HEADER.unpack_from
+    position, end = 0, len(data)
+    while position < end:
+        opcode, length = unpack_record(data, position)
+        position += _RECORD_HEADER.size
+        if opcode == Opcode.MESSAGE:
+            channel_id, sequence, log_time, publish_time = unpack_message(data, position)
+            topic = channels.get(channel_id)
+            if topic is not None and (wanted is None or topic in wanted):
+                yield _Message(topic, log_time, publish_time, sequence,
+                               data[position + _MESSAGE_HEADER.size:position + length])
+        elif opcode == Opcode.CHANNEL:
+            channel = Channel.read(ReadDataStream(io.BytesIO(data[position:position + length])))
+            channels[channel.id] = channel.topic
+        position += length
 
 
 def decode_data(data: bytes) -> dict:
@@ -144,8 +205,30 @@ def decode_data(data: bytes) -> dict:
 
 def iter_records(path: Path | str, topics: Iterable[str] | None = None) -> Iterator[LogRecord]:
     """Every recorded frame (optionally only some topics) in recording order, complete or crashed file."""
-    for topic, message in _iter_messages(path, topics):
-        yield LogRecord(topic, message.log_time, message.publish_time, decode_data(message.data))
+    for message in _iter_messages(path, topics):
+        yield LogRecord(message.topic, message.log_time, message.publish_time, decode_data(message.data))
+
+
+class Frame(NamedTuple):
+    """One recorded frame without its decoded fields (what replay needs, at a fraction of the cost)."""
+    topic: str
+    log_time: int
+    publish_time: int
+    raw: bytes
+
+
+_RAW_KEY = b'"_raw": "'
+
+
+def iter_frames(path: Path | str, topics: Iterable[str] | None = None) -> Iterator[Frame]:
+    """Like `iter_records`, but only the raw frame: taken from the end of the JSON document, where the
+    recorder always writes `_raw`, instead of parsing the whole document."""
+    for message in _iter_messages(path, topics):
+        data = message.data
+        start = data.rfind(_RAW_KEY)
+        raw = base64.b64decode(data[start + len(_RAW_KEY):-2]) if start >= 0 and data.endswith(b'"}') \
+            else decode_data(data)["_raw"]
+        yield Frame(message.topic, message.log_time, message.publish_time, raw)
 
 
 def read_metadata(path: Path | str) -> dict[str, dict[str, str]]:
@@ -205,9 +288,9 @@ def summarize(path: Path | str) -> LogSummary:
     all_wall = True
     count = 0
     scan = _LinearScan()
-    for topic, message in _iter_messages(path, scan=scan):
+    for message in _iter_messages(path, scan=scan):
         count += 1
-        t = message.log_time
+        topic, t = message.topic, message.log_time
         summary = topics.get(topic)
         if summary is None:
             summary = topics[topic] = TopicSummary(0, t, t)

@@ -323,3 +323,33 @@ def test_recover_refuses_to_overwrite(recorded_run, tmp_path):
     shutil.copy(path, existing)
     with pytest.raises(FileExistsError):
         recover(path, existing)
+
+
+@pytest.mark.parametrize("compression", ["NONE", "LZ4", "ZSTD"])
+def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_run, tmp_path, compression):
+    """iter_records / iter_frames parse chunk contents themselves: check them against mcap's reader on
+    a copy written by mcap's Writer with each compression it offers."""
+    from mcap.writer import CompressionType, Writer
+    from taipan_link.reader import iter_frames
+    path, _ = recorded_run
+    copy = tmp_path / f"{compression}.mcap"
+    with open(path, "rb") as source, open(copy, "wb") as out:
+        writer = Writer(out, compression=CompressionType[compression], chunk_size=4096)
+        writer.start()
+        channel_ids = {}
+        reference = []
+        for schema, channel, message in make_reader(source).iter_messages(log_time_order=False):
+            if channel.id not in channel_ids:
+                schema_id = writer.register_schema(schema.name, schema.encoding, schema.data)
+                channel_ids[channel.id] = writer.register_channel(channel.topic, "json", schema_id)
+            writer.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time,
+                               message.sequence)
+            reference.append((channel.topic, message.log_time, message.publish_time,
+                              json.loads(message.data)["_raw"]))
+        writer.finish()
+    import base64
+    expected = [(t, lt, pt, base64.b64decode(raw)) for t, lt, pt, raw in reference]
+    assert [tuple(f) for f in iter_frames(copy)] == expected
+    assert [(r.topic, r.log_time, r.publish_time, r.data["_raw"]) for r in iter_records(copy)] == expected
+    topic = "/sim/in/ODOMETRY"
+    assert [f.raw for f in iter_frames(copy, [topic])] == [e[3] for e in expected if e[0] == topic]
