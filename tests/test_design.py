@@ -23,8 +23,9 @@ def test_smc_design_places_the_poles_and_s_is_the_left_null_vector():
     np.testing.assert_allclose(d.S @ (A - np.outer(B, d.K)), 0.0, atol=1e-10)
     assert d.S[0] == -1.0
     assert d.StB == pytest.approx(2.353, abs=5e-3)          # positive: the switching term takes -sgn
-    # With A printed to 4 decimals, K and S land within 0.1 % of the paper's.
-    assert design.paper_errors(d)["K"] < 1e-3 and design.paper_errors(d)["S"] < 1e-3
+    # From A printed to 4 decimals, K and S land within 0.2 % of the paper's (S is the more sensitive:
+    # measured 0.02 % and 0.12 %); the model's own unrounded A does 1e-5 (test_taipan_design_json_...).
+    assert design.paper_errors(d)["K"] < 2e-3 and design.paper_errors(d)["S"] < 2e-3
 
 
 def test_pd_pitch_gains_place_minus_3_plus_minus_2j():
