@@ -98,13 +98,16 @@ class _LinearScan:
     stopped: str | None = None
 
 
-def _iter_mcap_records(stream, scan: _LinearScan) -> Iterator:
-    """Schema, Channel, Message and Metadata records of the data section in file order, up to the
-    first torn record (the summary section after DataEnd only repeats schemas and channels)."""
-    records = StreamReader(stream, validate_crcs=True).records
+def _data_records(stream, scan: _LinearScan, chunk_bytes: bool = False) -> Iterator:
+    """The data section's records in file order, up to the first torn one (`scan.stopped` says why);
+    the summary after DataEnd only repeats schemas and channels. With `chunk_bytes`, each chunk comes
+    as its decompressed, CRC-checked bytes instead of the records inside it."""
+    records = StreamReader(stream, emit_chunks=chunk_bytes, validate_crcs=not chunk_bytes).records
     while True:
         try:
             record = next(records)
+            if chunk_bytes and isinstance(record, Chunk):
+                record = _chunk_bytes(record)
         except StopIteration:
             return
         except _TORN_TAIL_ERRORS as exc:
@@ -112,6 +115,12 @@ def _iter_mcap_records(stream, scan: _LinearScan) -> Iterator:
             return
         if isinstance(record, DataEnd):
             return
+        yield record
+
+
+def _iter_mcap_records(stream, scan: _LinearScan) -> Iterator:
+    """Schema, Channel, Message and Metadata records of the data section, as mcap's objects."""
+    for record in _data_records(stream, scan):
         if isinstance(record, (Schema, Channel, Message, Metadata)):
             yield record
 
@@ -155,27 +164,15 @@ def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
     scan = scan or _LinearScan()
     channels: dict[int, str] = {}
     with _open(path) as stream:
-        records = StreamReader(stream, emit_chunks=True).records
-        while True:
-            try:
-                record = next(records)
-                if isinstance(record, Chunk):
-                    data = _chunk_bytes(record)
-            except StopIteration:
-                return
-            except _TORN_TAIL_ERRORS as exc:
-                scan.stopped = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
-                return
-            if isinstance(record, DataEnd):
-                return
-            if isinstance(record, Channel):
+        for record in _data_records(stream, scan, chunk_bytes=True):
+            if isinstance(record, bytes):
+                yield from _chunk_messages(record, channels, wanted)
+            elif isinstance(record, Channel):
                 channels[record.id] = record.topic
             elif isinstance(record, Message):
                 topic = channels.get(record.channel_id)
                 if topic is not None and (wanted is None or topic in wanted):
                     yield _Message(topic, record.log_time, record.publish_time, record.sequence, record.data)
-            elif isinstance(record, Chunk):
-                yield from _chunk_messages(data, channels, wanted)
 
 
 def _chunk_messages(data: bytes, channels: dict[int, str], wanted: set[str] | None) -> Iterator[_Message]:
