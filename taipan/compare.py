@@ -66,7 +66,7 @@ def _robustness(by_case: dict) -> list[dict]:
                 }
         if entry["controllers"]:
             entry["least_degraded"] = min(entry["controllers"],
-                                          key=lambda c: entry["controllers"][c]["steady_state_error_m"])
+                                          key=lambda c: entry["controllers"][c]["extra_steady_state_error_m"])
             rows.append(entry)
     return rows
 
@@ -95,7 +95,8 @@ def markdown(report: dict, header: str = "") -> str:
             lines.append(f"- **{verdict}** ({c['mode']}): {c['claim']}. {c['evidence']}.")
         lines.append("")
     if report["robustness"]:
-        lines += ["## Robustness: steady-state error against the paper scenario", "",
+        lines += ["## Robustness: steady-state error in each scenario", "",
+                  "Least degraded: the smallest increase over the same controller's paper-scenario error.", "",
                   "| scenario | mode | " + " | ".join(FOUR) + " | least degraded |", "|---" * (len(FOUR) + 3) + "|"]
         for row in report["robustness"]:
             cells = [_cell(row["controllers"].get(c, {}).get("steady_state_error_m"), "{:.1e} m") for c in FOUR]

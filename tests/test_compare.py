@@ -1,14 +1,16 @@
 """`taipan compare` on the nonlinear taipan2003 model: the issue's acceptance, the metrics on signals
 with known answers, the disturbances' physics, determinism, and the command line."""
-import argparse
 import dataclasses
 import json
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
 
 from taipan import compare
+from taipan.cli import build_parser
 from taipan.inprocess import DisturbedSimulation, make_plant, observe, run_in_process, run_one
 from taipan.metrics import paper_claims, step_metrics
 from taipan.scenarios import HYDRO_KEYS, SCENARIOS, get_scenario, perturbed
@@ -259,18 +261,18 @@ def test_noise_is_seeded_and_runs_are_deterministic(vehicle):
 
 # --- command line --------------------------------------------------------------------------------------
 def _cli(argv):
-    parser = argparse.ArgumentParser(prog="taipan")
-    compare.register(parser.add_subparsers())
-    return parser.parse_args(["compare", *argv])
+    return build_parser().parse_args(["compare", *argv])
 
 
-def test_cli_writes_json_and_tables(tmp_path, capsys):
-    args = _cli(["--scenario", "pitch_moment", "--duration", "12", "--no-figures", "--json",
-                 "--out", str(tmp_path)])
-    assert args.func(args) == 0
-    report = json.loads(capsys.readouterr().out)
+def test_taipan_compare_runs_as_a_process_and_prints_json(tmp_path):
+    proc = subprocess.run([sys.executable, "-m", "taipan", "compare", "--scenario", "pitch_moment",
+                           "--duration", "12", "--no-figures", "--json", "--out", str(tmp_path)],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    report = json.loads(proc.stdout)
     assert len(report["runs"]) == 10 and {r["scenario"] for r in report["runs"]} == {"pitch_moment"}
     assert report["claims"] == []  # claims are about the paper scenario
+    assert json.loads((tmp_path / "compare.json").read_text()) == report
     assert (tmp_path / "compare.md").exists() and not list(tmp_path.glob("*.png"))
 
 
@@ -285,6 +287,7 @@ def test_cli_unknown_vehicle_is_a_clear_error(tmp_path, capsys):
     args = _cli(["--vehicle", "no_such_vehicle", "--out", str(tmp_path)])
     assert args.func(args) == 2
     assert "no vehicle file" in capsys.readouterr().err
+    assert not (tmp_path / "compare.json").exists()
 
 
 # --- heading hold on the nonlinear model: the rudder sign ---------------------------------------------
