@@ -92,8 +92,8 @@ def parse_connection(url: str) -> tuple[tuple[str, int] | None, tuple[str, int] 
     if scheme not in ("udp", "udpin", "udpout") or not host or not port_text.isdigit():
         raise BadInput(f"connection {url!r}: expected udp:HOST:PORT, udpin:HOST:PORT or udpout:HOST:PORT")
     port = int(port_text)
-    if not 0 < port < 65536:
-        raise BadInput(f"connection {url!r}: port {port} out of 1..65535")
+    if not (0 if scheme != "udpout" else 1) <= port < 65536:  # listening on port 0 takes a free one
+        raise BadInput(f"connection {url!r}: port {port} out of range")
     if scheme == "udpout":
         return None, (host, port)  # the link binds an ephemeral port on the interface reaching host
     return (host, port), None

@@ -207,6 +207,7 @@ class RunResult:
     pids: dict[str, int]
     logs: dict[str, str]
     exit_codes: dict[str, int]
+    reports: dict[str, str]       # each process's closing status line (stderr): frames, ticks, deadlines
 
 
 class Processes:
@@ -260,8 +261,8 @@ class Processes:
 def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
     """One lockstep (or real-time) run through the two processes; raises `LaunchError` on any failure.
 
-    ``progress`` (a `taipan.progress.Progress`) is updated from GCS telemetry; ``on_tick(gcs)`` is called
-    about every 50 ms while the simulation runs (tests use it to change a parameter mid-run).
+    ``progress`` (a `taipan.progress.Progress`) is updated from GCS telemetry; ``on_tick(gcs, procs)`` is
+    called about every 50 ms while the simulation runs (tests use it to change a parameter mid-run).
     """
     from taipan.via_sitl import trajectory_from_logs
 
@@ -277,7 +278,7 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
             if progress is not None:
                 progress.update(gcs.telemetry.vehicle_time_s or 0.0, gcs.telemetry.depth_m)
             if on_tick is not None:
-                on_tick(gcs)
+                on_tick(gcs, procs)
             if procs.autopilot.poll() is not None:
                 raise LaunchError(procs.autopilot.describe_exit() + " during the run")
             if time.monotonic() > deadline:
@@ -290,7 +291,10 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
         raise LaunchError(procs.autopilot.describe_exit() + " on SIGINT")
     trajectory = trajectory_from_logs(procs.logs["autopilot"], procs.logs["sitl"], cfg.controller,
                                       cfg.scenario)
-    return RunResult(cfg, trajectory, float(trajectory.t[-1]), wall_time_s, procs.pids, procs.logs, codes)
+    reports = {name: (p.stderr_tail[-1] if p.stderr_tail else "")
+               for name, p in (("sitl", procs.sitl), ("autopilot", procs.autopilot))}
+    return RunResult(cfg, trajectory, float(trajectory.t[-1]), wall_time_s, procs.pids, procs.logs, codes,
+                     reports)
 
 
 # --- the `taipan run` and `taipan up` commands -------------------------------------------------------
@@ -338,6 +342,7 @@ def run_command(args) -> int:
         "controller": cfg.controller, "metrics": metrics,
         "final_depth": float(result.trajectory.z[-1]), "sim_time_s": result.sim_time_s,
         "wall_time_s": result.wall_time_s, "processes": result.pids, "logs": result.logs,
+        "reports": result.reports,
         "realtime": cfg.realtime, "rate_hz": cfg.rate_hz, "depth_setpoint": cfg.depth_m,
     }
     if args.json:
@@ -349,6 +354,8 @@ def run_command(args) -> int:
               f"{result.pids['autopilot']}")
         for name, path in result.logs.items():
             print(f"log {name}: {path}")
+        for text in result.reports.values():
+            print(text)
     return 0
 
 

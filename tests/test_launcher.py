@@ -1,0 +1,249 @@
+"""`taipan run` / `taipan up`: the whole system as real processes on loopback (ephemeral ports).
+
+Issue 4's acceptance: a lockstep run reaches 2 m with each controller and matches the in-process run of
+the same controller; two lockstep runs are identical; a parameter changed over MAVLink mid-run changes
+the control; failures (a dead process, a refused configuration) end the run with an error and no
+process left behind.
+"""
+import json
+import math
+import os
+import pty
+import re
+import select
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from autopilot.controllers import make_controller
+from autopilot.params import CONTROLLER_NAMES
+from groundstation.client import GroundStation
+from taipan.inprocess import make_plant, run_one
+from taipan.launcher import LaunchError, RunConfig, run_sitl
+from taipan.metrics import SETTLE_BAND
+from taipan.progress import Progress, format_progress
+from taipan.scenarios import get_scenario
+from taipan.via_sitl import trajectory_from_logs
+from taipan_link import iter_records
+from taipan_sitl.vehicle import DEFAULT_VEHICLE, load_vehicle
+
+# Simulated seconds per controller, enough to be inside the settling band of taipan.metrics (2 % of the
+# 2 m step, issue 3) at the end: PD is the paper's slow, exponential one (1.970 m at 40 s in process);
+# the sliding controllers are within 3 cm by 20 s.
+DURATION_S = {"pd": 45.0, "smc": 25.0, "twisting": 25.0, "supertwisting": 25.0}
+REACH_M = SETTLE_BAND * 2.0
+
+# Process run against in-process run of the same model, controller and rate. The one difference is that
+# the autopilot process observes the state through ODOMETRY's float32 (relative rounding 6e-8) where the
+# in-process loop uses float64; the closed loop is stable, so the gap stays at that order (measured:
+# z <= 2.1e-7 m, theta <= 6e-8 rad over 60 s). The tolerances are 50x those measurements; Super-Twisting's
+# |sigma|^0.5 term has an infinite slope at sigma = 0, which amplifies the rounding in the fin command
+# (measured 2.9e-4 rad in paper mode), hence its looser fin tolerance.
+STATE_TOL = {"z": 1e-5, "theta": 3e-6, "q": 2e-4, "w": 5e-5, "u": 1e-5}
+FIN_TOL_RAD = {"pd": 1e-5, "smc": 1e-5, "twisting": 1e-5, "supertwisting": 2e-3}
+
+
+def taipan(*args, timeout=180, **kw):
+    return subprocess.run([sys.executable, "-m", "taipan", *args], capture_output=True, text=True,
+                          timeout=timeout, **kw)
+
+
+def alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    # A zombie is dead: the launcher reaped it unless it is still our direct child.
+    with open(f"/proc/{pid}/stat") as stat:
+        return stat.read().split()[2] != "Z"
+
+
+@pytest.fixture(scope="module")
+def in_process():
+    vehicle, scenario = load_vehicle(DEFAULT_VEHICLE), get_scenario("paper")
+    plant = make_plant(vehicle, scenario, "saturated")
+    return lambda controller: run_one(plant, scenario, controller, "saturated")
+
+
+@pytest.mark.parametrize("controller", ["pd", "smc", "twisting", "supertwisting"])
+def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_path, in_process):
+    duration = DURATION_S[controller]
+    result = taipan("run", "--controller", controller, "--depth", "2", "--duration", f"{duration:g}",
+                    "--log-dir", str(tmp_path), "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert {"controller", "metrics", "final_depth", "sim_time_s", "wall_time_s", "processes",
+            "logs"} <= set(report)
+    assert report["controller"] == controller
+    assert report["sim_time_s"] == duration
+    assert abs(report["final_depth"] - 2.0) < REACH_M
+    assert report["metrics"]["final_depth_m"] == report["final_depth"]
+    pids = report["processes"]
+    assert pids["sitl"] != pids["autopilot"] and not alive(pids["sitl"]) and not alive(pids["autopilot"])
+
+    process_run = trajectory_from_logs(report["logs"]["autopilot"], report["logs"]["sitl"], controller,
+                                       "paper")
+    reference = in_process(controller)  # 60 s; the process run also has the frame at t = duration
+    assert len(process_run.t) == round(duration * 50) + 1
+    n = len(process_run.t) - 1
+    np.testing.assert_array_equal(process_run.t[:n], reference.t[:n])
+    for key, tol in STATE_TOL.items():
+        a, b = getattr(process_run, key)[:n], getattr(reference, key)[:n]
+        assert np.max(np.abs(a - b)) < tol, key
+    assert np.max(np.abs(process_run.delta_s[:n] - reference.delta_s[:n])) < FIN_TOL_RAD[controller]
+    assert process_run.meta["replay_max_depth_error_m"] < 1e-6
+
+
+def _run(tmp_path, controller="smc", duration=12.0, **kw):
+    cfg = RunConfig(controller=controller, duration_s=duration, log_dir=str(tmp_path), echo_stderr=False)
+    return run_sitl(cfg, **kw)
+
+
+def _sim_link_payloads(log, topic):
+    # Payload and message id, without the header's sequence number (the autopilot's idle heartbeats
+    # before the first frame are wall-clock timed, so the count of frames before it may differ).
+    return [r.data["_raw"][7:-2] for r in iter_records(log, [topic])]
+
+
+@pytest.fixture(scope="module")
+def baseline(tmp_path_factory):
+    return _run(tmp_path_factory.mktemp("baseline"))
+
+
+def test_two_lockstep_runs_are_identical(baseline, tmp_path):
+    again = _run(tmp_path)
+    for key in ("t", "z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch", "z_ref"):
+        np.testing.assert_array_equal(getattr(again.trajectory, key), getattr(baseline.trajectory, key),
+                                      err_msg=key)
+    for topic, log in (("/sim/out/HIL_ACTUATOR_CONTROLS", "autopilot"), ("/sim/out/ODOMETRY", "sitl"),
+                       ("/sim/out/HIL_SENSOR", "sitl")):
+        first, second = _sim_link_payloads(baseline.logs[log], topic), _sim_link_payloads(again.logs[log], topic)
+        assert len(first) == 601 and first == second, topic
+
+
+def test_parameter_changed_mid_run_changes_the_control(baseline, tmp_path):
+    """Switch CTRL_TYPE from smc to pd over MAVLink once 5 s have been simulated."""
+    sent = []
+
+    def switch(gcs, procs):
+        if not sent and (gcs.telemetry.vehicle_time_s or 0.0) >= 5.0:
+            gcs.set_param("CTRL_TYPE", CONTROLLER_NAMES.index("pd"))
+            sent.append(gcs.telemetry.vehicle_time_s)
+
+    changed = _run(tmp_path, on_tick=switch).trajectory
+    base = baseline.trajectory
+    assert sent, "the run ended before the change could be sent"
+    differs = np.nonzero(changed.delta_s_cmd != base.delta_s_cmd)[0]
+    k = differs[0]
+    # Identical until the change takes effect (a control step after it arrived), then the PD law:
+    # delta = -G1 (z - z_ref) + G2 theta + G3 q on the observed state, clipped at the fin limit.
+    assert changed.t[k] >= 5.0
+    np.testing.assert_array_equal(changed.z[:k + 1], base.z[:k + 1])
+    pd = make_controller("pd", 50.0)
+    fin_max = math.radians(changed.meta["params"]["FIN_MAX_DEG"])
+    expected = [np.clip(pd.step((w, q, th, z), zr).delta_s, -fin_max, fin_max)
+                for w, q, th, z, zr in zip(changed.w[k:], changed.q[k:], changed.theta[k:], changed.z[k:],
+                                           changed.z_ref[k:])]
+    np.testing.assert_allclose(changed.delta_s_cmd[k:], expected, atol=1e-6)  # float32 on the wire
+    assert np.all(changed.sigma[k:] == 0.0)  # PD has no sliding variable
+    assert np.max(np.abs(changed.delta_s_cmd[k:] - base.delta_s_cmd[k:])) > 0.01  # a real change
+
+
+def test_a_dead_autopilot_fails_the_run_and_leaves_no_process(tmp_path):
+    seen = {}
+
+    def kill_autopilot(gcs, procs):
+        seen.update(procs.pids)
+        if (gcs.telemetry.vehicle_time_s or 0.0) >= 1.0 and procs.autopilot.poll() is None:
+            os.kill(procs.autopilot.pid, signal.SIGKILL)
+
+    with pytest.raises(LaunchError, match="taipan-autopilot exited with code -9"):
+        _run(tmp_path, duration=30.0, on_tick=kill_autopilot)
+    assert seen and not alive(seen["sitl"]) and not alive(seen["autopilot"])
+
+
+def test_a_refused_configuration_fails_the_run(tmp_path):
+    result = taipan("run", "--duration", "5", "--log-dir", str(tmp_path), "--param", "NO_SUCH_PARAM=1")
+    assert result.returncode == 1
+    assert "configuring the autopilot" in result.stderr and "NO_SUCH_PARAM" in result.stderr
+    result = taipan("run", "--duration", "5", "--log-dir", str(tmp_path), "--param", "SMC_ETA=abc")
+    assert result.returncode == 1 and "NAME=NUMBER" in result.stderr
+    assert taipan("run", "--duration", "0").returncode == 1
+
+
+def test_progress_shows_on_a_terminal_and_the_table_follows(tmp_path):
+    """`taipan run` on a real pseudo-terminal: a progress line is drawn in place, then the table."""
+    master, slave = pty.openpty()
+    proc = subprocess.Popen([sys.executable, "-m", "taipan", "run", "--duration", "10", "--log-dir",
+                             str(tmp_path)], stdout=slave, stderr=slave, close_fds=True)
+    os.close(slave)
+    output = b""
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        ready, _, _ = select.select([master], [], [], 0.5)
+        if ready:
+            try:
+                chunk = os.read(master, 65536)
+            except OSError:  # the terminal closed: the process is gone
+                break
+            if not chunk:
+                break
+            output += chunk
+        elif proc.poll() is not None:
+            break
+    os.close(master)
+    assert proc.wait(10) == 0
+    text = output.decode(errors="replace")
+    assert "\r[" in text and "s sim  depth" in text
+    assert "| smc |" in text and "log autopilot:" in text
+
+
+def test_progress_line_format_and_silence_off_a_terminal():
+    assert format_progress(30.0, 60.0, 1.5) == f"[{'#' * 12}{'.' * 12}]    30.0/60.0 s sim  depth   1.50 m"
+    assert "depth   --   m" in format_progress(0.0, 60.0, None)
+
+    class Pipe:
+        def __init__(self):
+            self.text = ""
+
+        def write(self, text):
+            self.text += text
+
+        def flush(self):
+            pass
+
+        def isatty(self):
+            return False
+
+    pipe = Pipe()
+    with Progress(60.0, stream=pipe) as progress:
+        progress.update(1.0, 0.1, force=True)
+    assert pipe.text == ""
+
+
+def test_up_serves_a_listening_ground_station_until_interrupted(tmp_path):
+    with GroundStation.connect("udp:127.0.0.1:0") as gcs:  # listen, as MAVProxy and QGroundControl do
+        port = gcs.link.port
+        proc = subprocess.Popen([sys.executable, "-m", "taipan", "up", "--realtime", "--gcs-port", str(port),
+                                 "--log-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                                text=True)
+        try:
+            gcs.wait_heartbeat(30.0)
+            gcs.set_mode("ALT_HOLD")
+            gcs.set_depth(1.0)
+            gcs.arm()
+            start = gcs.telemetry.vehicle_time_s
+            gcs.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.z > 0.05, 20.0,
+                         "the vehicle diving below 5 cm")
+            assert gcs.telemetry.vehicle_time_s > (start or 0.0)
+        finally:
+            proc.send_signal(signal.SIGINT)
+            out, err = proc.communicate(timeout=30)
+    assert proc.returncode == 0, err
+    assert "mavproxy.py --master=udp:127.0.0.1:" in out
+    match = re.search(r"taipan-sitl pid (\d+).*taipan-autopilot pid (\d+)", out)
+    assert match and not alive(int(match[1])) and not alive(int(match[2]))
