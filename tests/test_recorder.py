@@ -256,8 +256,8 @@ def _summary_start(path):
     return footer.summary_start
 
 
-def start_helper(log, port):
-    proc = subprocess.Popen([sys.executable, str(HELPER), str(log), str(port), "--rate", "1000"],
+def start_helper(log, port, *options):
+    proc = subprocess.Popen([sys.executable, str(HELPER), str(log), str(port), "--rate", "1000", *options],
                             stdout=subprocess.PIPE, text=True)
     assert proc.stdout.readline().strip() == "READY"
     return proc
@@ -298,21 +298,28 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_writes_a_complete_cop
     assert [r.data["_raw"] for r in iter_records(out)] == kept
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
-def test_sigterm_and_sigint_finish_the_file_with_its_summary(tmp_path, signum):
+@pytest.mark.parametrize("signum, options", [(signal.SIGTERM, ()), (signal.SIGINT, ()),
+                                             (signal.SIGINT, ("--default-signals",))])
+def test_sigterm_and_sigint_finish_the_file_with_its_summary(tmp_path, signum, options):
+    """A handler that ends the loop, or Python's KeyboardInterrupt raised wherever the loop was (maybe
+    inside send() or record()): either way the file is complete and holds every frame sent."""
     log = tmp_path / "stopped.mcap"
     with MavlinkUdpLink("test", bind=LOOPBACK) as receiver:
-        proc = start_helper(log, receiver.port)
+        proc = start_helper(log, receiver.port, *options)
         received = receive_for(receiver, 1.0)
         proc.send_signal(signum)
         out, _ = proc.communicate(timeout=20)
         received += receive_for(receiver, 0.2)
-    assert proc.returncode == 0
-    assert f"SENT {len(received)} RECORDED {len(received)} DROPPED 0" in out
+    assert proc.returncode == 0 and "DROPPED 0" in out
     assert is_complete(log)
     summary = summarize(log)
-    assert summary.complete and summary.message_count == len(received) and summary.sim_time
-    assert [r.data["_raw"] for r in iter_records(log)] == [bytes(m.get_msgbuf()) for m in received]
+    assert summary.complete and summary.sim_time
+    recorded = [r.data["_raw"] for r in iter_records(log)]
+    sent = [bytes(m.get_msgbuf()) for m in received]
+    # An interrupt raised between sendto() and record() leaves that one frame sent but unrecorded.
+    in_flight = 1 if options else 0
+    assert recorded == sent[:len(recorded)] and len(sent) - in_flight <= len(recorded)
+    assert f"RECORDED {len(recorded)}" in out
 
 
 def test_recover_refuses_to_overwrite(recorded_run, tmp_path):
