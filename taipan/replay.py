@@ -30,8 +30,8 @@ from typing import Iterable, Iterator, Mapping
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan_link.reader import check_format, is_complete, iter_records, read_metadata
-from autopilot.core import COMPONENT_ID, SYSTEM_ID
+from taipan_link.reader import check_format, is_complete, iter_frames, read_metadata
+from autopilot.core import COMPONENT_ID, GCS, SIM, SYSTEM_ID
 from taipan_link.schema import INCOMPAT_FLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, codec_for, frame_header
 
 EXIT_OK, EXIT_MISMATCH, EXIT_UNREPLAYABLE = 0, 1, 2
@@ -106,13 +106,27 @@ class ReplayReport:
 
 # --------------------------------------------------------------------------------------------- frames
 
-def _decode_plan(msg_class) -> list[tuple[int, int]]:
-    """(start, length) in the unpacked payload tuple of each constructor argument, as pymavlink's decode."""
-    starts = [sum(msg_class.lengths[:order]) for order in range(len(msg_class.lengths))]
-    return [(starts[order], msg_class.lengths[order]) for order in msg_class.orders]
+class _TypeDecoder:
+    """Payload tuple -> constructor arguments of one message type, planned once as pymavlink's decode
+    orders them: (start, length, kind) per argument, kind 0 scalar, 1 array, 2 char string."""
+
+    def __init__(self, msgid: int):
+        self.msgid = msgid
+        self.cls = mavlink.mavlink_map[msgid]
+        self.payload_values = codec_for(msgid).payload_values
+        starts = [sum(self.cls.lengths[:order]) for order in range(len(self.cls.lengths))]
+        chars = {i for i, f in enumerate(self.cls.ordered_fieldnames)
+                 if self.cls.fieldtypes[self.cls.fieldnames.index(f)] == "char"}
+        self.plan = [(starts[order], self.cls.lengths[order], 2 if order in chars else int(self.cls.lengths[order] > 1))
+                     for order in self.cls.orders]
+
+    def args(self, raw: bytes) -> list:
+        v = self.payload_values(raw)
+        return [v[s] if k == 0 else list(v[s:s + n]) if k == 1 else v[s].rstrip(b"\x00")
+                for s, n, k in self.plan]
 
 
-_PLANS: dict[int, list[tuple[int, int]]] = {}
+_DECODERS: dict[int, _TypeDecoder] = {}
 
 
 def message_from_frame(raw: bytes):
@@ -122,29 +136,17 @@ def message_from_frame(raw: bytes):
     golden frame) but without recomputing the CRC in Python, which is most of pymavlink's decode time:
     the link only records frames whose CRC it checked, and the file's integrity is MCAP's concern.
     """
-    msgid = frame_header(raw)[0]
-    codec = codec_for(msgid)
-    msg_class = mavlink.mavlink_map[msgid]
-    plan = _PLANS.get(msgid)
-    if plan is None:
-        plan = _PLANS[msgid] = _decode_plan(msg_class)
-    values = codec.payload_values(raw)
-    args = []
-    for start, length in plan:
-        value = values[start]
-        if isinstance(value, bytes):
-            value = value.rstrip(b"\x00")
-        elif length > 1:
-            value = list(values[start:start + length])
-        args.append(value)
-    msg = msg_class(*args)
+    msgid, sysid, compid, seq = frame_header(raw)
+    decoder = _DECODERS.get(msgid)
+    if decoder is None:
+        decoder = _DECODERS[msgid] = _TypeDecoder(msgid)
+    msg = decoder.cls(*decoder.args(raw))
     # The attributes pymavlink's decode sets after construction.
     v2 = raw[0] == MAGIC_V2
-    signature = SIGNATURE_LEN if v2 and raw[2] & INCOMPAT_FLAG_SIGNED else 0
-    _, sysid, compid, seq = frame_header(raw)
+    end = len(raw) - 2 - (SIGNATURE_LEN if v2 and raw[2] & INCOMPAT_FLAG_SIGNED else 0)   # the CRC
     msg._msgbuf = bytearray(raw)
-    msg._payload = bytearray(raw[6:len(raw) - 2 - signature])
-    msg._crc = raw[len(raw) - 2 - signature] | raw[len(raw) - 1 - signature] << 8
+    msg._payload = bytearray(raw[6:end])
+    msg._crc = raw[end] | raw[end + 1] << 8
     msg._header = mavlink.MAVLink_header(msgid, raw[2] if v2 else 0, raw[3] if v2 else 0, raw[1], seq,
                                          sysid, compid)
     return msg
@@ -198,21 +200,23 @@ class _Comparator:
             if self.identity(rec) == self.identity(rep):
                 continue
             r.mismatches += 1
-            rec_fields, rep_fields = frame_fields(rec), frame_fields(rep)
-            diffs = _numeric_differences(rec_fields, rep_fields)
-            if frame_header(rec)[0] != frame_header(rep)[0]:
-                diffs["msgid"] = math.inf
+            rec_name, rep_name = (codec_for(frame_header(f)[0]).name for f in (rec, rep))
+            rec_fields = frame_fields(rec)
+            if rec_name != rep_name:
+                diffs = {"message": math.inf}
+                differing = {"message": {"recorded": rec_name, "replayed": rep_name}}
+            else:
+                rep_fields = frame_fields(rep)
+                diffs = _numeric_differences(rec_fields, rep_fields)
+                differing = {k: {"recorded": v, "replayed": rep_fields[k]} for k, v in rec_fields.items()
+                             if repr(v) != repr(rep_fields[k])}   # repr: NaN equals NaN
+                if not differing:   # same fields, other header bytes (ids, flags)
+                    differing = {"header": {"recorded": rec[:10].hex(), "replayed": rep[:10].hex()}}
             worst = max(diffs, key=diffs.get, default=None)
             if worst is not None and diffs[worst] > r.max_difference:
                 r.max_difference, r.max_difference_field = diffs[worst], worst
             if r.first_mismatch is None:
-                differing = {k: {"recorded": rec_fields[k], "replayed": rep_fields.get(k)}
-                             for k in rec_fields if rec_fields[k] != rep_fields.get(k)}
-                if frame_header(rec)[0] != frame_header(rep)[0]:
-                    differing["message"] = {"recorded": codec_for(frame_header(rec)[0]).name,
-                                            "replayed": codec_for(frame_header(rep)[0]).name}
-                r.first_mismatch = Mismatch(index, codec_for(frame_header(rec)[0]).name,
-                                            rec_fields.get("time_usec"), differing)
+                r.first_mismatch = Mismatch(index, rec_name, rec_fields.get("time_usec"), differing)
         extra = r.replayed - r.recorded
         if not complete and extra > 0:
             r.unrecorded_tail = extra   # lost with the torn chunk of a crashed file, not a disagreement
@@ -230,7 +234,7 @@ def _json_value(section: dict, key: str, where: str):
         return value
 
 
-def _checked_metadata(path: Path, process: str) -> dict[str, dict[str, str]]:
+def checked_metadata(path: Path, process: str) -> dict[str, dict[str, str]]:
     try:
         metadata = read_metadata(path)
     except OSError as exc:
@@ -306,22 +310,29 @@ def restore_autopilot(metadata: Mapping[str, Mapping[str, str]],
 
 def _frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, str, int, bytes]]:
     """(link, direction, message name, publish time ns, raw frame) in recording order."""
-    for record in iter_records(path, topics):
-        _, link, direction, name = record.topic.split("/")
-        yield link, direction, name, record.publish_time, record.data["_raw"]
+    for frame in iter_frames(path, topics):
+        _, link, direction, name = frame.topic.split("/")
+        yield link, direction, name, frame.publish_time, frame.raw
+
+
+def _autopilot_topics() -> set[str]:
+    """What an autopilot replay reads: every inbound topic there can be, and the recorded answers. The
+    reader skips the rest (most of a log is GCS telemetry) before copying it."""
+    names = [cls.msgname for cls in mavlink.mavlink_map.values()]
+    return {f"/{link}/in/{name}" for link in (SIM, GCS) for name in names} | {f"/{SIM}/out/{ACTUATORS}"}
 
 
 def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | None = None) -> ReplayReport:
     """Replay an autopilot log through `AutopilotCore` and compare its HIL_ACTUATOR_CONTROLS."""
     path = Path(path)
     started = time.perf_counter()
-    metadata = _checked_metadata(path, AUTOPILOT)
+    metadata = checked_metadata(path, AUTOPILOT)
     report = ReplayReport(str(path), AUTOPILOT, metadata["taipan.run"]["mode"], is_complete(path))
     core = restore_autopilot(metadata, param_overrides, report.notes)
     encoder = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
     compare = _Comparator(report)
     dropped = 0
-    for link, direction, name, publish_time, raw in _frames(path):
+    for link, direction, name, publish_time, raw in _frames(path, _autopilot_topics()):
         if direction == "in":
             report.inputs += 1
             try:
@@ -329,7 +340,7 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
             except Exception:  # noqa: BLE001 - as AutopilotProcess: a message that raises is dropped
                 dropped += 1
                 continue
-        elif link == "sim" and name == ACTUATORS:
+        elif link == SIM and name == ACTUATORS:
             compare.recorded.append(raw)
             if core.lockstep:
                 continue
@@ -337,7 +348,7 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
         else:
             continue
         for out_link, msg in outgoing:
-            if out_link == "sim" and msg.get_type() == ACTUATORS:
+            if out_link == SIM and msg.get_type() == ACTUATORS:
                 compare.replayed.append(bytes(msg.pack(encoder)))
     if dropped:
         report.notes.append(f"{dropped} input messages raised in the core and were dropped, as the process "
@@ -412,7 +423,7 @@ def replay_sitl(path: Path | str) -> ReplayReport:
 
     path = Path(path)
     started = time.perf_counter()
-    metadata = _checked_metadata(path, SITL)
+    metadata = checked_metadata(path, SITL)
     run = metadata["taipan.run"]
     report = ReplayReport(str(path), SITL, run["mode"], is_complete(path))
     if run["mode"] != "lockstep":

@@ -1,0 +1,81 @@
+"""What recording costs a whole lockstep run: `taipan run`'s two processes with and without MCAP logs.
+
+    python benchmarks/bench_recording_overhead.py [--repeats 5] [--duration 20] [--controller smc] [--json]
+
+Each repeat starts `taipan-sitl` and `taipan-autopilot` as the launcher does (`taipan.launcher`'s argv,
+configuration over MAVLink through the ground-station library, arming last), once with recording (the
+default) and once with `--no-log` on both, alternating so that a change of machine load hits both alike.
+Timed: from the arm command's acknowledgement (the simulation starts then) until the SITL exits at
+`--duration` simulated seconds, i.e. the lockstep exchange itself, without interpreter start-up (the same
+~1 s either way). Reported: median of the repeats for each, and the overhead with/without - 1.
+Target (issue 5): overhead under 25 %.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import tempfile
+import time
+
+from groundstation.client import GroundStation
+from taipan.launcher import ManagedProcess, RunConfig, autopilot_argv, configure, sitl_argv
+
+TARGET_OVERHEAD = 0.25
+
+
+def lockstep_run_s(cfg: RunConfig, record: bool) -> float:
+    """Wall seconds of one lockstep run's simulation phase."""
+    no_log = [] if record else ["--no-log"]
+    sitl = ManagedProcess("taipan-sitl", sitl_argv(cfg) + no_log, echo_stderr=False)
+    autopilot = None
+    try:
+        port = sitl.read_port("SIM_PORT")
+        autopilot = ManagedProcess("taipan-autopilot", autopilot_argv(cfg, port) + no_log, echo_stderr=False)
+        gcs_port = autopilot.read_port("GCS_PORT")
+        with GroundStation.connect(f"udpout:127.0.0.1:{gcs_port}") as gcs:
+            configure(gcs, cfg)
+            started = time.perf_counter()
+            while sitl.poll() is None:
+                gcs.pump(0.05)   # as the launcher: the SITL exits on its own, this only notices
+            elapsed = time.perf_counter() - started
+        if sitl.poll() != 0:
+            raise RuntimeError(sitl.describe_exit())
+        return elapsed
+    finally:
+        sitl.stop()
+        if autopilot is not None:
+            autopilot.stop()
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--duration", type=float, default=20.0, help="simulated seconds per run")
+    p.add_argument("--controller", default="smc")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    times = {True: [], False: []}
+    with tempfile.TemporaryDirectory(prefix="taipan-bench-") as tmp:
+        cfg = RunConfig(controller=args.controller, duration_s=args.duration, log_dir=tmp, echo_stderr=False)
+        for i in range(args.repeats):
+            for record in ((True, False) if i % 2 == 0 else (False, True)):
+                times[record].append(lockstep_run_s(cfg, record))
+    with_log, without = statistics.median(times[True]), statistics.median(times[False])
+    overhead = with_log / without - 1.0
+    result = {"controller": args.controller, "sim_duration_s": args.duration, "repeats": args.repeats,
+              "median_wall_s_recording": with_log, "median_wall_s_no_log": without,
+              "overhead": overhead, "target_overhead": TARGET_OVERHEAD, "samples_recording": times[True],
+              "samples_no_log": times[False]}
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        print(f"lockstep {args.controller}, {args.duration:g} s simulated, median of {args.repeats}: "
+              f"{with_log:.3f} s wall recording, {without:.3f} s without; overhead {overhead:+.1%} "
+              f"(target < {TARGET_OVERHEAD:.0%})")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

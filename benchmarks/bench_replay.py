@@ -1,0 +1,95 @@
+"""Replay speed: control steps and messages per second, end to end and by phase.
+
+    python benchmarks/bench_replay.py [--repeats 5] [--json] [FILE ...]   (default: the golden logs)
+
+For each autopilot log: `taipan.replay.replay_autopilot` end to end (read the MCAP file, decode every
+frame, restore the configuration, step the core, compare), median wall time of the repeats, as control
+steps/s and messages/s (messages = every record read from the file). Then the same work split into its
+phases, each timed alone (median of the repeats): reading the raw frames, decoding the inputs into
+pymavlink messages, and stepping `AutopilotCore` on the decoded inputs (the autopilot's own cost, the
+floor for any replay). The golden SITL logs are timed too (`replay_sitl`: physics included).
+Target (issue 5): at least 20,000 control steps per second.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import statistics
+import sys
+import time
+from pathlib import Path
+
+from taipan.golden import CONTROLLERS, golden_logs
+from taipan.replay import (AUTOPILOT, checked_metadata, message_from_frame, replay_autopilot, replay_sitl,
+                           restore_autopilot)
+from taipan_link.reader import iter_frames
+
+TARGET_STEPS_PER_S = 20_000
+
+
+def median_s(work, repeats: int) -> float:
+    samples = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        work()
+        samples.append(time.perf_counter() - start)
+    return statistics.median(samples)
+
+
+def phases(path: Path, repeats: int) -> dict[str, float]:
+    """Median seconds of each phase of an autopilot replay, timed separately."""
+    frames = list(iter_frames(path))
+    inputs = [(f.topic.split("/")[1], f.raw) for f in frames if f.topic.split("/")[2] == "in"]
+    messages = [(link, message_from_frame(raw)) for link, raw in inputs]
+    metadata = checked_metadata(path, AUTOPILOT)
+
+    def step():
+        core = restore_autopilot(metadata)
+        for link, msg in messages:
+            core.handle_message(link, msg)
+
+    return {"read_s": median_s(lambda: sum(1 for _ in iter_frames(path)), repeats),
+            "decode_s": median_s(lambda: [message_from_frame(raw) for _, raw in inputs], repeats),
+            "core_s": median_s(step, repeats), "records": len(frames), "inputs": len(inputs)}
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("files", nargs="*", type=Path)
+    p.add_argument("--repeats", type=int, default=5)
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    autopilot_logs = args.files or [golden_logs(c)["autopilot"] for c in CONTROLLERS]
+    sitl_logs = [] if args.files else [golden_logs(c)["sitl"] for c in CONTROLLERS]
+    rows = []
+    for path in autopilot_logs:
+        report = replay_autopilot(path)
+        if not report.ok:
+            print(f"warning: {path} does not replay exactly:\n{report.summary()}", file=sys.stderr)
+        wall = median_s(lambda: replay_autopilot(path), args.repeats)
+        split = phases(path, args.repeats)
+        steps = report.control_steps
+        rows.append({"file": path.name, "kind": "autopilot", "control_steps": steps, **split,
+                     "wall_s": wall, "steps_per_s": steps / wall, "messages_per_s": split["records"] / wall,
+                     "core_steps_per_s": steps / split["core_s"]})
+    for path in sitl_logs:
+        report = replay_sitl(path)
+        wall = median_s(lambda: replay_sitl(path), args.repeats)
+        records = report.inputs + report.recorded
+        rows.append({"file": path.name, "kind": "sitl", "control_steps": report.control_steps, "wall_s": wall,
+                     "steps_per_s": report.control_steps / wall, "messages_per_s": records / wall})
+    if args.json:
+        print(json.dumps({"repeats": args.repeats, "target_steps_per_s": TARGET_STEPS_PER_S, "rows": rows},
+                         indent=2))
+        return 0
+    print(f"median of {args.repeats} repeats; target >= {TARGET_STEPS_PER_S} control steps/s")
+    print(f"{'file':<40} {'steps':>6} {'steps/s':>9} {'msgs/s':>9}   read / decode / core (ms)  core-only steps/s")
+    for r in rows:
+        split = (f"{r['read_s'] * 1e3:6.1f} / {r['decode_s'] * 1e3:5.1f} / {r['core_s'] * 1e3:6.1f}   "
+                 f"{r['core_steps_per_s']:9.0f}") if r["kind"] == "autopilot" else "(physics included)"
+        print(f"{r['file']:<40} {r['control_steps']:>6} {r['steps_per_s']:>9.0f} {r['messages_per_s']:>9.0f}   {split}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

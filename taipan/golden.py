@@ -1,0 +1,86 @@
+"""The golden logs in logs/golden/: the paper's scenario, one lockstep run per controller.
+
+`python -m taipan.golden` (or `taipan replay --regenerate-golden`) rewrites them: for each controller it
+runs `taipan run`'s code (`taipan.launcher.run_sitl`: two real processes on loopback, configured over
+MAVLink, lockstep), checks that both fresh logs replay exactly, and only then puts them in place.
+tests/test_replay.py replays every golden log and requires exact agreement, so a change of behaviour of
+the autopilot or the simulator shows there; when the change is intended, regenerate and commit the logs.
+logs/golden/README.md says what the files are.
+"""
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from pathlib import Path
+
+GOLDEN_DIR = Path(__file__).resolve().parent.parent / "logs" / "golden"
+CONTROLLERS = ("pd", "smc", "twisting", "supertwisting")
+# The paper's scenario (§II.B): start at the surface at u0 = 1 m/s, reach 2 m. 20 s instead of the
+# figures' span keeps the four pairs of logs near 4 MB; every controller is past its transient by then.
+DEPTH_M = 2.0
+DURATION_S = 20.0
+RATE_HZ = 50.0   # the default control rate (DESIGN.md §1)
+# One real-time run too: its autopilot log replays on the recorded tick times (a real-time SITL log
+# cannot replay exactly: which command a frame used depends on the wall clock). Short: it takes wall time.
+REALTIME_CONTROLLER = "smc"
+REALTIME_DURATION_S = 3.0
+
+
+def golden_logs(controller: str, directory: Path = GOLDEN_DIR) -> dict[str, Path]:
+    """The golden autopilot and SITL log of one controller."""
+    stem = f"{controller}-{DEPTH_M:g}m-{DURATION_S:g}s"
+    return {"autopilot": directory / f"{stem}-autopilot.mcap", "sitl": directory / f"{stem}-sitl.mcap"}
+
+
+def realtime_golden_log(directory: Path = GOLDEN_DIR) -> Path:
+    return directory / f"{REALTIME_CONTROLLER}-{DEPTH_M:g}m-{REALTIME_DURATION_S:g}s-realtime-autopilot.mcap"
+
+
+def regenerate(directory: Path = GOLDEN_DIR, controllers=CONTROLLERS, realtime: bool = True,
+               out=sys.stdout) -> int:
+    """Rewrite the golden logs; 1 if any run fails or a fresh log does not replay (that one is kept)."""
+    from taipan.launcher import RunConfig
+
+    directory.mkdir(parents=True, exist_ok=True)
+    jobs = [(RunConfig(controller=c, depth_m=DEPTH_M, duration_s=DURATION_S, rate_hz=RATE_HZ), golden_logs(c, directory))
+            for c in controllers]
+    if realtime:
+        jobs.append((RunConfig(controller=REALTIME_CONTROLLER, depth_m=DEPTH_M, duration_s=REALTIME_DURATION_S,
+                               rate_hz=RATE_HZ, realtime=True), {"autopilot": realtime_golden_log(directory)}))
+    failed = 0
+    for cfg, targets in jobs:
+        failed += not _run_into(cfg, targets, out)
+    return 1 if failed else 0
+
+
+def _run_into(cfg, targets: dict[str, Path], out) -> bool:
+    """One run in a scratch directory; its logs replace `targets` only if they replay exactly."""
+    from taipan.launcher import run_sitl
+    from taipan.replay import replay_autopilot, replay_sitl
+
+    name = f"{cfg.controller}{' real time' if cfg.realtime else ''}"
+    with tempfile.TemporaryDirectory(prefix="taipan-golden-") as tmp:
+        cfg.log_dir, cfg.echo_stderr = tmp, False
+        try:
+            result = run_sitl(cfg)
+        except Exception as exc:  # noqa: BLE001 - LaunchError, or the launcher's log reading: report, go on
+            print(f"{name}: run failed, golden logs kept: {type(exc).__name__}: {exc}", file=out)
+            return False
+        replay = {"autopilot": replay_autopilot, "sitl": replay_sitl}
+        checks = [replay[kind](result.logs[kind]) for kind in targets]
+        bad = [c for c in checks if not c.ok]
+        if bad:
+            print(f"{name}: a fresh log does not replay, golden logs kept:\n"
+                  + "\n".join(c.summary() for c in bad), file=out)
+            return False
+        for kind, target in targets.items():
+            os.replace(result.logs[kind], target)
+    print(f"{name}: final depth {float(result.trajectory.z[-1]):.3f} m, {checks[0].control_steps} control "
+          "steps: " + ", ".join(f"{p.name} ({p.stat().st_size / 1e6:.2f} MB)" for p in targets.values()),
+          file=out)
+    return True
+
+
+if __name__ == "__main__":
+    sys.exit(regenerate())

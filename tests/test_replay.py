@@ -1,0 +1,310 @@
+"""Replay: golden logs agree exactly, the check can fail, fresh runs replay, other formats are refused clearly.
+
+Everything here reads real MCAP files (the committed golden logs, copies of them rewritten with the mcap
+library, or logs of a fresh run of the two real processes) and replays them through the real
+AutopilotCore and Sitl. Exact agreement is the tolerance throughout: a lockstep replay is bit for bit.
+"""
+from __future__ import annotations
+
+import base64
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+from mcap.writer import CompressionType, Writer
+from pymavlink.dialects.v20 import common as mavlink
+
+from taipan.golden import CONTROLLERS, REALTIME_CONTROLLER, golden_logs, realtime_golden_log
+from taipan.replay import (EXIT_MISMATCH, EXIT_OK, EXIT_UNREPLAYABLE, REGENERATE_HINT, ReplayError,
+                           frame_identity, message_from_frame, replay_autopilot, replay_sitl)
+from taipan_link.reader import iter_records
+from taipan_link.schema import decode_frame
+
+PERIOD_US = 20_000   # golden logs run at 50 Hz
+REGENERATE = (f"If this behaviour change is intended, regenerate the golden logs with `{REGENERATE_HINT}` "
+              "(or `taipan replay --regenerate-golden`) and commit logs/golden/.")
+
+
+def golden(controller: str, kind: str = "autopilot") -> Path:
+    path = golden_logs(controller)[kind]
+    if not path.is_file():
+        pytest.fail(f"golden log {path} is missing. {REGENERATE}")
+    return path
+
+
+# ------------------------------------------------------------------------------------ log rewriting
+
+def rewrite_log(src: Path, dst: Path, metadata=None, frame=None) -> Path:
+    """Copy an MCAP log record by record with the mcap library. `metadata(name, dict) -> dict | None`
+    (None drops the record) and `frame(topic, index_in_topic, raw) -> raw` change what they are given."""
+    counts: dict[str, int] = {}
+    with open(src, "rb") as stream, open(dst, "wb") as out:
+        reader = make_reader(stream)
+        writer = Writer(out, compression=CompressionType.ZSTD)
+        writer.start(profile="", library="tests/test_replay.py")
+        for record in reader.iter_metadata():
+            data = dict(record.metadata)
+            data = metadata(record.name, data) if metadata else data
+            if data is not None:
+                writer.add_metadata(record.name, data)
+        schemas, channels = {}, {}
+        for schema, channel, message in reader.iter_messages(log_time_order=False):
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                               schemas[schema.id], dict(channel.metadata))
+            data = message.data
+            if frame is not None:
+                index = counts[channel.topic] = counts.get(channel.topic, -1) + 1
+                document = json.loads(data)
+                raw = base64.b64decode(document["_raw"])
+                new = frame(channel.topic, index, raw)
+                if new != raw:
+                    document["_raw"] = base64.b64encode(new).decode()
+                    data = json.dumps(document).encode()
+            writer.add_message(channels[channel.id], message.log_time, data, message.publish_time,
+                               message.sequence)
+        writer.finish()
+    return dst
+
+
+def repack(raw: bytes, **changes) -> bytes:
+    """The same frame (ids and sequence kept) with some fields changed, re-encoded by pymavlink."""
+    msg = decode_frame(raw)
+    for name, value in changes.items():
+        setattr(msg, name, value)
+    mav = mavlink.MAVLink(None, srcSystem=msg.get_srcSystem(), srcComponent=msg.get_srcComponent())
+    mav.seq = msg.get_seq()
+    return bytes(msg.pack(mav))
+
+
+def recorded_controls(path: Path) -> list[list[float]]:
+    return [r.data["controls"] for r in iter_records(path, ["/sim/out/HIL_ACTUATOR_CONTROLS"])]
+
+
+# ------------------------------------------------------------------------------------ golden logs
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_golden_autopilot_log_replays_exactly(controller):
+    report = replay_autopilot(golden(controller))
+    assert report.ok, f"golden {controller} autopilot log no longer replays:\n{report.summary()}\n{REGENERATE}"
+    # 20 s at 50 Hz: frames t = 0 .. 20 s inclusive, one control step and one answer each.
+    assert report.compared == report.control_steps == 1001
+    assert report.max_difference == 0.0
+
+
+@pytest.mark.parametrize("controller", CONTROLLERS)
+def test_golden_sitl_log_replays_exactly(controller):
+    report = replay_sitl(golden(controller, "sitl"))
+    assert report.ok, f"golden {controller} SITL log no longer replays:\n{report.summary()}\n{REGENERATE}"
+    # Three state messages per frame (1001 frames) plus a heartbeat per simulated second.
+    assert report.compared >= 3 * 1001 + 20
+    assert report.control_steps == 1000
+
+
+def test_golden_realtime_autopilot_log_replays_exactly():
+    """Real time: ticks at the recorded tick times, inputs in recorded order: still bit for bit."""
+    path = realtime_golden_log()
+    if not path.is_file():
+        pytest.fail(f"golden log {path} is missing. {REGENERATE}")
+    report = replay_autopilot(path)
+    assert report.mode == "realtime"
+    assert report.ok, f"golden real-time log no longer replays:\n{report.summary()}\n{REGENERATE}"
+    assert report.compared > 50
+
+
+def test_golden_logs_reach_the_paper_depth():
+    """The golden runs are the paper's scenario (0 -> 2 m): the sliding-mode laws are within 5 cm of the
+    2 m setpoint after 20 s (the paper's claim is convergence; 5 cm is well past the transient)."""
+    for controller in ("smc", "twisting", "supertwisting"):
+        odometry = list(iter_records(golden(controller), ["/sim/in/ODOMETRY"]))
+        assert odometry[0].data["z"] == pytest.approx(0.0, abs=1e-6)
+        assert odometry[-1].data["z"] == pytest.approx(2.0, abs=0.05), controller
+
+
+# ------------------------------------------------------------------------------------ the check can fail
+
+def test_changed_gain_is_reported_from_the_first_step_it_matters():
+    clean = replay_autopilot(golden("supertwisting"))
+    changed = replay_autopilot(golden("supertwisting"), {"ST_LAMBDA": 1.1})
+    assert clean.ok and not changed.ok
+    assert changed.mismatches > 0 and changed.compared == clean.compared
+    first = changed.first_mismatch
+    assert first.message == "HIL_ACTUATOR_CONTROLS" and "controls" in first.fields
+    assert first.time_usec == first.index * PERIOD_US
+    assert changed.max_difference > 0.0 and changed.max_difference_field == "controls[0]"
+
+
+def test_perturbed_sensor_input_is_reported_at_that_frame(tmp_path):
+    """1 mm more depth in one ODOMETRY frame changes the command that answers it, not an earlier one.
+    SMC: its tanh(sigma / phi) term moves with any change of z (Twisting only sees the sign of sigma)."""
+    source = golden("smc")
+    controls = recorded_controls(source)
+    # A frame where the stern plane is not saturated, so a small change must show.
+    k = next(i for i in range(500, len(controls)) if abs(controls[i][0]) < 0.9)
+    perturbed = rewrite_log(source, tmp_path / "perturbed.mcap", frame=lambda topic, i, raw: repack(
+        raw, z=decode_frame(raw).z + 0.001) if topic == "/sim/in/ODOMETRY" and i == k else raw)
+    report = replay_autopilot(perturbed)
+    assert not report.ok
+    assert report.first_mismatch.index == k
+    assert report.first_mismatch.time_usec == k * PERIOD_US
+
+
+def test_perturbed_actuator_input_is_reported_by_sitl_replay(tmp_path):
+    """A stern-plane command changed at frame k changes the state the SITL sends for frame k + 1."""
+    source = golden("smc", "sitl")
+    k = 400
+
+    def change(topic, i, raw):
+        if topic != "/sim/in/HIL_ACTUATOR_CONTROLS" or i != k:
+            return raw
+        controls = list(decode_frame(raw).controls)
+        controls[0] = controls[0] * 0.5
+        return repack(raw, controls=controls)
+
+    report = replay_sitl(rewrite_log(source, tmp_path / "perturbed-sitl.mcap", frame=change))
+    assert not report.ok
+    assert report.first_mismatch.time_usec == (k + 1) * PERIOD_US
+    assert report.first_mismatch.message == "HIL_STATE_QUATERNION"
+
+
+def test_identity_ignores_only_sequence_and_crc():
+    raw = next(iter_records(golden("pd"), ["/sim/out/HIL_ACTUATOR_CONTROLS"])).data["_raw"]
+    msg = decode_frame(raw)
+    mav = mavlink.MAVLink(None, srcSystem=msg.get_srcSystem(), srcComponent=msg.get_srcComponent())
+    mav.seq = (msg.get_seq() + 1) % 256
+    assert frame_identity(bytes(msg.pack(mav))) == frame_identity(raw)
+    assert frame_identity(repack(raw, mode=msg.mode ^ 1)) != frame_identity(raw)
+
+
+# ------------------------------------------------------------------------------------ fresh runs
+
+def test_fresh_lockstep_run_replays(tmp_path):
+    """`taipan run` (two real processes over UDP) leaves logs that replay bit for bit."""
+    result = subprocess.run(
+        [sys.executable, "-m", "taipan", "run", "--controller", "twisting", "--duration", "3",
+         "--log-dir", str(tmp_path), "--json"], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    logs = json.loads(result.stdout)["logs"]
+    autopilot, sitl = replay_autopilot(logs["autopilot"]), replay_sitl(logs["sitl"])
+    assert autopilot.ok, autopilot.summary()
+    assert sitl.ok, sitl.summary()
+    assert autopilot.compared == 151   # frames at t = 0 .. 3 s
+
+
+def test_crashed_log_replays_up_to_its_torn_tail(tmp_path):
+    source = golden("smc")
+    data = source.read_bytes()
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(data[:len(data) * 6 // 10])   # no footer, the last chunk cut
+    report = replay_autopilot(torn)
+    assert not report.complete
+    assert report.ok, report.summary()
+    assert 0 < report.compared < 1001
+
+
+# ------------------------------------------------------------------------------------ compatibility
+
+def test_other_format_version_is_refused_with_what_differs(tmp_path):
+    def old_version(name, data):
+        return {**data, "format_version": "0"} if name == "taipan.recording" else data
+
+    old = rewrite_log(golden("pd"), tmp_path / "old.mcap", metadata=old_version)
+    with pytest.raises(ReplayError, match=r"format version '0', this software reads version '1'"):
+        replay_autopilot(old)
+    with pytest.raises(ReplayError, match=r"format version '0'"):
+        replay_sitl(rewrite_log(golden("pd", "sitl"), tmp_path / "old-sitl.mcap", metadata=old_version))
+
+
+def test_unknown_recorded_parameter_is_refused_by_name(tmp_path):
+    def renamed(name, data):
+        if name != "taipan.params":
+            return data
+        data = dict(data)
+        data["SMC_ETA_OLD"] = data.pop("SMC_ETA")
+        return data
+
+    with pytest.raises(ReplayError, match="SMC_ETA_OLD"):
+        replay_autopilot(rewrite_log(golden("smc"), tmp_path / "renamed.mcap", metadata=renamed))
+
+
+def test_parameter_newer_than_the_log_takes_its_default(tmp_path):
+    def without(name, data):
+        return {k: v for k, v in data.items() if k != "HDG_KD"} if name == "taipan.params" else data
+
+    report = replay_autopilot(rewrite_log(golden("smc"), tmp_path / "older.mcap", metadata=without))
+    assert report.ok   # the recorded value was the default
+    assert any("HDG_KD" in note for note in report.notes)
+
+
+def test_missing_configuration_is_refused(tmp_path):
+    def no_params(name, data):
+        return None if name == "taipan.params" else data
+
+    with pytest.raises(ReplayError, match="taipan.params"):
+        replay_autopilot(rewrite_log(golden("pd"), tmp_path / "noparams.mcap", metadata=no_params))
+
+
+def test_wrong_kind_of_log_and_not_a_log_are_refused(tmp_path):
+    with pytest.raises(ReplayError, match="--sitl"):
+        replay_autopilot(golden("pd", "sitl"))
+    with pytest.raises(ReplayError, match="without --sitl"):
+        replay_sitl(golden("pd"))
+    junk = tmp_path / "junk.mcap"
+    junk.write_bytes(b"not an mcap file at all")
+    with pytest.raises(ReplayError):
+        replay_autopilot(junk)
+    with pytest.raises(ReplayError, match="cannot read"):
+        replay_autopilot(tmp_path / "missing.mcap")
+
+
+def test_changed_vehicle_file_does_not_change_the_sitl_replay(tmp_path):
+    """The vehicle is rebuilt from the parameters in the log, whatever today's file says."""
+    def other_hash(name, data):
+        return {**data, "sha256": "0" * 64} if name == "taipan.vehicle" else data
+
+    report = replay_sitl(rewrite_log(golden("pd", "sitl"), tmp_path / "vehicle.mcap", metadata=other_hash))
+    assert report.ok
+    assert any("rebuilt from the log" in note for note in report.notes)
+
+
+# ------------------------------------------------------------------------------------ decoding, CLI
+
+def test_fast_decode_equals_pymavlink_decode():
+    """Every frame of a golden log: the replay's decoder gives pymavlink's fields and header."""
+    count = 0
+    for record in iter_records(golden("supertwisting")):
+        raw = record.data["_raw"]
+        fast, reference = message_from_frame(raw), decode_frame(raw)
+        assert type(fast) is type(reference)
+        assert repr(fast.to_dict()) == repr(reference.to_dict())   # repr: NaN covariances compare equal
+        assert (fast.get_srcSystem(), fast.get_srcComponent(), fast.get_seq()) == \
+               (reference.get_srcSystem(), reference.get_srcComponent(), reference.get_seq())
+        assert fast.get_crc() == reference.get_crc() and bytes(fast.get_msgbuf()) == bytes(raw)
+        count += 1
+    assert count > 5000
+
+
+def run_cli(*args):
+    return subprocess.run([sys.executable, "-m", "taipan", "replay", *map(str, args)],
+                          capture_output=True, text=True, timeout=60)
+
+
+def test_cli_exit_codes_and_json(tmp_path):
+    agree = run_cli(golden("smc"), "--json")
+    assert agree.returncode == EXIT_OK, agree.stderr
+    report = json.loads(agree.stdout)
+    assert report["ok"] is True and report["compared"] == 1001 and report["mismatches"] == 0
+    differ = run_cli(golden("smc"), "--param", "SMC_PHI=0.5")
+    assert differ.returncode == EXIT_MISMATCH
+    assert "DIFFER" in differ.stdout and "first mismatch" in differ.stdout
+    sitl = run_cli("--sitl", golden("smc", "sitl"))
+    assert sitl.returncode == EXIT_OK and "AGREE" in sitl.stdout
+    refused = run_cli(golden("smc"), "--param", "NO_SUCH_PARAM=1")
+    assert refused.returncode == EXIT_UNREPLAYABLE and "NO_SUCH_PARAM" in refused.stderr
+    assert not math.isnan(report["max_difference"])
