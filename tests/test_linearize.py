@@ -116,3 +116,15 @@ def test_reduced_pitch_model_is_equation_3_1():
 def _vehicle_data():
     import tomllib
     return tomllib.loads(load_vehicle().path.read_text())
+
+
+def test_physical_vehicle_calibration_recovers_the_body_and_fin_lift_it_was_built_from():
+    """taipan-physical's totals were summed from body lift, fin lift and added-mass Coriolis terms
+    (docs/model.md §3); removing the Coriolis part must give back body + fin lift (to the file's 4
+    significant digits)."""
+    lift = TaipanModel("taipan-physical").lift
+    fin_z, lever = -19.154, 0.91
+    assert lift["zuw"] == pytest.approx(-20.71 + fin_z, abs=0.01)
+    assert lift["zuq"] == pytest.approx(fin_z * lever, abs=0.01)
+    assert lift["muw"] == pytest.approx(-9.50 + fin_z * lever, abs=0.01)
+    assert lift["muq"] == pytest.approx(fin_z * lever ** 2, abs=0.01)
