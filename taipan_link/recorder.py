@@ -123,9 +123,9 @@ class McapRecorder:
         self._sequence = 0
         self._channels: dict[tuple[str, str, int], int] = {}
         self._schemas: dict[int, int] = {}
-        self._closed = False
+        self._closed = False       # no more frames accepted; the writer finishes the file
+        self._finished = False     # close() saw the writer thread end
         self._wake = threading.Event()
-        self._close_lock = threading.Lock()
         sections = {RECORDING_METADATA: {"format_version": FORMAT_VERSION, "encoding": "json",
                                          "dialect": "common", "mavlink_version": "2"}}
         for name, data in (metadata or {}).items():
@@ -192,20 +192,22 @@ class McapRecorder:
         return "recording ok"
 
     def close(self, timeout_s: float = 60.0) -> None:
-        """Write what is queued and the summary, close the file. Idempotent; safe from a signal handler
-        (it only waits for the writer thread, which signals never interrupt)."""
-        with self._close_lock:
-            if self._closed:
-                return
-            self._closed = True
-        atexit.unregister(self.close)
+        """Write what is queued and the summary, close the file. Idempotent, and safe from a signal
+        handler or after a second Ctrl-C: it only asks the writer thread to finish and waits for it
+        (signals never interrupt that thread); a close() interrupted while waiting is completed by the
+        next call or at interpreter exit."""
+        self._closed = True
         self._wake.set()
         self._thread.join(timeout_s)
+        if self._finished:
+            return
         if self._thread.is_alive():
             self._report(f"recording to {self.path}: not finished after {timeout_s:g} s (disk stalled?); "
                          "the file has no summary: use `taipan log recover`")
-        else:
-            self._dropped_by_caller += len(self._queue)
+            return
+        self._finished = True
+        atexit.unregister(self.close)
+        self._dropped_by_caller += len(self._queue)   # appended after the writer's last look
 
     def __enter__(self) -> McapRecorder:
         return self
