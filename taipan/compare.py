@@ -80,14 +80,10 @@ def markdown(report: dict, header: str = "") -> str:
             cases.append((r["scenario"], r["mode"]))
     for scenario, mode in cases:
         about = SCENARIOS[scenario].description if scenario in SCENARIOS else "external records"
+        rows = [(r["controller"], r["metrics"]) for r in report["runs"]
+                if (r["scenario"], r["mode"]) == (scenario, mode)]
         lines += [f"## {scenario} scenario, {mode} mode", "", f"{about}; {MODE_TEXT.get(mode, mode)}.", "",
-                  "| controller | " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |",
-                  "|---" * (len(TABLE_COLUMNS) + 1) + "|"]
-        for r in report["runs"]:
-            if (r["scenario"], r["mode"]) == (scenario, mode):
-                cells = [_cell(r["metrics"].get(k), fmt) for k, _, fmt in TABLE_COLUMNS]
-                lines.append(f"| {r['controller']} | " + " | ".join(cells) + " |")
-        lines.append("")
+                  metrics_table(rows), ""]
     if report["claims"]:
         lines += ["## The paper's claims", ""]
         for c in report["claims"]:
@@ -97,13 +93,24 @@ def markdown(report: dict, header: str = "") -> str:
     if report["robustness"]:
         lines += ["## Robustness: steady-state error in each scenario", "",
                   "Least degraded: the smallest increase over the same controller's paper-scenario error.", "",
-                  "| scenario | mode | " + " | ".join(FOUR) + " | least degraded |", "|---" * (len(FOUR) + 3) + "|"]
+                  "| scenario | mode | " + " | ".join(FOUR) + " | least degraded |",
+                  "|---" * (len(FOUR) + 3) + "|"]
         for row in report["robustness"]:
             cells = [_cell(row["controllers"].get(c, {}).get("steady_state_error_m"), "{:.1e} m") for c in FOUR]
-            lines.append(f"| {row['scenario']} | {row['mode']} | " + " | ".join(cells) + f" | {row['least_degraded']} |")
+            lines.append(f"| {row['scenario']} | {row['mode']} | " + " | ".join(cells)
+                         + f" | {row['least_degraded']} |")
         lines.append("")
     lines += ["Absolute values: max δs and max θ are peaks of |δs| and |θ|; — means never reached, or not "
               "applicable (PD has no σ). Definitions: docs/controllers.md.", ""]
+    return "\n".join(lines)
+
+
+def metrics_table(rows: list[tuple[str, dict]]) -> str:
+    """The Markdown metrics table, one (controller, metrics) row each: shared with `taipan run`."""
+    lines = ["| controller | " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |",
+             "|---" * (len(TABLE_COLUMNS) + 1) + "|"]
+    for controller, m in rows:
+        lines.append(f"| {controller} | " + " | ".join(_cell(m.get(k), fmt) for k, _, fmt in TABLE_COLUMNS) + " |")
     return "\n".join(lines)
 
 

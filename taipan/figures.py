@@ -16,7 +16,8 @@ import numpy as np  # noqa: E402
 from taipan.metrics import step_metrics  # noqa: E402
 from taipan.trajectory import Trajectory  # noqa: E402
 
-TITLES = {"pd": "PD (Bjorn / NDRE)", "smc": "SMC, tanh boundary layer", "smc_sign": "SMC, sign (no boundary layer)",
+TITLES = {"pd": "PD (Bjorn / NDRE)", "smc": "SMC, tanh boundary layer",
+          "smc_sign": "SMC, sign (no boundary layer)",
           "twisting": "Twisting", "supertwisting": "Super-Twisting"}
 MODE_LABELS = {"saturated": "vehicle fin limits", "paper": "paper mode (unsaturated)"}
 # Saturated drawn over paper mode: the paper-mode fins swing far wider and would hide it.
@@ -24,8 +25,9 @@ MODE_STYLE = {"saturated": dict(color="tab:blue", lw=1.4, zorder=3),
               "paper": dict(color="tab:orange", lw=1.1, ls="--", zorder=2)}
 CONTROLLER_COLOR = {"pd": "tab:gray", "smc": "tab:blue", "smc_sign": "tab:purple", "twisting": "tab:green",
                     "supertwisting": "tab:red"}
-PANELS = (("z", "depth z (m)", 1.0), ("theta", "pitch θ (deg)", math.degrees(1.0)),
-          ("q", "pitch rate q (deg/s)", math.degrees(1.0)), ("delta_s", "stern planes δs (deg)", math.degrees(1.0)))
+DEG = math.degrees(1.0)
+PANELS = (("z", "depth z (m)", 1.0), ("theta", "pitch θ (deg)", DEG), ("q", "pitch rate q (deg/s)", DEG),
+          ("delta_s", "stern planes δs (deg)", DEG))
 
 
 def _depth_axis(ax, trs):
@@ -38,14 +40,16 @@ def controller_figure(trs: list[Trajectory], path: Path, fin_max_deg: float | No
     fig, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
     for ax, (series, ylabel, scale) in zip(axes, PANELS):
         for tr in trs:
-            ax.plot(tr.t, getattr(tr, series) * scale, label=MODE_LABELS.get(tr.mode, tr.mode), **MODE_STYLE.get(tr.mode, {}))
+            ax.plot(tr.t, getattr(tr, series) * scale, label=MODE_LABELS.get(tr.mode, tr.mode),
+                    **MODE_STYLE.get(tr.mode, {}))
         ax.set_ylabel(ylabel)
         ax.grid(alpha=0.3)
     _depth_axis(axes[0], trs)
     if fin_max_deg is not None:
         for sign in (-1, 1):
             axes[3].axhline(sign * fin_max_deg, color="k", lw=0.7, ls=":")
-        axes[3].text(trs[0].t[-1], fin_max_deg, f" ±{fin_max_deg:g}° fin limit", va="bottom", ha="right", fontsize=8)
+        axes[3].text(trs[0].t[-1], fin_max_deg, f" ±{fin_max_deg:g}° fin limit", va="bottom", ha="right",
+                     fontsize=8)
     axes[0].legend(loc="lower right", fontsize=8)
     axes[-1].set_xlabel("time t (s)")
     fig.suptitle(f"{TITLES.get(trs[0].controller, trs[0].controller)}: {trs[0].scenario} scenario")

@@ -82,7 +82,8 @@ def test_sign_smc_chatters_many_times_more_than_twisting_and_super_twisting(pape
     # With the vehicle's servo the sign law's fin runs at its 60 deg/s rate limit all the time (that
     # caps it); the HOSMC limit cycles use a third of it (measured 22 and 24 deg/s).
     assert chat("smc_sign", "saturated") == pytest.approx(60.0, rel=0.02)
-    assert chat("smc_sign", "saturated") > 2 * max(chat("twisting", "saturated"), chat("supertwisting", "saturated"))
+    hosmc = max(chat("twisting", "saturated"), chat("supertwisting", "saturated"))
+    assert chat("smc_sign", "saturated") > 2 * hosmc
     # The tanh boundary layer is what removes chattering (measured 1e-5 deg/s).
     assert chat("smc", "paper") < 0.01 and chat("smc", "saturated") < 0.01
 
