@@ -13,6 +13,8 @@
 4. Real-time pacing: a 50 Hz loop sending 4 messages per period and sleeping to absolute deadlines,
    with and without recording: median and 99th percentile of how late it wakes (the writer thread
    must not delay the loop).
+5. Reading: records per second through `iter_records` (JSON decoded) and `iter_frames` (raw frames,
+   what replay uses) on the files of part 3.
 """
 from __future__ import annotations
 
@@ -26,6 +28,7 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from taipan_link.reader import iter_frames, iter_records
 from taipan_link.recorder import McapRecorder
 from taipan_link.udp import MavlinkUdpLink
 
@@ -143,6 +146,16 @@ def wakeup_lateness_ms(recorder: McapRecorder | None, seconds: float, rate_hz: f
     return statistics.median(late), late[int(0.99 * (len(late) - 1))]
 
 
+def reading_rates(paths: list[Path]) -> tuple[float, float]:
+    """(iter_records, iter_frames) records per second over all `paths`."""
+    rates = []
+    for reader in (iter_records, iter_frames):
+        start = time.perf_counter()
+        count = sum(1 for path in paths for _ in reader(path))
+        rates.append(count / (time.perf_counter() - start))
+    return rates[0], rates[1]
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer messages (a smoke run)")
@@ -173,6 +186,8 @@ def main() -> int:
         print(f"lockstep exchange (4 messages per step, no model): {bare:,.0f} steps/s without recording, "
               f"{rec:,.0f} with recording on both sides; wall time ratio {bare / rec:.2f} "
               f"(median of {runs} x {steps} steps)")
+        records_rate, frames_rate = reading_rates(sorted(tmp.glob("ls*/*.mcap")))
+        print(f"reading: {records_rate:,.0f} records/s with iter_records, {frames_rate:,.0f} with iter_frames")
         seconds = 2.0 if args.quick else 5.0
         bare_med, bare_p99 = wakeup_lateness_ms(None, seconds)
         recorder = McapRecorder(tmp / "paced.mcap")
