@@ -189,3 +189,21 @@ def test_bad_arguments_are_clear_errors(pair):
         MavlinkUdpLink("x")
     with pytest.raises(LinkError, match=f"cannot bind UDP 127.0.0.1:{vehicle.port}"):
         MavlinkUdpLink("x", bind=("127.0.0.1", vehicle.port))
+
+
+def test_a_flood_is_handled_in_bounded_slices(pair, raw_socket):
+    """One poll() handles at most MAX_DATAGRAMS_PER_POLL datagrams, so a flood cannot hold the loop;
+    the rest stays in the socket buffer for the next polls, and a good frame behind it still arrives."""
+    from taipan_link.udp import MAX_DATAGRAMS_PER_POLL
+    vehicle, _ = pair
+    vehicle._sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 * 1024 * 1024)
+    flood = 3 * MAX_DATAGRAMS_PER_POLL
+    for _ in range(flood):
+        raw_socket.sendto(b"\x00" * 20, ("127.0.0.1", vehicle.port))
+    assert vehicle.poll(0.0) == []
+    # Exactly the bound if the kernel kept that many (it may drop beyond its buffer size).
+    assert 0 < vehicle.stats.rx_datagrams <= MAX_DATAGRAMS_PER_POLL
+    raw_socket.sendto(frame(actuator(7)), ("127.0.0.1", vehicle.port))
+    got = poll_until(vehicle, 1)
+    assert [m.time_usec for m in got] == [1_000_007]
+    assert vehicle.stats.rx_malformed == vehicle.stats.rx_datagrams - 1
