@@ -18,10 +18,10 @@ B = np.array([-0.2204, -0.8680, 0.0, 0.0])
 DESIGN_POLES = np.array([0.0, -0.5, -0.6, -0.7])
 
 
-def simulate_linear(controller, duration=60.0, z_ref=2.0):
+def simulate_linear(controller, duration=60.0, z_ref=2.0, fin_limit=math.inf):
     """Closed loop on x_dot = A x + B delta with delta held over each control period (zero-order hold,
-    as the autopilot does), discretised exactly: [Ad Bd] = expm([[A, B], [0, 0]] dt).
-    Returns t, x (N x 4, after each period), sigma, delta."""
+    as the autopilot does), clipped to +-fin_limit as the actuator would, discretised exactly:
+    [Ad Bd] = expm([[A, B], [0, 0]] dt). Returns t, x (N x 4, after each period), sigma, delta command."""
     m = np.zeros((5, 5))
     m[:4, :4], m[:4, 4] = A * controller.dt, B * controller.dt
     phi = expm(m)
@@ -31,7 +31,7 @@ def simulate_linear(controller, duration=60.0, z_ref=2.0):
     x = np.zeros(4)
     for k in range(n):
         out = controller.step(x, z_ref)
-        x = ad @ x + bd * out.delta_s
+        x = ad @ x + bd * min(fin_limit, max(-fin_limit, out.delta_s))
         xs[k], sig[k], dl[k] = x, out.sigma, out.delta_s
     return t, xs, sig, dl
 
@@ -137,12 +137,8 @@ def test_pd_both_orders_are_stable_and_reach_depth_on_linear_model(swap):
 @pytest.mark.parametrize("name", sorted(CONTROLLERS))
 @pytest.mark.parametrize("fin_deg", [None, 25.0])
 def test_every_controller_reaches_two_metres(name, fin_deg):
-    c = make_controller(name)
-    if fin_deg is not None:  # saturate what the plant sees, as the fin actuator does
-        lim = math.radians(fin_deg)
-        step = c.step
-        c.step = lambda x, z: ctl.ControlOutput(max(-lim, min(lim, step(x, z).delta_s)), 0.0, 0.0)
-    _, xs, _, _ = simulate_linear(c)
+    limit = math.inf if fin_deg is None else math.radians(fin_deg)
+    _, xs, _, _ = simulate_linear(make_controller(name), fin_limit=limit)
     # 2 % band of the 2 m step (the settling criterion of the comparison), at the end of the paper's run.
     assert abs(xs[-1, 3] - 2.0) < 0.04, name
     assert np.abs(xs[-500:, 3] - 2.0).max() < 0.04
