@@ -125,6 +125,8 @@ class McapRecorder:
         self._schemas: dict[int, int] = {}
         self._closed = False       # no more frames accepted; the writer finishes the file
         self._finished = False     # close() saw the writer thread end
+        self._reported_full = False
+        self._reported_bad_frame = False
         self._wake = threading.Event()
         sections = {RECORDING_METADATA: {"format_version": FORMAT_VERSION, "encoding": "json",
                                          "dialect": "common", "mavlink_version": "2"}}
@@ -157,6 +159,10 @@ class McapRecorder:
     def record(self, direction: str, link: str, raw: bytes) -> None:
         """Queue one whole MAVLink frame as sent (`out`) or received (`in`) on `link`. Never raises."""
         if self._closed or self.failure is not None or len(self._queue) >= MAX_QUEUED_FRAMES:
+            if not self._closed and self.failure is None and not self._reported_full:
+                self._reported_full = True
+                self._report(f"recording to {self.path}: the writer is {MAX_QUEUED_FRAMES} frames behind "
+                             "(disk stalled?); frames are counted, not recorded, until it catches up")
             self._dropped_by_caller += 1
             return
         log_time = time.time_ns()
@@ -254,9 +260,13 @@ class McapRecorder:
         try:
             codec, data = frame_to_json(raw)
         except FrameError as exc:
-            # The link only records whole frames of the dialect; anything else is a caller bug. Count it.
+            # The link only records whole frames of the dialect; anything else is a caller bug. Count it,
+            # say so the first time.
             self._dropped_by_writer += 1
-            self._report(f"recording: a frame on {link}/{direction} was not recorded: {exc}")
+            if not self._reported_bad_frame:
+                self._reported_bad_frame = True
+                self._report(f"recording: a frame on {link}/{direction} was not recorded: {exc} "
+                             "(further ones are counted silently)")
             return
         key = (link, direction, codec.msgid)
         channel_id = self._channels.get(key)

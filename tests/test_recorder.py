@@ -360,3 +360,13 @@ def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_
     assert [(r.topic, r.log_time, r.publish_time, r.data["_raw"]) for r in iter_records(copy)] == expected
     topic = "/sim/in/ODOMETRY"
     assert [f.raw for f in iter_frames(copy, [topic])] == [e[3] for e in expected if e[0] == topic]
+
+
+def test_a_frame_that_is_not_mavlink_is_counted_and_reported_once(tmp_path, capfd):
+    good = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None))
+    with McapRecorder(tmp_path / "x.mcap") as recorder:
+        for raw in (b"not a frame", good[:-1], good, bytes([0xFD, 0, 0, 0, 0, 1, 1, 250, 250, 0, 0, 0])):
+            recorder.record("in", "gcs", raw)
+    assert (recorder.recorded, recorder.dropped) == (1, 3) and not recorder.ok
+    assert capfd.readouterr().err.count("was not recorded") == 1
+    assert [r.msg_name for r in iter_records(tmp_path / "x.mcap")] == ["HEARTBEAT"]
