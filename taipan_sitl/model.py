@@ -103,7 +103,8 @@ class TaipanModel:
         targets = self.actuator_targets(command)
         fins = targets[:2] if self.ideal_fins else (state[..., FIN_S], state[..., FIN_R])
         columns = state.T if state.ndim == 2 else state.tolist()
-        return np.array(self._forces(columns, fins[0], fins[1])).T
+        down = rotation(*columns[QUAT_W:QUAT_Z + 1])[6:]
+        return np.array(self._forces(columns, fins[0], fins[1], *down)).T
 
     def derivatives(self, state, command) -> np.ndarray:
         state = _checked_state(state)
@@ -159,7 +160,7 @@ class TaipanModel:
             def f(x: float) -> float:
                 s = list(trim)
                 s[state_index] = x
-                return forces(s, 0.0, 0.0)[force_index]
+                return forces(s, 0.0, 0.0, *rotation(*s[QUAT_W:QUAT_Z + 1])[6:])[force_index]
             return central_difference(f, trim[state_index], CALIBRATION_STEP)
 
         m, u = p["mass"], abs(self.u0)
@@ -205,17 +206,14 @@ def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float]
     zd, md = p["Zuu_delta"], p["Muu_delta"]
     yd, nd = -zd, md                          # rudder: mirror of the stern planes, delta_r = -delta'
     kt = p["thrust_coeff"]
-    w_minus_b = p["weight"] - p["buoyancy"]
+    net_weight = p["weight"] - p["buoyancy"]
     w_zg = p["weight"] * p["zg"]
     inv_servo, inv_motor, rate_max = 1.0 / p["servo_tau"], 1.0 / p["motor_tau"], math.radians(
         p["rate_max_deg_s"])
 
-    def forces(s, fin_s, fin_r):
-        _, _, _, e0, e1, e2, e3, u, v, w, pr, q, r = s[:13]
-        # Down direction in body axes = third row of R(q) (body -> NED): restoring forces without trig.
-        gx = 2.0 * (e1 * e3 - e0 * e2)
-        gy = 2.0 * (e2 * e3 + e0 * e1)
-        gz = 1.0 - 2.0 * (e1 * e1 + e2 * e2)
+    def forces(s, fin_s, fin_r, gx, gy, gz):
+        """Generalized forces [X Y Z K M N]; (gx, gy, gz) is the down direction in body axes."""
+        u, v, w, pr, q, r = s[7:13]
         # Kirchhoff: C(nu) nu = [w x p_lin ; v x p_lin + w x h] with [p_lin; h] = M nu.
         px = m_uu * u + m_uq * q
         py = m_vv * v + m_vp * pr + m_vr * r
@@ -223,53 +221,42 @@ def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float]
         hx = m_pv * v + m_pp * pr
         hy = m_qu * u + m_qw * w + m_qq * q
         hz = m_rv * v + m_rr * r
-        au = abs(u)
+        # Lift-like (~|u|) and cross-flow (~|x|) damping, grouped per velocity component.
+        au, aw, aq, av, ar = abs(u), abs(w), abs(q), abs(v), abs(r)
         uu = u * au
-        lift_w = au * w
-        lift_q = au * q
-        lift_v = au * v
-        lift_r = au * r
-        ww = w * abs(w)
-        qq = q * abs(q)
-        vv = v * abs(v)
-        rr = r * abs(r)
-        fx = r * py - q * pz + xuu * uu + kt * s[15] * abs(s[15]) + w_minus_b * gx
-        fy = (pr * pz - r * px + yuv * lift_v + yur * lift_r + yvv * vv + yrr * rr + yd * uu * fin_r
-              + w_minus_b * gy)
-        fz = (q * px - pr * py + zuw * lift_w + zuq * lift_q + zww * ww + zqq * qq + zd * uu * fin_s
-              + w_minus_b * gz)
-        mx = w * py - v * pz + r * hy - q * hz + kup * au * pr + kpp * pr * abs(pr) - w_zg * gy
-        my = (u * pz - w * px + pr * hz - r * hx + muw * lift_w + muq * lift_q + mww * ww + mqq * qq
-              + md * uu * fin_s + w_zg * gx)
-        mz = (v * px - u * py + q * hx - pr * hy + nuv * lift_v + nur * lift_r + nvv * vv + nrr * rr
-              + nd * uu * fin_r)
+        ufs, ufr = uu * fin_s, uu * fin_r
+        fx = r * py - q * pz + xuu * uu + kt * s[15] * abs(s[15])
+        fy = (pr * pz - r * px + v * (yuv * au + yvv * av) + r * (yur * au + yrr * ar) + yd * ufr)
+        fz = (q * px - pr * py + w * (zuw * au + zww * aw) + q * (zuq * au + zqq * aq) + zd * ufs)
+        mx = (w * py - v * pz + r * hy - q * hz + pr * (kup * au + kpp * abs(pr)) - w_zg * gy)
+        my = (u * pz - w * px + pr * hz - r * hx + w * (muw * au + mww * aw) + q * (muq * au + mqq * aq)
+              + md * ufs + w_zg * gx)
+        mz = (v * px - u * py + q * hx - pr * hy + v * (nuv * au + nvv * av) + r * (nur * au + nrr * ar)
+              + nd * ufr)
+        if net_weight:                          # skipped for a neutrally buoyant vehicle (W = B)
+            fx, fy, fz = fx + net_weight * gx, fy + net_weight * gy, fz + net_weight * gz
         return fx, fy, fz, mx, my, mz
 
     def rates(s, targets):
         _, _, _, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = s
         ts, tr, trpm = targets
+        r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(e0, e1, e2, e3)
         if ideal_fins:
-            fx, fy, fz, mx, my, mz = forces(s, ts, tr)
+            fx, fy, fz, mx, my, mz = forces(s, ts, tr, r31, r32, r33)
             dfs = dfr = 0.0 * fs        # fins follow the command instantly (set after each step)
         else:
-            fx, fy, fz, mx, my, mz = forces(s, fs, fr)
+            fx, fy, fz, mx, my, mz = forces(s, fs, fr, r31, r32, r33)
             dfs = _clip((ts - fs) * inv_servo, rate_max)
             dfr = _clip((tr - fr) * inv_servo, rate_max)
-        # Position: R(q) v.
-        x2, y2, z2 = e1 + e1, e2 + e2, e3 + e3
-        wx, wy, wz = e0 * x2, e0 * y2, e0 * z2
-        xx, xy, xz = e1 * x2, e1 * y2, e1 * z2
-        yy, yz, zz = e2 * y2, e2 * z2, e3 * z2
-        dn = (1.0 - yy - zz) * u + (xy - wz) * v + (xz + wy) * w
-        de = (xy + wz) * u + (1.0 - xx - zz) * v + (yz - wx) * w
-        dd = (xz - wy) * u + (yz + wx) * v + (1.0 - xx - yy) * w
         # Quaternion kinematics: q_dot = 1/2 q * (0, omega).
         hp, hq, hr = 0.5 * pr, 0.5 * q, 0.5 * r
-        de0 = -e1 * hp - e2 * hq - e3 * hr
-        de1 = e0 * hp + e2 * hr - e3 * hq
-        de2 = e0 * hq + e3 * hp - e1 * hr
-        de3 = e0 * hr + e1 * hq - e2 * hp
-        return (dn, de, dd, de0, de1, de2, de3,
+        return (r11 * u + r12 * v + r13 * w,
+                r21 * u + r22 * v + r23 * w,
+                r31 * u + r32 * v + r33 * w,
+                -e1 * hp - e2 * hq - e3 * hr,
+                e0 * hp + e2 * hr - e3 * hq,
+                e0 * hq + e3 * hp - e1 * hr,
+                e0 * hr + e1 * hq - e2 * hp,
                 l00 * fx + l01 * fz + l02 * my,
                 t00 * fy + t01 * mx + t02 * mz,
                 l10 * fx + l11 * fz + l12 * my,
@@ -279,6 +266,18 @@ def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float]
                 dfs, dfr, (trpm - rpm) * inv_motor)
 
     return forces, rates
+
+
+def rotation(e0, e1, e2, e3):
+    """R(q), body -> NED, row by row, from a unit quaternion (floats or arrays). Its third row is the
+    down direction in body axes, which the restoring forces use."""
+    x2, y2, z2 = e1 + e1, e2 + e2, e3 + e3
+    wx, wy, wz = e0 * x2, e0 * y2, e0 * z2
+    xx, xy, xz = e1 * x2, e1 * y2, e1 * z2
+    yy, yz, zz = e2 * y2, e2 * z2, e3 * z2
+    return (1.0 - yy - zz, xy - wz, xz + wy,
+            xy + wz, 1.0 - xx - zz, yz - wx,
+            xz - wy, yz + wx, 1.0 - xx - yy)
 
 
 def _clip(x, limit):
