@@ -263,6 +263,8 @@ def _export(args) -> int:
     finally:
         for stream in files.values():
             stream.close()
+    if not counts:
+        print(f"{args.file}: no messages; nothing written")
     for topic, count in sorted(counts.items()):
         print(f"{out_dir / (topic.strip('/').replace('/', '_') + '.csv')}: {count} rows")
     return 0
