@@ -162,10 +162,12 @@ def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True) -> list[
     return argv
 
 
-def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none",
-                   start_when_armed: bool = True) -> list[str]:
+def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none", start_when_armed: bool = True,
+                   initial_depth: float | None = None) -> list[str]:
     argv = [sys.executable, "-m", "autopilot", "--sim-port", str(sim_port), "--gcs-port", "0",
             "--gcs-target", gcs_target, "--rate", f"{cfg.rate_hz:g}", "--log-dir", cfg.log_dir]
+    if initial_depth is not None:
+        argv += ["--depth", f"{initial_depth:g}"]
     if cfg.realtime:
         argv.append("--realtime")
     if start_when_armed:
@@ -214,7 +216,7 @@ class Processes:
     """The SITL and the autopilot of one run; `stop` them in any case (a context manager)."""
 
     def __init__(self, cfg: RunConfig, gcs_target: str = "none", start_when_armed: bool = True,
-                 duration: bool = True):
+                 duration: bool = True, initial_depth: float | None = None):
         Path(cfg.log_dir).mkdir(parents=True, exist_ok=True)
         self.sitl = ManagedProcess("taipan-sitl", sitl_argv(cfg, duration=duration), cfg.echo_stderr)
         self.autopilot: ManagedProcess | None = None
@@ -222,8 +224,8 @@ class Processes:
             self.sim_port = self.sitl.read_port("SIM_PORT")
             self.logs = {"sitl": self.sitl.read_tag("LOG")}
             self.autopilot = ManagedProcess(
-                "taipan-autopilot", autopilot_argv(cfg, self.sim_port, gcs_target, start_when_armed),
-                cfg.echo_stderr)
+                "taipan-autopilot", autopilot_argv(cfg, self.sim_port, gcs_target, start_when_armed,
+                                                   initial_depth), cfg.echo_stderr)
             self.gcs_port = self.autopilot.read_port("GCS_PORT")
             self.logs["autopilot"] = self.autopilot.read_tag("LOG")
         except BaseException:
@@ -375,7 +377,8 @@ def up_command(args) -> int:
     try:
         # Lockstep runs as fast as the machine allows, so it waits for the arm command before simulating;
         # real time starts at once, so a ground station sees live telemetry straight away.
-        with Processes(cfg, gcs_target=target, start_when_armed=not args.realtime, duration=False) as procs:
+        with Processes(cfg, gcs_target=target, start_when_armed=not args.realtime, duration=False,
+                       initial_depth=args.depth) as procs:
             print(f"taipan-sitl pid {procs.sitl.pid} (sim port {procs.sim_port}), taipan-autopilot pid "
                   f"{procs.autopilot.pid}: telemetry to udp {target}, commands on udp "
                   f"127.0.0.1:{procs.gcs_port}", flush=True)
@@ -420,6 +423,9 @@ def register(subparsers) -> None:
                                "the autopilot sends telemetry to UDP --gcs-port, where MAVProxy "
                                "(--master=udp:127.0.0.1:14550) and QGroundControl listen.")
     up.add_argument("--gcs-port", type=int, default=14550, help="UDP port of the ground station (14550)")
+    up.add_argument("--depth", type=float, default=0.0,
+                    help="initial depth setpoint, m (default 0): MAVProxy and QGroundControl have no "
+                    "absolute-depth command, so ALT_HOLD holds this until a setpoint message arrives")
     _common_options(up)
     up.set_defaults(func=up_command)
 

@@ -1,0 +1,115 @@
+"""MAVProxy, run headless as a user would, against `taipan up` (issue 4's acceptance).
+
+`mavproxy.py --master=udp:127.0.0.1:PORT` listens where the autopilot sends its telemetry; the test types
+MAVProxy commands on its standard input (`param show`, `param set`, `mode ALT_HOLD`, `arm throttle`,
+`status`) and reads what MAVProxy prints, as a person at the console does. Skipped only when MAVProxy is
+not installed (`pip install MAVProxy`: plain pip, nothing else needed).
+"""
+import queue
+import re
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import pytest
+
+from autopilot.params import make_param_table
+from taipan_link import iter_records
+
+MAVPROXY = shutil.which("mavproxy.py")
+pytestmark = pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install MAVProxy)")
+
+
+def free_udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+class Console:
+    """A process's stdout read line by line in a thread; `expect` waits for a regular expression."""
+
+    def __init__(self, proc):
+        self.proc = proc
+        self.lines: queue.Queue[str] = queue.Queue()
+        self.seen: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self):
+        for line in self.proc.stdout:
+            self.lines.put(line.rstrip("\n"))
+
+    def type(self, command):
+        self.proc.stdin.write(command + "\n")
+        self.proc.stdin.flush()
+
+    def expect(self, pattern, timeout_s=20.0):
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                line = self.lines.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            self.seen.append(line)
+            match = re.search(pattern, line)
+            if match:
+                return match
+        raise AssertionError(f"MAVProxy never printed /{pattern}/; last lines:\n" + "\n".join(self.seen[-25:]))
+
+    def poll(self, command, pattern, accept, timeout_s=10.0, every_s=0.5):
+        """Type ``command`` every ``every_s`` until the value it prints satisfies ``accept``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            self.type(command)
+            if accept(self.expect(pattern)[1]):
+                return True
+            time.sleep(every_s)
+        return False
+
+
+def test_mavproxy_lists_and_sets_parameters_arms_switches_to_alt_hold_and_sees_the_dive(tmp_path):
+    port = free_udp_port()
+    up = subprocess.Popen([sys.executable, "-m", "taipan", "up", "--realtime", "--gcs-port", str(port),
+                           "--depth", "1.0", "--log-dir", str(tmp_path)],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    mavproxy = subprocess.Popen([MAVPROXY, f"--master=udp:127.0.0.1:{port}", "--no-state"], cwd=tmp_path,
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True)
+    console = Console(mavproxy)
+    try:
+        count = int(console.expect(r"Received (\d+) parameters", 60.0)[1])
+        assert count == len(make_param_table())  # MAVFTP is refused at once, PARAM_REQUEST_LIST does it
+        console.type("param show CTRL_TYPE")
+        assert float(console.expect(r"CTRL_TYPE\s+(\S+)")[1]) == make_param_table().get("CTRL_TYPE")
+        console.type("param set SMC_ETA 1.5")
+        # `param show` reads MAVProxy's copy, updated when the vehicle's PARAM_VALUE answer arrives.
+        assert console.poll("param show SMC_ETA", r"SMC_ETA\s+(\S+)", lambda v: float(v) == 1.5)
+        console.type("mode ALT_HOLD")
+        console.expect(r"DO_SET_MODE: ACCEPTED")
+        console.expect(r"Mode ALT_HOLD")
+        console.type("arm throttle")
+        console.expect(r"COMPONENT_ARM_DISARM: ACCEPTED")
+        # Real time: the vehicle heads for the 1 m setpoint; MAVProxy's status shows the depth (z, down).
+        assert console.poll("status LOCAL_POSITION_NED", r"LOCAL_POSITION_NED \{.*\bz : (\S+),",
+                            lambda z: float(z) >= 0.05, timeout_s=30.0), "MAVProxy did not see the vehicle dive"
+        console.type("disarm")
+        console.expect(r"COMPONENT_ARM_DISARM: ACCEPTED")
+    finally:
+        mavproxy.stdin.close()  # end of input: MAVProxy exits as at the end of a typed session
+        try:
+            mavproxy.wait(20)
+        except subprocess.TimeoutExpired:
+            mavproxy.kill()
+            mavproxy.wait()
+        up.send_signal(signal.SIGINT)
+        out, err = up.communicate(timeout=30)
+    assert up.returncode == 0, err
+    # The autopilot's own record: it answered MAVProxy's PARAM_SET with the new value.
+    log = re.search(r"log autopilot: (\S+)", out)[1]
+    answers = [r.data["param_value"] for r in iter_records(log, ["/gcs/out/PARAM_VALUE"])
+               if r.data["param_id"] == "SMC_ETA"]
+    assert 1.5 in answers
