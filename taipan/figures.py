@@ -53,7 +53,7 @@ def controller_figure(trs: list[Trajectory], path: Path, fin_max_deg: float | No
     axes[0].legend(loc="lower right", fontsize=8)
     axes[-1].set_xlabel("time t (s)")
     fig.suptitle(f"{TITLES.get(trs[0].controller, trs[0].controller)}: {trs[0].scenario} scenario")
-    return _save(fig, path)
+    return _save(fig, path, left=0.1, right=0.97, top=0.95, bottom=0.06, hspace=0.1)
 
 
 def overlay_figure(trs: list[Trajectory], path: Path, modes: list[str]) -> Path:
@@ -74,7 +74,7 @@ def overlay_figure(trs: list[Trajectory], path: Path, modes: list[str]) -> Path:
         axes[-1, col].set_xlabel("time t (s)")
     axes[0, 0].legend(loc="lower right", fontsize=8)
     fig.suptitle(f"PD, SMC, Twisting, Super-Twisting: {trs[0].scenario} scenario")
-    return _save(fig, path)
+    return _save(fig, path, left=0.07, right=0.98, top=0.92, bottom=0.06, hspace=0.1, wspace=0.15)
 
 
 def chattering_figure(trs: list[Trajectory], path: Path, modes: list[str], window_s: float = 2.0) -> Path:
@@ -111,7 +111,7 @@ def chattering_figure(trs: list[Trajectory], path: Path, modes: list[str], windo
         bars.grid(alpha=0.3, axis="y")
     axes[0, 0].legend(loc="upper left", fontsize=7, framealpha=0.9)
     fig.suptitle("Fin chattering after settling: close-up and index (fin travel per second, last 10 s)")
-    return _save(fig, path)
+    return _save(fig, path, left=0.07, right=0.98, top=0.9, bottom=0.07, hspace=0.35, wspace=0.18)
 
 
 def _plain_log_labels(ax) -> None:
@@ -120,9 +120,10 @@ def _plain_log_labels(ax) -> None:
     ax.yaxis.set_minor_formatter(ticker.NullFormatter())
 
 
-def _save(fig, path: Path) -> Path:
+def _save(fig, path: Path, **margins) -> Path:
+    """Fixed margins per figure: an automatic layout pass costs a third of the drawing time."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    fig.tight_layout()
+    fig.subplots_adjust(**margins)
     fig.savefig(path, dpi=100)
     plt.close(fig)
     return path
