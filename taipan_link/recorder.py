@@ -43,6 +43,7 @@ RECORDING_METADATA = "taipan.recording"
 DEFAULT_LOG_DIR = "logs"
 
 DIRECTIONS = ("in", "out")
+_METADATA = object()   # marks a metadata record in the writer's queue
 
 
 class RecordingError(Exception):
@@ -125,7 +126,8 @@ class McapRecorder:
         self._schemas: dict[int, int] = {}
         self._closed = False       # no more frames accepted; the writer finishes the file
         self._finished = False     # close() saw the writer thread end
-        self._reported_full = False
+        self._reported_full = False          # each "reported once" flag belongs to one thread
+        self._reported_bad_call = False
         self._reported_bad_frame = False
         self._wake = threading.Event()
         sections = {RECORDING_METADATA: {"format_version": FORMAT_VERSION, "encoding": "json",
@@ -165,6 +167,13 @@ class McapRecorder:
                              "(disk stalled?); frames are counted, not recorded, until it catches up")
             self._dropped_by_caller += 1
             return
+        if direction not in DIRECTIONS or not isinstance(link, str) or not link or "/" in link:
+            self._dropped_by_caller += 1
+            if not self._reported_bad_call:
+                self._reported_bad_call = True
+                self._report(f"recording: frame not recorded: direction must be 'in' or 'out' and the link "
+                             f"a name without '/', not {direction!r}, {link!r} (further ones are counted silently)")
+            return
         log_time = time.time_ns()
         sim_time = self.sim_time_ns
         # deque.append is atomic: the writer thread may pop concurrently.
@@ -177,7 +186,7 @@ class McapRecorder:
         strings = _metadata_strings(name, data)
         if name == RECORDING_METADATA:
             raise ValueError(f"metadata name {name!r} is reserved")
-        self._queue.append(("metadata", name, strings, 0, 0))
+        self._queue.append((_METADATA, name, strings, 0, 0))
 
     @property
     def dropped(self) -> int:
@@ -241,7 +250,7 @@ class McapRecorder:
             if written % YIELD_EVERY_FRAMES == 0:
                 time.sleep(0)   # hand the GIL back now, not at the 5 ms switch interval: see YIELD_EVERY_FRAMES
             item = queue.popleft()
-            is_frame = item[0] != "metadata"
+            is_frame = item[0] is not _METADATA
             if self.failure is not None:
                 self._dropped_by_writer += is_frame
             elif is_frame:

@@ -367,6 +367,11 @@ def test_a_frame_that_is_not_mavlink_is_counted_and_reported_once(tmp_path, capf
     with McapRecorder(tmp_path / "x.mcap") as recorder:
         for raw in (b"not a frame", good[:-1], good, bytes([0xFD, 0, 0, 0, 0, 1, 1, 250, 250, 0, 0, 0])):
             recorder.record("in", "gcs", raw)
-    assert (recorder.recorded, recorder.dropped) == (1, 3) and not recorder.ok
-    assert capfd.readouterr().err.count("was not recorded") == 1
+        recorder.record("metadata", "gcs", good)     # a direction that is not one
+        recorder.record("out", "a/b", good)          # a link name that would break the topic
+        recorder.add_metadata("later", {"k": 1})
+    assert (recorder.recorded, recorder.dropped) == (1, 5) and not recorder.ok and recorder.failure is None
+    err = capfd.readouterr().err
+    assert err.count("was not recorded") == 1 and err.count("frame not recorded: direction") == 1
+    assert read_metadata(tmp_path / "x.mcap")["later"] == {"k": "1"}
     assert [r.msg_name for r in iter_records(tmp_path / "x.mcap")] == ["HEARTBEAT"]
