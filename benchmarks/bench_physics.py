@@ -40,13 +40,14 @@ def main(argv=None) -> int:
     command = model.trim_command()
     command[CMD_STERN] = 0.1
 
-    steps = 2000
+    def per_step(s0, c, steps: int) -> float:
+        def run():
+            s = s0
+            for _ in range(steps):
+                s = model.rk4_step(s, c, dt)
+        return median_seconds(run, args.repeats) / steps
 
-    def single():
-        s = state
-        for _ in range(steps):
-            s = model.rk4_step(s, command, dt)
-    t_single = median_seconds(single, args.repeats) / steps
+    t_single = per_step(state, command, 2000)
 
     sim = Simulation(model, 50.0)
     periods = 500
@@ -60,14 +61,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(0)
     states = np.tile(state, (n, 1))
     states[:, VEL_W] += rng.normal(0.0, 0.05, n)
-    commands = np.tile(command, (n, 1))
-    batch_steps = 20
-
-    def batch():
-        s = states
-        for _ in range(batch_steps):
-            s = model.rk4_step(s, commands, dt)
-    t_batch = median_seconds(batch, args.repeats) / batch_steps
+    t_batch = per_step(states, np.tile(command, (n, 1)), 20)
 
     print(f"physics step dt = {dt * 1e3:g} ms, vehicle {model.vehicle.name}, median of {args.repeats}")
     print(f"one vehicle:   {t_single * 1e6:8.1f} us per RK4 step   ({1 / t_single:,.0f} steps/s; "

@@ -116,7 +116,8 @@ def _fmt_vec(values, digits=5) -> str:
 def report(r: dict) -> str:
     smc, pd, pg, sf = r["smc"], r["pd"], r["paper_gains"], r["surge_free"]
     lines = [
-        f"TAIPAN design for vehicle '{r['vehicle']}' (u0 = {r['u0']:g} m/s, cruise {r['cruise_rpm']:.1f} rpm)",
+        f"TAIPAN design for vehicle '{r['vehicle']}' (u0 = {r['u0']:g} m/s, "
+        f"cruise {r['cruise_rpm']:.1f} rpm)",
         "",
         "Depth-plane linearisation (numerical, surge decoupled), x = [w, q, theta, z], u = delta_s:",
         *(f"  A[{i}] = {_fmt_vec(row)}" for i, row in enumerate(r["A"])),

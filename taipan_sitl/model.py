@@ -1,4 +1,4 @@
-"""TAIPAN's nonlinear 6-DOF model (the paper's eq. 1.1, Fossen): M nu_dot + C(nu) nu + D(nu) nu + g(eta) = tau.
+"""TAIPAN's nonlinear 6-DOF model (the paper's eq. 1.1, Fossen): M nu_dot + C nu + D nu + g(eta) = tau.
 
 Equations, every coefficient's source and the calibration are in docs/model.md. In short:
 - M = M_RB + M_A with the CG at (0, 0, zg) below the origin (the centre of buoyancy);
@@ -84,6 +84,8 @@ class TaipanModel:
         if isinstance(command, np.ndarray) and command.ndim == 2:
             if command.shape[1] != N_COMMANDS:
                 raise ValueError(f"command must have {N_COMMANDS} components, got shape {command.shape}")
+            if not np.isfinite(command).all():
+                raise ValueError("command must be finite")
             ds, dr, rpm = command[:, 0], command[:, 1], command[:, 2]
             if not self.ideal_fins:
                 ds = np.clip(ds, -self.fin_max_rad, self.fin_max_rad)
@@ -93,14 +95,27 @@ class TaipanModel:
         if len(values) != N_COMMANDS or not all(isinstance(x, (int, float)) for x in values):
             raise ValueError(f"command must be {N_COMMANDS} numbers, got {command!r}")
         ds, dr, rpm = (float(x) for x in values)
+        if not (math.isfinite(ds) and math.isfinite(dr) and math.isfinite(rpm)):
+            raise ValueError(f"command must be finite, got {values}")
         if not self.ideal_fins:
             ds, dr = _clip(ds, self.fin_max_rad), _clip(dr, self.fin_max_rad)
         return ds, dr, _clip(rpm, self.rpm_max)
 
+    def _batch_targets(self, command, n: int):
+        """Targets for N vehicles; one (3,) command is shared by all of them."""
+        command = np.asarray(command, dtype=float)
+        if command.ndim == 1:
+            command = np.broadcast_to(command, (n, command.shape[0]))
+        if command.shape[0] != n:
+            raise ValueError(f"command must have shape ({n}, {N_COMMANDS}) for {n} vehicles, "
+                             f"got {command.shape}")
+        return self.actuator_targets(command)
+
     def generalized_forces(self, state, command) -> np.ndarray:
         """tau - C(nu) nu - D(nu) nu - g(eta): the right side of M nu_dot = f, body frame, [X Y Z K M N]."""
         state = _checked_state(state)
-        targets = self.actuator_targets(command)
+        targets = (self.actuator_targets(command) if state.ndim == 1
+                   else self._batch_targets(command, state.shape[0]))
         fins = targets[:2] if self.ideal_fins else (state[..., FIN_S], state[..., FIN_R])
         columns = state.T if state.ndim == 2 else state.tolist()
         down = rotation(*columns[QUAT_W:QUAT_Z + 1])[6:]
@@ -108,18 +123,19 @@ class TaipanModel:
 
     def derivatives(self, state, command) -> np.ndarray:
         state = _checked_state(state)
-        targets = self.actuator_targets(command)
         if state.ndim == 1:
-            return np.array(self._rates(state.tolist(), targets))
-        return np.array(self._rates(list(state.T), targets)).T
+            return np.array(self._rates(state.tolist(), self.actuator_targets(command)))
+        return np.array(self._rates(list(state.T), self._batch_targets(command, state.shape[0]))).T
 
     def rk4_step(self, state, command, dt: float) -> np.ndarray:
         """One classical RK4 step with the command held; returns a new state (quaternion renormalised,
         fin angles held inside their end stops)."""
+        if not 0.0 < dt < math.inf:
+            raise ValueError(f"dt must be a positive finite number of seconds, got {dt}")
         state = _checked_state(state)
         if state.ndim == 1:
             return np.array(self._rk4_single(state.tolist(), command, dt))
-        targets = self.actuator_targets(command)
+        targets = self._batch_targets(command, state.shape[0])
         out = _rk4_columns(self._rates, np.ascontiguousarray(state.T), targets, dt).T
         out[..., QUAT] /= np.sqrt(np.sum(out[..., QUAT] ** 2, axis=-1, keepdims=True))
         if self.ideal_fins:

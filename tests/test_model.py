@@ -243,6 +243,8 @@ def test_batch_steps_equal_single_steps(ideal):
     batch = m.rk4_step(states, commands, DT)
     single = np.array([m.rk4_step(s, c, DT) for s, c in zip(states, commands)])
     np.testing.assert_allclose(batch, single, rtol=0, atol=1e-13)
+    shared = m.rk4_step(states, commands[0], DT)            # one command for the whole batch
+    np.testing.assert_allclose(shared, [m.rk4_step(s, commands[0], DT) for s in states], atol=1e-13)
     np.testing.assert_allclose(m.derivatives(states, commands),
                                [m.derivatives(s, c) for s, c in zip(states, commands)], atol=1e-12)
 
@@ -258,6 +260,12 @@ def test_bad_state_or_command_is_refused_and_changes_nothing(model):
         model.rk4_step(np.zeros(5), model.trim_command(), DT)
     with pytest.raises(ValueError, match="command must be 3 numbers"):
         model.rk4_step(model.trim_state(), [0.0, 0.0], DT)
+    with pytest.raises(ValueError, match="command must be finite"):
+        model.rk4_step(model.trim_state(), [0.0, math.inf, 0.0], DT)
+    with pytest.raises(ValueError, match="command must be finite"):
+        model.rk4_step(np.tile(model.trim_state(), (2, 1)), [[0.0, 0.0, 0.0], [math.nan, 0, 0]], DT)
+    with pytest.raises(ValueError, match="dt must be"):
+        model.rk4_step(model.trim_state(), model.trim_command(), math.nan)
     sim = Simulation(model, 50.0)
     before = sim.state.copy()
     with pytest.raises(ValueError, match="finite"):
