@@ -31,7 +31,7 @@ PANELS = (("z", "depth z (m)", 1.0), ("theta", "pitch θ (deg)", DEG), ("q", "pi
 
 
 def _depth_axis(ax, trs):
-    ax.invert_yaxis()  # depth grows downward, as the vehicle goes
+    ax.invert_yaxis()  # depth grows downward, as the vehicle goes (late in a run the upper right is empty)
     ax.plot(trs[0].t, trs[0].z_ref, color="k", lw=0.8, ls=":", label="setpoint")
 
 
@@ -50,7 +50,7 @@ def controller_figure(trs: list[Trajectory], path: Path, fin_max_deg: float | No
             axes[3].axhline(sign * fin_max_deg, color="k", lw=0.7, ls=":")
         axes[3].text(trs[0].t[-1], fin_max_deg, f" ±{fin_max_deg:g}° fin limit", va="bottom", ha="right",
                      fontsize=8)
-    axes[0].legend(loc="lower right", fontsize=8)
+    axes[0].legend(loc="upper right", fontsize=8)
     axes[-1].set_xlabel("time t (s)")
     fig.suptitle(f"{TITLES.get(trs[0].controller, trs[0].controller)}: {trs[0].scenario} scenario")
     return _save(fig, path, left=0.1, right=0.97, top=0.95, bottom=0.06, hspace=0.1)
@@ -72,7 +72,7 @@ def overlay_figure(trs: list[Trajectory], path: Path, modes: list[str]) -> Path:
             _depth_axis(axes[0, col], runs)
         axes[0, col].set_title(MODE_LABELS.get(mode, mode))
         axes[-1, col].set_xlabel("time t (s)")
-    axes[0, 0].legend(loc="lower right", fontsize=8)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
     fig.suptitle(f"PD, SMC, Twisting, Super-Twisting: {trs[0].scenario} scenario")
     return _save(fig, path, left=0.07, right=0.98, top=0.92, bottom=0.06, hspace=0.1, wspace=0.15)
 
