@@ -140,8 +140,8 @@ class AutopilotCore:
         out = []
         if self._sim_link_open():
             out += self._control_step()
-            out.append((SIM, self._actuator_message(self.sensor_time_us or 0)))
             out += self._sim_heartbeat()
+            out.append((SIM, self._actuator_message(self.sensor_time_us or 0)))
         return out + self._due_telemetry()
 
     def idle(self, sim_hello: bool = True) -> list[tuple[str, object]]:
@@ -184,8 +184,11 @@ class AutopilotCore:
             out += self._control_step()
             k = math.floor(t * self.rate_hz / USEC + 1e-9) + 1  # 1e-9: t = round(k / rate) exactly
             self._next_tick_us = round(k * USEC / self.rate_hz)
+        # The answer last: the SITL reads up to it, so nothing of ours for frame t arrives after it and
+        # both processes record the sim link in the same order on every run.
+        out += self._sim_heartbeat()
         out.append((SIM, self._actuator_message(t)))
-        return out + self._sim_heartbeat() + self._due_telemetry()
+        return out + self._due_telemetry()
 
     def _sim_heartbeat(self) -> list:
         """1 Hz on the autopilot's clock: the SITL hears its autopilot even when it is disarmed."""
@@ -374,8 +377,11 @@ class AutopilotCore:
         depth = float(depth)
         if not math.isfinite(depth):
             raise ValueError(f"depth {depth} is not finite")
-        if not 0.0 <= depth <= self.params.get("DEPTH_MAX"):
-            raise ValueError(f"depth {depth:g} m outside [0, DEPTH_MAX={self.params.get('DEPTH_MAX'):g}]")
+        # Short texts: "setpoint rejected: " + this fits one 50-character STATUSTEXT.
+        if depth < 0.0:
+            raise ValueError(f"depth {depth:g} m < 0")
+        if depth > self.params.get("DEPTH_MAX"):
+            raise ValueError(f"depth {depth:g} m > DEPTH_MAX {self.params.get('DEPTH_MAX'):g}")
         return depth
 
     def _reject_setpoint(self, why: str) -> list:

@@ -160,13 +160,15 @@ class Sitl:
             self.recorder.sim_time_ns = self.time_usec * 1000
 
     def _send_frame(self) -> None:
+        """The heartbeat (when due) first and HIL_SENSOR last: the autopilot acts on HIL_SENSOR, so
+        nothing of frame t arrives after it and both sides record the same order on every run."""
         t = self.time_usec
-        for msg in frame_messages(self.model, self.sim.state, self.command, t):
-            self.link.send(msg)
         if t >= self._next_heartbeat_us:
             self.link.send(mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
             self._next_heartbeat_us = t + USEC
+        for msg in frame_messages(self.model, self.sim.state, self.command, t):
+            self.link.send(msg)
         self.stats.frames += 1
 
     def _accept(self, msg) -> bool:
@@ -199,6 +201,8 @@ class Sitl:
         """No frames until the autopilot has said anything. False if told to stop meanwhile."""
         while not self.stopping:
             if self.link.poll(0.1):
+                # One autopilot per simulator: frames keep going to this one, whoever else talks.
+                self.link.reply_to_sender = False
                 return True
         return False
 
@@ -228,13 +232,16 @@ class Sitl:
                 if not self.stopping:
                     self._peer_lost(self.timeout_s)
                 return False
-            for msg in self.link.poll(min(remaining, 0.1)):
+            answered = False
+            for msg in self.link.poll(min(remaining, 0.1)):  # the whole batch, so every message counts
                 if msg.get_type() != "HIL_ACTUATOR_CONTROLS":
                     continue
-                if msg.time_usec != t:
+                if msg.time_usec != t or answered:
                     self.stats.stale_answers += 1
                     continue
                 self._accept(msg)
+                answered = True
+            if answered:
                 return True
 
     def _run_realtime(self) -> int:

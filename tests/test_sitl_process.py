@@ -82,11 +82,10 @@ def test_waits_for_the_autopilot_then_sends_state_odometry_sensor_and_heartbeat(
     time.sleep(0.5)
     assert proc.poll() is None          # still waiting, not exited, not timed out
     ap.hello()
-    first = ap.receive()
-    assert kinds(first) == ["HIL_STATE_QUATERNION", "ODOMETRY", "HIL_SENSOR"]
+    heartbeat, *first = ap.receive()
+    assert heartbeat.get_type() == "HEARTBEAT" and heartbeat.type == mavlink.MAV_TYPE_SUBMARINE  # 1 Hz
+    assert kinds(first) == ["HIL_STATE_QUATERNION", "ODOMETRY", "HIL_SENSOR"]       # the tick last
     assert {m.time_usec for m in first} == {0}
-    more = ap.receive(1.0, until="HEARTBEAT")   # 1 Hz heartbeat, sent with frame 0
-    assert kinds(more) == ["HEARTBEAT"] and more[0].type == mavlink.MAV_TYPE_SUBMARINE
     hsq, odo, sensor = first
     # Trim: level at the surface, u0 = 1 m/s along north, cruise rpm: an equilibrium, so the
     # accelerometer reads -g on z (float32: 1e-6 relative).
@@ -104,7 +103,7 @@ def test_lockstep_waits_for_the_answer_echoing_t_and_ignores_stale_ones(sitl):
     proc, ap = sitl("--rate", "50")
     ap.hello()
     ap.receive()
-    assert kinds(ap.receive(0.3)) in ([], ["HEARTBEAT"])   # no answer: no next frame (only frame 0's heartbeat)
+    assert ap.receive(0.3) == []                      # no answer: no next frame
     ap.answer(12345)                                  # echoes no frame: stale, ignored
     assert "HIL_SENSOR" not in kinds(ap.receive(0.3))
     ap.answer(0)
@@ -134,7 +133,7 @@ def test_pressure_follows_depth_with_seawater_density():
 def test_initial_depth_and_its_pressure(sitl):
     proc, ap = sitl("--depth", "3")
     ap.hello()
-    hsq, odo, sensor = ap.receive()
+    _, hsq, odo, sensor = ap.receive()
     assert odo.z == pytest.approx(3.0, abs=1e-6)
     # float32 at ~1300 hPa resolves 1e-4 hPa
     assert sensor.abs_pressure == pytest.approx(pressure_hpa(3.0), abs=2e-4)

@@ -1,0 +1,289 @@
+"""taipan-autopilot as a real process: alone on its GCS link, and in closed loop with a real taipan-sitl.
+
+The ground station here is a bare MAVLink endpoint the test drives message by message (the
+`groundstation` library has its own tests). Trajectories are read back from the processes' MCAP logs.
+"""
+import math
+import signal
+import sys
+import time
+
+import pytest
+from pymavlink.dialects.v20 import common as mavlink
+
+from taipan.launcher import ManagedProcess
+from taipan_link import reader
+from taipan_link.udp import MavlinkUdpLink
+from test_sitl_process import StandIn, start_sitl
+
+ALT_HOLD = 2
+
+
+def start_autopilot(tmp_path, sim_port, *flags):
+    proc = ManagedProcess("taipan-autopilot", [
+        sys.executable, "-m", "autopilot", "--sim-port", str(sim_port), "--gcs-port", "0", "--gcs-target",
+        "none", "--log-dir", str(tmp_path), *flags], echo_stderr=False)
+    return proc, proc.read_port("GCS_PORT")
+
+
+class Gcs(StandIn):
+    """A ground station: system 255, component 190 (MAV_COMP_ID_MISSIONPLANNER)."""
+
+    def __init__(self, port):
+        self.link = MavlinkUdpLink("gcs", remote=("127.0.0.1", port), source_system=255, source_component=190)
+        self.pending = []
+
+    def wait(self, predicate, timeout_s=5.0):
+        """The first message matching `predicate`, taken out; the others stay pending for later waits
+        (an answer may come just before the acknowledgement we wait for first)."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            for i, msg in enumerate(self.pending):
+                if predicate(msg):
+                    return self.pending.pop(i)
+            if time.monotonic() >= deadline:
+                raise AssertionError("no matching message")
+            self.pending = self.pending[-5000:] + self.link.poll(0.05)   # telemetry keeps coming: bounded
+
+    def command(self, cmd, *p):
+        p = list(p) + [0.0] * (7 - len(p))
+        self.link.send(mavlink.MAVLink_command_long_message(1, 1, cmd, 0, *p))
+        return self.wait(lambda m: m.get_type() == "COMMAND_ACK" and m.command == cmd).result
+
+    def param_set(self, name, value):
+        self.link.send(mavlink.MAVLink_param_set_message(1, 1, name.encode(), value, mavlink.MAV_PARAM_TYPE_REAL32))
+        return self.wait(lambda m: m.get_type() == "PARAM_VALUE" and m.param_id == name)
+
+    def set_depth(self, depth):
+        self.link.send(mavlink.MAVLink_set_position_target_local_ned_message(
+            0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0FF8, 0, 0, depth, 0, 0, 0, 0, 0, 0, 0, 0))
+
+    def dive(self, depth=2.0, **params):
+        """Configure, then arm last: the autopilot (--start-when-armed) starts the simulation then."""
+        for name, value in params.items():
+            assert self.param_set(name, value).param_value == pytest.approx(value, rel=1e-7)
+        assert self.command(mavlink.MAV_CMD_DO_SET_MODE, 1, ALT_HOLD) == mavlink.MAV_RESULT_ACCEPTED
+        self.set_depth(depth)
+        assert self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mavlink.MAV_RESULT_ACCEPTED
+
+
+@pytest.fixture
+def pair(tmp_path):
+    """Start a SITL and its autopilot (deterministic start); returns (sitl, autopilot, gcs)."""
+    procs = []
+
+    def launch(sitl_flags=(), ap_flags=()):
+        sitl, sim_port = start_sitl(tmp_path, *sitl_flags)
+        procs.append(sitl)
+        ap, gcs_port = start_autopilot(tmp_path, sim_port, "--start-when-armed", *ap_flags)
+        procs.append(ap)
+        return sitl, ap, Gcs(gcs_port)
+    yield launch
+    for proc in procs:   # each SITL before its autopilot: a lockstep SITL would wait for its timeout
+        proc.stop(grace_s=3.0)
+
+
+def depth_trajectory(log):
+    """(t_us, z) of every ODOMETRY the autopilot received."""
+    return [(r.data["time_usec"], r.data["z"]) for r in reader.iter_records(log, ["/sim/in/ODOMETRY"])]
+
+
+def finish(sitl, ap):
+    assert sitl.proc.wait(60) == 0
+    assert ap.stop() == 0
+
+
+def test_lockstep_closed_loop_reaches_the_setpoint(pair):
+    sitl, ap, gcs = pair(["--duration", "30"], ["--controller", "supertwisting"])
+    log = ap.read_tag("LOG")
+    gcs.dive(2.0)
+    finish(sitl, ap)
+    traj = depth_trajectory(log)
+    assert [t for t, _ in traj] == [k * 20_000 for k in range(1501)]   # every frame, 0 .. 30 s
+    assert traj[0][1] == 0.0
+    # The paper's scenario, 0 -> 2 m: Super-Twisting has settled well inside 1 cm by 30 s (in-process
+    # runs of the same law reach 2 m +- 1 mm by 20 s); 1 cm leaves room without hiding a wrong law.
+    assert traj[-1][1] == pytest.approx(2.0, abs=0.01)
+    assert max(z for _, z in traj) < 2.1   # and no large overshoot on the way
+
+
+def sim_traffic(log):
+    return [(r.topic, r.data["_raw"]) for r in reader.iter_records(log) if r.link == "sim"]
+
+
+def test_two_lockstep_runs_give_identical_sim_link_traffic(pair):
+    traffic = []
+    for _ in range(2):
+        sitl, ap, gcs = pair(["--duration", "5"], ["--controller", "twisting"])
+        log = sitl.read_tag("LOG")
+        gcs.dive(2.0, SMC_ETA=2.0)
+        finish(sitl, ap)
+        traffic.append(sim_traffic(log))
+    assert len(traffic[0]) > 4 * 251          # every frame and its answer, both directions
+    assert traffic[0] == traffic[1]            # byte for byte, sequence numbers included
+
+
+def test_garbage_and_bad_messages_change_nothing_in_either_process(pair):
+    runs = []
+    for garbage in (False, True):
+        sitl, ap, gcs = pair(["--duration", "10"], ["--controller", "smc"])
+        sitl_log, ap_log = sitl.read_tag("LOG"), ap.read_tag("LOG")
+        gcs.dive(2.0)
+        if garbage:   # while the dive runs: junk, and well-formed messages with bad values
+            intruder = MavlinkUdpLink("x", remote=gcs.link.remote, source_system=7)
+            for _ in range(20):
+                intruder._sock.sendto(b"\xfd\xff\x00garbage" * 3, gcs.link.remote)
+                gcs.link.send(mavlink.MAVLink_param_set_message(1, 1, b"SMC_PHI", math.nan, 9))
+                gcs.link.send(mavlink.MAVLink_command_long_message(1, 1, 176, 0, *[math.nan] * 7))
+                gcs.set_depth(math.nan)
+                gcs.link.send(mavlink.MAVLink_file_transfer_protocol_message(0, 1, 1, [255] * 251))
+                time.sleep(0.01)
+            intruder.close()
+        finish(sitl, ap)
+        runs.append(sim_traffic(sitl_log))
+    assert runs[0] == runs[1]        # not one sim-link byte differs: nothing reached the control law
+    statuses = [r.data for r in reader.iter_records(ap_log, ["/gcs/out/SYS_STATUS"])]
+    assert statuses[-1]["errors_comm"] >= 20     # the junk was seen and counted
+    assert "0 internal errors" in " ".join(ap.stderr_tail)
+
+
+def test_bad_actuator_packet_from_a_stranger_does_not_hijack_or_stall_the_sitl(tmp_path):
+    sitl, sim_port = start_sitl(tmp_path, "--duration", "10")
+    ap, gcs_port = start_autopilot(tmp_path, sim_port, "--start-when-armed", "--depth", "1")
+    gcs = Gcs(gcs_port)
+    gcs.dive(1.0)
+    # Mid-run (the SITL serves the first peer it hears; a stranger racing the autopilot's very first
+    # message is out of scope, docs/mavlink.md).
+    gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= 1000)
+    stranger = StandIn(sim_port)
+    for k in range(10):
+        stranger.answer(k * 20_000 + 1, [math.nan] * 16)   # echoes no frame: stale, and NaN
+        stranger.link._sock.sendto(b"not mavlink at all", ("127.0.0.1", sim_port))
+        time.sleep(0.01)
+    try:
+        assert sitl.proc.wait(60) == 0
+        assert ap.stop() == 0
+    finally:
+        sitl.stop()
+        ap.stop()
+    tail = " ".join(sitl.stderr_tail)
+    assert "10 bad datagrams" in tail and "10 stale answers" in tail
+    assert stranger.receive(0.2, until=None) == []   # frames kept going to the autopilot, not to us
+    stranger.close()
+
+
+def test_autopilot_stopping_makes_the_sitl_report_and_exit_non_zero(pair):
+    sitl, ap, gcs = pair(["--timeout", "1.0"])
+    gcs.dive(2.0)
+    gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms > 1000)
+    ap.proc.send_signal(signal.SIGKILL)
+    assert sitl.proc.wait(10) == 3
+    sitl.stop()
+    assert any("autopilot stopped answering" in line for line in sitl.stderr_tail)
+
+
+def test_parameter_change_over_mavlink_changes_the_control_on_the_next_step(pair):
+    sitl, ap, gcs = pair(["--duration", "60"], ["--controller", "smc"])
+    log = ap.read_tag("LOG")
+    # sigma and u on every control step, so the step after the change is visible in the log
+    assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
+                       20_000) == mavlink.MAV_RESULT_ACCEPTED
+    gcs.dive(2.0)
+    gcs.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.time_boot_ms > 2000)
+    assert gcs.param_set("SMC_ETA", 0.0).param_value == 0.0
+    finish(sitl, ap)
+    u_values, seen_set = [], None
+    for r in reader.iter_records(log, ["/gcs/in/PARAM_SET", "/gcs/out/NAMED_VALUE_FLOAT"]):
+        if r.msg_name == "PARAM_SET":
+            seen_set = len(u_values)
+        elif r.data["name"] == "u":
+            u_values.append(r.data["value"])
+    assert seen_set is not None and 0 < seen_set < len(u_values)
+    assert u_values[seen_set - 1] != 0.0            # before: eta tanh(sigma / phi), not zero
+    assert set(u_values[seen_set:]) == {0.0}        # from the very next step on: eta = 0
+
+
+def test_gcs_link_alone_answers_like_a_vehicle(tmp_path):
+    ap, gcs_port = start_autopilot(tmp_path, 9, "--start-when-armed")   # no SITL anywhere: port 9 (discard)
+    gcs = Gcs(gcs_port)
+    try:
+        gcs.link.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        hb = gcs.wait(lambda m: m.get_type() == "HEARTBEAT")
+        assert hb.type == mavlink.MAV_TYPE_SUBMARINE and hb.custom_mode == 19
+        assert gcs.command(31000) == mavlink.MAV_RESULT_UNSUPPORTED
+        assert gcs.command(mavlink.MAV_CMD_NAV_TAKEOFF) == mavlink.MAV_RESULT_UNSUPPORTED
+        gcs.link.send(mavlink.MAVLink_param_request_list_message(1, 1))
+        first = gcs.wait(lambda m: m.get_type() == "PARAM_VALUE")
+        seen = {first.param_index}
+        while len(seen) < first.param_count:
+            seen.add(gcs.wait(lambda m: m.get_type() == "PARAM_VALUE").param_index)
+        assert seen == set(range(first.param_count))
+        gcs.set_depth(-1.0)   # out of range: refused, said so
+        text = gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "setpoint" in m.text)
+        assert "rejected" in text.text
+        gcs.set_depth(25.0)   # beyond DEPTH_MAX (20 m)
+        assert "DEPTH_MAX" in gcs.wait(lambda m: m.get_type() == "STATUSTEXT" and "setpoint" in m.text).text
+        assert gcs.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT) == 0
+        z_ref = gcs.wait(lambda m: m.get_type() == "NAMED_VALUE_FLOAT" and m.name == "z_ref")
+        assert z_ref.value == 0.0      # unchanged by the refused setpoints
+        assert gcs.param_set("ST_RHO", 0.9).param_value == 0.5    # refused: the current value comes back
+    finally:
+        assert ap.stop() == 0
+
+
+def test_telemetry_goes_to_the_default_target_until_a_gcs_talks(tmp_path):
+    listener = MavlinkUdpLink("listener", bind=("127.0.0.1", 0))
+    ap = ManagedProcess("taipan-autopilot", [sys.executable, "-m", "autopilot", "--sim-port", "9",
+                                             "--gcs-target", f"127.0.0.1:{listener.port}", "--no-log"],
+                        echo_stderr=False)
+    try:
+        gcs = Gcs(ap.read_port("GCS_PORT"))
+        deadline = time.monotonic() + 5
+        heard = []
+        while not heard and time.monotonic() < deadline:
+            heard = [m for m in listener.poll(0.1) if m.get_type() == "HEARTBEAT"]
+        assert heard, "no heartbeat at the default GCS target"
+        gcs.link.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
+        gcs.wait(lambda m: m.get_type() == "HEARTBEAT")    # now it answers us
+    finally:
+        assert ap.stop() == 0
+        listener.close()
+
+
+def test_realtime_run_keeps_its_period_and_reports_scheduler_statistics(pair):
+    sitl, ap, gcs = pair(["--realtime", "--duration", "3"], ["--realtime"])
+    gcs.dive(2.0)
+    assert sitl.proc.wait(30) == 0
+    ap.proc.send_signal(signal.SIGUSR1)           # statistics on request
+    time.sleep(0.5)
+    assert ap.stop() == 0
+    lines = [l for l in ap.stderr_tail if "ticks at 50 Hz" in l]
+    assert len(lines) == 2                        # on request and at exit
+    stats = lines[-1]
+    assert "missed deadlines" in stats and "p99" in stats
+    # the numbers themselves are measured by benchmarks/bench_realtime.py, not asserted here
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--param", "NO_SUCH=1"], "unknown parameter"), (["--param", "SMC_PHI=0"], "SMC_PHI"),
+    (["--rate", "5000"], "--rate"), (["--gcs-target", "nowhere"], "HOST:PORT"),
+])
+def test_bad_command_line_exits_2_with_the_reason(tmp_path, flags, message):
+    proc = ManagedProcess("taipan-autopilot", [sys.executable, "-m", "autopilot", "--no-log", *flags],
+                          echo_stderr=False)
+    assert proc.proc.wait(10) == 2
+    proc.stop()
+    assert message in " ".join(proc.stderr_tail)
+
+
+def test_list_params_prints_every_name_with_its_source():
+    proc = ManagedProcess("taipan-autopilot", [sys.executable, "-m", "autopilot", "--list-params"],
+                          echo_stderr=False)
+    assert proc.proc.wait(10) == 0
+    proc.stop()   # joins the readers: every line is in the queue
+    lines = []
+    while not proc.stdout_lines.empty():
+        lines.append(proc.stdout_lines.get())
+    rows = {line.split()[0]: line for line in lines[1:]}
+    assert {"CTRL_TYPE", "DEPTH_MAX", "SMC_ETA", "ST_W", "HDG_KP", "RPM_CRUISE"} <= set(rows)
+    assert all("[" in row and row.rstrip().endswith("]") for row in rows.values())  # every row has a source
