@@ -21,8 +21,6 @@ from functools import lru_cache
 
 from pymavlink.dialects.v20 import common as mavlink
 
-RESERVED_KEYS = ("_sysid", "_compid", "_seq", "_raw")
-
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
 HEADER_LEN_V2 = 10
@@ -31,7 +29,7 @@ CHECKSUM_LEN = 2
 SIGNATURE_LEN = 13
 INCOMPAT_FLAG_SIGNED = 0x01
 
-# C type -> (JSON type, minimum, maximum); from the MAVLink type table (mavgen).
+# C integer type -> (minimum, maximum), for the schema (the MAVLink wire types).
 _INTEGER_RANGES = {
     "uint8_t": (0, 2**8 - 1), "int8_t": (-(2**7), 2**7 - 1),
     "uint16_t": (0, 2**16 - 1), "int16_t": (-(2**15), 2**15 - 1),
