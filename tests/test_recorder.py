@@ -375,3 +375,38 @@ def test_a_frame_that_is_not_mavlink_is_counted_and_reported_once(tmp_path, capf
     assert err.count("was not recorded") == 1 and err.count("frame not recorded: direction") == 1
     assert read_metadata(tmp_path / "x.mcap")["later"] == {"k": "1"}
     assert [r.msg_name for r in iter_records(tmp_path / "x.mcap")] == ["HEARTBEAT"]
+
+
+def random_frames(seed=1, per_type=3):
+    """Frames of every message type of the common dialect with random payload bytes (random floats
+    include NaN, infinities, -0.0 and subnormals; random chars include non-ASCII bytes), valid CRC."""
+    import random
+    rnd = random.Random(seed)
+    for msgid, msg_class in sorted(mavlink.mavlink_map.items()):
+        for trial in range(per_type):
+            size = msg_class.unpacker.size
+            payload = bytes(size) if trial == 0 else bytes(rnd.randrange(256) for _ in range(size))
+            header = bytes([0xFD, size, 0, 0, trial, 7, 9, msgid & 0xFF, (msgid >> 8) & 0xFF, msgid >> 16])
+            crc = mavlink.x25crc(header[1:] + payload)
+            crc.accumulate(bytes([msg_class.crc_extra]))
+            yield header + payload + struct.pack("<H", crc.crc)
+
+
+def test_every_message_type_of_the_dialect_records_faithfully_and_matches_its_schema(tmp_path):
+    jsonschema = pytest.importorskip("jsonschema")
+    path = tmp_path / "all.mcap"
+    frames = list(random_frames())
+    with McapRecorder(path) as recorder:
+        for raw in frames:
+            recorder.record("in", "fuzz", raw)
+    assert recorder.ok and recorder.recorded == len(frames) == 3 * len(mavlink.mavlink_map)
+    with open(path, "rb") as stream:
+        schemas = {channel.topic: json.loads(schema.data)
+                   for schema, channel, _ in make_reader(stream).iter_messages()}
+    validators = {topic: jsonschema.Draft202012Validator(schema) for topic, schema in schemas.items()}
+    records = list(iter_records(path))
+    assert [r.data["_raw"] for r in records] == frames
+    for record in records:
+        assert_json_matches_frame(record.data)
+        document = dict(record.data, _raw="AA==")           # the schema describes the stored JSON text
+        validators[record.topic].validate(document)
