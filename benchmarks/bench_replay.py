@@ -4,10 +4,12 @@
 
 For each autopilot log: `taipan.replay.replay_autopilot` end to end (read the MCAP file, decode every
 frame, restore the configuration, step the core, compare), median wall time of the repeats, as control
-steps/s and messages/s (messages = every record read from the file). Then the same work split into its
+steps/s and messages/s (messages = the records replay reads: inputs and recorded answers). Then the same work split into its
 phases, each timed alone (median of the repeats): reading the raw frames, decoding the inputs into
 pymavlink messages, and stepping `AutopilotCore` on the decoded inputs (the autopilot's own cost, the
 floor for any replay). The golden SITL logs are timed too (`replay_sitl`: physics included).
+Times are the process's CPU time (`time.process_time`): the machine is shared, and wall time there
+mostly measures the other tenants; `--wall` uses wall-clock time instead.
 Target (issue 5): at least 20,000 control steps per second.
 """
 from __future__ import annotations
@@ -20,25 +22,28 @@ import time
 from pathlib import Path
 
 from taipan.golden import CONTROLLERS, golden_logs
-from taipan.replay import (AUTOPILOT, checked_metadata, message_from_frame, replay_autopilot, replay_sitl,
+from taipan.replay import (AUTOPILOT, AUTOPILOT_TOPICS, checked_metadata, message_from_frame, replay_autopilot, replay_sitl,
                            restore_autopilot)
 from taipan_link.reader import iter_frames
 
 TARGET_STEPS_PER_S = 20_000
 
 
+CLOCK = time.process_time
+
+
 def median_s(work, repeats: int) -> float:
     samples = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = CLOCK()
         work()
-        samples.append(time.perf_counter() - start)
+        samples.append(CLOCK() - start)
     return statistics.median(samples)
 
 
 def phases(path: Path, repeats: int) -> dict[str, float]:
     """Median seconds of each phase of an autopilot replay, timed separately."""
-    frames = list(iter_frames(path))
+    frames = list(iter_frames(path, AUTOPILOT_TOPICS))
     inputs = [(f.topic.split("/")[1], f.raw) for f in frames if f.topic.split("/")[2] == "in"]
     messages = [(link, message_from_frame(raw)) for link, raw in inputs]
     metadata = checked_metadata(path, AUTOPILOT)
@@ -48,7 +53,7 @@ def phases(path: Path, repeats: int) -> dict[str, float]:
         for link, msg in messages:
             core.handle_message(link, msg)
 
-    return {"read_s": median_s(lambda: sum(1 for _ in iter_frames(path)), repeats),
+    return {"read_s": median_s(lambda: sum(1 for _ in iter_frames(path, AUTOPILOT_TOPICS)), repeats),
             "decode_s": median_s(lambda: [message_from_frame(raw) for _, raw in inputs], repeats),
             "core_s": median_s(step, repeats), "records": len(frames), "inputs": len(inputs)}
 
@@ -58,7 +63,10 @@ def main(argv=None) -> int:
     p.add_argument("files", nargs="*", type=Path)
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--json", action="store_true")
+    p.add_argument("--wall", action="store_true", help="time with the wall clock instead of CPU time")
     args = p.parse_args(argv)
+    global CLOCK
+    CLOCK = time.perf_counter if args.wall else time.process_time
     autopilot_logs = args.files or [golden_logs(c)["autopilot"] for c in CONTROLLERS]
     sitl_logs = [] if args.files else [golden_logs(c)["sitl"] for c in CONTROLLERS]
     rows = []
@@ -79,10 +87,11 @@ def main(argv=None) -> int:
         rows.append({"file": path.name, "kind": "sitl", "control_steps": report.control_steps, "wall_s": wall,
                      "steps_per_s": report.control_steps / wall, "messages_per_s": records / wall})
     if args.json:
-        print(json.dumps({"repeats": args.repeats, "target_steps_per_s": TARGET_STEPS_PER_S, "rows": rows},
-                         indent=2))
+        print(json.dumps({"repeats": args.repeats, "clock": "wall" if args.wall else "cpu",
+                          "target_steps_per_s": TARGET_STEPS_PER_S, "rows": rows}, indent=2))
         return 0
-    print(f"median of {args.repeats} repeats; target >= {TARGET_STEPS_PER_S} control steps/s")
+    print(f"median of {args.repeats} repeats, {'wall' if args.wall else 'CPU'} time; target >= "
+          f"{TARGET_STEPS_PER_S} control steps/s")
     print(f"{'file':<40} {'steps':>6} {'steps/s':>9} {'msgs/s':>9}   read / decode / core (ms)  core-only steps/s")
     for r in rows:
         split = (f"{r['read_s'] * 1e3:6.1f} / {r['decode_s'] * 1e3:5.1f} / {r['core_s'] * 1e3:6.1f}   "

@@ -28,10 +28,11 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
 
+from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan_link.reader import check_format, is_complete, iter_frames, read_metadata
 from autopilot.core import COMPONENT_ID, GCS, SIM, SYSTEM_ID
+from taipan_link.reader import check_format, is_complete, iter_frames, read_metadata
 from taipan_link.schema import INCOMPAT_FLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, codec_for, frame_header
 
 EXIT_OK, EXIT_MISMATCH, EXIT_UNREPLAYABLE = 0, 1, 2
@@ -309,17 +310,53 @@ def restore_autopilot(metadata: Mapping[str, Mapping[str, str]],
 # ----------------------------------------------------------------------------------------- autopilot
 
 def _frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, str, int, bytes]]:
-    """(link, direction, message name, publish time ns, raw frame) in recording order."""
-    for frame in iter_frames(path, topics):
+    """(link, direction, message name, publish time ns, raw frame) in recording order; a file that cannot
+    be read (torn tails are not that: they end the iteration) raises ReplayError."""
+    frames = iter_frames(path, topics)
+    count = 0
+    while True:
+        try:
+            frame = next(frames)
+        except StopIteration:
+            return
+        except Exception as exc:  # noqa: BLE001 - mcap and zstandard raise many kinds on a damaged file
+            raise ReplayError(f"{path}: unreadable after {count} frames: {type(exc).__name__}: {exc}") from exc
+        count += 1
         _, link, direction, name = frame.topic.split("/")
         yield link, direction, name, frame.publish_time, frame.raw
 
 
-def _autopilot_topics() -> set[str]:
-    """What an autopilot replay reads: every inbound topic there can be, and the recorded answers. The
-    reader skips the rest (most of a log is GCS telemetry) before copying it."""
-    names = [cls.msgname for cls in mavlink.mavlink_map.values()]
-    return {f"/{link}/in/{name}" for link in (SIM, GCS) for name in names} | {f"/{SIM}/out/{ACTUATORS}"}
+def _check_read_whole(path: Path, topic: str, read: int) -> None:
+    """A complete file whose reading stopped early is damaged: its summary counts more `topic` messages
+    than were read (a crashed file has no summary, and its torn tail is expected)."""
+    with open(path, "rb") as stream:
+        try:
+            summary = make_reader(stream).get_summary()
+        except Exception:  # noqa: BLE001 - is_complete said yes; a summary that does not parse says nothing
+            return
+    if summary is None or summary.statistics is None:
+        return
+    ids = [c.id for c in summary.channels.values() if c.topic == topic]
+    expected = sum(summary.statistics.channel_message_counts.get(i, 0) for i in ids)
+    if read < expected:
+        raise ReplayError(f"{path} is damaged: its summary counts {expected} {topic} messages, "
+                          f"{read} could be read")
+
+
+def _decoded(raw: bytes):
+    """`message_from_frame`, a frame that does not decode being a damaged log (only whole, valid frames
+    are recorded)."""
+    try:
+        return message_from_frame(raw)
+    except Exception as exc:  # noqa: BLE001 - struct.error, FrameError, TypeError from a damaged frame
+        raise ReplayError(f"a recorded frame does not decode ({type(exc).__name__}: {exc}): the log is "
+                          f"damaged; frame {bytes(raw[:12]).hex()}...") from exc
+
+
+# What an autopilot replay reads: every inbound topic there can be, and the recorded answers. The reader
+# skips the rest (most of a log is GCS telemetry) before copying it.
+AUTOPILOT_TOPICS = frozenset({f"/{link}/in/{cls.msgname}" for link in (SIM, GCS) for cls in mavlink.mavlink_map.values()}
+                             | {f"/{SIM}/out/{ACTUATORS}"})
 
 
 def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | None = None) -> ReplayReport:
@@ -332,11 +369,12 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
     encoder = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
     compare = _Comparator(report)
     dropped = 0
-    for link, direction, name, publish_time, raw in _frames(path, _autopilot_topics()):
+    for link, direction, name, publish_time, raw in _frames(path, AUTOPILOT_TOPICS):
         if direction == "in":
             report.inputs += 1
+            msg = _decoded(raw)
             try:
-                outgoing = core.handle_message(link, message_from_frame(raw))
+                outgoing = core.handle_message(link, msg)
             except Exception:  # noqa: BLE001 - as AutopilotProcess: a message that raises is dropped
                 dropped += 1
                 continue
@@ -354,6 +392,8 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
         report.notes.append(f"{dropped} input messages raised in the core and were dropped, as the process "
                             "drops them")
     report.control_steps = core.tick_count
+    if report.complete:
+        _check_read_whole(path, f"/{SIM}/out/{ACTUATORS}", len(compare.recorded))
     compare.finish(report.complete)
     report.wall_time_s = time.perf_counter() - started
     return report
@@ -385,7 +425,7 @@ class _RecordedLink:
             self._on_exhausted()
             return []
         self.received += 1
-        return [message_from_frame(raw)]
+        return [_decoded(raw)]
 
 
 def restore_vehicle(metadata: Mapping[str, Mapping[str, str]], notes: list[str]):
@@ -462,6 +502,9 @@ def replay_sitl(path: Path | str) -> ReplayReport:
         report.notes.append(f"{unused} messages received after the simulation ended (not used)")
     report.inputs = link.received
     report.control_steps = sitl.sim.periods
+    if report.complete:
+        _check_read_whole(path, f"/{SIM}/out/HIL_SENSOR", sum(frame_header(f)[0] == mavlink.MAVLINK_MSG_ID_HIL_SENSOR
+                                                              for f in recorded))
     compare = _Comparator(report, identity=bytes)   # the SITL's whole stream is deterministic: every byte
     compare.recorded, compare.replayed = recorded, link.sent
     compare.finish(report.complete)

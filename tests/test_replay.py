@@ -208,6 +208,18 @@ def test_crashed_log_replays_up_to_its_torn_tail(tmp_path):
     assert 0 < report.compared < 1001
 
 
+def test_damaged_complete_log_is_refused_not_half_compared(tmp_path):
+    """Bytes overwritten in the middle of a file that still has its footer: the reader stops at the bad
+    chunk, and replay must say the file is damaged rather than compare the part before it."""
+    data = bytearray(golden("smc", "sitl").read_bytes())
+    middle = len(data) // 2
+    data[middle:middle + 8] = b"\xff" * 8
+    damaged = tmp_path / "damaged.mcap"
+    damaged.write_bytes(bytes(data))
+    with pytest.raises(ReplayError, match="damaged"):
+        replay_sitl(damaged)
+
+
 # ------------------------------------------------------------------------------------ compatibility
 
 def test_other_format_version_is_refused_with_what_differs(tmp_path):
