@@ -154,6 +154,9 @@ def register(subparsers) -> None:
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("--duration", type=_duration, default=None,
                    help="simulated seconds per run (default: the scenario's, 60 s as in the paper)")
+    p.add_argument("--via-sitl", action="store_true",
+                   help="run every case through the real taipan-sitl and taipan-autopilot processes "
+                   "(lockstep, MAVLink over UDP) instead of in process; same table and figures")
     p.add_argument("--jobs", type=_jobs, default=1,
                    help="worker processes for the runs (default 1; results do not depend on it)")
     p.set_defaults(func=main)
@@ -184,7 +187,14 @@ def main(args: argparse.Namespace) -> int:
     scenarios = [get_scenario(n) for n in names]
     if args.duration is not None:
         scenarios = [dataclasses.replace(s, duration_s=args.duration) for s in scenarios]
-    trajectories = run_in_process(vehicle, scenarios, CONTROLLERS, MODES, jobs=args.jobs)
+    runner = run_in_process
+    if args.via_sitl:  # the same records from the real processes, lockstep (taipan.via_sitl)
+        from taipan.via_sitl import run_via_sitl as runner
+    try:
+        trajectories = runner(vehicle, scenarios, CONTROLLERS, MODES, jobs=args.jobs)
+    except RuntimeError as exc:  # taipan.launcher.LaunchError: a process failed, or an in-process-only scenario
+        print(f"taipan compare: {exc}", file=sys.stderr)
+        return 1
     report = build_report(trajectories)
     report["vehicle"] = {"name": vehicle.name, "sha256": vehicle.sha256}
     written = write_outputs(report, trajectories, args.out, with_figures=not args.no_figures)

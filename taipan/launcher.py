@@ -13,6 +13,7 @@ SIGINT, and the trajectory is read back from the autopilot's MCAP log.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import math
 import queue
@@ -37,13 +38,16 @@ class LaunchError(RuntimeError):
     """A process failed to start, died, or a configuration command failed."""
 
 
+try:  # looked up here, in the parent: the child between fork and exec must only make the call
+    _PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
+except (OSError, AttributeError):
+    _PRCTL = None
+PR_SET_PDEATHSIG = 1
+
+
 def _die_with_parent() -> None:
-    """Child side of Popen: get SIGTERM if the launcher itself dies (Linux), so no orphan keeps a port."""
-    try:
-        import ctypes
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # 1 = PR_SET_PDEATHSIG
-    except (OSError, AttributeError):
-        pass
+    """Child side of Popen: get SIGTERM if the launcher itself dies, so no orphan keeps running."""
+    _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 class ManagedProcess:
@@ -58,7 +62,7 @@ class ManagedProcess:
         self._echo = echo_stderr
         self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True, bufsize=1,
-                                     preexec_fn=_die_with_parent if sys.platform == "linux" else None)
+                                     preexec_fn=_die_with_parent if _PRCTL is not None else None)
         self._readers = [threading.Thread(target=self._read, args=(stream, sink), daemon=True)
                          for stream, sink in ((self.proc.stdout, self._on_stdout),
                                               (self.proc.stderr, self._on_stderr))]
@@ -317,16 +321,8 @@ def _config_from_args(args) -> RunConfig:
                      scenario="paper" if args.depth == 2.0 else f"step to {args.depth:g} m")
 
 
-def metrics_table(controller: str, metrics: dict) -> str:
-    """One row of `taipan compare`'s table (same columns, same formats)."""
-    from taipan.compare import TABLE_COLUMNS, _cell
-    header = "| controller | " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |"
-    rule = "|---" * (len(TABLE_COLUMNS) + 1) + "|"
-    row = f"| {controller} | " + " | ".join(_cell(metrics.get(k), fmt) for k, _, fmt in TABLE_COLUMNS) + " |"
-    return "\n".join((header, rule, row))
-
-
 def run_command(args) -> int:
+    from taipan.compare import metrics_table
     from taipan.metrics import step_metrics
     from taipan.progress import Progress
 
@@ -350,7 +346,7 @@ def run_command(args) -> int:
     if args.json:
         print(json.dumps(report, indent=2))
     else:
-        print(metrics_table(cfg.controller, metrics))
+        print(metrics_table([(cfg.controller, metrics)]))
         print(f"final depth {report['final_depth']:.3f} m after {result.sim_time_s:.2f} s simulated "
               f"in {result.wall_time_s:.2f} s wall; pids sitl {result.pids['sitl']} autopilot "
               f"{result.pids['autopilot']}")
