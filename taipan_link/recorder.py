@@ -234,12 +234,14 @@ class McapRecorder:
 
     def _write_loop(self) -> None:
         while True:
+            started = time.monotonic()
             closing = self._closed
             self._write_queued()
             if closing:
                 break
             self._guarded(self._flush)
-            self._wake.wait(self._flush_interval_s)
+            # One cycle per interval, writing included: a frame waits at most about one interval.
+            self._wake.wait(max(0.0, self._flush_interval_s - (time.monotonic() - started)))
         self._guarded(self._finish)
 
     def _write_queued(self) -> None:
