@@ -5,6 +5,8 @@ Flags and exit codes: docs/mavlink.md "Processes, ports and flags".
 from __future__ import annotations
 
 import argparse
+import json
+import math
 import signal
 import sys
 
@@ -16,6 +18,7 @@ from taipan_link.udp import LinkError, MavlinkUdpLink
 
 EXIT_USAGE = 2
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10..500 Hz is the supported, tested range (DESIGN.md §1)
+REALTIME_SWITCH_INTERVAL_S = 0.0005      # GIL switch interval in real time (see main)
 
 
 def host_port(text: str) -> tuple[str, int] | None:
@@ -114,6 +117,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"GCS_PORT {gcs_link.port}", flush=True)
     if recorder:
         print(f"LOG {recorder.path}", flush=True)
+    if args.realtime:
+        # The recorder's writer thread holds the GIL while it encodes; a loop woken at its deadline
+        # would wait up to the 5 ms default switch interval for it. 0.5 ms bounds that wait.
+        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     process = AutopilotProcess(core, sim_link, gcs_link, recorder)
 
     def stop(signum, frame):
@@ -133,7 +140,18 @@ def main(argv: list[str] | None = None) -> int:
         if recorder:
             recorder.close()
     print(f"taipan-autopilot: {status_line(process)}", file=sys.stderr, flush=True)
+    print(f"STATS {json.dumps(stats(process), allow_nan=False)}", flush=True)  # for launchers, benchmarks
     return code
+
+
+def stats(process: AutopilotProcess) -> dict:
+    core = process.core
+    out = {"sim_time_s": core.clock_us / 1e6, "control_ticks": core.tick_count, "bad_datagrams": core.link_errors,
+           "internal_errors": process.internal_errors, "mode": "lockstep" if core.lockstep else "realtime"}
+    if not core.lockstep:
+        out["scheduler"] = {k: (None if isinstance(v, float) and math.isnan(v) else v)
+                            for k, v in process.scheduler.summary().items()}
+    return out
 
 
 def status_line(process: AutopilotProcess) -> str:

@@ -1,0 +1,67 @@
+"""Real-time control period of taipan-autopilot: start lateness, period error, missed deadlines.
+
+    python benchmarks/bench_realtime.py [--rate 50] [--duration 30] [--controller smc] [--json]
+
+Runs taipan-sitl and taipan-autopilot as two real-time processes (the same launcher and ground-station
+configuration as `taipan run --realtime`: ALT_HOLD, 2 m), lets the simulation run for `--duration`
+simulated = wall seconds, stops both and prints the autopilot's own scheduler statistics (its `STATS`
+line): how late each tick started after its deadline (median, p99, max), how far each interval between
+tick starts was from the period (|error| median, p99, max), deadlines missed (a tick that started after
+the next deadline had passed: the skipped deadlines) and overruns (a tick whose work ran past the next
+deadline). The numbers depend on the machine and on what else runs on it; run it on an idle machine to
+measure the software rather than the neighbours.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+
+from groundstation.client import GroundStation
+from taipan.launcher import Processes, RunConfig, configure
+
+
+def measure(rate_hz: float, duration_s: float, controller: str) -> dict:
+    with tempfile.TemporaryDirectory() as log_dir:
+        cfg = RunConfig(controller=controller, depth_m=2.0, duration_s=duration_s, realtime=True,
+                        rate_hz=rate_hz, log_dir=log_dir, echo_stderr=False)
+        with Processes(cfg) as procs, GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}") as gcs:
+            configure(gcs, cfg)
+            started = time.monotonic()
+            if procs.sitl.proc.wait(duration_s + 30) != 0:
+                raise RuntimeError(procs.sitl.describe_exit())
+            wall_s = time.monotonic() - started
+            codes = procs.stop()
+            if codes.get("autopilot") != 0:
+                raise RuntimeError(procs.autopilot.describe_exit())
+            stats = json.loads(procs.autopilot.read_tag("STATS", timeout_s=5.0))
+    stats["wall_time_s"] = wall_s
+    stats["rate_hz"] = rate_hz
+    return stats
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--rate", type=float, default=50.0)
+    p.add_argument("--duration", type=float, default=30.0)
+    p.add_argument("--controller", default="smc")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    stats = measure(args.rate, args.duration, args.controller)
+    if args.json:
+        print(json.dumps(stats, indent=2))
+        return 0
+    s = stats["scheduler"]
+    print(f"taipan-autopilot real time at {args.rate:g} Hz, {s['ticks']} ticks over {stats['wall_time_s']:.1f} s wall")
+    print(f"  start lateness   median {s['lateness_median_us']:8.0f} us   p99 {s['lateness_p99_us']:8.0f} us"
+          f"   max {s['lateness_max_us']:8.0f} us")
+    print(f"  |period error|   median {s['period_error_median_us']:8.0f} us   p99 {s['period_error_p99_us']:8.0f} us"
+          f"   max {s['period_error_max_us']:8.0f} us   (period {1e6 / args.rate:.0f} us)")
+    print(f"  missed deadlines {s['missed_deadlines']}   overruns {s['overruns']}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
