@@ -317,4 +317,11 @@ def test_euler_angles_at_steep_pitch_and_depth_plane_state():
         assert (phi, th, psi) == pytest.approx((0.1, theta, 3.0), abs=1e-9)
     s[VEL_W], s[RATE_Q], s[POS_D] = 0.1, 0.2, 3.0
     assert depth_plane_state(s) == pytest.approx([0.1, 0.2, 0.3, 3.0])
+    # Straight down (theta = -90 deg, where Euler-angle kinematics are singular): the quaternion model
+    # has no singularity; at u0 with the nose down the vehicle's depth rate is u0.
+    m = TaipanModel()
+    s = m.trim_state()
+    s[QUAT] = quaternion_from_euler(0.0, -math.pi / 2, 0.0)
+    rates = m.derivatives(s, m.trim_command())
+    assert np.isfinite(rates).all() and rates[POS_D] == pytest.approx(m.u0, abs=1e-12)
     assert depth_plane_state(np.tile(s, (3, 1))).shape == (3, 4)
