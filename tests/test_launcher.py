@@ -247,3 +247,35 @@ def test_up_serves_a_listening_ground_station_until_interrupted(tmp_path):
     assert "mavproxy.py --master=udp:127.0.0.1:" in out
     match = re.search(r"taipan-sitl pid (\d+).*taipan-autopilot pid (\d+)", out)
     assert match and not alive(int(match[1])) and not alive(int(match[2]))
+
+
+def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
+    """The real-process runner fills the same records, so the comparison's metrics agree. Tolerance: one
+    control period (0.02 s) on times; 0.2 % otherwise, since Super-Twisting's amplified float32 rounding
+    (see FIN_TOL_RAD) moves its summed fin travel by about 0.05 %."""
+    import dataclasses
+
+    from taipan.compare import build_report
+    from taipan.inprocess import run_in_process
+    from taipan.via_sitl import run_via_sitl
+
+    vehicle = load_vehicle(DEFAULT_VEHICLE)
+    scenario = dataclasses.replace(get_scenario("paper"), duration_s=15.0)
+    controllers, modes = ("smc", "supertwisting"), ("paper",)
+    via_sitl = run_via_sitl(vehicle, [scenario], controllers, modes, jobs=2, log_dir=str(tmp_path))
+    in_process = run_in_process(vehicle, [scenario], controllers, modes)
+    assert [tr.source for tr in via_sitl] == ["sitl", "sitl"]
+    assert [len(tr.t) for tr in via_sitl] == [len(tr.t) for tr in in_process] == [750, 750]
+    for a, b in zip(build_report(via_sitl)["runs"], build_report(in_process)["runs"]):
+        assert (a["controller"], a["mode"]) == (b["controller"], b["mode"])
+        for key, value in b["metrics"].items():
+            other = a["metrics"][key]
+            if isinstance(value, float):
+                assert other == pytest.approx(value, rel=2e-3, abs=0.02 if key.endswith("_s") else 1e-6), key
+            else:
+                assert other == value, key
+
+
+def test_compare_via_sitl_refuses_scenarios_the_processes_cannot_play():
+    result = taipan("compare", "--via-sitl", "--scenario", "hydro_plus30", "--no-figures")
+    assert result.returncode == 1 and "in-process disturbances" in result.stderr
