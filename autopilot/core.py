@@ -171,14 +171,18 @@ class AutopilotCore:
             self.estimator.update(msg)
             return []
         t = int(msg.time_usec)
+        out = []
         if self.sensor_time_us is not None and t <= self.sensor_time_us:
-            # A repeated frame (the SITL re-sent it): answer again, identically, without a new step.
-            return [(SIM, self._actuator_message(t))] if self.lockstep and t == self.sensor_time_us else []
+            if t == self.sensor_time_us:
+                # A repeated frame (the SITL re-sent it): answer again, identically, without a new step.
+                return [(SIM, self._actuator_message(t))] if self.lockstep else []
+            if t != 0:
+                return []  # older than what we acted on: out of order, ignored
+            out += self._simulation_restarted()
         self.sensor, self.sensor_time_us, self.sim_started = msg, t, True
         if not self.lockstep:
             return []
         self.clock_us = t
-        out = []
         # Control ticks fall on k / rate in sim time; frames in between repeat the last command.
         if t >= self._next_tick_us:
             out += self._control_step()
@@ -196,6 +200,16 @@ class AutopilotCore:
             return []
         self.next_due["SIM_HEARTBEAT"] = self.clock_us + USEC
         return [(SIM, self._heartbeat())]
+
+    def _simulation_restarted(self) -> list:
+        """A frame at t = 0 after later ones: a new SITL run. Sim-time schedules start again; modes,
+        parameters, arming and setpoints stay, as on a vehicle whose simulator was restarted."""
+        self.sensor_time_us = None
+        self._next_tick_us = 0
+        self.next_due = {}
+        self.home = None
+        self._hold.reset()
+        return self._text(mavlink.MAV_SEVERITY_NOTICE, "simulation restarted at t = 0")
 
     def _actuator_message(self, time_usec: int):
         return mavlink.MAVLink_hil_actuator_controls_message(

@@ -280,6 +280,26 @@ def test_repeated_frame_is_answered_identically_without_a_new_step():
     assert again == first and core.tick_count == 1
 
 
+def test_a_restarted_simulation_is_followed_from_t_0():
+    core = armed_core(depth_setpoint=1.0)
+    for k in range(60):
+        frame(core, k * FRAME_US)
+    ticks = core.tick_count
+    out = frame(core, 0, z=0.5)                      # a new SITL run
+    assert "simulation restarted" in texts(out)[0]
+    assert of_type(out, "HIL_ACTUATOR_CONTROLS", SIM)[0].time_usec == 0
+    assert core.tick_count == ticks + 1 and core.armed and core.mode == ALT_HOLD
+    assert of_type(frame(core, FRAME_US), "HIL_ACTUATOR_CONTROLS", SIM)   # and on it goes
+    assert of_type(out, "HEARTBEAT")                 # telemetry schedule restarted with the clock
+
+
+def test_out_of_order_frame_is_ignored():
+    core = armed_core()
+    frame(core, 0)
+    frame(core, 2 * FRAME_US)
+    assert not of_type(frame(core, FRAME_US), "HIL_ACTUATOR_CONTROLS", SIM)
+
+
 # ------------------------------------------------------------------ modes, arming
 def heartbeat(core):
     (hb,) = of_type(core.idle(), "HEARTBEAT")
