@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 from taipan import figures
-from taipan.inprocess import MODES, run_in_process
+from taipan.inprocess import DEFAULT_RATE_HZ, MODES, run_in_process
 from taipan.metrics import FOUR, paper_claims, step_metrics
 from taipan.scenarios import SCENARIOS, get_scenario
 from taipan.trajectory import Trajectory
@@ -157,6 +157,8 @@ def register(subparsers) -> None:
     p.add_argument("--via-sitl", action="store_true",
                    help="run every case through the real taipan-sitl and taipan-autopilot processes "
                    "(lockstep, MAVLink over UDP) instead of in process; same table and figures")
+    p.add_argument("--rate", type=_rate, default=DEFAULT_RATE_HZ,
+                   help="control rate in Hz (default %(default)g, DESIGN §1; 10 to 500)")
     p.add_argument("--jobs", type=_jobs, default=1,
                    help="worker processes for the runs (default 1; results do not depend on it)")
     p.set_defaults(func=main)
@@ -166,6 +168,13 @@ def _duration(text: str) -> float:
     value = float(text)
     if not 11.0 <= value <= 3600.0:  # the metrics need more than their 10 s tail
         raise argparse.ArgumentTypeError(f"duration must be within [11, 3600] s, got {text}")
+    return value
+
+
+def _rate(text: str) -> float:
+    value = float(text)
+    if not 10.0 <= value <= 500.0:
+        raise argparse.ArgumentTypeError(f"rate must be within [10, 500] Hz, got {text}")
     return value
 
 
@@ -191,7 +200,7 @@ def main(args: argparse.Namespace) -> int:
     if args.via_sitl:  # the same records from the real processes, lockstep (taipan.via_sitl)
         from taipan.via_sitl import run_via_sitl as runner
     try:
-        trajectories = runner(vehicle, scenarios, CONTROLLERS, MODES, jobs=args.jobs)
+        trajectories = runner(vehicle, scenarios, CONTROLLERS, MODES, rate_hz=args.rate, jobs=args.jobs)
     except RuntimeError as exc:  # taipan.launcher.LaunchError: a process failed, or an in-process-only scenario
         print(f"taipan compare: {exc}", file=sys.stderr)
         return 1

@@ -278,7 +278,7 @@ def test_taipan_compare_runs_as_a_process_and_prints_json(tmp_path):
 
 
 @pytest.mark.parametrize("argv", [["--scenario", "nope"], ["--duration", "5"], ["--jobs", "0"],
-                                  ["--duration", "nan"]])
+                                  ["--duration", "nan"], ["--rate", "5"], ["--rate", "x"]])
 def test_cli_rejects_bad_arguments(argv):
     with pytest.raises(SystemExit):
         _cli(argv)
@@ -317,3 +317,12 @@ def test_heading_hold_turns_towards_the_setpoint_on_the_model(vehicle):
     assert psi.min() > -2.0
     reversed_psi = _heading_run(vehicle, -1.0)  # the opposite rudder convention turns away
     assert np.abs(reversed_psi[-250:]).max() > 20.0
+
+
+def test_worker_processes_give_the_same_runs(vehicle):
+    cases = [dataclasses.replace(SCENARIOS[n], duration_s=12.0) for n in ("paper", "noise")]
+    serial = run_in_process(vehicle, cases, ("smc", "twisting"), modes=("saturated",), jobs=1)
+    pooled = run_in_process(vehicle, cases, ("smc", "twisting"), modes=("saturated",), jobs=2)
+    assert [tr.label for tr in serial] == [tr.label for tr in pooled]
+    for a, b in zip(serial, pooled):
+        assert np.array_equal(a.z, b.z) and np.array_equal(a.delta_s_cmd, b.delta_s_cmd)
