@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import base64
 import json
-import math
 import subprocess
 import sys
 from pathlib import Path
@@ -302,21 +301,38 @@ def test_fast_decode_equals_pymavlink_decode():
     assert count > 5000
 
 
-def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "taipan", "replay", *map(str, args)],
-                          capture_output=True, text=True, timeout=60)
-
-
-def test_cli_exit_codes_and_json(tmp_path):
-    agree = run_cli(golden("smc"), "--json")
+def test_cli_process_agrees_with_json():
+    """`python -m taipan replay` as a user runs it (one process: the CLI's start-up is seconds here)."""
+    agree = subprocess.run([sys.executable, "-m", "taipan", "replay", str(golden("smc")), "--json"],
+                           capture_output=True, text=True, timeout=120)
     assert agree.returncode == EXIT_OK, agree.stderr
     report = json.loads(agree.stdout)
     assert report["ok"] is True and report["compared"] == 1001 and report["mismatches"] == 0
-    differ = run_cli(golden("smc"), "--param", "SMC_PHI=0.5")
-    assert differ.returncode == EXIT_MISMATCH
-    assert "DIFFER" in differ.stdout and "first mismatch" in differ.stdout
-    sitl = run_cli("--sitl", golden("smc", "sitl"))
-    assert sitl.returncode == EXIT_OK and "AGREE" in sitl.stdout
-    refused = run_cli(golden("smc"), "--param", "NO_SUCH_PARAM=1")
-    assert refused.returncode == EXIT_UNREPLAYABLE and "NO_SUCH_PARAM" in refused.stderr
-    assert not math.isnan(report["max_difference"])
+    assert report["max_difference"] == 0.0
+
+
+def test_cli_exit_codes(capsys):
+    """The subcommand's own parser and command in process (the full CLI imports every subcommand, scipy
+    included): 1 for a difference, 2 for a log it cannot replay."""
+    import argparse
+
+    from taipan import replay
+
+    parser = argparse.ArgumentParser(prog="taipan")
+    replay.register(parser.add_subparsers(dest="command", required=True))
+
+    def main(argv):
+        args = parser.parse_args(argv)
+        return args.func(args)
+
+    assert main(["replay", str(golden("smc")), "--param", "SMC_PHI=0.5"]) == EXIT_MISMATCH
+    out = capsys.readouterr().out
+    assert "DIFFER" in out and "first mismatch" in out
+    assert main(["replay", "--sitl", str(golden("smc", "sitl"))]) == EXIT_OK
+    assert "AGREE" in capsys.readouterr().out
+    assert main(["replay", str(golden("smc")), "--param", "NO_SUCH_PARAM=1"]) == EXIT_UNREPLAYABLE
+    assert "NO_SUCH_PARAM" in capsys.readouterr().err
+    assert main(["replay", str(golden("smc")), "--param", "SMC_PHI=nan"]) == EXIT_UNREPLAYABLE
+    assert "not finite" in capsys.readouterr().err
+    assert main(["replay", "--sitl", str(golden("smc"))]) == EXIT_UNREPLAYABLE
+    assert main(["replay"]) == EXIT_UNREPLAYABLE
