@@ -183,7 +183,7 @@ def test_autopilot_stopping_makes_the_sitl_report_and_exit_non_zero(pair):
 
 
 def test_parameter_change_over_mavlink_changes_the_control_on_the_next_step(pair):
-    sitl, ap, gcs = pair(["--duration", "60"], ["--controller", "smc"])
+    sitl, ap, gcs = pair(["--duration", "20"], ["--controller", "smc"])
     log = ap.read_tag("LOG")
     # sigma and u on every control step, so the step after the change is visible in the log
     assert gcs.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT,
