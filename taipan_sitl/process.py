@@ -38,7 +38,15 @@ EARTH_RADIUS_M = 6378137.0
 SENSOR_FIELDS = 0x1BFF  # accel, gyro, mag (bits 0-8), abs_pressure (9), pressure_alt (11), temperature (12)
 USED_CHANNELS = 3       # controls[0] stern planes, [1] rudder, [2] propeller; the rest must be 0
 
-EXIT_OK, EXIT_USAGE, EXIT_PEER_LOST = 0, 2, 3
+# Paper mode lets fin commands past the limit (ideal fins), but not without bound: a finite yet absurd
+# value would drive the model to inf. 100 x FIN_MAX (35 rad at 20 deg) is 7x the largest the paper's
+# laws ask on the 0 -> 2 m dive (PD: G1 * 2 m = 4 rad plus pitch terms; about 5 rad).
+PAPER_FIN_BOUND = 100.0
+# Beyond this any state component is a diverged integration, not a vehicle (1e6 km, 1e9 rpm), and would
+# soon not fit the float32 fields of the frame.
+STATE_BOUND = 1e9
+
+EXIT_OK, EXIT_USAGE, EXIT_PEER_LOST, EXIT_DIVERGED = 0, 2, 3, 4
 
 
 def pressure_hpa(depth: float) -> float:
@@ -105,8 +113,9 @@ def command_from_controls(controls, fin_max_rad: float, rpm_max: float, paper: b
     if any(v != 0.0 for v in values[USED_CHANNELS:]):
         raise ValueError("unused actuator channel set")
     stern, rudder, prop = values[:USED_CHANNELS]
-    if abs(prop) > 1.0 or (not paper and (abs(stern) > 1.0 or abs(rudder) > 1.0)):
-        raise ValueError(f"actuator value beyond +-1: {values[:USED_CHANNELS]}")
+    fin_bound = PAPER_FIN_BOUND if paper else 1.0
+    if abs(prop) > 1.0 or abs(stern) > fin_bound or abs(rudder) > fin_bound:
+        raise ValueError(f"actuator value beyond +-1 (fins +-{fin_bound:g}): {values[:USED_CHANNELS]}")
     return np.array([stern * fin_max_rad, rudder * fin_max_rad, prop * rpm_max])
 
 
@@ -187,6 +196,14 @@ class Sitl:
         print(f"taipan-sitl: t={self.time_usec / USEC:.3f} s: {text}", file=self.stderr, flush=True)
         self.link.send(mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0))
 
+    def _advance(self) -> bool:
+        """Integrate one period; False (reported) if the model left the finite numbers."""
+        state = self.sim.advance(self.command)
+        if np.all(np.abs(state) < STATE_BOUND):  # False for NaN too
+            return True
+        self._warn("simulation diverged (state out of bounds); stopping", mavlink.MAV_SEVERITY_EMERGENCY)
+        return False
+
     def _neutral(self) -> None:
         self.command = np.array([0.0, 0.0, 0.0])
 
@@ -221,7 +238,8 @@ class Sitl:
                 return EXIT_OK if self.stopping else EXIT_PEER_LOST
             if self._finished():
                 return EXIT_OK
-            self.sim.advance(self.command)
+            if not self._advance():
+                return EXIT_DIVERGED
 
     def _await_answer(self, t: int) -> bool:
         """Wait for the HIL_ACTUATOR_CONTROLS echoing t. A rejected answer still counts as the answer."""
@@ -272,4 +290,5 @@ class Sitl:
                 self._peer_lost(now - last_answer)
             if now > deadline + period:
                 self.stats.late_frames += 1
-            self.sim.advance(self.command)
+            if not self._advance():
+                return EXIT_DIVERGED

@@ -18,7 +18,7 @@ from taipan.launcher import ManagedProcess
 from taipan_link import reader
 from taipan_link.udp import MavlinkUdpLink
 from taipan_sitl.model import TaipanModel
-from taipan_sitl.process import EXIT_PEER_LOST, Sitl, pressure_hpa
+from taipan_sitl.process import EXIT_DIVERGED, EXIT_PEER_LOST, PAPER_FIN_BOUND, Sitl, command_from_controls, pressure_hpa
 
 NEUTRAL = [0.0] * 16
 CRUISE = [0.0, 0.0, 1013.8912 / 1525.0] + [0.0] * 13   # the trim rpm, normalised
@@ -208,6 +208,33 @@ def test_peer_loss_sets_fins_neutral_and_propeller_off_and_bad_commands_hold_the
     assert result["code"] == EXIT_PEER_LOST
     assert list(sim.command) == [0.0, 0.0, 0.0]
     assert sim.stats.rejected_commands == 1 and sim.stats.peer_lost == 1
+    link.close()
+    ap.close()
+
+
+def test_paper_mode_accepts_fins_beyond_the_limit_but_not_without_bound():
+    np.testing.assert_allclose(command_from_controls([3.0, -2.0, 0.5] + [0.0] * 13, 0.1, 1000.0, paper=True),
+                               [0.3, -0.2, 500.0])
+    for bad in ([PAPER_FIN_BOUND * 1.01, 0, 0, 0], [0, 0, 1.01, 0], [0, 0, 0, 0.5], [0, math.inf, 0, 0]):
+        with pytest.raises(ValueError):
+            command_from_controls(bad + [0.0] * 12, 0.1, 1000.0, paper=True)
+    with pytest.raises(ValueError):
+        command_from_controls([1.01] + [0.0] * 15, 0.1, 1000.0, paper=False)
+
+
+def test_a_diverging_simulation_is_reported_and_stopped_not_crashed():
+    # Paper mode at the bound: 35 rad of stern plane is no vehicle; the integration leaves the numbers.
+    link = MavlinkUdpLink("sim", bind=("127.0.0.1", 0))
+    sim = Sitl(TaipanModel(ideal_fins=True), link, stderr=open("/dev/null", "w"))
+    thread, result = run_in_thread(sim)
+    ap = StandIn(link.port)
+    ap.hello()
+    while thread.is_alive():
+        msgs = ap.receive(1.0)
+        if msgs and msgs[-1].get_type() == "HIL_SENSOR":
+            ap.answer(msgs[-1].time_usec, [PAPER_FIN_BOUND, PAPER_FIN_BOUND, 1.0] + [0.0] * 13)
+    assert result["code"] == EXIT_DIVERGED
+    assert any(m.get_type() == "STATUSTEXT" and "diverged" in m.text for m in ap.pending + msgs)
     link.close()
     ap.close()
 
