@@ -118,6 +118,7 @@ class AutopilotCore:
         self.controls = [0.0] * 16
         self.law_errors = 0          # observations the control law refused (non-finite)
         self.link_errors = 0         # set by the process: malformed datagrams on both links
+        self.loop_load_permille = 0  # set by the real-time process: work / period of the last tick
         self.intervals = {n: d for n, (d, _) in STREAMS.items()}
         self.next_due: dict[str, int] = {}
         self._statustext_id = 0
@@ -444,7 +445,8 @@ class AutopilotCore:
     def _cmd_set_message_interval(self, p):
         name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
         interval = p[1]
-        if name is None or not math.isfinite(interval) or interval < -1:
+        # MESSAGE_INTERVAL reports it as int32 microseconds: longer ones (35 min) cannot be said back.
+        if name is None or not math.isfinite(interval) or not -1 <= interval <= 2**31 - 1:
             return mavlink.MAV_RESULT_DENIED, []
         if interval == -1:
             self.intervals[name] = None
@@ -521,7 +523,8 @@ class AutopilotCore:
         fresh = self.sensor is not None
         health = SENSORS if fresh else 0
         return [mavlink.MAVLink_sys_status_message(
-            SENSORS, SENSORS, health, 0, 0xFFFF, -1, -1, 0, min(self.link_errors, 0xFFFF),
+            SENSORS, SENSORS, health, min(self.loop_load_permille, 1000), 0xFFFF, -1, -1, 0,
+            min(self.link_errors, 0xFFFF),
             min(self.law_errors, 0xFFFF), 0, 0, 0)]
 
     def _msg_attitude(self):

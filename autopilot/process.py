@@ -158,6 +158,7 @@ class AutopilotProcess:
                 outgoing = []
             self._send(outgoing)
             done = time.monotonic()
+            self.core.loop_load_permille = int(1000 * (done - woke) / period)  # SYS_STATUS.load
             next_k = k + 1
             if done > start + next_k * period:
                 self.scheduler.overruns += 1

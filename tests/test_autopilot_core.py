@@ -460,6 +460,7 @@ def test_set_message_interval_and_request_data_stream():
     assert count_in_one_second(core, "ATTITUDE", 100) == 10
     assert ack(command(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, 9999, 1000), 511) == mavlink.MAV_RESULT_DENIED
     assert ack(command(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, att, -5), 511) == mavlink.MAV_RESULT_DENIED
+    assert ack(command(core, mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, att, 2**31), 511) == mavlink.MAV_RESULT_DENIED
     feed(core, GCS, gcs(mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_EXTRA1, 2, 1)))
     assert count_in_one_second(core, "ATTITUDE", 150) == 2
     feed(core, GCS, gcs(mavlink.MAVLink_request_data_stream_message(1, 1, mavlink.MAV_DATA_STREAM_ALL, 0, 0)))
@@ -511,3 +512,14 @@ def test_same_inputs_same_outputs_byte_for_byte():
                 data += m.pack(enc)
         return data
     assert run() == run()
+
+
+@pytest.mark.parametrize("package, forbidden", [("autopilot.core", "taipan_sitl"), ("autopilot.process", "taipan_sitl"),
+                                                ("taipan_sitl.process", "autopilot")])
+def test_the_autopilot_and_the_simulator_never_import_each_other(package, forbidden):
+    # docs/ARCHITECTURE.md: a real autopilot does not import its simulator (nor the reverse).
+    import subprocess
+    import sys
+    code = f"import sys, {package}; print(sorted(m for m in sys.modules if m.split('.')[0] == '{forbidden}'))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert out.strip() == "[]"

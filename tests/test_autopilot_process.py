@@ -11,9 +11,13 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.controllers import make_controller
+from autopilot.depth_hold import DepthHold, Observation, Setpoint
 from taipan.launcher import ManagedProcess
 from taipan_link import reader
 from taipan_link.udp import MavlinkUdpLink
+from taipan_sitl.model import POS_D, RATE_Q, RATE_R, VEL_U, VEL_W, TaipanModel, euler_angles
+from taipan_sitl.simulation import Simulation
 from test_sitl_process import StandIn, start_sitl
 
 ALT_HOLD = 2
@@ -105,6 +109,32 @@ def test_lockstep_closed_loop_reaches_the_setpoint(pair):
     # runs of the same law reach 2 m +- 1 mm by 20 s); 1 cm leaves room without hiding a wrong law.
     assert traj[-1][1] == pytest.approx(2.0, abs=0.01)
     assert max(z for _, z in traj) < 2.1   # and no large overshoot on the way
+
+
+@pytest.mark.parametrize("rate", [10, 500])
+def test_closed_loop_at_the_ends_of_the_rate_range(pair, rate):
+    sitl, ap, gcs = pair(["--duration", "2", "--rate", str(rate)], ["--rate", str(rate)])
+    log = ap.read_tag("LOG")
+    gcs.dive(2.0)
+    finish(sitl, ap)
+    traj = depth_trajectory(log)
+    assert [t for t, _ in traj] == [round(k * 1e6 / rate) for k in range(2 * rate + 1)]
+    # The same law in process at the same rate (ALT_HOLD = DepthHold, taken from autopilot.depth_hold):
+    # the two processes differ only by float32 on the wire (ODOMETRY in, controls out) and RPM_CRUISE's
+    # 4 decimals, ~1e-6 m over 2 s; 1e-4 m would still catch a dropped or repeated frame (~1e-2 m).
+    model = TaipanModel()
+    sim = Simulation(model, rate)
+    hold = DepthHold(make_controller("smc", rate), model.cruise_rpm, model.u0)
+    expected = []
+    for _ in range(2 * rate + 1):
+        x = sim.state
+        expected.append(x[POS_D])
+        _, theta, psi = euler_angles(x)
+        out = hold.step(Observation(w=x[VEL_W], q=x[RATE_Q], theta=theta, z=x[POS_D], u=x[VEL_U], psi=psi,
+                                    r=x[RATE_R]), Setpoint(2.0, 0.0))
+        sim.advance([out.delta_s, out.delta_r, out.rpm])
+    assert max(abs(z - e) for (_, z), e in zip(traj, expected)) < 1e-4
+    assert expected[-1] > 0.04         # and it is a dive (4.8 cm in 2 s), 400x the tolerance above
 
 
 def sim_traffic(log):
