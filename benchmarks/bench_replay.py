@@ -6,8 +6,9 @@ For each autopilot log: `taipan.replay.replay_autopilot` end to end (read the MC
 frame, restore the configuration, step the core, compare), median wall time of the repeats, as control
 steps/s and messages/s (messages = the records replay reads: inputs and recorded answers). Then the same work split into its
 phases, each timed alone (median of the repeats): reading the raw frames, decoding the inputs into
-pymavlink messages, and stepping `AutopilotCore` on the decoded inputs (the autopilot's own cost, the
-floor for any replay). The golden SITL logs are timed too (`replay_sitl`: physics included).
+pymavlink messages, and the rest of the replay loop on frames in memory: `AutopilotCore` handling the
+inputs (and its ticks, in real time) and the answers packed for comparison, which is the autopilot's own
+cost and the floor for any replay ("core-only steps/s"). The golden SITL logs are timed too (`replay_sitl`: physics included).
 Times are the process's CPU time (`time.process_time`): the machine is shared, and wall time there
 mostly measures the other tenants; `--wall` uses wall-clock time instead.
 Target (issue 5): at least 20,000 control steps per second.
@@ -22,9 +23,8 @@ import time
 from pathlib import Path
 
 from taipan.golden import CONTROLLERS, golden_logs
-from taipan.replay import (AUTOPILOT, AUTOPILOT_TOPICS, checked_metadata, message_from_frame, replay_autopilot, replay_sitl,
-                           restore_autopilot)
-from taipan_link.reader import iter_frames
+from taipan.replay import (AUTOPILOT, AUTOPILOT_TOPICS, ReplayReport, checked_metadata, feed_autopilot,
+                           message_from_frame, read_frames, replay_autopilot, replay_sitl, restore_autopilot)
 
 TARGET_STEPS_PER_S = 20_000
 
@@ -42,20 +42,20 @@ def median_s(work, repeats: int) -> float:
 
 
 def phases(path: Path, repeats: int) -> dict[str, float]:
-    """Median seconds of each phase of an autopilot replay, timed separately."""
-    frames = list(iter_frames(path, AUTOPILOT_TOPICS))
-    inputs = [(f.topic.split("/")[1], f.raw) for f in frames if f.topic.split("/")[2] == "in"]
-    messages = [(link, message_from_frame(raw)) for link, raw in inputs]
+    """Median seconds of each phase of an autopilot replay, timed separately: reading the frames, and
+    the replay loop (decode, step, pack the answers) on frames already in memory, with the decoding
+    alone timed too so that the core's own share can be told apart."""
+    frames = list(read_frames(path, AUTOPILOT_TOPICS))
+    inputs = [raw for _, direction, _, _, raw in frames if direction == "in"]
     metadata = checked_metadata(path, AUTOPILOT)
 
-    def step():
-        core = restore_autopilot(metadata)
-        for link, msg in messages:
-            core.handle_message(link, msg)
+    def loop():
+        feed_autopilot(restore_autopilot(metadata), frames, ReplayReport(str(path), AUTOPILOT, "", True))
 
-    return {"read_s": median_s(lambda: sum(1 for _ in iter_frames(path, AUTOPILOT_TOPICS)), repeats),
-            "decode_s": median_s(lambda: [message_from_frame(raw) for _, raw in inputs], repeats),
-            "core_s": median_s(step, repeats), "records": len(frames), "inputs": len(inputs)}
+    loop_s = median_s(loop, repeats)
+    decode_s = median_s(lambda: [message_from_frame(raw) for raw in inputs], repeats)
+    return {"read_s": median_s(lambda: sum(1 for _ in read_frames(path, AUTOPILOT_TOPICS)), repeats),
+            "decode_s": decode_s, "core_s": loop_s - decode_s, "records": len(frames), "inputs": len(inputs)}
 
 
 def main(argv=None) -> int:

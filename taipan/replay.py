@@ -309,7 +309,7 @@ def restore_autopilot(metadata: Mapping[str, Mapping[str, str]],
 
 # ----------------------------------------------------------------------------------------- autopilot
 
-def _frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, str, int, bytes]]:
+def read_frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, str, int, bytes]]:
     """(link, direction, message name, publish time ns, raw frame) in recording order; a file that cannot
     be read (torn tails are not that: they end the iteration) raises ReplayError."""
     frames = iter_frames(path, topics)
@@ -366,10 +366,21 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
     metadata = checked_metadata(path, AUTOPILOT)
     report = ReplayReport(str(path), AUTOPILOT, metadata["taipan.run"]["mode"], is_complete(path))
     core = restore_autopilot(metadata, param_overrides, report.notes)
+    compare = feed_autopilot(core, read_frames(path, AUTOPILOT_TOPICS), report)
+    if report.complete:
+        _check_read_whole(path, f"/{SIM}/out/{ACTUATORS}", len(compare.recorded))
+    compare.finish(report.complete)
+    report.wall_time_s = time.perf_counter() - started
+    return report
+
+
+def feed_autopilot(core, frames: Iterable[tuple[str, str, str, int, bytes]], report: ReplayReport) -> _Comparator:
+    """The replay loop: recorded inputs into `core` in order (ticked on the recorded tick times in real
+    time); returns the recorded and the produced HIL_ACTUATOR_CONTROLS, paired for comparison."""
     encoder = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
     compare = _Comparator(report)
     dropped = 0
-    for link, direction, name, publish_time, raw in _frames(path, AUTOPILOT_TOPICS):
+    for link, direction, name, publish_time, raw in frames:
         if direction == "in":
             report.inputs += 1
             msg = _decoded(raw)
@@ -392,12 +403,7 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
         report.notes.append(f"{dropped} input messages raised in the core and were dropped, as the process "
                             "drops them")
     report.control_steps = core.tick_count
-    if report.complete:
-        _check_read_whole(path, f"/{SIM}/out/{ACTUATORS}", len(compare.recorded))
-    compare.finish(report.complete)
-    report.wall_time_s = time.perf_counter() - started
-    return report
-
+    return compare
 
 
 # ---------------------------------------------------------------------------------------------- SITL
@@ -475,7 +481,7 @@ def replay_sitl(path: Path | str) -> ReplayReport:
     recorded: list[bytes] = []
 
     def inbound() -> Iterator[bytes]:
-        for link, direction, name, _, raw in _frames(path):
+        for link, direction, name, _, raw in read_frames(path):
             if direction == "in":
                 yield raw
             else:
