@@ -46,55 +46,61 @@ def _decode(raw: bytes):
 
 
 def read_autopilot_log(path: str | Path) -> dict:
-    """Per-frame arrays from an autopilot log: t (s), z, theta, q, w, u, stern (controls[0]), sigma, u_sw,
-    z_ref, plus the autopilot's parameters as they were at the end of the run."""
+    """Per-frame arrays from an autopilot log: t (s), z, theta, q, w, u, controls (3 channels), sigma,
+    u_switch, z_ref, delta_s_cmd, plus the autopilot's parameters as they were at the end of the run.
+
+    Row k is the frame received at t_k with the last command and internals sent before the next frame
+    arrived: in lockstep exactly the answer to t_k (checked by its time_usec); in real time what the
+    autopilot was doing during that frame. Leading frames before its first control tick are left out.
+    """
     metadata = read_metadata(path)
     params = {name: float(value) for name, value in metadata.get("taipan.params", {}).items()}
+    lockstep = metadata.get("taipan.run", {}).get("mode") == "lockstep"
     estimator = GroundTruthEstimator()
-    frames: dict[int, tuple] = {}           # time_usec -> observation at that frame
-    stern: dict[int, float] = {}            # time_usec -> controls[0] answered
-    named: dict[str, dict[int, float]] = {"sigma": {}, "u": {}, "z_ref": {}}
-    fin_max_deg: dict[int, float] = {}      # time_usec -> FIN_MAX_DEG in force when it was answered
+    rows: list[tuple] = []
+    frame = None   # (t_us, z, theta, q, w, u) of the frame being answered
+    latest: dict = {}
+
+    def close_frame() -> None:
+        if frame is None or not {"controls", "sigma", "u", "z_ref"} <= latest.keys():
+            return
+        if lockstep and latest["answered"] != frame[0]:
+            raise LogError(f"{path}: lockstep frame at {frame[0]} us answered for {latest['answered']} us")
+        rows.append((*frame, *latest["controls"], latest["fin_max_deg"], latest["sigma"], latest["u"],
+                     latest["z_ref"]))
+
     for record in iter_records(path, SIM_TOPICS):
         data = record.data
         if record.msg_name == "ODOMETRY":
             estimator.update(_decode(data["_raw"]))
         elif record.msg_name == "HIL_SENSOR":
+            if frame is not None and data["time_usec"] == frame[0]:
+                continue  # the SITL re-sent a frame: the autopilot answered it again, identically
+            close_frame()
             obs = estimator.observation
-            if obs is not None and data["time_usec"] not in frames:
-                frames[data["time_usec"]] = (obs.depth, obs.pitch, obs.q, obs.w, obs.u)
+            frame = None if obs is None else (data["time_usec"], obs.depth, obs.pitch, obs.q, obs.w, obs.u)
         elif record.msg_name == "HIL_ACTUATOR_CONTROLS":
-            stern.setdefault(data["time_usec"], data["controls"][0])
-            fin_max_deg.setdefault(data["time_usec"], params["FIN_MAX_DEG"])
-        elif record.msg_name == "NAMED_VALUE_FLOAT" and data["name"] in named:
-            named[data["name"]][record.publish_time // 1000] = data["value"]  # publish time = sim time
+            latest.update(controls=data["controls"][:3], answered=data["time_usec"],
+                          fin_max_deg=params["FIN_MAX_DEG"])
+        elif record.msg_name == "NAMED_VALUE_FLOAT":
+            latest[data["name"]] = data["value"]
         elif record.msg_name == "PARAM_VALUE":
             params[data["param_id"]] = float(data["param_value"])
-    times = sorted(t for t in frames if t in stern)
-    if len(times) < 2:
+    close_frame()
+    if len(rows) < 2:
         raise LogError(f"{path}: fewer than 2 answered sim-link frames")
-    columns = {"t": np.array(times) / 1e6}
-    for i, key in enumerate(("z", "theta", "q", "w", "u")):
-        columns[key] = np.array([frames[t][i] for t in times])
-    columns["stern"] = np.array([stern[t] for t in times])
-    columns["delta_s_cmd"] = columns["stern"] * np.radians([fin_max_deg[t] for t in times])
-    for name, key in (("sigma", "sigma"), ("u", "u_switch"), ("z_ref", "z_ref")):
-        columns[key] = _held(named[name], times, name, path)
+    table = np.array(rows, dtype=float)
+    columns = {key: table[:, i] for i, key in enumerate(
+        ("t", "z", "theta", "q", "w", "u", "stern", "rudder", "propeller", "fin_max_deg", "sigma",
+         "u_switch", "z_ref"))}
+    columns["t"] = columns["t"] / 1e6
+    columns["delta_s_cmd"] = columns["stern"] * np.radians(columns.pop("fin_max_deg"))
     columns["params"] = params
     columns["metadata"] = metadata
     return columns
 
 
-def _held(samples: dict[int, float], times: list[int], name: str, path) -> np.ndarray:
-    """Value of a telemetry series at each frame time: the latest sample at or before it."""
-    if not samples or min(samples) > times[0]:
-        raise LogError(f"{path}: no NAMED_VALUE_FLOAT {name!r} at the first frame")
-    keys = sorted(samples)
-    idx = np.searchsorted(keys, times, side="right") - 1
-    return np.array([samples[keys[i]] for i in idx])
-
-
-def replay_fins(sitl_log: str | Path, run: dict, stern_by_frame, rudder_prop_by_frame,
+def replay_fins(sitl_log: str | Path, run: dict, controls_by_frame: np.ndarray,
                 recorded_z: np.ndarray) -> tuple[np.ndarray, float]:
     """The stern-plane angle at each frame, by replaying the simulator on the commands it received;
     also the largest depth difference between the replay and the recording."""
@@ -115,7 +121,7 @@ def replay_fins(sitl_log: str | Path, run: dict, stern_by_frame, rudder_prop_by_
     fins, replayed_z = np.empty(n), np.empty(n)
     for k in range(n):
         fins[k], replayed_z[k] = sim.state[mdl.FIN_S], sim.state[mdl.POS_D]
-        controls = [stern_by_frame[k], *rudder_prop_by_frame[k]] + [0.0] * 13
+        controls = [*controls_by_frame[k]] + [0.0] * 13
         try:  # the SITL's own conversion and checks; a refused command holds the last one, as it does
             command = command_from_controls(controls, model.fin_max_rad, model.rpm_max, paper)
         except ValueError:
@@ -128,21 +134,13 @@ def replay_fins(sitl_log: str | Path, run: dict, stern_by_frame, rudder_prop_by_
     return fins, error
 
 
-def _rudder_and_propeller(path, times: list[int]) -> list[tuple[float, float]]:
-    answers = {}
-    for record in iter_records(path, ["/sim/out/HIL_ACTUATOR_CONTROLS"]):
-        answers.setdefault(record.data["time_usec"], record.data["controls"][1:3])
-    return [tuple(answers[t]) for t in times]
-
-
 def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, controller: str,
                          scenario: str) -> Trajectory:
     """The Trajectory of one run from its two logs (the SITL's gives the vehicle, mode and clock)."""
     cols = read_autopilot_log(autopilot_log)
     params = cols.pop("params")
     metadata = cols.pop("metadata")
-    stern = cols.pop("stern")
-    times_us = [round(t * 1e6) for t in cols["t"]]
+    controls = np.column_stack([cols.pop(key) for key in ("stern", "rudder", "propeller")])
     sitl_run = read_metadata(sitl_log)
     paper = sitl_run["taipan.run"]["paper"] == "true"
     realtime = sitl_run["taipan.run"]["mode"] != "lockstep"
@@ -154,7 +152,7 @@ def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, contro
         meta["delta_s_source"] = "commanded angle (real time: frames and commands not in lockstep)"
     else:
         cols["delta_s"], meta["replay_max_depth_error_m"] = replay_fins(
-            sitl_log, sitl_run, stern, _rudder_and_propeller(autopilot_log, times_us), cols["z"])
+            sitl_log, sitl_run, controls, cols["z"])
         meta["delta_s_source"] = "simulator replay on the recorded commands"
     return Trajectory(controller=controller, mode="paper" if paper else "saturated", scenario=scenario,
                       source="sitl", meta=meta, **cols)

@@ -279,3 +279,15 @@ def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
 def test_compare_via_sitl_refuses_scenarios_the_processes_cannot_play():
     result = taipan("compare", "--via-sitl", "--scenario", "hydro_plus30", "--no-figures")
     assert result.returncode == 1 and "in-process disturbances" in result.stderr
+
+
+def test_realtime_run_is_paced_by_the_wall_clock(tmp_path):
+    result = taipan("run", "--realtime", "--duration", "3", "--log-dir", str(tmp_path), "--json")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert report["wall_time_s"] >= 3.0  # 3 simulated seconds cannot take less in real time
+    assert "ticks at 50 Hz" in report["reports"]["autopilot"]  # the deadline scheduler's statistics
+    tr = trajectory_from_logs(report["logs"]["autopilot"], report["logs"]["sitl"], "smc", "paper")
+    assert tr.meta["delta_s_source"].startswith("commanded angle")  # no lockstep, no replay
+    assert tr.t[-1] == 3.0 and np.all(np.diff(tr.t) > 0)
+    assert tr.z[-1] > 0.05  # diving towards 2 m
