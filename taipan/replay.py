@@ -31,7 +31,8 @@ from typing import Iterable, Iterator, Mapping
 from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot.core import COMPONENT_ID, GCS, SIM, SYSTEM_ID
+from autopilot.core import COMPONENT_ID, GCS, SIM, SYSTEM_ID, AutopilotCore
+from autopilot.params import CONTROLLER_NAMES, make_param_table
 from taipan_link.reader import check_format, is_complete, iter_frames, read_metadata
 from taipan_link.schema import INCOMPAT_FLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, codec_for, frame_header
 
@@ -265,9 +266,6 @@ def checked_metadata(path: Path, process: str) -> dict[str, dict[str, str]]:
 def restore_autopilot(metadata: Mapping[str, Mapping[str, str]],
                       param_overrides: Mapping[str, float] | None = None, notes: list[str] | None = None):
     """An `AutopilotCore` configured as the recorded one was at its start (plus `param_overrides`)."""
-    from autopilot.core import AutopilotCore
-    from autopilot.params import CONTROLLER_NAMES, make_param_table
-
     notes = [] if notes is None else notes
     run = metadata["taipan.run"]
     logged = metadata.get("taipan.params")
