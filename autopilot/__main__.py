@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
 
@@ -45,6 +46,9 @@ def parse_args(argv):
     p.add_argument("--depth", type=float, default=0.0, help="initial depth setpoint in m")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start (repeatable)")
+    p.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                   help="real time only: run the loop under SCHED_FIFO priority N (1..99; needs the "
+                   "privilege; default 0 = ordinary scheduling)")
     p.add_argument("--start-when-armed", action="store_true",
                    help="contact the SITL only once armed (deterministic start, docs/mavlink.md)")
     p.add_argument("--log-dir", default=DEFAULT_LOG_DIR, help="MCAP log directory (default %(default)s)")
@@ -53,6 +57,8 @@ def parse_args(argv):
     args = p.parse_args(argv)
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
         p.error(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz")
+    if not 0 <= args.rt_priority <= 99:
+        p.error("--rt-priority must be 0..99")
     for port in (args.sim_port, args.gcs_port):
         if not 0 <= port <= 65535:
             p.error("ports must be 0..65535")
@@ -121,6 +127,8 @@ def main(argv: list[str] | None = None) -> int:
         # The recorder's writer thread holds the GIL while it encodes; a loop woken at its deadline
         # would wait up to the 5 ms default switch interval for it. 0.5 ms bounds that wait.
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
+        if args.rt_priority:
+            set_realtime_priority(args.rt_priority)
     process = AutopilotProcess(core, sim_link, gcs_link, recorder)
 
     def stop(signum, frame):
@@ -152,6 +160,16 @@ def stats(process: AutopilotProcess) -> dict:
         out["scheduler"] = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                             for k, v in process.scheduler.summary().items()}
     return out
+
+
+def set_realtime_priority(priority: int) -> None:
+    """SCHED_FIFO for this process: the loop sleeps between ticks, so it cannot starve the machine, and
+    it is no longer queued behind ordinary processes at its deadlines. Refused: say so and carry on."""
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as exc:
+        print(f"taipan-autopilot: --rt-priority {priority} refused ({exc}); ordinary scheduling",
+              file=sys.stderr, flush=True)
 
 
 def status_line(process: AutopilotProcess) -> str:

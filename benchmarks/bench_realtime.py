@@ -20,25 +20,33 @@ import tempfile
 import time
 
 from groundstation.client import GroundStation
-from taipan.launcher import Processes, RunConfig, configure
+from taipan.launcher import ManagedProcess, RunConfig, autopilot_argv, configure, sitl_argv
 
 
-def measure(rate_hz: float, duration_s: float, controller: str) -> dict:
+def measure(rate_hz: float, duration_s: float, controller: str, rt_priority: int = 0) -> dict:
     with tempfile.TemporaryDirectory() as log_dir:
         cfg = RunConfig(controller=controller, depth_m=2.0, duration_s=duration_s, realtime=True,
                         rate_hz=rate_hz, log_dir=log_dir, echo_stderr=False)
-        with Processes(cfg) as procs, GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}") as gcs:
-            configure(gcs, cfg)
-            started = time.monotonic()
-            if procs.sitl.proc.wait(duration_s + 30) != 0:
-                raise RuntimeError(procs.sitl.describe_exit())
-            wall_s = time.monotonic() - started
-            codes = procs.stop()
-            if codes.get("autopilot") != 0:
-                raise RuntimeError(procs.autopilot.describe_exit())
-            stats = json.loads(procs.autopilot.read_tag("STATS", timeout_s=5.0))
-    stats["wall_time_s"] = wall_s
-    stats["rate_hz"] = rate_hz
+        sitl = ManagedProcess("taipan-sitl", sitl_argv(cfg), echo_stderr=False)
+        autopilot = None
+        try:
+            ap_argv = autopilot_argv(cfg, sitl.read_port("SIM_PORT")) + ["--rt-priority", str(rt_priority)]
+            autopilot = ManagedProcess("taipan-autopilot", ap_argv, echo_stderr=False)
+            with GroundStation.connect(f"udpout:127.0.0.1:{autopilot.read_port('GCS_PORT')}") as gcs:
+                configure(gcs, cfg)
+                started = time.monotonic()
+                if sitl.proc.wait(duration_s + 30) != 0:
+                    raise RuntimeError(sitl.describe_exit())
+                wall_s = time.monotonic() - started
+            if autopilot.stop() != 0:
+                raise RuntimeError(autopilot.describe_exit())
+            stats = json.loads(autopilot.read_tag("STATS", timeout_s=5.0))
+        finally:
+            sitl.stop()
+            if autopilot is not None:
+                autopilot.stop()
+    stats.update(wall_time_s=wall_s, rate_hz=rate_hz, rt_priority=rt_priority,
+                 refused_priority=any("refused" in line for line in autopilot.stderr_tail))
     return stats
 
 
@@ -47,14 +55,18 @@ def main(argv=None) -> int:
     p.add_argument("--rate", type=float, default=50.0)
     p.add_argument("--duration", type=float, default=30.0)
     p.add_argument("--controller", default="smc")
+    p.add_argument("--rt-priority", type=int, default=0,
+                   help="the autopilot's --rt-priority (SCHED_FIFO); 0 = ordinary scheduling")
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
-    stats = measure(args.rate, args.duration, args.controller)
+    stats = measure(args.rate, args.duration, args.controller, args.rt_priority)
     if args.json:
         print(json.dumps(stats, indent=2))
         return 0
     s = stats["scheduler"]
-    print(f"taipan-autopilot real time at {args.rate:g} Hz, {s['ticks']} ticks over {stats['wall_time_s']:.1f} s wall")
+    how = f"SCHED_FIFO {args.rt_priority}" if args.rt_priority and not stats["refused_priority"] else "ordinary scheduling"
+    print(f"taipan-autopilot real time at {args.rate:g} Hz ({how}), {s['ticks']} ticks over "
+          f"{stats['wall_time_s']:.1f} s wall")
     print(f"  start lateness   median {s['lateness_median_us']:8.0f} us   p99 {s['lateness_p99_us']:8.0f} us"
           f"   max {s['lateness_max_us']:8.0f} us")
     print(f"  |period error|   median {s['period_error_median_us']:8.0f} us   p99 {s['period_error_p99_us']:8.0f} us"

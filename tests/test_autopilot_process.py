@@ -297,6 +297,7 @@ def test_realtime_run_keeps_its_period_and_reports_scheduler_statistics(pair):
 @pytest.mark.parametrize("flags, message", [
     (["--param", "NO_SUCH=1"], "unknown parameter"), (["--param", "SMC_PHI=0"], "SMC_PHI"),
     (["--rate", "5000"], "--rate"), (["--gcs-target", "nowhere"], "HOST:PORT"),
+    (["--rt-priority", "100"], "--rt-priority"),
 ])
 def test_bad_command_line_exits_2_with_the_reason(tmp_path, flags, message):
     proc = ManagedProcess("taipan-autopilot", [sys.executable, "-m", "autopilot", "--no-log", *flags],
