@@ -18,8 +18,7 @@ from importlib import metadata
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import params as paramdefs
-from autopilot.controllers import make_controller
-from autopilot.depth_hold import DepthHold, Observation as HoldObservation, Setpoint
+from autopilot.depth_hold import Observation as HoldObservation, Setpoint
 from autopilot.estimator import GroundTruthEstimator
 
 SIM, GCS = "sim", "gcs"
@@ -102,7 +101,7 @@ class AutopilotCore:
         self.rate_hz = float(rate_hz)
         self.lockstep = lockstep
         self.start_when_armed = start_when_armed
-        self.params = table or paramdefs.make_param_table()
+        self.params = paramdefs.make_param_table() if table is None else table
         self.estimator = estimator or GroundTruthEstimator()
         self.depth_ref = self._checked_depth(depth_setpoint)
         self.heading_ref: float | None = None
@@ -123,8 +122,9 @@ class AutopilotCore:
         self.next_due: dict[str, int] = {}
         self._statustext_id = 0
         self.home: tuple | None = None
-        self._hold = self._build_hold()
-        self._hold_params = self._hold_param_values()
+        self._hold = paramdefs.build_depth_hold(self.params.values(), self.rate_hz)
+        self._built_key = self._hold_key()
+        self._params_version = self.params.version
 
     # ------------------------------------------------------------------ public entry points
     def handle_message(self, link: str, msg) -> list[tuple[str, object]]:
@@ -155,10 +155,6 @@ class AutopilotCore:
         if sim_hello and self._sim_link_open():
             out.append((SIM, self._heartbeat()))
         return out
-
-    @property
-    def frame_period_us(self) -> float:
-        return USEC / self.rate_hz
 
     # ------------------------------------------------------------------ sim link
     def _sim_link_open(self) -> bool:
@@ -254,37 +250,29 @@ class AutopilotCore:
         prop = max(-1.0, min(1.0, c.rpm / self.params.get("RPM_MAX")))
         return [stern, rudder, prop] + [0.0] * 13
 
-    def _build_hold(self) -> DepthHold:
-        values = self.params.values()
-        name = paramdefs.controller_name(values)
-        controller = make_controller(name, self.rate_hz, **paramdefs.controller_params(name, values))
-        hold_names = {p.name for p in paramdefs.depth_hold_params()}
-        return DepthHold(controller, cruise_rpm=values["RPM_CRUISE"], cruise_speed=values["SPD_CRUISE"],
-                         **{n: values[n] for n in hold_names})
-
-    def _hold_param_values(self) -> tuple:
-        return tuple(sorted(self.params.values().items()))
+    def _hold_key(self) -> tuple:
+        """What DepthHold takes at construction: a change of these builds a new one."""
+        return tuple(self.params.get(n) for n in ("CTRL_TYPE", "RPM_CRUISE", "SPD_CRUISE"))
 
     def _apply_params(self) -> None:
-        """Parameter changes take effect here, at the start of the next control step."""
-        current = self._hold_param_values()
-        if current == self._hold_params:
+        """Parameter changes take effect here, at the start of the next control step. A gain change
+        keeps the controller's state; a controller change starts the new one fresh."""
+        if self.params.version == self._params_version:
             return
-        old = dict(self._hold_params)
-        new = dict(current)
-        self._hold_params = current
-        if old["CTRL_TYPE"] != new["CTRL_TYPE"] or old["RPM_CRUISE"] != new["RPM_CRUISE"] \
-                or old["SPD_CRUISE"] != new["SPD_CRUISE"]:
-            state_kept = old["CTRL_TYPE"] == new["CTRL_TYPE"]
-            state = self._hold.get_state()
-            self._hold = self._build_hold()
-            if state_kept:
-                self._hold.set_state(state)
+        self._params_version = self.params.version
+        values = self.params.values()
+        key = self._hold_key()
+        if key == self._built_key:
+            name = paramdefs.controller_name(values)
+            self._hold.set_params({**paramdefs.controller_params(name, values),
+                                   **{p.name: values[p.name] for p in paramdefs.depth_hold_params()}})
             return
-        name = paramdefs.controller_name(new)
-        hold_names = {p.name for p in paramdefs.depth_hold_params()}
-        self._hold.set_params({**paramdefs.controller_params(name, new),
-                               **{n: new[n] for n in hold_names}})
+        same_controller = key[0] == self._built_key[0]
+        state = self._hold.get_state()
+        self._hold = paramdefs.build_depth_hold(values, self.rate_hz)
+        self._built_key = key
+        if same_controller:
+            self._hold.set_state(state)
 
     # ------------------------------------------------------------------ GCS link
     def _handle_gcs(self, msg) -> list:

@@ -78,6 +78,14 @@ def depth_hold_params():
     return depth_hold.PARAMS
 
 
+def build_depth_hold(values: Mapping[str, float], rate_hz: float) -> depth_hold.DepthHold:
+    """The ALT_HOLD law the table describes: controller CTRL_TYPE with its gains, heading and speed hold."""
+    name = controller_name(values)
+    controller = controllers.make_controller(name, rate_hz, **controller_params(name, values))
+    return depth_hold.DepthHold(controller, cruise_rpm=values["RPM_CRUISE"], cruise_speed=values["SPD_CRUISE"],
+                                **{p.name: values[p.name] for p in depth_hold_params()})
+
+
 def _depth_hold_specs() -> list[ParamSpec]:
     return [ParamSpec(p.name, p.default, p.check, p.rule, "depth hold: heading / speed loop", p.source)
             for p in depth_hold_params()]
@@ -103,6 +111,7 @@ class ParamTable:
         for s in specs:
             if not 0 < len(s.name) <= NAME_MAX or not s.name.isascii():
                 raise ValueError(f"parameter name {s.name!r} must be 1..{NAME_MAX} ASCII characters")
+        self.version = 0   # counts accepted changes: users re-read the table when it moves
         self.names = sorted(self._specs)
         self._index = {n: i for i, n in enumerate(self.names)}
         self._validators = list(validators)
@@ -153,6 +162,7 @@ class ParamTable:
         for validate in self._validators:
             validate(candidate)
         self._values = candidate
+        self.version += 1
         return {n: candidate[n] for n in changes}
 
     def describe(self) -> str:

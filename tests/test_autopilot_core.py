@@ -9,9 +9,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import params as paramdefs
-from autopilot.controllers import make_controller
 from autopilot.core import ALT_HOLD, GCS, MANUAL, SIM, STABILIZE, SURFACE, AutopilotCore
-from autopilot.depth_hold import DepthHold, Observation, Setpoint
+from autopilot.depth_hold import Observation, Setpoint
 
 FRAME_US = 20_000  # 50 Hz
 
@@ -172,13 +171,9 @@ def test_vehicle_parameter_defaults_match_the_default_vehicle():
 
 
 # ------------------------------------------------------------------ control and parameter changes
-def reference_hold(core, name=None, **changes):
-    """A DepthHold built independently from the table's values (plus changes)."""
-    values = {**core.params.values(), **changes}
-    name = name or paramdefs.controller_name(values)
-    hold_names = {p.name for p in paramdefs.depth_hold_params()}
-    ctrl = make_controller(name, core.rate_hz, **paramdefs.controller_params(name, values))
-    return DepthHold(ctrl, values["RPM_CRUISE"], values["SPD_CRUISE"], **{n: values[n] for n in hold_names})
+def reference_hold(core, **changes):
+    """A DepthHold of its own, built from the table's values (plus changes), stepped by the test."""
+    return paramdefs.build_depth_hold({**core.params.values(), **changes}, core.rate_hz)
 
 
 def test_alt_hold_output_is_the_depth_hold_law_normalised():
