@@ -362,6 +362,8 @@ class _Terminate(Exception):
 
 
 def _raise_terminate(signum, frame):
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # shutting down now: a second Ctrl-C must not cut it
+    signal.signal(signal.SIGTERM, signal.SIG_IGN)  # short (Processes.stop escalates on its own)
     raise _Terminate()
 
 
@@ -369,7 +371,9 @@ def up_command(args) -> int:
     """Keep both processes running for an interactive ground station until interrupted."""
     cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir)
     target = f"127.0.0.1:{args.gcs_port}"
-    previous = signal.signal(signal.SIGTERM, _raise_terminate)
+    # Both signals explicitly: a shell starts background jobs with SIGINT ignored, and Python then never
+    # raises KeyboardInterrupt, so `kill -INT` would not stop us.
+    previous = {sig: signal.signal(sig, _raise_terminate) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
         # Lockstep runs as fast as the machine allows, so it waits for the arm command before simulating;
         # real time starts at once, so a ground station sees live telemetry straight away.
@@ -387,14 +391,15 @@ def up_command(args) -> int:
                 time.sleep(0.2)
             print(f"taipan up: {dead.describe_exit()}", file=sys.stderr)
             return 1
-    except (KeyboardInterrupt, _Terminate):
+    except _Terminate:
         print("taipan up: stopped", file=sys.stderr)
         return 0
     except LaunchError as exc:
         print(f"taipan up: {exc}", file=sys.stderr)
         return 1
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def register(subparsers) -> None:

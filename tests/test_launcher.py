@@ -228,9 +228,10 @@ def test_progress_line_format_and_silence_off_a_terminal():
 def test_up_serves_a_listening_ground_station_until_interrupted(tmp_path):
     with GroundStation.connect("udp:127.0.0.1:0") as gcs:  # listen, as MAVProxy and QGroundControl do
         port = gcs.link.port
+        # Started as a shell starts a background job, with SIGINT ignored: `kill -INT` must still stop it.
         proc = subprocess.Popen([sys.executable, "-m", "taipan", "up", "--realtime", "--gcs-port", str(port),
                                  "--log-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                text=True)
+                                text=True, preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_IGN))
         try:
             gcs.wait_heartbeat(30.0)
             gcs.set_mode("ALT_HOLD")
