@@ -7,13 +7,16 @@ configuration over MAVLink through the ground-station library, arming last), onc
 default) and once with `--no-log` on both, alternating so that a change of machine load hits both alike.
 Timed: from the arm command's acknowledgement (the simulation starts then) until the SITL exits at
 `--duration` simulated seconds, i.e. the lockstep exchange itself, without interpreter start-up (the same
-~1 s either way). Reported: median of the repeats for each, and the overhead with/without - 1.
+~1 s either way). Reported: median of the repeats for each, and the overhead with/without - 1; also the
+CPU seconds the two processes used in all (start-up included; `getrusage` of the reaped children), which
+says what recording costs when the wall time is blurred by other load on a shared machine.
 Target (issue 5): overhead under 25 %.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import resource
 import statistics
 import sys
 import tempfile
@@ -25,9 +28,15 @@ from taipan.launcher import ManagedProcess, RunConfig, autopilot_argv, configure
 TARGET_OVERHEAD = 0.25
 
 
-def lockstep_run_s(cfg: RunConfig, record: bool) -> float:
-    """Wall seconds of one lockstep run's simulation phase."""
+def children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def lockstep_run_s(cfg: RunConfig, record: bool) -> tuple[float, float]:
+    """(wall seconds of one lockstep run's simulation phase, CPU seconds of both processes)."""
     no_log = [] if record else ["--no-log"]
+    cpu_before = children_cpu_s()
     sitl = ManagedProcess("taipan-sitl", sitl_argv(cfg) + no_log, echo_stderr=False)
     autopilot = None
     try:
@@ -42,11 +51,11 @@ def lockstep_run_s(cfg: RunConfig, record: bool) -> float:
             elapsed = time.perf_counter() - started
         if sitl.poll() != 0:
             raise RuntimeError(sitl.describe_exit())
-        return elapsed
     finally:
         sitl.stop()
         if autopilot is not None:
             autopilot.stop()
+    return elapsed, children_cpu_s() - cpu_before
 
 
 def main(argv=None) -> int:
@@ -57,23 +66,30 @@ def main(argv=None) -> int:
     p.add_argument("--json", action="store_true")
     args = p.parse_args(argv)
     times = {True: [], False: []}
+    cpu = {True: [], False: []}
     with tempfile.TemporaryDirectory(prefix="taipan-bench-") as tmp:
         cfg = RunConfig(controller=args.controller, duration_s=args.duration, log_dir=tmp, echo_stderr=False)
         for i in range(args.repeats):
             for record in ((True, False) if i % 2 == 0 else (False, True)):
-                times[record].append(lockstep_run_s(cfg, record))
+                wall, cpu_s = lockstep_run_s(cfg, record)
+                times[record].append(wall)
+                cpu[record].append(cpu_s)
     with_log, without = statistics.median(times[True]), statistics.median(times[False])
     overhead = with_log / without - 1.0
+    cpu_with, cpu_without = statistics.median(cpu[True]), statistics.median(cpu[False])
     result = {"controller": args.controller, "sim_duration_s": args.duration, "repeats": args.repeats,
               "median_wall_s_recording": with_log, "median_wall_s_no_log": without,
-              "overhead": overhead, "target_overhead": TARGET_OVERHEAD, "samples_recording": times[True],
-              "samples_no_log": times[False]}
+              "overhead": overhead, "target_overhead": TARGET_OVERHEAD,
+              "median_cpu_s_recording": cpu_with, "median_cpu_s_no_log": cpu_without,
+              "cpu_overhead": cpu_with / cpu_without - 1.0,
+              "samples_recording": times[True], "samples_no_log": times[False]}
     if args.json:
         print(json.dumps(result, indent=2))
     else:
         print(f"lockstep {args.controller}, {args.duration:g} s simulated, median of {args.repeats}: "
               f"{with_log:.3f} s wall recording, {without:.3f} s without; overhead {overhead:+.1%} "
-              f"(target < {TARGET_OVERHEAD:.0%})")
+              f"(target < {TARGET_OVERHEAD:.0%}); CPU of both processes {cpu_with:.2f} s vs {cpu_without:.2f} s "
+              f"({cpu_with / cpu_without - 1.0:+.1%})")
     return 0
 
 
