@@ -177,6 +177,9 @@ class AutopilotCore:
                 return []  # older than what we acted on: out of order, ignored
             out += self._simulation_restarted()
         self.sensor, self.sensor_time_us, self.sim_started = msg, t, True
+        obs = self.estimator.observation
+        if self.home is None and obs is not None and obs.lat_e7 is not None:
+            self.home = (obs.lat_e7, obs.lon_e7, obs.north, obs.east)
         if not self.lockstep:
             return []
         self.clock_us = t
@@ -392,12 +395,8 @@ class AutopilotCore:
 
     # --- commands
     def _on_command_long(self, msg):
-        return self._command(msg, (msg.param1, msg.param2, msg.param3, msg.param4))
-
-    def _on_command_int(self, msg):
-        return self._command(msg, (msg.param1, msg.param2, msg.param3, msg.param4))
-
-    def _command(self, msg, p) -> list:
+        """COMMAND_LONG and COMMAND_INT alike: none of our commands takes a position (x, y, z)."""
+        p = (msg.param1, msg.param2, msg.param3, msg.param4)
         handler = COMMAND_HANDLERS.get(msg.command)
         out: list = []
         if handler is None:
@@ -407,6 +406,8 @@ class AutopilotCore:
         ack = mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
                                                   msg.get_srcComponent())
         return out + [(GCS, ack)]
+
+    _on_command_int = _on_command_long
 
     def _cmd_arm(self, p):
         if p[0] not in (0.0, 1.0):
@@ -431,7 +432,7 @@ class AutopilotCore:
         return mavlink.MAV_RESULT_ACCEPTED, self._set_mode(int(p[1]))
 
     def _cmd_set_message_interval(self, p):
-        name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
+        name = STREAM_IDS.get(_message_id(p[0]))
         interval = p[1]
         # MESSAGE_INTERVAL reports it as int32 microseconds: longer ones (35 min) cannot be said back.
         if name is None or not math.isfinite(interval) or not -1 <= interval <= 2**31 - 1:
@@ -446,7 +447,7 @@ class AutopilotCore:
         return mavlink.MAV_RESULT_ACCEPTED, []
 
     def _cmd_get_message_interval(self, p):
-        name = STREAM_IDS.get(int(p[0])) if math.isfinite(p[0]) else None
+        name = STREAM_IDS.get(_message_id(p[0]))
         if name is None:
             return mavlink.MAV_RESULT_DENIED, []
         interval = self.intervals[name]
@@ -454,7 +455,7 @@ class AutopilotCore:
             int(p[0]), -1 if interval is None else interval))]
 
     def _cmd_request_message(self, p):
-        msg_id = int(p[0]) if math.isfinite(p[0]) else -1
+        msg_id = _message_id(p[0])
         name = STREAM_IDS.get(msg_id) or ONE_SHOT_IDS.get(msg_id)
         messages = self._build(name) if name else []
         if not messages:
@@ -529,9 +530,7 @@ class AutopilotCore:
 
     def _msg_global_position_int(self):
         o = self.estimator.observation
-        if o is None:
-            return []
-        if o.lat_e7 is None:
+        if o is None or o.lat_e7 is None:
             return []
         lat, lon = o.lat_e7, o.lon_e7
         alt_mm = _int_clip(-o.depth * 1000.0, -2**31, 2**31 - 1)
@@ -575,13 +574,9 @@ class AutopilotCore:
             CAPABILITIES, firmware_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0, [0] * 18)]
 
     def _msg_home_position(self):
-        """Home = where the vehicle was at its first observation with a geodetic position, at the surface
-        (the simulation starts at the local origin); nothing before that."""
+        """Home: where the first frame of the run found the vehicle, at the surface; nothing before."""
         if self.home is None:
-            o = self.estimator.observation
-            if o is None or o.lat_e7 is None:
-                return []
-            self.home = (o.lat_e7, o.lon_e7, o.north, o.east)
+            return []
         lat, lon, north, east = self.home
         return [mavlink.MAVLink_home_position_message(lat, lon, 0, north, east, 0, [1, 0, 0, 0], 0, 0, 0,
                                                       self.clock_us)]
@@ -610,6 +605,11 @@ COMMAND_HANDLERS = {
     mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: AutopilotCore._cmd_capabilities,
     mavlink.MAV_CMD_GET_HOME_POSITION: AutopilotCore._cmd_home,
 }
+
+
+def _message_id(param: float) -> int:
+    """A message id carried in a float command parameter; -1 (no message) if it is not an integer."""
+    return int(param) if math.isfinite(param) and param == int(param) else -1
 
 
 def _param_name(param_id) -> str:

@@ -417,6 +417,9 @@ def test_home_position_needs_a_first_frame():
     assert ack(out, 410) == mavlink.MAV_RESULT_ACCEPTED
     (home,) = of_type(out, "HOME_POSITION")
     assert (home.latitude, home.longitude) == (435200000, 39300000)
+    frame(core, FRAME_US)   # home stays where the run started
+    (again,) = of_type(command(core, mavlink.MAV_CMD_GET_HOME_POSITION), "HOME_POSITION")
+    assert (again.latitude, again.longitude, again.x) == (435200000, 39300000, 0.0)
 
 
 def count_in_one_second(core, kind, start_frame=0):
