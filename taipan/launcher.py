@@ -187,9 +187,24 @@ def controller_number(name: str) -> int:
     return CONTROLLER_NAMES.index(name)
 
 
+def vehicle_params(vehicle: str | None) -> dict[str, float]:
+    """The autopilot parameters that must agree with the simulated vehicle: the fin and propeller scales
+    of HIL_ACTUATOR_CONTROLS, and the trim the speed hold starts from (as `taipan.inprocess` uses it)."""
+    from taipan_sitl.model import TaipanModel
+    from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
+    try:
+        model = TaipanModel(load_vehicle(vehicle or DEFAULT_VEHICLE))
+    except VehicleError as exc:
+        raise LaunchError(str(exc)) from exc
+    return {"FIN_MAX_DEG": math.degrees(model.fin_max_rad), "RPM_MAX": model.rpm_max,
+            "RPM_CRUISE": model.cruise_rpm, "SPD_CRUISE": model.u0}
+
+
 def configure(gcs: GroundStation, cfg: RunConfig) -> None:
     """Everything the run needs, over MAVLink, arming last (the autopilot starts the simulation then)."""
     gcs.wait_heartbeat(GCS_TIMEOUT_S)
+    for name, value in vehicle_params(cfg.vehicle).items():
+        gcs.set_param(name, value)
     gcs.set_param("CTRL_TYPE", controller_number(cfg.controller))
     if cfg.paper:
         gcs.set_param("FIN_LIMIT", 0)
