@@ -170,6 +170,8 @@ def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none", star
                    initial_depth: float | None = None) -> list[str]:
     argv = [sys.executable, "-m", "autopilot", "--sim-port", str(sim_port), "--gcs-port", "0",
             "--gcs-target", gcs_target, "--rate", f"{cfg.rate_hz:g}", "--log-dir", cfg.log_dir]
+    for name, value in vehicle_params(cfg.vehicle).items():
+        argv += ["--param", f"{name}={value!r}"]
     if initial_depth is not None:
         argv += ["--depth", f"{initial_depth:g}"]
     if cfg.realtime:
@@ -189,7 +191,8 @@ def controller_number(name: str) -> int:
 
 def vehicle_params(vehicle: str | None) -> dict[str, float]:
     """The autopilot parameters that must agree with the simulated vehicle: the fin and propeller scales
-    of HIL_ACTUATOR_CONTROLS, and the trim the speed hold starts from (as `taipan.inprocess` uses it)."""
+    of HIL_ACTUATOR_CONTROLS, and the trim the speed hold starts from (as `taipan.inprocess` uses it).
+    They are given on the autopilot's command line, as a vehicle's frame parameters are set at build."""
     from taipan_sitl.model import TaipanModel
     from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
     try:
@@ -203,8 +206,6 @@ def vehicle_params(vehicle: str | None) -> dict[str, float]:
 def configure(gcs: GroundStation, cfg: RunConfig) -> None:
     """Everything the run needs, over MAVLink, arming last (the autopilot starts the simulation then)."""
     gcs.wait_heartbeat(GCS_TIMEOUT_S)
-    for name, value in vehicle_params(cfg.vehicle).items():
-        gcs.set_param(name, value)
     gcs.set_param("CTRL_TYPE", controller_number(cfg.controller))
     if cfg.paper:
         gcs.set_param("FIN_LIMIT", 0)
@@ -264,12 +265,9 @@ class Processes:
     def stop(self) -> dict[str, int]:
         """SITL first (stopping the autopilot first would leave a lockstep SITL waiting for an answer
         until its timeout, then exiting with "autopilot stopped answering"), then the autopilot."""
-        codes = {}
-        if self.sitl.poll() is None:
-            codes["sitl"] = self.sitl.stop()
+        codes = {"sitl": self.sitl.stop()}  # an exited process just gives its code
         if self.autopilot is not None:
             codes["autopilot"] = self.autopilot.stop()
-        codes.setdefault("sitl", self.sitl.stop())
         return codes
 
     def __enter__(self) -> "Processes":
