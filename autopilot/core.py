@@ -509,8 +509,9 @@ class AutopilotCore:
         return (self.clock_us // 1000) & 0xFFFFFFFF
 
     def _msg_sys_status(self):
-        fresh = self.sensor is not None
-        health = SENSORS if fresh else 0
+        # No fence is present, so none is breached: the geofence health bit says so, as ArduPilot's
+        # does (MAVProxy announces "fence breach" on a SYS_STATUS without it).
+        health = (SENSORS if self.sensor is not None else 0) | mavlink.MAV_SYS_STATUS_GEOFENCE
         return [mavlink.MAVLink_sys_status_message(
             SENSORS, SENSORS, health, min(self.loop_load_permille, 1000), 0xFFFF, -1, -1, 0,
             min(self.link_errors, 0xFFFF),
