@@ -3,12 +3,13 @@
     python benchmarks/bench_replay.py [--repeats 5] [--json] [FILE ...]   (default: the golden logs)
 
 For each autopilot log: `taipan.replay.replay_autopilot` end to end (read the MCAP file, decode every
-frame, restore the configuration, step the core, compare), median wall time of the repeats, as control
-steps/s and messages/s (messages = the records replay reads: inputs and recorded answers). Then the same work split into its
-phases, each timed alone (median of the repeats): reading the raw frames, decoding the inputs into
-pymavlink messages, and the rest of the replay loop on frames in memory: `AutopilotCore` handling the
-inputs (and its ticks, in real time) and the answers packed for comparison, which is the autopilot's own
-cost and the floor for any replay ("core-only steps/s"). The golden SITL logs are timed too (`replay_sitl`: physics included).
+frame, restore the configuration, step the core, compare), median time of the repeats, as control
+steps/s and messages/s (messages = the records replay reads: inputs and recorded answers). Then the
+same work split into its phases, each timed alone (median of the repeats): reading the raw frames,
+decoding the inputs into pymavlink messages, and the rest of the replay loop on frames in memory:
+`AutopilotCore` handling the inputs (and its ticks, in real time) and the answers packed for comparison,
+which is the autopilot's own cost and the floor for any replay ("core-only steps/s"). The golden SITL
+logs are timed too (`replay_sitl`: physics included).
 Times are the process's CPU time (`time.process_time`): the machine is shared, and wall time there
 mostly measures the other tenants; `--wall` uses wall-clock time instead.
 Target (issue 5): at least 20,000 control steps per second.

@@ -353,7 +353,8 @@ def _decoded(raw: bytes):
 
 # What an autopilot replay reads: every inbound topic there can be, and the recorded answers. The reader
 # skips the rest (most of a log is GCS telemetry) before copying it.
-AUTOPILOT_TOPICS = frozenset({f"/{link}/in/{cls.msgname}" for link in (SIM, GCS) for cls in mavlink.mavlink_map.values()}
+AUTOPILOT_TOPICS = frozenset({f"/{link}/in/{cls.msgname}" for link in (SIM, GCS)
+                              for cls in mavlink.mavlink_map.values()}
                              | {f"/{SIM}/out/{ACTUATORS}"})
 
 
