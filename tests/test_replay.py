@@ -183,17 +183,41 @@ def test_identity_ignores_only_sequence_and_crc():
 
 # ------------------------------------------------------------------------------------ fresh runs
 
-def test_fresh_lockstep_run_replays(tmp_path):
-    """`taipan run` (two real processes over UDP) leaves logs that replay bit for bit."""
-    result = subprocess.run(
-        [sys.executable, "-m", "taipan", "run", "--controller", "twisting", "--duration", "3",
-         "--log-dir", str(tmp_path), "--json"], capture_output=True, text=True, timeout=120)
-    assert result.returncode == 0, result.stderr
-    logs = json.loads(result.stdout)["logs"]
+def test_fresh_lockstep_run_with_mid_run_changes_replays(tmp_path):
+    """A fresh `taipan run` (`run_sitl`: two real processes over UDP) in which the ground station changes
+    the cruise speed and the depth setpoint while the simulation runs: both logs replay bit for bit, the
+    changes being inputs like any other. (The cruise speed rather than a depth gain: the stern plane is
+    saturated for the first seconds of the dive, so a depth gain changes nothing there.)"""
+    from taipan.launcher import RunConfig, run_sitl
+
+    sent = {}
+
+    def change(gcs, procs):
+        t = gcs.telemetry.vehicle_time_s or 0.0
+        if "gain" not in sent and t >= 1.0:
+            sent["gain"] = gcs.set_param("SPD_CRUISE", 1.2)
+        if "depth" not in sent and t >= 2.0:
+            gcs.set_depth(1.0)
+            sent["depth"] = t
+
+    cfg = RunConfig(controller="supertwisting", duration_s=4.0, log_dir=str(tmp_path), echo_stderr=False)
+    logs = run_sitl(cfg, on_tick=change).logs
+    assert set(sent) == {"gain", "depth"}, "the run ended before the changes could be sent"
     autopilot, sitl = replay_autopilot(logs["autopilot"]), replay_sitl(logs["sitl"])
     assert autopilot.ok, autopilot.summary()
     assert sitl.ok, sitl.summary()
-    assert autopilot.compared == 151   # frames at t = 0 .. 3 s
+    assert autopilot.compared == 201   # frames at t = 0 .. 4 s
+    # The recorded change is what replay applied: with the PARAM_SET rewritten to keep the old speed, the
+    # outputs agree up to the step the change took effect and differ from there, in the propeller.
+    def keep_speed(topic, i, raw):
+        if topic == "/gcs/in/PARAM_SET" and decode_frame(raw).param_id == "SPD_CRUISE":
+            return repack(raw, param_value=1.0)
+        return raw
+
+    kept = replay_autopilot(rewrite_log(Path(logs["autopilot"]), tmp_path / "kept.mcap", frame=keep_speed))
+    assert not kept.ok
+    assert kept.first_mismatch.time_usec >= 1_000_000
+    assert kept.max_difference_field == "controls[2]"
 
 
 def test_crashed_log_replays_up_to_its_torn_tail(tmp_path):
