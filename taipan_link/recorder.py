@@ -34,10 +34,13 @@ from taipan_link.schema import FrameError, frame_to_json
 
 FLUSH_INTERVAL_S = 0.5       # issue 5: at most about 1 s of messages at risk after a SIGKILL
 MAX_QUEUED_FRAMES = 200_000  # ~100 MB of JSON if the writer stalls (e.g. a hung disk); beyond: dropped, counted
-# The writer thread shares the GIL with the control loop. Python hands the GIL to a waiting thread only
-# every 5 ms (sys.getswitchinterval) unless the holder lets go, which could delay a 50 Hz loop's
-# deadline by 5 ms while a batch is written; yielding every 16 frames (~0.5 ms of work) bounds that.
-YIELD_EVERY_FRAMES = 16
+# The writer thread shares the GIL with the control loop. A thread that wants the GIL gets it when the
+# holder blocks, or else after the switch interval (5 ms by default): the control loop, woken by a
+# datagram, could wait up to 5 ms while the writer works through a batch. The recorder lowers the
+# process's switch interval to this (measured in benchmarks/bench_recording.py: the caller's cost per
+# send falls from ~50-80 us to ~30 us while the writer is busy, total CPU unchanged); a process can set
+# its own after creating the recorder.
+WRITER_SWITCH_INTERVAL_S = 0.0002
 FORMAT_VERSION = "1"         # bump when the layout above changes, so readers can say what is incompatible
 RECORDING_METADATA = "taipan.recording"
 DEFAULT_LOG_DIR = "logs"
@@ -151,6 +154,8 @@ class McapRecorder:
                 self._file.close()
                 self.path.unlink(missing_ok=True)
             raise RecordingError(self.path, exc.strerror or str(exc)) from exc
+        if sys.getswitchinterval() > WRITER_SWITCH_INTERVAL_S:
+            sys.setswitchinterval(WRITER_SWITCH_INTERVAL_S)
         self._thread = threading.Thread(target=self._write_loop, name=f"mcap-writer {self.path.name}",
                                         daemon=True)
         self._thread.start()
@@ -246,11 +251,7 @@ class McapRecorder:
 
     def _write_queued(self) -> None:
         queue = self._queue
-        written = 0
         while queue:
-            written += 1
-            if written % YIELD_EVERY_FRAMES == 0:
-                time.sleep(0)   # hand the GIL back now, not at the 5 ms switch interval: see YIELD_EVERY_FRAMES
             item = queue.popleft()
             is_frame = item[0] is not _METADATA
             if self.failure is not None:

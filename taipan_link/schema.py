@@ -85,6 +85,14 @@ def _field_schema(ctype: str, array_length: int, units: str, enum: str, display:
             "description": description}
 
 
+_STRUCT_CODES = {"uint8_t": "B", "int8_t": "b", "uint16_t": "H", "int16_t": "h", "uint32_t": "I",
+                 "int32_t": "i", "uint64_t": "Q", "int64_t": "q", "float": "f", "double": "d", "char": "c"}
+# Float arrays at least this long are formatted once per distinct content and reused while their bytes
+# repeat (covariances are often constant, or all NaN for "unknown"): formatting floats is most of the
+# cost of a frame's JSON.
+CACHED_ARRAY_MIN = 8
+
+
 class MessageCodec:
     """Frame -> JSON for one message type, with the JSON schema that describes the result.
 
@@ -100,27 +108,42 @@ class MessageCodec:
         self._unpacker = msg_class.unpacker
         # array_lengths follows the wire order; fieldnames/fieldtypes follow the XML order.
         array_length = dict(zip(msg_class.ordered_fieldnames, msg_class.array_lengths))
-        # Where each field sits in the unpacked tuple (same arithmetic as pymavlink's decode).
+        ctypes = dict(zip(msg_class.fieldnames, msg_class.fieldtypes))
+        # Where each field sits in the unpacked tuple (same arithmetic as pymavlink's decode) and in the
+        # payload bytes (fields are packed in wire order without padding).
         starts = [sum(msg_class.lengths[:order]) for order in range(len(msg_class.lengths))]
-        slots = []       # index into the unpacked tuple, in JSON order
+        byte_offsets, offset = {}, 0
+        for name in msg_class.ordered_fieldnames:
+            size = struct.calcsize("<" + _STRUCT_CODES[ctypes[name]]) * max(1, array_length[name])
+            byte_offsets[name] = (offset, offset + size)
+            offset += size
+        assert offset == self._unpacker.size, f"{self.name}: payload layout"
+        slots = []       # index into the unpacked tuple, in JSON order (one per %-slot of the template)
         formats = []     # %-format of each slot
         pieces = []      # the JSON text around the slots
         self._char_slots = []
+        self._cached_arrays = []   # (slot, payload byte range, tuple range, %-format of the array)
         properties = {}
         for name, ctype, order in zip(msg_class.fieldnames, msg_class.fieldtypes, msg_class.orders):
             start, length = starts[order], msg_class.lengths[order]
             fmt = {"char": "%s", "float": "%.9g", "double": "%r"}.get(ctype, "%d")
+            array_text = "[" + ", ".join([fmt] * length) + "]"
             if ctype == "char":
                 self._char_slots.append(len(slots))
-            if ctype != "char" and array_length[name] > 0:
-                pieces.append(f'"{name}": [' + ", ".join([fmt] * length) + "]")
+            if ctype in _FLOAT_TYPES and length >= CACHED_ARRAY_MIN:
+                self._cached_arrays.append((len(slots), byte_offsets[name], (start, start + length), array_text))
+                pieces.append(f'"{name}": %s')
+                slots.append(start)          # a placeholder, replaced by the array's text
+                formats.append("%s")
             else:
-                pieces.append(f'"{name}": {fmt}')
-            slots.extend(range(start, start + length))
-            formats.extend([fmt] * length)
+                is_array = ctype != "char" and array_length[name] > 0
+                pieces.append(f'"{name}": ' + (array_text if is_array else fmt))
+                slots.extend(range(start, start + length))
+                formats.extend([fmt] * length)
             properties[name] = _field_schema(
                 ctype, array_length[name], msg_class.fieldunits_by_name.get(name, ""),
                 msg_class.fieldenums_by_name.get(name, ""), msg_class.fielddisplays_by_name.get(name, ""))
+        self._array_cache = [(None, "")] * len(self._cached_arrays)   # (payload bytes, text) of the last
         self._pick = operator.itemgetter(*slots) if len(slots) > 1 else (lambda values: (values[slots[0]],))
         self._float_slots = [i for i, fmt in enumerate(formats) if fmt != "%d" and fmt != "%s"]
         self._formats = formats
@@ -147,42 +170,64 @@ class MessageCodec:
     def schema_bytes(self) -> bytes:
         return json.dumps(self.schema, indent=1).encode()
 
-    def payload_values(self, raw: bytes) -> tuple:
-        """The unpacked payload, zero-padded first (MAVLink 2 trims trailing zero bytes)."""
+    def payload(self, raw: bytes) -> bytes:
+        """The frame's payload, zero-padded to full size (MAVLink 2 trims trailing zero bytes)."""
         header_len = HEADER_LEN_V2 if raw[0] == MAGIC_V2 else HEADER_LEN_V1
-        payload = raw[header_len:header_len + raw[1]]
+        payload = bytes(raw[header_len:header_len + raw[1]])
         size = self._unpacker.size
-        if len(payload) < size:
-            payload = bytes(payload) + bytes(size - len(payload))
-        return self._unpacker.unpack(payload[:size])
+        return payload + bytes(size - len(payload)) if len(payload) < size else payload[:size]
+
+    def payload_values(self, raw: bytes) -> tuple:
+        """The unpacked payload, in wire order."""
+        return self._unpacker.unpack(self.payload(raw))
 
     def to_json(self, raw: bytes) -> bytes:
         """The JSON document for one frame of this type (the frame is trusted to be whole: callers check)."""
-        slot_values = list(self._pick(self.payload_values(raw)))
+        payload = self.payload(raw)
+        values = self._unpacker.unpack(payload)
+        slot_values = list(self._pick(values))
         for i in self._char_slots:
             # The same text pymavlink's message classes give (cut at the first NUL, ASCII).
             slot_values[i] = json.dumps(slot_values[i].split(b"\x00", 1)[0].decode("ascii", errors="replace"))
+        for k, (slot, (first, last), (start, stop), array_format) in enumerate(self._cached_arrays):
+            content = payload[first:last]
+            cached_content, text = self._array_cache[k]
+            if content != cached_content:
+                text = _nulls_for_non_finite(array_format % values[start:stop])
+                self._array_cache[k] = (content, text)   # one assignment: threads see a consistent pair
+            slot_values[slot] = text
         text = self._template % tuple(slot_values)
         if self._float_slots and ("nan" in text or "inf" in text):
-            # NaN / infinity have no JSON form: null. Without strings in the text, only numbers can
-            # spell nan/inf; with strings, format value by value.
+            # Without strings in the text only numbers can spell nan/inf; with strings, value by value.
             if self._char_slots:
                 for i in self._float_slots:
                     value = slot_values[i]
                     slot_values[i] = self._formats[i] % value if math.isfinite(value) else "null"
                 text = self._text_template % tuple(slot_values)
             else:
-                for token, null in _NON_FINITE:
-                    text = text.replace(token, null)
+                text = _nulls_for_non_finite(text)
         _, sysid, compid, seq = frame_header(raw)
         return (f'{text}"_sysid": {sysid}, "_compid": {compid}, "_seq": {seq}, '
                 f'"_raw": "{base64.b64encode(raw).decode()}"}}').encode()
 
 
-# A non-finite number as %-formatting writes it, where a JSON value stands: after "[" or ", ", before
-# "," or "]". Keys are quoted and contain neither spaces nor brackets, so only values match.
-_NON_FINITE = [(f"{before}{word}{after}", f"{before}null{after}")
-               for word in ("-inf", "inf", "nan") for before in (" ", "[") for after in (",", "]")]
+def _nulls_for_non_finite(text: str) -> str:
+    """NaN and infinities as %-formatting writes them -> JSON null, in text holding no strings."""
+    if "nan" in text:
+        for token, null in _NON_FINITE_NAN:
+            text = text.replace(token, null)
+    if "inf" in text:
+        for token, null in _NON_FINITE_INF:
+            text = text.replace(token, null)
+    return text
+
+
+# A non-finite number as %-formatting writes it, where a JSON value stands: after "[" or " " (from
+# ", " or ": "), before "," or "]". Keys are quoted and contain neither spaces nor brackets, so only
+# values match.
+_NON_FINITE_NAN = [(f"{before}nan{after}", f"{before}null{after}") for before in " [" for after in ",]"]
+_NON_FINITE_INF = [(f"{before}{word}{after}", f"{before}null{after}")
+                   for word in ("-inf", "inf") for before in " [" for after in ",]"]
 
 
 @lru_cache(maxsize=None)
