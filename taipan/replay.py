@@ -72,7 +72,8 @@ class ReplayReport:
     first_mismatch: Mismatch | None = None
     max_difference: float = 0.0    # largest |recorded - replayed| over numeric fields of compared messages
     max_difference_field: str | None = None
-    unrecorded_tail: int = 0       # crashed file: outputs produced after the last recorded one
+    unrecorded_tail: int = 0       # outputs produced after the last recorded one that the log could not
+    #                                have (a crashed file's torn chunk; a SITL stopped by a signal)
     wall_time_s: float = 0.0
     notes: list[str] = field(default_factory=list)
 
@@ -99,8 +100,7 @@ class ReplayReport:
         if self.recorded != self.replayed - self.unrecorded_tail:
             lines.append(f"  count differs: {self.recorded} recorded, {self.replayed} replayed")
         if self.unrecorded_tail:
-            lines.append(f"  file is incomplete: {self.unrecorded_tail} outputs after its last recorded one "
-                         "not compared")
+            lines.append(f"  {self.unrecorded_tail} outputs after the last recorded one not compared")
         lines += [f"  note: {n}" for n in self.notes]
         lines.append(f"  replayed in {self.wall_time_s:.3f} s")
         return "\n".join(lines)
@@ -194,7 +194,9 @@ class _Comparator:
         self.recorded: list[bytes] = []
         self.replayed: list[bytes] = []
 
-    def finish(self, complete: bool) -> None:
+    def finish(self, excusable_tail: int = 0) -> None:
+        """Compare; up to `excusable_tail` outputs beyond the recorded ones are the log's end, not a
+        disagreement."""
         r = self.report
         r.recorded, r.replayed = len(self.recorded), len(self.replayed)
         for index, (rec, rep) in enumerate(zip(self.recorded, self.replayed)):
@@ -220,8 +222,8 @@ class _Comparator:
             if r.first_mismatch is None:
                 r.first_mismatch = Mismatch(index, rec_name, rec_fields.get("time_usec"), differing)
         extra = r.replayed - r.recorded
-        if not complete and extra > 0:
-            r.unrecorded_tail = extra   # lost with the torn chunk of a crashed file, not a disagreement
+        if 0 < extra <= excusable_tail:
+            r.unrecorded_tail = extra
 
 
 # ------------------------------------------------------------------------------------------- metadata
@@ -368,7 +370,11 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
     compare = feed_autopilot(core, read_frames(path, AUTOPILOT_TOPICS), report)
     if report.complete:
         _check_read_whole(path, f"/{SIM}/out/{ACTUATORS}", len(compare.recorded))
-    compare.finish(report.complete)
+    # A crashed file loses the frames of its torn chunk: answers to the last inputs may be missing.
+    compare.finish(excusable_tail=0 if report.complete else len(compare.replayed))
+    if report.unrecorded_tail:
+        report.notes.append("the file is incomplete (no footer): the answers to its last inputs were lost "
+                            "with the torn chunk")
     report.wall_time_s = time.perf_counter() - started
     return report
 
@@ -418,6 +424,7 @@ class _RecordedLink:
         self._on_exhausted = on_exhausted
         self.sent: list[bytes] = []
         self.received = 0
+        self.sent_at_last_input = 0
 
     def send(self, msg) -> bool:
         self.sent.append(bytes(msg.pack(self._mav)))
@@ -430,6 +437,7 @@ class _RecordedLink:
             self._on_exhausted()
             return []
         self.received += 1
+        self.sent_at_last_input = len(self.sent)
         return [_decoded(raw)]
 
 
@@ -512,7 +520,14 @@ def replay_sitl(path: Path | str) -> ReplayReport:
                                                               for f in recorded))
     compare = _Comparator(report, identity=bytes)   # the SITL's whole stream is deterministic: every byte
     compare.recorded, compare.replayed = recorded, link.sent
-    compare.finish(report.complete)
+    # Frames sent after the last input the SITL received exist only if the recorded run stopped before
+    # sending them (a signal between an answer and the next frame), or were lost with a torn chunk.
+    after_last_input = len(link.sent) - link.sent_at_last_input
+    compare.finish(excusable_tail=len(link.sent) if not report.complete else
+                   after_last_input if len(recorded) >= link.sent_at_last_input else 0)
+    if report.unrecorded_tail:
+        report.notes.append("the recorded run ended before sending the frames the replay produced after its "
+                            "last input" if report.complete else "the file is incomplete (no footer)")
     report.wall_time_s = time.perf_counter() - started
     return report
 

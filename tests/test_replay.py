@@ -39,7 +39,7 @@ def golden(controller: str, kind: str = "autopilot") -> Path:
 
 def rewrite_log(src: Path, dst: Path, metadata=None, frame=None) -> Path:
     """Copy an MCAP log record by record with the mcap library. `metadata(name, dict) -> dict | None`
-    (None drops the record) and `frame(topic, index_in_topic, raw) -> raw` change what they are given."""
+    and `frame(topic, index_in_topic, raw) -> raw | None` change what they are given (None drops it)."""
     counts: dict[str, int] = {}
     with open(src, "rb") as stream, open(dst, "wb") as out:
         reader = make_reader(stream)
@@ -63,6 +63,8 @@ def rewrite_log(src: Path, dst: Path, metadata=None, frame=None) -> Path:
                 document = json.loads(data)
                 raw = base64.b64decode(document["_raw"])
                 new = frame(channel.topic, index, raw)
+                if new is None:
+                    continue
                 if new != raw:
                     document["_raw"] = base64.b64encode(new).decode()
                     data = json.dumps(document).encode()
@@ -229,6 +231,26 @@ def test_crashed_log_replays_up_to_its_torn_tail(tmp_path):
     assert not report.complete
     assert report.ok, report.summary()
     assert 0 < report.compared < 1001
+
+
+def test_sitl_log_stopped_between_answer_and_frame_replays(tmp_path):
+    """A SITL stopped by a signal after an answer, before its next frame (`taipan up` ends so): the
+    replay integrates on and sends one more frame, which the log cannot have; not a disagreement."""
+    source = golden("pd", "sitl")
+    last = 999
+    state = {"stopped": False, "dropped_out": 0}
+
+    def stop_after_answer(topic, i, raw):
+        if state["stopped"]:
+            state["dropped_out"] += "/out/" in topic
+            return None
+        state["stopped"] = topic == "/sim/in/HIL_ACTUATOR_CONTROLS" and i == last
+        return raw
+
+    report = replay_sitl(rewrite_log(source, tmp_path / "stopped.mcap", frame=stop_after_answer))
+    assert report.ok, report.summary()
+    assert report.unrecorded_tail == state["dropped_out"] > 0
+    assert report.control_steps == last + 1
 
 
 def test_damaged_complete_log_is_refused_not_half_compared(tmp_path):
