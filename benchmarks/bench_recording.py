@@ -2,8 +2,9 @@
 
     python benchmarks/bench_recording.py [--quick]
 
-1. Caller cost: `link.send(msg)` with and without a recorder (median over repeats, microseconds per
-   message). The caller only queues the frame; encoding and writing happen on the writer thread.
+1. Caller cost: `link.send(msg)` with and without a recorder, in a tight loop (median over repeats,
+   microseconds per message). The caller only queues the frame, but in a tight loop the writer thread
+   competes for the GIL, so this is the whole cost per message of one saturated process.
 2. Writer throughput: frames recorded per second, from the first `record()` until `close()` has
    written the summary (the writer thread's whole job, alone on the process).
 3. Lockstep exchange: two processes on loopback play the sim-link protocol with no model and no
@@ -70,17 +71,18 @@ def caller_cost_us(recorder: McapRecorder | None, messages: int, repeats: int) -
     return statistics.median(samples)
 
 
-def writer_throughput(path: Path, frames: int) -> float:
+def writer_throughput(path: Path, frames: int) -> tuple[float, float]:
+    """(frames per second of wall time, CPU microseconds per frame) from the first record() to close()."""
     mav = mavlink.MAVLink(None, 1, 1)
     raw = [m.pack(mav) for m in sim_frame(0)] + [actuator(0).pack(mav)]
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     recorder = McapRecorder(path)
     for i in range(frames):
         recorder.record("in" if i % 4 != 3 else "out", "sim", raw[i % 4])
     recorder.close()
-    elapsed = time.perf_counter() - start
+    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     assert recorder.recorded == frames and recorder.ok, recorder.health
-    return frames / elapsed
+    return frames / elapsed, cpu / frames * 1e6
 
 
 def run_peer(port: int, log: str | None) -> None:
@@ -173,9 +175,9 @@ def main() -> int:
         recorder.close()
         print(f"caller cost per send: {alone:.2f} us alone, {recorded:.2f} us with recording "
               f"(ratio {recorded / alone:.2f}; median of {repeats} x {messages})")
-        rate = writer_throughput(tmp / "throughput.mcap", frames)
-        print(f"writer throughput: {rate:,.0f} frames/s recorded end to end ({frames} frames, "
-              f"{1e6 / rate:.1f} us each on the writer thread)")
+        rate, cpu_us = writer_throughput(tmp / "throughput.mcap", frames)
+        print(f"writer throughput: {rate:,.0f} frames/s recorded end to end ({frames} frames; "
+              f"{cpu_us:.1f} us of CPU each, caller and writer thread together)")
         runs = 3
         bare = statistics.median(lockstep_steps_per_s(steps, None) for _ in range(runs))
         with_rec = []
