@@ -599,5 +599,5 @@ def register(subparsers) -> None:
                    help="replay with an autopilot parameter changed from the recorded value (repeatable); "
                    "the outputs are then expected to differ")
     p.add_argument("--regenerate-golden", action="store_true",
-                   help=f"rewrite logs/golden/ from fresh lockstep runs (same as `{REGENERATE_HINT}`)")
+                   help=f"rewrite logs/golden/ from fresh runs of the paper scenario (same as `{REGENERATE_HINT}`)")
     p.set_defaults(func=replay_command)
