@@ -410,3 +410,25 @@ def test_every_message_type_of_the_dialect_records_faithfully_and_matches_its_sc
         assert_json_matches_frame(record.data)
         document = dict(record.data, _raw="AA==")           # the schema describes the stored JSON text
         validators[record.topic].validate(document)
+
+
+def test_a_real_run_leaves_one_complete_faithful_log_per_process(tmp_path):
+    """Issue 5 acceptance through the real launcher and processes: one complete MCAP per process that
+    mcap's reader reads, every raw frame equal to its JSON, and every HIL_ACTUATOR_CONTROLS the
+    autopilot sent in the SITL's log as received, byte for byte, in the same order."""
+    log_dir = tmp_path / "logs"
+    run = subprocess.run([sys.executable, "-m", "taipan", "run", "--controller", "smc", "--duration", "3",
+                          "--log-dir", str(log_dir), "--json"], capture_output=True, text=True, timeout=180)
+    assert run.returncode == 0, run.stderr
+    logs = json.loads(run.stdout)["logs"]
+    assert sorted(p.name for p in log_dir.iterdir()) == sorted(Path(p).name for p in logs.values())
+    for path in logs.values():
+        assert is_complete(path)
+        with open(path, "rb") as stream:
+            assert sum(1 for _ in make_reader(stream).iter_messages()) == summarize(path).message_count
+        for record in iter_records(path):
+            assert_json_matches_frame(record.data)
+    sent = [r.data["_raw"] for r in iter_records(logs["autopilot"], ["/sim/out/HIL_ACTUATOR_CONTROLS"])]
+    received = [r.data["_raw"] for r in iter_records(logs["sitl"], ["/sim/in/HIL_ACTUATOR_CONTROLS"])]
+    assert len(sent) >= 3 * 50 and received == sent                # 50 Hz for 3 s, plus the t = 0 frame
+    assert read_metadata(logs["autopilot"])["taipan.recording"]["format_version"] == "1"
