@@ -55,7 +55,7 @@ OWN_PARAMS = (
            "SITL's --paper)", "DESIGN.md §3: every comparison also runs unsaturated", integer=True),
     ranged("RPM_MAX", 1525.0, 1.0, 10000.0, "propeller speed at controls[2] = 1 (rpm)",
            "taipan2003 propeller.rpm_max (MSS remus100.m n_max)"),
-    ranged("RPM_CRUISE", 1013.8912, 1.0, 10000.0, "propeller speed giving SPD_CRUISE at trim (rpm), the "
+    ranged("RPM_CRUISE", 1013.8912216159465, 1.0, 10000.0, "propeller speed giving SPD_CRUISE at trim (rpm), the "
            "speed hold's feed-forward", "taipan2003: TaipanModel.cruise_rpm"),
     ranged("SPD_CRUISE", 1.0, 0.1, 3.0, "cruise speed held by the propeller (m/s)",
            "paper §II.B: u0 = 1 m/s"),

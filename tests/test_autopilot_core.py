@@ -166,8 +166,7 @@ def test_vehicle_parameter_defaults_match_the_default_vehicle():
     assert math.radians(p.get("FIN_MAX_DEG")) == pytest.approx(model.fin_max_rad, rel=1e-12)
     assert p.get("RPM_MAX") == model.rpm_max
     assert p.get("SPD_CRUISE") == model.u0
-    # RPM_CRUISE is written with 4 decimals: 1e-4 rpm is 1e-7 of it, below float32 resolution on the wire.
-    assert p.get("RPM_CRUISE") == pytest.approx(model.cruise_rpm, abs=1e-4)
+    assert p.get("RPM_CRUISE") == pytest.approx(model.cruise_rpm, rel=1e-15)  # written in full
 
 
 # ------------------------------------------------------------------ control and parameter changes
@@ -241,7 +240,7 @@ def test_stabilize_holds_heading_and_speed_with_neutral_stern_planes():
     assert c[0] == 0.0
     # heading 0.1 rad off: HDG_KP * 0.1 rad of rudder, normalised (r = 0)
     assert c[1] == pytest.approx(2.0 * 0.1 / math.radians(20.0), rel=1e-5)
-    assert c[2] > 1013.89 / 1525.0  # slower than cruise: more than the feed-forward
+    assert c[2] > 1013.8912216159465 / 1525.0  # slower than cruise: more than the feed-forward
 
 
 def test_surface_mode_drives_to_zero_depth_but_keeps_the_setpoint():

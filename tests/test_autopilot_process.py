@@ -120,8 +120,8 @@ def test_closed_loop_at_the_ends_of_the_rate_range(pair, rate):
     traj = depth_trajectory(log)
     assert [t for t, _ in traj] == [round(k * 1e6 / rate) for k in range(2 * rate + 1)]
     # The same law in process at the same rate (ALT_HOLD = DepthHold, taken from autopilot.depth_hold):
-    # the two processes differ only by float32 on the wire (ODOMETRY in, controls out) and RPM_CRUISE's
-    # 4 decimals, ~1e-6 m over 2 s; 1e-4 m would still catch a dropped or repeated frame (~1e-2 m).
+    # the two processes differ only by float32 on the wire (ODOMETRY in, controls out), ~1e-6 m over
+    # 2 s; 1e-4 m would still catch a dropped or repeated frame (~1e-2 m).
     model = TaipanModel()
     sim = Simulation(model, rate)
     hold = DepthHold(make_controller("smc", rate), model.cruise_rpm, model.u0)

@@ -21,7 +21,7 @@ from taipan_sitl.model import TaipanModel
 from taipan_sitl.process import EXIT_DIVERGED, EXIT_PEER_LOST, PAPER_FIN_BOUND, Sitl, command_from_controls, pressure_hpa
 
 NEUTRAL = [0.0] * 16
-CRUISE = [0.0, 0.0, 1013.8912 / 1525.0] + [0.0] * 13   # the trim rpm, normalised
+CRUISE = [0.0, 0.0, 1013.8912216159465 / 1525.0] + [0.0] * 13   # the trim rpm, normalised
 
 
 def start_sitl(tmp_path, *flags):
