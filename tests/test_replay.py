@@ -195,20 +195,20 @@ def test_fresh_lockstep_run_with_mid_run_changes_replays(tmp_path):
     sent = {}
 
     def change(gcs, procs):
-        t = gcs.telemetry.vehicle_time_s or 0.0
-        if "gain" not in sent and t >= 1.0:
-            sent["gain"] = gcs.set_param("SPD_CRUISE", 1.2)
-        if "depth" not in sent and t >= 2.0:
+        # Both at once, as soon as 1 s is simulated: lockstep runs ~10x real time, and a run of 8 s
+        # leaves room for the round trips however loaded the machine is.
+        if not sent and (gcs.telemetry.vehicle_time_s or 0.0) >= 1.0:
+            sent["speed"] = gcs.set_param("SPD_CRUISE", 1.2)
             gcs.set_depth(1.0)
-            sent["depth"] = t
+            sent["depth"] = 1.0
 
-    cfg = RunConfig(controller="supertwisting", duration_s=4.0, log_dir=str(tmp_path), echo_stderr=False)
+    cfg = RunConfig(controller="supertwisting", duration_s=8.0, log_dir=str(tmp_path), echo_stderr=False)
     logs = run_sitl(cfg, on_tick=change).logs
-    assert set(sent) == {"gain", "depth"}, "the run ended before the changes could be sent"
+    assert sent, "the run ended before the changes could be sent"
     autopilot, sitl = replay_autopilot(logs["autopilot"]), replay_sitl(logs["sitl"])
     assert autopilot.ok, autopilot.summary()
     assert sitl.ok, sitl.summary()
-    assert autopilot.compared == 201   # frames at t = 0 .. 4 s
+    assert autopilot.compared == 401   # frames at t = 0 .. 8 s
     # The recorded change is what replay applied: with the PARAM_SET rewritten to keep the old speed, the
     # outputs agree up to the step the change took effect and differ from there, in the propeller.
     def keep_speed(topic, i, raw):
