@@ -253,7 +253,9 @@ def test_up_serves_a_listening_ground_station_until_interrupted(tmp_path):
 def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
     """The real-process runner fills the same records, so the comparison's metrics agree. Tolerance: one
     control period (0.02 s) on times; 0.2 % otherwise, since Super-Twisting's amplified float32 rounding
-    (see FIN_TOL_RAD) moves its summed fin travel by about 0.05 %."""
+    (see FIN_TOL_RAD) moves its summed fin travel. Saturated fins: in paper mode Super-Twisting's discrete
+    chattering settles into a different pattern once rounding differs (docs/usage.md), which moves its
+    chattering metrics though the depths stay within 0.4 mm."""
     import dataclasses
 
     from taipan.compare import build_report
@@ -262,13 +264,17 @@ def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
 
     vehicle = load_vehicle(DEFAULT_VEHICLE)
     scenario = dataclasses.replace(get_scenario("paper"), duration_s=15.0)
-    controllers, modes = ("smc", "supertwisting"), ("paper",)
+    controllers, modes = ("smc", "supertwisting"), ("saturated",)
     via_sitl = run_via_sitl(vehicle, [scenario], controllers, modes, jobs=2, log_dir=str(tmp_path))
     in_process = run_in_process(vehicle, [scenario], controllers, modes)
     assert [tr.source for tr in via_sitl] == ["sitl", "sitl"]
     assert [len(tr.t) for tr in via_sitl] == [len(tr.t) for tr in in_process] == [750, 750]
     for a, b in zip(build_report(via_sitl)["runs"], build_report(in_process)["runs"]):
         assert (a["controller"], a["mode"]) == (b["controller"], b["mode"])
+        # The one metric that differs by design: the process records the command as sent, clipped at
+        # the fin limit (HIL_ACTUATOR_CONTROLS is +-1), the in-process record the law's unclipped value.
+        assert a["metrics"].pop("peak_delta_s_cmd_deg") == pytest.approx(20.0)
+        b["metrics"].pop("peak_delta_s_cmd_deg")
         for key, value in b["metrics"].items():
             other = a["metrics"][key]
             if isinstance(value, float):

@@ -1,9 +1,10 @@
-"""MAVProxy, run headless as a user would, against `taipan up` (issue 4's acceptance).
+"""MAVProxy, run headless as a user would, and MAVSDK, against `taipan up` (issue 4's acceptance).
 
 `mavproxy.py --master=udp:127.0.0.1:PORT` listens where the autopilot sends its telemetry; the test types
 MAVProxy commands on its standard input (`param show`, `param set`, `mode ALT_HOLD`, `arm throttle`,
 `status`) and reads what MAVProxy prints, as a person at the console does. Skipped only when MAVProxy is
-not installed (`pip install MAVProxy`: plain pip, nothing else needed).
+not installed (`pip install MAVProxy`: plain pip, nothing else needed). The MAVSDK test uses MAVSDK's
+native Python binding (`pip install mavsdk`, version 4) and is skipped without it.
 """
 import queue
 import re
@@ -113,3 +114,57 @@ def test_mavproxy_lists_and_sets_parameters_arms_switches_to_alt_hold_and_sees_t
     answers = [r.data["param_value"] for r in iter_records(log, ["/gcs/out/PARAM_VALUE"])
                if r.data["param_id"] == "SMC_ETA"]
     assert 1.5 in answers
+
+
+def _mavsdk():
+    """MAVSDK's native Python binding (`pip install mavsdk`, 4.x: it ships its own libmavsdk), or None."""
+    try:
+        from mavsdk import ComponentType, Configuration, Mavsdk
+        from mavsdk.plugins.action import Action
+        from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
+        from mavsdk.plugins.param import Param
+        from mavsdk.plugins.telemetry import Telemetry
+    except ImportError:
+        return None
+    return ComponentType, Configuration, Mavsdk, Action, MavlinkDirect, MavlinkMessage, Param, Telemetry
+
+
+@pytest.mark.skipif(_mavsdk() is None, reason="MAVSDK 4 is not installed (pip install mavsdk)")
+def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(tmp_path):
+    import json
+
+    ComponentType, Configuration, Mavsdk, Action, MavlinkDirect, MavlinkMessage, Param, Telemetry = _mavsdk()
+    port = free_udp_port()
+    up = subprocess.Popen([sys.executable, "-m", "taipan", "up", "--realtime", "--gcs-port", str(port),
+                           "--log-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        sdk.add_any_connection(f"udpin://127.0.0.1:{port}")  # listens, like MAVProxy's udp:
+        vehicle = sdk.first_autopilot(30.0)
+        assert vehicle is not None, "MAVSDK found no autopilot"
+        param = Param(vehicle)
+        param.set_param_float("SMC_ETA", 2.0)
+        assert param.get_param_float("SMC_ETA") == 2.0
+        # MAVSDK's flight modes are PX4's; ArduSub's ALT_HOLD and the depth go as raw MAVLink.
+        direct = MavlinkDirect(vehicle)
+        send = lambda name, **fields: direct.send_message(MavlinkMessage(
+            message_name=name, target_system_id=1, target_component_id=1,
+            fields_json=json.dumps({"target_system": 1, "target_component": 1, **fields})))
+        send("COMMAND_LONG", command=176, confirmation=0, param1=1, param2=2, param3=0, param4=0, param5=0,
+             param6=0, param7=0)
+        send("SET_POSITION_TARGET_LOCAL_NED", time_boot_ms=0, coordinate_frame=1, type_mask=3579, x=0, y=0,
+             z=1.0, vx=0, vy=0, vz=0, afx=0, afy=0, afz=0, yaw=0, yaw_rate=0)
+        Action(vehicle).arm()
+        telemetry = Telemetry(vehicle)
+        deadline = time.monotonic() + 30.0
+        while not telemetry.position().relative_altitude_m <= -0.05 and time.monotonic() < deadline:
+            time.sleep(0.2)  # (NaN until MAVSDK has a position)
+        assert telemetry.position().relative_altitude_m <= -0.05  # relative altitude = -depth
+        assert telemetry.armed()
+    finally:
+        up.send_signal(signal.SIGINT)
+        out, err = up.communicate(timeout=30)
+    assert up.returncode == 0, err
+    log = re.search(r"log autopilot: (\S+)", out)[1]
+    modes = [r.data["custom_mode"] for r in iter_records(log, ["/gcs/out/HEARTBEAT"])]
+    assert 2 in modes  # the autopilot itself reported ALT_HOLD
