@@ -21,11 +21,11 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.estimator import GroundTruthEstimator
 from taipan.trajectory import SERIES, Trajectory
 from taipan_link import iter_records, read_metadata
+from taipan_link.schema import decode_frame
 
 # The replayed simulator must give the recorded depths to this: ODOMETRY carries float32, whose spacing
 # near 2 m is 2.4e-7 m; 1e-5 m leaves room for that and nothing else (a wrong vehicle is off by cm).
@@ -36,13 +36,6 @@ SIM_TOPICS = ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_C
 
 class LogError(ValueError):
     """A log that cannot give a trajectory (missing messages, replay mismatch)."""
-
-
-def _decode(raw: bytes):
-    """The pymavlink message of one recorded frame (exactly what the process sent or received)."""
-    parser = mavlink.MAVLink(None)
-    parser.robust_parsing = True
-    return parser.parse_char(raw)
 
 
 def read_autopilot_log(path: str | Path) -> dict:
@@ -72,7 +65,7 @@ def read_autopilot_log(path: str | Path) -> dict:
     for record in iter_records(path, SIM_TOPICS):
         data = record.data
         if record.msg_name == "ODOMETRY":
-            estimator.update(_decode(data["_raw"]))
+            estimator.update(decode_frame(data["_raw"]))
         elif record.msg_name == "HIL_SENSOR":
             if frame is not None and data["time_usec"] == frame[0]:
                 continue  # the SITL re-sent a frame: the autopilot answered it again, identically

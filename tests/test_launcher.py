@@ -26,6 +26,7 @@ from taipan.inprocess import make_plant, run_one
 from taipan.launcher import LaunchError, RunConfig, run_sitl
 from taipan.metrics import SETTLE_BAND
 from taipan.progress import Progress, format_progress
+from taipan.replay import frame_identity
 from taipan.scenarios import get_scenario
 from taipan.via_sitl import trajectory_from_logs
 from taipan_link import iter_records
@@ -103,10 +104,10 @@ def _run(tmp_path, controller="smc", duration=12.0, **kw):
     return run_sitl(cfg, **kw)
 
 
-def _sim_link_payloads(log, topic):
-    # Payload and message id, without the header's sequence number (the autopilot's idle heartbeats
-    # before the first frame are wall-clock timed, so the count of frames before it may differ).
-    return [r.data["_raw"][7:-2] for r in iter_records(log, [topic])]
+def _sim_link_frames(log, topic):
+    # Whole frames but their sequence number and CRC: the autopilot's idle heartbeats before the first
+    # frame are wall-clock timed, so how many frames precede the run may differ.
+    return [frame_identity(r.data["_raw"]) for r in iter_records(log, [topic])]
 
 
 @pytest.fixture(scope="module")
@@ -121,7 +122,7 @@ def test_two_lockstep_runs_are_identical(baseline, tmp_path):
                                       err_msg=key)
     for topic, log in (("/sim/out/HIL_ACTUATOR_CONTROLS", "autopilot"), ("/sim/out/ODOMETRY", "sitl"),
                        ("/sim/out/HIL_SENSOR", "sitl")):
-        first, second = _sim_link_payloads(baseline.logs[log], topic), _sim_link_payloads(again.logs[log], topic)
+        first, second = _sim_link_frames(baseline.logs[log], topic), _sim_link_frames(again.logs[log], topic)
         assert len(first) == 601 and first == second, topic
 
 
