@@ -10,8 +10,8 @@ stamped with simulation time), holding what the autopilot saw and did:
   (a lower rate is held between samples, as the autopilot holds its command).
 
 The fin angle the stern planes actually had is the simulator's internal state and is on no MAVLink
-message, so in lockstep it is recovered by replaying the simulator (`taipan_sitl.simulation`, the same
-vehicle file, checked by its sha256) on the commands it received; the replay must reproduce the recorded
+message, so in lockstep it is recovered by replaying the simulator (`taipan_sitl.simulation`, on the
+vehicle as recorded in the SITL's log) on the commands it received; the replay must reproduce the recorded
 depth to float32 precision, or the log is refused. In real time the frames and the commands are not in
 lockstep, so no replay is possible: delta_s is then the commanded angle (meta["delta_s_source"] says so).
 """
@@ -97,18 +97,20 @@ def replay_fins(sitl_log: str | Path, run: dict, controls_by_frame: np.ndarray,
                 recorded_z: np.ndarray) -> tuple[np.ndarray, float]:
     """The stern-plane angle at each frame, by replaying the simulator on the commands it received;
     also the largest depth difference between the replay and the recording."""
+    from taipan.replay import ReplayError, restore_vehicle
     from taipan_sitl import model as mdl
     from taipan_sitl.process import command_from_controls
     from taipan_sitl.simulation import Simulation
-    from taipan_sitl.vehicle import load_vehicle
 
-    vehicle_meta, run_meta = run["taipan.vehicle"], run["taipan.run"]
-    vehicle = load_vehicle(vehicle_meta["path"])
-    if vehicle.sha256 != vehicle_meta["sha256"]:
-        raise LogError(f"{sitl_log}: vehicle file {vehicle_meta['path']} changed since the run")
+    try:  # the vehicle as recorded (its parameters are in the log), whatever its file says today
+        vehicle = restore_vehicle(run, [])
+    except ReplayError as exc:
+        raise LogError(f"{sitl_log}: {exc}") from exc
+    run_meta = run["taipan.run"]
     paper = run_meta["paper"] == "true"
     model = mdl.TaipanModel(vehicle, ideal_fins=paper)
-    sim = Simulation(model, float(run_meta["rate_hz"]), state=model.trim_state(depth=float(run_meta["initial_depth"])))
+    sim = Simulation(model, float(run_meta["rate_hz"]),
+                     state=model.trim_state(depth=float(run_meta["initial_depth"])))
     command = model.trim_command()
     n = len(recorded_z)
     fins, replayed_z = np.empty(n), np.empty(n)

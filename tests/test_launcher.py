@@ -28,8 +28,8 @@ from taipan.metrics import SETTLE_BAND
 from taipan.progress import Progress, format_progress
 from taipan.replay import frame_identity
 from taipan.scenarios import get_scenario
-from taipan.via_sitl import trajectory_from_logs
-from taipan_link import iter_records
+from taipan.via_sitl import LogError, read_autopilot_log, replay_fins, trajectory_from_logs
+from taipan_link import iter_records, read_metadata
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, load_vehicle
 
 # Simulated seconds per controller, enough to be inside the settling band of taipan.metrics (2 % of the
@@ -135,8 +135,7 @@ def test_parameter_changed_mid_run_changes_the_control(baseline, tmp_path):
             gcs.set_param("CTRL_TYPE", CONTROLLER_NAMES.index("pd"))
             sent.append(gcs.telemetry.vehicle_time_s)
 
-    changed = _run(tmp_path, on_tick=switch).trajectory
-    base = baseline.trajectory
+    changed, base = _run(tmp_path, on_tick=switch).trajectory, baseline.trajectory
     assert sent, "the run ended before the change could be sent"
     differs = np.nonzero(changed.delta_s_cmd != base.delta_s_cmd)[0]
     k = differs[0]
@@ -152,6 +151,19 @@ def test_parameter_changed_mid_run_changes_the_control(baseline, tmp_path):
     np.testing.assert_allclose(changed.delta_s_cmd[k:], expected, atol=1e-6)  # float32 on the wire
     assert np.all(changed.sigma[k:] == 0.0)  # PD has no sliding variable
     assert np.max(np.abs(changed.delta_s_cmd[k:] - base.delta_s_cmd[k:])) > 0.01  # a real change
+
+
+def test_the_fin_replay_refuses_a_log_it_does_not_reproduce(baseline):
+    """The recorded commands replayed on another fin model (ideal fins instead of the saturated ones the
+    run had) miss the recorded depths: the trajectory builder refuses instead of inventing fin angles."""
+    cols = read_autopilot_log(baseline.logs["autopilot"])
+    controls = np.column_stack([cols["stern"], cols["rudder"], cols["propeller"]])
+    run = read_metadata(baseline.logs["sitl"])
+    fins, error = replay_fins(baseline.logs["sitl"], run, controls, cols["z"])
+    assert error < 1e-6 and np.max(np.abs(fins)) == pytest.approx(math.radians(20.0))
+    run["taipan.run"] = {**run["taipan.run"], "paper": "true"}
+    with pytest.raises(LogError, match="replaying the simulator misses the recorded depth"):
+        replay_fins(baseline.logs["sitl"], run, controls, cols["z"])
 
 
 def test_a_dead_autopilot_fails_the_run_and_leaves_no_process(tmp_path):
