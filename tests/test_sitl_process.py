@@ -18,7 +18,9 @@ from taipan.launcher import ManagedProcess
 from taipan_link import reader
 from taipan_link.udp import MavlinkUdpLink
 from taipan_sitl.model import TaipanModel
-from taipan_sitl.process import EXIT_DIVERGED, EXIT_PEER_LOST, PAPER_FIN_BOUND, Sitl, command_from_controls, pressure_hpa
+from taipan_sitl.process import (EXIT_DIVERGED, EXIT_PEER_LOST, GRAVITY, MAG_NED_GAUSS, PAPER_FIN_BOUND, Sitl,
+                                 command_from_controls, frame_messages, pressure_hpa, rotation_body_to_ned)
+from taipan_sitl.simulation import Simulation
 
 NEUTRAL = [0.0] * 16
 CRUISE = [0.0, 0.0, 1013.8912216159465 / 1525.0] + [0.0] * 13   # the trim rpm, normalised
@@ -128,6 +130,35 @@ def test_frame_times_are_k_over_rate_at_any_supported_rate(sitl, rate, step_us):
 def test_pressure_follows_depth_with_seawater_density():
     # 1025 kg/m^3 and standard gravity (DESIGN.md §2): 3 m of sea water is 301.55 hPa.
     assert pressure_hpa(3.0) - pressure_hpa(0.0) == pytest.approx(1025 * 9.80665 * 3 / 100, rel=1e-12)
+
+
+def test_accelerometer_is_the_specific_force_of_the_simulated_motion():
+    # During a dive (fins down, pitching and heaving), R f_body + g must equal the NED acceleration seen
+    # in the frames' own velocities. Forward difference over 2 ms against the derivative at t: the
+    # acceleration changes by < 1e-3 m/s^2 in that time here; float32 velocities add < 1e-4.
+    model = TaipanModel()
+    sim = Simulation(model, 500.0)
+    command = np.array([0.2, 0.05, model.cruise_rpm])
+    for _ in range(500):                     # 1 s into the manoeuvre: w, q, theta, r all non-zero
+        sim.advance(command)
+    _, odo0, sensor0 = frame_messages(model, sim.state, command, 0)
+    rot = rotation_body_to_ned(*odo0.q)
+    v0 = rot @ [odo0.vx, odo0.vy, odo0.vz]
+    sim.advance(command)
+    _, odo1, _ = frame_messages(model, sim.state, command, 2000)
+    v1 = rotation_body_to_ned(*odo1.q) @ [odo1.vx, odo1.vy, odo1.vz]
+    a_ned = (v1 - v0) / 0.002
+    f_ned = rot @ [sensor0.xacc, sensor0.yacc, sensor0.zacc]
+    np.testing.assert_allclose(f_ned + [0, 0, GRAVITY], a_ned, atol=2e-3)
+    assert np.linalg.norm(a_ned) > 0.02      # a manoeuvre, not a vehicle at rest (100x the tolerance)
+
+
+def test_magnetometer_is_the_earth_field_in_body_axes():
+    model = TaipanModel()
+    east = model.trim_state(heading=math.pi / 2)   # nose east: body x = east, body y = south
+    *_, sensor = frame_messages(model, east, model.trim_command(), 0)
+    n, e, d = MAG_NED_GAUSS
+    assert (sensor.xmag, sensor.ymag, sensor.zmag) == pytest.approx((e, -n, d), abs=1e-6)
 
 
 def test_initial_depth_and_its_pressure(sitl):
