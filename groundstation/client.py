@@ -153,7 +153,7 @@ class GroundStation:
         self.target_system: int | None = None
         self.target_component: int = mavlink.MAV_COMP_ID_AUTOPILOT1
         self.params: dict[str, float] = {}
-        self._last_seq: int | None = None
+        self._last_seq: dict[int, int] = {}  # component id -> last sequence number
         self._last_gcs_heartbeat = -math.inf
         self._listeners: list[Callable] = []
         self.latest: dict[str, object] = {}   # message type -> the last one received
@@ -198,17 +198,18 @@ class GroundStation:
     def _from_vehicle(self, msg) -> bool:
         if msg.get_type() == "BAD_DATA":
             return False
-        if self.target_system is None:
-            return msg.get_type() == "HEARTBEAT" and msg.get_srcSystem() != GCS_SYSTEM_ID
+        if self.target_system is None:  # lock onto the first vehicle, never onto another ground station
+            return (msg.get_type() == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS
+                    and msg.get_srcSystem() != GCS_SYSTEM_ID)
         return msg.get_srcSystem() == self.target_system
 
     def _update(self, msg) -> None:
         t = self.telemetry
         t.received += 1
-        seq = msg.get_seq()
-        if self._last_seq is not None:
-            t.lost += (seq - self._last_seq - 1) % 256
-        self._last_seq = seq
+        source, seq = msg.get_srcComponent(), msg.get_seq()  # each component numbers its own messages
+        if source in self._last_seq:
+            t.lost += (seq - self._last_seq[source] - 1) % 256
+        self._last_seq[source] = seq
         kind = msg.get_type()
         self.latest[kind] = msg
         self._arrivals[kind] = self._arrivals.get(kind, 0) + 1
