@@ -122,6 +122,8 @@ class AutopilotCore:
         self.next_due: dict[str, int] = {}
         self._statustext_id = 0
         self.home: tuple | None = None
+        self._frames_lost = False    # reported that the SITL went quiet, not yet back
+        self._ticks_on_frame = 0     # real time: control ticks since the last new frame
         self._hold = paramdefs.build_depth_hold(self.params.values(), self.rate_hz)
         self._built_key = self._hold_key()
         self._params_version = self.params.version
@@ -139,11 +141,24 @@ class AutopilotCore:
         """Real time: one scheduler deadline. Runs the control step on the latest observation."""
         self.clock_us = int(now_us)
         out = []
+        if self.sim_started and not self._frames_lost:
+            # A second of ticks on one frame: the SITL has gone quiet (the tick counts, not the wall).
+            self._ticks_on_frame += 1
+            if self._ticks_on_frame > self.rate_hz:
+                out += self.frames_stopped()
         if self._sim_link_open():
             out += self._control_step()
             out += self._sim_heartbeat()
             out.append((SIM, self._actuator_message(self.sensor_time_us or 0)))
         return out + self._due_telemetry()
+
+    def frames_stopped(self) -> list[tuple[str, object]]:
+        """The frames stopped coming (lockstep: the process saw a wall second without one): tell the GCS,
+        once until they come back."""
+        if self._frames_lost:
+            return []
+        self._frames_lost = True
+        return self._text(mavlink.MAV_SEVERITY_WARNING, "no frames from the SITL for 1 s")
 
     def idle(self, sim_hello: bool = True) -> list[tuple[str, object]]:
         """No frames flowing (before the first, or the SITL went quiet): a heartbeat on each link.
@@ -177,11 +192,15 @@ class AutopilotCore:
                 return []  # older than what we acted on: out of order, ignored
             out += self._simulation_restarted()
         self.sensor, self.sensor_time_us, self.sim_started = msg, t, True
+        self._ticks_on_frame = 0
+        if self._frames_lost:
+            self._frames_lost = False
+            out += self._text(mavlink.MAV_SEVERITY_NOTICE, "frames from the SITL again")
         obs = self.estimator.observation
         if self.home is None and obs is not None and obs.lat_e7 is not None:
             self.home = (obs.lat_e7, obs.lon_e7, obs.north, obs.east)
         if not self.lockstep:
-            return []
+            return out
         self.clock_us = t
         # Control ticks fall on k / rate in sim time; frames in between repeat the last command.
         if t >= self._next_tick_us:

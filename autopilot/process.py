@@ -128,6 +128,8 @@ class AutopilotProcess:
             if self._service(SIM, LOCKSTEP_POLL_S):
                 last_frame = time.monotonic()
             now = time.monotonic()
+            if self.core.sim_started and now - last_frame > FRAME_SILENCE_S:
+                self._send(self.core.frames_stopped())   # says so once per silence
             if now - last_frame > FRAME_SILENCE_S and now >= next_idle:
                 # One hello a second at most, however it was triggered (arming sends one at once).
                 self._send(self.core.idle(sim_hello=now - self.last_sim_send >= IDLE_HEARTBEAT_S))

@@ -287,6 +287,16 @@ def test_a_restarted_simulation_is_followed_from_t_0():
     assert of_type(out, "HEARTBEAT")                 # telemetry schedule restarted with the clock
 
 
+def test_real_time_tells_the_gcs_once_when_frames_stop_and_when_they_resume():
+    core = AutopilotCore(lockstep=False)
+    frame(core, 0)
+    said = []
+    for k in range(1, 120):   # 50 Hz ticks, no new frame after the first: quiet after 1 s of ticks
+        said += texts(core.tick(k * FRAME_US))
+    assert said == ["no frames from the SITL for 1 s"]
+    assert texts(frame(core, 20 * FRAME_US)) == ["frames from the SITL again"]
+
+
 def test_out_of_order_frame_is_ignored():
     core = armed_core()
     frame(core, 0)
