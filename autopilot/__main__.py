@@ -89,6 +89,10 @@ def main(argv: list[str] | None = None) -> int:
     if args.list_params:
         print(core.params.describe())
         return 0
+    if args.realtime and args.rt_priority:
+        # Before the recorder starts its writer thread, which inherits the policy: a writer left at
+        # ordinary priority, preempted while it holds the GIL, would hold up the loop (inversion).
+        set_realtime_priority(args.rt_priority)
     recorder = None
     if not args.no_log:
         metadata = {
@@ -127,8 +131,6 @@ def main(argv: list[str] | None = None) -> int:
         # The recorder's writer thread holds the GIL while it encodes; a loop woken at its deadline
         # would wait up to the 5 ms default switch interval for it. 0.5 ms bounds that wait.
         sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
-        if args.rt_priority:
-            set_realtime_priority(args.rt_priority)
     process = AutopilotProcess(core, sim_link, gcs_link, recorder)
 
     def stop(signum, frame):
