@@ -5,6 +5,7 @@ The ground station here is a bare MAVLink endpoint the test drives message by me
 """
 import math
 import signal
+import socket
 import sys
 import time
 
@@ -160,9 +161,9 @@ def test_garbage_and_bad_messages_change_nothing_in_either_process(pair):
         sitl_log, ap_log = sitl.read_tag("LOG"), ap.read_tag("LOG")
         gcs.dive(2.0)
         if garbage:   # while the dive runs: junk, and well-formed messages with bad values
-            intruder = MavlinkUdpLink("x", remote=gcs.link.remote, source_system=7)
+            intruder = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
             for _ in range(20):
-                intruder._sock.sendto(b"\xfd\xff\x00garbage" * 3, gcs.link.remote)
+                intruder.sendto(b"\xfd\xff\x00garbage" * 3, gcs.link.remote)
                 gcs.link.send(mavlink.MAVLink_param_set_message(1, 1, b"SMC_PHI", math.nan, 9))
                 gcs.link.send(mavlink.MAVLink_command_long_message(1, 1, 176, 0, *[math.nan] * 7))
                 gcs.set_depth(math.nan)
@@ -186,9 +187,10 @@ def test_bad_actuator_packet_from_a_stranger_does_not_hijack_or_stall_the_sitl(t
     # message is out of scope, docs/mavlink.md).
     gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= 1000)
     stranger = StandIn(sim_port)
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     for k in range(10):
         stranger.answer(k * 20_000 + 1, [math.nan] * 16)   # echoes no frame: stale, and NaN
-        stranger.link._sock.sendto(b"not mavlink at all", ("127.0.0.1", sim_port))
+        raw.sendto(b"not mavlink at all", ("127.0.0.1", sim_port))
         time.sleep(0.01)
     try:
         assert sitl.proc.wait(60) == 0
@@ -200,6 +202,7 @@ def test_bad_actuator_packet_from_a_stranger_does_not_hijack_or_stall_the_sitl(t
     assert "10 bad datagrams" in tail and "10 stale answers" in tail
     assert stranger.receive(0.2, until=None) == []   # frames kept going to the autopilot, not to us
     stranger.close()
+    raw.close()
 
 
 def test_autopilot_stopping_makes_the_sitl_report_and_exit_non_zero(pair):

@@ -4,8 +4,10 @@ The stand-in autopilot is a `MavlinkUdpLink` the test steers message by message,
 (wait for the autopilot, frame order, lockstep handshake, rejected commands, peer loss) is seen from
 outside exactly as the real autopilot sees it. Ephemeral ports throughout: tests run in parallel.
 """
+import io
 import math
 import signal
+import socket
 import sys
 import threading
 import time
@@ -174,9 +176,9 @@ def test_initial_depth_and_its_pressure(sitl):
 def test_garbage_and_bad_commands_neither_crash_nor_stall(sitl, tmp_path):
     proc, ap = sitl("--duration", "0.2")
     ap.hello()
-    raw = MavlinkUdpLink("raw", remote=("127.0.0.1", ap.link.remote[1]))
+    raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     t = ap.receive()[-1].time_usec
-    raw._sock.sendto(b"\xfd\x09garbage-not-mavlink", ap.link.remote)   # a corrupt datagram
+    raw.sendto(b"\xfd\x09garbage-not-mavlink", ap.link.remote)   # a corrupt datagram
     ap.answer(t, [math.nan] + [0.0] * 15)                                 # NaN: rejected, counted
     t = ap.receive()[-1].time_usec
     assert t == 20_000                       # a rejected answer still ends the wait: no stall
@@ -224,7 +226,8 @@ def test_peer_loss_sets_fins_neutral_and_propeller_off_and_bad_commands_hold_the
     # In process (same code, a real UDP link each side) to look at the command the model receives.
     model = TaipanModel()
     link = MavlinkUdpLink("sim", bind=("127.0.0.1", 0))
-    sim = Sitl(model, link, timeout_s=0.3, stderr=open("/dev/null", "w"))
+    said = io.StringIO()
+    sim = Sitl(model, link, timeout_s=0.3, stderr=said)
     thread, result = run_in_thread(sim)
     ap = StandIn(link.port)
     ap.hello()
@@ -239,6 +242,7 @@ def test_peer_loss_sets_fins_neutral_and_propeller_off_and_bad_commands_hold_the
     assert result["code"] == EXIT_PEER_LOST
     assert list(sim.command) == [0.0, 0.0, 0.0]
     assert sim.stats.rejected_commands == 1 and sim.stats.peer_lost == 1
+    assert "actuator command rejected" in said.getvalue() and "stopped answering" in said.getvalue()
     link.close()
     ap.close()
 
@@ -256,7 +260,7 @@ def test_paper_mode_accepts_fins_beyond_the_limit_but_not_without_bound():
 def test_a_diverging_simulation_is_reported_and_stopped_not_crashed():
     # Paper mode at the bound: 35 rad of stern plane is no vehicle; the integration leaves the numbers.
     link = MavlinkUdpLink("sim", bind=("127.0.0.1", 0))
-    sim = Sitl(TaipanModel(ideal_fins=True), link, stderr=open("/dev/null", "w"))
+    sim = Sitl(TaipanModel(ideal_fins=True), link, stderr=io.StringIO())
     thread, result = run_in_thread(sim)
     ap = StandIn(link.port)
     ap.hello()
