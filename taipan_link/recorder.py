@@ -36,11 +36,12 @@ FLUSH_INTERVAL_S = 0.5       # issue 5: at most about 1 s of messages at risk af
 MAX_QUEUED_FRAMES = 200_000  # ~100 MB of JSON if the writer stalls (e.g. a hung disk); beyond: dropped, counted
 # The writer thread shares the GIL with the control loop. A thread that wants the GIL gets it when the
 # holder blocks, or else after the switch interval (5 ms by default): the control loop, woken by a
-# datagram, could wait up to 5 ms while the writer works through a batch. The recorder lowers the
-# process's switch interval to this (measured in benchmarks/bench_recording.py: the caller's cost per
-# send falls from ~50-80 us to ~30 us while the writer is busy, total CPU unchanged); a process can set
-# its own after creating the recorder.
-WRITER_SWITCH_INTERVAL_S = 0.0002
+# datagram, could wait that long while the writer works through a batch. The recorder lowers the
+# process's switch interval to this; a process can set its own after creating the recorder. Measured
+# (benchmarks/bench_recording.py's lockstep exchange, median of 6 runs on the shared machine): 3,200
+# steps/s without recording; with recording 1,600 at 0.2 ms, 2,050 at 0.05 ms, 2,000 at 0.02 ms;
+# total CPU per frame unchanged.
+WRITER_SWITCH_INTERVAL_S = 0.00005
 FORMAT_VERSION = "1"         # bump when the layout above changes, so readers can say what is incompatible
 RECORDING_METADATA = "taipan.recording"
 DEFAULT_LOG_DIR = "logs"
