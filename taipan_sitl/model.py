@@ -11,14 +11,16 @@ Equations, every coefficient's source and the calibration are in docs/model.md. 
 
 State (leading batch dimension allowed): NED position, unit quaternion (scalar first), body velocities
 u v w p q r, actuator states (stern-plane and rudder angles, propeller rpm). The derivative is written
-in component form without trig, so the SAME function body runs on Python floats (one vehicle, fast) and
-on numpy columns (N vehicles at once).
+in component form without trig, so the SAME function bodies run on Python floats (one vehicle, fast), on
+numpy columns (derivatives and forces of N vehicles at once) and, compiled by numba, in the batch RK4
+loop (N vehicles stepped at once; docs/model.md §7).
 
 Signs: delta_s > 0 pitches the nose down (dives); delta_r > 0 pushes the stern to starboard and turns
 the nose to port (r < 0), Prestero's and MSS remus100's convention, the mirror image of delta_s.
 """
 from __future__ import annotations
 
+import functools
 import math
 
 import numpy as np
@@ -62,7 +64,9 @@ class TaipanModel:
         # Thrust balances axial drag at u0 (the only surge forces at level, steady trim).
         self.cruise_rpm = math.sqrt(-p["Xuu"] * self.u0 * abs(self.u0) / p["thrust_coeff"])
         self.lift = self._calibrate_lift()
-        self._forces, self._rates = _build_equations(p, self.mass_matrix, self.lift, self.ideal_fins)
+        self._forces, self._rates, self._step = _build_equations(p, self.mass_matrix, self.lift,
+                                                                 self.ideal_fins)
+        self._batch_step = None       # compiled on first use: numba's import and JIT cost seconds
 
     # -- states ------------------------------------------------------------------------------------------
     def trim_state(self, depth: float = 0.0, heading: float = 0.0) -> np.ndarray:
@@ -136,30 +140,14 @@ class TaipanModel:
         if state.ndim == 1:
             return np.array(self._rk4_single(state.tolist(), command, dt))
         targets = self._batch_targets(command, state.shape[0])
-        out = _rk4_columns(self._rates, np.ascontiguousarray(state.T), targets, dt).T
-        out[..., QUAT] /= np.sqrt(np.sum(out[..., QUAT] ** 2, axis=-1, keepdims=True))
-        if self.ideal_fins:
-            out[..., FIN_S], out[..., FIN_R] = targets[0], targets[1]
-        else:
-            np.clip(out[..., FIN_S:FIN_R + 1], -self.fin_max_rad, self.fin_max_rad,
-                    out=out[..., FIN_S:FIN_R + 1])
-        return out
+        if self._batch_step is None:
+            self._batch_step = _compile_batch_step(self._forces, self._rates, self._step)
+        return self._batch_step(np.ascontiguousarray(state), *(np.ascontiguousarray(t) for t in targets),
+                                float(dt))
 
-    def _rk4_single(self, s: list, command, dt: float) -> list:
+    def _rk4_single(self, s, command, dt: float) -> tuple:
         """The one-vehicle path on Python floats (numpy calls cost ~1 us each, more than the physics)."""
-        targets = self.actuator_targets(command)
-        out = _rk4_floats(self._rates, s, targets, dt)
-        e0, e1, e2, e3 = out[QUAT_W:QUAT_Z + 1]
-        scale = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
-        out[QUAT_W:QUAT_Z + 1] = e0 * scale, e1 * scale, e2 * scale, e3 * scale
-        if self.ideal_fins:
-            # Paper mode: the fins are where they were commanded, instantly.
-            out[FIN_S], out[FIN_R] = targets[0], targets[1]
-        else:
-            limit = self.fin_max_rad
-            out[FIN_S] = _clip(out[FIN_S], limit)
-            out[FIN_R] = _clip(out[FIN_R], limit)
-        return out
+        return self._step(s, self.actuator_targets(command), dt)
 
     # -- calibration -------------------------------------------------------------------------------------
     def _calibrate_lift(self) -> dict[str, float]:
@@ -169,7 +157,7 @@ class TaipanModel:
         lateral mirror -m u0 r) is the paper's separate term, so it is added to the Zq target."""
         p = self.vehicle.params
         zero = dict.fromkeys(("zuw", "zuq", "muw", "muq", "yuv", "yur", "nuv", "nur"), 0.0)
-        forces, _ = _build_equations(p, self.mass_matrix, zero, ideal_fins=True)
+        forces, _, _ = _build_equations(p, self.mass_matrix, zero, ideal_fins=True)
         trim = self.trim_state().tolist()
 
         def total(force_index: int, state_index: int) -> float:
@@ -195,8 +183,10 @@ def central_difference(f, x0: float, h: float) -> float:
 
 
 def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float], ideal_fins: bool):
-    """Bind every constant as a closure variable (fast local access) and return (forces, rates).
-    Constants are plain floats: numpy scalars would make every single-vehicle operation ~5x slower."""
+    """Bind every constant as a closure variable (fast local access) and return (forces, rates, step).
+    Constants are plain floats: numpy scalars would make every single-vehicle operation ~5x slower.
+    The bodies use only what both Python and numba run (floats, tuples, abs, math.sqrt), so the batch
+    path compiles these very functions (_compile_batch_step)."""
     lon = np.linalg.inv(mm[np.ix_([0, 2, 4], [0, 2, 4])]).tolist()
     lat = np.linalg.inv(mm[np.ix_([1, 3, 5], [1, 3, 5])]).tolist()
     mm = mm.tolist()
@@ -224,8 +214,8 @@ def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float]
     kt = p["thrust_coeff"]
     net_weight = p["weight"] - p["buoyancy"]
     w_zg = p["weight"] * p["zg"]
-    inv_servo, inv_motor, rate_max = 1.0 / p["servo_tau"], 1.0 / p["motor_tau"], math.radians(
-        p["rate_max_deg_s"])
+    inv_servo, inv_motor = 1.0 / p["servo_tau"], 1.0 / p["motor_tau"]
+    rate_max, fin_max = math.radians(p["rate_max_deg_s"]), math.radians(p["max_deg"])
 
     def forces(s, fin_s, fin_r, gx, gy, gz):
         """Generalized forces [X Y Z K M N]; (gx, gy, gz) is the down direction in body axes."""
@@ -281,7 +271,53 @@ def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float]
                 t20 * fy + t21 * mx + t22 * mz,
                 dfs, dfr, (trpm - rpm) * inv_motor)
 
-    return forces, rates
+    def step(s, targets, h):
+        """One classical RK4 step of one vehicle (16 floats in a sequence; returns a tuple): quaternion
+        renormalised (a projection, which keeps the step fourth-order), fin angles held inside their end
+        stops, or in paper mode where they were commanded."""
+        h2 = 0.5 * h
+        k1 = rates(s, targets)
+        k2 = rates(_stage(s, h2, k1), targets)
+        k3 = rates(_stage(s, h2, k2), targets)
+        k4 = rates(_stage(s, h, k3), targets)
+        n, e, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = _stage(s, h / 6.0,
+                                                                         _rk4_slope(k1, k2, k3, k4))
+        scale = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
+        if ideal_fins:
+            fs, fr = targets[0], targets[1]
+        else:
+            fs, fr = _clip(fs, fin_max), _clip(fr, fin_max)
+        return (n, e, d, e0 * scale, e1 * scale, e2 * scale, e3 * scale, u, v, w, pr, q, r, fs, fr, rpm)
+
+    return forces, rates, step
+
+
+# One vehicle's RK4 stages, written out: numba has no tuple comprehension, and in Python this form is
+# also twice as fast as a list comprehension over zip (~1.5 us against ~3 us here).
+def _as_tuple(s):
+    """The 16 states of one vehicle (a row of the batch: numba unpacks tuples much faster than arrays)."""
+    return (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14],
+            s[15])
+
+
+def _stage(s, h, k):
+    """s + h k, element by element (16 states)."""
+    return (s[0] + h * k[0], s[1] + h * k[1], s[2] + h * k[2], s[3] + h * k[3], s[4] + h * k[4],
+            s[5] + h * k[5], s[6] + h * k[6], s[7] + h * k[7], s[8] + h * k[8], s[9] + h * k[9],
+            s[10] + h * k[10], s[11] + h * k[11], s[12] + h * k[12], s[13] + h * k[13],
+            s[14] + h * k[14], s[15] + h * k[15])
+
+
+def _rk4_slope(k1, k2, k3, k4):
+    """k1 + 2 (k2 + k3) + k4, element by element (16 states)."""
+    return (k1[0] + 2.0 * (k2[0] + k3[0]) + k4[0], k1[1] + 2.0 * (k2[1] + k3[1]) + k4[1],
+            k1[2] + 2.0 * (k2[2] + k3[2]) + k4[2], k1[3] + 2.0 * (k2[3] + k3[3]) + k4[3],
+            k1[4] + 2.0 * (k2[4] + k3[4]) + k4[4], k1[5] + 2.0 * (k2[5] + k3[5]) + k4[5],
+            k1[6] + 2.0 * (k2[6] + k3[6]) + k4[6], k1[7] + 2.0 * (k2[7] + k3[7]) + k4[7],
+            k1[8] + 2.0 * (k2[8] + k3[8]) + k4[8], k1[9] + 2.0 * (k2[9] + k3[9]) + k4[9],
+            k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10], k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11],
+            k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12], k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13],
+            k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14], k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15])
 
 
 def rotation(e0, e1, e2, e3):
@@ -303,24 +339,42 @@ def _clip(x, limit):
     return np.clip(x, -limit, limit)
 
 
-def _rk4_floats(rates, s: list, targets, h: float) -> list:
-    h2 = 0.5 * h
-    k1 = rates(s, targets)
-    k2 = rates([a + h2 * b for a, b in zip(s, k1)], targets)
-    k3 = rates([a + h2 * b for a, b in zip(s, k2)], targets)
-    k4 = rates([a + h * b for a, b in zip(s, k3)], targets)
-    h6 = h / 6.0
-    return [a + h6 * (b1 + 2.0 * (b2 + b3) + b4) for a, b1, b2, b3, b4 in zip(s, k1, k2, k3, k4)]
+def _compile_batch_step(forces, rates, step):
+    """The batch RK4: a compiled loop over the vehicles that calls the one-vehicle `step` of
+    _build_equations, compiled by numba from the same Python function (register_jitable leaves the
+    Python function as it is and lets numba compile it where compiled code calls it). No fastmath: numba
+    then keeps Python's IEEE operations in source order, and each vehicle's step is bit for bit the
+    one-vehicle path's. cache=True keeps the machine code in __pycache__ between processes; its key
+    hashes the closure, so every vehicle and fin mode gets its own entry."""
+    numba = _numba()
+    for function in (forces, rates, step):
+        numba.extending.register_jitable(function)
+
+    @numba.njit(cache=True)
+    def step_all(states, fin_s, fin_r, rpm, h):
+        out = np.empty_like(states)
+        for i in range(states.shape[0]):
+            new = step(_as_tuple(states[i]), (fin_s[i], fin_r[i], rpm[i]), h)
+            for j in range(N_STATES):
+                out[i, j] = new[j]
+        return out
+
+    return step_all
 
 
-def _rk4_columns(rates, s: np.ndarray, targets, h: float) -> np.ndarray:
-    """RK4 on a (N_STATES, N) array: the stage sums are whole-array operations."""
-    h2 = 0.5 * h
-    k1 = np.array(rates(list(s), targets))
-    k2 = np.array(rates(list(s + h2 * k1), targets))
-    k3 = np.array(rates(list(s + h2 * k2), targets))
-    k4 = np.array(rates(list(s + h * k3), targets))
-    return s + (h / 6.0) * (k1 + 2.0 * (k2 + k3) + k4)
+@functools.cache
+def _numba():
+    """Import numba (only the batch path needs it) and let it compile the module's float helpers."""
+    try:
+        import numba
+        import numba.extending
+    except ImportError as error:
+        raise ImportError("stepping a batch of vehicles (state (N, N_STATES)) needs numba: "
+                          "pip install 'numba>=0.60'") from error
+
+    for helper in (rotation, _clip, _as_tuple, _stage, _rk4_slope):
+        numba.extending.register_jitable(helper)
+    return numba
 
 
 def _checked_state(state) -> np.ndarray:

@@ -98,7 +98,7 @@ def test_coriolis_terms_do_no_work():
     for key in ("Xuu", "Zww", "Zqq", "Mww", "Mqq", "Kpp", "Zuu_delta", "Muu_delta"):
         p[key] = 0.0
     zero = dict.fromkeys(("zuw", "zuq", "muw", "muq", "yuv", "yur", "nuv", "nur"), 0.0)
-    forces, _ = _build_equations(p, mass_matrix(p), zero, ideal_fins=True)
+    forces = _build_equations(p, mass_matrix(p), zero, ideal_fins=True)[0]
     rng = np.random.default_rng(2)
     for _ in range(20):
         s = np.zeros(N_STATES)
