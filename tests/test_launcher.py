@@ -40,12 +40,12 @@ REACH_M = SETTLE_BAND * 2.0
 
 # Process run against in-process run of the same model, controller and rate. The one difference is that
 # the autopilot process observes the state through ODOMETRY's float32 (relative rounding 6e-8) where the
-# in-process loop uses float64; the closed loop is stable, so the gap stays at that order (measured:
-# z <= 2.1e-7 m, theta <= 6e-8 rad over 60 s). The tolerances are 50x those measurements; Super-Twisting's
-# |sigma|^0.5 term has an infinite slope at sigma = 0, which amplifies the rounding in the fin command
-# (measured 2.9e-4 rad in paper mode), hence its looser fin tolerance.
-STATE_TOL = {"z": 1e-5, "theta": 3e-6, "q": 2e-4, "w": 5e-5, "u": 1e-5}
-FIN_TOL_RAD = {"pd": 1e-5, "smc": 1e-5, "twisting": 1e-5, "supertwisting": 2e-3}
+# in-process loop uses float64; the closed loop is stable, so the gap stays at that order. Measured over
+# 60 s with saturated fins, worst of the four: z 1.3e-7 m, theta 1.3e-8 rad, q 4.1e-8 rad/s, w 1.1e-8 m/s,
+# u 6.1e-8 m/s, fin angle 2.3e-7 rad (Super-Twisting 1.2e-6 rad: its |sigma|^0.5 term has an infinite
+# slope at sigma = 0 and amplifies the rounding). The tolerances leave a factor of 20 to 100 on those.
+STATE_TOL = {"z": 1e-5, "theta": 1e-6, "q": 2e-6, "w": 1e-6, "u": 5e-6}
+FIN_TOL_RAD = {"pd": 1e-5, "smc": 1e-5, "twisting": 1e-5, "supertwisting": 1e-4}
 
 
 def taipan(*args, timeout=180, **kw):
