@@ -1,6 +1,8 @@
 """The nonlinear model's physics: trim, rest, release, symmetry, agreement with its linearisation where it
 should and departure where it should not, RK4 order, actuator limits, batch = single, bad input."""
 import math
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -255,19 +257,58 @@ def test_propeller_rpm_follows_with_lag_and_is_limited(model):
 # --- batch, determinism, bad input -----------------------------------------------------------------
 @pytest.mark.parametrize("ideal", [False, True])
 def test_batch_steps_equal_single_steps(ideal):
+    """The batch RK4 is the one-vehicle step compiled by numba (no fastmath: the same IEEE operations in
+    the same order), so it must agree bit for bit, also over many steps through fin saturation. The batch
+    derivatives run the same equations on numpy columns, where only rounding may differ (1e-12 of
+    rates of order 1)."""
     m = TaipanModel(ideal_fins=ideal)
     rng = np.random.default_rng(1)
-    states = np.tile(m.trim_state(), (6, 1))
-    states[:, VEL_W:RATE_R + 1] += rng.normal(0, 0.2, (6, 4))
-    states[:, QUAT] = [quaternion_from_euler(*rng.normal(0, 0.5, 3)) for _ in range(6)]
-    commands = np.column_stack([rng.normal(0, 0.4, 6), rng.normal(0, 0.4, 6), rng.uniform(0, 1500, 6)])
-    batch = m.rk4_step(states, commands, DT)
-    single = np.array([m.rk4_step(s, c, DT) for s, c in zip(states, commands)])
-    np.testing.assert_allclose(batch, single, rtol=0, atol=1e-13)
+    n = 6
+    states = np.tile(m.trim_state(), (n, 1))
+    states[:, VEL_W:RATE_R + 1] += rng.normal(0, 0.2, (n, 4))
+    states[:, QUAT] = [quaternion_from_euler(*rng.normal(0, 0.5, 3)) for _ in range(n)]
+    # |delta| ~ 0.4 rad: beyond the fin limit for some, so saturation and the rate limit are exercised.
+    commands = np.column_stack([rng.normal(0, 0.4, n), rng.normal(0, 0.4, n), rng.uniform(0, 1500, n)])
+    batch, single = states, list(states)
+    for _ in range(50):
+        batch = m.rk4_step(batch, commands, DT)
+        single = [m.rk4_step(s, c, DT) for s, c in zip(single, commands)]
+        assert (batch == np.array(single)).all()
     shared = m.rk4_step(states, commands[0], DT)            # one command for the whole batch
-    np.testing.assert_allclose(shared, [m.rk4_step(s, commands[0], DT) for s in states], atol=1e-13)
+    assert (shared == [m.rk4_step(s, commands[0], DT) for s in states]).all()
+    strided = np.repeat(states, 2, axis=1)[:, ::2]          # a non-contiguous view of the same states
+    assert (m.rk4_step(strided, commands, DT) == m.rk4_step(states, commands, DT)).all()
     np.testing.assert_allclose(m.derivatives(states, commands),
                                [m.derivatives(s, c) for s, c in zip(states, commands)], atol=1e-12)
+
+
+def run_python(code: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+
+
+def test_one_vehicle_never_imports_numba_and_the_batch_without_it_says_so():
+    """numba's import and JIT cost seconds: a one-vehicle user (the SITL, the tests) must not pay them.
+    Without numba the one-vehicle path still works and the batch path says what it needs."""
+    one_vehicle = (
+        "import sys\n"
+        "from taipan_sitl.model import TaipanModel\n"
+        "from taipan_sitl.simulation import Simulation\n"
+        "m = TaipanModel()\n"
+        "Simulation(m, 50.0).advance(m.trim_command())\n"
+        "m.rk4_step(m.trim_state(), m.trim_command(), 0.01)\n")
+    done = run_python(one_vehicle + "assert 'numba' not in sys.modules, 'numba imported'\n")
+    assert done.returncode == 0, done.stderr
+    no_numba = run_python(
+        "import sys\n"
+        "sys.modules['numba'] = None     # what a machine without numba gives: ImportError\n"
+        + one_vehicle +
+        "import numpy as np\n"
+        "try:\n"
+        "    m.rk4_step(np.tile(m.trim_state(), (2, 1)), m.trim_command(), 0.01)\n"
+        "except ImportError as error:\n"
+        "    print(error)\n")
+    assert no_numba.returncode == 0, no_numba.stderr
+    assert "needs numba" in no_numba.stdout
 
 
 def test_same_inputs_same_outputs(model):
