@@ -1,15 +1,21 @@
 """Physics benchmark: RK4 steps per second for one vehicle, and vehicle-steps per second when the same
-model steps N vehicles at once (state (N, N_STATES)).
+model steps N vehicles at once (state (N, N_STATES)); and what the batch path's first call costs.
 
-    python benchmarks/bench_physics.py [--vehicles 1000] [--repeats 7]
+    python benchmarks/bench_physics.py [--vehicles 1000] [--repeats 7] [--skip-first-call]
 
 Targets (issue 2): one vehicle <= 50 us per RK4 step; >= 1e6 vehicle-steps/s at N = 1000.
 Each figure is the median over repeats of a timed block (the machine is shared: the median resists
-another process stealing a core for a moment)."""
+another process stealing a core for a moment). The batch path is the one-vehicle step compiled by numba
+on first use; its first-call cost is measured in fresh processes with an empty and then a filled numba
+cache (NUMBA_CACHE_DIR in a temporary directory, so the repository's cache is not touched)."""
 from __future__ import annotations
 
 import argparse
+import os
 import statistics
+import subprocess
+import sys
+import tempfile
 import time
 
 import numpy as np
@@ -28,10 +34,36 @@ def median_seconds(block, repeats: int) -> float:
     return statistics.median(times)
 
 
+FIRST_BATCH_CALL = """
+import time
+t0 = time.perf_counter()
+import numba, numba.extending
+t1 = time.perf_counter()
+import numpy as np
+from taipan_sitl.model import TaipanModel
+m = TaipanModel()
+states = np.tile(m.trim_state(), (4, 1))
+t2 = time.perf_counter()
+m.rk4_step(states, m.trim_command(), 0.01)
+print(t1 - t0, time.perf_counter() - t2)
+"""
+
+
+def first_batch_call(cache_dir: str) -> tuple[float, float]:
+    """(numba's import, the first batch rk4_step after it) in seconds, in a fresh process."""
+    env = dict(os.environ, NUMBA_CACHE_DIR=cache_dir)
+    done = subprocess.run([sys.executable, "-c", FIRST_BATCH_CALL], env=env, capture_output=True,
+                          text=True, check=True)
+    numba_import, first_call = done.stdout.split()
+    return float(numba_import), float(first_call)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--vehicles", type=int, default=1000)
     parser.add_argument("--repeats", type=int, default=7)
+    parser.add_argument("--skip-first-call", action="store_true",
+                        help="do not measure the batch path's first call (compile, cache load)")
     args = parser.parse_args(argv)
     model, dt = TaipanModel(), DEFAULT_PHYSICS_DT
     state = model.trim_state()
@@ -61,7 +93,7 @@ def main(argv=None) -> int:
     rng = np.random.default_rng(0)
     states = np.tile(state, (n, 1))
     states[:, VEL_W] += rng.normal(0.0, 0.05, n)
-    t_batch = per_step(states, np.tile(command, (n, 1)), 20)
+    t_batch = per_step(states, np.tile(command, (n, 1)), 200)
 
     print(f"physics step dt = {dt * 1e3:g} ms, vehicle {model.vehicle.name}, median of {args.repeats}")
     print(f"one vehicle:   {t_single * 1e6:8.1f} us per RK4 step   ({1 / t_single:,.0f} steps/s; "
@@ -69,7 +101,13 @@ def main(argv=None) -> int:
     print(f"               {t_period * 1e6:8.1f} us per 50 Hz control period ({sim.substeps} substeps, "
           f"Simulation.advance)")
     print(f"N = {n:5d}:    {t_batch * 1e6:8.1f} us per RK4 step   ({n / t_batch:,.0f} vehicle-steps/s; "
-          f"target >= 1e6 at N = 1000: {'met' if n / t_batch >= 1e6 else 'MISSED'})")
+          f"target >= 1e6 at N = 1000: {'met' if n / t_batch >= 1e6 else 'MISSED'}; numba)")
+    if not args.skip_first_call:
+        with tempfile.TemporaryDirectory() as cache_dir:
+            numba_import, cold = first_batch_call(cache_dir)
+            _, warm = first_batch_call(cache_dir)
+        print(f"first batch call in a fresh process: {cold:.2f} s compiling (empty cache), "
+              f"{warm:.2f} s from the cache; numba's import before it {numba_import:.2f} s")
     return 0
 
 
