@@ -36,8 +36,8 @@ FLUSH_INTERVAL_S = 0.5       # issue 5: at most about 1 s of messages at risk af
 MAX_QUEUED_FRAMES = 200_000  # ~100 MB of JSON if the writer stalls (e.g. a hung disk); beyond: dropped, counted
 # The writer thread shares the GIL with the control loop. A thread that wants the GIL gets it when the
 # holder blocks, or else after the switch interval (5 ms by default): the control loop, woken by a
-# datagram, could wait that long while the writer works through a batch. The recorder lowers the
-# process's switch interval to this; a process can set its own after creating the recorder. Measured
+# datagram, could wait that long while the writer works through a batch. While a recorder is open the
+# process's switch interval is lowered to this; a process can set its own after creating it. Measured
 # (benchmarks/bench_recording.py's lockstep exchange, median of 6 runs on the shared machine): 3,200
 # steps/s without recording; with recording 1,600 at 0.2 ms, 2,050 at 0.05 ms, 2,000 at 0.02 ms;
 # total CPU per frame unchanged.
@@ -48,6 +48,21 @@ DEFAULT_LOG_DIR = "logs"
 
 DIRECTIONS = ("in", "out")
 _METADATA = object()   # marks a metadata record in the writer's queue
+
+
+_switch = {"recorders": 0, "saved": None}
+
+
+def _switch_interval_while_recording(change: int) -> None:
+    """Lower the switch interval while at least one recorder is open; restore it after the last one
+    closes (unless the process changed it meanwhile)."""
+    _switch["recorders"] += change
+    if change > 0 and _switch["recorders"] == 1:
+        _switch["saved"] = sys.getswitchinterval()
+        if _switch["saved"] > WRITER_SWITCH_INTERVAL_S:
+            sys.setswitchinterval(WRITER_SWITCH_INTERVAL_S)
+    elif change < 0 and _switch["recorders"] == 0 and sys.getswitchinterval() == WRITER_SWITCH_INTERVAL_S:
+        sys.setswitchinterval(_switch["saved"])
 
 
 class RecordingError(Exception):
@@ -155,8 +170,7 @@ class McapRecorder:
                 self._file.close()
                 self.path.unlink(missing_ok=True)
             raise RecordingError(self.path, exc.strerror or str(exc)) from exc
-        if sys.getswitchinterval() > WRITER_SWITCH_INTERVAL_S:
-            sys.setswitchinterval(WRITER_SWITCH_INTERVAL_S)
+        _switch_interval_while_recording(+1)
         self._thread = threading.Thread(target=self._write_loop, name=f"mcap-writer {self.path.name}",
                                         daemon=True)
         self._thread.start()
@@ -227,6 +241,7 @@ class McapRecorder:
                          "the file has no summary: use `taipan log recover`")
             return
         self._finished = True
+        _switch_interval_while_recording(-1)
         atexit.unregister(self.close)
         self._dropped_by_caller += len(self._queue)   # appended after the writer's last look
 

@@ -432,3 +432,15 @@ def test_a_real_run_leaves_one_complete_faithful_log_per_process(tmp_path):
     received = [r.data["_raw"] for r in iter_records(logs["sitl"], ["/sim/in/HIL_ACTUATOR_CONTROLS"])]
     assert len(sent) >= 3 * 50 and received == sent                # 50 Hz for 3 s, plus the t = 0 frame
     assert read_metadata(logs["autopilot"])["taipan.recording"]["format_version"] == "1"
+
+
+def test_the_switch_interval_is_lowered_only_while_recording(tmp_path):
+    from taipan_link.recorder import WRITER_SWITCH_INTERVAL_S
+    before = sys.getswitchinterval()
+    first = McapRecorder(tmp_path / "a.mcap")
+    second = McapRecorder(tmp_path / "b.mcap")
+    assert sys.getswitchinterval() == min(before, WRITER_SWITCH_INTERVAL_S)
+    first.close()
+    assert sys.getswitchinterval() == min(before, WRITER_SWITCH_INTERVAL_S)   # one still open
+    second.close()
+    assert sys.getswitchinterval() == before
