@@ -25,6 +25,7 @@ import time
 from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Callable
 
 from groundstation.client import GcsError, GroundStation
 
@@ -54,7 +55,7 @@ class ManagedProcess:
     """A child process whose stdout lines are queued (for `SIM_PORT`/`GCS_PORT`/`LOG`) and whose stderr
     is forwarded with a name prefix and kept (the tail goes into error messages)."""
 
-    def __init__(self, name: str, argv: list[str], echo_stderr: bool = True):
+    def __init__(self, name: str, argv: list[str], echo_stderr: bool | Callable[[str], None] = True):
         self.name = name
         self.argv = argv
         self.stdout_lines: queue.Queue[str] = queue.Queue()
@@ -82,7 +83,9 @@ class ManagedProcess:
 
     def _on_stderr(self, line: str) -> None:
         self.stderr_tail.append(line)
-        if self._echo:
+        if callable(self._echo):
+            self._echo(f"[{self.name}] {line}")
+        elif self._echo:
             print(f"[{self.name}] {line}", file=sys.stderr, flush=True)
 
     def describe_exit(self) -> str:
@@ -141,7 +144,7 @@ class RunConfig:
     paper: bool = False                     # ideal fins (the SITL's --paper and the autopilot's FIN_LIMIT 0)
     params: dict[str, float] = field(default_factory=dict)  # extra autopilot parameters, set over MAVLink
     timeout_s: float | None = None          # wall-clock bound on the whole run; None: from the duration
-    echo_stderr: bool = True
+    echo_stderr: bool | Callable[[str], None] = True  # the children's stderr: forward, drop, or hand over
     scenario: str = "paper"                 # the label of the Trajectory records (taipan.scenarios)
 
     def wall_timeout_s(self) -> float:
@@ -344,6 +347,7 @@ def run_command(args) -> int:
         if not (math.isfinite(cfg.duration_s) and cfg.duration_s > 0):
             raise LaunchError(f"--duration must be > 0 s, got {cfg.duration_s}")
         with Progress(cfg.duration_s, enabled=None if not args.json else False) as progress:
+            cfg.echo_stderr = progress.note  # the children's messages go above the progress line
             result = run_sitl(cfg, progress)
     except LaunchError as exc:
         print(f"taipan run: {exc}", file=sys.stderr)
@@ -365,8 +369,6 @@ def run_command(args) -> int:
               f"{result.pids['autopilot']}")
         for name, path in result.logs.items():
             print(f"log {name}: {path}")
-        for text in result.reports.values():
-            print(text)
     return 0
 
 

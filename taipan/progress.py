@@ -7,6 +7,7 @@ second so that drawing never slows the run it reports on.
 from __future__ import annotations
 
 import sys
+import threading
 import time
 from typing import TextIO
 
@@ -36,6 +37,7 @@ class Progress:
         self._clock = clock
         self._last_draw = -float("inf")
         self._width = 0
+        self._lock = threading.Lock()  # `note` may come from another thread (a child's stderr reader)
 
     def update(self, sim_time_s: float, depth_m: float | None, extra: str = "", force: bool = False) -> None:
         if not self.enabled:
@@ -45,10 +47,21 @@ class Progress:
             return
         self._last_draw = now
         line = format_progress(sim_time_s, self.total_s, depth_m, extra)
-        # Pad with spaces so a shorter line fully overwrites a longer previous one.
-        self.stream.write("\r" + line.ljust(self._width))
-        self.stream.flush()
-        self._width = len(line)
+        with self._lock:
+            # Pad with spaces so a shorter line fully overwrites a longer previous one.
+            self.stream.write("\r" + line.ljust(self._width))
+            self.stream.flush()
+            self._width = len(line)
+
+    def note(self, text: str) -> None:
+        """A message line (on the stream, terminal or not) that does not tangle with the progress line:
+        the progress line is wiped, the message printed, and the next update draws it again below."""
+        with self._lock:
+            if self._width:
+                self.stream.write("\r" + " " * self._width + "\r")
+                self._width = 0
+            self.stream.write(text + "\n")
+            self.stream.flush()
 
     def close(self) -> None:
         """End the progress line so later output starts on a fresh line."""
