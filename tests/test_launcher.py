@@ -5,6 +5,7 @@ the same controller; two lockstep runs are identical; a parameter changed over M
 the control; failures (a dead process, a refused configuration) end the run with an error and no
 process left behind.
 """
+import io
 import json
 import math
 import os
@@ -236,6 +237,15 @@ def test_progress_line_format_and_silence_off_a_terminal():
     with Progress(60.0, stream=pipe) as progress:
         progress.update(1.0, 0.1, force=True)
     assert pipe.text == ""
+
+    terminal = io.StringIO()  # drawn as on a terminal: a note wipes the line, the next update redraws
+    with Progress(60.0, stream=terminal, enabled=True) as progress:
+        progress.update(1.0, 0.1, force=True)
+        progress.note("[taipan-sitl] a warning")
+        progress.update(2.0, 0.2, force=True)
+    drawn = terminal.getvalue().split("\r")
+    assert drawn[1].startswith("[") and drawn[2].strip() == "" and drawn[3] == "[taipan-sitl] a warning\n"
+    assert drawn[4].startswith("[") and "2.0/60.0" in drawn[4] and drawn[4].endswith("\n")
 
 
 def test_up_serves_a_listening_ground_station_until_interrupted(tmp_path):
