@@ -124,9 +124,6 @@ def main(argv: list[str] | None = None) -> int:
             recorder.close()
         return EXIT_USAGE
     sim_link, gcs_link = links
-    print(f"GCS_PORT {gcs_link.port}", flush=True)
-    if recorder:
-        print(f"LOG {recorder.path}", flush=True)
     if args.realtime:
         # The recorder's writer thread holds the GIL while it encodes; a loop woken at its deadline
         # would wait up to the 5 ms default switch interval for it. 0.5 ms bounds that wait.
@@ -139,9 +136,13 @@ def main(argv: list[str] | None = None) -> int:
     def report(signum, frame):
         print(f"taipan-autopilot: {status_line(process)}", file=sys.stderr, flush=True)
 
+    # Handlers before the port is announced: whoever reads GCS_PORT may signal at once.
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
     signal.signal(signal.SIGUSR1, report)
+    print(f"GCS_PORT {gcs_link.port}", flush=True)
+    if recorder:
+        print(f"LOG {recorder.path}", flush=True)
     try:
         code = process.run()
     finally:

@@ -79,9 +79,6 @@ def main(argv: list[str] | None = None) -> int:
         if recorder:
             recorder.close()
         return EXIT_USAGE
-    print(f"SIM_PORT {link.port}", flush=True)
-    if recorder:
-        print(f"LOG {recorder.path}", flush=True)
     if args.realtime:
         # The recorder's writer thread holds the GIL while it encodes; a loop woken at its deadline
         # would wait up to the 5 ms default switch interval for it. 0.5 ms bounds that wait.
@@ -92,8 +89,12 @@ def main(argv: list[str] | None = None) -> int:
     def stop(signum, frame):
         sitl.stopping = True
 
+    # Handlers before the port is announced: whoever reads SIM_PORT may signal at once.
     signal.signal(signal.SIGINT, stop)
     signal.signal(signal.SIGTERM, stop)
+    print(f"SIM_PORT {link.port}", flush=True)
+    if recorder:
+        print(f"LOG {recorder.path}", flush=True)
     try:
         code = sitl.run()
     finally:

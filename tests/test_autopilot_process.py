@@ -297,6 +297,16 @@ def test_realtime_run_keeps_its_period_and_reports_scheduler_statistics(pair):
     # the numbers themselves are measured by benchmarks/bench_realtime.py, not asserted here
 
 
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_right_after_the_port_line_stops_it_cleanly(tmp_path, sig):
+    ap, _ = start_autopilot(tmp_path, 9)
+    log = ap.read_tag("LOG")
+    ap.proc.send_signal(sig)
+    assert ap.proc.wait(10) == 0
+    ap.stop()
+    assert reader.is_complete(log)
+
+
 @pytest.mark.parametrize("flags, message", [
     (["--param", "NO_SUCH=1"], "unknown parameter"), (["--param", "SMC_PHI=0"], "SMC_PHI"),
     (["--rate", "5000"], "--rate"), (["--gcs-target", "nowhere"], "HOST:PORT"),
