@@ -8,6 +8,10 @@ messages into the same object and compare what comes out. The behaviour is speci
 The clock: in lockstep it is the simulation time carried by HIL_SENSOR (integer microseconds), so two
 runs with the same inputs produce the same outputs message for message. In real time it is the
 scheduler's wall clock since start, passed to ``tick``.
+
+The process also tells the core a few facts that only shape telemetry, never the control: bad datagram
+counts (``link_errors``), the loop's load (``loop_load_permille``) and a wall second without frames in
+lockstep (``frames_stopped``).
 """
 from __future__ import annotations
 
