@@ -344,8 +344,13 @@ def run_command(args) -> int:
 
     try:
         cfg = _config_from_args(args)
-        if not (math.isfinite(cfg.duration_s) and cfg.duration_s > 0):
-            raise LaunchError(f"--duration must be > 0 s, got {cfg.duration_s}")
+        # Refused before any process starts; ranges the processes own (rate, vehicle) they check.
+        for name, value, ok in (("--duration", cfg.duration_s, cfg.duration_s > 0),
+                                ("--depth", cfg.depth_m, cfg.depth_m >= 0),
+                                ("--timeout", cfg.timeout_s, cfg.timeout_s is None or cfg.timeout_s > 0)):
+            if value is not None and not (math.isfinite(value) and ok):
+                raise LaunchError(f"{name} {value}: must be a finite number"
+                                  + (" >= 0" if name == "--depth" else " > 0"))
         with Progress(cfg.duration_s, enabled=None if not args.json else False) as progress:
             cfg.echo_stderr = progress.note  # the children's messages go above the progress line
             result = run_sitl(cfg, progress)

@@ -180,13 +180,23 @@ def test_a_dead_autopilot_fails_the_run_and_leaves_no_process(tmp_path):
     assert seen and not alive(seen["sitl"]) and not alive(seen["autopilot"])
 
 
-def test_a_refused_configuration_fails_the_run(tmp_path):
-    result = taipan("run", "--duration", "5", "--log-dir", str(tmp_path), "--param", "NO_SUCH_PARAM=1")
-    assert result.returncode == 1
-    assert "configuring the autopilot" in result.stderr and "NO_SUCH_PARAM" in result.stderr
-    result = taipan("run", "--duration", "5", "--log-dir", str(tmp_path), "--param", "SMC_ETA=abc")
-    assert result.returncode == 1 and "NAME=NUMBER" in result.stderr
-    assert taipan("run", "--duration", "0").returncode == 1
+def test_a_refused_configuration_fails_the_run(tmp_path, capsys):
+    """The `taipan` command's own code, in this process (its processes are real): exit 1 and the reason."""
+    from taipan.cli import main
+
+    def run(*args):
+        code = main(["run", "--log-dir", str(tmp_path), *args])
+        return code, capsys.readouterr()
+
+    code, out = run("--duration", "5", "--param", "NO_SUCH_PARAM=1")
+    assert code == 1 and "configuring the autopilot" in out.err and "NO_SUCH_PARAM" in out.err
+    code, out = run("--duration", "5", "--param", "SMC_ETA=abc")
+    assert code == 1 and "NAME=NUMBER" in out.err
+    for bad in (["--duration", "0"], ["--depth", "-1"], ["--depth", "nan"], ["--timeout", "0"]):
+        code, out = run(*bad)
+        assert code == 1 and bad[0] in out.err and out.out == ""
+    code, out = run("--duration", "5", "--vehicle", "no-such-vehicle")
+    assert code == 1 and "no-such-vehicle" in out.err
 
 
 def test_progress_shows_on_a_terminal_and_the_table_follows(tmp_path):
