@@ -585,7 +585,7 @@ class AutopilotCore:
     def _msg_named_value_float(self):
         return [mavlink.MAVLink_named_value_float_message(self._boot_ms, name.encode(), value)
                 for name, value in (("sigma", self.command.sigma), ("u", self.command.u),
-                                    ("z_ref", self.depth_ref))]
+                                    ("z_ref", self.depth_ref), ("ds_cmd", self.command.delta_s))]
 
     def _msg_position_target_local_ned(self):
         yaw = self.heading_ref if self.heading_ref is not None else 0.0

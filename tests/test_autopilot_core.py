@@ -252,9 +252,15 @@ def test_surface_mode_drives_to_zero_depth_but_keeps_the_setpoint():
     assert core.depth_ref == 3.0
 
 
+def named(out):
+    return {m.name: m.value for m in of_type(out, "NAMED_VALUE_FLOAT")}
+
+
 def test_fin_limit_zero_is_paper_mode_unclipped():
     core = armed_core(depth_setpoint=5.0)
-    assert controls(frame(core, 0))[0] == 1.0       # 5 m error saturates
+    out = frame(core, 0)
+    assert controls(out)[0] == 1.0                  # 5 m error saturates the channel...
+    assert named(out)["ds_cmd"] > math.radians(20)  # ...while ds_cmd reports the law's own command
     set_param(core, "FIN_LIMIT", 0)
     assert controls(frame(core, FRAME_US))[0] > 1.0
 
@@ -449,9 +455,9 @@ def test_default_telemetry_rates_on_sim_time():
         counts[kind] = len(of_type(out, kind))
     assert counts == {"HEARTBEAT": 2, "SYS_STATUS": 2, "ATTITUDE": 20, "LOCAL_POSITION_NED": 10,
                       "GLOBAL_POSITION_INT": 10, "SCALED_PRESSURE": 4, "VFR_HUD": 8, "SERVO_OUTPUT_RAW": 10,
-                      "NAMED_VALUE_FLOAT": 60}  # sigma, u, z_ref at 10 Hz
+                      "NAMED_VALUE_FLOAT": 80}  # sigma, u, z_ref, ds_cmd at 10 Hz
     names = {m.name for m in of_type(out, "NAMED_VALUE_FLOAT")}
-    assert names == {"sigma", "u", "z_ref"}
+    assert names == {"sigma", "u", "z_ref", "ds_cmd"}
 
 
 def test_set_message_interval_and_request_data_stream():
