@@ -72,12 +72,15 @@ def in_process():
 
 
 @pytest.mark.parametrize("controller", ["pd", "smc", "twisting", "supertwisting"])
-def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_path, in_process):
+def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_path, in_process, capsys):
+    from taipan.cli import main  # the command's code in this process; SITL and autopilot are processes
+
     duration = DURATION_S[controller]
-    result = taipan("run", "--controller", controller, "--depth", "2", "--duration", f"{duration:g}",
-                    "--log-dir", str(tmp_path), "--json")
-    assert result.returncode == 0, result.stderr
-    report = json.loads(result.stdout)
+    code = main(["run", "--controller", controller, "--depth", "2", "--duration", f"{duration:g}",
+                 "--log-dir", str(tmp_path), "--json"])
+    out = capsys.readouterr()
+    assert code == 0, out.err
+    report = json.loads(out.out)
     assert {"controller", "metrics", "final_depth", "sim_time_s", "wall_time_s", "processes",
             "logs"} <= set(report)
     assert report["controller"] == controller
@@ -316,9 +319,12 @@ def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
                 assert other == value, key
 
 
-def test_compare_via_sitl_refuses_scenarios_the_processes_cannot_play():
-    result = taipan("compare", "--via-sitl", "--scenario", "hydro_plus30", "--no-figures")
-    assert result.returncode == 1 and "in-process disturbances" in result.stderr
+def test_compare_via_sitl_refuses_scenarios_the_processes_cannot_play(tmp_path, capsys):
+    from taipan.cli import main
+
+    assert main(["compare", "--via-sitl", "--scenario", "hydro_plus30", "--no-figures",
+                 "--out", str(tmp_path)]) == 1
+    assert "in-process disturbances" in capsys.readouterr().err
 
 
 def test_realtime_run_is_paced_by_the_wall_clock(tmp_path):
