@@ -39,8 +39,9 @@ SENSOR_FIELDS = 0x1BFF  # accel, gyro, mag (bits 0-8), abs_pressure (9), pressur
 USED_CHANNELS = 3       # controls[0] stern planes, [1] rudder, [2] propeller; the rest must be 0
 
 # Paper mode lets fin commands past the limit (ideal fins), but not without bound: a finite yet absurd
-# value would drive the model to inf. 100 x FIN_MAX (35 rad at 20 deg) is 7x the largest the paper's
-# laws ask on the 0 -> 2 m dive (PD: G1 * 2 m = 4 rad plus pitch terms; about 5 rad).
+# value would drive the model to inf. 100 x FIN_MAX (35 rad at 20 deg) is 8x the largest the paper's
+# laws ask on the 0 -> 2 m dive in paper mode (measured with taipan.inprocess: PD 4.0 rad = G1 * 2 m,
+# smc_sign 4.2, smc 3.3, supertwisting 2.1, twisting 1.9).
 PAPER_FIN_BOUND = 100.0
 # Beyond this any state component is a diverged integration, not a vehicle (1e6 km, 1e9 rpm), and would
 # soon not fit the float32 fields of the frame.
