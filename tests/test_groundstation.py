@@ -21,7 +21,7 @@ from groundstation.cli import (EXIT_BAD_INPUT, EXIT_DENIED, EXIT_OK, EXIT_TIMEOU
                                read_profile)
 from groundstation.client import (BadInput, CommandDenied, GroundStation, LinkTimeout, UnknownParameter,
                                   Unsupported, parse_connection)
-from taipan.launcher import Processes, RunConfig
+from taipan.launcher import Processes, RunConfig, vehicle_params
 
 
 def f32(value):
@@ -77,10 +77,11 @@ def test_heartbeat_identifies_a_disarmed_submarine_in_manual(gcs):
 
 def test_parameter_list_is_the_autopilots_whole_table(gcs):
     table = make_param_table()
+    expected = {**table.values(), **vehicle_params(None)}  # the launcher sets the vehicle's on start
     listed = gcs.list_params()
     assert list(listed) == list(table.names)  # PARAM_VALUE index order is the table's (alphabetical)
     for name, value in listed.items():
-        assert value == f32(table.get(name)), name
+        assert value == f32(expected[name]), name
 
 
 def test_set_parameter_round_trips_and_a_bad_value_is_denied_and_changes_nothing(gcs):
@@ -257,23 +258,30 @@ def test_profile_sends_each_setpoint_at_its_vehicle_time(live_vehicle, tmp_path)
 
 # --- CLI exit codes --------------------------------------------------------------------------------
 
-def test_cli_exit_codes(idle_vehicle, tmp_path):
+def test_cli_exit_codes(idle_vehicle, tmp_path, capsys):
+    """`taipan-gcs`'s code in this process (its subprocess runs are the watch and profile tests above)."""
+    from groundstation.cli import main
+
+    def gcs(*args):
+        code = main(list(args))
+        return code, capsys.readouterr()
+
     vehicle = ["--connect", f"udpout:127.0.0.1:{idle_vehicle.gcs_port}"]
-    ok = gcs_cli(*vehicle, "param", "get", "SMC_PHI")
-    assert ok.returncode == EXIT_OK and ok.stdout.strip() == "SMC_PHI = 0.4"
-    assert gcs_cli(*vehicle, "param", "set", "CTRL_TYPE", "99").returncode == EXIT_DENIED
-    assert gcs_cli(*vehicle, "param", "get", "NO_SUCH_PARAM").returncode == EXIT_BAD_INPUT
-    assert gcs_cli(*vehicle, "mode", "FLY").returncode == EXIT_BAD_INPUT
-    assert gcs_cli(*vehicle, "depth", "nan").returncode == EXIT_BAD_INPUT
+    code, out = gcs(*vehicle, "param", "get", "SMC_PHI")
+    assert code == EXIT_OK and out.out.strip() == "SMC_PHI = 0.4"
+    assert gcs(*vehicle, "param", "set", "CTRL_TYPE", "99")[0] == EXIT_DENIED
+    assert gcs(*vehicle, "param", "get", "NO_SUCH_PARAM")[0] == EXIT_BAD_INPUT
+    assert gcs(*vehicle, "mode", "FLY")[0] == EXIT_BAD_INPUT
+    assert gcs(*vehicle, "depth", "nan")[0] == EXIT_BAD_INPUT
     bad_csv = tmp_path / "bad.csv"
     bad_csv.write_text("0,1\n2,1\n1,1\n")  # time goes backwards
-    bad = gcs_cli(*vehicle, "profile", str(bad_csv))
-    assert bad.returncode == EXIT_BAD_INPUT and "bad.csv:3" in bad.stderr
-    assert gcs_cli("--connect", "tcp:1.2.3.4", "arm").returncode == EXIT_BAD_INPUT
+    code, out = gcs(*vehicle, "profile", str(bad_csv))
+    assert code == EXIT_BAD_INPUT and "bad.csv:3" in out.err
+    assert gcs("--connect", "tcp:1.2.3.4", "arm")[0] == EXIT_BAD_INPUT
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as silent:
         silent.bind(("127.0.0.1", 0))
-        timeout = gcs_cli("--connect", f"udpout:127.0.0.1:{silent.getsockname()[1]}", "--timeout", "0.3", "arm")
-    assert timeout.returncode == EXIT_TIMEOUT and "LinkTimeout" in timeout.stderr
+        code, out = gcs("--connect", f"udpout:127.0.0.1:{silent.getsockname()[1]}", "--timeout", "0.3", "arm")
+    assert code == EXIT_TIMEOUT and "LinkTimeout" in out.err
 
 
 # --- pure functions -------------------------------------------------------------------------------
