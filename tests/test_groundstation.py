@@ -135,10 +135,9 @@ def test_depth_setpoints_in_both_frames_are_confirmed_and_an_out_of_range_one_is
     gcs.set_depth(2.25, frame="global")  # GLOBAL_INT alt = -depth
     assert gcs.latest["POSITION_TARGET_LOCAL_NED"].z == 2.25
     depth_max = gcs.get_param("DEPTH_MAX")
-    with pytest.raises(CommandDenied, match="holds 2.25 m"):
+    # Read back, the setpoint is still the old one; the reason is the autopilot's STATUSTEXT.
+    with pytest.raises(CommandDenied, match=r"holds 2.25 m \(.*DEPTH_MAX"):
         gcs.set_depth(depth_max + 1.0)
-    # The refusal's reason is the autopilot's (chunked) STATUSTEXT, reassembled.
-    assert "DEPTH_MAX" in gcs.telemetry.statustext or "depth" in gcs.telemetry.statustext.lower()
 
 
 def test_unknown_command_is_acknowledged_as_unsupported(gcs):
@@ -285,6 +284,20 @@ def test_cli_exit_codes(idle_vehicle, tmp_path, capsys):
 
 
 # --- pure functions -------------------------------------------------------------------------------
+
+def test_long_statustext_chunks_are_reassembled():
+    with GroundStation.connect("udp:127.0.0.1:0") as station:
+        station.target_system = 1
+        chunks = [("first fifty characters of a long message, exactly.", 7, 0), (" and the rest", 7, 1),
+                  ("a new short one", 0, 0)]
+        texts = []
+        for text, text_id, seq in chunks:
+            msg = mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, text.encode(), text_id, seq)
+            msg._header = mavlink.MAVLink_header(mavlink.MAVLINK_MSG_ID_STATUSTEXT, srcSystem=1, srcComponent=1)
+            station._update(msg)
+            texts.append(station.telemetry.statustext)
+        assert texts == [chunks[0][0], chunks[0][0] + chunks[1][0], "a new short one"]
+
 
 def test_connection_strings():
     assert parse_connection("udp:127.0.0.1:14550") == (("127.0.0.1", 14550), None)
