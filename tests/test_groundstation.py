@@ -293,7 +293,8 @@ def test_long_statustext_chunks_are_reassembled():
         texts = []
         for text, text_id, seq in chunks:
             msg = mavlink.MAVLink_statustext_message(mavlink.MAV_SEVERITY_WARNING, text.encode(), text_id, seq)
-            msg._header = mavlink.MAVLink_header(mavlink.MAVLINK_MSG_ID_STATUSTEXT, srcSystem=1, srcComponent=1)
+            msg._header = mavlink.MAVLink_header(mavlink.MAVLINK_MSG_ID_STATUSTEXT, srcSystem=1,
+                                                 srcComponent=1)
             station._update(msg)
             texts.append(station.telemetry.statustext)
         assert texts == [chunks[0][0], chunks[0][0] + chunks[1][0], "a new short one"]

@@ -136,7 +136,8 @@ def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(t
     ComponentType, Configuration, Mavsdk, Action, MavlinkDirect, MavlinkMessage, Param, Telemetry = _mavsdk()
     port = free_udp_port()
     up = subprocess.Popen([sys.executable, "-m", "taipan", "up", "--realtime", "--gcs-port", str(port),
-                           "--log-dir", str(tmp_path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                           "--log-dir", str(tmp_path)],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         sdk.add_any_connection(f"udpin://127.0.0.1:{port}")  # listens, like MAVProxy's udp:
