@@ -341,20 +341,22 @@ def _clip(x, limit):
 
 def _compile_batch_step(forces, rates, step):
     """The batch RK4: a compiled loop over the vehicles that calls the one-vehicle `step` of
-    _build_equations, compiled by numba from the same Python function (register_jitable leaves the
-    Python function as it is and lets numba compile it where compiled code calls it). No fastmath: numba
-    then keeps Python's IEEE operations in source order, and each vehicle's step is bit for bit the
-    one-vehicle path's. cache=True keeps the machine code in __pycache__ between processes; its key
-    hashes the closure, so every vehicle and fin mode gets its own entry."""
+    _build_equations, compiled by numba from the same Python function. No fastmath: numba then keeps
+    Python's IEEE operations in source order, and each vehicle's step is bit for bit the one-vehicle
+    path's. register_jitable leaves the Python functions as they are and lets numba compile them where
+    compiled code calls them; njit dispatchers in the closures would not do, because numba's cache key
+    hashes the pickled closure and a dispatcher pickles with a random per-process id (the cache would
+    never hit). cache=True keeps the machine code in __pycache__ between processes, one entry per vehicle
+    and fin mode (their numbers are compile-time constants)."""
     numba = _numba()
     for function in (forces, rates, step):
         numba.extending.register_jitable(function)
 
     @numba.njit(cache=True)
-    def step_all(states, fin_s, fin_r, rpm, h):
+    def step_all(states, target_s, target_r, target_rpm, h):
         out = np.empty_like(states)
         for i in range(states.shape[0]):
-            new = step(_as_tuple(states[i]), (fin_s[i], fin_r[i], rpm[i]), h)
+            new = step(_as_tuple(states[i]), (target_s[i], target_r[i], target_rpm[i]), h)
             for j in range(N_STATES):
                 out[i, j] = new[j]
         return out
