@@ -287,11 +287,13 @@ def test_up_serves_a_listening_ground_station_until_interrupted(tmp_path):
 
 
 def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
-    """The real-process runner fills the same records, so the comparison's metrics agree. Tolerance: one
-    control period (0.02 s) on times; 0.2 % otherwise, since Super-Twisting's amplified float32 rounding
-    (see FIN_TOL_RAD) moves its summed fin travel. Saturated fins: in paper mode Super-Twisting's discrete
-    chattering settles into a different pattern once rounding differs (docs/usage.md), which moves its
-    chattering metrics though the depths stay within 0.4 mm."""
+    """The real-process runner fills the same records, so the comparison's metrics agree. Tolerances: one
+    control period (0.02 s) on times; 1e-3 deg/s on the chattering index, whose floor in a process run is
+    the float32 rounding of the transported fin command (measured 4e-5 deg/s for SMC over 60 s, against
+    60 deg/s for sign-SMC); 0.2 % otherwise, since Super-Twisting's amplified rounding (see FIN_TOL_RAD)
+    moves its summed fin travel. Saturated fins: in paper mode Super-Twisting's discrete chattering
+    settles into a different pattern once rounding differs (docs/usage.md), which moves its chattering
+    metrics though the depths stay within 0.4 mm. The claims' verdicts are the same."""
     import dataclasses
 
     from taipan.compare import build_report
@@ -305,7 +307,10 @@ def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
     in_process = run_in_process(vehicle, [scenario], controllers, modes)
     assert [tr.source for tr in via_sitl] == ["sitl", "sitl"]
     assert [len(tr.t) for tr in via_sitl] == [len(tr.t) for tr in in_process] == [750, 750]
-    for a, b in zip(build_report(via_sitl)["runs"], build_report(in_process)["runs"]):
+    floors = {"chattering_deg_s": 1e-3}
+    report_sitl, report_in_process = build_report(via_sitl), build_report(in_process)
+    assert [c["holds"] for c in report_sitl["claims"]] == [c["holds"] for c in report_in_process["claims"]]
+    for a, b in zip(report_sitl["runs"], report_in_process["runs"]):
         assert (a["controller"], a["mode"]) == (b["controller"], b["mode"])
         # The one metric that differs by design: the process records the command as sent, clipped at
         # the fin limit (HIL_ACTUATOR_CONTROLS is +-1), the in-process record the law's unclipped value.
@@ -314,7 +319,8 @@ def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
         for key, value in b["metrics"].items():
             other = a["metrics"][key]
             if isinstance(value, float):
-                assert other == pytest.approx(value, rel=2e-3, abs=0.02 if key.endswith("_s") else 1e-6), key
+                floor = floors.get(key, 0.02 if key.endswith("_time_s") else 1e-6)
+                assert other == pytest.approx(value, rel=2e-3, abs=floor), key
             else:
                 assert other == value, key
 
