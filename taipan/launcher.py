@@ -29,7 +29,6 @@ from typing import Callable
 
 from groundstation.client import GcsError, GroundStation
 
-CONTROLLER_CHOICES = ("pd", "smc", "twisting", "supertwisting")
 STARTUP_TIMEOUT_S = 30.0  # a process prints its ports after importing numpy/scipy: slow on a loaded machine
 STOP_GRACE_S = 5.0        # SIGINT -> SIGTERM -> SIGKILL, each after this long
 GCS_TIMEOUT_S = 10.0      # first heartbeat from the autopilot
@@ -427,7 +426,9 @@ def register(subparsers) -> None:
                                 description="Start taipan-sitl and taipan-autopilot on free loopback "
                                 "ports, configure the autopilot over MAVLink, run for --duration "
                                 "simulated seconds, and print the metrics of `taipan compare`.")
-    run.add_argument("--controller", choices=CONTROLLER_CHOICES, default="smc")
+    from autopilot.params import CONTROLLER_NAMES
+    run.add_argument("--controller", choices=CONTROLLER_NAMES, default="smc",
+                     help="depth controller, the autopilot's CTRL_TYPE (default smc)")
     run.add_argument("--depth", type=float, default=2.0, help="depth setpoint, m (default 2)")
     run.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
     _common_options(run)
@@ -454,5 +455,7 @@ def register(subparsers) -> None:
 def _common_options(parser) -> None:
     parser.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
     parser.add_argument("--rate", type=float, default=50.0, help="control rate, Hz (default 50)")
-    parser.add_argument("--vehicle", default=None, help="vehicle file name or path (default: taipan)")
+    from taipan_sitl.vehicle import DEFAULT_VEHICLE
+    parser.add_argument("--vehicle", default=None,
+                        help=f"vehicle file name or path (default: {DEFAULT_VEHICLE}, the paper-calibrated one)")
     parser.add_argument("--log-dir", default="logs", help="where the MCAP logs go (default logs/)")
