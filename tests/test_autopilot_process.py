@@ -285,6 +285,7 @@ def test_telemetry_goes_to_the_default_target_until_a_gcs_talks(tmp_path):
 
 def test_realtime_run_keeps_its_period_and_reports_scheduler_statistics(pair):
     sitl, ap, gcs = pair(["--realtime", "--duration", "3"], ["--realtime"])
+    log = ap.read_tag("LOG")
     gcs.dive(2.0)
     assert sitl.proc.wait(30) == 0
     ap.proc.send_signal(signal.SIGUSR1)           # statistics on request
@@ -295,6 +296,11 @@ def test_realtime_run_keeps_its_period_and_reports_scheduler_statistics(pair):
     stats = lines[-1]
     assert "missed deadlines" in stats and "p99" in stats
     # the numbers themselves are measured by benchmarks/bench_realtime.py, not asserted here
+    traj = depth_trajectory(log)
+    assert traj[-1][0] == 3_000_000 and traj[-1][1] > 0.02   # the loop closed in real time too: a dive
+    answers = [r.data for r in reader.iter_records(log, ["/sim/out/HIL_ACTUATOR_CONTROLS"])]
+    assert {a["flags"] for a in answers} == {0}                # not lockstep
+    assert any(a["controls"][0] > 0.0 for a in answers)        # stern planes down: diving
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
