@@ -71,6 +71,8 @@ GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 STATUSTEXT_LEN = 50
+PILOT_TIMEOUT_US = USEC  # real time: pilot input older than this is no input (ArduSub's failsafe: 1-3 s)
+AXIS_UNUSED = 32767      # MANUAL_CONTROL: INT16_MAX = axis not provided
 # POSITION_TARGET_LOCAL_NED echo: only z (depth) and yaw (heading) are targets; everything else ignored.
 TARGET_MASK = sum(getattr(mavlink, f"POSITION_TARGET_TYPEMASK_{a}_IGNORE")
                   for a in ("X", "Y", "VX", "VY", "VZ", "AX", "AY", "AZ", "YAW_RATE"))
@@ -126,6 +128,7 @@ class AutopilotCore:
         self.next_due: dict[str, int] = {}
         self._statustext_id = 0
         self.home: tuple | None = None
+        self.pilot: tuple | None = None  # MANUAL: last MANUAL_CONTROL (x, z, r, clock_us)
         self._frames_lost = False    # reported that the SITL went quiet, not yet back
         self._ticks_on_frame = 0     # real time: control ticks since the last new frame
         self._hold = paramdefs.build_depth_hold(self.params.values(), self.rate_hz)
@@ -245,7 +248,9 @@ class AutopilotCore:
         self._apply_params()
         obs = self.estimator.observation
         command, out = Command(), []
-        if self.armed and obs is not None and self.mode != MANUAL:
+        if self.armed and self.mode == MANUAL:
+            command = self._pilot_command()
+        elif self.armed and obs is not None:
             if self.heading_ref is None:
                 self.heading_ref = obs.yaw
             hold_obs = HoldObservation(w=obs.w, q=obs.q, theta=obs.pitch, z=obs.depth, u=obs.u,
@@ -267,6 +272,33 @@ class AutopilotCore:
         self.command = command
         self.controls = self._normalise(command)
         return out
+
+    def _pilot_command(self) -> Command:
+        """MANUAL: the pilot's sticks (MANUAL_CONTROL, ArduSub's axes) straight to the actuators. Real
+        time: no input for PILOT_TIMEOUT_US means neutral and stopped. Lockstep holds the last input, as
+        simulation time may run many times faster than the pilot's messages come."""
+        if self.pilot is None:
+            return Command()
+        x, z, r, at = self.pilot
+        if not self.lockstep and self.clock_us - at > PILOT_TIMEOUT_US:
+            return Command()
+        fin_max = math.radians(self.params.get("FIN_MAX_DEG"))
+        # z < 500 is "down": stern planes down (delta_s > 0 dives); r > 0 is "yaw right": nose to
+        # starboard, which is delta_r < 0 on this vehicle (delta_r > 0 turns the nose to port).
+        return Command(delta_s=(500 - z) / 500 * fin_max, delta_r=-r / 1000 * fin_max,
+                       rpm=x / 1000 * self.params.get("RPM_MAX"))
+
+    def _on_manual_control(self, msg):
+        if msg.target not in (0, SYSTEM_ID):
+            return []
+        # INT16_MAX marks an axis the sender does not provide (MAVLink): neutral for it.
+        x = 0 if msg.x == AXIS_UNUSED else msg.x
+        z = 500 if msg.z == AXIS_UNUSED else msg.z
+        r = 0 if msg.r == AXIS_UNUSED else msg.r
+        if not (-1000 <= x <= 1000 and 0 <= z <= 1000 and -1000 <= r <= 1000):
+            return self._text(mavlink.MAV_SEVERITY_WARNING, f"manual control out of range: x {x} z {z} r {r}")
+        self.pilot = (x, z, r, self.clock_us)
+        return []
 
     def _normalise(self, c: Command) -> list[float]:
         fin_max = math.radians(self.params.get("FIN_MAX_DEG"))

@@ -233,6 +233,43 @@ def test_disarmed_or_manual_gives_neutral_fins_and_stopped_propeller():
     assert list(controls(frame(core, 0, z=1.0, theta=0.2))) == [0.0] * 16
 
 
+def stick(x=0, z=500, r=0, target=1):
+    return gcs(mavlink.MAVLink_manual_control_message(target, x, 0, z, r, 0))
+
+
+def test_manual_mode_passes_the_pilot_sticks_to_the_actuators():
+    core = armed_core(mode=MANUAL)
+    assert list(controls(frame(core, 0))) == [0.0] * 16          # no pilot input yet: neutral, stopped
+    feed(core, GCS, stick(x=500, z=250, r=1000))
+    c = controls(frame(core, FRAME_US))
+    # z 250 of 0..1000 (500 neutral) is half down: stern planes half down (dive); r full right: rudder
+    # full to starboard-turn (negative); x half forward: half RPM_MAX (float32 on the wire: 1e-7).
+    assert list(c[:3]) == pytest.approx([0.5, -1.0, 0.5], rel=1e-6)
+    feed(core, GCS, stick(x=32767, z=32767, r=32767))           # INT16_MAX: axes not provided
+    assert list(controls(frame(core, 2 * FRAME_US))[:3]) == [0.0, 0.0, 0.0]
+    out = feed(core, GCS, stick(x=1500))                         # out of range: ignored, said
+    assert "manual control out of range" in texts(out)[0]
+    assert feed(core, GCS, stick(x=800, target=9)) == []         # another vehicle's sticks
+    assert list(controls(frame(core, 3 * FRAME_US))[:3]) == [0.0, 0.0, 0.0]
+    command(core, 400, 0)
+    feed(core, GCS, stick(x=800))
+    assert list(controls(frame(core, 4 * FRAME_US))) == [0.0] * 16   # disarmed: nothing moves
+
+
+def test_manual_input_times_out_in_real_time():
+    core = AutopilotCore(lockstep=False)
+    command(core, 400, 1)
+    core.tick(0)
+    feed(core, GCS, stick(x=1000))
+    core.tick(FRAME_US)
+    assert core.controls[2] == 1.0
+    for k in range(2, 51):   # the input came at t = 0 (the clock of the last tick): held up to 1 s
+        core.tick(k * FRAME_US)
+    assert core.controls[2] == 1.0
+    core.tick(51 * FRAME_US)     # 1.02 s without input
+    assert core.controls[2] == 0.0
+
+
 def test_stabilize_holds_heading_and_speed_with_neutral_stern_planes():
     core = armed_core(mode=STABILIZE)
     frame(core, 0, yaw=0.0)               # heading target captured: 0
