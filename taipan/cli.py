@@ -1,7 +1,7 @@
 """`taipan`: one command with subcommands.
 
 Each subcommand lives in its own module, which exposes ``register(subparsers)``: it adds its parser(s)
-and sets ``func`` (``func(args) -> int`` exit code). Keeping the registry to a list of module names
+and sets ``func`` (``func(args) -> int`` exit code). Keeping the registry to a table of names
 means a new subcommand is one line here and nothing else.
 """
 from __future__ import annotations
@@ -10,30 +10,37 @@ import argparse
 import importlib
 import sys
 
-SUBCOMMAND_MODULES = [
-    "taipan.design_cmd",   # taipan design
-    "taipan.compare",      # taipan compare
-    "taipan.logtools",     # taipan log info|plot|export|recover
-    "taipan.launcher",     # taipan run, taipan up
-    "taipan.replay",       # taipan replay
-]
+# Subcommand name -> the module that registers it (a module may register several).
+SUBCOMMANDS = {
+    "design": "taipan.design_cmd",
+    "compare": "taipan.compare",
+    "run": "taipan.launcher",
+    "up": "taipan.launcher",
+    "replay": "taipan.replay",
+    "log": "taipan.logtools",   # taipan log info|plot|export|recover
+}
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
+    """The parser; given the arguments, only the chosen subcommand's module is imported, so `taipan run`
+    does not pay for scipy.signal or matplotlib (seconds on a loaded machine). Without a known
+    subcommand (help, a typo) every module registers, so help lists them all."""
     parser = argparse.ArgumentParser(
         prog="taipan",
         description="TAIPAN SITL: simulate LIRMM's TAIPAN AUV and compare PD, SMC, Twisting and "
         "Super-Twisting depth controllers.",
     )
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name in SUBCOMMAND_MODULES:
+    chosen = argv[0] if argv else None
+    modules = [SUBCOMMANDS[chosen]] if chosen in SUBCOMMANDS else list(dict.fromkeys(SUBCOMMANDS.values()))
+    for name in modules:
         importlib.import_module(name).register(subparsers)
     return parser
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = build_parser(argv).parse_args(argv)
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
