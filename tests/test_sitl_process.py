@@ -89,7 +89,7 @@ def test_waits_for_the_autopilot_then_sends_state_odometry_sensor_and_heartbeat(
     heartbeat, *first = ap.receive()
     assert heartbeat.get_type() == "HEARTBEAT" and heartbeat.type == mavlink.MAV_TYPE_SUBMARINE  # 1 Hz
     assert kinds(first) == ["HIL_STATE_QUATERNION", "ODOMETRY", "HIL_SENSOR"]       # the tick last
-    assert {m.time_usec for m in first} == {0}
+    assert {m.time_usec for m in first} == {0}   # nothing was simulated while it waited
     hsq, odo, sensor = first
     # Trim: level at the surface, u0 = 1 m/s along north, cruise rpm: an equilibrium, so the
     # accelerometer reads -g on z (float32: 1e-6 relative).
