@@ -68,6 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         }
         try:
             recorder = McapRecorder(log_path("sitl", args.log_dir), metadata)
+            # The simulation clock starts at 0: what arrives before the first frame is stamped 0, not wall time.
+            recorder.sim_time_ns = 0
         except RecordingError as exc:
             print(f"taipan-sitl: {exc}", file=sys.stderr)
             return EXIT_USAGE
