@@ -285,7 +285,7 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
     ``progress`` (a `taipan.progress.Progress`) is updated from GCS telemetry; ``on_tick(gcs, procs)`` is
     called about every 50 ms while the simulation runs (tests use it to change a parameter mid-run).
     """
-    from taipan.via_sitl import trajectory_from_logs
+    from taipan.via_sitl import LogError, trajectory_from_logs
 
     started = time.monotonic()
     with Processes(cfg) as procs, GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}") as gcs:
@@ -310,8 +310,11 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
     wall_time_s = time.monotonic() - started
     if codes.get("autopilot") != 0:
         raise LaunchError(procs.autopilot.describe_exit() + " on SIGINT")
-    trajectory = trajectory_from_logs(procs.logs["autopilot"], procs.logs["sitl"], cfg.controller,
-                                      cfg.scenario)
+    try:
+        trajectory = trajectory_from_logs(procs.logs["autopilot"], procs.logs["sitl"], cfg.controller,
+                                          cfg.scenario)
+    except LogError as exc:  # the run finished but its logs cannot be read back: a failed run, not a crash
+        raise LaunchError(f"reading the run's logs: {exc}") from exc
     reports = {name: (p.stderr_tail[-1] if p.stderr_tail else "")
                for name, p in (("sitl", procs.sitl), ("autopilot", procs.autopilot))}
     return RunResult(cfg, trajectory, float(trajectory.t[-1]), wall_time_s, procs.pids, procs.logs, codes,
