@@ -14,7 +14,7 @@ import sys
 from autopilot.core import COMPONENT_ID, SYSTEM_ID, AutopilotCore
 from autopilot.params import CONTROLLER_NAMES, make_param_table
 from autopilot.process import AutopilotProcess
-from taipan_link.recorder import DEFAULT_LOG_DIR, McapRecorder, RecordingError, log_path, software_metadata
+from taipan_link.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_log, software_metadata
 from taipan_link.udp import LinkError, MavlinkUdpLink
 
 EXIT_USAGE = 2
@@ -105,9 +105,7 @@ def main(argv: list[str] | None = None) -> int:
             "taipan.software": software_metadata(),
         }
         try:
-            recorder = McapRecorder(log_path("autopilot", args.log_dir), metadata)
-            # The simulation clock starts at 0: what arrives before the first frame is stamped 0, not wall time.
-            recorder.sim_time_ns = 0
+            recorder = open_process_log("autopilot", args.log_dir, metadata)
         except RecordingError as exc:
             print(f"taipan-autopilot: {exc}", file=sys.stderr)
             return EXIT_USAGE

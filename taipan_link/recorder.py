@@ -86,6 +86,15 @@ def log_path(process: str, log_dir: Path | str = DEFAULT_LOG_DIR, *, time_ns: in
     return Path(log_dir) / f"{stamp}.{millis:03d}-{process}-{os.getpid() if pid is None else pid}.mcap"
 
 
+def open_process_log(process: str, log_dir: Path | str, metadata: dict) -> "McapRecorder":
+    """A simulation process's recording of one run, in `log_path(process, log_dir)`. Its simulation
+    clock starts at 0, so what arrives before the first frame is stamped 0, not with the wall clock.
+    Raises RecordingError (path and reason) when the file cannot be created."""
+    recorder = McapRecorder(log_path(process, log_dir), metadata)
+    recorder.sim_time_ns = 0
+    return recorder
+
+
 def software_metadata() -> dict[str, str]:
     """Versions and the command line, for the caller's run metadata."""
     def version(package: str) -> str:

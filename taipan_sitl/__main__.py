@@ -8,7 +8,7 @@ import argparse
 import signal
 import sys
 
-from taipan_link.recorder import DEFAULT_LOG_DIR, McapRecorder, RecordingError, log_path, software_metadata
+from taipan_link.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_log, software_metadata
 from taipan_link.udp import LinkError, MavlinkUdpLink
 from taipan_sitl.model import TaipanModel
 from taipan_sitl.process import COMPONENT_ID, EXIT_USAGE, SYSTEM_ID, Sitl
@@ -67,9 +67,7 @@ def main(argv: list[str] | None = None) -> int:
             "taipan.software": software_metadata(),
         }
         try:
-            recorder = McapRecorder(log_path("sitl", args.log_dir), metadata)
-            # The simulation clock starts at 0: what arrives before the first frame is stamped 0, not wall time.
-            recorder.sim_time_ns = 0
+            recorder = open_process_log("sitl", args.log_dir, metadata)
         except RecordingError as exc:
             print(f"taipan-sitl: {exc}", file=sys.stderr)
             return EXIT_USAGE
