@@ -16,15 +16,12 @@
    must not delay the loop).
 5. Reading: records per second through `iter_records` (JSON decoded) and `iter_frames` (raw frames,
    what replay uses) on the files of part 3.
-6. With --processes: the real `taipan-sitl` and `taipan-autopilot` in lockstep for 60 simulated
-   seconds (SMC, 2 m setpoint, no ground station), with recording and with --no-log, alternated:
-   wall time from the autopilot's start to the SITL's end, and the CPU time of both processes.
+A whole lockstep run of the real processes with and without recording is
+benchmarks/bench_recording_overhead.py.
 """
 from __future__ import annotations
 
 import argparse
-import re
-import resource
 import statistics
 import subprocess
 import sys
@@ -163,37 +160,9 @@ def reading_rates(paths: list[Path]) -> tuple[float, float]:
     return rates[0], rates[1]
 
 
-def process_run(log_dir: Path | None, duration_s: float = 60.0) -> tuple[float, float]:
-    """(wall s, CPU s of both processes) of one lockstep run of the real processes."""
-    logging = ["--log-dir", str(log_dir)] if log_dir else ["--no-log"]
-    before = resource.getrusage(resource.RUSAGE_CHILDREN)
-    sitl = subprocess.Popen([sys.executable, "-m", "taipan_sitl", "--sim-port", "0", "--duration",
-                             f"{duration_s:g}", *logging], stdout=subprocess.PIPE,
-                            stderr=subprocess.DEVNULL, text=True)
-    port = None
-    for line in sitl.stdout:
-        match = re.match(r"SIM_PORT (\d+)", line)
-        if match:
-            port = int(match.group(1))
-            break
-    start = time.perf_counter()
-    autopilot = subprocess.Popen([sys.executable, "-m", "autopilot", "--sim-port", str(port), "--gcs-target",
-                                  "none", "--controller", "smc", "--depth", "2", *logging],
-                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    sitl.wait(600)
-    wall = time.perf_counter() - start
-    autopilot.send_signal(2)
-    autopilot.wait(60)
-    sitl.stdout.close()
-    after = resource.getrusage(resource.RUSAGE_CHILDREN)
-    return wall, (after.ru_utime + after.ru_stime) - (before.ru_utime + before.ru_stime)
-
-
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--quick", action="store_true", help="fewer messages (a smoke run)")
-    parser.add_argument("--processes", action="store_true",
-                        help="also time real lockstep runs of taipan-sitl + taipan-autopilot (about a minute)")
     parser.add_argument("--peer", nargs="+", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.peer:
@@ -230,17 +199,6 @@ def main() -> int:
         recorder.close()
         print(f"50 Hz paced loop, wake-up lateness over {seconds:g} s: median {bare_med:.3f} ms, p99 "
               f"{bare_p99:.3f} ms without recording; median {rec_med:.3f} ms, p99 {rec_p99:.3f} ms with")
-        if args.processes:
-            runs = {"no-log": [], "log": []}
-            for run in range(5):
-                runs["no-log"].append(process_run(None))
-                (tmp / f"p{run}").mkdir()
-                runs["log"].append(process_run(tmp / f"p{run}"))
-            (wall_bare, cpu_bare), (wall_log, cpu_log) = (
-                tuple(statistics.median(x[i] for x in runs[k]) for i in (0, 1)) for k in ("no-log", "log"))
-            print(f"real processes, 60 s lockstep (median of 5): wall {wall_bare:.2f} s with --no-log, "
-                  f"{wall_log:.2f} s recording (ratio {wall_log / wall_bare:.2f}); CPU {cpu_bare:.2f} s vs "
-                  f"{cpu_log:.2f} s (ratio {cpu_log / cpu_bare:.2f})")
     return 0
 
 
