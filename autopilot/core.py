@@ -36,6 +36,7 @@ MODE_NAMES = {MANUAL: "MANUAL", STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", GU
 DEPTH_MODES = (ALT_HOLD, GUIDED, SURFACE)
 
 USEC = 1_000_000
+_UNUSED_CONTROLS = (0.0,) * 13   # HIL_ACTUATOR_CONTROLS channels 3..15
 MIN_INTERVAL_US = 2_000      # fastest stream: 500 Hz, the top of the supported control rates
 
 # name -> (default interval in us or None = off, data-stream group of REQUEST_DATA_STREAM)
@@ -134,6 +135,10 @@ class AutopilotCore:
         self._hold = paramdefs.build_depth_hold(self.params.values(), self.rate_hz)
         self._built_key = self._hold_key()
         self._params_version = self.params.version
+        self._output_scale = self._output_scales()
+        # False: GCS telemetry keeps its schedule but its messages are not built (a replay, which
+        # compares only the sim link; building them reads the state and changes nothing).
+        self.build_gcs_telemetry = True
 
     # ------------------------------------------------------------------ public entry points
     def handle_message(self, link: str, msg) -> list[tuple[str, object]]:
@@ -300,13 +305,18 @@ class AutopilotCore:
         self.pilot = (x, z, r, self.clock_us)
         return []
 
+    def _output_scales(self) -> tuple[float, float, float]:
+        """(fin limit in rad, |controls| limit of the fins, rpm at controls = 1): read from the table
+        when it changes, not every step."""
+        return (math.radians(self.params.get("FIN_MAX_DEG")), 1.0 if self.params.get("FIN_LIMIT") else math.inf,
+                self.params.get("RPM_MAX"))
+
     def _normalise(self, c: Command) -> list[float]:
-        fin_max = math.radians(self.params.get("FIN_MAX_DEG"))
-        limit = 1.0 if self.params.get("FIN_LIMIT") else math.inf
+        fin_max, limit, rpm_max = self._output_scale
         stern = max(-limit, min(limit, c.delta_s / fin_max))
         rudder = max(-limit, min(limit, c.delta_r / fin_max))
-        prop = max(-1.0, min(1.0, c.rpm / self.params.get("RPM_MAX")))
-        return [stern, rudder, prop] + [0.0] * 13
+        prop = max(-1.0, min(1.0, c.rpm / rpm_max))
+        return [stern, rudder, prop, *_UNUSED_CONTROLS]
 
     def _hold_key(self) -> tuple:
         """What DepthHold takes at construction: a change of these builds a new one."""
@@ -318,6 +328,7 @@ class AutopilotCore:
         if self.params.version == self._params_version:
             return
         self._params_version = self.params.version
+        self._output_scale = self._output_scales()
         values = self.params.values()
         key = self._hold_key()
         if key == self._built_key:
@@ -537,7 +548,8 @@ class AutopilotCore:
             due = self.next_due.get(name, now)
             if now < due:
                 continue
-            out += [(GCS, m) for m in self._build(name)]
+            if self.build_gcs_telemetry:
+                out += [(GCS, m) for m in self._build(name)]
             due += interval
             self.next_due[name] = due if due > now else now + interval  # late: no catch-up burst
         return out

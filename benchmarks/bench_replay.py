@@ -25,7 +25,8 @@ from pathlib import Path
 
 from taipan.golden import CONTROLLERS, golden_logs
 from taipan.replay import (AUTOPILOT, AUTOPILOT_TOPICS, ReplayReport, checked_metadata, feed_autopilot,
-                           message_from_frame, read_frames, replay_autopilot, replay_sitl, restore_autopilot)
+                           read_frames, replay_autopilot, replay_sitl, restore_autopilot)
+from taipan_link.schema import decode_frame
 
 TARGET_STEPS_PER_S = 20_000
 
@@ -54,7 +55,7 @@ def phases(path: Path, repeats: int) -> dict[str, float]:
         feed_autopilot(restore_autopilot(metadata), frames, ReplayReport(str(path), AUTOPILOT, "", True))
 
     loop_s = median_s(loop, repeats)
-    decode_s = median_s(lambda: [message_from_frame(raw) for raw in inputs], repeats)
+    decode_s = median_s(lambda: [decode_frame(raw) for raw in inputs], repeats)
     return {"read_s": median_s(lambda: sum(1 for _ in read_frames(path, AUTOPILOT_TOPICS)), repeats),
             "decode_s": decode_s, "core_s": loop_s - decode_s, "records": len(frames), "inputs": len(inputs)}
 

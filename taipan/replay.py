@@ -25,6 +25,7 @@ import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field
+from functools import lru_cache
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
 
@@ -34,7 +35,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot.core import COMPONENT_ID, GCS, SIM, SYSTEM_ID, AutopilotCore
 from autopilot.params import CONTROLLER_NAMES, make_param_table
 from taipan_link.reader import check_format, is_complete, iter_frames, read_metadata
-from taipan_link.schema import INCOMPAT_FLAG_SIGNED, MAGIC_V2, SIGNATURE_LEN, codec_for, frame_header
+from taipan_link.schema import MAGIC_V2, codec_for, decode_frame, frame_header
 
 EXIT_OK, EXIT_MISMATCH, EXIT_UNREPLAYABLE = 0, 1, 2
 ACTUATORS = "HIL_ACTUATOR_CONTROLS"
@@ -108,61 +109,40 @@ class ReplayReport:
 
 # --------------------------------------------------------------------------------------------- frames
 
-class _TypeDecoder:
-    """Payload tuple -> constructor arguments of one message type, planned once as pymavlink's decode
-    orders them: (start, length, kind) per argument, kind 0 scalar, 1 array, 2 char string."""
-
-    def __init__(self, msgid: int):
-        self.msgid = msgid
-        self.cls = mavlink.mavlink_map[msgid]
-        self.payload_values = codec_for(msgid).payload_values
-        starts = [sum(self.cls.lengths[:order]) for order in range(len(self.cls.lengths))]
-        chars = {i for i, f in enumerate(self.cls.ordered_fieldnames)
-                 if self.cls.fieldtypes[self.cls.fieldnames.index(f)] == "char"}
-        self.plan = [(starts[order], self.cls.lengths[order], 2 if order in chars else int(self.cls.lengths[order] > 1))
-                     for order in self.cls.orders]
-
-    def args(self, raw: bytes) -> list:
-        v = self.payload_values(raw)
-        return [v[s] if k == 0 else list(v[s:s + n]) if k == 1 else v[s].rstrip(b"\x00")
-                for s, n, k in self.plan]
-
-
-_DECODERS: dict[int, _TypeDecoder] = {}
-
-
-def message_from_frame(raw: bytes):
-    """The pymavlink message of one recorded frame, as the link handed it to the process.
-
-    Equal to `taipan_link.schema.decode_frame` field for field (tests/test_replay.py checks it on every
-    golden frame) but without recomputing the CRC in Python, which is most of pymavlink's decode time:
-    the link only records frames whose CRC it checked, and the file's integrity is MCAP's concern.
-    """
-    msgid, sysid, compid, seq = frame_header(raw)
-    decoder = _DECODERS.get(msgid)
-    if decoder is None:
-        decoder = _DECODERS[msgid] = _TypeDecoder(msgid)
-    msg = decoder.cls(*decoder.args(raw))
-    # The attributes pymavlink's decode sets after construction.
-    v2 = raw[0] == MAGIC_V2
-    end = len(raw) - 2 - (SIGNATURE_LEN if v2 and raw[2] & INCOMPAT_FLAG_SIGNED else 0)   # the CRC
-    msg._msgbuf = bytearray(raw)
-    msg._payload = bytearray(raw[6:end])
-    msg._crc = raw[end] | raw[end + 1] << 8
-    msg._header = mavlink.MAVLink_header(msgid, raw[2] if v2 else 0, raw[3] if v2 else 0, raw[1], seq,
-                                         sysid, compid)
-    return msg
-
-
 def frame_identity(raw: bytes) -> bytes:
     """Everything of a frame but its sequence number and CRC (which covers the sequence)."""
     seq_at = 4 if raw[0] == MAGIC_V2 else 2
     return bytes(raw[:seq_at]) + bytes(raw[seq_at + 1:-2])
 
 
+def message_identity(msg, source_system: int, source_component: int) -> bytes:
+    """`frame_identity` of the unsigned MAVLink 2 frame pymavlink's `msg.pack` would give, without
+    packing it: the header, and the payload with its trailing zeros trimmed as MAVLink 2 does. The
+    CRC that identity leaves out is most of pymavlink's pack time (a Python loop per byte)."""
+    cls = type(msg)
+    values = []
+    for name, length in _wire_fields(cls):
+        if length:
+            values.extend(getattr(msg, name))
+        else:
+            values.append(getattr(msg, name))
+    payload = cls.unpacker.pack(*values).rstrip(b"\x00") or b"\x00"   # pymavlink keeps one byte
+    return bytes((MAGIC_V2, len(payload), 0, 0, source_system, source_component, cls.id & 0xFF,
+                  cls.id >> 8 & 0xFF, cls.id >> 16)) + payload
+
+
+@lru_cache(maxsize=None)
+def _wire_fields(cls) -> tuple[tuple[str, int], ...]:
+    """(name, array length or 0) in wire order. Numbers only: pymavlink packs a text field from a raw
+    copy kept by its constructor, not from the attribute (and replay compares no text message)."""
+    if "char" in cls.fieldtypes:
+        raise ValueError(f"{cls.msgname} has text fields: pack it with pymavlink")
+    return tuple(zip(cls.ordered_fieldnames, cls.array_lengths))
+
+
 def frame_fields(raw: bytes) -> dict:
     """Field name -> value of one frame (for reporting a difference)."""
-    msg = message_from_frame(raw)
+    msg = decode_frame(raw)
     return {name: getattr(msg, name) for name in msg.get_fieldnames()}
 
 
@@ -186,13 +166,20 @@ def _numeric_differences(recorded: dict, replayed: dict) -> dict[str, float]:
 
 
 class _Comparator:
-    """Pairs recorded and replayed outputs in order and keeps the report's statistics."""
+    """Pairs recorded and replayed outputs in order and keeps the report's statistics.
 
-    def __init__(self, report: ReplayReport, identity=frame_identity):
+    `recorded` holds frames, compared by `identity`; `replayed` holds what the replay produced, compared
+    by `replayed_identity` and turned into a frame by `replayed_frame` only to report a difference (the
+    autopilot's answers stay messages: packing each would cost more than the control step)."""
+
+    def __init__(self, report: ReplayReport, identity=frame_identity, replayed_identity=None,
+                 replayed_frame=bytes):
         self.report = report
         self.identity = identity
+        self.replayed_identity = replayed_identity or identity
+        self.replayed_frame = replayed_frame
         self.recorded: list[bytes] = []
-        self.replayed: list[bytes] = []
+        self.replayed: list = []
 
     def finish(self, excusable_tail: int = 0) -> None:
         """Compare; up to `excusable_tail` outputs beyond the recorded ones are the log's end, not a
@@ -201,9 +188,10 @@ class _Comparator:
         r.recorded, r.replayed = len(self.recorded), len(self.replayed)
         for index, (rec, rep) in enumerate(zip(self.recorded, self.replayed)):
             r.compared += 1
-            if self.identity(rec) == self.identity(rep):
+            if self.identity(rec) == self.replayed_identity(rep):
                 continue
             r.mismatches += 1
+            rep = self.replayed_frame(rep)
             rec_name, rep_name = (codec_for(frame_header(f)[0]).name for f in (rec, rep))
             rec_fields = frame_fields(rec)
             if rec_name != rep_name:
@@ -344,10 +332,10 @@ def _check_read_whole(path: Path, topic: str, read: int) -> None:
 
 
 def _decoded(raw: bytes):
-    """`message_from_frame`, a frame that does not decode being a damaged log (only whole, valid frames
+    """`decode_frame`, a frame that does not decode being a damaged log (only whole, valid frames
     are recorded)."""
     try:
-        return message_from_frame(raw)
+        return decode_frame(raw)
     except Exception as exc:  # noqa: BLE001 - struct.error, FrameError, TypeError from a damaged frame
         raise ReplayError(f"a recorded frame does not decode ({type(exc).__name__}: {exc}): the log is "
                           f"damaged; frame {bytes(raw[:12]).hex()}...") from exc
@@ -383,7 +371,9 @@ def feed_autopilot(core, frames: Iterable[tuple[str, str, str, int, bytes]], rep
     """The replay loop: recorded inputs into `core` in order (ticked on the recorded tick times in real
     time); returns the recorded and the produced HIL_ACTUATOR_CONTROLS, paired for comparison."""
     encoder = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-    compare = _Comparator(report)
+    compare = _Comparator(report, replayed_identity=lambda msg: message_identity(msg, SYSTEM_ID, COMPONENT_ID),
+                          replayed_frame=lambda msg: bytes(msg.pack(encoder)))
+    core.build_gcs_telemetry = False   # only the sim link's answers are compared: skip building the rest
     dropped = 0
     for link, direction, name, publish_time, raw in frames:
         if direction == "in":
@@ -403,7 +393,7 @@ def feed_autopilot(core, frames: Iterable[tuple[str, str, str, int, bytes]], rep
             continue
         for out_link, msg in outgoing:
             if out_link == SIM and msg.get_type() == ACTUATORS:
-                compare.replayed.append(bytes(msg.pack(encoder)))
+                compare.replayed.append(msg)
     if dropped:
         report.notes.append(f"{dropped} input messages raised in the core and were dropped, as the process "
                             "drops them")

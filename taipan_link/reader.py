@@ -1,7 +1,7 @@
 """Reading recordings: complete files and files cut short by a crash, through one set of functions.
 
-Messages are read linearly: mcap's `StreamReader` walks the file and yields whole records, which for a
-file without a footer (the process was killed) means every chunk that was written whole, stopping at
+Messages are read linearly, record by record (`_message_record_bytes`; mcap's `StreamReader` for the
+metadata and schemas that `recover` copies), which for a file without a footer (the process was killed) means every chunk that was written whole, stopping at
 the torn tail; for a complete file it is the same walk, ending at the data section's end. So both kinds
 of file give the same records in the same order, file order, which is the order the process recorded
 them in (log times from the wall clock may step backwards; the order never does). mcap's indexed
@@ -13,6 +13,7 @@ from __future__ import annotations
 import base64
 import io
 import json
+import os
 import struct
 import zlib
 from dataclasses import dataclass, field
@@ -23,7 +24,7 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Channel, Chunk, DataEnd, Message, Metadata, Schema
+from mcap.records import Channel, DataEnd, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
@@ -98,16 +99,13 @@ class _LinearScan:
     stopped: str | None = None
 
 
-def _data_records(stream, scan: _LinearScan, chunk_bytes: bool = False) -> Iterator:
-    """The data section's records in file order, up to the first torn one (`scan.stopped` says why);
-    the summary after DataEnd only repeats schemas and channels. With `chunk_bytes`, each chunk comes
-    as its decompressed, CRC-checked bytes instead of the records inside it."""
-    records = StreamReader(stream, emit_chunks=chunk_bytes, validate_crcs=not chunk_bytes).records
+def _data_records(stream, scan: _LinearScan) -> Iterator:
+    """The data section's records as mcap's objects in file order, up to the first torn one
+    (`scan.stopped` says why); the summary after DataEnd only repeats schemas and channels."""
+    records = StreamReader(stream).records
     while True:
         try:
             record = next(records)
-            if chunk_bytes and isinstance(record, Chunk):
-                record = _chunk_bytes(record)
         except StopIteration:
             return
         except _TORN_TAIL_ERRORS as exc:
@@ -139,40 +137,90 @@ _RECORD_HEADER = struct.Struct("<BQ")
 _MESSAGE_HEADER = struct.Struct("<HIQQ")
 
 
-def _chunk_bytes(chunk: Chunk) -> bytes:
-    if chunk.compression == "zstd":
-        data = zstandard.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-    elif chunk.compression == "lz4":
+def _decompressed(compression: str, data: bytes, uncompressed_size: int, uncompressed_crc: int) -> bytes:
+    """A chunk's records, decompressed and CRC-checked (a CRC of 0 means "not computed": MCAP spec)."""
+    if compression == "zstd":
+        data = zstandard.decompress(data, max_output_size=uncompressed_size)
+    elif compression == "lz4":
         import lz4.frame
-        data = lz4.frame.decompress(chunk.data)
-    elif chunk.compression == "":
-        data = chunk.data
-    else:
-        raise McapError(f"unsupported chunk compression {chunk.compression!r}")
-    if chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc:
+        data = lz4.frame.decompress(data)
+    elif compression != "":
+        raise McapError(f"unsupported chunk compression {compression!r}")
+    if uncompressed_crc and zlib.crc32(data) != uncompressed_crc:
         raise McapError("chunk CRC mismatch")
     return data
+
+
+# Chunk record: message_start_time uint64, message_end_time uint64, uncompressed_size uint64,
+# uncompressed_crc uint32, then compression (string: uint32 length + bytes), records (uint64 length + bytes).
+_CHUNK_HEADER = struct.Struct("<QQQII")
+_UINT64 = struct.Struct("<Q")
+_KEEP_WHOLE = (Opcode.CHANNEL, Opcode.MESSAGE)   # top-level records _chunk_messages parses as they are
+
+
+def _message_record_bytes(stream, scan: _LinearScan) -> Iterator[bytes]:
+    """The data section as byte strings of records in file order: each chunk's decompressed records, and
+    each top-level Channel or Message record whole (the same layout, so one parser reads both).
+
+    Replay's fast path: mcap's StreamReader parses every MessageIndex record into objects (a third of
+    its reading time), which a linear read never uses; here every record but a chunk, a channel or a
+    message is skipped by its length. Stops at DataEnd, or at the first record that is not whole
+    (a crashed file's torn tail: `scan.stopped` says so), exactly where `_data_records` stops."""
+    read = stream.read
+    size = os.fstat(stream.fileno()).st_size
+    if read(len(MAGIC)) != MAGIC:
+        scan.stopped = "no MCAP magic"
+        return
+    position = len(MAGIC)
+    while True:
+        head = read(_RECORD_HEADER.size)
+        if len(head) < _RECORD_HEADER.size:
+            scan.stopped = "torn record header" if head else "end of file before the data end record"
+            return
+        opcode, length = _RECORD_HEADER.unpack(head)
+        position += _RECORD_HEADER.size + length
+        if position > size:
+            scan.stopped = f"torn record (opcode 0x{opcode:02x}): {position - size} bytes missing"
+            return
+        if opcode == Opcode.DATA_END:
+            return
+        if opcode == Opcode.CHUNK:
+            body = read(length)
+            try:
+                yield _chunk_records(body)
+            except _TORN_TAIL_ERRORS as exc:
+                scan.stopped = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                return
+        elif opcode in _KEEP_WHOLE:
+            yield head + read(length)
+        else:
+            stream.seek(length, io.SEEK_CUR)
+
+
+def _chunk_records(body: bytes) -> bytes:
+    _, _, uncompressed_size, uncompressed_crc, name_length = _CHUNK_HEADER.unpack_from(body, 0)
+    at = _CHUNK_HEADER.size
+    compression = body[at:at + name_length].decode()
+    at += name_length
+    (records_length,) = _UINT64.unpack_from(body, at)
+    at += _UINT64.size
+    if at + records_length > len(body):
+        raise McapError("chunk records longer than the chunk")
+    return _decompressed(compression, body[at:at + records_length], uncompressed_size, uncompressed_crc)
 
 
 def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
                    scan: _LinearScan | None = None) -> Iterator[_Message]:
     """Messages in file order, complete or crashed file alike; `scan` gets why a crashed file's reading
-    stopped. mcap's StreamReader walks the file and hands over whole chunks; the messages inside are
-    parsed here with one struct unpack each, several times faster than mcap's per-record objects
-    (replay reads every message of a log), and a topic filter skips a message before copying it."""
+    stopped. The records are parsed here with one struct unpack each, several times faster than
+    mcap's per-record objects (replay reads every message of a log), and a topic filter skips a
+    message before copying it."""
     wanted = None if topics is None else set(topics)
     scan = scan or _LinearScan()
     channels: dict[int, str] = {}
     with _open(path) as stream:
-        for record in _data_records(stream, scan, chunk_bytes=True):
-            if isinstance(record, bytes):
-                yield from _chunk_messages(record, channels, wanted)
-            elif isinstance(record, Channel):
-                channels[record.id] = record.topic
-            elif isinstance(record, Message):
-                topic = channels.get(record.channel_id)
-                if topic is not None and (wanted is None or topic in wanted):
-                    yield _Message(topic, record.log_time, record.publish_time, record.sequence, record.data)
+        for records in _message_record_bytes(stream, scan):
+            yield from _chunk_messages(records, channels, wanted)
 
 
 def _chunk_messages(data: bytes, channels: dict[int, str], wanted: set[str] | None) -> Iterator[_Message]:

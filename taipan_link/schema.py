@@ -250,15 +250,70 @@ def frame_to_json(raw: bytes) -> tuple[MessageCodec, bytes]:
         raise FrameError(str(exc)) from exc
 
 
+class _MessageBuilder:
+    """Frame -> pymavlink message for one type, planned once: where each constructor argument sits in
+    the unpacked payload (as pymavlink's decode orders them), and the attributes pymavlink's
+    constructor sets besides the fields (copied from one instance instead of re-running it per frame)."""
+
+    def __init__(self, msgid: int):
+        self.cls = mavlink.mavlink_map[msgid]
+        codec = codec_for(msgid)
+        self.payload_values = codec.payload_values
+        cls = self.cls
+        starts = [sum(cls.lengths[:order]) for order in range(len(cls.lengths))]
+        char_orders = {i for i, name in enumerate(cls.ordered_fieldnames)
+                       if cls.fieldtypes[cls.fieldnames.index(name)] == "char"}
+        # (start, length, kind): kind 0 scalar, 1 array (a list, as pymavlink gives), 2 char string.
+        self.plan = [(starts[order], cls.lengths[order], 2 if order in char_orders else int(cls.lengths[order] > 1))
+                     for order in cls.orders]
+        self.names = list(cls.fieldnames)
+        # A constructor that only stores its arguments can be skipped; one with a text field converts it
+        # (and keeps the raw bytes), so those types, rare on the links, are constructed.
+        self.construct = "char" in cls.fieldtypes
+        sample = cls(*self.args(bytes(HEADER_LEN_V2 + CHECKSUM_LEN)))
+        self.template = {k: v for k, v in vars(sample).items() if k.startswith("_")}
+
+    def args(self, raw: bytes) -> list:
+        v = self.payload_values(raw)
+        return [v[s] if k == 0 else list(v[s:s + n]) if k == 1 else v[s].rstrip(b"\x00")
+                for s, n, k in self.plan]
+
+
+_BUILDERS: dict[int, _MessageBuilder] = {}
+
+
 def decode_frame(raw: bytes) -> mavlink.MAVLink_message:
-    """The pymavlink message of one whole frame, CRC checked (what a receiver would see)."""
-    try:
-        msg = _DECODER.decode(bytearray(raw))
-    except mavlink.MAVError as exc:
-        raise FrameError(exc.message) from exc
-    if isinstance(msg, mavlink.MAVLink_unknown):
-        raise FrameError(f"message id {frame_header(raw)[0]} is not in the MAVLink common dialect")
+    """The pymavlink message of one whole recorded frame; FrameError if it is not one of a known type.
+
+    The one decoder of recorded frames (replay, the logs' trajectories, the tests). Equal to pymavlink's
+    `MAVLink.decode` field for field, header and buffer (tests/test_replay.py checks it on every golden
+    frame), but the CRC is not recomputed: in Python that is most of pymavlink's decode time, the link
+    only records frames whose CRC it checked, and the file's integrity is MCAP's concern (chunk CRCs).
+    """
+    if frame_length(raw) != len(raw):
+        raise FrameError(f"frame length {len(raw)} does not match its header ({frame_length(raw)})")
+    msgid, sysid, compid, seq = frame_header(raw)
+    builder = _BUILDERS.get(msgid)
+    if builder is None:
+        if msgid not in mavlink.mavlink_map:
+            raise FrameError(f"message id {msgid} is not in the MAVLink common dialect")
+        builder = _BUILDERS[msgid] = _MessageBuilder(msgid)
+    if builder.construct:
+        msg = builder.cls(*builder.args(raw))
+        fields = msg.__dict__
+    else:
+        msg = object.__new__(builder.cls)
+        fields = dict(builder.template)
+        fields.update(zip(builder.names, builder.args(raw)))
+    # What pymavlink's decode sets after construction (a signature stays unchecked, _signed False, as
+    # pymavlink leaves it without a signing key).
+    v2 = raw[0] == MAGIC_V2
+    signed = v2 and raw[2] & INCOMPAT_FLAG_SIGNED
+    end = len(raw) - CHECKSUM_LEN - (SIGNATURE_LEN if signed else 0)   # where the CRC starts
+    fields["_msgbuf"] = bytearray(raw)
+    fields["_payload"] = bytearray(raw[6:end])
+    fields["_crc"] = raw[end] | raw[end + 1] << 8
+    fields["_header"] = mavlink.MAVLink_header(msgid, raw[2] if v2 else 0, raw[3] if v2 else 0, raw[1], seq,
+                                               sysid, compid)
+    msg.__dict__ = fields
     return msg
-
-
-_DECODER = mavlink.MAVLink(None)

@@ -19,7 +19,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from taipan.golden import CONTROLLERS, REALTIME_CONTROLLER, golden_logs, realtime_golden_log
 from taipan.replay import (EXIT_MISMATCH, EXIT_OK, EXIT_UNREPLAYABLE, REGENERATE_HINT, ReplayError,
-                           frame_identity, message_from_frame, replay_autopilot, replay_sitl)
+                           frame_identity, message_identity, replay_autopilot, replay_sitl)
+from autopilot.core import COMPONENT_ID, SYSTEM_ID
 from taipan_link.reader import iter_records
 from taipan_link.schema import decode_frame
 
@@ -183,6 +184,24 @@ def test_identity_ignores_only_sequence_and_crc():
     assert frame_identity(repack(raw, mode=msg.mode ^ 1)) != frame_identity(raw)
 
 
+def test_answer_identity_without_packing_equals_the_packed_frames():
+    """Replay compares its answers by `message_identity`, not by packing them: it must give the packed
+    frame's identity for every recorded answer, for float64 values (rounded to float32 on the wire as
+    struct rounds them) and for a payload whose trailing zeros MAVLink 2 trims (all of it: one byte kept)."""
+    mav = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
+    frames = [r.data["_raw"] for r in iter_records(golden("twisting"), ["/sim/out/HIL_ACTUATOR_CONTROLS"])]
+    for raw in frames:
+        assert message_identity(decode_frame(raw), SYSTEM_ID, COMPONENT_ID) == frame_identity(raw)
+    messages = [mavlink.MAVLink_hil_actuator_controls_message(123_456_789, [0.1 * i - 0.7 for i in range(16)], 209, 1),
+                mavlink.MAVLink_hil_actuator_controls_message(40_000, [1 / 3, -2 / 3] + [0.0] * 14, 0, 0),
+                mavlink.MAVLink_hil_actuator_controls_message(0, [0.0] * 16, 0, 0)]
+    for msg in messages:
+        assert message_identity(msg, SYSTEM_ID, COMPONENT_ID) == frame_identity(bytes(msg.pack(mav)))
+    assert len(frame_identity(bytes(messages[-1].pack(mav)))) == 10   # header without seq + 1 payload byte
+    with pytest.raises(ValueError, match="text fields"):
+        message_identity(mavlink.MAVLink_statustext_message(6, b"hello", 0, 0), SYSTEM_ID, COMPONENT_ID)
+
+
 # ------------------------------------------------------------------------------------ fresh runs
 
 def test_fresh_lockstep_run_with_mid_run_changes_replays(tmp_path):
@@ -333,18 +352,27 @@ def test_changed_vehicle_file_does_not_change_the_sitl_replay(tmp_path):
 # ------------------------------------------------------------------------------------ decoding, CLI
 
 def test_fast_decode_equals_pymavlink_decode():
-    """Every frame of a golden log: the replay's decoder gives pymavlink's fields and header."""
-    count = 0
+    """Every frame of a golden log: the one recorded-frame decoder gives pymavlink's fields, header and
+    attributes (pymavlink's decode checks the CRC too: every golden frame has a valid one)."""
+    count, types = 0, set()
     for record in iter_records(golden("supertwisting")):
         raw = record.data["_raw"]
-        fast, reference = message_from_frame(raw), decode_frame(raw)
+        types.add(record.msg_name)
+        fast, reference = decode_frame(raw), mavlink.MAVLink(None).decode(bytearray(raw))
         assert type(fast) is type(reference)
         assert repr(fast.to_dict()) == repr(reference.to_dict())   # repr: NaN covariances compare equal
+        assert set(vars(fast)) == set(vars(reference))
+        for name, value in vars(reference).items():   # every attribute, the raw copies of text fields too
+            if name == "_header":
+                assert vars(fast._header) == vars(value)
+            else:
+                assert repr(getattr(fast, name)) == repr(value), name
         assert (fast.get_srcSystem(), fast.get_srcComponent(), fast.get_seq()) == \
                (reference.get_srcSystem(), reference.get_srcComponent(), reference.get_seq())
         assert fast.get_crc() == reference.get_crc() and bytes(fast.get_msgbuf()) == bytes(raw)
         count += 1
     assert count > 5000
+    assert {"NAMED_VALUE_FLOAT", "PARAM_SET", "STATUSTEXT", "ODOMETRY", "HIL_SENSOR"} <= types  # text and not
 
 
 def test_cli_process_agrees_with_json():
