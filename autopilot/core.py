@@ -136,9 +136,9 @@ class AutopilotCore:
         self._built_key = self._hold_key()
         self._params_version = self.params.version
         self._output_scale = self._output_scales()
-        # False: GCS telemetry keeps its schedule but its messages are not built (a replay, which
-        # compares only the sim link; building them reads the state and changes nothing).
-        self.build_gcs_telemetry = True
+        # False: no GCS telemetry streams (a replay, which compares only the sim link: building them
+        # only reads the state, and their schedule touches nothing else).
+        self.gcs_telemetry = True
 
     # ------------------------------------------------------------------ public entry points
     def handle_message(self, link: str, msg) -> list[tuple[str, object]]:
@@ -539,6 +539,8 @@ class AutopilotCore:
 
     # ------------------------------------------------------------------ telemetry
     def _due_telemetry(self) -> list:
+        if not self.gcs_telemetry:
+            return []
         out = []
         now = self.clock_us
         for name in STREAMS:
@@ -548,8 +550,7 @@ class AutopilotCore:
             due = self.next_due.get(name, now)
             if now < due:
                 continue
-            if self.build_gcs_telemetry:
-                out += [(GCS, m) for m in self._build(name)]
+            out += [(GCS, m) for m in self._build(name)]
             due += interval
             self.next_due[name] = due if due > now else now + interval  # late: no catch-up burst
         return out

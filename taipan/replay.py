@@ -302,16 +302,20 @@ def read_frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[tup
     be read (torn tails are not that: they end the iteration) raises ReplayError."""
     frames = iter_frames(path, topics)
     count = 0
+    parts: dict[str, tuple[str, str, str]] = {}   # topic -> (link, direction, name), split once
     while True:
         try:
-            frame = next(frames)
+            topic, _, publish_time, raw = next(frames)
         except StopIteration:
             return
         except Exception as exc:  # noqa: BLE001 - mcap and zstandard raise many kinds on a damaged file
             raise ReplayError(f"{path}: unreadable after {count} frames: {type(exc).__name__}: {exc}") from exc
         count += 1
-        _, link, direction, name = frame.topic.split("/")
-        yield link, direction, name, frame.publish_time, frame.raw
+        split = parts.get(topic)
+        if split is None:
+            _, *split = topic.split("/")
+            split = parts[topic] = tuple(split)
+        yield (*split, publish_time, raw)
 
 
 def _check_read_whole(path: Path, topic: str, read: int) -> None:
@@ -373,7 +377,7 @@ def feed_autopilot(core, frames: Iterable[tuple[str, str, str, int, bytes]], rep
     encoder = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
     compare = _Comparator(report, replayed_identity=lambda msg: message_identity(msg, SYSTEM_ID, COMPONENT_ID),
                           replayed_frame=lambda msg: bytes(msg.pack(encoder)))
-    core.build_gcs_telemetry = False   # only the sim link's answers are compared: skip building the rest
+    core.gcs_telemetry = False   # only the sim link's answers are compared: no telemetry to build
     dropped = 0
     for link, direction, name, publish_time, raw in frames:
         if direction == "in":

@@ -11,6 +11,7 @@ Every reader in the project goes through `iter_records` / `iter_frames`, `read_m
 from __future__ import annotations
 
 import base64
+import binascii
 import io
 import json
 import os
@@ -131,6 +132,14 @@ class _Message(NamedTuple):
     data: bytes
 
 
+class Frame(NamedTuple):
+    """One recorded frame without its decoded fields (what replay needs, at a fraction of the cost)."""
+    topic: str
+    log_time: int
+    publish_time: int
+    raw: bytes
+
+
 # MCAP record layouts (MCAP specification, "Records"): opcode uint8 + length uint64, then for a
 # Message: channel_id uint16, sequence uint32, log_time uint64, publish_time uint64, data.
 _RECORD_HEADER = struct.Struct("<BQ")
@@ -210,21 +219,23 @@ def _chunk_records(body: bytes) -> bytes:
 
 
 def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
-                   scan: _LinearScan | None = None) -> Iterator[_Message]:
-    """Messages in file order, complete or crashed file alike; `scan` gets why a crashed file's reading
-    stopped. The records are parsed here with one struct unpack each, several times faster than
-    mcap's per-record objects (replay reads every message of a log), and a topic filter skips a
-    message before copying it."""
+                   scan: _LinearScan | None = None, frames: bool = False) -> Iterator:
+    """Messages in file order (`_Message`, or with `frames` the `Frame` alone), complete or crashed file
+    alike; `scan` gets why a crashed file's reading stopped. The records are parsed here with one struct
+    unpack each, several times faster than mcap's per-record objects (replay reads every message of a
+    log), and a topic filter skips a message before copying it."""
     wanted = None if topics is None else set(topics)
     scan = scan or _LinearScan()
-    channels: dict[int, str] = {}
+    channels: dict[int, str | None] = {}   # channel id -> topic, None if the topic is not wanted
     with _open(path) as stream:
         for records in _message_record_bytes(stream, scan):
-            yield from _chunk_messages(records, channels, wanted)
+            yield from _chunk_messages(records, channels, wanted, frames)
 
 
-def _chunk_messages(data: bytes, channels: dict[int, str], wanted: set[str] | None) -> Iterator[_Message]:
+def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[str] | None,
+                    frames: bool) -> Iterator:
     unpack_record, unpack_message = _RECORD_HEADER.unpack_from, _MESSAGE_HEADER.unpack_from
+    view = memoryview(data)
     position, end = 0, len(data)
     while position < end:
         opcode, length = unpack_record(data, position)
@@ -232,13 +243,29 @@ def _chunk_messages(data: bytes, channels: dict[int, str], wanted: set[str] | No
         if opcode == Opcode.MESSAGE:
             channel_id, sequence, log_time, publish_time = unpack_message(data, position)
             topic = channels.get(channel_id)
-            if topic is not None and (wanted is None or topic in wanted):
-                yield _Message(topic, log_time, publish_time, sequence,
-                               data[position + _MESSAGE_HEADER.size:position + length])
+            if topic is not None:
+                start, stop = position + _MESSAGE_HEADER.size, position + length
+                if frames:
+                    yield Frame(topic, log_time, publish_time, _raw_frame(data, view, start, stop))
+                else:
+                    yield _Message(topic, log_time, publish_time, sequence, data[start:stop])
         elif opcode == Opcode.CHANNEL:
             channel = Channel.read(ReadDataStream(io.BytesIO(data[position:position + length])))
-            channels[channel.id] = channel.topic
+            channels[channel.id] = channel.topic if wanted is None or channel.topic in wanted else None
         position += length
+
+
+_RAW_KEY = b'"_raw": "'
+_DOCUMENT_END = b'"}'
+
+
+def _raw_frame(data: bytes, view: memoryview, start: int, stop: int) -> bytes:
+    """The frame of the JSON document data[start:stop], taken from its end, where the recorder always
+    writes `_raw`, without parsing or copying the document (a document written otherwise is parsed)."""
+    key = data.rfind(_RAW_KEY, start, stop)
+    if key >= 0 and data.endswith(_DOCUMENT_END, start, stop):
+        return binascii.a2b_base64(view[key + len(_RAW_KEY):stop - len(_DOCUMENT_END)])
+    return decode_data(data[start:stop])["_raw"]
 
 
 def decode_data(data: bytes) -> dict:
@@ -254,26 +281,9 @@ def iter_records(path: Path | str, topics: Iterable[str] | None = None) -> Itera
         yield LogRecord(message.topic, message.log_time, message.publish_time, decode_data(message.data))
 
 
-class Frame(NamedTuple):
-    """One recorded frame without its decoded fields (what replay needs, at a fraction of the cost)."""
-    topic: str
-    log_time: int
-    publish_time: int
-    raw: bytes
-
-
-_RAW_KEY = b'"_raw": "'
-
-
 def iter_frames(path: Path | str, topics: Iterable[str] | None = None) -> Iterator[Frame]:
-    """Like `iter_records`, but only the raw frame: taken from the end of the JSON document, where the
-    recorder always writes `_raw`, instead of parsing the whole document."""
-    for message in _iter_messages(path, topics):
-        data = message.data
-        start = data.rfind(_RAW_KEY)
-        raw = base64.b64decode(data[start + len(_RAW_KEY):-2]) if start >= 0 and data.endswith(b'"}') \
-            else decode_data(data)["_raw"]
-        yield Frame(message.topic, message.log_time, message.publish_time, raw)
+    """Like `iter_records`, but only the raw frame (what replay needs), without parsing the JSON."""
+    return _iter_messages(path, topics, frames=True)
 
 
 def read_metadata(path: Path | str) -> dict[str, dict[str, str]]:

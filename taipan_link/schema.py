@@ -251,32 +251,50 @@ def frame_to_json(raw: bytes) -> tuple[MessageCodec, bytes]:
 
 
 class _MessageBuilder:
-    """Frame -> pymavlink message for one type, planned once: where each constructor argument sits in
-    the unpacked payload (as pymavlink's decode orders them), and the attributes pymavlink's
-    constructor sets besides the fields (copied from one instance instead of re-running it per frame)."""
+    """Frame -> pymavlink message for one type, planned once: where each field sits in the unpacked
+    payload (as pymavlink's decode places them), and the attributes pymavlink's constructor sets besides
+    the fields (copied from one instance instead of re-running the constructor per frame)."""
 
     def __init__(self, msgid: int):
-        self.cls = mavlink.mavlink_map[msgid]
-        codec = codec_for(msgid)
-        self.payload_values = codec.payload_values
-        cls = self.cls
+        cls = self.cls = mavlink.mavlink_map[msgid]
+        self.size = cls.unpacker.size
+        self.unpack_from = cls.unpacker.unpack_from
+        self.payload_values = codec_for(msgid).payload_values
         starts = [sum(cls.lengths[:order]) for order in range(len(cls.lengths))]
-        char_orders = {i for i, name in enumerate(cls.ordered_fieldnames)
-                       if cls.fieldtypes[cls.fieldnames.index(name)] == "char"}
-        # (start, length, kind): kind 0 scalar, 1 array (a list, as pymavlink gives), 2 char string.
-        self.plan = [(starts[order], cls.lengths[order], 2 if order in char_orders else int(cls.lengths[order] > 1))
-                     for order in cls.orders]
-        self.names = list(cls.fieldnames)
+        ctypes = dict(zip(cls.fieldnames, cls.fieldtypes))
+        # name, first value, value count, kind: 0 number, 1 array (a list, as pymavlink gives), 2 text
+        plan = [(name, starts[order], cls.lengths[order],
+                 2 if ctypes[name] == "char" else int(cls.lengths[order] > 1))
+                for name, order in zip(cls.fieldnames, cls.orders)]
+        self.plan = plan
+        numbers = [(name, start) for name, start, _, kind in plan if kind == 0]
+        self.number_names = [name for name, _ in numbers]
+        slots = [start for _, start in numbers]
+        self.pick_numbers = (operator.itemgetter(*slots) if len(slots) > 1 else
+                             (lambda v: (v[slots[0]],)) if slots else (lambda v: ()))
+        self.arrays = [(name, start, start + n) for name, start, n, kind in plan if kind == 1]
         # A constructor that only stores its arguments can be skipped; one with a text field converts it
         # (and keeps the raw bytes), so those types, rare on the links, are constructed.
         self.construct = "char" in cls.fieldtypes
-        sample = cls(*self.args(bytes(HEADER_LEN_V2 + CHECKSUM_LEN)))
+        sample = cls(*self.args(self.payload_values(bytes(HEADER_LEN_V2 + CHECKSUM_LEN))))
         self.template = {k: v for k, v in vars(sample).items() if k.startswith("_")}
 
-    def args(self, raw: bytes) -> list:
-        v = self.payload_values(raw)
+    def values(self, raw: bytes, header_len: int) -> tuple:
+        """The unpacked payload; a payload MAVLink 2 trimmed of trailing zeros is padded first."""
+        return self.unpack_from(raw, header_len) if raw[1] >= self.size else self.payload_values(raw)
+
+    def args(self, v: tuple) -> list:
+        """The constructor's arguments, in its order."""
         return [v[s] if k == 0 else list(v[s:s + n]) if k == 1 else v[s].rstrip(b"\x00")
-                for s, n, k in self.plan]
+                for _, s, n, k in self.plan]
+
+    def fields(self, v: tuple) -> dict:
+        """The message's attributes, for a type whose constructor only stores its arguments."""
+        fields = dict(self.template)
+        fields.update(zip(self.number_names, self.pick_numbers(v)))
+        for name, start, stop in self.arrays:
+            fields[name] = list(v[start:stop])
+        return fields
 
 
 _BUILDERS: dict[int, _MessageBuilder] = {}
@@ -292,28 +310,30 @@ def decode_frame(raw: bytes) -> mavlink.MAVLink_message:
     """
     if frame_length(raw) != len(raw):
         raise FrameError(f"frame length {len(raw)} does not match its header ({frame_length(raw)})")
-    msgid, sysid, compid, seq = frame_header(raw)
+    v2 = raw[0] == MAGIC_V2
+    if v2:
+        msgid, incompat, compat, seq, sysid, compid = raw[7] | raw[8] << 8 | raw[9] << 16, raw[2], raw[3], \
+            raw[4], raw[5], raw[6]
+    else:
+        msgid, incompat, compat, seq, sysid, compid = raw[5], 0, 0, raw[2], raw[3], raw[4]
     builder = _BUILDERS.get(msgid)
     if builder is None:
         if msgid not in mavlink.mavlink_map:
             raise FrameError(f"message id {msgid} is not in the MAVLink common dialect")
         builder = _BUILDERS[msgid] = _MessageBuilder(msgid)
+    values = builder.values(raw, HEADER_LEN_V2 if v2 else HEADER_LEN_V1)
     if builder.construct:
-        msg = builder.cls(*builder.args(raw))
+        msg = builder.cls(*builder.args(values))
         fields = msg.__dict__
     else:
         msg = object.__new__(builder.cls)
-        fields = dict(builder.template)
-        fields.update(zip(builder.names, builder.args(raw)))
+        fields = builder.fields(values)
     # What pymavlink's decode sets after construction (a signature stays unchecked, _signed False, as
     # pymavlink leaves it without a signing key).
-    v2 = raw[0] == MAGIC_V2
-    signed = v2 and raw[2] & INCOMPAT_FLAG_SIGNED
-    end = len(raw) - CHECKSUM_LEN - (SIGNATURE_LEN if signed else 0)   # where the CRC starts
+    end = len(raw) - CHECKSUM_LEN - (SIGNATURE_LEN if incompat & INCOMPAT_FLAG_SIGNED else 0)   # the CRC
     fields["_msgbuf"] = bytearray(raw)
     fields["_payload"] = bytearray(raw[6:end])
     fields["_crc"] = raw[end] | raw[end + 1] << 8
-    fields["_header"] = mavlink.MAVLink_header(msgid, raw[2] if v2 else 0, raw[3] if v2 else 0, raw[1], seq,
-                                               sysid, compid)
+    fields["_header"] = mavlink.MAVLink_header(msgid, incompat, compat, raw[1], seq, sysid, compid)
     msg.__dict__ = fields
     return msg

@@ -302,6 +302,41 @@ def test_fin_limit_zero_is_paper_mode_unclipped():
     assert controls(frame(core, FRAME_US))[0] > 1.0
 
 
+def test_fin_and_propeller_scales_follow_a_parameter_change_on_the_next_step():
+    """The normalisation's scales are read from the table when it changes (not every step): a change
+    of FIN_MAX_DEG or RPM_MAX must show in the very next step's controls. Against a core left alone on
+    the same frames: the law's commands are the same, so the controls scale exactly (rel 1e-6: both
+    sides are float32 on the wire, 6e-8 relative each)."""
+    changed, reference = armed_core(depth_setpoint=0.1), armed_core(depth_setpoint=0.1)
+    for core in (changed, reference):
+        core.params.set("FIN_LIMIT", 0)
+        frame(core, 0)
+    changed.params.set_many({"FIN_MAX_DEG": 10.0, "RPM_MAX": 3050.0})
+    after, same = (controls(frame(core, FRAME_US, z=0.05)) for core in (changed, reference))
+    assert after[0] == pytest.approx(2 * same[0], rel=1e-6) and after[0] != 0
+    assert after[1] == pytest.approx(2 * same[1], rel=1e-6)
+    assert after[2] == pytest.approx(same[2] / 2, rel=1e-6) and after[2] != 0
+
+
+def test_without_gcs_telemetry_the_sim_link_is_unchanged_and_the_gcs_hears_no_streams():
+    """Replay turns GCS telemetry off: the sim link's answers must be the same bytes, frame by frame,
+    through a dive with a parameter change, and no stream message is built."""
+    loud, quiet = armed_core(depth_setpoint=1.0), armed_core(depth_setpoint=1.0)
+    quiet.gcs_telemetry = False
+    sim_bytes = {id(loud): [], id(quiet): []}
+    gcs_out = {id(loud): [], id(quiet): []}
+    for k in range(120):
+        if k == 60:
+            for core in (loud, quiet):
+                set_param(core, "SMC_ETA", 0.2)
+        for core in (loud, quiet):
+            out = frame(core, k * FRAME_US, z=0.01 * k, w=0.1, theta=0.01 * math.sin(k / 10))
+            sim_bytes[id(core)] += [bytes(m.pack(encoder)) for l, m in out if l == SIM]
+            gcs_out[id(core)] += [m.get_type() for l, m in out if l == GCS]
+    assert sim_bytes[id(loud)] == sim_bytes[id(quiet)] and len(sim_bytes[id(quiet)]) >= 120
+    assert gcs_out[id(quiet)] == [] and "NAMED_VALUE_FLOAT" in gcs_out[id(loud)]
+
+
 def test_lower_control_rate_holds_the_command_between_ticks():
     core = armed_core(rate_hz=25.0, depth_setpoint=1.0)
     core.params.set("FIN_LIMIT", 0)  # unclipped, so every tick's command differs
