@@ -378,10 +378,11 @@ def feed_autopilot(core, frames: Iterable[tuple[str, str, str, int, bytes]], rep
     compare = _Comparator(report, replayed_identity=lambda msg: message_identity(msg, SYSTEM_ID, COMPONENT_ID),
                           replayed_frame=lambda msg: bytes(msg.pack(encoder)))
     core.gcs_telemetry = False   # only the sim link's answers are compared: no telemetry to build
-    dropped = 0
+    dropped = inputs = 0
+    answer_type = mavlink.MAVLink_hil_actuator_controls_message
     for link, direction, name, publish_time, raw in frames:
         if direction == "in":
-            report.inputs += 1
+            inputs += 1
             msg = _decoded(raw)
             try:
                 outgoing = core.handle_message(link, msg)
@@ -396,8 +397,9 @@ def feed_autopilot(core, frames: Iterable[tuple[str, str, str, int, bytes]], rep
         else:
             continue
         for out_link, msg in outgoing:
-            if out_link == SIM and msg.get_type() == ACTUATORS:
+            if type(msg) is answer_type and out_link == SIM:
                 compare.replayed.append(msg)
+    report.inputs += inputs
     if dropped:
         report.notes.append(f"{dropped} input messages raised in the core and were dropped, as the process "
                             "drops them")

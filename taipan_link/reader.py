@@ -18,6 +18,7 @@ import os
 import struct
 import zlib
 from dataclasses import dataclass, field
+from functools import partial
 from pathlib import Path
 from typing import Iterable, Iterator, NamedTuple
 
@@ -218,6 +219,11 @@ def _chunk_records(body: bytes) -> bytes:
     return _decompressed(compression, body[at:at + records_length], uncompressed_size, uncompressed_crc)
 
 
+_RAW_KEY = b'"_raw": "'
+_DOCUMENT_END = b'"}'
+_MESSAGE, _CHANNEL = int(Opcode.MESSAGE), int(Opcode.CHANNEL)   # plain ints: compared per record
+
+
 def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
                    scan: _LinearScan | None = None, frames: bool = False) -> Iterator:
     """Messages in file order (`_Message`, or with `frames` the `Frame` alone), complete or crashed file
@@ -235,37 +241,35 @@ def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
 def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[str] | None,
                     frames: bool) -> Iterator:
     unpack_record, unpack_message = _RECORD_HEADER.unpack_from, _MESSAGE_HEADER.unpack_from
+    a2b_base64, new_frame = binascii.a2b_base64, partial(tuple.__new__, Frame)
     view = memoryview(data)
+    record_header, message_header = _RECORD_HEADER.size, _MESSAGE_HEADER.size
     position, end = 0, len(data)
     while position < end:
         opcode, length = unpack_record(data, position)
-        position += _RECORD_HEADER.size
-        if opcode == Opcode.MESSAGE:
+        position += record_header
+        if opcode == _MESSAGE:
             channel_id, sequence, log_time, publish_time = unpack_message(data, position)
             topic = channels.get(channel_id)
             if topic is not None:
-                start, stop = position + _MESSAGE_HEADER.size, position + length
-                if frames:
-                    yield Frame(topic, log_time, publish_time, _raw_frame(data, view, start, stop))
-                else:
+                start, stop = position + message_header, position + length
+                if not frames:
                     yield _Message(topic, log_time, publish_time, sequence, data[start:stop])
-        elif opcode == Opcode.CHANNEL:
+                else:
+                    # `_raw` from the document's end, where the recorder always writes it, without
+                    # parsing or copying the document: the last string value is `_raw`'s if the quote
+                    # opening it follows the key (base64 has no quotes; one written otherwise is parsed).
+                    quote = data.rfind(b'"', start, stop - len(_DOCUMENT_END))
+                    key = quote + 1 - len(_RAW_KEY)
+                    if data.endswith(_DOCUMENT_END, start, stop) and key >= start and data.startswith(_RAW_KEY, key):
+                        raw = a2b_base64(view[quote + 1:stop - len(_DOCUMENT_END)])
+                    else:
+                        raw = decode_data(data[start:stop])["_raw"]
+                    yield new_frame((topic, log_time, publish_time, raw))   # Frame(...) without its __new__
+        elif opcode == _CHANNEL:
             channel = Channel.read(ReadDataStream(io.BytesIO(data[position:position + length])))
             channels[channel.id] = channel.topic if wanted is None or channel.topic in wanted else None
         position += length
-
-
-_RAW_KEY = b'"_raw": "'
-_DOCUMENT_END = b'"}'
-
-
-def _raw_frame(data: bytes, view: memoryview, start: int, stop: int) -> bytes:
-    """The frame of the JSON document data[start:stop], taken from its end, where the recorder always
-    writes `_raw`, without parsing or copying the document (a document written otherwise is parsed)."""
-    key = data.rfind(_RAW_KEY, start, stop)
-    if key >= 0 and data.endswith(_DOCUMENT_END, start, stop):
-        return binascii.a2b_base64(view[key + len(_RAW_KEY):stop - len(_DOCUMENT_END)])
-    return decode_data(data[start:stop])["_raw"]
 
 
 def decode_data(data: bytes) -> dict:

@@ -18,10 +18,10 @@ from mcap.writer import CompressionType, Writer
 from pymavlink.dialects.v20 import common as mavlink
 
 from taipan.golden import CONTROLLERS, REALTIME_CONTROLLER, golden_logs, realtime_golden_log
-from taipan.replay import (EXIT_MISMATCH, EXIT_OK, EXIT_UNREPLAYABLE, REGENERATE_HINT, ReplayError,
+from taipan.replay import (ACTUATORS, EXIT_MISMATCH, EXIT_OK, EXIT_UNREPLAYABLE, REGENERATE_HINT, ReplayError,
                            frame_identity, message_identity, replay_autopilot, replay_sitl)
 from autopilot.core import COMPONENT_ID, SYSTEM_ID
-from taipan_link.reader import iter_records
+from taipan_link.reader import iter_frames, iter_records
 from taipan_link.schema import decode_frame
 
 PERIOD_US = 20_000   # golden logs run at 50 Hz
@@ -373,6 +373,49 @@ def test_fast_decode_equals_pymavlink_decode():
         count += 1
     assert count > 5000
     assert {"NAMED_VALUE_FLOAT", "PARAM_SET", "STATUSTEXT", "ODOMETRY", "HIL_SENSOR"} <= types  # text and not
+
+
+@pytest.mark.parametrize("chunked", [True, False])
+def test_frames_reader_agrees_with_mcap_for_unchunked_files_other_key_orders_and_torn_tails(tmp_path, chunked):
+    """Replay's reader walks records itself (skipping message indexes) and takes `_raw` from the end of
+    each document: against mcap's own reader on a copy written by mcap's Writer, unchunked too (top-level
+    Channel and Message records), with documents whose `_raw` is not last (parsed instead), and on every
+    cut of that copy (a prefix of the frames, never an error)."""
+    source = golden("pd")
+    copy = tmp_path / "copy.mcap"
+    expected = []
+    with open(source, "rb") as stream, open(copy, "wb") as out:
+        writer = Writer(out, use_chunking=chunked, chunk_size=8192)
+        writer.start()
+        channels = {}
+        for i, (schema, channel, message) in enumerate(make_reader(stream).iter_messages(log_time_order=False)):
+            if i == 600:
+                break
+            if channel.topic not in channels:
+                schema_id = writer.register_schema(schema.name, schema.encoding, schema.data)
+                channels[channel.topic] = writer.register_channel(channel.topic, "json", schema_id)
+            document = json.loads(message.data)
+            data = json.dumps(document, sort_keys=i % 2 == 1).encode()   # odd ones: `_raw` first
+            writer.add_message(channels[channel.topic], message.log_time, data, message.publish_time)
+            expected.append((channel.topic, message.log_time, message.publish_time,
+                             base64.b64decode(document["_raw"])))
+        # A text whose JSON is last and ends like a `_raw` value: the document must be parsed.
+        text = mavlink.MAVLink_statustext_message(6, b'x", "_raw": "AAAA', 0, 0)
+        raw = bytes(text.pack(mavlink.MAVLink(None)))
+        document = {"_raw": base64.b64encode(raw).decode(), "severity": 6, "text": 'x", "_raw": "AAAA'}
+        channel_id = writer.register_channel("/gcs/out/STATUSTEXT", "json", 0)
+        writer.add_message(channel_id, 1, json.dumps(document).encode(), 2)
+        expected.append(("/gcs/out/STATUSTEXT", 1, 2, raw))
+        writer.finish()
+    assert [tuple(f) for f in iter_frames(copy)] == expected
+    wanted = {"/sim/in/HIL_SENSOR", f"/sim/out/{ACTUATORS}"}
+    assert [tuple(f) for f in iter_frames(copy, wanted)] == [e for e in expected if e[0] in wanted]
+    data = copy.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    for size in range(8, len(data), max(1, len(data) // 60)):
+        cut.write_bytes(data[:size])
+        got = [tuple(f) for f in iter_frames(cut)]
+        assert got == expected[:len(got)]
 
 
 def test_cli_process_agrees_with_json():
