@@ -7,8 +7,8 @@ frame, restore the configuration, step the core, compare), median time of the re
 steps/s and messages/s (messages = the records replay reads: inputs and recorded answers). Then the
 same work split into its phases, each timed alone (median of the repeats): reading the raw frames,
 decoding the inputs into pymavlink messages, and the rest of the replay loop on frames in memory:
-`AutopilotCore` handling the inputs (and its ticks, in real time) and the answers packed for comparison,
-which is the autopilot's own cost and the floor for any replay ("core-only steps/s"). The golden SITL
+`AutopilotCore` handling the inputs (and its ticks, in real time) and its answers collected for
+comparison, which is the autopilot's own cost and the floor for any replay ("core-only steps/s"). The golden SITL
 logs are timed too (`replay_sitl`: physics included).
 Times are the process's CPU time (`time.process_time`): the machine is shared, and wall time there
 mostly measures the other tenants; `--wall` uses wall-clock time instead.
@@ -45,7 +45,7 @@ def median_s(work, repeats: int) -> float:
 
 def phases(path: Path, repeats: int) -> dict[str, float]:
     """Median seconds of each phase of an autopilot replay, timed separately: reading the frames, and
-    the replay loop (decode, step, pack the answers) on frames already in memory, with the decoding
+    the replay loop (decode, step, collect the answers) on frames already in memory, with the decoding
     alone timed too so that the core's own share can be told apart."""
     frames = list(read_frames(path, AUTOPILOT_TOPICS))
     inputs = [raw for _, direction, _, _, raw in frames if direction == "in"]

@@ -300,22 +300,19 @@ def restore_autopilot(metadata: Mapping[str, Mapping[str, str]],
 def read_frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, str, int, bytes]]:
     """(link, direction, message name, publish time ns, raw frame) in recording order; a file that cannot
     be read (torn tails are not that: they end the iteration) raises ReplayError."""
-    frames = iter_frames(path, topics)
     count = 0
     parts: dict[str, tuple[str, str, str]] = {}   # topic -> (link, direction, name), split once
-    while True:
-        try:
-            topic, _, publish_time, raw = next(frames)
-        except StopIteration:
-            return
-        except Exception as exc:  # noqa: BLE001 - mcap and zstandard raise many kinds on a damaged file
-            raise ReplayError(f"{path}: unreadable after {count} frames: {type(exc).__name__}: {exc}") from exc
-        count += 1
-        split = parts.get(topic)
-        if split is None:
-            _, *split = topic.split("/")
-            split = parts[topic] = tuple(split)
-        yield (*split, publish_time, raw)
+    try:
+        # An exception the consumer raises is not thrown in here: only the reading's land in `except`.
+        for topic, _, publish_time, raw in iter_frames(path, topics):
+            count += 1
+            split = parts.get(topic)
+            if split is None:
+                _, *split = topic.split("/")
+                split = parts[topic] = tuple(split)
+            yield (*split, publish_time, raw)
+    except Exception as exc:  # noqa: BLE001 - mcap and zstandard raise many kinds on a damaged file
+        raise ReplayError(f"{path}: unreadable after {count} frames: {type(exc).__name__}: {exc}") from exc
 
 
 def _check_read_whole(path: Path, topic: str, read: int) -> None:
