@@ -34,7 +34,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.core import COMPONENT_ID, GCS, SIM, SYSTEM_ID, AutopilotCore
 from autopilot.params import CONTROLLER_NAMES, make_param_table
-from taipan_link.reader import check_format, is_complete, iter_frames, read_metadata
+from taipan_link.reader import check_format, iter_frames, read_metadata, read_summary
 from taipan_link.schema import MAGIC_V2, codec_for, decode_frame, frame_header
 
 EXIT_OK, EXIT_MISMATCH, EXIT_UNREPLAYABLE = 0, 1, 2
@@ -315,14 +315,9 @@ def read_frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[tup
         raise ReplayError(f"{path}: unreadable after {count} frames: {type(exc).__name__}: {exc}") from exc
 
 
-def _check_read_whole(path: Path, topic: str, read: int) -> None:
+def _check_read_whole(path: Path, summary, topic: str, read: int) -> None:
     """A complete file whose reading stopped early is damaged: its summary counts more `topic` messages
     than were read (a crashed file has no summary, and its torn tail is expected)."""
-    with open(path, "rb") as stream:
-        try:
-            summary = make_reader(stream).get_summary()
-        except Exception:  # noqa: BLE001 - is_complete said yes; a summary that does not parse says nothing
-            return
     if summary is None or summary.statistics is None:
         return
     ids = [c.id for c in summary.channels.values() if c.topic == topic]
@@ -354,11 +349,12 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
     path = Path(path)
     started = time.perf_counter()
     metadata = checked_metadata(path, AUTOPILOT)
-    report = ReplayReport(str(path), AUTOPILOT, metadata["taipan.run"]["mode"], is_complete(path))
+    summary = read_summary(path)
+    report = ReplayReport(str(path), AUTOPILOT, metadata["taipan.run"]["mode"], summary is not None)
     core = restore_autopilot(metadata, param_overrides, report.notes)
     compare = feed_autopilot(core, read_frames(path, AUTOPILOT_TOPICS), report)
     if report.complete:
-        _check_read_whole(path, f"/{SIM}/out/{ACTUATORS}", len(compare.recorded))
+        _check_read_whole(path, summary, f"/{SIM}/out/{ACTUATORS}", len(compare.recorded))
     # A crashed file loses the frames of its torn chunk: answers to the last inputs may be missing.
     compare.finish(excusable_tail=0 if report.complete else len(compare.replayed))
     if report.unrecorded_tail:
@@ -471,7 +467,8 @@ def replay_sitl(path: Path | str) -> ReplayReport:
     started = time.perf_counter()
     metadata = checked_metadata(path, SITL)
     run = metadata["taipan.run"]
-    report = ReplayReport(str(path), SITL, run["mode"], is_complete(path))
+    summary = read_summary(path)
+    report = ReplayReport(str(path), SITL, run["mode"], summary is not None)
     if run["mode"] != "lockstep":
         raise ReplayError(f"{path}: a real-time SITL log is paced by the wall clock (which command a frame "
                           "used depends on when it arrived), so it cannot be replayed exactly; "
@@ -509,7 +506,7 @@ def replay_sitl(path: Path | str) -> ReplayReport:
     report.inputs = link.received
     report.control_steps = sitl.sim.periods
     if report.complete:
-        _check_read_whole(path, f"/{SIM}/out/HIL_SENSOR", sum(frame_header(f)[0] == mavlink.MAVLINK_MSG_ID_HIL_SENSOR
+        _check_read_whole(path, summary, f"/{SIM}/out/HIL_SENSOR", sum(frame_header(f)[0] == mavlink.MAVLINK_MSG_ID_HIL_SENSOR
                                                               for f in recorded))
     compare = _Comparator(report, identity=bytes)   # the SITL's whole stream is deterministic: every byte
     compare.recorded, compare.replayed = recorded, link.sent

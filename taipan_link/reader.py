@@ -77,8 +77,13 @@ def _open(path: Path | str):
 
 def is_complete(path: Path | str) -> bool:
     """True if the file ends with a footer and a readable summary (it was closed properly)."""
+    return read_summary(path) is not None
+
+
+def read_summary(path: Path | str):
+    """mcap's `Summary` of a complete file (channels, statistics), None for a file that is not complete."""
     with _open(path) as stream:
-        return _summary_or_none(stream) is not None
+        return _summary_or_none(stream)
 
 
 def _summary_or_none(stream):

@@ -259,7 +259,7 @@ class _MessageBuilder:
         cls = self.cls = mavlink.mavlink_map[msgid]
         self.size = cls.unpacker.size
         self.unpack_from = cls.unpacker.unpack_from
-        self.payload_values = codec_for(msgid).payload_values
+        self.zeros = bytes(self.size)
         starts = [sum(cls.lengths[:order]) for order in range(len(cls.lengths))]
         ctypes = dict(zip(cls.fieldnames, cls.fieldtypes))
         # name, first value, value count, kind: 0 number, 1 array (a list, as pymavlink gives), 2 text
@@ -276,12 +276,15 @@ class _MessageBuilder:
         # A constructor that only stores its arguments can be skipped; one with a text field converts it
         # (and keeps the raw bytes), so those types, rare on the links, are constructed.
         self.construct = "char" in cls.fieldtypes
-        sample = cls(*self.args(self.payload_values(bytes(HEADER_LEN_V2 + CHECKSUM_LEN))))
+        sample = cls(*self.args(cls.unpacker.unpack(self.zeros)))
         self.template = {k: v for k, v in vars(sample).items() if k.startswith("_")}
 
     def values(self, raw: bytes, header_len: int) -> tuple:
         """The unpacked payload; a payload MAVLink 2 trimmed of trailing zeros is padded first."""
-        return self.unpack_from(raw, header_len) if raw[1] >= self.size else self.payload_values(raw)
+        length = raw[1]
+        if length >= self.size:
+            return self.unpack_from(raw, header_len)
+        return self.unpack_from(raw[header_len:header_len + length] + self.zeros[length:])
 
     def args(self, v: tuple) -> list:
         """The constructor's arguments, in its order."""
@@ -290,7 +293,7 @@ class _MessageBuilder:
 
     def fields(self, v: tuple) -> dict:
         """The message's attributes, for a type whose constructor only stores its arguments."""
-        fields = dict(self.template)
+        fields = self.template.copy()
         fields.update(zip(self.number_names, self.pick_numbers(v)))
         for name, start, stop in self.arrays:
             fields[name] = list(v[start:stop])
@@ -308,8 +311,9 @@ def decode_frame(raw: bytes) -> mavlink.MAVLink_message:
     frame), but the CRC is not recomputed: in Python that is most of pymavlink's decode time, the link
     only records frames whose CRC it checked, and the file's integrity is MCAP's concern (chunk CRCs).
     """
-    if frame_length(raw) != len(raw):
-        raise FrameError(f"frame length {len(raw)} does not match its header ({frame_length(raw)})")
+    length = frame_length(raw)
+    if length != len(raw):
+        raise FrameError(f"frame length {len(raw)} does not match its header ({length})")
     v2 = raw[0] == MAGIC_V2
     if v2:
         msgid, incompat, compat, seq, sysid, compid = raw[7] | raw[8] << 8 | raw[9] << 16, raw[2], raw[3], \

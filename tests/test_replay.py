@@ -22,7 +22,7 @@ from taipan.replay import (ACTUATORS, EXIT_MISMATCH, EXIT_OK, EXIT_UNREPLAYABLE,
                            frame_identity, message_identity, replay_autopilot, replay_sitl)
 from autopilot.core import COMPONENT_ID, SYSTEM_ID
 from taipan_link.reader import iter_frames, iter_records
-from taipan_link.schema import decode_frame
+from taipan_link.schema import FrameError, decode_frame
 
 PERIOD_US = 20_000   # golden logs run at 50 Hz
 REGENERATE = (f"If this behaviour change is intended, regenerate the golden logs with `{REGENERATE_HINT}` "
@@ -373,6 +373,29 @@ def test_fast_decode_equals_pymavlink_decode():
         count += 1
     assert count > 5000
     assert {"NAMED_VALUE_FLOAT", "PARAM_SET", "STATUSTEXT", "ODOMETRY", "HIL_SENSOR"} <= types  # text and not
+
+
+@pytest.mark.parametrize("force_mavlink1", [True, False])
+def test_decoder_equals_pymavlink_for_mavlink1_trimmed_and_text_frames(force_mavlink1):
+    """Frames the golden logs lack: MAVLink 1, payloads MAVLink 2 trims to one byte, text fields."""
+    mav = mavlink.MAVLink(None, srcSystem=3, srcComponent=4)
+    for msg in (mavlink.MAVLink_heartbeat_message(12, 0, 81, 19, 3, 3),
+                mavlink.MAVLink_attitude_message(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0),
+                mavlink.MAVLink_param_set_message(1, 1, b"SMC_ETA", 0.5, 9)):
+        raw = bytes(msg.pack(mav, force_mavlink1=force_mavlink1))
+        fast, reference = decode_frame(raw), mavlink.MAVLink(None).decode(bytearray(raw))
+        assert vars(fast._header) == vars(reference._header)
+        assert {k: repr(v) for k, v in vars(fast).items() if k != "_header"} == \
+               {k: repr(v) for k, v in vars(reference).items() if k != "_header"}
+
+
+def test_decoder_refuses_what_is_not_one_whole_known_frame():
+    raw = bytes(mavlink.MAVLink_heartbeat_message(12, 0, 81, 19, 3, 3).pack(mavlink.MAVLink(None)))
+    for bad, why in ((raw[:-1], "does not match its header"), (raw + b"\0", "does not match its header"),
+                     (b"\x00" + raw[1:], "no MAVLink start marker"), (b"\xfd", "too short"),
+                     (raw[:7] + bytes([0xFF, 0xFF, 0x00]) + raw[10:], "not in the MAVLink common dialect")):
+        with pytest.raises(FrameError, match=why):
+            decode_frame(bad)
 
 
 @pytest.mark.parametrize("chunked", [True, False])
