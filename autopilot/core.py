@@ -36,8 +36,8 @@ MODE_NAMES = {MANUAL: "MANUAL", STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", GU
 DEPTH_MODES = (ALT_HOLD, GUIDED, SURFACE)
 
 USEC = 1_000_000
-_UNUSED_CONTROLS = (0.0,) * 13   # HIL_ACTUATOR_CONTROLS channels 3..15
 MIN_INTERVAL_US = 2_000      # fastest stream: 500 Hz, the top of the supported control rates
+_UNUSED_CONTROLS = (0.0,) * 13   # HIL_ACTUATOR_CONTROLS channels 3..15
 
 # name -> (default interval in us or None = off, data-stream group of REQUEST_DATA_STREAM)
 STREAMS = {
@@ -308,8 +308,8 @@ class AutopilotCore:
     def _output_scales(self) -> tuple[float, float, float]:
         """(fin limit in rad, |controls| limit of the fins, rpm at controls = 1): read from the table
         when it changes, not every step."""
-        return (math.radians(self.params.get("FIN_MAX_DEG")), 1.0 if self.params.get("FIN_LIMIT") else math.inf,
-                self.params.get("RPM_MAX"))
+        fin_limit = 1.0 if self.params.get("FIN_LIMIT") else math.inf
+        return math.radians(self.params.get("FIN_MAX_DEG")), fin_limit, self.params.get("RPM_MAX")
 
     def _normalise(self, c: Command) -> list[float]:
         fin_max, limit, rpm_max = self._output_scale

@@ -506,8 +506,8 @@ def replay_sitl(path: Path | str) -> ReplayReport:
     report.inputs = link.received
     report.control_steps = sitl.sim.periods
     if report.complete:
-        _check_read_whole(path, summary, f"/{SIM}/out/HIL_SENSOR", sum(frame_header(f)[0] == mavlink.MAVLINK_MSG_ID_HIL_SENSOR
-                                                              for f in recorded))
+        sensors = sum(frame_header(f)[0] == mavlink.MAVLINK_MSG_ID_HIL_SENSOR for f in recorded)
+        _check_read_whole(path, summary, f"/{SIM}/out/HIL_SENSOR", sensors)
     compare = _Comparator(report, identity=bytes)   # the SITL's whole stream is deterministic: every byte
     compare.recorded, compare.replayed = recorded, link.sent
     # Frames sent after the last input the SITL received exist only if the recorded run stopped before

@@ -1,11 +1,12 @@
 """Reading recordings: complete files and files cut short by a crash, through one set of functions.
 
 Messages are read linearly, record by record (`_message_record_bytes`; mcap's `StreamReader` for the
-metadata and schemas that `recover` copies), which for a file without a footer (the process was killed) means every chunk that was written whole, stopping at
-the torn tail; for a complete file it is the same walk, ending at the data section's end. So both kinds
-of file give the same records in the same order, file order, which is the order the process recorded
-them in (log times from the wall clock may step backwards; the order never does). mcap's indexed
-`make_reader` is used for the summary (completeness) and metadata of complete files.
+metadata and schemas that `recover` copies), which for a file without a footer (the process was killed)
+means every chunk that was written whole, stopping at the torn tail; for a complete file it is the
+same walk, ending at the data section's end. So both kinds of file give the same records in the same
+order, file order, which is the order the process recorded them in (log times from the wall clock may
+step backwards; the order never does). mcap's indexed `make_reader` is used for the summary
+(completeness) and metadata of complete files.
 Every reader in the project goes through `iter_records` / `iter_frames`, `read_metadata` and `summarize`.
 """
 from __future__ import annotations
@@ -266,7 +267,8 @@ def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[st
                     # opening it follows the key (base64 has no quotes; one written otherwise is parsed).
                     quote = data.rfind(b'"', start, stop - len(_DOCUMENT_END))
                     key = quote + 1 - len(_RAW_KEY)
-                    if data.endswith(_DOCUMENT_END, start, stop) and key >= start and data.startswith(_RAW_KEY, key):
+                    whole = data.endswith(_DOCUMENT_END, start, stop)
+                    if whole and key >= start and data.startswith(_RAW_KEY, key):
                         raw = a2b_base64(view[quote + 1:stop - len(_DOCUMENT_END)])
                     else:
                         raw = decode_data(data[start:stop])["_raw"]
