@@ -2,7 +2,6 @@
 import csv
 import json
 import math
-import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -11,6 +10,7 @@ from taipan.cli import main
 from taipan_link.reader import is_complete, iter_records
 from taipan_link.recorder import McapRecorder
 from taipan_link.udp import MavlinkUdpLink
+from loopback import wait_for
 
 LOOPBACK = ("127.0.0.1", 0)
 STEPS = 100
@@ -20,14 +20,6 @@ RATE_HZ = 50
 def depth_at(i):
     """A made-up dive towards 2 m (the plots only need recognisable numbers)."""
     return 2.0 * (1 - math.exp(-i / 30))
-
-
-def wait_for(link, count, timeout_s=2.0):
-    got = []
-    deadline = time.monotonic() + timeout_s
-    while len(got) < count and time.monotonic() < deadline:
-        got += link.poll(0.05)
-    return got
 
 
 @pytest.fixture

@@ -18,17 +18,10 @@ from taipan_link.reader import is_complete, iter_records, read_metadata, recover
 from taipan_link.recorder import McapRecorder, RecordingError, log_path, software_metadata
 from taipan_link.schema import decode_frame
 from taipan_link.udp import MavlinkUdpLink
+from loopback import wait_for
 
 HELPER = Path(__file__).parent / "helpers" / "steady_recorder.py"
 LOOPBACK = ("127.0.0.1", 0)
-
-
-def wait_for(link, count, timeout_s=2.0):
-    got = []
-    deadline = time.monotonic() + timeout_s
-    while len(got) < count and time.monotonic() < deadline:
-        got += link.poll(0.05)
-    return got
 
 
 def assert_json_matches_frame(document):
