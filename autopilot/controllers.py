@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Mapping, Sequence
+from typing import Callable, Mapping, NamedTuple, Sequence
 
 # Paper §IV, corrected as DESIGN.md §4 says: the printed k is for delta = +k x; with delta = -K x the
 # same numbers become K = -k = [4.905, 1.9838, 0.5528, 0] (including the theta entry, which (4.5)
@@ -27,8 +27,7 @@ U_LIMIT = 1.0
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+class ControlOutput(NamedTuple):   # not a frozen dataclass: one per step, and a tuple builds faster
     delta_s: float  # commanded stern-plane angle, rad, before the actuator saturates it
     sigma: float    # sliding variable S^T x_err (0 for PD, which has none)
     u: float        # switching / high-order term, rad (0 for PD)
@@ -124,11 +123,14 @@ class DepthController:
         """One control period. Non-finite input raises ValueError before any state changes."""
         if len(x) != 4:
             raise ValueError(f"x must be [w, q, theta, z], got {len(x)} values")
-        w, q, theta, z = (_as_float(n, v) for n, v in zip(("w", "q", "theta", "z"), x))
-        return self._law(w, q, theta, z - _as_float("z_ref", z_ref))
+        w, q, theta, z, z_ref = _as_floats(_STEP_INPUTS, (*x, z_ref))
+        return self._law(w, q, theta, z - z_ref)
 
     def _law(self, w: float, q: float, theta: float, z_err: float) -> ControlOutput:
         raise NotImplementedError
+
+
+_STEP_INPUTS = ("w", "q", "theta", "z", "z_ref")
 
 
 def _as_float(name: str, value: object) -> float:
@@ -139,6 +141,18 @@ def _as_float(name: str, value: object) -> float:
     if not math.isfinite(v):
         raise ValueError(f"{name} must be finite, got {v}")
     return v
+
+
+def _as_floats(names: Sequence[str], values: Sequence[object]) -> tuple[float, ...]:
+    """`_as_float` of each value, in one pass when all are good (the control step's inputs, every
+    step); otherwise the first bad value's error, as `_as_float` words it."""
+    try:
+        floats = tuple(map(float, values))
+    except (TypeError, ValueError):
+        floats = ()
+    if len(floats) == len(names) and all(map(math.isfinite, floats)):
+        return floats
+    return tuple(_as_float(n, v) for n, v in zip(names, values))
 
 
 # ----------------------------------------------------------------------------------------------------

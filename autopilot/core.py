@@ -16,13 +16,12 @@ lockstep (``frames_stopped``).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from importlib import metadata
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import params as paramdefs
-from autopilot.depth_hold import Observation as HoldObservation, Setpoint
+from autopilot.depth_hold import DepthHoldOutput as Command, Observation as HoldObservation, Setpoint
 from autopilot.estimator import GroundTruthEstimator
 
 SIM, GCS = "sim", "gcs"
@@ -87,16 +86,6 @@ def firmware_version() -> int:
     except metadata.PackageNotFoundError:
         major = minor = patch = 0
     return (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV
-
-
-@dataclass
-class Command:
-    """What goes to the actuators, in physical units."""
-    delta_s: float = 0.0  # rad, > 0 dives
-    delta_r: float = 0.0  # rad
-    rpm: float = 0.0
-    sigma: float = 0.0
-    u: float = 0.0
 
 
 class AutopilotCore:
@@ -258,13 +247,11 @@ class AutopilotCore:
         elif self.armed and obs is not None:
             if self.heading_ref is None:
                 self.heading_ref = obs.yaw
-            hold_obs = HoldObservation(w=obs.w, q=obs.q, theta=obs.pitch, z=obs.depth, u=obs.u,
-                                       psi=obs.yaw, r=obs.r)
             try:
                 if self.mode in DEPTH_MODES:
                     depth = 0.0 if self.mode == SURFACE else self.depth_ref
-                    result = self._hold.step(hold_obs, Setpoint(depth, self.heading_ref))
-                    command = Command(result.delta_s, result.delta_r, result.rpm, result.sigma, result.u)
+                    command = self._hold.step(HoldObservation(obs.w, obs.q, obs.pitch, obs.depth, obs.u, obs.yaw,
+                                                              obs.r), Setpoint(depth, self.heading_ref))
                 else:  # STABILIZE: stern planes neutral, heading and speed held
                     command = Command(0.0, self._hold.rudder(obs.yaw, obs.r, self.heading_ref),
                                       self._hold.propeller(obs.u))

@@ -9,10 +9,9 @@ sources: docs/controllers.md "Heading and speed hold".
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
-from typing import Mapping
+from typing import Mapping, NamedTuple
 
-from autopilot.controllers import ControlOutput, DepthController, Param, _as_float
+from autopilot.controllers import ControlOutput, DepthController, Param, _as_float, _as_floats
 
 PARAMS = (
     # Yaw mirrors pitch on a body of revolution: (Iz - N_rdot) r_dot = N_r r + N_delta delta_r with the
@@ -27,8 +26,9 @@ PARAMS = (
 )
 
 
-@dataclass(frozen=True)
-class Observation:
+# NamedTuples, not frozen dataclasses: three are built per control step, and a frozen dataclass costs
+# several times a tuple to build (replay runs thousands of steps a second).
+class Observation(NamedTuple):
     w: float      # heave velocity, m/s
     q: float      # pitch rate, rad/s
     theta: float  # pitch, rad, > 0 nose up
@@ -38,19 +38,18 @@ class Observation:
     r: float      # yaw rate, rad/s
 
 
-@dataclass(frozen=True)
-class Setpoint:
+class Setpoint(NamedTuple):
     depth: float
     heading: float = 0.0
 
 
-@dataclass(frozen=True)
-class DepthHoldOutput:
-    delta_s: float  # commanded stern planes, rad (the actuator saturates)
-    delta_r: float  # commanded rudder, rad
-    rpm: float      # commanded propeller speed
-    sigma: float    # depth controller internals, for telemetry and records
-    u: float
+class DepthHoldOutput(NamedTuple):
+    """What goes to the actuators, in physical units (the autopilot's other modes build one too)."""
+    delta_s: float = 0.0  # commanded stern planes, rad, > 0 dives (the actuator saturates)
+    delta_r: float = 0.0  # commanded rudder, rad
+    rpm: float = 0.0      # commanded propeller speed
+    sigma: float = 0.0    # depth controller internals, for telemetry and records
+    u: float = 0.0
 
 
 def wrap_pi(angle: float) -> float:
@@ -106,8 +105,8 @@ class DepthHold:
 
     def rudder(self, psi: float, r: float, heading: float) -> float:
         """Heading hold: PD on the wrapped heading error (positive rudder turns to port)."""
-        error = wrap_pi(_as_float("psi", psi) - _as_float("heading", heading))
-        return self._params["HDG_KP"] * error + self._params["HDG_KD"] * _as_float("r", r)
+        psi, r, heading = _as_floats(("psi", "r", "heading"), (psi, r, heading))
+        return self._params["HDG_KP"] * wrap_pi(psi - heading) + self._params["HDG_KD"] * r
 
     def propeller(self, u: float) -> float:
         """Speed hold on the cruise speed: cruise-rpm feed-forward plus a small P on the speed error."""

@@ -8,11 +8,12 @@ will do. The autopilot never imports the simulator; attitude maths are redone he
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from typing import NamedTuple
 
 
-@dataclass(frozen=True)
-class Observation:
+# A NamedTuple, not a frozen dataclass: one is built per ODOMETRY, and a frozen dataclass's __init__ costs
+# several times a tuple's (it sets each field through object.__setattr__); replay builds thousands.
+class Observation(NamedTuple):
     time_usec: int                         # of the ODOMETRY it came from (sim time)
     north: float                           # m, NED
     east: float
@@ -66,27 +67,28 @@ class GroundTruthEstimator:
 
     def update(self, msg) -> bool:
         """Feed one sim-link message; True if the observation changed."""
-        if msg.get_type() == "HIL_STATE_QUATERNION":
+        kind = msg.get_type()
+        if kind == "HIL_STATE_QUATERNION":
             if -900_000_000 <= msg.lat <= 900_000_000 and -1_800_000_000 <= msg.lon <= 1_800_000_000:
                 self._latlon = (int(msg.lat), int(msg.lon))
             else:
                 self.rejected += 1
             return False
-        if msg.get_type() != "ODOMETRY":
+        if kind != "ODOMETRY":
             return False
-        values = [msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz, msg.rollspeed, msg.pitchspeed,
-                  msg.yawspeed, *msg.q]
-        norm = math.sqrt(sum(c * c for c in msg.q)) if all(map(math.isfinite, msg.q)) else 0.0
-        if not all(map(math.isfinite, values)) or not 0.9 < norm < 1.1:
+        x, y, z, vx, vy, vz = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
+        p, q, r = msg.rollspeed, msg.pitchspeed, msg.yawspeed
+        qw, qx, qy, qz = msg.q
+        # The norm is NaN or infinite if a component is: the range check below refuses both.
+        norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
+        if not (0.9 < norm < 1.1 and all(map(math.isfinite, (x, y, z, vx, vy, vz, p, q, r)))):
             self.rejected += 1
             return False
-        quat = tuple(float(c) / norm for c in msg.q)
+        quat = (qw / norm, qx / norm, qy / norm, qz / norm)
         roll, pitch, yaw = euler_from_quaternion(*quat)
-        body_vel = (float(msg.vx), float(msg.vy), float(msg.vz))
-        self.observation = Observation(
-            time_usec=int(msg.time_usec), north=float(msg.x), east=float(msg.y), depth=float(msg.z),
-            roll=roll, pitch=pitch, yaw=yaw, u=body_vel[0], v=body_vel[1], w=body_vel[2],
-            p=float(msg.rollspeed), q=float(msg.pitchspeed), r=float(msg.yawspeed),
-            vel_ned=rotate_body_to_ned(quat, body_vel), quaternion=quat,
-            lat_e7=self._latlon[0] if self._latlon else None, lon_e7=self._latlon[1] if self._latlon else None)
+        body_vel = (float(vx), float(vy), float(vz))
+        latlon = self._latlon or (None, None)
+        self.observation = Observation(int(msg.time_usec), float(x), float(y), float(z), roll, pitch, yaw,
+                                       *body_vel, float(p), float(q), float(r),
+                                       rotate_body_to_ned(quat, body_vel), quat, *latlon)
         return True

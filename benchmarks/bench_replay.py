@@ -24,7 +24,7 @@ import time
 from pathlib import Path
 
 from taipan.golden import CONTROLLERS, golden_logs
-from taipan.replay import (AUTOPILOT, AUTOPILOT_TOPICS, ReplayReport, checked_metadata, feed_autopilot,
+from taipan.replay import (AUTOPILOT, AUTOPILOT_TOPICS, INPUT_LINKS, ReplayReport, checked_head, feed_autopilot,
                            read_frames, replay_autopilot, replay_sitl, restore_autopilot)
 from taipan_link.schema import decode_frame
 
@@ -48,8 +48,8 @@ def phases(path: Path, repeats: int) -> dict[str, float]:
     the replay loop (decode, step, collect the answers) on frames already in memory, with the decoding
     alone timed too so that the core's own share can be told apart."""
     frames = list(read_frames(path, AUTOPILOT_TOPICS))
-    inputs = [raw for _, direction, _, _, raw in frames if direction == "in"]
-    metadata = checked_metadata(path, AUTOPILOT)
+    inputs = [raw for topic, _, _, raw in frames if topic in INPUT_LINKS]
+    metadata = checked_head(path, AUTOPILOT)[1]
 
     def loop():
         feed_autopilot(restore_autopilot(metadata), frames, ReplayReport(str(path), AUTOPILOT, "", True))

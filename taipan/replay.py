@@ -22,6 +22,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import operator
 import sys
 import time
 from dataclasses import asdict, dataclass, field
@@ -34,7 +35,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.core import COMPONENT_ID, GCS, SIM, SYSTEM_ID, AutopilotCore
 from autopilot.params import CONTROLLER_NAMES, make_param_table
-from taipan_link.reader import check_format, iter_frames, read_metadata, read_summary
+from taipan_link.reader import Frame, check_format, iter_frames, read_head
 from taipan_link.schema import MAGIC_V2, codec_for, decode_frame, frame_header
 
 EXIT_OK, EXIT_MISMATCH, EXIT_UNREPLAYABLE = 0, 1, 2
@@ -120,24 +121,30 @@ def message_identity(msg, source_system: int, source_component: int) -> bytes:
     packing it: the header, and the payload with its trailing zeros trimmed as MAVLink 2 does. The
     CRC that identity leaves out is most of pymavlink's pack time (a Python loop per byte)."""
     cls = type(msg)
-    values = []
-    for name, length in _wire_fields(cls):
-        if length:
-            values.extend(getattr(msg, name))
-        else:
-            values.append(getattr(msg, name))
-    payload = cls.unpacker.pack(*values).rstrip(b"\x00") or b"\x00"   # pymavlink keeps one byte
+    payload = cls.unpacker.pack(*_wire_values(cls)(msg)).rstrip(b"\x00") or b"\x00"   # pymavlink keeps one byte
     return bytes((MAGIC_V2, len(payload), 0, 0, source_system, source_component, cls.id & 0xFF,
                   cls.id >> 8 & 0xFF, cls.id >> 16)) + payload
 
 
 @lru_cache(maxsize=None)
-def _wire_fields(cls) -> tuple[tuple[str, int], ...]:
-    """(name, array length or 0) in wire order. Numbers only: pymavlink packs a text field from a raw
-    copy kept by its constructor, not from the attribute (and replay compares no text message)."""
+def _wire_values(cls):
+    """msg -> its field values in wire order, arrays spread, as `struct` packs them. Numbers only:
+    pymavlink packs a text field from a raw copy kept by its constructor, not from the attribute (and
+    replay compares no text message)."""
     if "char" in cls.fieldtypes:
         raise ValueError(f"{cls.msgname} has text fields: pack it with pymavlink")
-    return tuple(zip(cls.ordered_fieldnames, cls.array_lengths))
+    names = cls.ordered_fieldnames
+    arrays = [i for i, length in enumerate(cls.array_lengths) if length]
+    getter = operator.attrgetter(*names) if len(names) > 1 else (lambda m: (getattr(m, names[0]),))
+    if not arrays:
+        return getter
+
+    def spread(msg):
+        values = list(getter(msg))
+        for i in reversed(arrays):   # from the end, so the earlier positions stay put
+            values[i:i + 1] = values[i]
+        return values
+    return spread
 
 
 def frame_fields(raw: bytes) -> dict:
@@ -226,9 +233,11 @@ def _json_value(section: dict, key: str, where: str):
         return value
 
 
-def checked_metadata(path: Path, process: str) -> dict[str, dict[str, str]]:
+def checked_head(path: Path, process: str):
+    """(summary or None if the file is not complete, metadata) of a log `process` wrote in this
+    version's format; ReplayError saying what is wrong otherwise."""
     try:
-        metadata = read_metadata(path)
+        summary, metadata = read_head(path)
     except OSError as exc:
         raise ReplayError(f"cannot read {path}: {exc.strerror or exc}") from exc
     except Exception as exc:  # noqa: BLE001 - mcap raises many kinds on a file that is not MCAP
@@ -250,7 +259,7 @@ def checked_metadata(path: Path, process: str) -> dict[str, dict[str, str]]:
     mode = run.get("mode")
     if mode not in ("lockstep", "realtime"):
         raise ReplayError(f"{path}: unknown run mode {mode!r} (expected lockstep or realtime)")
-    return metadata
+    return summary, metadata
 
 
 def restore_autopilot(metadata: Mapping[str, Mapping[str, str]],
@@ -297,22 +306,18 @@ def restore_autopilot(metadata: Mapping[str, Mapping[str, str]],
 
 # ----------------------------------------------------------------------------------------- autopilot
 
-def read_frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[tuple[str, str, str, int, bytes]]:
-    """(link, direction, message name, publish time ns, raw frame) in recording order; a file that cannot
-    be read (torn tails are not that: they end the iteration) raises ReplayError."""
-    count = 0
-    parts: dict[str, tuple[str, str, str]] = {}   # topic -> (link, direction, name), split once
+def read_frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[Frame]:
+    """The recorded frames (topic, log time, publish time, raw frame) in recording order; a file that
+    cannot be read (torn tails are not that: they end the iteration) raises ReplayError."""
     try:
         # An exception the consumer raises is not thrown in here: only the reading's land in `except`.
-        for topic, _, publish_time, raw in iter_frames(path, topics):
-            count += 1
-            split = parts.get(topic)
-            if split is None:
-                _, *split = topic.split("/")
-                split = parts[topic] = tuple(split)
-            yield (*split, publish_time, raw)
+        yield from iter_frames(path, topics)
     except Exception as exc:  # noqa: BLE001 - mcap and zstandard raise many kinds on a damaged file
-        raise ReplayError(f"{path}: unreadable after {count} frames: {type(exc).__name__}: {exc}") from exc
+        raise ReplayError(f"{path}: unreadable: {type(exc).__name__}: {exc}") from exc
+
+
+def _is_input(topic: str) -> bool:
+    return topic.split("/")[2] == "in"   # /link/direction/NAME
 
 
 def _check_read_whole(path: Path, summary, topic: str, read: int) -> None:
@@ -339,22 +344,21 @@ def _decoded(raw: bytes):
 
 # What an autopilot replay reads: every inbound topic there can be, and the recorded answers. The reader
 # skips the rest (most of a log is GCS telemetry) before copying it.
-AUTOPILOT_TOPICS = frozenset({f"/{link}/in/{cls.msgname}" for link in (SIM, GCS)
-                              for cls in mavlink.mavlink_map.values()}
-                             | {f"/{SIM}/out/{ACTUATORS}"})
+INPUT_LINKS = {f"/{link}/in/{cls.msgname}": link for link in (SIM, GCS) for cls in mavlink.mavlink_map.values()}
+ANSWERS = f"/{SIM}/out/{ACTUATORS}"
+AUTOPILOT_TOPICS = frozenset(INPUT_LINKS) | {ANSWERS}
 
 
 def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | None = None) -> ReplayReport:
     """Replay an autopilot log through `AutopilotCore` and compare its HIL_ACTUATOR_CONTROLS."""
     path = Path(path)
     started = time.perf_counter()
-    metadata = checked_metadata(path, AUTOPILOT)
-    summary = read_summary(path)
+    summary, metadata = checked_head(path, AUTOPILOT)
     report = ReplayReport(str(path), AUTOPILOT, metadata["taipan.run"]["mode"], summary is not None)
     core = restore_autopilot(metadata, param_overrides, report.notes)
     compare = feed_autopilot(core, read_frames(path, AUTOPILOT_TOPICS), report)
     if report.complete:
-        _check_read_whole(path, summary, f"/{SIM}/out/{ACTUATORS}", len(compare.recorded))
+        _check_read_whole(path, summary, ANSWERS, len(compare.recorded))
     # A crashed file loses the frames of its torn chunk: answers to the last inputs may be missing.
     compare.finish(excusable_tail=0 if report.complete else len(compare.replayed))
     if report.unrecorded_tail:
@@ -364,7 +368,7 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
     return report
 
 
-def feed_autopilot(core, frames: Iterable[tuple[str, str, str, int, bytes]], report: ReplayReport) -> _Comparator:
+def feed_autopilot(core, frames: Iterable[Frame], report: ReplayReport) -> _Comparator:
     """The replay loop: recorded inputs into `core` in order (ticked on the recorded tick times in real
     time); returns the recorded and the produced HIL_ACTUATOR_CONTROLS, paired for comparison."""
     encoder = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
@@ -373,8 +377,9 @@ def feed_autopilot(core, frames: Iterable[tuple[str, str, str, int, bytes]], rep
     core.gcs_telemetry = False   # only the sim link's answers are compared: no telemetry to build
     dropped = inputs = 0
     answer_type = mavlink.MAVLink_hil_actuator_controls_message
-    for link, direction, name, publish_time, raw in frames:
-        if direction == "in":
+    for topic, _, publish_time, raw in frames:
+        link = INPUT_LINKS.get(topic)
+        if link is not None:
             inputs += 1
             msg = _decoded(raw)
             try:
@@ -382,7 +387,7 @@ def feed_autopilot(core, frames: Iterable[tuple[str, str, str, int, bytes]], rep
             except Exception:  # noqa: BLE001 - as AutopilotProcess: a message that raises is dropped
                 dropped += 1
                 continue
-        elif link == SIM and name == ACTUATORS:
+        elif topic == ANSWERS:
             compare.recorded.append(raw)
             if core.lockstep:
                 continue
@@ -465,9 +470,8 @@ def replay_sitl(path: Path | str) -> ReplayReport:
 
     path = Path(path)
     started = time.perf_counter()
-    metadata = checked_metadata(path, SITL)
+    summary, metadata = checked_head(path, SITL)
     run = metadata["taipan.run"]
-    summary = read_summary(path)
     report = ReplayReport(str(path), SITL, run["mode"], summary is not None)
     if run["mode"] != "lockstep":
         raise ReplayError(f"{path}: a real-time SITL log is paced by the wall clock (which command a frame "
@@ -478,8 +482,8 @@ def replay_sitl(path: Path | str) -> ReplayReport:
     recorded: list[bytes] = []
 
     def inbound() -> Iterator[bytes]:
-        for link, direction, name, _, raw in read_frames(path):
-            if direction == "in":
+        for topic, _, _, raw in read_frames(path):
+            if _is_input(topic):
                 yield raw
             else:
                 recorded.append(raw)

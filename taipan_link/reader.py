@@ -88,6 +88,12 @@ def read_summary(path: Path | str):
 
 
 def _summary_or_none(stream):
+    reader = _complete_reader(stream)
+    return None if reader is None else reader.get_summary()
+
+
+def _complete_reader(stream):
+    """mcap's seeking reader with the summary read (it keeps it), None if the file is not complete."""
     stream.seek(0, 2)
     if stream.tell() < 2 * len(MAGIC):
         return None
@@ -95,8 +101,9 @@ def _summary_or_none(stream):
     if stream.read(len(MAGIC)) != MAGIC:
         return None
     stream.seek(0)
+    reader = make_reader(stream)
     try:
-        return make_reader(stream).get_summary()
+        return reader if reader.get_summary() is not None else None
     except _TORN_TAIL_ERRORS:
         return None
 
@@ -151,6 +158,8 @@ class Frame(NamedTuple):
 # Message: channel_id uint16, sequence uint32, log_time uint64, publish_time uint64, data.
 _RECORD_HEADER = struct.Struct("<BQ")
 _MESSAGE_HEADER = struct.Struct("<HIQQ")
+_MESSAGE_AFTER_CHANNEL = struct.Struct("<IQQ")   # the message header after its channel id
+_RECORD_HEADER_SIZE, _MESSAGE_HEADER_SIZE = _RECORD_HEADER.size, _MESSAGE_HEADER.size
 
 
 def _decompressed(compression: str, data: bytes, uncompressed_size: int, uncompressed_crc: int) -> bytes:
@@ -227,6 +236,7 @@ def _chunk_records(body: bytes) -> bytes:
 
 _RAW_KEY = b'"_raw": "'
 _DOCUMENT_END = b'"}'
+_RAW_KEY_SIZE, _DOCUMENT_END_SIZE = len(_RAW_KEY), len(_DOCUMENT_END)
 _MESSAGE, _CHANNEL = int(Opcode.MESSAGE), int(Opcode.CHANNEL)   # plain ints: compared per record
 
 
@@ -246,30 +256,29 @@ def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
 
 def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[str] | None,
                     frames: bool) -> Iterator:
-    unpack_record, unpack_message = _RECORD_HEADER.unpack_from, _MESSAGE_HEADER.unpack_from
+    unpack_record, unpack_message = _RECORD_HEADER.unpack_from, _MESSAGE_AFTER_CHANNEL.unpack_from
     a2b_base64, new_frame = binascii.a2b_base64, partial(tuple.__new__, Frame)
-    view = memoryview(data)
-    record_header, message_header = _RECORD_HEADER.size, _MESSAGE_HEADER.size
+    view, rfind, endswith, startswith = memoryview(data), data.rfind, data.endswith, data.startswith
     position, end = 0, len(data)
     while position < end:
         opcode, length = unpack_record(data, position)
-        position += record_header
+        position += _RECORD_HEADER_SIZE
         if opcode == _MESSAGE:
-            channel_id, sequence, log_time, publish_time = unpack_message(data, position)
-            topic = channels.get(channel_id)
+            # The channel id alone first: most records of a log are skipped (another topic) after it.
+            topic = channels.get(data[position] | data[position + 1] << 8)
             if topic is not None:
-                start, stop = position + message_header, position + length
+                sequence, log_time, publish_time = unpack_message(data, position + 2)
+                start, stop = position + _MESSAGE_HEADER_SIZE, position + length
                 if not frames:
                     yield _Message(topic, log_time, publish_time, sequence, data[start:stop])
                 else:
                     # `_raw` from the document's end, where the recorder always writes it, without
                     # parsing or copying the document: the last string value is `_raw`'s if the quote
                     # opening it follows the key (base64 has no quotes; one written otherwise is parsed).
-                    quote = data.rfind(b'"', start, stop - len(_DOCUMENT_END))
-                    key = quote + 1 - len(_RAW_KEY)
-                    whole = data.endswith(_DOCUMENT_END, start, stop)
-                    if whole and key >= start and data.startswith(_RAW_KEY, key):
-                        raw = a2b_base64(view[quote + 1:stop - len(_DOCUMENT_END)])
+                    quote = rfind(b'"', start, stop - _DOCUMENT_END_SIZE)
+                    key = quote + 1 - _RAW_KEY_SIZE
+                    if key >= start and startswith(_RAW_KEY, key) and endswith(_DOCUMENT_END, start, stop):
+                        raw = a2b_base64(view[quote + 1:stop - _DOCUMENT_END_SIZE])
                     else:
                         raw = decode_data(data[start:stop])["_raw"]
                     yield new_frame((topic, log_time, publish_time, raw))   # Frame(...) without its __new__
@@ -299,13 +308,18 @@ def iter_frames(path: Path | str, topics: Iterable[str] | None = None) -> Iterat
 
 def read_metadata(path: Path | str) -> dict[str, dict[str, str]]:
     """The file's metadata records, name -> key -> value (complete or crashed file)."""
+    return read_head(path)[1]
+
+
+def read_head(path: Path | str):
+    """(`read_summary`, `read_metadata`) with one reading of the summary (replay needs both)."""
     with _open(path) as stream:
-        if _summary_or_none(stream) is not None:
-            stream.seek(0)
-            return {m.name: dict(m.metadata) for m in make_reader(stream).iter_metadata()}
+        reader = _complete_reader(stream)
+        if reader is not None:
+            return reader.get_summary(), {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         stream.seek(0)
-        return {r.name: dict(r.metadata) for r in _iter_mcap_records(stream, _LinearScan())
-                if isinstance(r, Metadata)}
+        return None, {r.name: dict(r.metadata) for r in _iter_mcap_records(stream, _LinearScan())
+                      if isinstance(r, Metadata)}
 
 
 def check_format(metadata: dict[str, dict[str, str]]) -> None:

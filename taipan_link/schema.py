@@ -279,25 +279,10 @@ class _MessageBuilder:
         sample = cls(*self.args(cls.unpacker.unpack(self.zeros)))
         self.template = {k: v for k, v in vars(sample).items() if k.startswith("_")}
 
-    def values(self, raw: bytes, header_len: int) -> tuple:
-        """The unpacked payload; a payload MAVLink 2 trimmed of trailing zeros is padded first."""
-        length = raw[1]
-        if length >= self.size:
-            return self.unpack_from(raw, header_len)
-        return self.unpack_from(raw[header_len:header_len + length] + self.zeros[length:])
-
     def args(self, v: tuple) -> list:
         """The constructor's arguments, in its order."""
         return [v[s] if k == 0 else list(v[s:s + n]) if k == 1 else v[s].rstrip(b"\x00")
                 for _, s, n, k in self.plan]
-
-    def fields(self, v: tuple) -> dict:
-        """The message's attributes, for a type whose constructor only stores its arguments."""
-        fields = self.template.copy()
-        fields.update(zip(self.number_names, self.pick_numbers(v)))
-        for name, start, stop in self.arrays:
-            fields[name] = list(v[start:stop])
-        return fields
 
 
 _BUILDERS: dict[int, _MessageBuilder] = {}
@@ -311,33 +296,46 @@ def decode_frame(raw: bytes) -> mavlink.MAVLink_message:
     frame), but the CRC is not recomputed: in Python that is most of pymavlink's decode time, the link
     only records frames whose CRC it checked, and the file's integrity is MCAP's concern (chunk CRCs).
     """
-    length = frame_length(raw)
-    if length != len(raw):
+    try:   # frame_length's check, inline (one call per recorded frame is a measurable share of replay)
+        v2 = raw[0] == MAGIC_V2
+        header_len = HEADER_LEN_V2 if v2 else HEADER_LEN_V1
+        payload_len = raw[1]
+        incompat = raw[2] if v2 else 0
+        crc_at = header_len + payload_len
+        whole = (v2 or raw[0] == MAGIC_V1) and len(raw) == crc_at + CHECKSUM_LEN + (
+            SIGNATURE_LEN if incompat & INCOMPAT_FLAG_SIGNED else 0)
+        msgid = raw[7] | raw[8] << 8 | raw[9] << 16 if v2 else raw[5]
+    except IndexError:
+        whole = False
+    if not whole:
+        length = frame_length(raw)   # raises what is wrong with a header that is not one
         raise FrameError(f"frame length {len(raw)} does not match its header ({length})")
-    v2 = raw[0] == MAGIC_V2
-    if v2:
-        msgid, incompat, compat, seq, sysid, compid = raw[7] | raw[8] << 8 | raw[9] << 16, raw[2], raw[3], \
-            raw[4], raw[5], raw[6]
-    else:
-        msgid, incompat, compat, seq, sysid, compid = raw[5], 0, 0, raw[2], raw[3], raw[4]
     builder = _BUILDERS.get(msgid)
     if builder is None:
         if msgid not in mavlink.mavlink_map:
             raise FrameError(f"message id {msgid} is not in the MAVLink common dialect")
         builder = _BUILDERS[msgid] = _MessageBuilder(msgid)
-    values = builder.values(raw, HEADER_LEN_V2 if v2 else HEADER_LEN_V1)
+    if payload_len >= builder.size:
+        values = builder.unpack_from(raw, header_len)
+    else:   # MAVLink 2 trims a payload's trailing zeros: put them back
+        values = builder.unpack_from(raw[header_len:crc_at] + builder.zeros[payload_len:])
     if builder.construct:
         msg = builder.cls(*builder.args(values))
         fields = msg.__dict__
     else:
         msg = object.__new__(builder.cls)
-        fields = builder.fields(values)
+        fields = builder.template.copy()
+        fields.update(zip(builder.number_names, builder.pick_numbers(values)))
+        for name, first, stop in builder.arrays:
+            fields[name] = list(values[first:stop])
     # What pymavlink's decode sets after construction (a signature stays unchecked, _signed False, as
     # pymavlink leaves it without a signing key).
-    end = len(raw) - CHECKSUM_LEN - (SIGNATURE_LEN if incompat & INCOMPAT_FLAG_SIGNED else 0)   # the CRC
     fields["_msgbuf"] = bytearray(raw)
-    fields["_payload"] = bytearray(raw[6:end])
-    fields["_crc"] = raw[end] | raw[end + 1] << 8
-    fields["_header"] = mavlink.MAVLink_header(msgid, incompat, compat, raw[1], seq, sysid, compid)
+    fields["_payload"] = bytearray(raw[6:crc_at])
+    fields["_crc"] = raw[crc_at] | raw[crc_at + 1] << 8
+    if v2:
+        fields["_header"] = mavlink.MAVLink_header(msgid, incompat, raw[3], payload_len, raw[4], raw[5], raw[6])
+    else:
+        fields["_header"] = mavlink.MAVLink_header(msgid, 0, 0, payload_len, raw[2], raw[3], raw[4])
     msg.__dict__ = fields
     return msg

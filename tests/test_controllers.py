@@ -271,7 +271,7 @@ def test_depth_hold_bad_observation_changes_no_state():
     hold.step(LEVEL, Setpoint(2.0))
     saved = hold.get_state()
     for field_name in ("w", "u", "psi"):
-        bad = Observation(**{**LEVEL.__dict__, field_name: float("nan")})
+        bad = LEVEL._replace(**{field_name: float("nan")})
         with pytest.raises(ValueError):
             hold.step(bad, Setpoint(2.0))
     assert hold.get_state() == saved
