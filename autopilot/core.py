@@ -70,6 +70,7 @@ LOCAL_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED,)
 GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
+NEUTRAL = Command()   # fins centred, propeller stopped
 STATUSTEXT_LEN = 50
 PILOT_TIMEOUT_US = USEC  # real time: pilot input older than this is no input (ArduSub's failsafe: 1-3 s)
 AXIS_UNUSED = 32767      # MANUAL_CONTROL: INT16_MAX = axis not provided
@@ -109,7 +110,7 @@ class AutopilotCore:
         self.sensor = None           # last HIL_SENSOR
         self.tick_count = 0          # control ticks run
         self._next_tick_us = 0       # lockstep: sim time of the next control tick
-        self.command = Command()
+        self.command = NEUTRAL
         self.controls = [0.0] * 16
         self.law_errors = 0          # observations the control law refused (non-finite)
         self.link_errors = 0         # set by the process: malformed datagrams on both links
@@ -132,10 +133,11 @@ class AutopilotCore:
     # ------------------------------------------------------------------ public entry points
     def handle_message(self, link: str, msg) -> list[tuple[str, object]]:
         """Feed one received message; return what to send."""
-        if msg.get_type() == "BAD_DATA":
+        kind = msg.get_type()
+        if kind == "BAD_DATA":
             return []
         if link == SIM:
-            return self._handle_sim(msg)
+            return self._handle_sim(msg, kind)
         return self._handle_gcs(msg)
 
     def tick(self, now_us: int) -> list[tuple[str, object]]:
@@ -176,8 +178,7 @@ class AutopilotCore:
     def _sim_link_open(self) -> bool:
         return self.armed or not self.start_when_armed or self.sim_started
 
-    def _handle_sim(self, msg) -> list:
-        kind = msg.get_type()
+    def _handle_sim(self, msg, kind: str) -> list:
         if kind == "STATUSTEXT":
             return [(GCS, m) for m in self._statustext(msg.severity, f"SITL: {msg.text}")]
         if kind != "HIL_SENSOR":
@@ -241,7 +242,7 @@ class AutopilotCore:
         self.tick_count += 1
         self._apply_params()
         obs = self.estimator.observation
-        command, out = Command(), []
+        command, out = NEUTRAL, []
         if self.armed and self.mode == MANUAL:
             command = self._pilot_command()
         elif self.armed and obs is not None:
@@ -257,7 +258,7 @@ class AutopilotCore:
                                       self._hold.propeller(obs.u))
             except ValueError as exc:
                 self.law_errors += 1
-                command = Command()
+                command = NEUTRAL
                 if self.law_errors == 1:
                     out += [(GCS, m) for m in self._statustext(
                         mavlink.MAV_SEVERITY_ERROR, f"control law refused observation: {exc}")]
@@ -270,10 +271,10 @@ class AutopilotCore:
         time: no input for PILOT_TIMEOUT_US means neutral and stopped. Lockstep holds the last input, as
         simulation time may run many times faster than the pilot's messages come."""
         if self.pilot is None:
-            return Command()
+            return NEUTRAL
         x, z, r, at = self.pilot
         if not self.lockstep and self.clock_us - at > PILOT_TIMEOUT_US:
-            return Command()
+            return NEUTRAL
         fin_max = math.radians(self.params.get("FIN_MAX_DEG"))
         # z < 500 is "down": stern planes down (delta_s > 0 dives); r > 0 is "yaw right": nose to
         # starboard, which is delta_r < 0 on this vehicle (delta_r > 0 turns the nose to port).

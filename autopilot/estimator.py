@@ -27,10 +27,14 @@ class Observation(NamedTuple):
     p: float                               # body rates, rad/s
     q: float
     r: float
-    vel_ned: tuple[float, float, float]    # m/s
     quaternion: tuple[float, float, float, float]  # w, x, y, z (body FRD -> NED)
     lat_e7: int | None = None              # from the latest HIL_STATE_QUATERNION (degE7)
     lon_e7: int | None = None
+
+    @property
+    def vel_ned(self) -> tuple[float, float, float]:
+        """m/s; computed when asked (telemetry, at a few Hz), not for every control step."""
+        return rotate_body_to_ned(self.quaternion, (self.u, self.v, self.w))
 
     @property
     def depth_plane(self) -> tuple[float, float, float, float]:
@@ -86,9 +90,8 @@ class GroundTruthEstimator:
             return False
         quat = (qw / norm, qx / norm, qy / norm, qz / norm)
         roll, pitch, yaw = euler_from_quaternion(*quat)
-        body_vel = (float(vx), float(vy), float(vz))
         latlon = self._latlon or (None, None)
         self.observation = Observation(int(msg.time_usec), float(x), float(y), float(z), roll, pitch, yaw,
-                                       *body_vel, float(p), float(q), float(r),
-                                       rotate_body_to_ned(quat, body_vel), quat, *latlon)
+                                       float(vx), float(vy), float(vz), float(p), float(q), float(r), quat,
+                                       *latlon)
         return True
