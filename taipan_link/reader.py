@@ -255,7 +255,12 @@ def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
 
 
 def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[str] | None,
-                    frames: bool) -> Iterator:
+                    frames: bool) -> list:
+    """The wanted messages of one chunk's records, parsed in one go: a list, not a generator, because a
+    tight loop over the chunk and then the consumer's over the list is measurably faster (replay: about
+    5 %) than switching between the two per message; a chunk is at most about a second of recording."""
+    out = []
+    append = out.append
     unpack_record, unpack_message = _RECORD_HEADER.unpack_from, _MESSAGE_AFTER_CHANNEL.unpack_from
     a2b_base64, new_frame = binascii.a2b_base64, partial(tuple.__new__, Frame)
     view, rfind, endswith, startswith = memoryview(data), data.rfind, data.endswith, data.startswith
@@ -270,7 +275,7 @@ def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[st
                 sequence, log_time, publish_time = unpack_message(data, position + 2)
                 start, stop = position + _MESSAGE_HEADER_SIZE, position + length
                 if not frames:
-                    yield _Message(topic, log_time, publish_time, sequence, data[start:stop])
+                    append(_Message(topic, log_time, publish_time, sequence, data[start:stop]))
                 else:
                     # `_raw` from the document's end, where the recorder always writes it, without
                     # parsing or copying the document: the last string value is `_raw`'s if the quote
@@ -281,11 +286,12 @@ def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[st
                         raw = a2b_base64(view[quote + 1:stop - _DOCUMENT_END_SIZE])
                     else:
                         raw = decode_data(data[start:stop])["_raw"]
-                    yield new_frame((topic, log_time, publish_time, raw))   # Frame(...) without its __new__
+                    append(new_frame((topic, log_time, publish_time, raw)))   # Frame(...) without its __new__
         elif opcode == _CHANNEL:
             channel = Channel.read(ReadDataStream(io.BytesIO(data[position:position + length])))
             channels[channel.id] = channel.topic if wanted is None or channel.topic in wanted else None
         position += length
+    return out
 
 
 def decode_data(data: bytes) -> dict:
