@@ -116,6 +116,12 @@ def frame_identity(raw: bytes) -> bytes:
     return bytes(raw[:seq_at]) + bytes(raw[seq_at + 1:-2])
 
 
+def identity_frame(identity: bytes) -> bytes:
+    """A frame whose `frame_identity` is `identity` (sequence and CRC zero), to decode for a report."""
+    seq_at = 4 if identity[0] == MAGIC_V2 else 2
+    return identity[:seq_at] + b"\0" + identity[seq_at:] + b"\0\0"
+
+
 def message_identity(msg, source_system: int, source_component: int) -> bytes:
     """`frame_identity` of the unsigned MAVLink 2 frame pymavlink's `msg.pack` would give, without
     packing it: the header, and the payload with its trailing zeros trimmed as MAVLink 2 does. The
@@ -175,15 +181,14 @@ def _numeric_differences(recorded: dict, replayed: dict) -> dict[str, float]:
 class _Comparator:
     """Pairs recorded and replayed outputs in order and keeps the report's statistics.
 
-    `recorded` holds frames, compared by `identity`; `replayed` holds what the replay produced, compared
-    by `replayed_identity` and turned into a frame by `replayed_frame` only to report a difference (the
-    autopilot's answers stay messages: packing each would cost more than the control step)."""
+    `recorded` holds frames, compared by their `identity`; `replayed` holds the identities of what the
+    replay produced (the autopilot's answers: `message_identity`, taken as each is produced so that the
+    message need not be kept; the SITL's: the frames themselves), turned back into a frame by
+    `replayed_frame` only to report a difference."""
 
-    def __init__(self, report: ReplayReport, identity=frame_identity, replayed_identity=None,
-                 replayed_frame=bytes):
+    def __init__(self, report: ReplayReport, identity=frame_identity, replayed_frame=identity_frame):
         self.report = report
         self.identity = identity
-        self.replayed_identity = replayed_identity or identity
         self.replayed_frame = replayed_frame
         self.recorded: list[bytes] = []
         self.replayed: list = []
@@ -195,7 +200,7 @@ class _Comparator:
         r.recorded, r.replayed = len(self.recorded), len(self.replayed)
         for index, (rec, rep) in enumerate(zip(self.recorded, self.replayed)):
             r.compared += 1
-            if self.identity(rec) == self.replayed_identity(rep):
+            if self.identity(rec) == rep:
                 continue
             r.mismatches += 1
             rep = self.replayed_frame(rep)
@@ -371,9 +376,7 @@ def replay_autopilot(path: Path | str, param_overrides: Mapping[str, float] | No
 def feed_autopilot(core, frames: Iterable[Frame], report: ReplayReport) -> _Comparator:
     """The replay loop: recorded inputs into `core` in order (ticked on the recorded tick times in real
     time); returns the recorded and the produced HIL_ACTUATOR_CONTROLS, paired for comparison."""
-    encoder = mavlink.MAVLink(None, srcSystem=SYSTEM_ID, srcComponent=COMPONENT_ID)
-    compare = _Comparator(report, replayed_identity=lambda msg: message_identity(msg, SYSTEM_ID, COMPONENT_ID),
-                          replayed_frame=lambda msg: bytes(msg.pack(encoder)))
+    compare = _Comparator(report)
     core.gcs_telemetry = False   # only the sim link's answers are compared: no telemetry to build
     dropped = inputs = 0
     answer_type = mavlink.MAVLink_hil_actuator_controls_message
@@ -396,7 +399,7 @@ def feed_autopilot(core, frames: Iterable[Frame], report: ReplayReport) -> _Comp
             continue
         for out_link, msg in outgoing:
             if type(msg) is answer_type and out_link == SIM:
-                compare.replayed.append(msg)
+                compare.replayed.append(message_identity(msg, SYSTEM_ID, COMPONENT_ID))
     report.inputs += inputs
     if dropped:
         report.notes.append(f"{dropped} input messages raised in the core and were dropped, as the process "
@@ -512,7 +515,7 @@ def replay_sitl(path: Path | str) -> ReplayReport:
     if report.complete:
         sensors = sum(frame_header(f)[0] == mavlink.MAVLINK_MSG_ID_HIL_SENSOR for f in recorded)
         _check_read_whole(path, summary, f"/{SIM}/out/HIL_SENSOR", sensors)
-    compare = _Comparator(report, identity=bytes)   # the SITL's whole stream is deterministic: every byte
+    compare = _Comparator(report, identity=bytes, replayed_frame=bytes)   # the SITL's whole stream is deterministic: every byte
     compare.recorded, compare.replayed = recorded, link.sent
     # Frames sent after the last input the SITL received exist only if the recorded run stopped before
     # sending them (a signal between an answer and the next frame), or were lost with a torn chunk.
