@@ -80,7 +80,10 @@ def _info(args) -> int:
         document["duration_s"] = summary.duration_s
         print(json.dumps(document, indent=2))
         return 0
-    state = "complete" if summary.complete else f"INCOMPLETE (no summary; reading stopped: {summary.stopped})"
+    if summary.complete:
+        state = "complete" if summary.stopped is None else f"DAMAGED (reading stopped: {summary.stopped})"
+    else:
+        state = f"INCOMPLETE (no summary; reading stopped: {summary.stopped})"
     print(f"{summary.path}: {state}")
     if summary.first_log_time is not None:
         start = datetime.fromtimestamp(summary.first_log_time / 1e9, tz=timezone.utc)

@@ -36,6 +36,7 @@ from taipan_link.recorder import FORMAT_VERSION, RECORDING_METADATA
 MAGIC = bytes([137, 77, 67, 65, 80, 48, 13, 10])
 
 import zstandard   # mcap's own zstd dependency (the recorder writes zstd chunks)
+from fastcrc.crc32 import iso_hdlc as crc32   # zlib's CRC-32, ~25x faster here (SIMD): replay checks every chunk
 
 # What a torn tail can raise inside mcap's readers and the decompressors.
 _TORN_TAIL_ERRORS = (McapError, EOFError, struct.error, ValueError, zlib.error, MemoryError,
@@ -171,7 +172,7 @@ def _decompressed(compression: str, data: bytes, uncompressed_size: int, uncompr
         data = lz4.frame.decompress(data)
     elif compression != "":
         raise McapError(f"unsupported chunk compression {compression!r}")
-    if uncompressed_crc and zlib.crc32(data) != uncompressed_crc:
+    if uncompressed_crc and crc32(data) != uncompressed_crc:
         raise McapError("chunk CRC mismatch")
     return data
 
@@ -357,7 +358,7 @@ class LogSummary:
     sim_time: bool               # publish times are simulation time (else they repeat the wall clock)
     topics: dict[str, TopicSummary] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    stopped: str | None = None   # why a crashed file's reading ended (the torn tail)
+    stopped: str | None = None   # why the reading ended early (a crashed file's torn tail, a damaged chunk)
 
     @property
     def duration_s(self) -> float:
@@ -389,7 +390,8 @@ def summarize(path: Path | str) -> LogSummary:
         first_pub = p if first_pub is None else min(first_pub, p)
         last_pub = p if last_pub is None else max(last_pub, p)
         all_wall = all_wall and p == t
-    stopped = None if complete else (scan.stopped or "no footer")
+    # A complete file whose walk still ended early is damaged (a chunk that fails its CRC, say): say so.
+    stopped = scan.stopped if scan.stopped or complete else "no footer"
     return LogSummary(str(path), complete, count, first_log, last_log, first_pub, last_pub,
                       sim_time=count > 0 and not all_wall, topics=dict(sorted(topics.items())),
                       metadata=read_metadata(path), stopped=stopped)

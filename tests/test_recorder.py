@@ -325,14 +325,11 @@ def test_recover_refuses_to_overwrite(recorded_run, tmp_path):
         recover(path, existing)
 
 
-@pytest.mark.parametrize("compression", ["NONE", "LZ4", "ZSTD"])
-def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_run, tmp_path, compression):
-    """iter_records / iter_frames parse chunk contents themselves: check them against mcap's reader on
-    a copy written by mcap's Writer with each compression it offers."""
+def _copy_with_mcap_writer(path, copy, compression: str) -> list[tuple]:
+    """Rewrite a recording with mcap's own Writer (small chunks, the given compression); returns its
+    frames as mcap's reader sees them: (topic, log time, publish time, raw)."""
+    import base64
     from mcap.writer import CompressionType, Writer
-    from taipan_link.reader import iter_frames
-    path, _ = recorded_run
-    copy = tmp_path / f"{compression}.mcap"
     with open(path, "rb") as source, open(copy, "wb") as out:
         writer = Writer(out, compression=CompressionType[compression], chunk_size=4096)
         writer.start()
@@ -345,14 +342,46 @@ def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_
             writer.add_message(channel_ids[channel.id], message.log_time, message.data, message.publish_time,
                                message.sequence)
             reference.append((channel.topic, message.log_time, message.publish_time,
-                              json.loads(message.data)["_raw"]))
+                              base64.b64decode(json.loads(message.data)["_raw"])))
         writer.finish()
-    import base64
-    expected = [(t, lt, pt, base64.b64decode(raw)) for t, lt, pt, raw in reference]
+    return reference
+
+
+@pytest.mark.parametrize("compression", ["NONE", "LZ4", "ZSTD"])
+def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_run, tmp_path, compression):
+    """iter_records / iter_frames parse chunk contents themselves: check them against mcap's reader on
+    a copy written by mcap's Writer with each compression it offers."""
+    from taipan_link.reader import iter_frames
+    path, _ = recorded_run
+    copy = tmp_path / f"{compression}.mcap"
+    expected = _copy_with_mcap_writer(path, copy, compression)
     assert [tuple(f) for f in iter_frames(copy)] == expected
     assert [(r.topic, r.log_time, r.publish_time, r.data["_raw"]) for r in iter_records(copy)] == expected
     topic = "/sim/in/ODOMETRY"
     assert [f.raw for f in iter_frames(copy, [topic])] == [e[3] for e in expected if e[0] == topic]
+
+
+def test_a_chunk_changed_after_writing_fails_its_crc_and_ends_the_reading_there(recorded_run, tmp_path, capsys):
+    """Uncompressed chunks: a changed digit in one message leaves valid JSON and a valid frame; only the
+    chunk CRC tells. The reader stops before that chunk and says why; the summary shows the loss."""
+    from taipan_link.reader import _iter_messages, _LinearScan, iter_frames
+    path, _ = recorded_run
+    copy = tmp_path / "changed.mcap"
+    expected = _copy_with_mcap_writer(path, copy, "NONE")
+    data = bytearray(copy.read_bytes())
+    at = data.index(b'"_sysid": ', len(data) // 2) + len(b'"_sysid": ')
+    data[at] = ord("7") if data[at] != ord("7") else ord("8")
+    copy.write_bytes(bytes(data))
+    scan = _LinearScan()
+    read = [tuple(f) for f in _iter_messages(copy, scan=scan, frames=True)]
+    assert 0 < len(read) < len(expected) and read == expected[:len(read)]
+    assert "CRC" in scan.stopped
+    assert [tuple(f) for f in iter_frames(copy)] == read
+    summary = summarize(copy)
+    assert summary.complete and "CRC" in summary.stopped and summary.message_count == len(read)
+    from taipan.cli import main
+    assert main(["log", "info", str(copy)]) == 0
+    assert "DAMAGED (reading stopped: McapError: chunk CRC mismatch)" in capsys.readouterr().out
 
 
 def test_a_frame_that_is_not_mavlink_is_counted_and_reported_once(tmp_path, capfd):
