@@ -10,7 +10,6 @@ Values are floats (MAVLink REAL32); enums and flags must hold integer values.
 """
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping
 
@@ -148,12 +147,7 @@ class ParamTable:
             spec = self._specs.get(name)
             if spec is None:
                 raise ValueError(f"unknown parameter {name!r}")
-            try:
-                v = float(value)
-            except (TypeError, ValueError):
-                raise ValueError(f"{name}: {value!r} is not a number") from None
-            if not math.isfinite(v):
-                raise ValueError(f"{name}: {v} is not finite")
+            v = controllers._as_float(name, value)   # the one check of a number for the autopilot
             if spec.integer and v != round(v):
                 raise ValueError(f"{name}: {v} must be an integer")
             if not spec.check(v):

@@ -473,6 +473,6 @@ def test_cli_exit_codes(capsys):
     assert main(["replay", str(golden("smc")), "--param", "NO_SUCH_PARAM=1"]) == EXIT_UNREPLAYABLE
     assert "NO_SUCH_PARAM" in capsys.readouterr().err
     assert main(["replay", str(golden("smc")), "--param", "SMC_PHI=nan"]) == EXIT_UNREPLAYABLE
-    assert "not finite" in capsys.readouterr().err
+    assert "SMC_PHI must be finite" in capsys.readouterr().err
     assert main(["replay", "--sitl", str(golden("smc"))]) == EXIT_UNREPLAYABLE
     assert main(["replay"]) == EXIT_UNREPLAYABLE
