@@ -557,40 +557,68 @@ def _overrides(items: list[str] | None) -> dict[str, float]:
     return out
 
 
+def _recorded_by(path: Path) -> str | None:
+    """The process that wrote `path`, from its metadata; None if that cannot be read (the replay then
+    says why)."""
+    try:
+        return read_head(path)[1].get("taipan.run", {}).get("process")
+    except Exception:  # noqa: BLE001 - any unreadable file: the replay itself reports it
+        return None
+
+
+def _replay_one(path: Path, sitl: bool, overrides: dict[str, float]) -> ReplayReport:
+    """`--sitl` insists on a simulator log; without it the log's metadata says which process to replay."""
+    if sitl or _recorded_by(path) == SITL:
+        if overrides:
+            raise ReplayError("--param changes autopilot parameters: not with a simulator log")
+        return replay_sitl(path)
+    return replay_autopilot(path, overrides)
+
+
 def replay_command(args) -> int:
     if args.regenerate_golden:
         from taipan.golden import regenerate
         return regenerate()
-    if args.file is None:
+    if not args.files:
         print("taipan replay: a log FILE is required (or --regenerate-golden)", file=sys.stderr)
         return EXIT_UNREPLAYABLE
     try:
-        if args.sitl:
-            if args.param:
-                raise ReplayError("--param changes autopilot parameters: not with --sitl")
-            report = replay_sitl(args.file)
-        else:
-            report = replay_autopilot(args.file, _overrides(args.param))
+        overrides = _overrides(args.param)
     except ReplayError as exc:
         print(f"taipan replay: {exc}", file=sys.stderr)
         return EXIT_UNREPLAYABLE
+    documents, exits = [], []
+    for path in args.files:
+        try:
+            report = _replay_one(path, args.sitl, overrides)
+        except ReplayError as exc:
+            print(f"taipan replay: {exc}", file=sys.stderr)
+            documents.append({"path": str(path), "ok": False, "error": str(exc)})
+            exits.append(EXIT_UNREPLAYABLE)
+            continue
+        documents.append(_jsonable(report.as_dict()))
+        exits.append(EXIT_OK if report.ok else EXIT_MISMATCH)
+        if not args.json:
+            print(report.summary())
     if args.json:
-        print(json.dumps(_jsonable(report.as_dict()), indent=2))
-    else:
-        print(report.summary())
-    return EXIT_OK if report.ok else EXIT_MISMATCH
+        print(json.dumps(documents[0] if len(documents) == 1 else documents, indent=2))
+    elif len(exits) > 1:
+        print(f"{len(exits)} logs: {exits.count(EXIT_OK)} agree, {exits.count(EXIT_MISMATCH)} differ, "
+              f"{exits.count(EXIT_UNREPLAYABLE)} cannot be replayed")
+    return max(exits)   # cannot be replayed (2) over differ (1) over agree (0)
 
 
 def register(subparsers) -> None:
     p = subparsers.add_parser(
-        "replay", help="re-run a recorded autopilot (or --sitl simulator) on its logged inputs and compare",
+        "replay", help="re-run recorded autopilots and simulators on their logged inputs and compare",
         description="Restore the recorded process's configuration from the log's metadata, feed it the "
         "recorded inputs in log order on log time, in process, and compare its outputs with the recorded "
         "ones (bit for bit for a lockstep log). Exit 0: they agree; 1: they differ; 2: the log cannot be "
-        "replayed. See docs/replay.md.")
-    p.add_argument("file", nargs="?", type=Path, help="an MCAP log written by taipan-autopilot (or taipan-sitl)")
-    p.add_argument("--sitl", action="store_true", help="FILE is a simulator log: recorded actuator commands "
-                   "in, recorded state frames compared")
+        "replayed (with several files, the worst of them). See docs/replay.md.")
+    p.add_argument("files", nargs="*", type=Path, metavar="FILE",
+                   help="MCAP logs written by taipan-autopilot or taipan-sitl (the metadata says which)")
+    p.add_argument("--sitl", action="store_true", help="the files must be simulator logs: recorded actuator "
+                   "commands in, recorded state frames compared")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.add_argument("--param", action="append", metavar="NAME=VALUE",
                    help="replay with an autopilot parameter changed from the recorded value (repeatable); "

@@ -451,7 +451,7 @@ def test_cli_process_agrees_with_json():
     assert report["max_difference"] == 0.0
 
 
-def test_cli_exit_codes(capsys):
+def test_cli_exit_codes(capsys, tmp_path):
     """The subcommand's own parser and command in process (the full CLI imports every subcommand, scipy
     included): 1 for a difference, 2 for a log it cannot replay."""
     import argparse
@@ -476,3 +476,15 @@ def test_cli_exit_codes(capsys):
     assert "SMC_PHI must be finite" in capsys.readouterr().err
     assert main(["replay", "--sitl", str(golden("smc"))]) == EXIT_UNREPLAYABLE
     assert main(["replay"]) == EXIT_UNREPLAYABLE
+    # Several files: each replayed as the process its metadata names; the worst exit wins.
+    both = [str(golden("pd")), str(golden("pd", "sitl"))]
+    assert main(["replay", *both]) == EXIT_OK
+    out = capsys.readouterr().out
+    assert out.count("AGREE") == 2 and "taipan-sitl lockstep" in out and "2 logs: 2 agree, 0 differ, 0 cannot" in out
+    not_a_log = tmp_path / "nothing.mcap"
+    not_a_log.write_bytes(b"not MCAP")
+    assert main(["replay", *both, str(not_a_log), "--json"]) == EXIT_UNREPLAYABLE
+    documents = json.loads(capsys.readouterr().out)
+    assert [d["ok"] for d in documents] == [True, True, False] and "error" in documents[2]
+    assert main(["replay", *both, "--param", "PD_G1=3"]) == EXIT_UNREPLAYABLE   # --param: not for the SITL log
+    assert "not with a simulator log" in capsys.readouterr().err
