@@ -18,7 +18,6 @@ import argparse
 import csv
 import math
 import sys
-import time
 
 from groundstation.client import (
     ARDUSUB_MODES, BadInput, CommandDenied, GcsError, GroundStation, LinkTimeout, MAX_DEPTH_M, Telemetry,

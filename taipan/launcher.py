@@ -12,7 +12,6 @@ SIGINT, and the trajectory is read back from the autopilot's MCAP log.
 """
 from __future__ import annotations
 
-import argparse
 import ctypes
 import json
 import math

@@ -30,7 +30,6 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Iterable, Iterator, Mapping
 
-from mcap.reader import make_reader
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.core import COMPONENT_ID, GCS, SIM, SYSTEM_ID, AutopilotCore

@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan.golden import CONTROLLERS, REALTIME_CONTROLLER, golden_logs, realtime_golden_log
+from taipan.golden import CONTROLLERS, golden_logs, realtime_golden_log
 from taipan.replay import (ACTUATORS, EXIT_MISMATCH, EXIT_OK, EXIT_UNREPLAYABLE, REGENERATE_HINT, ReplayError,
                            frame_identity, message_identity, replay_autopilot, replay_sitl)
 from autopilot.core import COMPONENT_ID, SYSTEM_ID
