@@ -123,8 +123,9 @@ def identity_frame(identity: bytes) -> bytes:
 
 def message_identity(msg, source_system: int, source_component: int) -> bytes:
     """`frame_identity` of the unsigned MAVLink 2 frame pymavlink's `msg.pack` would give, without
-    packing it: the header, and the payload with its trailing zeros trimmed as MAVLink 2 does. The
-    CRC that identity leaves out is most of pymavlink's pack time (a Python loop per byte)."""
+    packing it: the header, and the payload with its trailing zeros trimmed as MAVLink 2 does. One
+    `struct` pack: 2.7 us a HIL_ACTUATOR_CONTROLS here, against 6.8 us for pymavlink's `pack` (which also
+    builds the header object, the CRC and the signature)."""
     cls = type(msg)
     payload = cls.unpacker.pack(*_wire_values(cls)(msg)).rstrip(b"\x00") or b"\x00"   # pymavlink keeps one byte
     return bytes((MAGIC_V2, len(payload), 0, 0, source_system, source_component, cls.id & 0xFF,
@@ -514,7 +515,8 @@ def replay_sitl(path: Path | str) -> ReplayReport:
     if report.complete:
         sensors = sum(frame_header(f)[0] == mavlink.MAVLINK_MSG_ID_HIL_SENSOR for f in recorded)
         _check_read_whole(path, summary, f"/{SIM}/out/HIL_SENSOR", sensors)
-    compare = _Comparator(report, identity=bytes, replayed_frame=bytes)   # the SITL's whole stream is deterministic: every byte
+    # The SITL's whole stream is deterministic: every byte of every frame is compared.
+    compare = _Comparator(report, identity=bytes, replayed_frame=bytes)
     compare.recorded, compare.replayed = recorded, link.sent
     # Frames sent after the last input the SITL received exist only if the recorded run stopped before
     # sending them (a signal between an answer and the next frame), or were lost with a torn chunk.

@@ -297,8 +297,9 @@ def decode_frame(raw: bytes) -> mavlink.MAVLink_message:
 
     The one decoder of recorded frames (replay, the logs' trajectories, the tests). Equal to pymavlink's
     `MAVLink.decode` field for field, header and buffer (tests/test_replay.py checks it on every golden
-    frame), but the CRC is not recomputed: in Python that is most of pymavlink's decode time, the link
-    only records frames whose CRC it checked, and the file's integrity is MCAP's concern (chunk CRCs).
+    frame), but the CRC is not recomputed (the link only records frames whose CRC it checked, and the
+    file's integrity is MCAP's concern: chunk CRCs) and pymavlink's constructor is not run: 5.7 us a
+    HIL_ACTUATOR_CONTROLS here, against 12 us for pymavlink's decode.
     """
     try:   # frame_length's check, inline (one call per recorded frame is a measurable share of replay)
         v2 = raw[0] == MAGIC_V2

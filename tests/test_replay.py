@@ -480,7 +480,8 @@ def test_cli_exit_codes(capsys, tmp_path):
     both = [str(golden("pd")), str(golden("pd", "sitl"))]
     assert main(["replay", *both]) == EXIT_OK
     out = capsys.readouterr().out
-    assert out.count("AGREE") == 2 and "taipan-sitl lockstep" in out and "2 logs: 2 agree, 0 differ, 0 cannot" in out
+    assert out.count("AGREE") == 2 and "taipan-sitl lockstep" in out
+    assert "2 logs: 2 agree, 0 differ, 0 cannot be replayed" in out
     not_a_log = tmp_path / "nothing.mcap"
     not_a_log.write_bytes(b"not MCAP")
     assert main(["replay", *both, str(not_a_log), "--json"]) == EXIT_UNREPLAYABLE
