@@ -85,12 +85,8 @@ def is_complete(path: Path | str) -> bool:
 def read_summary(path: Path | str):
     """mcap's `Summary` of a complete file (channels, statistics), None for a file that is not complete."""
     with _open(path) as stream:
-        return _summary_or_none(stream)
-
-
-def _summary_or_none(stream):
-    reader = _complete_reader(stream)
-    return None if reader is None else reader.get_summary()
+        reader = _complete_reader(stream)
+        return None if reader is None else reader.get_summary()
 
 
 def _complete_reader(stream):
@@ -258,8 +254,8 @@ def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
 def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[str] | None,
                     frames: bool) -> list:
     """The wanted messages of one chunk's records, parsed in one go: a list, not a generator, because a
-    tight loop over the chunk and then the consumer's over the list is measurably faster (replay: about
-    5 %) than switching between the two per message; a chunk is at most about a second of recording."""
+    tight loop over the chunk and then the consumer's over the list is measurably faster (replay: 9 %,
+    alternating A/B runs) than switching between the two per message; a chunk is at most about a second of recording."""
     out = []
     append = out.append
     unpack_record, unpack_message = _RECORD_HEADER.unpack_from, _MESSAGE_AFTER_CHANNEL.unpack_from
@@ -369,7 +365,8 @@ class LogSummary:
 
 def summarize(path: Path | str) -> LogSummary:
     """Counts, time spans, metadata and completeness of one recording."""
-    complete = is_complete(path)
+    head, metadata = read_head(path)
+    complete = head is not None
     topics: dict[str, TopicSummary] = {}
     first_log = last_log = first_pub = last_pub = None
     all_wall = True
@@ -394,7 +391,7 @@ def summarize(path: Path | str) -> LogSummary:
     stopped = scan.stopped if scan.stopped or complete else "no footer"
     return LogSummary(str(path), complete, count, first_log, last_log, first_pub, last_pub,
                       sim_time=count > 0 and not all_wall, topics=dict(sorted(topics.items())),
-                      metadata=read_metadata(path), stopped=stopped)
+                      metadata=metadata, stopped=stopped)
 
 
 @dataclass
