@@ -17,6 +17,7 @@ from __future__ import annotations
 import argparse
 import csv
 import math
+import os
 import sys
 
 from groundstation.client import (
@@ -206,12 +207,16 @@ def main(argv: list[str] | None = None) -> int:
         with GroundStation.connect(args.connect) as gcs:
             gcs.wait_heartbeat(args.timeout)
             execute(args, gcs)
+        sys.stdout.flush()   # here, inside the try: a reader that left shows now, not at exit
         return EXIT_OK
     except GcsError as exc:
         print(f"taipan-gcs: {type(exc).__name__}: {exc}", file=sys.stderr)
         return next(code for kind, code in EXIT_CODES if isinstance(exc, kind))
     except KeyboardInterrupt:
         return EXIT_INTERRUPTED
+    except BrokenPipeError:   # `taipan-gcs telemetry | head`: the reader left; quiet, as taipan's CLI
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141
 
 
 if __name__ == "__main__":

@@ -146,3 +146,18 @@ def test_bad_files_are_clear_errors(tmp_path, capsys, verb):
     assert "not an MCAP file" in capsys.readouterr().err
     assert main(["log", verb[0], str(tmp_path / "missing.mcap"), *verb[1:]]) == 2
     assert "No such file" in capsys.readouterr().err
+
+
+def test_output_to_a_reader_that_left_ends_quietly():
+    """`taipan log info FILE | head`: the reader closes the pipe before the output is written. The CLI
+    ends with 141 (128 + SIGPIPE, as a shell reports it) and no traceback."""
+    import subprocess
+    import sys
+    from pathlib import Path
+    golden = Path(__file__).resolve().parents[1] / "logs" / "golden" / "pd-2m-20s-sitl.mcap"
+    proc = subprocess.Popen([sys.executable, "-m", "taipan", "log", "info", str(golden)],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()   # before the CLI has printed anything (its start-up alone takes longer)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 141, err.decode()
+    assert b"Traceback" not in err and b"Exception ignored" not in err
