@@ -267,16 +267,12 @@ class _MessageBuilder:
                  2 if ctypes[name] == "char" else int(cls.lengths[order] > 1))
                 for name, order in zip(cls.fieldnames, cls.orders)]
         self.plan = plan
-        numbers = sorted((start, name) for name, start, _, kind in plan if kind == 0)
-        self.number_names = [name for _, name in numbers]   # in wire order
-        slots = [start for start, _ in numbers]
+        numbers = [(name, start) for name, start, _, kind in plan if kind == 0]
+        self.number_names = [name for name, _ in numbers]
+        slots = [start for _, start in numbers]
+        self.pick_numbers = (operator.itemgetter(*slots) if len(slots) > 1 else
+                             (lambda v: (v[slots[0]],)) if slots else (lambda v: ()))
         self.arrays = [(name, start, start + n) for name, start, n, kind in plan if kind == 1]
-        # The numbers out of the unpacked payload: the payload itself when it holds only numbers (no
-        # tuple to build per frame), else an itemgetter of their places.
-        value_count = len(cls.unpacker.unpack(self.zeros))
-        self.pick_numbers = (None if slots == list(range(value_count))
-                             else operator.itemgetter(*slots) if len(slots) > 1
-                             else (lambda v: (v[slots[0]],)) if slots else (lambda v: ()))
         # A constructor that only stores its arguments can be skipped; one with a text field converts it
         # (and keeps the raw bytes), so those types, rare on the links, are constructed.
         self.construct = "char" in cls.fieldtypes
@@ -330,8 +326,7 @@ def decode_frame(raw: bytes) -> mavlink.MAVLink_message:
     else:
         msg = object.__new__(builder.cls)
         fields = builder.template.copy()
-        pick = builder.pick_numbers
-        fields.update(zip(builder.number_names, values if pick is None else pick(values)))
+        fields.update(zip(builder.number_names, builder.pick_numbers(values)))
         for name, first, stop in builder.arrays:
             fields[name] = list(values[first:stop])
     # What pymavlink's decode sets after construction (a signature stays unchecked, _signed False, as
