@@ -19,7 +19,6 @@ from taipan_link.udp import LinkError, MavlinkUdpLink
 
 EXIT_USAGE = 2
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10..500 Hz is the supported, tested range (DESIGN.md §1)
-REALTIME_SWITCH_INTERVAL_S = 0.0005      # GIL switch interval in real time (see main)
 
 
 def host_port(text: str) -> tuple[str, int] | None:
@@ -90,8 +89,7 @@ def main(argv: list[str] | None = None) -> int:
         print(core.params.describe())
         return 0
     if args.realtime and args.rt_priority:
-        # Before the recorder starts its writer thread, which inherits the policy: a writer left at
-        # ordinary priority, preempted while it holds the GIL, would hold up the loop (inversion).
+        # The recorder's writer process, forked later, goes back to ordinary scheduling itself.
         set_realtime_priority(args.rt_priority)
     recorder = None
     if not args.no_log:
@@ -124,10 +122,6 @@ def main(argv: list[str] | None = None) -> int:
             recorder.close()
         return EXIT_USAGE
     sim_link, gcs_link = links
-    if args.realtime:
-        # The recorder's writer thread holds the GIL while it encodes; a loop woken at its deadline
-        # would wait up to the 5 ms default switch interval for it. 0.5 ms bounds that wait.
-        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     process = AutopilotProcess(core, sim_link, gcs_link, recorder)
 
     def stop(signum, frame):

@@ -3,17 +3,17 @@
     python benchmarks/bench_recording.py [--quick]
 
 1. Caller cost: `link.send(msg)` with and without a recorder, in a tight loop (median over repeats,
-   microseconds per message). The caller only queues the frame, but in a tight loop the writer thread
-   competes for the GIL, so this is the whole cost per message of one saturated process.
+   microseconds per message). The caller only writes the frame to the writer process's pipe; the
+   writer encodes on another core.
 2. Writer throughput: frames recorded per second, from the first `record()` until `close()` has
-   written the summary (the writer thread's whole job, alone on the process).
+   written the summary, and the CPU per frame of the caller and the writer process together.
 3. Lockstep exchange: two processes on loopback play the sim-link protocol with no model and no
    controller (SITL: HIL_STATE_QUATERNION, ODOMETRY, HIL_SENSOR; autopilot: HIL_ACTUATOR_CONTROLS),
    with recording on both sides and without. With no computation to hide behind, this is an upper
    bound on recording's relative overhead on a lockstep run.
 4. Real-time pacing: a 50 Hz loop sending 4 messages per period and sleeping to absolute deadlines,
-   with and without recording: median and 99th percentile of how late it wakes (the writer thread
-   must not delay the loop).
+   with and without recording: median and 99th percentile of how late it wakes (the writer must not
+   delay the loop).
 5. Reading: records per second through `iter_records` (JSON decoded) and `iter_frames` (raw frames,
    what replay uses) on the files of part 3.
 A whole lockstep run of the real processes with and without recording is
@@ -22,6 +22,7 @@ benchmarks/bench_recording_overhead.py.
 from __future__ import annotations
 
 import argparse
+import resource
 import statistics
 import subprocess
 import sys
@@ -73,16 +74,22 @@ def caller_cost_us(recorder: McapRecorder | None, messages: int, repeats: int) -
     return statistics.median(samples)
 
 
+def cpu_with_children_s() -> float:
+    """CPU seconds of this process and of its reaped children (a closed recorder's writer)."""
+    me, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return me.ru_utime + me.ru_stime + children.ru_utime + children.ru_stime
+
+
 def writer_throughput(path: Path, frames: int) -> tuple[float, float]:
     """(frames per second of wall time, CPU microseconds per frame) from the first record() to close()."""
     mav = mavlink.MAVLink(None, 1, 1)
     raw = [m.pack(mav) for m in sim_frame(0)] + [actuator(0).pack(mav)]
-    start, cpu_start = time.perf_counter(), time.process_time()
+    start, cpu_start = time.perf_counter(), cpu_with_children_s()
     recorder = McapRecorder(path)
     for i in range(frames):
         recorder.record("in" if i % 4 != 3 else "out", "sim", raw[i % 4])
     recorder.close()
-    elapsed, cpu = time.perf_counter() - start, time.process_time() - cpu_start
+    elapsed, cpu = time.perf_counter() - start, cpu_with_children_s() - cpu_start
     assert recorder.recorded == frames and recorder.ok, recorder.health
     return frames / elapsed, cpu / frames * 1e6
 
@@ -179,7 +186,7 @@ def main() -> int:
               f"(ratio {recorded / alone:.2f}; median of {repeats} x {messages})")
         rate, cpu_us = writer_throughput(tmp / "throughput.mcap", frames)
         print(f"writer throughput: {rate:,.0f} frames/s recorded end to end ({frames} frames; "
-              f"{cpu_us:.1f} us of CPU each, caller and writer thread together)")
+              f"{cpu_us:.1f} us of CPU each, caller and writer process together)")
         runs = 3
         bare = statistics.median(lockstep_steps_per_s(steps, None) for _ in range(runs))
         with_rec = []

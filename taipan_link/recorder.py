@@ -1,28 +1,47 @@
 """MCAP recording of every MAVLink frame a process sends or receives.
 
-The calling thread only timestamps the frame and appends it to a queue (about a microsecond); a writer
-thread turns queued frames into JSON, writes them and, every `FLUSH_INTERVAL_S`, ends the MCAP chunk and
-hands it to the operating system. That keeps the control loop's cost and timing nearly unchanged, lets
-the work overlap the other process's step in lockstep, bounds what a SIGKILL can lose to about one
-flush interval, and means a signal handler can never interrupt the MCAP writer half-way through a record
-(Python runs signal handlers in the main thread only).
+The recording process only timestamps each frame and writes it to a pipe (a few microseconds). A
+writer process, forked when the recorder opens, turns the frames into JSON and MCAP records and, every
+`FLUSH_INTERVAL_S`, ends the MCAP chunk and hands it to the operating system.
+
+Why a process and not a thread: a writer thread shares the interpreter's lock with the control loop.
+While it had frames to encode, the two took turns every switch interval, so the loop ran at half speed
+and waited for the lock each time a datagram woke it. In a lockstep run that made recording cost 27 %
+to 52 % of the wall time (benchmarks/bench_recording_overhead.py, 2026-12-16), against the issue's
+25 %. A process encodes on the other core, which lockstep leaves idle (the two simulation processes take
+turns), and never delays the loop.
+
+What this gives:
+- a SIGKILL (or a crash) of the recording process loses nothing it handed over: the writer sees the
+  pipe close and finishes the file, summary included;
+- if the writer itself dies (the whole process group killed, the machine stopping), the file keeps
+  every chunk flushed before: at most about one flush interval is lost, and `taipan log recover` reads
+  the rest;
+- a signal handler can never interrupt the MCAP writer half-way through a record.
 
 Layout (one file per process per run): topic `/<link>/<in|out>/<MSG_NAME>`, message encoding `json`,
 one `jsonschema` schema per message type (see `taipan_link.schema`). log_time = wall clock (ns since
 the Unix epoch) when the frame was handed over; publish_time = the process's simulation time in ns
 (`sim_time_ns`) at that moment, or log_time for a process without a simulation clock; the MCAP
 sequence number counts frames in recording order, which is also the order in the file.
+
+Needs `os.fork` (Linux, macOS). `record` and `add_metadata` are called from one thread.
 """
 from __future__ import annotations
 
 import atexit
-import collections
+import fcntl
 import json
+import mmap
 import os
+import select
 import shlex
+import signal
+import struct
 import sys
-import threading
 import time
+import traceback
+import weakref
 from datetime import datetime, timezone
 from importlib import metadata as importlib_metadata
 from pathlib import Path
@@ -32,37 +51,39 @@ from mcap.writer import CompressionType, Writer
 
 from taipan_link.schema import FrameError, frame_to_json
 
-FLUSH_INTERVAL_S = 0.5       # issue 5: at most about 1 s of messages at risk after a SIGKILL
-MAX_QUEUED_FRAMES = 200_000  # ~100 MB of JSON if the writer stalls (e.g. a hung disk); beyond: dropped, counted
-# The writer thread shares the GIL with the control loop. A thread that wants the GIL gets it when the
-# holder blocks, or else after the switch interval (5 ms by default): the control loop, woken by a
-# datagram, could wait that long while the writer works through a batch. While a recorder is open the
-# process's switch interval is lowered to this; a process can set its own after creating it. Measured
-# (benchmarks/bench_recording.py's lockstep exchange, median of 6 runs on the shared machine): 3,200
-# steps/s without recording; with recording 1,600 at 0.2 ms, 2,050 at 0.05 ms, 2,000 at 0.02 ms;
-# total CPU per frame unchanged.
-WRITER_SWITCH_INTERVAL_S = 0.00005
+FLUSH_INTERVAL_S = 0.5       # issue 5: at most about 1 s of messages at risk if the writer is killed
+# Frames the writer has not taken yet wait in the pipe, then in the recording process's memory (a
+# writer stalled by a hung disk); beyond this many bytes (~300,000 frames) they are dropped and counted.
+MAX_UNSENT_BYTES = 64 * 1024 * 1024
+PIPE_SIZE = 1024 * 1024      # asked for (Linux): ~0.3 s of a lockstep run's frames before the memory
+WRITER_BATCH_S = 0.002       # the writer waits this long for more after a small read (fewer wake-ups)
 FORMAT_VERSION = "1"         # bump when the layout above changes, so readers can say what is incompatible
 RECORDING_METADATA = "taipan.recording"
 DEFAULT_LOG_DIR = "logs"
 
 DIRECTIONS = ("in", "out")
-_METADATA = object()   # marks a metadata record in the writer's queue
+_KIND = {"in": 0, "out": 1}
+_KIND_METADATA = 2
+_DIRECTION_OF_KIND = {0: "in", 1: "out"}
+# One record on the pipe: kind, name length, payload length, log_time, publish_time; then the name (the
+# link, or the metadata's name) and the payload (the frame, or the metadata as JSON).
+_PIPE_RECORD = struct.Struct("<BBIqq")
+# What the writer tells the recording process, in memory both share: frames recorded, frames dropped,
+# the length of the failure text, then the text.
+_STATUS = struct.Struct("<qqq")
+_STATUS_SIZE = 4096
+
+_open_recorders: "weakref.WeakSet[McapRecorder]" = weakref.WeakSet()
 
 
-_switch = {"recorders": 0, "saved": None}
+def _after_fork_in_child() -> None:
+    """Any process forked from a recording one (a writer included) lets go of the recorders' pipes: a
+    writer only sees the end of its input once every copy of the pipe's write end is closed."""
+    for recorder in list(_open_recorders):
+        recorder._release_after_fork()
 
 
-def _switch_interval_while_recording(change: int) -> None:
-    """Lower the switch interval while at least one recorder is open; restore it after the last one
-    closes (unless the process changed it meanwhile)."""
-    _switch["recorders"] += change
-    if change > 0 and _switch["recorders"] == 1:
-        _switch["saved"] = sys.getswitchinterval()
-        if _switch["saved"] > WRITER_SWITCH_INTERVAL_S:
-            sys.setswitchinterval(WRITER_SWITCH_INTERVAL_S)
-    elif change < 0 and _switch["recorders"] == 0 and sys.getswitchinterval() == WRITER_SWITCH_INTERVAL_S:
-        sys.setswitchinterval(_switch["saved"])
+os.register_at_fork(after_in_child=_after_fork_in_child)
 
 
 class RecordingError(Exception):
@@ -138,89 +159,177 @@ class McapRecorder:
     """
 
     def __init__(self, path: Path | str, metadata: Mapping[str, Mapping] | None = None, *,
-                 flush_interval_s: float = FLUSH_INTERVAL_S, stderr=None):
+                 flush_interval_s: float = FLUSH_INTERVAL_S):
         self.path = Path(path)
         self.sim_time_ns: int | None = None   # the process sets this as its simulation clock advances
-        self.recorded = 0                     # frames written to the file (writer thread only)
-        self.failure: str | None = None       # the first write failure, if any
-        self._dropped_by_caller = 0           # two counters: each thread increments only its own
-        self._dropped_by_writer = 0
-        self._unflushed = 0                   # frames in the chunk not yet handed to the OS
-        self._stderr = stderr
         self._flush_interval_s = float(flush_interval_s)
-        self._queue: collections.deque = collections.deque()
-        self._sequence = 0
-        self._channels: dict[tuple[str, str, int], int] = {}
-        self._schemas: dict[int, int] = {}
-        self._closed = False       # no more frames accepted; the writer finishes the file
-        self._finished = False     # close() saw the writer thread end
-        self._reported_full = False          # each "reported once" flag belongs to one thread
+        self._sent = 0                 # frames handed to the writer (in the pipe or waiting to go in)
+        self._dropped_here = 0         # frames refused or lost before they reached the writer
+        self._failure_here: str | None = None
+        self._unsent = bytearray()     # records the pipe had no room for yet, in order
+        self._names: dict[str, bytes] = {}
+        self._closed = False           # no more frames accepted; the writer finishes the file
+        self._finished = False         # close() saw the writer exit
+        self._reported_full = False
         self._reported_bad_call = False
-        self._reported_bad_frame = False
-        self._wake = threading.Event()
         sections = {RECORDING_METADATA: {"format_version": FORMAT_VERSION, "encoding": "json",
                                          "dialect": "common", "mavlink_version": "2"}}
         for name, data in (metadata or {}).items():
             if name in sections:
                 raise ValueError(f"metadata name {name!r} is reserved")
             sections[name] = _metadata_strings(name, data)
-        self._file = None
+        file = None
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             # "x": a recording never overwrites another one.
-            self._file = open(self.path, "xb")
-            self._writer = Writer(self._file, compression=CompressionType.ZSTD)
-            self._writer.start(profile="", library=f"taipan-sitl {software_metadata()['taipan_sitl']}")
+            file = open(self.path, "xb")
+            writer = Writer(file, compression=CompressionType.ZSTD)
+            writer.start(profile="", library=f"taipan-sitl {software_metadata()['taipan_sitl']}")
             for name, data in sections.items():
-                self._writer.add_metadata(name, data)
-            self._writer.flush()  # a full disk shows here, at start, not minutes later
+                writer.add_metadata(name, data)
+            writer.flush()
+            file.flush()   # a full disk shows here, at start, not minutes later; and nothing stays
+            # buffered in this process's copy of the file when the writer takes it over
         except OSError as exc:
-            if self._file is not None:
-                self._file.close()
+            if file is not None:
+                file.close()
                 self.path.unlink(missing_ok=True)
             raise RecordingError(self.path, exc.strerror or str(exc)) from exc
-        _switch_interval_while_recording(+1)
-        self._thread = threading.Thread(target=self._write_loop, name=f"mcap-writer {self.path.name}",
-                                        daemon=True)
-        self._thread.start()
+        self._status = mmap.mmap(-1, _STATUS_SIZE)   # anonymous and shared: the forked writer writes it
+        read_fd, self._pipe = os.pipe()
+        self._start_writer(writer, file, read_fd)
+        file.close()       # the writer has its own copy; this one had nothing left to write
+        os.close(read_fd)
+        os.set_blocking(self._pipe, False)
         atexit.register(self.close)   # an interpreter exit without close() still writes the summary
 
-    # -- calling thread ---------------------------------------------------------------------------
+    def _start_writer(self, writer: Writer, file, read_fd: int) -> None:
+        if hasattr(fcntl, "F_SETPIPE_SZ"):
+            try:
+                fcntl.fcntl(self._pipe, fcntl.F_SETPIPE_SZ, PIPE_SIZE)
+            except OSError:
+                pass   # the default (64 KB) only means the memory buffer takes over sooner
+        _open_recorders.add(self)
+        # Ctrl-C reaches the whole process group and a launcher's SIGTERM may too: the writer ignores
+        # both and finishes when the recording process closes the pipe (or dies). Blocked across the
+        # fork so that the writer never runs the recording process's handlers.
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        try:
+            self._pid = os.fork()
+            if self._pid == 0:
+                _run_writer(writer, file, read_fd, self._status, self._flush_interval_s, blocked)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
+
+    def _release_after_fork(self) -> None:
+        """In a forked child: this recorder belongs to the parent. Close our copy of its pipe and make
+        every later call a no-op here."""
+        if not self._closed:
+            self._closed = self._finished = True
+            try:
+                os.close(self._pipe)
+            except OSError:
+                pass
+        atexit.unregister(self.close)
+
+    # -- the recording process's side -------------------------------------------------------------
 
     def record(self, direction: str, link: str, raw: bytes) -> None:
-        """Queue one whole MAVLink frame as sent (`out`) or received (`in`) on `link`. Never raises."""
-        if self._closed or self.failure is not None or len(self._queue) >= MAX_QUEUED_FRAMES:
-            if not self._closed and self.failure is None and not self._reported_full:
-                self._reported_full = True
-                self._report(f"recording to {self.path}: the writer is {MAX_QUEUED_FRAMES} frames behind "
-                             "(disk stalled?); frames are counted, not recorded, until it catches up")
-            self._dropped_by_caller += 1
+        """Hand one whole MAVLink frame, as sent (`out`) or received (`in`) on `link`, to the writer.
+        Never raises, never blocks."""
+        if self._closed or self._failure_here is not None:
+            self._dropped_here += 1
             return
-        if direction not in DIRECTIONS or not isinstance(link, str) or not link or "/" in link:
-            self._dropped_by_caller += 1
-            if not self._reported_bad_call:
-                self._reported_bad_call = True
-                self._report(f"recording: frame not recorded: direction must be 'in' or 'out' and the link "
-                             f"a name without '/', not {direction!r}, {link!r} (further ones are counted silently)")
-            return
+        name = self._names.get(link) if isinstance(link, str) else None
+        if name is None or direction not in _KIND:
+            if not self._valid_call(direction, link):
+                return
+            name = self._names[link] = link.encode()
         log_time = time.time_ns()
         sim_time = self.sim_time_ns
-        # deque.append is atomic: the writer thread may pop concurrently.
-        self._queue.append((direction, link, bytes(raw), log_time, log_time if sim_time is None else sim_time))
-        if self._closed:   # close() ran in between (a signal handler): the frame may not be written
-            self._dropped_by_caller += 1
+        try:
+            record = _PIPE_RECORD.pack(_KIND[direction], len(name), len(raw), log_time,
+                                       log_time if sim_time is None else sim_time) + name + raw
+        except TypeError:   # not bytes: counted like a call with a bad direction or link
+            self._valid_call(direction, None)
+            return
+        self._send(record)
+
+    def _valid_call(self, direction, link) -> bool:
+        if (direction in _KIND and isinstance(link, str) and link and "/" not in link
+                and len(link.encode()) < 256):
+            return True
+        self._dropped_here += 1
+        if not self._reported_bad_call:
+            self._reported_bad_call = True
+            self._report(f"recording: frame not recorded: direction must be 'in' or 'out' and the link a "
+                         f"name without '/', not {direction!r}, {link!r} (further ones are counted silently)")
+        return False
+
+    def _send(self, record: bytes, frame: bool = True) -> None:
+        """Into the pipe if it has room, else behind what is already waiting; frames counted in `_sent`."""
+        if len(self._unsent) + len(record) > MAX_UNSENT_BYTES:
+            self._dropped_here += frame
+            if not self._reported_full:
+                self._reported_full = True
+                self._report(f"recording to {self.path}: the writer is {MAX_UNSENT_BYTES >> 20} MB behind "
+                             "(disk stalled?); frames are counted, not recorded, until it catches up")
+            return
+        self._sent += frame
+        try:
+            if self._unsent:
+                self._unsent += record
+                del self._unsent[:os.write(self._pipe, self._unsent)]
+            else:
+                written = os.write(self._pipe, record)
+                if written < len(record):
+                    self._unsent += record[written:]
+        except BlockingIOError:   # the pipe is full: behind the rest (already there if there was a rest)
+            if not self._unsent:
+                self._unsent += record
+        except OSError as exc:   # EPIPE: the writer is gone
+            self._writer_lost(exc)
+
+    def _writer_lost(self, exc: OSError) -> None:
+        if self._failure_here is None:
+            self._failure_here = f"{self.path}: the writer process has stopped ({exc.strerror or exc})"
+            self._report(f"recording to {self.path} failed: the writer process has stopped; "
+                         "later messages are counted, not recorded")
+        self._unsent.clear()
 
     def add_metadata(self, name: str, data: Mapping) -> None:
         """Add a metadata record later in the run (bad input raises ValueError/TypeError here)."""
         strings = _metadata_strings(name, data)
         if name == RECORDING_METADATA:
             raise ValueError(f"metadata name {name!r} is reserved")
-        self._queue.append((_METADATA, name, strings, 0, 0))
+        if self._closed or self._failure_here is not None:
+            return
+        encoded_name, payload = name.encode(), json.dumps(strings).encode()
+        if len(encoded_name) > 255:
+            raise ValueError(f"metadata name {name[:40]!r}... is longer than 255 bytes")
+        self._send(_PIPE_RECORD.pack(_KIND_METADATA, len(encoded_name), len(payload), 0, 0)
+                   + encoded_name + payload, frame=False)
+
+    @property
+    def recorded(self) -> int:
+        """Frames written to the file so far (the writer's count)."""
+        return _STATUS.unpack_from(self._status)[0]
+
+    @property
+    def failure(self) -> str | None:
+        """The first write failure, if any."""
+        if self._failure_here is not None:
+            return self._failure_here
+        length = _STATUS.unpack_from(self._status)[2]
+        return self._status[_STATUS.size:_STATUS.size + length].decode(errors="replace") if length else None
 
     @property
     def dropped(self) -> int:
         """Frames handed to `record()` that may be missing from the file."""
-        return self._dropped_by_caller + self._dropped_by_writer
+        recorded, dropped_by_writer, _ = _STATUS.unpack_from(self._status)
+        if self._finished:   # whatever the writer did not record is missing, even if it was killed
+            return self._dropped_here + self._sent - recorded
+        return self._dropped_here + dropped_by_writer
 
     @property
     def ok(self) -> bool:
@@ -236,23 +345,51 @@ class McapRecorder:
         return "recording ok"
 
     def close(self, timeout_s: float = 60.0) -> None:
-        """Write what is queued and the summary, close the file. Idempotent, and safe from a signal
-        handler or after a second Ctrl-C: it only asks the writer thread to finish and waits for it
-        (signals never interrupt that thread); a close() interrupted while waiting is completed by the
-        next call or at interpreter exit."""
-        self._closed = True
-        self._wake.set()
-        self._thread.join(timeout_s)
+        """Hand over what waits, let the writer write the summary, wait until it has. Idempotent, and safe
+        from a signal handler or after a second Ctrl-C: a close() interrupted while waiting is completed
+        by the next call or at interpreter exit."""
+        deadline = time.monotonic() + timeout_s
+        if not self._closed:
+            self._closed = True
+            self._hand_over_unsent(deadline)
+            os.close(self._pipe)   # the writer reads the end of its input, finishes the file and exits
+            _open_recorders.discard(self)
         if self._finished:
             return
-        if self._thread.is_alive():
-            self._report(f"recording to {self.path}: not finished after {timeout_s:g} s (disk stalled?); "
-                         "the file has no summary: use `taipan log recover`")
-            return
+        status = 0
+        while True:
+            try:
+                pid, status = os.waitpid(self._pid, os.WNOHANG)
+            except ChildProcessError:   # reaped by someone else (SIGCHLD ignored): its code is unknown
+                break
+            if pid:
+                break
+            if time.monotonic() >= deadline:
+                self._report(f"recording to {self.path}: not finished after {timeout_s:g} s (disk stalled?); "
+                             f"the writer goes on in process {self._pid}; until it ends the file has no summary")
+                return
+            time.sleep(0.002)
         self._finished = True
-        _switch_interval_while_recording(-1)
         atexit.unregister(self.close)
-        self._dropped_by_caller += len(self._queue)   # appended after the writer's last look
+        code = os.waitstatus_to_exitcode(status)
+        if code != 0 and self.failure is None:
+            self._failure_here = f"{self.path}: the writer process ended with {code}"
+            self._report(f"recording to {self.path} failed: the writer process ended with {code}")
+
+    def _hand_over_unsent(self, deadline: float) -> None:
+        """Waits (up to the deadline) for the pipe to take what the memory holds."""
+        while self._unsent and self._failure_here is None:
+            remaining = deadline - time.monotonic()
+            if remaining <= 0 or not select.select((), (self._pipe,), (), remaining)[1]:
+                break
+            try:
+                del self._unsent[:os.write(self._pipe, self._unsent)]
+            except BlockingIOError:
+                continue
+            except OSError as exc:
+                self._writer_lost(exc)
+        # What could not be handed over shows in `dropped` (sent, never recorded).
+        self._unsent.clear()
 
     def __enter__(self) -> McapRecorder:
         return self
@@ -260,37 +397,118 @@ class McapRecorder:
     def __exit__(self, *exc_info) -> None:
         self.close()
 
-    # -- writer thread ----------------------------------------------------------------------------
+    def _report(self, text: str) -> None:
+        print(text, file=sys.stderr, flush=True)
 
-    def _write_loop(self) -> None:
+
+# -- the writer process ---------------------------------------------------------------------------
+
+def _run_writer(writer: Writer, file, read_fd: int, status: mmap.mmap, flush_interval_s: float,
+                signal_mask) -> None:
+    """The forked writer's whole life: never returns (os._exit, so nothing of the recording process,
+    its atexit handlers or buffered output, runs twice)."""
+    code = 1
+    try:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_IGN)
+        signal.pthread_sigmask(signal.SIG_SETMASK, signal_mask)
+        if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
+            # A real-time control loop's writer (`--rt-priority`) must not compete with the loop at its
+            # priority: it is buffered, the loop is not.
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+        _FileWriter(writer, file, status).run(read_fd, flush_interval_s)
+        code = 0
+    except BaseException:   # noqa: BLE001 - the last thing this process does: say why, then exit
+        _write_stderr(f"recording writer ({file.name}): {traceback.format_exc()}")
+    finally:
+        os._exit(code)
+
+
+def _write_stderr(text: str) -> None:
+    """Straight to file descriptor 2: the writer takes no lock another thread of the recording process
+    may have held when it forked."""
+    try:
+        os.write(2, (text.rstrip("\n") + "\n").encode(errors="replace"))
+    except OSError:
+        pass
+
+
+class _FileWriter:
+    """In the writer process: records from the pipe into the MCAP file, the status into shared memory."""
+
+    def __init__(self, writer: Writer, file, status: mmap.mmap):
+        self._writer = writer
+        self._file = file
+        self._status = status
+        self.path = file.name
+        self.recorded = 0
+        self.dropped = 0
+        self.failure: str | None = None
+        self._failure_length = 0   # of its text in the shared status
+        self._unflushed = 0        # frames in the chunk not yet handed to the OS
+        self._sequence = 0
+        self._channels: dict[tuple[str, str, int], int] = {}
+        self._schemas: dict[int, int] = {}
+        self._links: dict[bytes, str] = {}
+        self._reported_bad_frame = False
+
+    def run(self, read_fd: int, flush_interval_s: float) -> None:
+        pending = b""   # the start of a record whose rest is still in the pipe
+        next_flush = time.monotonic() + flush_interval_s
         while True:
-            started = time.monotonic()
-            closing = self._closed
-            self._write_queued()
-            if closing:
-                break
-            self._guarded(self._flush)
-            # One cycle per interval, writing included: a frame waits at most about one interval.
-            self._wake.wait(max(0.0, self._flush_interval_s - (time.monotonic() - started)))
+            timeout = max(0.0, next_flush - time.monotonic())
+            data = os.read(read_fd, PIPE_SIZE) if select.select((read_fd,), (), (), timeout)[0] else None
+            if data:
+                buffer = pending + data if pending else data
+                pending = buffer[self._write_records(buffer):]
+                self._publish_status()
+            if data == b"" or time.monotonic() >= next_flush:
+                if data == b"":   # every copy of the pipe's write end is closed: the run is over
+                    break
+                self._guarded(self._flush)
+                self._publish_status()
+                next_flush = time.monotonic() + flush_interval_s
+            if data and len(data) < 16384:
+                time.sleep(WRITER_BATCH_S)
+        if pending:
+            _write_stderr(f"recording to {self.path}: the last record was cut off (the recording process "
+                          "stopped while handing it over)")
         self._guarded(self._finish)
+        self._publish_status()
 
-    def _write_queued(self) -> None:
-        queue = self._queue
-        while queue:
-            item = queue.popleft()
-            is_frame = item[0] is not _METADATA
+    def _write_records(self, buffer: bytes) -> int:
+        """Write every whole record at the start of `buffer`; return how many bytes they took."""
+        at, end, header = 0, len(buffer), _PIPE_RECORD.size
+        unpack = _PIPE_RECORD.unpack_from
+        while end - at >= header:
+            kind, name_length, size, log_time, publish_time = unpack(buffer, at)
+            stop = at + header + name_length + size
+            if stop > end:
+                break
+            name = buffer[at + header:at + header + name_length]
+            payload = buffer[at + header + name_length:stop]
+            at = stop
+            if kind == _KIND_METADATA:
+                if self.failure is None:
+                    self._guarded(self._writer.add_metadata, name.decode(), json.loads(payload))
+                continue
             if self.failure is not None:
-                self._dropped_by_writer += is_frame
-            elif is_frame:
-                self._guarded(self._write_frame, *item)
-            else:
-                self._guarded(self._writer.add_metadata, item[1], item[2])
+                self.dropped += 1
+                continue
+            link = self._links.get(name)
+            if link is None:
+                link = self._links[name] = name.decode()
+            self._guarded(self._write_frame, _DIRECTION_OF_KIND[kind], link, payload, log_time, publish_time)
+        return at
+
+    def _publish_status(self) -> None:
+        _STATUS.pack_into(self._status, 0, self.recorded, self.dropped, self._failure_length)
 
     def _guarded(self, write, *args) -> None:
         """Run one write step; any failure (disk full, I/O error, or a bug) stops recording, reported."""
         try:
             write(*args)
-        except Exception as exc:   # noqa: BLE001 - a thread boundary: report it, never die silently
+        except Exception as exc:   # noqa: BLE001 - report it, never die silently
             self._fail(exc, frames_in_hand=1 if write == self._write_frame else 0)
 
     def _write_frame(self, direction: str, link: str, raw: bytes, log_time: int, publish_time: int) -> None:
@@ -299,11 +517,11 @@ class McapRecorder:
         except FrameError as exc:
             # The link only records whole frames of the dialect; anything else is a caller bug. Count it,
             # say so the first time.
-            self._dropped_by_writer += 1
+            self.dropped += 1
             if not self._reported_bad_frame:
                 self._reported_bad_frame = True
-                self._report(f"recording: a frame on {link}/{direction} was not recorded: {exc} "
-                             "(further ones are counted silently)")
+                _write_stderr(f"recording: a frame on {link}/{direction} was not recorded: {exc} "
+                              "(further ones are counted silently)")
             return
         key = (link, direction, codec.msgid)
         channel_id = self._channels.get(key)
@@ -325,25 +543,33 @@ class McapRecorder:
     def _flush(self) -> None:
         if self.failure is None and self._unflushed:
             self._writer.flush()   # ends the chunk and hands it to the OS: a SIGKILL cannot lose it now
+            self._file.flush()
             self._unflushed = 0
 
     def _finish(self) -> None:
         try:
             if self.failure is None:
                 self._writer.finish()
+                self._file.flush()
         finally:
-            self._file.close()   # after a failure: the file keeps every chunk flushed before it
+            try:
+                self._file.close()   # after a failure: the file keeps every chunk flushed before it
+            except OSError:
+                pass
 
     def _fail(self, exc: Exception, frames_in_hand: int) -> None:
         # The frames of the chunk that did not reach the OS are lost with it, and the frame in hand.
         self.recorded -= self._unflushed
-        self._dropped_by_writer += self._unflushed + frames_in_hand
+        self.dropped += self._unflushed + frames_in_hand
         self._unflushed = 0
-        if self.failure is None:
-            reason = exc.strerror if isinstance(exc, OSError) and exc.strerror else repr(exc)
-            self.failure = f"{self.path}: {reason}"
-            self._report(f"recording to {self.path} failed: {reason}; "
-                         "later messages are counted, not recorded")
+        self._fail_text(exc.strerror if isinstance(exc, OSError) and exc.strerror else repr(exc))
 
-    def _report(self, text: str) -> None:
-        print(text, file=self._stderr or sys.stderr, flush=True)
+    def _fail_text(self, reason: str) -> None:
+        if self.failure is not None:
+            return
+        self.failure = f"{self.path}: {reason}"
+        text = self.failure.encode(errors="replace")[:_STATUS_SIZE - _STATUS.size]
+        self._status[_STATUS.size:_STATUS.size + len(text)] = text   # the text before its length
+        self._failure_length = len(text)
+        self._publish_status()
+        _write_stderr(f"recording to {self.path} failed: {reason}; later messages are counted, not recorded")

@@ -15,7 +15,6 @@ from taipan_sitl.process import COMPONENT_ID, EXIT_USAGE, SYSTEM_ID, Sitl
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
 
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10..500 Hz is the supported, tested range (DESIGN.md §1)
-REALTIME_SWITCH_INTERVAL_S = 0.0005      # GIL switch interval in real time (see main)
 
 
 def parse_args(argv):
@@ -79,10 +78,6 @@ def main(argv: list[str] | None = None) -> int:
         if recorder:
             recorder.close()
         return EXIT_USAGE
-    if args.realtime:
-        # The recorder's writer thread holds the GIL while it encodes; a loop woken at its deadline
-        # would wait up to the 5 ms default switch interval for it. 0.5 ms bounds that wait.
-        sys.setswitchinterval(REALTIME_SWITCH_INTERVAL_S)
     sitl = Sitl(model, link, rate_hz=args.rate, realtime=args.realtime, duration_s=args.duration,
                 timeout_s=args.timeout, initial_depth=args.depth, recorder=recorder)
 

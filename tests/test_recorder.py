@@ -1,4 +1,5 @@
 """McapRecorder and the readers on real MCAP files, real sockets and real processes."""
+import io
 import json
 import math
 import os
@@ -180,10 +181,26 @@ def test_unwritable_destination_is_a_clear_error_at_start(tmp_path, where):
         assert path.read_bytes() == b"an earlier recording"   # never overwritten
 
 
-def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, capfd):
-    """The recorder's file descriptor is pointed at /dev/full mid-run (dup2): every later write fails
-    with a real ENOSPC, as on a full disk."""
-    path = tmp_path / "full.mcap"
+class FillsUpWhen(io.BufferedWriter):
+    """A real file whose descriptor is pointed at /dev/full (dup2) once `marker` exists: every later
+    write fails with a real ENOSPC, as on a full disk. The recorder's writer process is what writes, so it
+    is there that the descriptor changes: this class reaches it through the fork."""
+    marker: Path
+
+    def write(self, data):
+        if self.marker.exists() and not getattr(self, "full", False):
+            full = os.open("/dev/full", os.O_WRONLY)
+            os.dup2(full, self.fileno())
+            os.close(full)
+            self.full = True
+        return super().write(data)
+
+
+def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, capfd, monkeypatch):
+    import taipan_link.recorder as recorder_module
+    path, FillsUpWhen.marker = tmp_path / "full.mcap", tmp_path / "disk-is-full-now"
+    monkeypatch.setattr(recorder_module, "open", lambda name, mode: FillsUpWhen(io.FileIO(name, mode)),
+                        raising=False)
     mav = mavlink.MAVLink(None, 1, 1)
     recorder = McapRecorder(path, flush_interval_s=0.01)
     frames = 0
@@ -193,9 +210,7 @@ def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, ca
     deadline = time.monotonic() + 5
     while recorder.recorded < frames and time.monotonic() < deadline:
         time.sleep(0.01)
-    full = os.open("/dev/full", os.O_WRONLY)
-    os.dup2(full, recorder._file.fileno())
-    os.close(full)
+    FillsUpWhen.marker.touch()
     for i in range(50, 2000):                    # the "control loop" keeps going
         recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
         frames += 1
@@ -250,8 +265,9 @@ def _summary_start(path):
 
 
 def start_helper(log, port, *options):
+    # Its own session: the tests can kill the helper alone, or it and its writer process together.
     proc = subprocess.Popen([sys.executable, str(HELPER), str(log), str(port), "--rate", "1000", *options],
-                            stdout=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, text=True, start_new_session=True)
     assert proc.stdout.readline().strip() == "READY"
     return proc
 
@@ -264,17 +280,33 @@ def receive_for(link, seconds):
     return got
 
 
-def test_sigkill_loses_at_most_the_last_second_and_recover_writes_a_complete_copy(tmp_path):
-    log = tmp_path / "killed.mcap"
+def run_and_kill(log, kill):
+    """Frames the helper sent (as received) before `kill(proc)`, with what was in flight."""
     with MavlinkUdpLink("test", bind=LOOPBACK) as receiver:
         proc = start_helper(log, receiver.port)
         received = receive_for(receiver, 2.5)
-        proc.kill()
+        kill(proc)
         proc.wait(10)
-        received += receive_for(receiver, 0.2)    # what was in flight when it died
+        received += receive_for(receiver, 0.2)
     assert len(received) > 1000, "the helper should have sent ~2500 messages"
+    return [bytes(m.get_msgbuf()) for m in received]
+
+
+def test_sigkill_of_the_recording_process_loses_nothing_its_writer_finishes_the_file(tmp_path):
+    log = tmp_path / "killed.mcap"
+    sent_frames = run_and_kill(log, lambda proc: proc.kill())
+    assert wait_for_condition(lambda: is_complete(log), 10), "the writer should finish the file on its own"
+    kept = [r.data["_raw"] for r in iter_records(log)]
+    # Sent, then handed to the recorder: a kill between the two leaves one frame sent and not recorded.
+    assert kept == sent_frames[:len(kept)] and len(sent_frames) - len(kept) <= 1
+    assert read_metadata(log)["run"]["process"] == "steady_recorder"
+
+
+def test_sigkill_of_recorder_and_writer_loses_at_most_the_last_second_and_recover_writes_a_complete_copy(
+        tmp_path):
+    log = tmp_path / "killed.mcap"
+    sent_frames = run_and_kill(log, lambda proc: os.killpg(proc.pid, signal.SIGKILL))
     assert not is_complete(log)
-    sent_frames = [bytes(m.get_msgbuf()) for m in received]
     kept = [r.data["_raw"] for r in iter_records(log)]
     assert kept == sent_frames[:len(kept)]                        # an exact prefix, nothing reordered
     lost = len(sent_frames) - len(kept)
@@ -289,6 +321,15 @@ def test_sigkill_loses_at_most_the_last_second_and_recover_writes_a_complete_cop
         assert sum(1 for _ in make_reader(stream).iter_messages()) == len(kept)
     assert read_metadata(out)["run"]["process"] == "steady_recorder"
     assert [r.data["_raw"] for r in iter_records(out)] == kept
+
+
+def wait_for_condition(condition, timeout_s):
+    deadline = time.monotonic() + timeout_s
+    while not condition():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
 
 
 @pytest.mark.parametrize("signum, options", [(signal.SIGTERM, ()), (signal.SIGINT, ()),
@@ -456,13 +497,17 @@ def test_a_real_run_leaves_one_complete_faithful_log_per_process(tmp_path):
     assert read_metadata(logs["autopilot"])["taipan.recording"]["format_version"] == "1"
 
 
-def test_the_switch_interval_is_lowered_only_while_recording(tmp_path):
-    from taipan_link.recorder import WRITER_SWITCH_INTERVAL_S
-    before = sys.getswitchinterval()
-    first = McapRecorder(tmp_path / "a.mcap")
-    second = McapRecorder(tmp_path / "b.mcap")
-    assert sys.getswitchinterval() == min(before, WRITER_SWITCH_INTERVAL_S)
-    first.close()
-    assert sys.getswitchinterval() == min(before, WRITER_SWITCH_INTERVAL_S)   # one still open
-    second.close()
-    assert sys.getswitchinterval() == before
+def test_recorders_open_together_each_finish_and_leave_no_writer_process_behind(tmp_path):
+    """The second writer is forked while the first recorder is open: it must let go of the first one's
+    pipe, or the first writer would never see its input end."""
+    heartbeat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None))
+    first, second = McapRecorder(tmp_path / "a.mcap"), McapRecorder(tmp_path / "b.mcap")
+    for recorder in (first, second):
+        recorder.record("in", "gcs", heartbeat)
+    first.close(timeout_s=10)
+    assert is_complete(tmp_path / "a.mcap") and first.recorded == 1 and first.ok
+    second.close(timeout_s=10)
+    assert is_complete(tmp_path / "b.mcap") and second.recorded == 1 and second.ok
+    for pid in (first._pid, second._pid):
+        with pytest.raises(ChildProcessError):   # exited and reaped
+            os.waitpid(pid, os.WNOHANG)
