@@ -47,8 +47,7 @@ from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Mapping
 
-from mcap.writer import CompressionType, Writer
-
+from taipan_link.mcap_writer import McapWriter
 from taipan_link.schema import FrameError, frame_to_json
 
 FLUSH_INTERVAL_S = 0.5       # issue 5: at most about 1 s of messages at risk if the writer is killed
@@ -183,7 +182,7 @@ class McapRecorder:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             # "x": a recording never overwrites another one.
             file = open(self.path, "xb")
-            writer = Writer(file, compression=CompressionType.ZSTD)
+            writer = McapWriter(file)
             writer.start(profile="", library=f"taipan-sitl {software_metadata()['taipan_sitl']}")
             for name, data in sections.items():
                 writer.add_metadata(name, data)
@@ -203,7 +202,7 @@ class McapRecorder:
         os.set_blocking(self._pipe, False)
         atexit.register(self.close)   # an interpreter exit without close() still writes the summary
 
-    def _start_writer(self, writer: Writer, file, read_fd: int) -> None:
+    def _start_writer(self, writer: McapWriter, file, read_fd: int) -> None:
         if hasattr(fcntl, "F_SETPIPE_SZ"):
             try:
                 fcntl.fcntl(self._pipe, fcntl.F_SETPIPE_SZ, PIPE_SIZE)
@@ -403,7 +402,7 @@ class McapRecorder:
 
 # -- the writer process ---------------------------------------------------------------------------
 
-def _run_writer(writer: Writer, file, read_fd: int, status: mmap.mmap, flush_interval_s: float,
+def _run_writer(writer: McapWriter, file, read_fd: int, status: mmap.mmap, flush_interval_s: float,
                 signal_mask) -> None:
     """The forked writer's whole life: never returns (os._exit, so nothing of the recording process,
     its atexit handlers or buffered output, runs twice)."""
@@ -436,7 +435,7 @@ def _write_stderr(text: str) -> None:
 class _FileWriter:
     """In the writer process: records from the pipe into the MCAP file, the status into shared memory."""
 
-    def __init__(self, writer: Writer, file, status: mmap.mmap):
+    def __init__(self, writer: McapWriter, file, status: mmap.mmap):
         self._writer = writer
         self._file = file
         self._status = status
