@@ -286,8 +286,9 @@ class McapRecorder:
         except BlockingIOError:   # the pipe is full: behind the rest (already there if there was a rest)
             if not self._unsent:
                 self._unsent += record
-        except OSError as exc:   # EPIPE: the writer is gone
-            self._writer_lost(exc)
+        except OSError as exc:   # EPIPE: the writer is gone (EBADF: close() ran in between, from a
+            if not self._closed:  # signal handler; the frame counts as sent, and so as dropped)
+                self._writer_lost(exc)
 
     def _writer_lost(self, exc: OSError) -> None:
         if self._failure_here is None:
@@ -302,6 +303,8 @@ class McapRecorder:
         if name == RECORDING_METADATA:
             raise ValueError(f"metadata name {name!r} is reserved")
         if self._closed or self._failure_here is not None:
+            self._report(f"recording to {self.path}: metadata {name!r} not recorded: "
+                         + ("the recorder is closed" if self._closed else self._failure_here))
             return
         encoded_name, payload = name.encode(), json.dumps(strings).encode()
         if len(encoded_name) > 255:

@@ -511,3 +511,24 @@ def test_recorders_open_together_each_finish_and_leave_no_writer_process_behind(
     for pid in (first._pid, second._pid):
         with pytest.raises(ChildProcessError):   # exited and reaped
             os.waitpid(pid, os.WNOHANG)
+
+
+def test_a_writer_killed_mid_run_is_reported_counted_and_the_file_keeps_its_flushed_chunks(tmp_path, capfd):
+    path = tmp_path / "writer-killed.mcap"
+    mav = mavlink.MAVLink(None, 1, 1)
+    recorder = McapRecorder(path, flush_interval_s=0.01)
+    for i in range(100):
+        recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
+    deadline = time.monotonic() + 5
+    while recorder.recorded < 100 and time.monotonic() < deadline:
+        time.sleep(0.01)
+    time.sleep(0.1)                                # a few flush intervals: the 100 frames are on disk
+    os.kill(recorder._pid, signal.SIGKILL)
+    time.sleep(0.1)
+    for i in range(100, 200):                      # the "control loop" keeps going
+        recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
+    recorder.close(timeout_s=10)
+    assert recorder.failure and not recorder.ok and "messages not recorded" in recorder.health
+    assert recorder.recorded == 100 and recorder.dropped == 100   # nothing lost silently
+    assert capfd.readouterr().err.count("failed") == 1
+    assert len(list(iter_records(path))) == 100 and not is_complete(path)
