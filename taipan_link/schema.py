@@ -12,12 +12,11 @@ frame says. NaN and infinity (MAVLink uses NaN for "not set") have no JSON form 
 """
 from __future__ import annotations
 
-import base64
+import binascii
 import json
 import math
 import operator
 import struct
-from functools import lru_cache
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -170,20 +169,17 @@ class MessageCodec:
     def schema_bytes(self) -> bytes:
         return json.dumps(self.schema, indent=1).encode()
 
-    def payload(self, raw: bytes) -> bytes:
-        """The frame's payload, zero-padded to full size (MAVLink 2 trims trailing zero bytes)."""
-        header_len = HEADER_LEN_V2 if raw[0] == MAGIC_V2 else HEADER_LEN_V1
-        payload = bytes(raw[header_len:header_len + raw[1]])
-        size = self._unpacker.size
-        return payload + bytes(size - len(payload)) if len(payload) < size else payload[:size]
-
-    def payload_values(self, raw: bytes) -> tuple:
-        """The unpacked payload, in wire order."""
-        return self._unpacker.unpack(self.payload(raw))
-
     def to_json(self, raw: bytes) -> bytes:
         """The JSON document for one frame of this type (the frame is trusted to be whole: callers check)."""
-        payload = self.payload(raw)
+        v2 = raw[0] == MAGIC_V2
+        return self._json(raw, HEADER_LEN_V2 if v2 else HEADER_LEN_V1,
+                          *((raw[5], raw[6], raw[4]) if v2 else (raw[3], raw[4], raw[2])))
+
+    def _json(self, raw: bytes, header_len: int, sysid: int, compid: int, seq: int) -> bytes:
+        payload = raw[header_len:header_len + raw[1]]
+        size = self._unpacker.size
+        if len(payload) != size:   # MAVLink 2 trims trailing zero bytes
+            payload = payload + bytes(size - len(payload)) if len(payload) < size else payload[:size]
         values = self._unpacker.unpack(payload)
         slot_values = list(self._pick(values))
         for i in self._char_slots:
@@ -206,9 +202,8 @@ class MessageCodec:
                 text = self._text_template % tuple(slot_values)
             else:
                 text = _nulls_for_non_finite(text)
-        _, sysid, compid, seq = frame_header(raw)
         return (f'{text}"_sysid": {sysid}, "_compid": {compid}, "_seq": {seq}, '
-                f'"_raw": "{base64.b64encode(raw).decode()}"}}').encode()
+                f'"_raw": "{binascii.b2a_base64(raw, newline=False).decode()}"}}').encode()
 
 
 def _nulls_for_non_finite(text: str) -> str:
@@ -230,22 +225,34 @@ _NON_FINITE_INF = [(f"{before}{word}{after}", f"{before}null{after}")
                    for word in ("-inf", "inf") for before in " [" for after in ",]"]
 
 
-@lru_cache(maxsize=None)
+_CODECS: dict[int, MessageCodec] = {}
+
+
 def codec_for(msgid: int) -> MessageCodec:
-    """The codec of a `common` message id; FrameError for an id the dialect does not define."""
-    msg_class = mavlink.mavlink_map.get(msgid)
-    if msg_class is None:
-        raise FrameError(f"message id {msgid} is not in the MAVLink common dialect")
-    return MessageCodec(msg_class)
+    """The codec of a `common` message id (built once per id); FrameError for an id the dialect does
+    not define."""
+    codec = _CODECS.get(msgid)
+    if codec is None:
+        msg_class = mavlink.mavlink_map.get(msgid)
+        if msg_class is None:
+            raise FrameError(f"message id {msgid} is not in the MAVLink common dialect")
+        codec = _CODECS[msgid] = MessageCodec(msg_class)
+    return codec
 
 
 def frame_to_json(raw: bytes) -> tuple[MessageCodec, bytes]:
-    """(codec, JSON) for one whole frame; FrameError if it is not one."""
-    if frame_length(raw) != len(raw):
-        raise FrameError(f"frame length {len(raw)} does not match its header ({frame_length(raw)})")
-    codec = codec_for(frame_header(raw)[0])
+    """(codec, JSON) for one whole frame; FrameError if it is not one. The header is read once, here
+    (this runs for every recorded frame)."""
+    length = frame_length(raw)
+    if length != len(raw):
+        raise FrameError(f"frame length {len(raw)} does not match its header ({length})")
+    if raw[0] == MAGIC_V2:
+        msgid, header_len, sysid, compid, seq = raw[7] | raw[8] << 8 | raw[9] << 16, HEADER_LEN_V2, raw[5], raw[6], raw[4]
+    else:
+        msgid, header_len, sysid, compid, seq = raw[5], HEADER_LEN_V1, raw[3], raw[4], raw[2]
+    codec = _CODECS.get(msgid) or codec_for(msgid)
     try:
-        return codec, codec.to_json(raw)
+        return codec, codec._json(raw, header_len, sysid, compid, seq)
     except struct.error as exc:  # pragma: no cover - unpack of a padded payload cannot fail
         raise FrameError(str(exc)) from exc
 
