@@ -532,3 +532,19 @@ def test_a_writer_killed_mid_run_is_reported_counted_and_the_file_keeps_its_flus
     assert recorder.recorded == 100 and recorder.dropped == 100   # nothing lost silently
     assert capfd.readouterr().err.count("failed") == 1
     assert len(list(iter_records(path))) == 100 and not is_complete(path)
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no scheduling policies here")
+def test_the_writer_process_goes_back_to_ordinary_scheduling(tmp_path):
+    """A real-time loop (`--rt-priority`: SCHED_FIFO) must not pass its priority on to its buffered writer.
+    SCHED_BATCH stands in for it here: any process may choose it, and the reset is the same."""
+    code = (f"import os; from taipan_link.recorder import McapRecorder\n"
+            f"os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))\n"
+            f"r = McapRecorder({str(tmp_path / 'x.mcap')!r})\n"
+            f"import time; deadline = time.monotonic() + 5\n"   # the writer resets itself as it starts
+            f"while os.sched_getscheduler(r._pid) != os.SCHED_OTHER and time.monotonic() < deadline:\n"
+            f"    time.sleep(0.01)\n"
+            f"print(os.sched_getscheduler(0) == os.SCHED_BATCH, os.sched_getscheduler(r._pid) == os.SCHED_OTHER)\n"
+            f"r.close()\n")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
+    assert out.stdout.split() == ["True", "True"], out.stderr
