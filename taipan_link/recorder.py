@@ -414,6 +414,7 @@ def _run_writer(writer: McapWriter, file, read_fd: int, status: mmap.mmap, flush
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, signal.SIG_IGN)
         signal.pthread_sigmask(signal.SIG_SETMASK, signal_mask)
+        _close_inherited_descriptors(keep=(read_fd, file.fileno()))
         if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
             # A real-time control loop's writer (`--rt-priority`) must not compete with the loop at its
             # priority: it is buffered, the loop is not.
@@ -424,6 +425,16 @@ def _run_writer(writer: McapWriter, file, read_fd: int, status: mmap.mmap, flush
         _write_stderr(f"recording writer ({file.name}): {traceback.format_exc()}")
     finally:
         os._exit(code)
+
+
+def _close_inherited_descriptors(keep: tuple[int, ...]) -> None:
+    """The writer needs its pipe, its file and stdio; what else the recording process had open (its
+    sockets, a launcher's pipes) would otherwise stay open as long as the writer runs."""
+    low = 3
+    for fd in sorted(keep):
+        os.closerange(low, fd)
+        low = fd + 1
+    os.closerange(low, os.sysconf("SC_OPEN_MAX") if hasattr(os, "sysconf") else 65536)
 
 
 def _write_stderr(text: str) -> None:

@@ -548,3 +548,20 @@ def test_the_writer_process_goes_back_to_ordinary_scheduling(tmp_path):
             f"r.close()\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=30)
     assert out.stdout.split() == ["True", "True"], out.stderr
+
+
+@pytest.mark.skipif(not Path("/proc/self/fd").exists(), reason="needs /proc")
+def test_the_writer_process_keeps_only_its_pipe_its_file_and_stdio(tmp_path):
+    with MavlinkUdpLink("open-before", bind=LOOPBACK):      # a socket the recording process holds
+        recorder = McapRecorder(tmp_path / "x.mcap")
+        try:
+            deadline = time.monotonic() + 5
+            while time.monotonic() < deadline:
+                fds = sorted(int(fd) for fd in os.listdir(f"/proc/{recorder._pid}/fd"))
+                if len(fds) <= 5:
+                    break
+                time.sleep(0.01)
+            targets = [os.readlink(f"/proc/{recorder._pid}/fd/{fd}") for fd in fds if fd > 2]
+        finally:
+            recorder.close()
+    assert len(targets) == 2 and str(tmp_path / "x.mcap") in targets and any("pipe:" in t for t in targets)
