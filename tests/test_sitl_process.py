@@ -264,12 +264,15 @@ def test_a_diverging_simulation_is_reported_and_stopped_not_crashed():
     thread, result = run_in_thread(sim)
     ap = StandIn(link.port)
     ap.hello()
+    seen = []   # everything, not only the last batch: the STATUSTEXT may come in any of them
     while thread.is_alive():
         msgs = ap.receive(1.0)
+        seen += msgs
         if msgs and msgs[-1].get_type() == "HIL_SENSOR":
             ap.answer(msgs[-1].time_usec, [PAPER_FIN_BOUND, PAPER_FIN_BOUND, 1.0] + [0.0] * 13)
+    seen += ap.receive(0.5)   # and what was still in flight when the SITL stopped
     assert result["code"] == EXIT_DIVERGED
-    assert any(m.get_type() == "STATUSTEXT" and "diverged" in m.text for m in ap.pending + msgs)
+    assert any(m.get_type() == "STATUSTEXT" and "diverged" in m.text for m in seen + ap.pending)
     link.close()
     ap.close()
 
