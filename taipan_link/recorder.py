@@ -196,9 +196,16 @@ class McapRecorder:
             raise RecordingError(self.path, exc.strerror or str(exc)) from exc
         self._status = mmap.mmap(-1, _STATUS_SIZE)   # anonymous and shared: the forked writer writes it
         read_fd, self._pipe = os.pipe()
-        self._start_writer(writer, file, read_fd)
-        file.close()       # the writer has its own copy; this one had nothing left to write
-        os.close(read_fd)
+        try:
+            self._start_writer(writer, file, read_fd)
+        except OSError as exc:   # no process to be had (EAGAIN, ENOMEM): as clear as a file not writable
+            _open_recorders.discard(self)
+            os.close(self._pipe)
+            self.path.unlink(missing_ok=True)
+            raise RecordingError(self.path, f"cannot start the writer process: {exc.strerror or exc}") from exc
+        finally:
+            file.close()       # the writer has its own copy; this one had nothing left to write
+            os.close(read_fd)
         os.set_blocking(self._pipe, False)
         atexit.register(self.close)   # an interpreter exit without close() still writes the summary
 

@@ -565,3 +565,12 @@ def test_the_writer_process_keeps_only_its_pipe_its_file_and_stdio(tmp_path):
         finally:
             recorder.close()
     assert len(targets) == 2 and str(tmp_path / "x.mcap") in targets and any("pipe:" in t for t in targets)
+
+
+def test_no_writer_process_to_be_had_is_a_clear_error_at_start_and_leaves_no_file(tmp_path, monkeypatch):
+    def fork():
+        raise BlockingIOError(11, "Resource temporarily unavailable")
+    monkeypatch.setattr(os, "fork", fork)
+    with pytest.raises(RecordingError, match="cannot start the writer process: Resource temporarily"):
+        McapRecorder(tmp_path / "x.mcap")
+    assert not (tmp_path / "x.mcap").exists()
