@@ -118,10 +118,11 @@ class McapWriter:
         chunk_start = self._stream.tell()
         chunk_record = _serialized(chunk)
         index_start = chunk_start + len(chunk_record)
-        offsets, indexes = {}, []
+        offsets, indexes, at = {}, [], index_start
         for channel_id, entries in self._indexes.items():
-            offsets[channel_id] = index_start + sum(len(r) for r in indexes)
+            offsets[channel_id] = at
             indexes.append(_serialized(MessageIndex(channel_id=channel_id, records=entries)))
+            at += len(indexes[-1])
         index_bytes = b"".join(indexes)
         self._stream.write(chunk_record + index_bytes)
         self._chunk_indexes.append(ChunkIndex(
