@@ -169,13 +169,9 @@ class MessageCodec:
     def schema_bytes(self) -> bytes:
         return json.dumps(self.schema, indent=1).encode()
 
-    def to_json(self, raw: bytes) -> bytes:
-        """The JSON document for one frame of this type (the frame is trusted to be whole: callers check)."""
-        v2 = raw[0] == MAGIC_V2
-        return self._json(raw, HEADER_LEN_V2 if v2 else HEADER_LEN_V1,
-                          *((raw[5], raw[6], raw[4]) if v2 else (raw[3], raw[4], raw[2])))
-
-    def _json(self, raw: bytes, header_len: int, sysid: int, compid: int, seq: int) -> bytes:
+    def to_json(self, raw: bytes, header_len: int, sysid: int, compid: int, seq: int) -> bytes:
+        """The JSON document for one frame of this type, given what its header says (`frame_to_json`
+        reads it; the frame is trusted to be whole)."""
         payload = raw[header_len:header_len + raw[1]]
         size = self._unpacker.size
         if len(payload) != size:   # MAVLink 2 trims trailing zero bytes
@@ -252,7 +248,7 @@ def frame_to_json(raw: bytes) -> tuple[MessageCodec, bytes]:
         msgid, header_len, sysid, compid, seq = raw[5], HEADER_LEN_V1, raw[3], raw[4], raw[2]
     codec = _CODECS.get(msgid) or codec_for(msgid)
     try:
-        return codec, codec._json(raw, header_len, sysid, compid, seq)
+        return codec, codec.to_json(raw, header_len, sysid, compid, seq)
     except struct.error as exc:  # pragma: no cover - unpack of a padded payload cannot fail
         raise FrameError(str(exc)) from exc
 
