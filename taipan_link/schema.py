@@ -242,11 +242,9 @@ def frame_to_json(raw: bytes) -> tuple[MessageCodec, bytes]:
     length = frame_length(raw)
     if length != len(raw):
         raise FrameError(f"frame length {len(raw)} does not match its header ({length})")
-    if raw[0] == MAGIC_V2:
-        msgid, header_len, sysid, compid, seq = raw[7] | raw[8] << 8 | raw[9] << 16, HEADER_LEN_V2, raw[5], raw[6], raw[4]
-    else:
-        msgid, header_len, sysid, compid, seq = raw[5], HEADER_LEN_V1, raw[3], raw[4], raw[2]
-    codec = _CODECS.get(msgid) or codec_for(msgid)
+    msgid, sysid, compid, seq = frame_header(raw)
+    header_len = HEADER_LEN_V2 if raw[0] == MAGIC_V2 else HEADER_LEN_V1
+    codec = codec_for(msgid)
     try:
         return codec, codec.to_json(raw, header_len, sysid, compid, seq)
     except struct.error as exc:  # pragma: no cover - unpack of a padded payload cannot fail
