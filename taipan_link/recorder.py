@@ -6,10 +6,10 @@ writer process, forked when the recorder opens, turns the frames into JSON and M
 
 Why a process and not a thread: a writer thread shares the interpreter's lock with the control loop.
 While it had frames to encode, the two took turns every switch interval, so the loop ran at half speed
-and waited for the lock each time a datagram woke it. In a lockstep run that made recording cost 27 %
-to 52 % of the wall time (benchmarks/bench_recording_overhead.py, 2026-12-16), against the issue's
-25 %. A process encodes on the other core, which lockstep leaves idle (the two simulation processes take
-turns), and never delays the loop.
+and waited for the lock each time a datagram woke it. A process encodes on the other core and never
+holds the loop's lock: on the lockstep exchange of benchmarks/bench_recording.py the wall time ratio went
+from 1.34 to 0.97. What recording still costs a whole lockstep run is CPU on a two-core machine, shared
+with both simulation processes (docs/recording.md, "Cost").
 
 What this gives:
 - a SIGKILL (or a crash) of the recording process loses nothing it handed over: the writer sees the
@@ -63,7 +63,7 @@ DEFAULT_LOG_DIR = "logs"
 DIRECTIONS = ("in", "out")
 _KIND = {"in": 0, "out": 1}
 _KIND_METADATA = 2
-_DIRECTION_OF_KIND = {0: "in", 1: "out"}
+_DIRECTION_OF_KIND = {kind: direction for direction, kind in _KIND.items()}
 # One record on the pipe: kind, name length, payload length, log_time, publish_time; then the name (the
 # link, or the metadata's name) and the payload (the frame, or the metadata as JSON).
 _PIPE_RECORD = struct.Struct("<BBIqq")
@@ -478,13 +478,13 @@ class _FileWriter:
         while True:
             timeout = max(0.0, next_flush - time.monotonic())
             data = os.read(read_fd, PIPE_SIZE) if select.select((read_fd,), (), (), timeout)[0] else None
+            if data == b"":   # every copy of the pipe's write end is closed: the run is over
+                break
             if data:
                 buffer = pending + data if pending else data
                 pending = buffer[self._write_records(buffer):]
                 self._publish_status()
-            if data == b"" or time.monotonic() >= next_flush:
-                if data == b"":   # every copy of the pipe's write end is closed: the run is over
-                    break
+            if time.monotonic() >= next_flush:
                 self._guarded(self._flush)
                 self._publish_status()
                 next_flush = time.monotonic() + flush_interval_s
