@@ -79,7 +79,7 @@ class AutopilotProcess:
     # ------------------------------------------------------------------ plumbing
     def _send(self, outgoing) -> None:
         if self.recorder is not None:
-            self.recorder.sim_time_ns = self.core.clock_us * 1000
+            self.recorder.set_sim_time_ns(self.core.clock_us * 1000)
         for link, msg in outgoing:
             if link == SIM:
                 self.last_sim_send = time.monotonic()

@@ -123,7 +123,7 @@ def lockstep_steps_per_s(steps: int, log_dir: Path | None) -> float:
     start = time.perf_counter()
     for i in range(steps):
         if recorder:
-            recorder.sim_time_ns = i * 20_000_000
+            recorder.set_sim_time_ns(i * 20_000_000)
         for msg in sim_frame(i):
             link.send(msg)
         while not any(m.get_type() == "HIL_ACTUATOR_CONTROLS" for m in link.poll(1.0)):

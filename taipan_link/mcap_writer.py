@@ -1,8 +1,8 @@
 """An MCAP writer with mcap's `Writer` interface and file layout, and a cheaper path per message.
 
-mcap 1.x's Python `Writer.add_message` builds a `Message` object and writes it field by field: 4.6 us
-of the 10.6 us the recorder's writer spent per frame (a 20 s lockstep run records about 12,800). Here a
-message is one `struct` pack into the open chunk, about 1 us. Everything else (header, schemas,
+mcap 1.x's Python `Writer.add_message` builds a `Message` object and writes it field by field, which was
+close to half of what the recorder's writer spent per frame (benchmarks/README.md). Here a message is
+one `struct` pack into the open chunk. Everything else (header, schemas,
 channels, chunks, message indexes, metadata, statistics, summary, footer) is serialized by mcap's own
 record classes, in the order mcap's `Writer` writes them, so readers see the same kind of file: the
 mcap library's readers and `taipan_link.reader` read it (tests/test_recorder.py), and so does Foxglove.

@@ -1,15 +1,9 @@
-"""MCAP recording of every MAVLink frame a process sends or receives.
+"""MCAP recording of every MAVLink frame a process sends or receives: the recording process's side.
 
-The recording process only timestamps each frame and writes it to a pipe (a few microseconds). A
-writer process, forked when the recorder opens, turns the frames into JSON and MCAP records and, every
-`FLUSH_INTERVAL_S`, ends the MCAP chunk and hands it to the operating system.
-
-Why a process and not a thread: a writer thread shares the interpreter's lock with the control loop.
-While it had frames to encode, the two took turns every switch interval, so the loop ran at half speed
-and waited for the lock each time a datagram woke it. A process encodes on the other core and never
-holds the loop's lock: on the lockstep exchange of benchmarks/bench_recording.py the wall time ratio went
-from 1.34 to 0.97. What recording still costs a whole lockstep run is CPU on a two-core machine, shared
-with both simulation processes (docs/recording.md, "Cost").
+`record()` only timestamps each frame and writes it to a pipe; a writer process
+(`taipan_link.writer_process`), forked when the recorder opens, encodes and writes the file, so the
+control loop never shares an interpreter lock with the encoding. The file's layout is
+`taipan_link.layout`.
 
 What this gives:
 - a SIGKILL (or a crash) of the recording process loses nothing it handed over: the writer sees the
@@ -19,13 +13,10 @@ What this gives:
   the rest;
 - a signal handler can never interrupt the MCAP writer half-way through a record.
 
-Layout (one file per process per run): topic `/<link>/<in|out>/<MSG_NAME>`, message encoding `json`,
-one `jsonschema` schema per message type (see `taipan_link.schema`). log_time = wall clock (ns since
-the Unix epoch) when the frame was handed over; publish_time = the process's simulation time in ns
-(`sim_time_ns`) at that moment, or log_time for a process without a simulation clock; the MCAP
-sequence number counts frames in recording order, which is also the order in the file.
+The simulation clock is the caller's: `set_sim_time_ns(t)` once per frame stamps every frame recorded
+after it (publish_time) until the next call; without a clock publish_time repeats log_time.
 
-Needs `os.fork` (Linux, macOS). `record` and `add_metadata` are called from one thread.
+Needs `os.fork` (Linux, macOS). `record`, `set_sim_time_ns` and `add_metadata` are called from one thread.
 """
 from __future__ import annotations
 
@@ -37,40 +28,24 @@ import os
 import select
 import shlex
 import signal
-import struct
 import sys
 import time
-import traceback
 import weakref
 from datetime import datetime, timezone
 from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Mapping
 
+from taipan_link import layout
 from taipan_link.mcap_writer import McapWriter
-from taipan_link.schema import FrameError, frame_to_json
+from taipan_link.writer_process import (FLUSH_INTERVAL_S, KIND_METADATA, KIND_OF_DIRECTION, MAX_NAME_BYTES,
+                                        PIPE_RECORD, PIPE_SIZE, STATUS_SIZE, read_status, run_writer)
 
-FLUSH_INTERVAL_S = 0.5       # issue 5: at most about 1 s of messages at risk if the writer is killed
 # Frames the writer has not taken yet wait in the pipe, then in the recording process's memory (a
 # writer stalled by a hung disk); beyond this many bytes (~300,000 frames) they are dropped and counted.
 MAX_UNSENT_BYTES = 64 * 1024 * 1024
-PIPE_SIZE = 1024 * 1024      # asked for (Linux): ~0.3 s of a lockstep run's frames before the memory
-WRITER_BATCH_S = 0.002       # the writer waits this long for more after a small read (fewer wake-ups)
-FORMAT_VERSION = "1"         # bump when the layout above changes, so readers can say what is incompatible
-RECORDING_METADATA = "taipan.recording"
 DEFAULT_LOG_DIR = "logs"
-
-DIRECTIONS = ("in", "out")
-_KIND = {"in": 0, "out": 1}
-_KIND_METADATA = 2
-_DIRECTION_OF_KIND = {kind: direction for direction, kind in _KIND.items()}
-# One record on the pipe: kind, name length, payload length, log_time, publish_time; then the name (the
-# link, or the metadata's name) and the payload (the frame, or the metadata as JSON).
-_PIPE_RECORD = struct.Struct("<BBIqq")
-# What the writer tells the recording process, in memory both share: frames recorded, frames dropped,
-# the length of the failure text, then the text.
-_STATUS = struct.Struct("<qqq")
-_STATUS_SIZE = 4096
+_MAX_SIM_TIME_NS = 2**63 - 1   # publish_time travels the pipe as a signed 64-bit integer
 
 _open_recorders: "weakref.WeakSet[McapRecorder]" = weakref.WeakSet()
 
@@ -111,7 +86,7 @@ def open_process_log(process: str, log_dir: Path | str, metadata: dict) -> "Mcap
     clock starts at 0, so what arrives before the first frame is stamped 0, not with the wall clock.
     Raises RecordingError (path and reason) when the file cannot be created."""
     recorder = McapRecorder(log_path(process, log_dir), metadata)
-    recorder.sim_time_ns = 0
+    recorder.set_sim_time_ns(0)
     return recorder
 
 
@@ -160,7 +135,7 @@ class McapRecorder:
     def __init__(self, path: Path | str, metadata: Mapping[str, Mapping] | None = None, *,
                  flush_interval_s: float = FLUSH_INTERVAL_S):
         self.path = Path(path)
-        self.sim_time_ns: int | None = None   # the process sets this as its simulation clock advances
+        self._sim_time_ns: int | None = None   # publish_time of what is recorded now (None: log_time)
         self._flush_interval_s = float(flush_interval_s)
         self._sent = 0                 # frames handed to the writer (in the pipe or waiting to go in)
         self._dropped_here = 0         # frames refused or lost before they reached the writer
@@ -171,8 +146,7 @@ class McapRecorder:
         self._finished = False         # close() saw the writer exit
         self._reported_full = False
         self._reported_bad_call = False
-        sections = {RECORDING_METADATA: {"format_version": FORMAT_VERSION, "encoding": "json",
-                                         "dialect": "common", "mavlink_version": "2"}}
+        sections = {layout.RECORDING_METADATA: layout.recording_metadata()}
         for name, data in (metadata or {}).items():
             if name in sections:
                 raise ValueError(f"metadata name {name!r} is reserved")
@@ -194,7 +168,7 @@ class McapRecorder:
                 file.close()
                 self.path.unlink(missing_ok=True)
             raise RecordingError(self.path, exc.strerror or str(exc)) from exc
-        self._status = mmap.mmap(-1, _STATUS_SIZE)   # anonymous and shared: the forked writer writes it
+        self._status = mmap.mmap(-1, STATUS_SIZE)   # anonymous and shared: the forked writer writes it
         read_fd, self._pipe = os.pipe()
         try:
             self._start_writer(writer, file, read_fd)
@@ -223,7 +197,7 @@ class McapRecorder:
         try:
             self._pid = os.fork()
             if self._pid == 0:
-                _run_writer(writer, file, read_fd, self._status, self._flush_interval_s, blocked)
+                run_writer(writer, file, read_fd, self._status, self._flush_interval_s, blocked)
         finally:
             signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
@@ -240,6 +214,21 @@ class McapRecorder:
 
     # -- the recording process's side -------------------------------------------------------------
 
+    @property
+    def sim_time_ns(self) -> int | None:
+        """The simulation time (ns) stamped on frames recorded now; None: they get the wall clock."""
+        return self._sim_time_ns
+
+    def set_sim_time_ns(self, t: int | None) -> None:
+        """The process's simulation clock, set as it advances (once per frame): every frame recorded
+        until the next call gets `t` as its publish_time. A value the file cannot hold is a ValueError
+        (TypeError if not an int) and changes nothing."""
+        if t is not None and (type(t) is not int or not 0 <= t <= _MAX_SIM_TIME_NS):
+            if type(t) is not int:   # bool and float included: a caller's bug, not a time
+                raise TypeError(f"simulation time must be an int of nanoseconds or None, not {t!r}")
+            raise ValueError(f"simulation time {t} ns is outside 0 .. 2**63 - 1")
+        self._sim_time_ns = t
+
     def record(self, direction: str, link: str, raw: bytes) -> None:
         """Hand one whole MAVLink frame, as sent (`out`) or received (`in`) on `link`, to the writer.
         Never raises, never blocks."""
@@ -247,23 +236,23 @@ class McapRecorder:
             self._dropped_here += 1
             return
         name = self._names.get(link) if isinstance(link, str) else None
-        if name is None or direction not in _KIND:
+        if name is None or direction not in KIND_OF_DIRECTION:
             if not self._valid_call(direction, link):
                 return
             name = self._names[link] = link.encode()
         log_time = time.time_ns()
-        sim_time = self.sim_time_ns
+        sim_time = self._sim_time_ns
         try:
-            record = _PIPE_RECORD.pack(_KIND[direction], len(name), len(raw), log_time,
-                                       log_time if sim_time is None else sim_time) + name + raw
+            record = PIPE_RECORD.pack(KIND_OF_DIRECTION[direction], len(name), len(raw), log_time,
+                                      log_time if sim_time is None else sim_time) + name + raw
         except TypeError:   # not bytes: counted like a call with a bad direction or link
             self._valid_call(direction, None)
             return
         self._send(record)
 
     def _valid_call(self, direction, link) -> bool:
-        if (direction in _KIND and isinstance(link, str) and link and "/" not in link
-                and len(link.encode()) < 256):
+        if (direction in KIND_OF_DIRECTION and layout.is_link_name(link)
+                and len(link.encode()) <= MAX_NAME_BYTES):
             return True
         self._dropped_here += 1
         if not self._reported_bad_call:
@@ -307,35 +296,34 @@ class McapRecorder:
     def add_metadata(self, name: str, data: Mapping) -> None:
         """Add a metadata record later in the run (bad input raises ValueError/TypeError here)."""
         strings = _metadata_strings(name, data)
-        if name == RECORDING_METADATA:
+        if name == layout.RECORDING_METADATA:
             raise ValueError(f"metadata name {name!r} is reserved")
         if self._closed or self._failure_here is not None:
             self._report(f"recording to {self.path}: metadata {name!r} not recorded: "
                          + ("the recorder is closed" if self._closed else self._failure_here))
             return
         encoded_name, payload = name.encode(), json.dumps(strings).encode()
-        if len(encoded_name) > 255:
-            raise ValueError(f"metadata name {name[:40]!r}... is longer than 255 bytes")
-        self._send(_PIPE_RECORD.pack(_KIND_METADATA, len(encoded_name), len(payload), 0, 0)
+        if len(encoded_name) > MAX_NAME_BYTES:
+            raise ValueError(f"metadata name {name[:40]!r}... is longer than {MAX_NAME_BYTES} bytes")
+        self._send(PIPE_RECORD.pack(KIND_METADATA, len(encoded_name), len(payload), 0, 0)
                    + encoded_name + payload, frame=False)
 
     @property
     def recorded(self) -> int:
         """Frames written to the file so far (the writer's count)."""
-        return _STATUS.unpack_from(self._status)[0]
+        return read_status(self._status)[0]
 
     @property
     def failure(self) -> str | None:
         """The first write failure, if any."""
         if self._failure_here is not None:
             return self._failure_here
-        length = _STATUS.unpack_from(self._status)[2]
-        return self._status[_STATUS.size:_STATUS.size + length].decode(errors="replace") if length else None
+        return read_status(self._status)[2]
 
     @property
     def dropped(self) -> int:
         """Frames handed to `record()` that may be missing from the file."""
-        recorded, dropped_by_writer, _ = _STATUS.unpack_from(self._status)
+        recorded, dropped_by_writer, _ = read_status(self._status)
         if self._finished:   # whatever the writer did not record is missing, even if it was killed
             return self._dropped_here + self._sent - recorded
         return self._dropped_here + dropped_by_writer
@@ -408,188 +396,3 @@ class McapRecorder:
 
     def _report(self, text: str) -> None:
         print(text, file=sys.stderr, flush=True)
-
-
-# -- the writer process ---------------------------------------------------------------------------
-
-def _run_writer(writer: McapWriter, file, read_fd: int, status: mmap.mmap, flush_interval_s: float,
-                signal_mask) -> None:
-    """The forked writer's whole life: never returns (os._exit, so nothing of the recording process,
-    its atexit handlers or buffered output, runs twice)."""
-    code = 1
-    try:
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, signal.SIG_IGN)
-        signal.pthread_sigmask(signal.SIG_SETMASK, signal_mask)
-        _close_inherited_descriptors(keep=(read_fd, file.fileno()))
-        if hasattr(os, "sched_getscheduler") and os.sched_getscheduler(0) != os.SCHED_OTHER:
-            # A real-time control loop's writer (`--rt-priority`) must not compete with the loop at its
-            # priority: it is buffered, the loop is not.
-            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-        _FileWriter(writer, file, status).run(read_fd, flush_interval_s)
-        code = 0
-    except BaseException:   # noqa: BLE001 - the last thing this process does: say why, then exit
-        _write_stderr(f"recording writer ({file.name}): {traceback.format_exc()}")
-    finally:
-        os._exit(code)
-
-
-def _close_inherited_descriptors(keep: tuple[int, ...]) -> None:
-    """The writer needs its pipe, its file and stdio; what else the recording process had open (its
-    sockets, a launcher's pipes) would otherwise stay open as long as the writer runs."""
-    low = 3
-    for fd in sorted(keep):
-        os.closerange(low, fd)
-        low = fd + 1
-    os.closerange(low, os.sysconf("SC_OPEN_MAX") if hasattr(os, "sysconf") else 65536)
-
-
-def _write_stderr(text: str) -> None:
-    """Straight to file descriptor 2: the writer takes no lock another thread of the recording process
-    may have held when it forked."""
-    try:
-        os.write(2, (text.rstrip("\n") + "\n").encode(errors="replace"))
-    except OSError:
-        pass
-
-
-class _FileWriter:
-    """In the writer process: records from the pipe into the MCAP file, the status into shared memory."""
-
-    def __init__(self, writer: McapWriter, file, status: mmap.mmap):
-        self._writer = writer
-        self._file = file
-        self._status = status
-        self.path = file.name
-        self.recorded = 0
-        self.dropped = 0
-        self.failure: str | None = None
-        self._failure_length = 0   # of its text in the shared status
-        self._unflushed = 0        # frames in the chunk not yet handed to the OS
-        self._sequence = 0
-        self._channels: dict[tuple[str, str, int], int] = {}
-        self._schemas: dict[int, int] = {}
-        self._links: dict[bytes, str] = {}
-        self._reported_bad_frame = False
-
-    def run(self, read_fd: int, flush_interval_s: float) -> None:
-        pending = b""   # the start of a record whose rest is still in the pipe
-        next_flush = time.monotonic() + flush_interval_s
-        while True:
-            timeout = max(0.0, next_flush - time.monotonic())
-            data = os.read(read_fd, PIPE_SIZE) if select.select((read_fd,), (), (), timeout)[0] else None
-            if data == b"":   # every copy of the pipe's write end is closed: the run is over
-                break
-            if data:
-                buffer = pending + data if pending else data
-                pending = buffer[self._write_records(buffer):]
-                self._publish_status()
-            if time.monotonic() >= next_flush:
-                self._guarded(self._flush)
-                self._publish_status()
-                next_flush = time.monotonic() + flush_interval_s
-            if data and len(data) < 16384:
-                time.sleep(WRITER_BATCH_S)
-        if pending:
-            _write_stderr(f"recording to {self.path}: the last record was cut off (the recording process "
-                          "stopped while handing it over)")
-        self._guarded(self._finish)
-        self._publish_status()
-
-    def _write_records(self, buffer: bytes) -> int:
-        """Write every whole record at the start of `buffer`; return how many bytes they took."""
-        at, end, header = 0, len(buffer), _PIPE_RECORD.size
-        unpack = _PIPE_RECORD.unpack_from
-        while end - at >= header:
-            kind, name_length, size, log_time, publish_time = unpack(buffer, at)
-            stop = at + header + name_length + size
-            if stop > end:
-                break
-            name = buffer[at + header:at + header + name_length]
-            payload = buffer[at + header + name_length:stop]
-            at = stop
-            if kind == _KIND_METADATA:
-                if self.failure is None:
-                    self._guarded(self._writer.add_metadata, name.decode(), json.loads(payload))
-                continue
-            if self.failure is not None:
-                self.dropped += 1
-                continue
-            link = self._links.get(name)
-            if link is None:
-                link = self._links[name] = name.decode()
-            self._guarded(self._write_frame, _DIRECTION_OF_KIND[kind], link, payload, log_time, publish_time)
-        return at
-
-    def _publish_status(self) -> None:
-        _STATUS.pack_into(self._status, 0, self.recorded, self.dropped, self._failure_length)
-
-    def _guarded(self, write, *args) -> None:
-        """Run one write step; any failure (disk full, I/O error, or a bug) stops recording, reported."""
-        try:
-            write(*args)
-        except Exception as exc:   # noqa: BLE001 - report it, never die silently
-            self._fail(exc, frames_in_hand=1 if write == self._write_frame else 0)
-
-    def _write_frame(self, direction: str, link: str, raw: bytes, log_time: int, publish_time: int) -> None:
-        try:
-            codec, data = frame_to_json(raw)
-        except FrameError as exc:
-            # The link only records whole frames of the dialect; anything else is a caller bug. Count it,
-            # say so the first time.
-            self.dropped += 1
-            if not self._reported_bad_frame:
-                self._reported_bad_frame = True
-                _write_stderr(f"recording: a frame on {link}/{direction} was not recorded: {exc} "
-                              "(further ones are counted silently)")
-            return
-        key = (link, direction, codec.msgid)
-        channel_id = self._channels.get(key)
-        if channel_id is None:
-            schema_id = self._schemas.get(codec.msgid)
-            if schema_id is None:
-                schema_id = self._writer.register_schema(f"mavlink.{codec.name}", "jsonschema",
-                                                         codec.schema_bytes)
-                self._schemas[codec.msgid] = schema_id
-            channel_id = self._writer.register_channel(
-                f"/{link}/{direction}/{codec.name}", "json", schema_id,
-                {"link": link, "direction": direction, "msgid": str(codec.msgid)})
-            self._channels[key] = channel_id
-        self._writer.add_message(channel_id, log_time, data, publish_time, self._sequence)
-        self._sequence += 1
-        self.recorded += 1
-        self._unflushed += 1
-
-    def _flush(self) -> None:
-        if self.failure is None and self._unflushed:
-            self._writer.flush()   # ends the chunk and hands it to the OS: a SIGKILL cannot lose it now
-            self._file.flush()
-            self._unflushed = 0
-
-    def _finish(self) -> None:
-        try:
-            if self.failure is None:
-                self._writer.finish()
-                self._file.flush()
-        finally:
-            try:
-                self._file.close()   # after a failure: the file keeps every chunk flushed before it
-            except OSError:
-                pass
-
-    def _fail(self, exc: Exception, frames_in_hand: int) -> None:
-        # The frames of the chunk that did not reach the OS are lost with it, and the frame in hand.
-        self.recorded -= self._unflushed
-        self.dropped += self._unflushed + frames_in_hand
-        self._unflushed = 0
-        self._fail_text(exc.strerror if isinstance(exc, OSError) and exc.strerror else repr(exc))
-
-    def _fail_text(self, reason: str) -> None:
-        if self.failure is not None:
-            return
-        self.failure = f"{self.path}: {reason}"
-        text = self.failure.encode(errors="replace")[:_STATUS_SIZE - _STATUS.size]
-        self._status[_STATUS.size:_STATUS.size + len(text)] = text   # the text before its length
-        self._failure_length = len(text)
-        self._publish_status()
-        _write_stderr(f"recording to {self.path} failed: {reason}; later messages are counted, not recorded")

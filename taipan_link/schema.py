@@ -20,6 +20,8 @@ import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from taipan_link.layout import DOCUMENT_END, RAW_KEY, RAW_OPENING
+
 MAGIC_V2 = 0xFD
 MAGIC_V1 = 0xFE
 HEADER_LEN_V2 = 10
@@ -154,7 +156,7 @@ class MessageCodec:
                                  "description": "MAVLink component id of the sender"}
         properties["_seq"] = {"type": "integer", "minimum": 0, "maximum": 255,
                               "description": "MAVLink packet sequence number"}
-        properties["_raw"] = {"type": "string", "contentEncoding": "base64",
+        properties[RAW_KEY] = {"type": "string", "contentEncoding": "base64",
                               "description": "the whole MAVLink frame as sent or received"}
         self.schema = {
             "$schema": "https://json-schema.org/draft/2020-12/schema",
@@ -199,7 +201,7 @@ class MessageCodec:
             else:
                 text = _nulls_for_non_finite(text)
         return (f'{text}"_sysid": {sysid}, "_compid": {compid}, "_seq": {seq}, '
-                f'"_raw": "{binascii.b2a_base64(raw, newline=False).decode()}"}}').encode()
+                f'{RAW_OPENING}{binascii.b2a_base64(raw, newline=False).decode()}{DOCUMENT_END}').encode()
 
 
 def _nulls_for_non_finite(text: str) -> str:
@@ -295,8 +297,8 @@ def decode_frame(raw: bytes) -> mavlink.MAVLink_message:
     The one decoder of recorded frames (replay, the logs' trajectories, the tests). Equal to pymavlink's
     `MAVLink.decode` field for field, header and buffer (tests/test_replay.py checks it on every golden
     frame), but the CRC is not recomputed (the link only records frames whose CRC it checked, and the
-    file's integrity is MCAP's concern: chunk CRCs) and pymavlink's constructor is not run: 5.7 us a
-    HIL_ACTUATOR_CONTROLS here, against 12 us for pymavlink's decode.
+    file's integrity is MCAP's concern: chunk CRCs) and pymavlink's constructor is not run, which
+    halves the cost of a decode (benchmarks/README.md).
     """
     try:   # frame_length's check, inline (one call per recorded frame is a measurable share of replay)
         v2 = raw[0] == MAGIC_V2

@@ -167,7 +167,7 @@ class Sitl:
 
     def _set_clock(self) -> None:
         if self.recorder is not None:
-            self.recorder.sim_time_ns = self.time_usec * 1000
+            self.recorder.set_sim_time_ns(self.time_usec * 1000)
 
     def _send_frame(self) -> None:
         """The heartbeat (when due) first and HIL_SENSOR last: the autopilot acts on HIL_SENSOR, so

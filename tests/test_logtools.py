@@ -31,7 +31,7 @@ def autopilot_log(tmp_path):
         ap_gcs = MavlinkUdpLink("gcs", bind=LOOPBACK, recorder=recorder)
         sitl = MavlinkUdpLink("sitl", remote=("127.0.0.1", ap_sim.port))
         gcs = MavlinkUdpLink("gcs", remote=("127.0.0.1", ap_gcs.port), source_system=255)
-        recorder.sim_time_ns = 0
+        recorder.set_sim_time_ns(0)
         gcs.send(mavlink.MAVLink_set_position_target_global_int_message(
             0, 1, 1, mavlink.MAV_FRAME_GLOBAL_INT, 0b0000111111111000, 0, 0, -2.0, 0, 0, 0, 0, 0, 0, 0, 0))
         assert len(wait_for(ap_gcs, 1)) == 1
@@ -42,7 +42,7 @@ def autopilot_log(tmp_path):
                 i * 20_000, 1, 8, 0.0, 0.0, depth_at(i), q, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0,
                 [math.nan] * 21, [math.nan] * 21, 0, 0, 100))
             assert len(wait_for(ap_sim, 1)) == 1
-            recorder.sim_time_ns = i * 1_000_000_000 // RATE_HZ
+            recorder.set_sim_time_ns(i * 1_000_000_000 // RATE_HZ)
             ap_sim.send(mavlink.MAVLink_hil_actuator_controls_message(
                 i * 20_000, [-0.5 * math.exp(-i / 20), 0.0, 0.8] + [0.0] * 13, 128, 1))
             ap_gcs.send(mavlink.MAVLink_named_value_float_message(i * 20, b"sigma", 1.5 * math.exp(-i / 10)))
@@ -96,10 +96,10 @@ def test_plot_draws_every_quantity(autopilot_log, tmp_path, capsys):
 def test_plot_says_what_is_absent(tmp_path, capsys):
     path = tmp_path / "sitl.mcap"
     with McapRecorder(path) as recorder:
-        recorder.sim_time_ns = 0
+        recorder.set_sim_time_ns(0)
         mav = mavlink.MAVLink(None, 1, 1)
         for i in range(10):
-            recorder.sim_time_ns = i * 20_000_000
+            recorder.set_sim_time_ns(i * 20_000_000)
             recorder.record("out", "sim", mavlink.MAVLink_hil_state_quaternion_message(
                 i * 20_000, [1, 0, 0, 0], 0, 0, 0, 0, 0, -i * 100, 0, 0, 0, 0, 0, 0, 0, 0).pack(mav))
     png = tmp_path / "sitl.png"

@@ -75,7 +75,7 @@ def recorded_run(tmp_path):
                                    source_component=2, recorder=recorder)
         sent = 0
         for i in range(20):
-            recorder.sim_time_ns = i * 20_000_000
+            recorder.set_sim_time_ns(i * 20_000_000)
             for msg in sample_messages(i):
                 assert autopilot.send(msg)
                 sent += 1
@@ -140,6 +140,28 @@ def test_without_sim_clock_publish_time_is_log_time(tmp_path):
     (record,) = iter_records(tmp_path / "gcs.mcap")
     assert record.publish_time == record.log_time and record.topic == "/gcs/out/HEARTBEAT"
 
+
+def test_sim_clock_stamps_until_the_next_setting_and_bad_values_change_nothing(tmp_path):
+    heartbeat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None))
+    with McapRecorder(tmp_path / "clock.mcap") as recorder:
+        assert recorder.sim_time_ns is None
+        recorder.set_sim_time_ns(2**63 - 1)                     # the largest the file holds
+        recorder.record("out", "sim", heartbeat)
+        recorder.set_sim_time_ns(40_000_000)
+        for bad, error in ((2**63, ValueError), (-1, ValueError), (0.04, TypeError), ("0", TypeError),
+                           (True, TypeError)):
+            with pytest.raises(error):
+                recorder.set_sim_time_ns(bad)
+            assert recorder.sim_time_ns == 40_000_000
+        recorder.record("out", "sim", heartbeat)
+        recorder.record("in", "sim", heartbeat)
+        with pytest.raises(AttributeError):                     # the clock is set by the method only
+            recorder.sim_time_ns = 0
+        recorder.set_sim_time_ns(None)                          # no clock any more: the wall clock again
+        recorder.record("out", "sim", heartbeat)
+    records = list(iter_records(tmp_path / "clock.mcap"))
+    assert [r.publish_time for r in records[:3]] == [2**63 - 1, 40_000_000, 40_000_000]
+    assert records[3].publish_time == records[3].log_time and recorder.ok
 
 def test_software_metadata_and_log_path():
     info = software_metadata()
@@ -405,7 +427,8 @@ def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_
 def test_a_chunk_changed_after_writing_fails_its_crc_and_ends_the_reading_there(recorded_run, tmp_path, capsys):
     """Uncompressed chunks: a changed digit in one message leaves valid JSON and a valid frame; only the
     chunk CRC tells. The reader stops before that chunk and says why; the summary shows the loss."""
-    from taipan_link.reader import _iter_messages, _LinearScan, iter_frames
+    from taipan_link.mcap_scan import LinearScan
+    from taipan_link.reader import _iter_messages, iter_frames
     path, _ = recorded_run
     copy = tmp_path / "changed.mcap"
     expected = _copy_with_mcap_writer(path, copy, "NONE")
@@ -413,7 +436,7 @@ def test_a_chunk_changed_after_writing_fails_its_crc_and_ends_the_reading_there(
     at = data.index(b'"_sysid": ', len(data) // 2) + len(b'"_sysid": ')
     data[at] = ord("7") if data[at] != ord("7") else ord("8")
     copy.write_bytes(bytes(data))
-    scan = _LinearScan()
+    scan = LinearScan()
     read = [tuple(f) for f in _iter_messages(copy, scan=scan, frames=True)]
     assert 0 < len(read) < len(expected) and read == expected[:len(read)]
     assert "CRC" in scan.stopped

@@ -40,7 +40,7 @@ def main() -> int:
         i = 0
         try:
             while not stop:
-                recorder.sim_time_ns = i * int(period * 1e9)
+                recorder.set_sim_time_ns(i * int(period * 1e9))
                 if link.send(mavlink.MAVLink_hil_actuator_controls_message(i, [i * 1e-3] + [0.0] * 15, 0, 1)):
                     i += 1
                 next_time += period
