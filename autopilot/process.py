@@ -107,9 +107,7 @@ class AutopilotProcess:
         for msg in self.links[link].poll(timeout_s):
             got_frame |= msg.get_type() == "HIL_SENSOR"
             self._handle(link, msg)
-        self.core.link_errors = sum(
-            l.stats.rx_malformed + l.stats.rx_truncated + l.stats.rx_bad_crc + l.stats.rx_unknown_id
-            for l in self.links.values())
+        self.core.link_errors = sum(l.stats.bad_datagrams for l in self.links.values())
         return got_frame
 
     # ------------------------------------------------------------------ loops

@@ -40,6 +40,11 @@ class LinkStats:
     tx_errors: int = 0         # socket errors on send (buffer full, network unreachable)
     tx_no_remote: int = 0      # send() before anyone talked to a link without a fixed remote
 
+    @property
+    def bad_datagrams(self) -> int:
+        """Everything received and dropped as not a whole, valid frame of a known message."""
+        return self.rx_malformed + self.rx_truncated + self.rx_bad_crc + self.rx_unknown_id
+
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 

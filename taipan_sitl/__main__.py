@@ -99,8 +99,7 @@ def main(argv: list[str] | None = None) -> int:
     s = sitl.stats
     print(f"taipan-sitl: t={sitl.time_usec / 1e6:.3f} s, {s.frames} frames, {s.rejected_commands} commands "
           f"rejected, {s.stale_answers} stale answers, {s.late_frames} late frames, "
-          f"{link.stats.rx_malformed + link.stats.rx_truncated + link.stats.rx_bad_crc + link.stats.rx_unknown_id} "
-          f"bad datagrams", file=sys.stderr, flush=True)
+          f"{link.stats.bad_datagrams} bad datagrams", file=sys.stderr, flush=True)
     return code
 
 

@@ -94,6 +94,7 @@ def test_garbage_is_counted_and_dropped_while_good_datagrams_still_arrive(pair, 
     stats = vehicle.stats
     assert stats.rx_datagrams == len(datagrams)
     assert (stats.rx_malformed, stats.rx_truncated, stats.rx_bad_crc, stats.rx_unknown_id) == (2, 2, 1, 1)
+    assert stats.bad_datagrams == 6
     assert stats.rx_messages == 3
 
 
