@@ -21,7 +21,7 @@ from importlib import metadata
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import params as paramdefs
-from autopilot.depth_hold import DepthHoldOutput as Command, Observation as HoldObservation, Setpoint
+from autopilot.depth_hold import DepthHoldOutput as Command, Setpoint
 from autopilot.estimator import GroundTruthEstimator
 
 SIM, GCS = "sim", "gcs"
@@ -251,8 +251,7 @@ class AutopilotCore:
             try:
                 if self.mode in DEPTH_MODES:
                     depth = 0.0 if self.mode == SURFACE else self.depth_ref
-                    command = self._hold.step(HoldObservation(obs.w, obs.q, obs.pitch, obs.depth, obs.u, obs.yaw,
-                                                              obs.r), Setpoint(depth, self.heading_ref))
+                    command = self._hold.step(obs, Setpoint(depth, self.heading_ref))
                 else:  # STABILIZE: stern planes neutral, heading and speed held
                     command = Command(0.0, self._hold.rudder(obs.yaw, obs.r, self.heading_ref),
                                       self._hold.propeller(obs.u))

@@ -12,6 +12,7 @@ import math
 from typing import Mapping, NamedTuple
 
 from autopilot.controllers import ControlOutput, DepthController, Param, _as_float, _as_floats
+from autopilot.observation import Observation
 
 PARAMS = (
     # Yaw mirrors pitch on a body of revolution: (Iz - N_rdot) r_dot = N_r r + N_delta delta_r with the
@@ -26,18 +27,8 @@ PARAMS = (
 )
 
 
-# NamedTuples, not frozen dataclasses: three are built per control step, and a frozen dataclass costs
+# NamedTuples, not frozen dataclasses: two are built per control step, and a frozen dataclass costs
 # several times a tuple to build (replay runs thousands of steps a second).
-class Observation(NamedTuple):
-    w: float      # heave velocity, m/s
-    q: float      # pitch rate, rad/s
-    theta: float  # pitch, rad, > 0 nose up
-    z: float      # depth, m, > 0 down
-    u: float      # surge velocity, m/s
-    psi: float    # heading, rad
-    r: float      # yaw rate, rad/s
-
-
 class Setpoint(NamedTuple):
     depth: float
     heading: float = 0.0
@@ -116,7 +107,7 @@ class DepthHold:
     def step(self, obs: Observation, setpoint: Setpoint) -> DepthHoldOutput:
         # Rudder and propeller first: they validate their inputs, so a bad observation raises before the
         # depth controller's integrators move.
-        delta_r = self.rudder(obs.psi, obs.r, setpoint.heading)
+        delta_r = self.rudder(obs.yaw, obs.r, setpoint.heading)
         rpm = self.propeller(obs.u)
-        out: ControlOutput = self.controller.step((obs.w, obs.q, obs.theta, obs.z), setpoint.depth)
+        out: ControlOutput = self.controller.step((obs.w, obs.q, obs.pitch, obs.depth), setpoint.depth)
         return DepthHoldOutput(out.delta_s, delta_r, rpm, out.sigma, out.u)

@@ -8,38 +8,8 @@ will do. The autopilot never imports the simulator; attitude maths are redone he
 from __future__ import annotations
 
 import math
-from typing import NamedTuple
 
-
-# A NamedTuple, not a frozen dataclass: one is built per ODOMETRY, and a frozen dataclass's __init__ costs
-# several times a tuple's (it sets each field through object.__setattr__); replay builds thousands.
-class Observation(NamedTuple):
-    time_usec: int                         # of the ODOMETRY it came from (sim time)
-    north: float                           # m, NED
-    east: float
-    depth: float                           # z, m, positive down
-    roll: float                            # rad (phi)
-    pitch: float                           # rad (theta > 0 nose up)
-    yaw: float                             # rad (psi), in (-pi, pi]
-    u: float                               # body velocities, m/s (FRD)
-    v: float
-    w: float
-    p: float                               # body rates, rad/s
-    q: float
-    r: float
-    quaternion: tuple[float, float, float, float]  # w, x, y, z (body FRD -> NED)
-    lat_e7: int | None = None              # from the latest HIL_STATE_QUATERNION (degE7)
-    lon_e7: int | None = None
-
-    @property
-    def vel_ned(self) -> tuple[float, float, float]:
-        """m/s; computed when asked (telemetry, at a few Hz), not for every control step."""
-        return rotate_body_to_ned(self.quaternion, (self.u, self.v, self.w))
-
-    @property
-    def depth_plane(self) -> tuple[float, float, float, float]:
-        """The paper's x = [w, q, theta, z]."""
-        return (self.w, self.q, self.pitch, self.depth)
+from autopilot.observation import Observation
 
 
 def euler_from_quaternion(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
@@ -48,16 +18,6 @@ def euler_from_quaternion(qw: float, qx: float, qy: float, qz: float) -> tuple[f
     pitch = math.asin(max(-1.0, min(1.0, 2.0 * (qw * qy - qz * qx))))
     yaw = math.atan2(2.0 * (qw * qz + qx * qy), 1.0 - 2.0 * (qy * qy + qz * qz))
     return roll, pitch, yaw
-
-
-def rotate_body_to_ned(q: tuple[float, float, float, float], v: tuple[float, float, float]):
-    """v_ned = R(q) v_body for a unit quaternion (w, x, y, z)."""
-    qw, qx, qy, qz = q
-    x, y, z = v
-    # v' = v + 2 qw (q_vec x v) + 2 q_vec x (q_vec x v)
-    cx, cy, cz = qy * z - qz * y, qz * x - qx * z, qx * y - qy * x
-    ccx, ccy, ccz = qy * cz - qz * cy, qz * cx - qx * cz, qx * cy - qy * cx
-    return (x + 2.0 * (qw * cx + ccx), y + 2.0 * (qw * cy + ccy), z + 2.0 * (qw * cz + ccz))
 
 
 class GroundTruthEstimator:

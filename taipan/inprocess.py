@@ -13,7 +13,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from autopilot.controllers import make_controller
-from autopilot.depth_hold import DepthHold, Observation, Setpoint
+from autopilot.depth_hold import DepthHold, Setpoint
+from autopilot.observation import Observation
 from taipan.scenarios import Scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl import model as mdl
@@ -76,14 +77,15 @@ def make_plant(vehicle: Vehicle, scenario: Scenario, mode: str) -> Plant:
     return Plant(model, nominal.cruise_rpm, nominal.u0)
 
 
-def observe(state: np.ndarray, vertical_current: float) -> tuple[np.ndarray, float, float, float]:
-    """Ground truth as the autopilot would get it: x = [w, q, theta, z] with w over ground (the body
-    heave component of the water velocity plus the current), u, psi, r."""
+def observe(state: np.ndarray, vertical_current: float, time_usec: int = 0) -> Observation:
+    """Ground truth as the autopilot would get it, with w over ground (the body heave component of the
+    water velocity plus the current)."""
     phi, theta, psi = euler_angles(state)
     # Earth-down unit vector in body axes is R^T e_z; its body-z component is cos(phi) cos(theta).
     w_ground = state[mdl.VEL_W] + vertical_current * np.cos(phi) * np.cos(theta)
-    x = np.array([w_ground, state[mdl.RATE_Q], theta, state[mdl.POS_D]])
-    return x, float(state[mdl.VEL_U]), float(psi), float(state[mdl.RATE_R])
+    return Observation(time_usec, state[mdl.POS_N], state[mdl.POS_E], state[mdl.POS_D], phi, theta, psi,
+                       state[mdl.VEL_U], state[mdl.VEL_V], w_ground, state[mdl.RATE_P], state[mdl.RATE_Q],
+                       state[mdl.RATE_R], tuple(state[mdl.QUAT].tolist()))
 
 
 def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
@@ -100,12 +102,14 @@ def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
     setpoint = Setpoint(depth=z_ref, heading=0.0)
     for k in range(n):
         state = sim.state
-        x, u, psi, r = observe(state, scenario.vertical_current)
-        seen = x + rng.normal(0.0, scenario.noise_std) if scenario.noise_std else x
-        out = hold.step(Observation(w=seen[0], q=seen[1], theta=seen[2], z=seen[3], u=u, psi=psi, r=r),
-                        setpoint)
-        rec["w"][k], rec["q"][k], rec["theta"][k], rec["z"][k] = x
-        rec["u"][k] = u
+        obs = observe(state, scenario.vertical_current, round(k * 1e6 / rate_hz))
+        seen = obs
+        if scenario.noise_std:  # measurement noise on (w, q, theta, z), the paper's x
+            nw, nq, ntheta, nz = rng.normal(0.0, scenario.noise_std)
+            seen = obs._replace(w=obs.w + nw, q=obs.q + nq, pitch=obs.pitch + ntheta, depth=obs.depth + nz)
+        out = hold.step(seen, setpoint)
+        rec["w"][k], rec["q"][k], rec["theta"][k], rec["z"][k] = obs.w, obs.q, obs.pitch, obs.depth
+        rec["u"][k] = obs.u
         rec["delta_s"][k] = state[mdl.FIN_S]
         rec["delta_s_cmd"][k], rec["sigma"][k], rec["u_switch"][k] = out.delta_s, out.sigma, out.u
         sim.advance((out.delta_s, out.delta_r, out.rpm))

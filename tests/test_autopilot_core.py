@@ -10,7 +10,8 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import params as paramdefs
 from autopilot.core import ALT_HOLD, GCS, MANUAL, SIM, STABILIZE, SURFACE, AutopilotCore
-from autopilot.depth_hold import Observation, Setpoint
+from autopilot.depth_hold import Setpoint
+from observations import observation
 
 FRAME_US = 20_000  # 50 Hz
 
@@ -182,7 +183,7 @@ def test_alt_hold_output_is_the_depth_hold_law_normalised():
     ref = reference_hold(core)
     state = dict(w=0.01, q=-0.02, theta=0.03, z=0.29, u=0.98, yaw=0.0)
     got = controls(frame(core, 0, **state))
-    want = ref.step(Observation(w=0.01, q=-0.02, theta=0.03, z=0.29, u=0.98, psi=0.0, r=0.0),
+    want = ref.step(observation(w=0.01, q=-0.02, pitch=0.03, depth=0.29, u=0.98, yaw=0.0, r=0.0),
                     Setpoint(0.3, 0.0))
     assert abs(want.delta_s) < math.radians(20.0)  # inside the fin limit: the value itself is checked
     fin_max = math.radians(20.0)
@@ -197,7 +198,7 @@ def test_gain_change_takes_effect_on_the_next_step_and_keeps_controller_state():
     core = armed_core()
     set_param(core, "CTRL_TYPE", paramdefs.CONTROLLER_NAMES.index("supertwisting"))
     ref = reference_hold(core)
-    obs = Observation(w=0.0, q=0.0, theta=0.0, z=0.1, u=1.0, psi=0.0, r=0.0)
+    obs = observation(w=0.0, q=0.0, pitch=0.0, depth=0.1, u=1.0, yaw=0.0, r=0.0)
     for k in range(3):
         frame(core, k * FRAME_US, z=0.1)
         ref.step(obs, Setpoint(0.0, 0.0))
@@ -284,7 +285,7 @@ def test_surface_mode_drives_to_zero_depth_but_keeps_the_setpoint():
     core = armed_core(mode=SURFACE, depth_setpoint=3.0)
     c = controls(frame(core, 0, z=2.0))
     ref = reference_hold(core)
-    want = ref.step(Observation(0, 0, 0, 2.0, 1.0, 0, 0), Setpoint(0.0, 0.0))
+    want = ref.step(observation(depth=2.0, u=1.0), Setpoint(0.0, 0.0))
     assert c[0] == pytest.approx(max(-1, min(1, want.delta_s / math.radians(20))), rel=1e-6)
     assert core.depth_ref == 3.0
 

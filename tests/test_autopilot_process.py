@@ -13,7 +13,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.controllers import make_controller
-from autopilot.depth_hold import DepthHold, Observation, Setpoint
+from autopilot.depth_hold import DepthHold, Setpoint
+from observations import observation
 from taipan.launcher import ManagedProcess
 from taipan_link import reader
 from taipan_link.udp import MavlinkUdpLink
@@ -131,7 +132,7 @@ def test_closed_loop_at_the_ends_of_the_rate_range(pair, rate):
         x = sim.state
         expected.append(x[POS_D])
         _, theta, psi = euler_angles(x)
-        out = hold.step(Observation(w=x[VEL_W], q=x[RATE_Q], theta=theta, z=x[POS_D], u=x[VEL_U], psi=psi,
+        out = hold.step(observation(w=x[VEL_W], q=x[RATE_Q], pitch=theta, depth=x[POS_D], u=x[VEL_U], yaw=psi,
                                     r=x[RATE_R]), Setpoint(2.0, 0.0))
         sim.advance([out.delta_s, out.delta_r, out.rpm])
     assert max(abs(z - e) for (_, z), e in zip(traj, expected)) < 1e-4

@@ -198,7 +198,7 @@ def test_vertical_current_carries_the_vehicle_and_shows_in_ground_heave(vehicle)
         sim.advance((0.0, 0.0, 0.0))
     assert sim.state[mdl.POS_D] == pytest.approx(1.0 + 0.05 * 5.0, abs=1e-9)  # drifts with the water
     assert abs(sim.state[mdl.VEL_W]) < 1e-12  # and feels nothing of it
-    assert observe(sim.state, 0.05)[0][0] == pytest.approx(0.05, abs=1e-12)  # over-ground heave
+    assert observe(sim.state, 0.05).w == pytest.approx(0.05, abs=1e-12)  # over-ground heave
 
 
 def test_pitch_moment_balances_the_hydrostatic_restoring_moment(vehicle):
@@ -294,7 +294,7 @@ def test_cli_unknown_vehicle_is_a_clear_error(tmp_path, capsys):
 # --- heading hold on the nonlinear model: the rudder sign ---------------------------------------------
 def _heading_run(vehicle, rudder_sign, duration=20.0):
     from autopilot.controllers import make_controller
-    from autopilot.depth_hold import DepthHold, Observation, Setpoint
+    from autopilot.depth_hold import DepthHold, Setpoint
     from taipan_sitl.simulation import Simulation
 
     model = TaipanModel(vehicle)
@@ -302,10 +302,10 @@ def _heading_run(vehicle, rudder_sign, duration=20.0):
     hold = DepthHold(make_controller("smc"), model.cruise_rpm, model.u0)
     psi_log = []
     for _ in range(int(duration * 50)):
-        x, u, psi, r = observe(sim.state, 0.0)
-        out = hold.step(Observation(*x, u=u, psi=psi, r=r), Setpoint(depth=1.0, heading=0.0))
+        obs = observe(sim.state, 0.0)
+        out = hold.step(obs, Setpoint(depth=1.0, heading=0.0))
         sim.advance((out.delta_s, rudder_sign * out.delta_r, out.rpm))
-        psi_log.append(psi)
+        psi_log.append(obs.yaw)
     return np.degrees(psi_log)
 
 

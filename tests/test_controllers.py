@@ -229,9 +229,10 @@ def test_anti_windup_branch_pulls_u_back_inside_the_limit():
 
 
 # --- depth hold: the whole ALT_HOLD law ---------------------------------------------------------------
-from autopilot.depth_hold import DepthHold, Observation, Setpoint, wrap_pi  # noqa: E402
+from autopilot.depth_hold import DepthHold, Setpoint, wrap_pi  # noqa: E402
+from observations import observation  # noqa: E402
 
-LEVEL = Observation(w=0.0, q=0.0, theta=0.0, z=0.0, u=1.0, psi=0.0, r=0.0)
+LEVEL = observation(u=1.0)
 
 
 def test_depth_hold_combines_depth_heading_and_speed():
@@ -240,7 +241,7 @@ def test_depth_hold_combines_depth_heading_and_speed():
     expected = make_controller("smc").step([0, 0, 0, 0], 2.0)
     assert (out.delta_s, out.sigma, out.u) == (expected.delta_s, expected.sigma, expected.u)
     assert out.delta_r == 0.0 and out.rpm == 1000.0  # at cruise speed the feed-forward is the command
-    slow = hold.step(Observation(0, 0, 0, 0, 0.9, 0, 0), Setpoint(2.0))
+    slow = hold.step(observation(u=0.9), Setpoint(2.0))
     assert slow.rpm == pytest.approx(1000.0 * (1 + 0.5 * 0.1))  # SPD_KP 0.5 on a 10 % deficit
 
 
@@ -270,7 +271,7 @@ def test_depth_hold_bad_observation_changes_no_state():
     hold = DepthHold(make_controller("supertwisting"), cruise_rpm=1000.0, cruise_speed=1.0)
     hold.step(LEVEL, Setpoint(2.0))
     saved = hold.get_state()
-    for field_name in ("w", "u", "psi"):
+    for field_name in ("w", "u", "yaw"):
         bad = LEVEL._replace(**{field_name: float("nan")})
         with pytest.raises(ValueError):
             hold.step(bad, Setpoint(2.0))
