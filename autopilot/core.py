@@ -1,9 +1,11 @@
-"""The autopilot without sockets: parameters, modes, arming, setpoints, commands, telemetry, control tick.
+"""The autopilot without sockets: modes, arming, setpoints and the control tick, over the sim link.
 
 Everything that changes the autopilot's behaviour arrives through ``handle_message(link, msg)`` (or, in
 real time, the scheduler's ``tick(now_usec)``) and everything it says comes back as a list of
 ``(link, message)`` pairs, so the process around it only moves bytes, and a replay can feed recorded
 messages into the same object and compare what comes out. The behaviour is specified in docs/mavlink.md.
+The ground-station protocol (parameters, commands, MAVFTP, STATUSTEXT) is ``autopilot.gcs``; the
+telemetry streams and their messages are ``autopilot.telemetry``.
 
 The clock: in lockstep it is the simulation time carried by HIL_SENSOR (integer microseconds), so two
 runs with the same inputs produce the same outputs message for message. In real time it is the
@@ -16,17 +18,15 @@ lockstep (``frames_stopped``).
 from __future__ import annotations
 
 import math
-from importlib import metadata
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot import params as paramdefs
+from autopilot import params as paramdefs, telemetry
 from autopilot.depth_hold import DepthHoldOutput as Command, Setpoint
 from autopilot.estimator import GroundTruthEstimator
-
-SIM, GCS = "sim", "gcs"
-SYSTEM_ID = 1
-COMPONENT_ID = mavlink.MAV_COMP_ID_AUTOPILOT1
+# COMPONENT_ID and USEC too: the process and replay take the autopilot's identity and clock unit from here.
+from autopilot.gcs import COMPONENT_ID, GCS, SIM, SYSTEM_ID, GcsProtocol, StatusText  # noqa: F401
+from autopilot.telemetry import USEC
 
 # ArduSub's custom_mode numbers (ArduSub/mode.h) so MAVProxy and QGroundControl name them.
 MANUAL, STABILIZE, ALT_HOLD, GUIDED, SURFACE = 19, 0, 2, 4, 9
@@ -34,59 +34,15 @@ MODE_NAMES = {MANUAL: "MANUAL", STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", GU
               SURFACE: "SURFACE"}
 DEPTH_MODES = (ALT_HOLD, GUIDED, SURFACE)
 
-USEC = 1_000_000
-MIN_INTERVAL_US = 2_000      # fastest stream: 500 Hz, the top of the supported control rates
 _UNUSED_CONTROLS = (0.0,) * 13   # HIL_ACTUATOR_CONTROLS channels 3..15
-
-# name -> (default interval in us or None = off, data-stream group of REQUEST_DATA_STREAM)
-STREAMS = {
-    "HEARTBEAT": (USEC, None),
-    "SYS_STATUS": (USEC, mavlink.MAV_DATA_STREAM_EXTENDED_STATUS),
-    "ATTITUDE": (USEC // 10, mavlink.MAV_DATA_STREAM_EXTRA1),
-    "LOCAL_POSITION_NED": (USEC // 5, mavlink.MAV_DATA_STREAM_POSITION),
-    "GLOBAL_POSITION_INT": (USEC // 5, mavlink.MAV_DATA_STREAM_POSITION),
-    "SCALED_PRESSURE": (USEC // 2, mavlink.MAV_DATA_STREAM_RAW_SENSORS),
-    "VFR_HUD": (USEC // 4, mavlink.MAV_DATA_STREAM_EXTRA2),
-    "SERVO_OUTPUT_RAW": (USEC // 5, mavlink.MAV_DATA_STREAM_RC_CHANNELS),
-    "NAMED_VALUE_FLOAT": (USEC // 10, mavlink.MAV_DATA_STREAM_EXTRA3),
-    "POSITION_TARGET_LOCAL_NED": (None, mavlink.MAV_DATA_STREAM_POSITION),
-}
-STREAM_IDS = {getattr(mavlink, f"MAVLINK_MSG_ID_{n}"): n for n in STREAMS}
-ONE_SHOT_IDS = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION",
-                mavlink.MAVLINK_MSG_ID_HOME_POSITION: "HOME_POSITION"}
-
-CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
-                | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
-SENSORS = (mavlink.MAV_SYS_STATUS_SENSOR_3D_GYRO | mavlink.MAV_SYS_STATUS_SENSOR_3D_ACCEL
-           | mavlink.MAV_SYS_STATUS_SENSOR_3D_MAG | mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE)
-
-# MAVFTP (https://mavlink.io/en/services/ftp.html): header layout and the codes we answer with.
-FTP_NAK, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 129, 7, 10
-FTP_OPEN_OPCODES = (3, 4, 6, 11)  # ListDirectory, OpenFileRO, CreateFile, OpenFileWO
 
 LOCAL_FRAMES = (mavlink.MAV_FRAME_LOCAL_NED,)
 GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
                  mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT)
 
 NEUTRAL = Command()   # fins centred, propeller stopped
-STATUSTEXT_LEN = 50
 PILOT_TIMEOUT_US = USEC  # real time: pilot input older than this is no input (ArduSub's failsafe: 1-3 s)
 AXIS_UNUSED = 32767      # MANUAL_CONTROL: INT16_MAX = axis not provided
-# POSITION_TARGET_LOCAL_NED echo: only z (depth) and yaw (heading) are targets; everything else ignored.
-TARGET_MASK = sum(getattr(mavlink, f"POSITION_TARGET_TYPEMASK_{a}_IGNORE")
-                  for a in ("X", "Y", "VX", "VY", "VZ", "AX", "AY", "AZ", "YAW_RATE"))
-
-
-def firmware_version() -> int:
-    """AUTOPILOT_VERSION.flight_sw_version: major << 24 | minor << 16 | patch << 8 | type (dev = 0)."""
-    try:
-        parts = (metadata.version("taipan-sitl").split(".") + ["0", "0"])[:3]
-        major, minor, patch = (int("".join(c for c in p if c.isdigit()) or 0) for p in parts)
-    except metadata.PackageNotFoundError:
-        major = minor = patch = 0
-    return (major << 24) | (minor << 16) | (patch << 8) | mavlink.FIRMWARE_VERSION_TYPE_DEV
 
 
 class AutopilotCore:
@@ -115,9 +71,9 @@ class AutopilotCore:
         self.law_errors = 0          # observations the control law refused (non-finite)
         self.link_errors = 0         # set by the process: malformed datagrams on both links
         self.loop_load_permille = 0  # set by the real-time process: work / period of the last tick
-        self.intervals = {n: d for n, (d, _) in STREAMS.items()}
-        self.next_due: dict[str, int] = {}
-        self._statustext_id = 0
+        self.schedule = telemetry.Schedule()
+        self._sim_heartbeat_due = 0  # clock of the next 1 Hz heartbeat on the sim link
+        self.statustext = StatusText()
         self.home: tuple | None = None
         self.pilot: tuple | None = None  # MANUAL: last MANUAL_CONTROL (x, z, r, clock_us)
         self._frames_lost = False    # reported that the SITL went quiet, not yet back
@@ -129,6 +85,8 @@ class AutopilotCore:
         # False: no GCS telemetry streams (a replay, which compares only the sim link: building them
         # only reads the state, and their schedule touches nothing else).
         self.gcs_telemetry = True
+        self.gcs = GcsProtocol(self)
+        self._builders = telemetry.builders(self)
 
     # ------------------------------------------------------------------ public entry points
     def handle_message(self, link: str, msg) -> list[tuple[str, object]]:
@@ -138,7 +96,7 @@ class AutopilotCore:
             return []
         if link == SIM:
             return self._handle_sim(msg, kind)
-        return self._handle_gcs(msg)
+        return self.gcs.handle(msg)
 
     def tick(self, now_us: int) -> list[tuple[str, object]]:
         """Real time: one scheduler deadline. Runs the control step on the latest observation."""
@@ -161,7 +119,7 @@ class AutopilotCore:
         if self._frames_lost:
             return []
         self._frames_lost = True
-        return self._text(mavlink.MAV_SEVERITY_WARNING, "no frames from the SITL for 1 s")
+        return self.text(mavlink.MAV_SEVERITY_WARNING, "no frames from the SITL for 1 s")
 
     def idle(self, sim_hello: bool = True) -> list[tuple[str, object]]:
         """No frames flowing (before the first, or the SITL went quiet): a heartbeat on each link.
@@ -180,7 +138,7 @@ class AutopilotCore:
 
     def _handle_sim(self, msg, kind: str) -> list:
         if kind == "STATUSTEXT":
-            return [(GCS, m) for m in self._statustext(msg.severity, f"SITL: {msg.text}")]
+            return self.text(msg.severity, f"SITL: {msg.text}")
         if kind != "HIL_SENSOR":
             self.estimator.update(msg)
             return []
@@ -197,7 +155,7 @@ class AutopilotCore:
         self._ticks_on_frame = 0
         if self._frames_lost:
             self._frames_lost = False
-            out += self._text(mavlink.MAV_SEVERITY_NOTICE, "frames from the SITL again")
+            out += self.text(mavlink.MAV_SEVERITY_NOTICE, "frames from the SITL again")
         obs = self.estimator.observation
         if self.home is None and obs is not None and obs.lat_e7 is not None:
             self.home = (obs.lat_e7, obs.lon_e7, obs.north, obs.east)
@@ -217,9 +175,9 @@ class AutopilotCore:
 
     def _sim_heartbeat(self) -> list:
         """1 Hz on the autopilot's clock: the SITL hears its autopilot even when it is disarmed."""
-        if self.clock_us < self.next_due.get("SIM_HEARTBEAT", 0):
+        if self.clock_us < self._sim_heartbeat_due:
             return []
-        self.next_due["SIM_HEARTBEAT"] = self.clock_us + USEC
+        self._sim_heartbeat_due = self.clock_us + USEC
         return [(SIM, self._heartbeat())]
 
     def _simulation_restarted(self) -> list:
@@ -227,14 +185,15 @@ class AutopilotCore:
         parameters, arming and setpoints stay, as on a vehicle whose simulator was restarted."""
         self.sensor_time_us = None
         self._next_tick_us = 0
-        self.next_due = {}
+        self.schedule.restart()
+        self._sim_heartbeat_due = 0
         self.home = None
         self._hold.reset()
-        return self._text(mavlink.MAV_SEVERITY_NOTICE, "simulation restarted at t = 0")
+        return self.text(mavlink.MAV_SEVERITY_NOTICE, "simulation restarted at t = 0")
 
     def _actuator_message(self, time_usec: int):
         return mavlink.MAVLink_hil_actuator_controls_message(
-            time_usec, self.controls, self._base_mode(), 1 if self.lockstep else 0)
+            time_usec, self.controls, telemetry.base_mode(self.armed), 1 if self.lockstep else 0)
 
     # ------------------------------------------------------------------ control
     def _control_step(self) -> list:
@@ -259,8 +218,7 @@ class AutopilotCore:
                 self.law_errors += 1
                 command = NEUTRAL
                 if self.law_errors == 1:
-                    out += [(GCS, m) for m in self._statustext(
-                        mavlink.MAV_SEVERITY_ERROR, f"control law refused observation: {exc}")]
+                    out += self.text(mavlink.MAV_SEVERITY_ERROR, f"control law refused observation: {exc}")
         self.command = command
         self.controls = self._normalise(command)
         return out
@@ -280,7 +238,7 @@ class AutopilotCore:
         return Command(delta_s=(500 - z) / 500 * fin_max, delta_r=-r / 1000 * fin_max,
                        rpm=x / 1000 * self.params.get("RPM_MAX"))
 
-    def _on_manual_control(self, msg):
+    def on_manual_control(self, msg):
         if msg.target not in (0, SYSTEM_ID):
             return []
         # INT16_MAX marks an axis the sender does not provide (MAVLink): neutral for it.
@@ -288,7 +246,7 @@ class AutopilotCore:
         z = 500 if msg.z == AXIS_UNUSED else msg.z
         r = 0 if msg.r == AXIS_UNUSED else msg.r
         if not (-1000 <= x <= 1000 and 0 <= z <= 1000 and -1000 <= r <= 1000):
-            return self._text(mavlink.MAV_SEVERITY_WARNING, f"manual control out of range: x {x} z {z} r {r}")
+            return self.text(mavlink.MAV_SEVERITY_WARNING, f"manual control out of range: x {x} z {z} r {r}")
         self.pilot = (x, z, r, self.clock_us)
         return []
 
@@ -330,90 +288,51 @@ class AutopilotCore:
         if same_controller:
             self._hold.set_state(state)
 
-    # ------------------------------------------------------------------ GCS link
-    def _handle_gcs(self, msg) -> list:
-        if getattr(msg, "target_system", 0) not in (0, SYSTEM_ID) \
-                or getattr(msg, "target_component", 0) not in (0, COMPONENT_ID):
-            return []
-        handler = getattr(self, f"_on_{msg.get_type().lower()}", None)
-        return handler(msg) if handler else []
-
-    def _on_param_request_list(self, msg):
-        return [(GCS, self._param_value(n)) for n in self.params.names]
-
-    def _on_param_request_read(self, msg):
-        if msg.param_index >= 0:
-            if msg.param_index >= len(self.params):
-                return self._text(mavlink.MAV_SEVERITY_WARNING, f"no parameter index {msg.param_index}")
-            return [(GCS, self._param_value(self.params.names[msg.param_index]))]
-        name = _param_name(msg.param_id)
-        if name not in self.params:
-            return self._text(mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}")
-        return [(GCS, self._param_value(name))]
-
-    def _on_param_set(self, msg):
-        name = _param_name(msg.param_id)
-        if name not in self.params:
-            return self._text(mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}")
-        try:
-            self.params.set(name, msg.param_value)
-        except ValueError as exc:
-            return [(GCS, self._param_value(name))] + self._text(mavlink.MAV_SEVERITY_WARNING, str(exc))
-        return [(GCS, self._param_value(name))]
-
-    def _param_value(self, name: str):
-        return mavlink.MAVLink_param_value_message(
-            name.encode(), self.params.get(name), mavlink.MAV_PARAM_TYPE_REAL32, len(self.params),
-            self.params.index(name))
-
-    def _on_set_mode(self, msg):
+    # ------------------------------------------------------------------ modes
+    def on_set_mode(self, msg):
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or msg.custom_mode not in MODE_NAMES:
-            return self._text(mavlink.MAV_SEVERITY_WARNING, f"mode {msg.custom_mode} refused")
+            return self.text(mavlink.MAV_SEVERITY_WARNING, f"mode {msg.custom_mode} refused")
         return self._set_mode(msg.custom_mode)
+
+    def command_set_mode(self, p):
+        """MAV_CMD_DO_SET_MODE: p = (base mode, custom mode, ...)."""
+        if not math.isfinite(p[0]) or not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED \
+                or p[1] not in MODE_NAMES:
+            return mavlink.MAV_RESULT_DENIED, []
+        return mavlink.MAV_RESULT_ACCEPTED, self._set_mode(int(p[1]))
 
     def _set_mode(self, mode: int) -> list:
         if mode == self.mode:
             return []
         self.mode = mode
         self._hold.reset()  # a mode entry must not reuse a switching term integrated for another law
-        return self._text(mavlink.MAV_SEVERITY_INFO, f"mode {MODE_NAMES[mode]}")
+        return self.text(mavlink.MAV_SEVERITY_INFO, f"mode {MODE_NAMES[mode]}")
 
-    def _on_ping(self, msg):
-        if msg.target_system != 0:  # a reply to someone's ping, not a request
-            return []
-        return [(GCS, mavlink.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
-                                                   msg.get_srcComponent()))]
+    # ------------------------------------------------------------------ arming
+    def command_arm(self, p):
+        """MAV_CMD_COMPONENT_ARM_DISARM: p[0] = 1 arms, 0 disarms."""
+        if p[0] not in (0.0, 1.0):
+            return mavlink.MAV_RESULT_DENIED, []
+        arm = p[0] == 1.0
+        out: list = []
+        if arm != self.armed:
+            self.armed = arm
+            self._hold.reset()
+            obs = self.estimator.observation
+            if arm:
+                self.heading_ref = obs.yaw if obs is not None else None
+            out = self.text(mavlink.MAV_SEVERITY_INFO, "armed" if arm else "disarmed")
+            if arm and self.start_when_armed and not self.sim_started:
+                out.append((SIM, self._heartbeat()))  # the SITL starts on hearing us
+        return mavlink.MAV_RESULT_ACCEPTED, out
 
-    def _on_request_data_stream(self, msg):
-        group = msg.req_stream_id
-        rate = msg.req_message_rate
-        for name, (default, stream_group) in STREAMS.items():
-            if stream_group is None or (group != mavlink.MAV_DATA_STREAM_ALL and group != stream_group):
-                continue
-            if not msg.start_stop:
-                self.intervals[name] = None
-            else:
-                self.intervals[name] = default if rate == 0 else max(MIN_INTERVAL_US, USEC // rate)
-            self.next_due.pop(name, None)
-        return []
-
-    def _on_file_transfer_protocol(self, msg):
-        payload = bytes(msg.payload)
-        seq = payload[0] | payload[1] << 8
-        session, opcode = payload[2], payload[3]
-        error = FTP_ERR_FILE_NOT_FOUND if opcode in FTP_OPEN_OPCODES else FTP_ERR_UNKNOWN_COMMAND
-        reply = bytes([(seq + 1) & 0xFF, ((seq + 1) >> 8) & 0xFF, session, FTP_NAK, 1, opcode, 0, 0,
-                       0, 0, 0, 0, error]).ljust(251, b"\0")
-        return [(GCS, mavlink.MAVLink_file_transfer_protocol_message(
-            0, msg.get_srcSystem(), msg.get_srcComponent(), list(reply)))]
-
-    # --- setpoints
-    def _on_set_position_target_local_ned(self, msg):
+    # ------------------------------------------------------------------ setpoints
+    def on_set_position_target_local_ned(self, msg):
         if msg.coordinate_frame not in LOCAL_FRAMES:
             return self._reject_setpoint(f"frame {msg.coordinate_frame} not supported")
         return self._setpoint(msg.type_mask, msg.z, msg.yaw)
 
-    def _on_set_position_target_global_int(self, msg):
+    def on_set_position_target_global_int(self, msg):
         if msg.coordinate_frame not in GLOBAL_FRAMES:
             return self._reject_setpoint(f"frame {msg.coordinate_frame} not supported")
         return self._setpoint(msg.type_mask, -msg.alt, msg.yaw)
@@ -444,239 +363,21 @@ class AutopilotCore:
         return depth
 
     def _reject_setpoint(self, why: str) -> list:
-        return self._text(mavlink.MAV_SEVERITY_WARNING, f"setpoint rejected: {why}")
+        return self.text(mavlink.MAV_SEVERITY_WARNING, f"setpoint rejected: {why}")
 
-    # --- commands
-    def _on_command_long(self, msg):
-        """COMMAND_LONG and COMMAND_INT alike: none of our commands takes a position (x, y, z)."""
-        p = (msg.param1, msg.param2, msg.param3, msg.param4)
-        handler = COMMAND_HANDLERS.get(msg.command)
-        out: list = []
-        if handler is None:
-            result = mavlink.MAV_RESULT_UNSUPPORTED
-        else:
-            result, out = handler(self, p)
-        ack = mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
-                                                  msg.get_srcComponent())
-        return out + [(GCS, ack)]
+    # ------------------------------------------------------------------ what the core says
+    def text(self, severity: int, text: str) -> list:
+        """A STATUSTEXT (chunked if long) for the GCS."""
+        return self.statustext.to_gcs(severity, text)
 
-    _on_command_int = _on_command_long
+    def build(self, name: str) -> list:
+        """The message(s) of a stream or request; [] if there is nothing to report yet."""
+        return self._builders[name]()
 
-    def _cmd_arm(self, p):
-        if p[0] not in (0.0, 1.0):
-            return mavlink.MAV_RESULT_DENIED, []
-        arm = p[0] == 1.0
-        out: list = []
-        if arm != self.armed:
-            self.armed = arm
-            self._hold.reset()
-            obs = self.estimator.observation
-            if arm:
-                self.heading_ref = obs.yaw if obs is not None else None
-            out = self._text(mavlink.MAV_SEVERITY_INFO, "armed" if arm else "disarmed")
-            if arm and self.start_when_armed and not self.sim_started:
-                out.append((SIM, self._heartbeat()))  # the SITL starts on hearing us
-        return mavlink.MAV_RESULT_ACCEPTED, out
+    def _heartbeat(self):
+        return telemetry.heartbeat(self.armed, self.mode)
 
-    def _cmd_set_mode(self, p):
-        if not math.isfinite(p[0]) or not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED \
-                or p[1] not in MODE_NAMES:
-            return mavlink.MAV_RESULT_DENIED, []
-        return mavlink.MAV_RESULT_ACCEPTED, self._set_mode(int(p[1]))
-
-    def _cmd_set_message_interval(self, p):
-        name = STREAM_IDS.get(_message_id(p[0]))
-        interval = p[1]
-        # MESSAGE_INTERVAL reports it as int32 microseconds: longer ones (35 min) cannot be said back.
-        if name is None or not math.isfinite(interval) or not -1 <= interval <= 2**31 - 1:
-            return mavlink.MAV_RESULT_DENIED, []
-        if interval == -1:
-            self.intervals[name] = None
-        elif interval == 0:
-            self.intervals[name] = STREAMS[name][0]
-        else:
-            self.intervals[name] = max(MIN_INTERVAL_US, int(interval))
-        self.next_due.pop(name, None)
-        return mavlink.MAV_RESULT_ACCEPTED, []
-
-    def _cmd_get_message_interval(self, p):
-        name = STREAM_IDS.get(_message_id(p[0]))
-        if name is None:
-            return mavlink.MAV_RESULT_DENIED, []
-        interval = self.intervals[name]
-        return mavlink.MAV_RESULT_ACCEPTED, [(GCS, mavlink.MAVLink_message_interval_message(
-            int(p[0]), -1 if interval is None else interval))]
-
-    def _cmd_request_message(self, p):
-        msg_id = _message_id(p[0])
-        name = STREAM_IDS.get(msg_id) or ONE_SHOT_IDS.get(msg_id)
-        messages = self._build(name) if name else []
-        if not messages:
-            return mavlink.MAV_RESULT_DENIED, []
-        return mavlink.MAV_RESULT_ACCEPTED, [(GCS, m) for m in messages]
-
-    def _cmd_capabilities(self, p):
-        return mavlink.MAV_RESULT_ACCEPTED, [(GCS, m) for m in self._build("AUTOPILOT_VERSION")]
-
-    def _cmd_home(self, p):
-        home = self._build("HOME_POSITION")
-        if not home:  # no frame yet: like ArduPilot without a position fix
-            return mavlink.MAV_RESULT_FAILED, []
-        return mavlink.MAV_RESULT_ACCEPTED, [(GCS, m) for m in home]
-
-    # ------------------------------------------------------------------ telemetry
     def _due_telemetry(self) -> list:
         if not self.gcs_telemetry:
             return []
-        out = []
-        now = self.clock_us
-        for name in STREAMS:
-            interval = self.intervals[name]
-            if interval is None:
-                continue
-            due = self.next_due.get(name, now)
-            if now < due:
-                continue
-            out += [(GCS, m) for m in self._build(name)]
-            due += interval
-            self.next_due[name] = due if due > now else now + interval  # late: no catch-up burst
-        return out
-
-    def _build(self, name: str) -> list:
-        """The message(s) for a stream or request; [] if there is nothing to report yet."""
-        builder = getattr(self, f"_msg_{name.lower()}")
-        return builder()
-
-    def _base_mode(self) -> int:
-        mode = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink.MAV_MODE_FLAG_HIL_ENABLED
-        return mode | mavlink.MAV_MODE_FLAG_SAFETY_ARMED if self.armed else mode
-
-    def _heartbeat(self):
-        state = mavlink.MAV_STATE_ACTIVE if self.armed else mavlink.MAV_STATE_STANDBY
-        return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_GENERIC,
-                                                 self._base_mode(), self.mode, state, 3)
-
-    def _msg_heartbeat(self):
-        return [self._heartbeat()]
-
-    @property
-    def _boot_ms(self) -> int:
-        return (self.clock_us // 1000) & 0xFFFFFFFF
-
-    def _msg_sys_status(self):
-        # No fence is present, so none is breached: the geofence health bit says so, as ArduPilot's
-        # does (MAVProxy announces "fence breach" on a SYS_STATUS without it).
-        health = (SENSORS if self.sensor is not None else 0) | mavlink.MAV_SYS_STATUS_GEOFENCE
-        return [mavlink.MAVLink_sys_status_message(
-            SENSORS, SENSORS, health, min(self.loop_load_permille, 1000), 0xFFFF, -1, -1, 0,
-            min(self.link_errors, 0xFFFF),
-            min(self.law_errors, 0xFFFF), 0, 0, 0)]
-
-    def _msg_attitude(self):
-        o = self.estimator.observation
-        if o is None:
-            return []
-        return [mavlink.MAVLink_attitude_message(self._boot_ms, o.roll, o.pitch, o.yaw, o.p, o.q, o.r)]
-
-    def _msg_local_position_ned(self):
-        o = self.estimator.observation
-        if o is None:
-            return []
-        return [mavlink.MAVLink_local_position_ned_message(self._boot_ms, o.north, o.east, o.depth, *o.vel_ned)]
-
-    def _msg_global_position_int(self):
-        o = self.estimator.observation
-        if o is None or o.lat_e7 is None:
-            return []
-        lat, lon = o.lat_e7, o.lon_e7
-        alt_mm = _int_clip(-o.depth * 1000.0, -2**31, 2**31 - 1)
-        vel = [_int_clip(v * 100.0, -32768, 32767) for v in o.vel_ned]
-        return [mavlink.MAVLink_global_position_int_message(
-            self._boot_ms, lat, lon, alt_mm, alt_mm, *vel, _heading_cdeg(o.yaw))]
-
-    def _msg_scaled_pressure(self):
-        s = self.sensor
-        if s is None or not math.isfinite(s.abs_pressure) or not math.isfinite(s.temperature):
-            return []
-        return [mavlink.MAVLink_scaled_pressure_message(
-            self._boot_ms, s.abs_pressure, 0.0, _int_clip(s.temperature * 100.0, -32768, 32767), 0)]
-
-    def _msg_vfr_hud(self):
-        o = self.estimator.observation
-        if o is None:
-            return []
-        throttle = _int_clip(100.0 * abs(self.controls[2]), 0, 100)
-        return [mavlink.MAVLink_vfr_hud_message(
-            o.u, math.hypot(o.vel_ned[0], o.vel_ned[1]), _heading_cdeg(o.yaw) // 100, throttle,
-            -o.depth, -o.vel_ned[2])]
-
-    def _msg_servo_output_raw(self):
-        pwm = [_int_clip(1500 + 500 * c, 1000, 2000) for c in self.controls[:3]]
-        return [mavlink.MAVLink_servo_output_raw_message(self.clock_us & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0, 0)]
-
-    def _msg_named_value_float(self):
-        return [mavlink.MAVLink_named_value_float_message(self._boot_ms, name.encode(), value)
-                for name, value in (("sigma", self.command.sigma), ("u", self.command.u),
-                                    ("z_ref", self.depth_ref), ("ds_cmd", self.command.delta_s))]
-
-    def _msg_position_target_local_ned(self):
-        yaw = self.heading_ref if self.heading_ref is not None else 0.0
-        return [mavlink.MAVLink_position_target_local_ned_message(
-            self._boot_ms, mavlink.MAV_FRAME_LOCAL_NED, TARGET_MASK, 0, 0, self.depth_ref, 0, 0, 0,
-            0, 0, 0, yaw, 0)]
-
-    def _msg_autopilot_version(self):
-        return [mavlink.MAVLink_autopilot_version_message(
-            CAPABILITIES, firmware_version(), 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 0, [0] * 18)]
-
-    def _msg_home_position(self):
-        """Home: where the first frame of the run found the vehicle, at the surface; nothing before."""
-        if self.home is None:
-            return []
-        lat, lon, north, east = self.home
-        return [mavlink.MAVLink_home_position_message(lat, lon, 0, north, east, 0, [1, 0, 0, 0], 0, 0, 0,
-                                                      self.clock_us)]
-
-    # ------------------------------------------------------------------ STATUSTEXT
-    def _text(self, severity: int, text: str) -> list:
-        return [(GCS, m) for m in self._statustext(severity, text)]
-
-    def _statustext(self, severity: int, text: str) -> list:
-        """One STATUSTEXT, or MAVLink 2 chunks (shared id, chunk_seq) for a text over 50 characters."""
-        data = text.encode("ascii", "replace")
-        if len(data) <= STATUSTEXT_LEN:
-            return [mavlink.MAVLink_statustext_message(severity, data, 0, 0)]
-        self._statustext_id = self._statustext_id % 0xFFFF + 1
-        chunks = [data[i:i + STATUSTEXT_LEN] for i in range(0, len(data), STATUSTEXT_LEN)]
-        return [mavlink.MAVLink_statustext_message(severity, c, self._statustext_id, i)
-                for i, c in enumerate(chunks)]
-
-
-COMMAND_HANDLERS = {
-    mavlink.MAV_CMD_COMPONENT_ARM_DISARM: AutopilotCore._cmd_arm,
-    mavlink.MAV_CMD_DO_SET_MODE: AutopilotCore._cmd_set_mode,
-    mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: AutopilotCore._cmd_set_message_interval,
-    mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: AutopilotCore._cmd_get_message_interval,
-    mavlink.MAV_CMD_REQUEST_MESSAGE: AutopilotCore._cmd_request_message,
-    mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: AutopilotCore._cmd_capabilities,
-    mavlink.MAV_CMD_GET_HOME_POSITION: AutopilotCore._cmd_home,
-}
-
-
-def _message_id(param: float) -> int:
-    """A message id carried in a float command parameter; -1 (no message) if it is not an integer."""
-    return int(param) if math.isfinite(param) and param == int(param) else -1
-
-
-def _param_name(param_id) -> str:
-    if isinstance(param_id, bytes):
-        param_id = param_id.decode("ascii", "replace")
-    return param_id.rstrip("\0")
-
-
-def _int_clip(value: float, lo: int, hi: int) -> int:
-    return int(max(lo, min(hi, round(value)))) if math.isfinite(value) else 0
-
-
-def _heading_cdeg(yaw: float) -> int:
-    return int(round(math.degrees(yaw) * 100.0)) % 36000
+        return [(GCS, m) for name in self.schedule.due(self.clock_us) for m in self._builders[name]()]

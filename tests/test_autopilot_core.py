@@ -582,7 +582,7 @@ def test_messages_for_another_system_are_ignored():
 
 def test_long_statustext_is_chunked():
     core = AutopilotCore()
-    msgs = core._statustext(mavlink.MAV_SEVERITY_INFO, "x" * 120)
+    msgs = [m for _, m in core.text(mavlink.MAV_SEVERITY_INFO, "x" * 120)]
     assert [m.chunk_seq for m in msgs] == [0, 1, 2] and len({m.id for m in msgs}) == 1 and msgs[0].id != 0
     assert "".join(m.text for m in msgs) == "x" * 120
 
