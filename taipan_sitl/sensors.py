@@ -1,0 +1,426 @@
+"""Sensor models: what TAIPAN's pressure sensor, IMU, magnetometer, thermometer and DVL would report.
+
+`SensorSuite(config, seed)` is called once per frame with the frame's time and the truth it needs and
+returns a `SensorSample`: the latest sample of every sensor and which sensors produced a new one at this
+frame. It knows nothing of MAVLink; the bit masks it reports follow HIL_SENSOR's `fields_updated` layout
+(docs/mavlink.md "Sim link") only so the process need not translate them.
+
+Sensor files (taipan_sitl/sensors/*.toml) are TOML data like vehicle files: every entry is
+``key = { value = ..., unit = "...", source = "..." }`` and loading is all-or-nothing, the first problem
+raising `SensorError` naming ``section.key``. docs/sensors.md gives the equations and the sources.
+
+Determinism: every sensor draws from its own PCG64 stream, spawned from `np.random.SeedSequence(seed)`
+in a fixed order, and consumes a fixed number of draws per sample whatever the truth (a DVL dropout still
+draws its velocity noise). So the same seed gives the same numbers bit for bit, and changing one
+sensor's rate or noise leaves every other sensor's numbers unchanged. Noise is drawn in blocks and kept
+as Python floats: the per-frame work is scalar arithmetic on floats.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from fractions import Fraction
+from pathlib import Path
+from typing import NamedTuple
+
+import numpy as np
+
+SENSOR_DIR = Path(__file__).with_name("sensors")
+DEFAULT_SENSORS = "default"
+USEC = 1_000_000
+
+# HIL_SENSOR fields_updated bits (docs/mavlink.md "Sim link"), as plain integers.
+ACCEL_BITS = 0x007          # xacc, yacc, zacc
+GYRO_BITS = 0x038           # xgyro, ygyro, zgyro
+MAG_BITS = 0x1C0            # xmag, ymag, zmag
+PRESSURE_BITS = 0x200 | 0x800   # abs_pressure and pressure_alt: one sensor, one sample
+TEMPERATURE_BITS = 0x1000
+
+# Entry kinds: "+" > 0, "0+" >= 0, "" any finite, "limit" any but NaN (inf switches a limit off),
+# "prob" in [0, 1], "vec3" three finite numbers, "bool" true/false.
+SCHEMA: dict[str, dict[str, str]] = {
+    "environment": {
+        "water_density": "+", "gravity": "+", "atmosphere_pa": "+", "mag_ned_gauss": "vec3",
+        "water_temperature_c": "", "seabed_depth": "limit",
+    },
+    "pressure": {
+        "rate_hz": "+", "port_lever_arm": "vec3", "noise_std": "0+", "bias": "", "bias_sigma": "0+",
+        "quantum": "0+",
+    },
+    "gyro": {
+        "rate_hz": "+", "noise_density": "0+", "bias": "vec3", "bias_sigma": "0+", "bias_random_walk": "0+",
+    },
+    "accel": {
+        "rate_hz": "+", "noise_density": "0+", "bias": "vec3", "bias_sigma": "0+",
+    },
+    "mag": {
+        "rate_hz": "+", "noise_std": "0+",
+    },
+    "temperature": {
+        "enabled": "bool", "rate_hz": "+", "noise_std": "0+",
+    },
+    "dvl": {
+        "rate_hz": "+", "noise_abs": "0+", "noise_prop": "0+", "min_altitude": "limit",
+        "max_altitude": "limit", "min_depth": "limit", "dropout_probability": "prob",
+    },
+}
+# The order streams are spawned in: fixed forever, so adding a sensor at the end changes no other stream.
+STREAMS = ("pressure", "gyro", "accel", "mag", "temperature", "dvl_noise", "dvl_dropout")
+BLOCK_SAMPLES = 1024        # samples of noise drawn at once per stream
+
+
+class SensorError(ValueError):
+    """A sensor file is missing, malformed or impossible; the message names the key."""
+
+
+@dataclass(frozen=True)
+class SensorConfig:
+    name: str
+    description: str
+    path: Path
+    params: dict[str, dict]           # section -> key -> value (float, bool or 3-tuple of floats)
+    units: dict[str, str] = field(repr=False)     # "section.key" -> unit
+    sources: dict[str, str] = field(repr=False)   # "section.key" -> source
+    sha256: str = ""                  # of the canonical (sorted JSON) content, for log metadata
+
+    def __getitem__(self, section: str) -> dict:
+        return self.params[section]
+
+
+def list_sensor_files() -> list[str]:
+    return sorted(p.stem for p in SENSOR_DIR.glob("*.toml"))
+
+
+def sensors_path(name_or_path: str | Path) -> Path:
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.parent != Path("."):
+        return candidate
+    return SENSOR_DIR / f"{name_or_path}.toml"
+
+
+def load_sensors(name_or_path: str | Path = DEFAULT_SENSORS) -> SensorConfig:
+    path = sensors_path(name_or_path)
+    if not path.is_file():
+        raise SensorError(f"no sensor file {path} (known: {', '.join(list_sensor_files())})")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise SensorError(f"{path}: not valid TOML: {exc}") from exc
+    return parse_sensors(data, path)
+
+
+def parse_sensors(data: dict, path: Path = Path("<memory>")) -> SensorConfig:
+    """Validate a parsed sensor document completely, then build the SensorConfig."""
+    for key in ("name", "description"):
+        if not isinstance(data.get(key), str) or not data[key].strip():
+            raise SensorError(f"{path}: '{key}' must be a non-empty string")
+    unknown = set(data) - set(SCHEMA) - {"name", "description"}
+    if unknown:
+        raise SensorError(f"{path}: unknown key '{sorted(unknown)[0]}'")
+    params, units, sources = {}, {}, {}
+    for section, keys in SCHEMA.items():
+        table = data.get(section)
+        if not isinstance(table, dict):
+            raise SensorError(f"{path}: missing section '{section}'")
+        extra = set(table) - set(keys)
+        if extra:
+            raise SensorError(f"{path}: unknown key '{section}.{sorted(extra)[0]}'")
+        params[section] = {}
+        for key, kind in keys.items():
+            value, unit, source = _parse_entry(table, section, key, kind, path)
+            params[section][key] = value
+            units[f"{section}.{key}"], sources[f"{section}.{key}"] = unit, source
+    dvl = params["dvl"]
+    if not dvl["min_altitude"] < dvl["max_altitude"]:
+        raise SensorError(f"{path}: 'dvl.max_altitude' must exceed dvl.min_altitude "
+                          f"({dvl['max_altitude']} <= {dvl['min_altitude']})")
+    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
+    return SensorConfig(name=data["name"], description=data["description"], path=path, params=params,
+                        units=units, sources=sources, sha256=hashlib.sha256(canonical.encode()).hexdigest())
+
+
+def _number(value, where: str, allow_inf: bool = False) -> float:
+    # bool is an int subclass in Python; a true/false here is a typo, not a number.
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise SensorError(f"{where}: value must be a number, got {type(value).__name__}")
+    value = float(value)
+    if math.isnan(value) or (math.isinf(value) and not allow_inf):
+        raise SensorError(f"{where}: value must be finite, got {value}")
+    return value
+
+
+def _parse_entry(table: dict, section: str, key: str, kind: str, path: Path):
+    where = f"{path}: '{section}.{key}'"
+    if key not in table:
+        raise SensorError(f"{where} is missing")
+    entry = table[key]
+    if not isinstance(entry, dict) or set(entry) - {"value", "unit", "source"}:
+        raise SensorError(f"{where} must be a table {{ value = ..., unit = \"...\", source = \"...\" }}")
+    if "value" not in entry:
+        raise SensorError(f"{where}: 'value' is missing")
+    raw = entry["value"]
+    if kind == "bool":
+        if not isinstance(raw, bool):
+            raise SensorError(f"{where}: value must be true or false, got {type(raw).__name__}")
+        value = raw
+    elif kind == "vec3":
+        if not isinstance(raw, list) or len(raw) != 3:
+            raise SensorError(f"{where}: value must be a list of 3 numbers")
+        value = tuple(_number(v, where) for v in raw)
+    else:
+        value = _number(raw, where, allow_inf=(kind == "limit"))
+        if kind == "+" and value <= 0.0:
+            raise SensorError(f"{where}: value must be positive, got {value}")
+        if kind == "0+" and value < 0.0:
+            raise SensorError(f"{where}: value must be >= 0, got {value}")
+        if kind == "prob" and not 0.0 <= value <= 1.0:
+            raise SensorError(f"{where}: value must be a probability in [0, 1], got {value}")
+    for text_key in ("unit", "source"):
+        if not isinstance(entry.get(text_key), str) or not entry[text_key].strip():
+            raise SensorError(f"{where}: '{text_key}' must be a non-empty string")
+    return value, entry["unit"], entry["source"]
+
+
+class SensorSample(NamedTuple):
+    """The latest sample of every sensor at one frame (SI units, body FRD axes; magnetic field in gauss).
+
+    `updated` has the HIL_SENSOR fields_updated bits of the sensors that sampled at this frame; the
+    others repeat their last sample. The DVL is not in HIL_SENSOR: `dvl_updated` says it sampled,
+    `dvl_valid` that it had bottom lock (else its velocity is NaN)."""
+    time_usec: int
+    updated: int
+    accel: tuple            # specific force, m/s^2
+    gyro: tuple             # body rates, rad/s
+    mag: tuple              # field in body axes, gauss
+    pressure_pa: float      # absolute pressure at the port
+    pressure_depth: float   # (pressure - atmosphere) / (rho g): the port's depth as the sensor says, m
+    temperature_c: float    # NaN when the thermometer is disabled
+    dvl_updated: bool
+    dvl_valid: bool
+    dvl_velocity: tuple     # velocity over the ground, body axes, m/s; NaN without lock
+    dvl_sigma: float        # per-axis standard deviation of this sample's noise, m/s
+
+
+def _draws(seed: np.random.SeedSequence, per_sample: int, uniform: bool = False):
+    """One sensor's noise: an endless iterator of per-sample lists of `per_sample` standard normal (or
+    uniform [0, 1)) draws, drawn BLOCK_SAMPLES samples at a time; next() on it is the cheap path."""
+    gen = np.random.Generator(np.random.PCG64(seed))
+    shape = (BLOCK_SAMPLES, per_sample)
+    while True:
+        yield from (gen.random(shape) if uniform else gen.standard_normal(shape)).tolist()
+
+
+def _turn_on(seed: np.random.SeedSequence, n: int) -> list[float]:
+    """Draws made once (turn-on biases), from a stream of their own spawned from the sensor's."""
+    return np.random.Generator(np.random.PCG64(seed)).standard_normal(n).tolist()
+
+
+class _Clock:
+    """A sample clock from the integer time: tick k = floor(t * rate / 1e6), exact in integers.
+
+    A sensor samples at the first frame of each new tick; `next_us` (the first time of the next tick)
+    lets a frame with nothing due cost one comparison. Sensors of the same rate share one clock."""
+
+    def __init__(self, rate_hz: float):
+        rate = Fraction(rate_hz).limit_denominator(1_000_000)
+        self._num, self._den = rate.numerator, rate.denominator * USEC
+        self.rate_hz = rate_hz
+        self.last: int | None = None
+        self.next_us = -(1 << 62)       # the first frame always samples
+        self.steps = 0                  # sample periods elapsed at this frame (0: no new sample)
+
+    def advance(self, time_usec: int) -> int:
+        """Sample periods elapsed since the last sample (the first sample counts 1); call when
+        time_usec >= next_us."""
+        k = (time_usec * self._num) // self._den
+        n = 1 if self.last is None else k - self.last
+        self.last = k
+        self.next_us = -((-(k + 1) * self._den) // self._num)   # ceil((k + 1) / rate)
+        return n
+
+
+class SensorSuite:
+    """Every sensor of one vehicle, sampled on its own clock. See the module docstring and docs/sensors.md."""
+
+    def __init__(self, config: SensorConfig, seed: int):
+        p = config.params
+        self.config = config
+        env = p["environment"]
+        self._rho_g = env["water_density"] * env["gravity"]
+        self._atm = env["atmosphere_pa"]
+        self._mag_ned = env["mag_ned_gauss"]
+        self._water_t = env["water_temperature_c"]
+        self._seabed = env["seabed_depth"]
+        clocks: dict[float, _Clock] = {}
+
+        def clock(rate_hz: float) -> _Clock:
+            return clocks.setdefault(rate_hz, _Clock(rate_hz))
+
+        seeds = np.random.SeedSequence(seed).spawn(len(STREAMS))
+        st = dict(zip(STREAMS, seeds))
+
+        pr = p["pressure"]
+        self._p_clock = clock(pr["rate_hz"])
+        p_noise, p_bias = st["pressure"].spawn(2)
+        self._p_draws = _draws(p_noise, 1)
+        self._p_lever = pr["port_lever_arm"]
+        self._p_noise = pr["noise_std"]
+        self._p_bias = pr["bias"] + pr["bias_sigma"] * _turn_on(p_bias, 1)[0]
+        self._p_quantum = pr["quantum"]
+        # Noiseless sensors return the truth itself, not truth + 0.0 (which turns -0.0 into 0.0).
+        self._p_exact = self._p_noise == 0.0 and self._p_bias == 0.0 and self._p_quantum == 0.0
+
+        g = p["gyro"]
+        self._g_clock = clock(g["rate_hz"])
+        # Kalibr's discrete IMU model: white sigma_d = density * sqrt(rate); random-walk step
+        # sigma_b * sqrt(dt) per sample period elapsed.
+        self._g_sigma = g["noise_density"] * math.sqrt(g["rate_hz"])
+        self._g_walk = g["bias_random_walk"] / math.sqrt(g["rate_hz"])
+        g_noise, g_bias = st["gyro"].spawn(2)
+        self._g_draws = _draws(g_noise, 6)
+        self._g_bias = [b + g["bias_sigma"] * n for b, n in zip(g["bias"], _turn_on(g_bias, 3))]
+        self._g_exact = self._g_sigma == 0.0 and self._g_walk == 0.0 and not any(self._g_bias)
+
+        a = p["accel"]
+        self._a_clock = clock(a["rate_hz"])
+        self._a_sigma = a["noise_density"] * math.sqrt(a["rate_hz"])
+        a_noise, a_bias = st["accel"].spawn(2)
+        self._a_draws = _draws(a_noise, 3)
+        self._a_bias = tuple(b + a["bias_sigma"] * n for b, n in zip(a["bias"], _turn_on(a_bias, 3)))
+        self._a_exact = self._a_sigma == 0.0 and not any(self._a_bias)
+
+        m = p["mag"]
+        self._m_clock = clock(m["rate_hz"])
+        self._m_sigma = m["noise_std"]
+        self._m_draws = _draws(st["mag"], 3)
+
+        t = p["temperature"]
+        self._t_enabled = t["enabled"]
+        self._t_clock = clock(t["rate_hz"])
+        self._t_sigma = t["noise_std"]
+        self._t_draws = _draws(st["temperature"], 1)
+
+        d = p["dvl"]
+        self._d_clock = clock(d["rate_hz"])
+        self._d_abs, self._d_prop = d["noise_abs"], d["noise_prop"]
+        self._d_min_alt, self._d_max_alt = d["min_altitude"], d["max_altitude"]
+        self._d_min_depth = d["min_depth"]
+        self._d_dropout = d["dropout_probability"]
+        self._d_draws = _draws(st["dvl_noise"], 3)
+        self._d_drop_draws = _draws(st["dvl_dropout"], 1, uniform=True)
+
+        self._clocks = tuple(clocks.values())
+        nan3 = (math.nan, math.nan, math.nan)
+        self._accel = self._gyro = self._mag = self._dvl_v = nan3
+        self._pressure = self._pressure_depth = self._temp = math.nan
+        self._dvl_valid, self._dvl_sigma = False, math.nan
+
+    @property
+    def gyro_bias(self) -> tuple:
+        """The gyro's bias now (rad/s): for tests and logging, not for the autopilot."""
+        return tuple(self._g_bias)
+
+    def sample(self, time_usec: int, quat, rates, specific_force, depth: float, velocity,
+               altitude: float | None = None) -> SensorSample:
+        """The sensors at frame time `time_usec` (integer us, non-decreasing).
+
+        quat: (w, x, y, z) body -> NED; rates: (p, q, r) rad/s; specific_force: body m/s^2 (level at
+        rest (0, 0, -g)); depth: depth of the body origin the lever arms start from (m, down);
+        velocity: body velocity over the ground (m/s); altitude above the seabed (m), or None for
+        environment.seabed_depth - depth. Pass tuples or lists of floats: numpy scalars are slower."""
+        updated = 0
+        for c in self._clocks:
+            c.steps = c.advance(time_usec) if time_usec >= c.next_us else 0
+
+        if self._a_clock.steps:
+            if self._a_exact:
+                self._accel = tuple(specific_force)
+            else:
+                n0, n1, n2 = next(self._a_draws)
+                s, b, fx, fy, fz = self._a_sigma, self._a_bias, *specific_force
+                self._accel = (fx + b[0] + s * n0, fy + b[1] + s * n1, fz + b[2] + s * n2)
+            updated |= ACCEL_BITS
+
+        steps = self._g_clock.steps
+        if steps:
+            if self._g_exact:
+                self._gyro = tuple(rates)
+            else:
+                n0, n1, n2, w0, w1, w2 = next(self._g_draws)
+                bias = self._g_bias
+                walk = self._g_walk * math.sqrt(steps)     # steps > 1 when frames are slower than the gyro
+                bias[0] += walk * w0
+                bias[1] += walk * w1
+                bias[2] += walk * w2
+                s, p, q, r = self._g_sigma, *rates
+                self._gyro = (p + bias[0] + s * n0, q + bias[1] + s * n1, r + bias[2] + s * n2)
+            updated |= GYRO_BITS
+
+        if self._m_clock.steps:
+            w, x, y, z = quat
+            mn, me, md = self._mag_ned
+            # body = R^T ned, R (body -> NED) as taipan_sitl.process.rotation_body_to_ned builds it.
+            bx = (1 - 2 * (y * y + z * z)) * mn + 2 * (x * y + w * z) * me + 2 * (x * z - w * y) * md
+            by = 2 * (x * y - w * z) * mn + (1 - 2 * (x * x + z * z)) * me + 2 * (y * z + w * x) * md
+            bz = 2 * (x * z + w * y) * mn + 2 * (y * z - w * x) * me + (1 - 2 * (x * x + y * y)) * md
+            if self._m_sigma:
+                n0, n1, n2 = next(self._m_draws)
+                s = self._m_sigma
+                self._mag = (bx + s * n0, by + s * n1, bz + s * n2)
+            else:
+                self._mag = (bx, by, bz)
+            updated |= MAG_BITS
+
+        if self._p_clock.steps:
+            w, x, y, z = quat
+            lx, ly, lz = self._p_lever
+            # Third row of R (body -> NED): the down component of the port's lever arm.
+            port_depth = depth + (2.0 * (x * z - w * y) * lx + 2.0 * (y * z + w * x) * ly
+                                  + (1.0 - 2.0 * (x * x + y * y)) * lz)
+            if port_depth < 0.0:
+                port_depth = 0.0                      # out of the water: the atmosphere
+            pa = self._atm + self._rho_g * port_depth
+            if self._p_exact:
+                self._pressure_depth = port_depth     # not (pa - atm) / rho g: that rounds
+            else:
+                (n0,) = next(self._p_draws)
+                pa += self._p_bias + self._p_noise * n0
+                if self._p_quantum > 0.0:
+                    pa = round(pa / self._p_quantum) * self._p_quantum
+                self._pressure_depth = (pa - self._atm) / self._rho_g
+            self._pressure = pa
+            updated |= PRESSURE_BITS
+
+        if self._t_enabled and self._t_clock.steps:
+            if self._t_sigma:
+                (n0,) = next(self._t_draws)
+                self._temp = self._water_t + self._t_sigma * n0
+            else:
+                self._temp = self._water_t
+            updated |= TEMPERATURE_BITS
+
+        dvl_updated = self._d_clock.steps > 0
+        if dvl_updated:
+            n0, n1, n2 = next(self._d_draws)
+            (u,) = next(self._d_drop_draws)
+            alt = self._seabed - depth if altitude is None else altitude
+            vx, vy, vz = velocity
+            lock = (depth >= self._d_min_depth and self._d_min_alt <= alt <= self._d_max_alt
+                    and u >= self._d_dropout)
+            if lock:
+                # Proportional and absolute parts are independent, so their variances add.
+                sd = math.hypot(self._d_abs, self._d_prop * math.sqrt(vx * vx + vy * vy + vz * vz))
+                self._dvl_v = (vx + sd * n0, vy + sd * n1, vz + sd * n2) if sd else (vx, vy, vz)
+                self._dvl_sigma = sd
+            else:
+                self._dvl_v = (math.nan, math.nan, math.nan)
+                self._dvl_sigma = math.nan
+            self._dvl_valid = lock
+
+        return SensorSample(time_usec, updated, self._accel, self._gyro, self._mag, self._pressure,
+                            self._pressure_depth, self._temp if self._t_enabled else math.nan,
+                            dvl_updated, self._dvl_valid, self._dvl_v, self._dvl_sigma)
+
