@@ -219,27 +219,22 @@ def _turn_on(seed: np.random.SeedSequence, n: int) -> list[float]:
 
 
 class _Clock:
-    """A sample clock from the integer time: tick k = floor(t * rate / 1e6), exact in integers.
+    """A sample clock on the integer time: tick k = floor(t * rate / 1e6), exact in integers (no drift).
 
-    A sensor samples at the first frame of each new tick; `next_us` (the first time of the next tick)
-    lets a frame with nothing due cost one comparison. Sensors of the same rate share one clock."""
+    A sensor samples at the first frame of each new tick. `next_us`, the first time of the next tick,
+    makes a frame with nothing due one comparison; `steps` is the sample periods elapsed at this frame
+    (0: nothing new; the first sample counts 1). SensorSuite.sample advances the clocks (inline: it is
+    the per-frame path), and sensors of the same rate share one clock."""
+
+    __slots__ = ("rate_hz", "num", "den", "last", "next_us", "steps")
 
     def __init__(self, rate_hz: float):
         rate = Fraction(rate_hz).limit_denominator(1_000_000)
-        self._num, self._den = rate.numerator, rate.denominator * USEC
         self.rate_hz = rate_hz
+        self.num, self.den = rate.numerator, rate.denominator * USEC
         self.last: int | None = None
         self.next_us = -(1 << 62)       # the first frame always samples
-        self.steps = 0                  # sample periods elapsed at this frame (0: no new sample)
-
-    def advance(self, time_usec: int) -> int:
-        """Sample periods elapsed since the last sample (the first sample counts 1); call when
-        time_usec >= next_us."""
-        k = (time_usec * self._num) // self._den
-        n = 1 if self.last is None else k - self.last
-        self.last = k
-        self.next_us = -((-(k + 1) * self._den) // self._num)   # ceil((k + 1) / rate)
-        return n
+        self.steps = 0
 
 
 class SensorSuite:
@@ -333,7 +328,13 @@ class SensorSuite:
         environment.seabed_depth - depth. Pass tuples or lists of floats: numpy scalars are slower."""
         updated = 0
         for c in self._clocks:
-            c.steps = c.advance(time_usec) if time_usec >= c.next_us else 0
+            if time_usec >= c.next_us:
+                k = time_usec * c.num // c.den
+                c.steps = 1 if c.last is None else k - c.last
+                c.last = k
+                c.next_us = -((-(k + 1) * c.den) // c.num)       # ceil((k + 1) / rate), in us
+            else:
+                c.steps = 0
 
         if self._a_clock.steps:
             if self._a_exact:
