@@ -314,9 +314,9 @@ class SensorSuite:
         self._dvl_valid, self._dvl_sigma = False, math.nan
 
     @property
-    def gyro_bias(self) -> tuple:
-        """The gyro's bias now (rad/s): for tests and logging, not for the autopilot."""
-        return tuple(self._g_bias)
+    def biases(self) -> dict:
+        """The biases now (SI; the gyro's walks): for tests and logging, not for the autopilot."""
+        return {"pressure": self._p_bias, "gyro": tuple(self._g_bias), "accel": self._a_bias}
 
     def sample(self, time_usec: int, quat, rates, specific_force, depth: float, velocity,
                altitude: float | None = None) -> SensorSample:
@@ -363,10 +363,12 @@ class SensorSuite:
         if self._m_clock.steps:
             w, x, y, z = quat
             mn, me, md = self._mag_ned
-            # body = R^T ned, R (body -> NED) as taipan_sitl.process.rotation_body_to_ned builds it.
-            bx = (1 - 2 * (y * y + z * z)) * mn + 2 * (x * y + w * z) * me + 2 * (x * z - w * y) * md
-            by = 2 * (x * y - w * z) * mn + (1 - 2 * (x * x + z * z)) * me + 2 * (y * z + w * x) * md
-            bz = 2 * (x * z + w * y) * mn + 2 * (y * z - w * x) * me + (1 - 2 * (x * x + y * y)) * md
+            # body = R^T m = m - w t + u x t with u = (x, y, z), t = 2 u x m: the conjugate rotation,
+            # fewer operations than forming R.
+            tx, ty, tz = 2.0 * (y * md - z * me), 2.0 * (z * mn - x * md), 2.0 * (x * me - y * mn)
+            bx = mn - w * tx + (y * tz - z * ty)
+            by = me - w * ty + (z * tx - x * tz)
+            bz = md - w * tz + (x * ty - y * tx)
             if self._m_sigma:
                 n0, n1, n2 = next(self._m_draws)
                 s = self._m_sigma

@@ -97,13 +97,13 @@ def test_accelerometer_noise_std_and_constant_bias():
     np.testing.assert_allclose(err.std(axis=0, ddof=1), sigma, rtol=0.03)
     # The bias is one draw per run: every sample carries the same offset.
     bias = err.mean(axis=0)
-    assert np.all(np.abs(bias - np.array(suite._a_bias)) < 5 * sigma / math.sqrt(len(err)))
+    assert np.all(np.abs(bias - np.array(suite.biases["accel"])) < 5 * sigma / math.sqrt(len(err)))
     assert np.all(np.abs(bias) < 5 * a["bias_sigma"])
 
 
 def test_turn_on_biases_spread_as_configured_over_seeds():
     cfg = sn.load_sensors("default")
-    biases = np.array([sn.SensorSuite(cfg, seed)._a_bias for seed in range(600)])
+    biases = np.array([sn.SensorSuite(cfg, seed).biases["accel"] for seed in range(600)])
     np.testing.assert_allclose(biases.std(axis=0, ddof=1), cfg["accel"]["bias_sigma"], rtol=0.12)
     np.testing.assert_allclose(biases.mean(axis=0), 0.0, atol=4 * cfg["accel"]["bias_sigma"] / math.sqrt(600))
 
@@ -131,7 +131,7 @@ def test_gyro_bias_random_walk_grows_as_sqrt_t(gyro_rate):
         increments = np.diff(steps, axis=0).ravel()
         expected = 1e-3 * math.sqrt(lag * FRAME_US / 1e6)
         assert increments.std(ddof=1) == pytest.approx(expected, rel=0.12), lag
-    assert suite.gyro_bias == tuple(bias[-1])
+    assert suite.biases["gyro"] == tuple(bias[-1])
 
 
 def test_pressure_quantised_to_the_resolution_with_the_configured_noise():
@@ -145,7 +145,8 @@ def test_pressure_quantised_to_the_resolution_with_the_configured_noise():
     # Uniform rounding error adds quantum^2 / 12 to the variance.
     expected = math.sqrt(p["noise_std"] ** 2 + p["quantum"] ** 2 / 12)
     assert values.std(ddof=1) == pytest.approx(expected, rel=0.05)
-    assert values.mean() - truth == pytest.approx(suite._p_bias, abs=1.0 + 5 * expected / math.sqrt(len(values)))
+    offset = values.mean() - truth
+    assert offset == pytest.approx(suite.biases["pressure"], abs=5 * expected / math.sqrt(len(values)))
     depths = np.array([s.pressure_depth for s in samples])
     np.testing.assert_allclose(depths, (values - 101325.0) / (1025.0 * 9.80665))
 
