@@ -1,0 +1,418 @@
+"""The state estimator from the vehicle's own sensors: HIL_SENSOR (IMU, magnetometer, pressure) and the
+DVL (an ODOMETRY in MAV_FRAME_BODY_FRD). The simulator's truth ODOMETRY (MAV_FRAME_LOCAL_NED) is ignored.
+
+Two small filters, on Python floats (equations and every default's source: docs/estimator.md):
+
+- attitude: a Mahony complementary filter (explicit complementary filter on SO(3)) with gyro-bias
+  integration. The accelerometer corrects roll and pitch, after the centripetal term omega x v is taken
+  off (v from the DVL or the cruise speed); the magnetometer corrects only the heading, about the Earth
+  vertical, so a magnetic disturbance cannot tilt the estimate. Rates are the gyro minus the bias.
+- depth: a 3-state Kalman filter [depth, down velocity, accelerometer down bias], driven by the specific
+  force rotated to NED plus g, corrected by the pressure depth (the port's lever arm taken off with the
+  estimated attitude) and by the DVL's down velocity. Body heave w follows from the down velocity, the
+  attitude and the surge (DVL, else its last value, else the cruise speed).
+
+Why hand-written rather than the `ahrs` package: its Mahony costs about ten times this whole update per
+sample (numpy on 3-vectors; figures in benchmarks/README.md), replays step thousands of frames a second,
+and it has neither a heading-only magnetometer correction nor a bias read-out for the rates.
+
+Same interface as ``GroundTruthEstimator``: ``update(msg) -> bool``, ``observation``, ``rejected``. A
+message with a non-finite or out-of-range value it would use, an absurd timestamp or a malformed DVL is
+counted in ``rejected`` and changes nothing. Deterministic: the state is a pure function of the messages;
+``get_state``/``set_state``/``reset`` save and restore all of it.
+"""
+from __future__ import annotations
+
+import math
+from typing import Mapping
+
+from autopilot.estimator import Observation, euler_from_quaternion
+
+USEC = 1_000_000
+
+# --- environment: the same figures as the simulator's (docs/mavlink.md "Sim link") -------------------
+GRAVITY = 9.80665                  # m/s^2, standard gravity
+SEAWATER_DENSITY = 1025.0          # kg/m^3, DESIGN §2
+ATMOSPHERE_PA = 101325.0           # standard sea-level pressure
+PORT_LEVER_ARM = (0.0, 0.0, -0.125)  # m, pressure port in body axes from the CG: on top of the hull
+# Declination near Montpellier (WMM-2020: field N 0.239, E 0.006 gauss -> atan2 = 1.44 deg east).
+DECLINATION_RAD = math.atan2(0.006, 0.239)
+CRUISE_SPEED = 1.0                 # m/s, paper §II.B u0 (the autopilot's SPD_CRUISE default)
+
+# --- sensor figures (the class of MEMS IMU / pressure sensor / DVL the sim-link sensors stand for) ------
+GYRO_NOISE_DENSITY = math.radians(0.014)   # rad/s/sqrt(Hz) (0.014 dps/sqrt(Hz))
+ACCEL_NOISE_DENSITY = 230e-6 * GRAVITY     # m/s^2/sqrt(Hz): the top of the 150-230 ug/sqrt(Hz) range
+PRESSURE_SIGMA_PA = 100.0          # 1 mbar rms, the top of the 0.2-1 mbar range: 1 cm of sea water
+DVL_SIGMA_FLOOR = 0.001            # m/s, DVL noise 1 mm/s + 1 % of the speed rms
+DVL_SIGMA_FRACTION = 0.01
+
+# --- filter tuning ----------------------------------------------------------------------------------
+# Tilt and heading: a gyro bias b leaves a steady attitude error b / KP before the integrator has learnt
+# it, and the vehicle's own acceleration (what omega x v does not explain: surge changes, small in a
+# depth manoeuvre at constant propeller speed) errs by a_motion / g through KP. The gyro's noise
+# (0.014 dps/sqrt(Hz)) is not the limit at any KP here: its random walk is 0.04 deg after 10 s. So KP is
+# as high as the motion allows: 0.5 rad/s (2 s time constant). On the model's 0 -> 2 m dive with a 0.17
+# dps gyro bias, KP = 0.1 / 0.2 / 0.5 / 1.0 gave 1.0 / 0.33 / 0.06 / 0.06 deg rms pitch error
+# (tests/test_navigation.py's data): above 0.5 nothing is gained and the accelerometer's noise and the
+# motion get more weight. KI = KP^2 / 4 puts the linearised error loop (s^2 + KP s + KI) at a double pole
+# -KP/2: the bias is learnt in a few seconds without overshoot.
+KP_ACC = 0.5                       # rad/s
+KP_MAG = 0.5                       # rad/s: heading, same bandwidth
+KI = KP_ACC * KP_ACC / 4.0         # rad/s^2
+# Alignment: for the first ALIGN_S of data the gains are higher (0.5 s time constant) and the bias frozen
+# (an integrator fed a large initial error would wind up), so a wrong initial attitude is pulled in fast.
+KP_ALIGN = 2.0
+ALIGN_S = 5.0
+BIAS_MAX = math.radians(5.0)       # rad/s: |bias| bound (MEMS gyro turn-on bias is within +-2 dps)
+# Vertical filter process noise: accelerometer white noise (PSD = density^2) on the down velocity, and a
+# bias random walk of 1e-4 m/s^2/sqrt(s) (0.01 mg/sqrt(s): a MEMS accelerometer's bias instability of
+# ~0.04 mg reached in tens of seconds).
+ACCEL_PSD = ACCEL_NOISE_DENSITY ** 2
+BIAS_PSD = 1e-4 ** 2
+# Initial uncertainty: vertical velocity unknown within 0.5 m/s (half the cruise speed), accelerometer
+# bias within 0.05 m/s^2 (5 mg, a MEMS turn-on bias).
+P0_VD, P0_BIAS = 0.5 ** 2, 0.05 ** 2
+# Attitude uncertainty (rad) that the DVL's rotation to NED inherits: 0.5 deg, the tilt error budget.
+ATTITUDE_SIGMA = math.radians(0.5)
+
+# --- what the sensors can report (beyond it, a value is a fault, not a measurement) -------------------
+ACCEL_RANGE = 16.0 * GRAVITY       # +-16 g, a MEMS IMU's widest range
+GYRO_RANGE = math.radians(2000.0)  # +-2000 dps
+MAG_RANGE = 16.0                   # gauss, a MEMS magnetometer's widest range
+PRESSURE_RANGE_HPA = (300.0, 31000.0)  # 0.3 bar (no vacuum under water) .. 30 bar (a 300 m sensor)
+DVL_RANGE = 10.0                   # m/s
+MAX_GAP_US = USEC                  # a timestamp jumping further than 1 s is absurd at 10-1000 Hz
+
+# HIL_SENSOR fields_updated bits (docs/mavlink.md "Sim link").
+ACCEL_BITS, GYRO_BITS, MAG_BITS, PRESSURE_BIT = 0x007, 0x038, 0x1C0, 0x200
+FRAME_BODY_FRD, FRAME_LOCAL_NED = 12, 1   # MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_NED
+
+
+def _quat_multiply_exp(q, wx, wy, wz, dt):
+    """q (x) exp(omega dt / 2): exact rotation at a constant body rate over dt, renormalised."""
+    qw, qx, qy, qz = q
+    rate = math.sqrt(wx * wx + wy * wy + wz * wz)
+    half = 0.5 * rate * dt
+    if half > 1e-9:
+        s = math.sin(half) / rate
+        c = math.cos(half)
+    else:
+        s, c = 0.5 * dt, 1.0
+    dw, dx, dy, dz = c, wx * s, wy * s, wz * s
+    nw = qw * dw - qx * dx - qy * dy - qz * dz
+    nx = qw * dx + qx * dw + qy * dz - qz * dy
+    ny = qw * dy - qx * dz + qy * dw + qz * dx
+    nz = qw * dz + qx * dy - qy * dx + qz * dw
+    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
+    return (nw / n, nx / n, ny / n, nz / n)
+
+
+def _down_row(q):
+    """Third row of R(q) (body -> NED): the body components of the Earth's down axis."""
+    qw, qx, qy, qz = q
+    return (2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
+
+
+def _quat_from_euler(roll, pitch, yaw):
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
+            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
+
+
+def _heading_of_field(q, mx, my, mz):
+    """Heading of the horizontal field rotated to NED by q (rad from north)."""
+    qw, qx, qy, qz = q
+    n = (1 - 2 * (qy * qy + qz * qz)) * mx + 2 * (qx * qy - qw * qz) * my + 2 * (qx * qz + qw * qy) * mz
+    e = 2 * (qx * qy + qw * qz) * mx + (1 - 2 * (qx * qx + qz * qz)) * my + 2 * (qy * qz - qw * qx) * mz
+    return math.atan2(e, n)
+
+
+def _finite_within(values, bound):
+    return all(math.isfinite(v) and abs(v) <= bound for v in values)
+
+
+class SensorEstimator:
+    """Attitude, rates, depth and body velocity from HIL_SENSOR and the DVL. Parameters as keywords; each
+    default and its source are the module constants above."""
+
+    def __init__(self, *, lever_arm=PORT_LEVER_ARM, density: float = SEAWATER_DENSITY,
+                 atmosphere_pa: float = ATMOSPHERE_PA, gravity: float = GRAVITY,
+                 cruise_speed: float = CRUISE_SPEED, declination: float = DECLINATION_RAD,
+                 kp_acc: float = KP_ACC, kp_mag: float = KP_MAG, ki: float = KI,
+                 kp_align: float = KP_ALIGN, align_s: float = ALIGN_S,
+                 pressure_sigma_pa: float = PRESSURE_SIGMA_PA, accel_psd: float = ACCEL_PSD,
+                 bias_psd: float = BIAS_PSD, initial_attitude: tuple[float, float, float] | None = None):
+        values = dict(density=density, atmosphere_pa=atmosphere_pa, gravity=gravity, cruise_speed=cruise_speed,
+                      declination=declination, kp_acc=kp_acc, kp_mag=kp_mag, ki=ki, kp_align=kp_align,
+                      align_s=align_s, pressure_sigma_pa=pressure_sigma_pa, accel_psd=accel_psd,
+                      bias_psd=bias_psd)
+        for name, v in values.items():
+            v = float(v)
+            positive = name in ("density", "gravity", "pressure_sigma_pa")
+            if not math.isfinite(v) or (v <= 0.0 if positive else (v < 0.0 and name != "declination")):
+                raise ValueError(f"SensorEstimator: {name} = {v} refused")
+            setattr(self, name, v)
+        self.lever_arm = tuple(float(c) for c in lever_arm)
+        if len(self.lever_arm) != 3 or not all(map(math.isfinite, self.lever_arm)):
+            raise ValueError(f"SensorEstimator: lever_arm = {lever_arm} refused: 3 finite numbers")
+        if initial_attitude is not None:
+            initial_attitude = tuple(float(a) for a in initial_attitude)
+            if len(initial_attitude) != 3 or not all(map(math.isfinite, initial_attitude)):
+                raise ValueError(f"SensorEstimator: initial_attitude = {initial_attitude} refused")
+        self.initial_attitude = initial_attitude
+        self._rho_g = self.density * self.gravity
+        self.reset()
+
+    # ------------------------------------------------------------------ state
+    def reset(self) -> None:
+        """Back to the state before the first message."""
+        self.observation: Observation | None = None
+        self.rejected = 0
+        self._t: int | None = None          # time_usec of the last accepted HIL_SENSOR
+        self._t0: int | None = None         # first accepted one: the alignment clock
+        self._gap_t: int | None = None      # a refused jump's time: the stream may have moved on for real
+        self._quat = None if self.initial_attitude is None else _quat_from_euler(*self.initial_attitude)
+        self._bias = (0.0, 0.0, 0.0)
+        self._gyro = (0.0, 0.0, 0.0)        # last gyro sample (fields repeat between samples)
+        self._kf: list[float] | None = None  # [depth, down velocity, accel bias]
+        self._P: list[list[float]] | None = None
+        self._dvl: tuple[float, float, float] | None = None   # last valid body velocity
+        self._dvl_pending: tuple[float, float, float, float] | None = None  # vx, vy, vz, variance
+        self._ne = (0.0, 0.0)               # dead-reckoned north, east
+
+    _STATE_KEYS = ("observation", "rejected", "_t", "_t0", "_gap_t", "_quat", "_bias", "_gyro", "_kf", "_P",
+                   "_dvl", "_dvl_pending", "_ne")
+
+    def get_state(self) -> dict:
+        """Everything that changes with the messages, as plain values (copies)."""
+        state = {k: getattr(self, k) for k in self._STATE_KEYS}
+        state["_kf"] = None if self._kf is None else list(self._kf)
+        state["_P"] = None if self._P is None else [list(r) for r in self._P]
+        return state
+
+    def set_state(self, state: Mapping) -> None:
+        missing = set(self._STATE_KEYS) - set(state)
+        if missing:
+            raise ValueError(f"SensorEstimator.set_state: missing {sorted(missing)}")
+        for k in self._STATE_KEYS:
+            setattr(self, k, state[k])
+        self._kf = None if state["_kf"] is None else list(state["_kf"])
+        self._P = None if state["_P"] is None else [list(r) for r in state["_P"]]
+
+    # ------------------------------------------------------------------ input
+    def update(self, msg) -> bool:
+        """Feed one sim-link message; True if the observation changed (on an accepted HIL_SENSOR)."""
+        kind = msg.get_type()
+        if kind == "HIL_SENSOR":
+            return self._on_sensor(msg)
+        if kind == "ODOMETRY" and msg.frame_id == FRAME_BODY_FRD:
+            self._on_dvl(msg)
+        return False  # truth ODOMETRY (LOCAL_NED) and everything else: not ours
+
+    def _on_dvl(self, msg) -> None:
+        vx, vy, vz = float(msg.vx), float(msg.vy), float(msg.vz)
+        if msg.child_frame_id != FRAME_BODY_FRD:
+            self.rejected += 1
+            return
+        if msg.quality < 1:
+            return  # no bottom lock: a valid message saying there is no velocity
+        if not _finite_within((vx, vy, vz), DVL_RANGE) or msg.quality > 100:
+            self.rejected += 1
+            return
+        var = float(msg.velocity_covariance[0])
+        if not (math.isfinite(var) and var > 0.0):
+            sigma = DVL_SIGMA_FLOOR + DVL_SIGMA_FRACTION * math.sqrt(vx * vx + vy * vy + vz * vz)
+            var = sigma * sigma
+        # Applied at the next HIL_SENSOR (the frame's tick), once the filters stand at the frame's time.
+        self._dvl_pending = (vx, vy, vz, var)
+
+    def _on_sensor(self, msg) -> bool:
+        t = int(msg.time_usec)
+        bits = int(msg.fields_updated)
+        acc = (float(msg.xacc), float(msg.yacc), float(msg.zacc))
+        gyr = (float(msg.xgyro), float(msg.ygyro), float(msg.zgyro))
+        mag = (float(msg.xmag), float(msg.ymag), float(msg.zmag))
+        pressure = float(msg.abs_pressure)
+        has_acc, has_gyr = bits & ACCEL_BITS == ACCEL_BITS, bits & GYRO_BITS == GYRO_BITS
+        has_mag, has_p = bits & MAG_BITS == MAG_BITS, bits & PRESSURE_BIT != 0
+        if ((has_acc and not _finite_within(acc, ACCEL_RANGE)) or (has_gyr and not _finite_within(gyr, GYRO_RANGE))
+                or (has_mag and not (_finite_within(mag, MAG_RANGE) and any(mag)))
+                or (has_p and not PRESSURE_RANGE_HPA[0] <= pressure <= PRESSURE_RANGE_HPA[1])):
+            self.rejected += 1
+            return False
+        if self._t is not None:
+            if t == self._t:
+                return False  # the SITL re-sent the frame: nothing new
+            if t < self._t or t - self._t > MAX_GAP_US:
+                # Refused; but if the next frame follows on from this one, the stream really moved
+                # (a paused or restarted simulator): start again from there with the attitude kept.
+                follows = self._gap_t is not None and 0 < t - self._gap_t <= MAX_GAP_US
+                self._gap_t = t
+                if not follows:
+                    self.rejected += 1
+                    return False
+                self._t, self._t0, self._gap_t = None, None, None
+                self._kf = self._P = None
+                self._dvl_pending = None
+        dt = 0.0 if self._t is None else (t - self._t) / USEC
+        if self._quat is None:
+            if not has_acc:
+                return False  # no attitude to start from yet
+            self._quat = self._align(acc, mag if has_mag else None)
+        if self._t0 is None:
+            self._t0 = t
+        self._gap_t = None
+        if has_gyr:
+            gyr_prev, self._gyro = (self._gyro if dt > 0.0 else gyr), gyr
+        else:
+            gyr_prev = self._gyro
+        u, v = self._dvl[:2] if self._dvl is not None else (self.cruise_speed, 0.0)
+        self._attitude_step(dt, t, gyr_prev, acc if has_acc else None, mag if has_mag else None, u, v)
+        self._vertical_step(dt, acc, has_acc, pressure if has_p else None)
+        self._t = t
+        return self._publish(t)
+
+    # ------------------------------------------------------------------ attitude (Mahony)
+    def _align(self, acc, mag):
+        """TRIAD-like start: roll and pitch from the specific force, heading from the field."""
+        ax, ay, az = acc
+        roll = math.atan2(-ay, -az)
+        pitch = math.atan2(ax, math.hypot(ay, az))
+        q = _quat_from_euler(roll, pitch, 0.0)
+        yaw = 0.0 if mag is None else self.declination - _heading_of_field(q, *mag)
+        return _quat_from_euler(roll, pitch, yaw)
+
+    def _attitude_step(self, dt, t, gyr_prev, acc, mag, u, v):
+        q = self._quat
+        bx, by, bz = self._bias
+        aligning = (t - self._t0) / USEC < self.align_s
+        kp_acc = self.kp_align if aligning else self.kp_acc
+        kp_mag = self.kp_align if aligning else self.kp_mag
+        gx, gy, gz = self._gyro
+        # Trapezoid over the interval: the mean of the last two gyro samples.
+        px, py, pz = 0.5 * (gx + gyr_prev[0]) - bx, 0.5 * (gy + gyr_prev[1]) - by, 0.5 * (gz + gyr_prev[2]) - bz
+        dx_, dy_, dz_ = _down_row(q)
+        ax_ = ay_ = az_ = 0.0   # accelerometer (tilt) error
+        mag_err = 0.0           # heading error, about the Earth's down axis
+        if acc is not None:
+            # f = v_dot + omega x v - R^T g: take off omega x v (v = (u, v, w), w from the last estimate).
+            w = self.observation.w if self.observation is not None else 0.0
+            p_, q_, r_ = gx - bx, gy - by, gz - bz
+            fx = acc[0] - (q_ * w - r_ * v)
+            fy = acc[1] - (r_ * u - p_ * w)
+            fz = acc[2] - (p_ * v - q_ * u)
+            norm = math.sqrt(fx * fx + fy * fy + fz * fz)
+            if norm > 0.5 * self.gravity:  # else: not a gravity direction, skip the tilt correction
+                fx, fy, fz = fx / norm, fy / norm, fz / norm
+                # The expected direction of f is -down; error = f_measured x f_expected.
+                vx, vy, vz = -dx_, -dy_, -dz_
+                ax_, ay_, az_ = fy * vz - fz * vy, fz * vx - fx * vz, fx * vy - fy * vx
+        if mag is not None:
+            mag_err = math.remainder(self.declination - _heading_of_field(q, *mag), 2.0 * math.pi)
+        ex, ey, ez = ax_ + mag_err * dx_, ay_ + mag_err * dy_, az_ + mag_err * dz_
+        if dt > 0.0:
+            if not aligning:
+                b = (bx - self.ki * dt * ex, by - self.ki * dt * ey, bz - self.ki * dt * ez)
+                self._bias = tuple(max(-BIAS_MAX, min(BIAS_MAX, c)) for c in b)
+            cx = kp_acc * ax_ + kp_mag * mag_err * dx_
+            cy = kp_acc * ay_ + kp_mag * mag_err * dy_
+            cz = kp_acc * az_ + kp_mag * mag_err * dz_
+            self._quat = _quat_multiply_exp(q, px + cx, py + cy, pz + cz, dt)
+
+    # ------------------------------------------------------------------ depth (Kalman)
+    def _vertical_step(self, dt, acc, has_acc, pressure):
+        if self._kf is None:
+            if pressure is None:
+                return
+            self._kf = [self._pressure_depth(pressure), 0.0, 0.0]
+            r = (self.pressure_sigma_pa / self._rho_g) ** 2
+            self._P = [[r, 0.0, 0.0], [0.0, P0_VD, 0.0], [0.0, 0.0, P0_BIAS]]
+            self._apply_dvl()
+            return
+        if dt > 0.0:
+            # Down acceleration = down row of R . f + g (the IMU's held sample between its samples).
+            dx_, dy_, dz_ = _down_row(self._quat)
+            a = dx_ * acc[0] + dy_ * acc[1] + dz_ * acc[2] + self.gravity
+            self._predict(dt, a)
+        if pressure is not None:
+            self._measure(0, self._pressure_depth(pressure), (self.pressure_sigma_pa / self._rho_g) ** 2)
+        self._apply_dvl()
+
+    def _pressure_depth(self, pressure_hpa):
+        """Depth of the CG: the port's pressure depth minus the port's depth below the CG (R l)_down."""
+        port_depth = (pressure_hpa * 100.0 - self.atmosphere_pa) / self._rho_g
+        dx_, dy_, dz_ = _down_row(self._quat)
+        lx, ly, lz = self.lever_arm
+        return port_depth - (dx_ * lx + dy_ * ly + dz_ * lz)
+
+    def _predict(self, dt, a):
+        d, vd, b = self._kf
+        acc = a - b
+        self._kf = [d + vd * dt + 0.5 * acc * dt * dt, vd + acc * dt, b]
+        # P' = F P F^T + Q with F = [[1, dt, -dt^2/2], [0, 1, -dt], [0, 0, 1]].
+        P = self._P
+        h = -0.5 * dt * dt
+        FP = [[P[0][j] + dt * P[1][j] + h * P[2][j] for j in range(3)],
+              [P[1][j] - dt * P[2][j] for j in range(3)],
+              list(P[2])]
+        Pn = [[FP[i][0] + dt * FP[i][1] + h * FP[i][2], FP[i][1] - dt * FP[i][2], FP[i][2]] for i in range(3)]
+        # White acceleration noise (PSD accel_psd) integrated over dt; bias random walk (bias_psd).
+        qa = self.accel_psd
+        Pn[0][0] += qa * dt ** 3 / 3.0
+        Pn[0][1] += qa * dt * dt / 2.0
+        Pn[1][0] += qa * dt * dt / 2.0
+        Pn[1][1] += qa * dt
+        Pn[2][2] += self.bias_psd * dt
+        self._P = Pn
+
+    def _measure(self, i, z, r):
+        """Scalar update of state i measured directly with variance r."""
+        P, x = self._P, self._kf
+        s = P[i][i] + r
+        k = [P[j][i] / s for j in range(3)]
+        innov = z - x[i]
+        self._kf = [x[j] + k[j] * innov for j in range(3)]
+        row = P[i]
+        Pn = [[P[a][b] - k[a] * row[b] for b in range(3)] for a in range(3)]
+        for a in range(3):  # symmetric by construction; kept so against rounding
+            for b in range(a + 1, 3):
+                Pn[a][b] = Pn[b][a] = 0.5 * (Pn[a][b] + Pn[b][a])
+        self._P = Pn
+
+    def _apply_dvl(self):
+        if self._dvl_pending is None or self._kf is None:
+            return
+        vx, vy, vz, var = self._dvl_pending
+        self._dvl_pending = None
+        self._dvl = (vx, vy, vz)
+        dx_, dy_, dz_ = _down_row(self._quat)
+        down = dx_ * vx + dy_ * vy + dz_ * vz
+        # The rotation to NED carries the attitude error: |v| sigma_att adds to the DVL's own noise.
+        att = ATTITUDE_SIGMA * math.sqrt(vx * vx + vy * vy + vz * vz)
+        self._measure(1, down, var + att * att)
+
+    # ------------------------------------------------------------------ output
+    def _publish(self, t: int) -> bool:
+        if self._kf is None:
+            return False
+        q = self._quat
+        dx_, dy_, dz_ = _down_row(q)
+        u, v = self._dvl[:2] if self._dvl is not None else (self.cruise_speed, 0.0)
+        # v_down = R31 u + R32 v + R33 w, solved for w (R33 = cos(phi) cos(theta), kept away from 0).
+        r33 = dz_ if abs(dz_) > 0.1 else math.copysign(0.1, dz_)
+        w = (self._kf[1] - dx_ * u - dy_ * v) / r33
+        roll, pitch, yaw = euler_from_quaternion(*q)
+        gx, gy, gz = self._gyro
+        bx, by, bz = self._bias
+        if self.observation is not None:
+            # Dead reckoning of the horizontal position (drifts: there is no position fix under water).
+            dt = (t - self.observation.time_usec) / USEC
+            qw, qx, qy, qz = q
+            vn = (1 - 2 * (qy * qy + qz * qz)) * u + 2 * (qx * qy - qw * qz) * v + 2 * (qx * qz + qw * qy) * w
+            ve = 2 * (qx * qy + qw * qz) * u + (1 - 2 * (qx * qx + qz * qz)) * v + 2 * (qy * qz - qw * qx) * w
+            self._ne = (self._ne[0] + vn * dt, self._ne[1] + ve * dt)
+        self.observation = Observation(t, self._ne[0], self._ne[1], self._kf[0], roll, pitch, yaw,
+                                       u, v, w, gx - bx, gy - by, gz - bz, q)
+        return True
