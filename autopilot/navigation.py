@@ -130,7 +130,8 @@ def _heading_of_field(q, mx, my, mz):
 
 
 def _finite_within(values, bound):
-    return all(math.isfinite(v) and abs(v) <= bound for v in values)
+    x, y, z = values
+    return -bound <= x <= bound and -bound <= y <= bound and -bound <= z <= bound  # False for NaN
 
 
 class SensorEstimator:
@@ -177,7 +178,7 @@ class SensorEstimator:
         self._bias = (0.0, 0.0, 0.0)
         self._gyro = (0.0, 0.0, 0.0)        # last gyro sample (fields repeat between samples)
         self._kf: list[float] | None = None  # [depth, down velocity, accel bias]
-        self._P: list[list[float]] | None = None
+        self._P: tuple | None = None       # covariance: p00 p01 p02 p11 p12 p22
         self._dvl: tuple[float, float, float] | None = None   # last valid body velocity
         self._dvl_pending: tuple[float, float, float, float] | None = None  # vx, vy, vz, variance
         self._ne = (0.0, 0.0)               # dead-reckoned north, east
@@ -189,7 +190,6 @@ class SensorEstimator:
         """Everything that changes with the messages, as plain values (copies)."""
         state = {k: getattr(self, k) for k in self._STATE_KEYS}
         state["_kf"] = None if self._kf is None else list(self._kf)
-        state["_P"] = None if self._P is None else [list(r) for r in self._P]
         return state
 
     def set_state(self, state: Mapping) -> None:
@@ -199,7 +199,6 @@ class SensorEstimator:
         for k in self._STATE_KEYS:
             setattr(self, k, state[k])
         self._kf = None if state["_kf"] is None else list(state["_kf"])
-        self._P = None if state["_P"] is None else [list(r) for r in state["_P"]]
 
     # ------------------------------------------------------------------ input
     def update(self, msg) -> bool:
@@ -328,7 +327,7 @@ class SensorEstimator:
                 return
             self._kf = [self._pressure_depth(pressure), 0.0, 0.0]
             r = (self.pressure_sigma_pa / self._rho_g) ** 2
-            self._P = [[r, 0.0, 0.0], [0.0, P0_VD, 0.0], [0.0, 0.0, P0_BIAS]]
+            self._P = (r, 0.0, 0.0, P0_VD, 0.0, P0_BIAS)  # p00 p01 p02 p11 p12 p22
             self._apply_dvl()
             return
         if dt > 0.0:
@@ -351,35 +350,31 @@ class SensorEstimator:
         d, vd, b = self._kf
         acc = a - b
         self._kf = [d + vd * dt + 0.5 * acc * dt * dt, vd + acc * dt, b]
-        # P' = F P F^T + Q with F = [[1, dt, -dt^2/2], [0, 1, -dt], [0, 0, 1]].
-        P = self._P
+        # P' = F P F^T + Q, F = [[1, dt, h], [0, 1, -dt], [0, 0, 1]], h = -dt^2/2; P is kept as its six
+        # upper entries (symmetric), multiplied out by hand: this is the filter's inner loop.
+        p00, p01, p02, p11, p12, p22 = self._P
         h = -0.5 * dt * dt
-        FP = [[P[0][j] + dt * P[1][j] + h * P[2][j] for j in range(3)],
-              [P[1][j] - dt * P[2][j] for j in range(3)],
-              list(P[2])]
-        Pn = [[FP[i][0] + dt * FP[i][1] + h * FP[i][2], FP[i][1] - dt * FP[i][2], FP[i][2]] for i in range(3)]
+        r00 = p00 + dt * p01 + h * p02
+        r01 = p01 + dt * p11 + h * p12
+        r02 = p02 + dt * p12 + h * p22
+        r11 = p11 - dt * p12
+        r12 = p12 - dt * p22
         # White acceleration noise (PSD accel_psd) integrated over dt; bias random walk (bias_psd).
         qa = self.accel_psd
-        Pn[0][0] += qa * dt ** 3 / 3.0
-        Pn[0][1] += qa * dt * dt / 2.0
-        Pn[1][0] += qa * dt * dt / 2.0
-        Pn[1][1] += qa * dt
-        Pn[2][2] += self.bias_psd * dt
-        self._P = Pn
+        self._P = (r00 + dt * r01 + h * r02 + qa * dt ** 3 / 3.0, r01 - dt * r02 + qa * dt * dt / 2.0, r02,
+                   r11 - dt * r12 + qa * dt, r12, p22 + self.bias_psd * dt)
 
     def _measure(self, i, z, r):
-        """Scalar update of state i measured directly with variance r."""
-        P, x = self._P, self._kf
-        s = P[i][i] + r
-        k = [P[j][i] / s for j in range(3)]
-        innov = z - x[i]
-        self._kf = [x[j] + k[j] * innov for j in range(3)]
-        row = P[i]
-        Pn = [[P[a][b] - k[a] * row[b] for b in range(3)] for a in range(3)]
-        for a in range(3):  # symmetric by construction; kept so against rounding
-            for b in range(a + 1, 3):
-                Pn[a][b] = Pn[b][a] = 0.5 * (Pn[a][b] + Pn[b][a])
-        self._P = Pn
+        """Scalar update of state i (0 depth, 1 down velocity) measured directly with variance r."""
+        p00, p01, p02, p11, p12, p22 = self._P
+        c0, c1, c2 = (p00, p01, p02) if i == 0 else (p01, p11, p12)  # column i of P
+        s = (c0 if i == 0 else c1) + r
+        x = self._kf
+        innov = (z - x[i]) / s
+        self._kf = [x[0] + c0 * innov, x[1] + c1 * innov, x[2] + c2 * innov]
+        # P - c c^T / s: symmetric by construction.
+        self._P = (p00 - c0 * c0 / s, p01 - c0 * c1 / s, p02 - c0 * c2 / s, p11 - c1 * c1 / s,
+                   p12 - c1 * c2 / s, p22 - c2 * c2 / s)
 
     def _apply_dvl(self):
         if self._dvl_pending is None or self._kf is None:
