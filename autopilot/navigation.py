@@ -45,6 +45,10 @@ ACCEL_NOISE_DENSITY = 230e-6 * GRAVITY     # m/s^2/sqrt(Hz): the top of the 150-
 PRESSURE_SIGMA_PA = 100.0          # 1 mbar rms, the top of the 0.2-1 mbar range: 1 cm of sea water
 DVL_SIGMA_FLOOR = 0.001            # m/s, DVL noise 1 mm/s + 1 % of the speed rms
 DVL_SIGMA_FRACTION = 0.01
+# Surge/sway smoothing: 1 s, five DVL samples at 5 Hz (noise down by ~2.2). The speed follows the
+# propeller ten times more slowly: the model's surge answers a 20 % rpm step with a 10.8 s time constant
+# (TaipanModel, 63 % of the final speed).
+DVL_TAU = 1.0
 
 # --- filter tuning ----------------------------------------------------------------------------------
 # Tilt and heading: a gyro bias b leaves a steady attitude error b / KP before the integrator has learnt
@@ -179,7 +183,7 @@ class SensorEstimator:
         self._gyro = (0.0, 0.0, 0.0)        # last gyro sample (fields repeat between samples)
         self._kf: list[float] | None = None  # [depth, down velocity, accel bias]
         self._P: tuple | None = None       # covariance: p00 p01 p02 p11 p12 p22
-        self._dvl: tuple[float, float, float] | None = None   # last valid body velocity
+        self._dvl: tuple[float, float, int] | None = None   # smoothed DVL surge, sway; its time_usec
         self._dvl_pending: tuple[float, float, float, float] | None = None  # vx, vy, vz, variance
         self._ne = (0.0, 0.0)               # dead-reckoned north, east
 
@@ -225,7 +229,7 @@ class SensorEstimator:
             sigma = DVL_SIGMA_FLOOR + DVL_SIGMA_FRACTION * math.sqrt(vx * vx + vy * vy + vz * vz)
             var = sigma * sigma
         # Applied at the next HIL_SENSOR (the frame's tick), once the filters stand at the frame's time.
-        self._dvl_pending = (vx, vy, vz, var)
+        self._dvl_pending = (vx, vy, vz, var, int(msg.time_usec))
 
     def _on_sensor(self, msg) -> bool:
         t = int(msg.time_usec)
@@ -379,9 +383,17 @@ class SensorEstimator:
     def _apply_dvl(self):
         if self._dvl_pending is None or self._kf is None:
             return
-        vx, vy, vz, var = self._dvl_pending
+        vx, vy, vz, var, t = self._dvl_pending
         self._dvl_pending = None
-        self._dvl = (vx, vy, vz)
+        if self._dvl is None:
+            self._dvl = (vx, vy, t)
+        else:
+            # Surge and sway through a first-order low-pass (DVL_TAU): their 1 % noise (10 mm/s at cruise)
+            # is the largest error of a single sample, and the propeller changes u far more slowly.
+            u, v, t_last = self._dvl
+            gap = max(0.0, (t - t_last) / USEC)
+            a = gap / (DVL_TAU + gap)
+            self._dvl = (u + a * (vx - u), v + a * (vy - v), t)
         dx_, dy_, dz_ = _down_row(self._quat)
         down = dx_ * vx + dy_ * vy + dz_ * vz
         # The rotation to NED carries the attitude error: |v| sigma_att adds to the DVL's own noise.

@@ -163,7 +163,7 @@ def test_dive_errors_with_dvl(dive):
     assert rms(est[:, 0] - truth[:, 0]) < 0.008
     # Pitch rate: the gyro's own noise (1.7e-3 rad/s per sample) and nothing more.
     assert rms(est[:, 1] - truth[:, 1]) < 0.003
-    assert rms(est[:, 4] - truth[:, 4]) < 0.02          # surge from the DVL, held between samples
+    assert rms(est[:, 4] - truth[:, 4]) < 0.008         # surge: the DVL low-passed (1 % noise: 10 mm/s)
 
 
 def test_dive_errors_without_dvl():
