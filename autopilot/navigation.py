@@ -12,9 +12,11 @@ Two small filters, on Python floats (equations and every default's source: docs/
   estimated attitude) and by the DVL's down velocity. Body heave w follows from the down velocity, the
   attitude and the surge (DVL, else its last value, else the cruise speed).
 
-Why hand-written rather than the `ahrs` package: its Mahony costs about ten times this whole update per
-sample (numpy on 3-vectors; figures in benchmarks/README.md), replays step thousands of frames a second,
-and it has neither a heading-only magnetometer correction nor a bias read-out for the rates.
+Why hand-written rather than the `ahrs` package (PyPI): its Mahony alone costs several times this whole
+update per frame (numpy on 3-vectors; measured by benchmarks/bench_navigation.py, figures in
+docs/estimator.md) where replays step thousands of frames a second; its magnetometer correction acts on
+all three axes, so a magnetic error tilts the attitude; and it has no omega x v term for a vehicle that
+moves forward.
 
 Same interface as ``GroundTruthEstimator``: ``update(msg) -> bool``, ``observation``, ``rejected``. A
 message with a non-finite or out-of-range value it would use, an absurd timestamp or a malformed DVL is
@@ -181,13 +183,14 @@ class SensorEstimator:
         self._quat = None if self.initial_attitude is None else _quat_from_euler(*self.initial_attitude)
         self._bias = (0.0, 0.0, 0.0)
         self._gyro = (0.0, 0.0, 0.0)        # last gyro sample (fields repeat between samples)
+        self._acc: tuple[float, float, float] | None = None  # last accelerometer sample
         self._kf: list[float] | None = None  # [depth, down velocity, accel bias]
         self._P: tuple | None = None       # covariance: p00 p01 p02 p11 p12 p22
         self._dvl: tuple[float, float, int] | None = None   # smoothed DVL surge, sway; its time_usec
         self._dvl_pending: tuple[float, float, float, float] | None = None  # vx, vy, vz, variance
         self._ne = (0.0, 0.0)               # dead-reckoned north, east
 
-    _STATE_KEYS = ("observation", "rejected", "_t", "_t0", "_gap_t", "_quat", "_bias", "_gyro", "_kf", "_P",
+    _STATE_KEYS = ("observation", "rejected", "_t", "_t0", "_gap_t", "_quat", "_bias", "_gyro", "_acc", "_kf", "_P",
                    "_dvl", "_dvl_pending", "_ne")
 
     def get_state(self) -> dict:
@@ -271,9 +274,11 @@ class SensorEstimator:
             gyr_prev, self._gyro = (self._gyro if dt > 0.0 else gyr), gyr
         else:
             gyr_prev = self._gyro
+        if has_acc:
+            self._acc = acc
         u, v = self._dvl[:2] if self._dvl is not None else (self.cruise_speed, 0.0)
         self._attitude_step(dt, t, gyr_prev, acc if has_acc else None, mag if has_mag else None, u, v)
-        self._vertical_step(dt, acc, has_acc, pressure if has_p else None)
+        self._vertical_step(dt, self._acc, pressure if has_p else None)
         self._t = t
         return self._publish(t)
 
@@ -325,7 +330,7 @@ class SensorEstimator:
             self._quat = _quat_multiply_exp(q, px + cx, py + cy, pz + cz, dt)
 
     # ------------------------------------------------------------------ depth (Kalman)
-    def _vertical_step(self, dt, acc, has_acc, pressure):
+    def _vertical_step(self, dt, acc, pressure):
         if self._kf is None:
             if pressure is None:
                 return
@@ -334,7 +339,7 @@ class SensorEstimator:
             self._P = (r, 0.0, 0.0, P0_VD, 0.0, P0_BIAS)  # p00 p01 p02 p11 p12 p22
             self._apply_dvl()
             return
-        if dt > 0.0:
+        if dt > 0.0 and acc is not None:
             # Down acceleration = down row of R . f + g (the IMU's held sample between its samples).
             dx_, dy_, dz_ = _down_row(self._quat)
             a = dx_ * acc[0] + dy_ * acc[1] + dz_ * acc[2] + self.gravity
@@ -413,9 +418,9 @@ class SensorEstimator:
         roll, pitch, yaw = euler_from_quaternion(*q)
         gx, gy, gz = self._gyro
         bx, by, bz = self._bias
-        if self.observation is not None:
+        dt = 0.0 if self.observation is None else (t - self.observation.time_usec) / USEC
+        if 0.0 < dt <= MAX_GAP_US / USEC:
             # Dead reckoning of the horizontal position (drifts: there is no position fix under water).
-            dt = (t - self.observation.time_usec) / USEC
             qw, qx, qy, qz = q
             vn = (1 - 2 * (qy * qy + qz * qz)) * u + 2 * (qx * qy - qw * qz) * v + 2 * (qx * qz + qw * qy) * w
             ve = 2 * (qx * qy + qw * qz) * u + (1 - 2 * (qx * qx + qz * qz)) * v + 2 * (qy * qz - qw * qx) * w

@@ -205,18 +205,33 @@ def test_pressure_port_lever_arm():
 
 
 def test_only_updated_fields_are_used(dive):
-    """Fields whose bits are clear carry junk (finite, in range): the observations do not change."""
+    """Fields whose bits are clear carry junk (finite, in range) instead of the last sample: the
+    observations do not change. The accelerometer's bits are cleared on every third frame for this."""
     _, _, messages = dive
     rng = np.random.default_rng(7)
-    junk = []
+    held, junk, last_acc, k = [], [], None, 0
     for m in messages:
-        if m.get_type() == "HIL_SENSOR":
-            mag = (m.xmag, m.ymag, m.zmag) if m.fields_updated & 0x1C0 else tuple(rng.uniform(-1, 1, 3))
-            p = m.abs_pressure if m.fields_updated & 0x200 else float(rng.uniform(1000.0, 2000.0))
-            m = sensor_message(m.time_usec, (m.xacc, m.yacc, m.zacc), (m.xgyro, m.ygyro, m.zgyro), mag, p,
-                               m.fields_updated)
-        junk.append(m)
-    assert observations(junk)[0] == observations(messages)[0]
+        if m.get_type() != "HIL_SENSOR":
+            held.append(m)
+            junk.append(m)
+            continue
+        bits, acc = m.fields_updated, (m.xacc, m.yacc, m.zacc)
+        if k % 3 == 1:
+            bits &= ~0x007
+        k += 1
+        gyr = (m.xgyro, m.ygyro, m.zgyro)
+        mag = (m.xmag, m.ymag, m.zmag)
+        held.append(sensor_message(m.time_usec, acc if bits & 0x007 else last_acc, gyr, mag, m.abs_pressure,
+                                   bits))
+        junk.append(sensor_message(
+            m.time_usec, acc if bits & 0x007 else tuple(rng.uniform(-20, 20, 3)), gyr,
+            mag if bits & 0x1C0 else tuple(rng.uniform(-1, 1, 3)),
+            m.abs_pressure if bits & 0x200 else float(rng.uniform(1000.0, 2000.0)), bits))
+        if bits & 0x007:
+            last_acc = acc
+    expected, _ = observations(held)
+    assert len(expected) == len(messages) - len([m for m in messages if m.get_type() == "ODOMETRY"])
+    assert observations(junk)[0] == expected
 
 
 def test_truth_odometry_ignored(dive):
