@@ -42,7 +42,6 @@ DECLINATION_RAD = math.atan2(0.006, 0.239)
 CRUISE_SPEED = 1.0                 # m/s, paper §II.B u0 (the autopilot's SPD_CRUISE default)
 
 # --- sensor figures (the class of MEMS IMU / pressure sensor / DVL the sim-link sensors stand for) ------
-GYRO_NOISE_DENSITY = math.radians(0.014)   # rad/s/sqrt(Hz) (0.014 dps/sqrt(Hz))
 ACCEL_NOISE_DENSITY = 230e-6 * GRAVITY     # m/s^2/sqrt(Hz): the top of the 150-230 ug/sqrt(Hz) range
 PRESSURE_SIGMA_PA = 100.0          # 1 mbar rms, the top of the 0.2-1 mbar range: 1 cm of sea water
 DVL_SIGMA_FLOOR = 0.001            # m/s, DVL noise 1 mm/s + 1 % of the speed rms
@@ -57,10 +56,9 @@ DVL_TAU = 1.0
 # it, and the vehicle's own acceleration (what omega x v does not explain: surge changes, small in a
 # depth manoeuvre at constant propeller speed) errs by a_motion / g through KP. The gyro's noise
 # (0.014 dps/sqrt(Hz)) is not the limit at any KP here: its random walk is 0.04 deg after 10 s. So KP is
-# as high as the motion allows: 0.5 rad/s (2 s time constant). On the model's 0 -> 2 m dive with a 0.17
-# dps gyro bias, KP = 0.1 / 0.2 / 0.5 / 1.0 gave 1.0 / 0.33 / 0.06 / 0.06 deg rms pitch error
-# (tests/test_navigation.py's data): above 0.5 nothing is gained and the accelerometer's noise and the
-# motion get more weight. KI = KP^2 / 4 puts the linearised error loop (s^2 + KP s + KI) at a double pole
+# as high as pays: 0.5 rad/s (2 s time constant). On the model's 0 -> 2 m dive the pitch error falls
+# with KP up to 0.5 and no further (the sweep: docs/estimator.md "Attitude"); beyond it the
+# accelerometer's noise and the motion only get more weight. KI = KP^2 / 4 puts the linearised error loop (s^2 + KP s + KI) at a double pole
 # -KP/2: the bias is learnt in a few seconds without overshoot.
 KP_ACC = 0.5                       # rad/s
 KP_MAG = 0.5                       # rad/s: heading, same bandwidth

@@ -10,7 +10,6 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.controllers import make_controller
 from autopilot.depth_hold import DepthHold, Observation as HoldObservation, Setpoint
-from autopilot.estimator import GroundTruthEstimator
 from autopilot.navigation import SensorEstimator
 from taipan.metrics import SETTLE_BAND, time_inside
 from taipan_sitl import model as mdl
