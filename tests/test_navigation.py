@@ -80,6 +80,14 @@ class Sensors:
         return out
 
 
+_LINK = mavlink.MAVLink(None, srcSystem=1, srcComponent=mavlink.MAV_COMP_ID_IMU)
+
+
+def on_the_wire(msg):
+    """The message as a receiver gets it: packed (float32 fields) and decoded by pymavlink."""
+    return _LINK.decode(bytearray(msg.pack(_LINK)))
+
+
 def truth_message(state, t):
     return mavlink.MAVLink_odometry_message(
         t, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD, *map(float, state[mdl.POS]),
@@ -104,7 +112,8 @@ def fly(duration_s=60.0, seed=1, estimator=None, on_estimate=False, z_ref=2.0, c
         s = sim.state
         phi, theta, psi = euler_angles(s)
         truth[k] = (s[mdl.VEL_W], s[mdl.RATE_Q], theta, s[mdl.POS_D], s[mdl.VEL_U], phi, psi)
-        msgs = [truth_message(s, round(k * 1_000_000 / RATE_HZ))] + sensors.frame(model, s, command, k)
+        msgs = [on_the_wire(m) for m in
+                [truth_message(s, round(k * 1_000_000 / RATE_HZ))] + sensors.frame(model, s, command, k)]
         for msg in msgs:
             est.update(msg)
         if keep_messages:
