@@ -14,6 +14,7 @@ import sys
 from autopilot.core import COMPONENT_ID, SYSTEM_ID, AutopilotCore
 from autopilot.params import CONTROLLER_NAMES, make_param_table
 from autopilot.process import AutopilotProcess
+from autopilot.run_record import AutopilotRunRecord
 from taipan_link.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_log, software_metadata
 from taipan_link.udp import LinkError, MavlinkUdpLink
 
@@ -93,15 +94,11 @@ def main(argv: list[str] | None = None) -> int:
         set_realtime_priority(args.rt_priority)
     recorder = None
     if not args.no_log:
-        metadata = {
-            "taipan.run": {"process": "taipan-autopilot", "rate_hz": args.rate,
-                           "mode": "realtime" if args.realtime else "lockstep",
-                           "controller": CONTROLLER_NAMES[int(core.params.get("CTRL_TYPE"))],
-                           "depth_setpoint": core.depth_ref, "start_when_armed": args.start_when_armed,
-                           "seed": 0, "seed_note": "no random inputs: the autopilot is deterministic"},
-            "taipan.params": core.params.values(),
-            "taipan.software": software_metadata(),
-        }
+        record = AutopilotRunRecord(rate_hz=args.rate, lockstep=not args.realtime,
+                                    depth_setpoint=core.depth_ref, start_when_armed=args.start_when_armed,
+                                    controller=CONTROLLER_NAMES[int(core.params.get("CTRL_TYPE"))],
+                                    params=core.params.values())
+        metadata = {**record.to_metadata(), "taipan.software": software_metadata()}
         try:
             recorder = open_process_log("autopilot", args.log_dir, metadata)
         except RecordingError as exc:

@@ -20,7 +20,8 @@ import tempfile
 import time
 
 from groundstation.client import GroundStation
-from taipan.launcher import ManagedProcess, RunConfig, autopilot_argv, configure, sitl_argv
+from taipan.processes import ManagedProcess
+from taipan.runs import RunConfig, autopilot_argv, configure, sitl_argv
 
 
 def measure(rate_hz: float, duration_s: float, controller: str, rt_priority: int = 0) -> dict:

@@ -2,7 +2,7 @@
 
     python benchmarks/bench_recording_overhead.py [--repeats 9] [--duration 20] [--controller smc] [--json]
 
-Each repeat starts `taipan-sitl` and `taipan-autopilot` as the launcher does (`taipan.launcher`'s argv,
+Each repeat starts `taipan-sitl` and `taipan-autopilot` as the launcher does (`taipan.runs`'s argv,
 configuration over MAVLink through the ground-station library, arming last), once with recording (the
 default) and once with `--no-log` on both, alternating so that a change of machine load hits both alike.
 Timed: from the arm command's acknowledgement (the simulation starts then) until the SITL exits at
@@ -24,7 +24,8 @@ import tempfile
 import time
 
 from groundstation.client import GroundStation
-from taipan.launcher import ManagedProcess, RunConfig, autopilot_argv, configure, sitl_argv
+from taipan.processes import ManagedProcess
+from taipan.runs import RunConfig, autopilot_argv, configure, sitl_argv
 
 TARGET_OVERHEAD = 0.25
 

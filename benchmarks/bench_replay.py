@@ -2,7 +2,7 @@
 
     python benchmarks/bench_replay.py [--repeats 5] [--json] [FILE ...]   (default: the golden logs)
 
-For each autopilot log: `taipan.replay.replay_autopilot` end to end (read the MCAP file, decode every
+For each autopilot log: `taipan.replay_autopilot.replay_autopilot` end to end (read the MCAP file, decode every
 frame, restore the configuration, step the core, compare), median time of the repeats, as control
 steps/s and messages/s (messages = the records replay reads: inputs and recorded answers). Then the
 same work split into its phases, each timed alone (median of the repeats): reading the raw frames,
@@ -24,8 +24,11 @@ import time
 from pathlib import Path
 
 from taipan.golden import CONTROLLERS, golden_logs
-from taipan.replay import (AUTOPILOT, AUTOPILOT_TOPICS, INPUT_LINKS, ReplayReport, checked_head, feed_autopilot,
-                           read_frames, replay_autopilot, replay_sitl, restore_autopilot)
+from taipan.replay_autopilot import AUTOPILOT_TOPICS, INPUT_LINKS, feed_autopilot, replay_autopilot
+from taipan.replay_log import AUTOPILOT, checked_head, read_frames
+from taipan.replay_report import ReplayReport
+from taipan.replay_restore import autopilot_record, restore_autopilot
+from taipan.replay_sitl import replay_sitl
 from taipan_link.schema import decode_frame
 
 TARGET_STEPS_PER_S = 20_000
@@ -52,7 +55,7 @@ def phases(path: Path, repeats: int) -> dict[str, float]:
     metadata = checked_head(path, AUTOPILOT)[1]
 
     def loop():
-        feed_autopilot(restore_autopilot(metadata), frames, ReplayReport(str(path), AUTOPILOT, "", True))
+        feed_autopilot(restore_autopilot(autopilot_record(path, metadata)), frames, ReplayReport(str(path), AUTOPILOT, "", True))
 
     loop_s = median_s(loop, repeats)
     decode_s = median_s(lambda: [decode_frame(raw) for raw in inputs], repeats)

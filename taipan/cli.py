@@ -15,9 +15,9 @@ import sys
 SUBCOMMANDS = {
     "design": "taipan.design_cmd",
     "compare": "taipan.compare",
-    "run": "taipan.launcher",
-    "up": "taipan.launcher",
-    "replay": "taipan.replay",
+    "run": "taipan.run_cmd",
+    "up": "taipan.run_cmd",
+    "replay": "taipan.replay_cmd",
     "log": "taipan.logtools",   # taipan log info|plot|export|recover
 }
 

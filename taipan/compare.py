@@ -17,7 +17,7 @@ from pathlib import Path
 
 from taipan import figures
 from taipan.inprocess import DEFAULT_RATE_HZ, MODES, run_in_process
-from taipan.metrics import FOUR, paper_claims, step_metrics
+from taipan.metrics import FOUR, cell, metrics_table, paper_claims, step_metrics
 from taipan.scenarios import SCENARIOS, get_scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
@@ -25,13 +25,6 @@ from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
 MODE_TEXT = {"saturated": "the vehicle's fin limits", "paper": "paper mode, fins unsaturated and ideal"}
 CONTROLLERS = ("pd", "smc", "smc_sign", "twisting", "supertwisting")
 DEFAULT_OUT = Path("out/compare")
-TABLE_COLUMNS = (  # (metric key, column header, format)
-    ("rise_time_s", "rise 10-90 % (s)", "{:.2f}"), ("settling_time_s", "settling 2 % (s)", "{:.2f}"),
-    ("overshoot_pct", "overshoot (%)", "{:.2f}"), ("steady_state_error_m", "ss error (m)", "{:.1e}"),
-    ("peak_delta_s_deg", "max δs (deg)", "{:.1f}"), ("peak_theta_deg", "max θ (deg)", "{:.1f}"),
-    ("fin_travel_deg", "fin travel (deg)", "{:.0f}"), ("chattering_deg_s", "chattering (deg/s)", "{:.3g}"),
-    ("sigma_reach_time_s", "σ within ±0.01 from (s)", "{:.2f}"),
-)
 
 
 # --- report ------------------------------------------------------------------------------------------
@@ -96,26 +89,13 @@ def markdown(report: dict, header: str = "") -> str:
                   "| scenario | mode | " + " | ".join(FOUR) + " | least degraded |",
                   "|---" * (len(FOUR) + 3) + "|"]
         for row in report["robustness"]:
-            cells = [_cell(row["controllers"].get(c, {}).get("steady_state_error_m"), "{:.1e} m") for c in FOUR]
+            cells = [cell(row["controllers"].get(c, {}).get("steady_state_error_m"), "{:.1e} m") for c in FOUR]
             lines.append(f"| {row['scenario']} | {row['mode']} | " + " | ".join(cells)
                          + f" | {row['least_degraded']} |")
         lines.append("")
     lines += ["Absolute values: max δs and max θ are peaks of |δs| and |θ|; — means never reached, or not "
               "applicable (PD has no σ). Definitions: docs/controllers.md.", ""]
     return "\n".join(lines)
-
-
-def metrics_table(rows: list[tuple[str, dict]]) -> str:
-    """The Markdown metrics table, one (controller, metrics) row each: shared with `taipan run`."""
-    lines = ["| controller | " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |",
-             "|---" * (len(TABLE_COLUMNS) + 1) + "|"]
-    for controller, m in rows:
-        lines.append(f"| {controller} | " + " | ".join(_cell(m.get(k), fmt) for k, _, fmt in TABLE_COLUMNS) + " |")
-    return "\n".join(lines)
-
-
-def _cell(value, fmt: str) -> str:
-    return "—" if value is None else fmt.format(value)  # never happened, or not applicable (PD's sigma)
 
 
 # --- outputs -----------------------------------------------------------------------------------------
@@ -201,7 +181,7 @@ def main(args: argparse.Namespace) -> int:
         from taipan.via_sitl import run_via_sitl as runner
     try:
         trajectories = runner(vehicle, scenarios, CONTROLLERS, MODES, rate_hz=args.rate, jobs=args.jobs)
-    except RuntimeError as exc:  # taipan.launcher.LaunchError: a process failed, or an in-process-only scenario
+    except RuntimeError as exc:  # taipan.processes.LaunchError: a process failed, or an in-process-only scenario
         print(f"taipan compare: {exc}", file=sys.stderr)
         return 1
     report = build_report(trajectories)

@@ -1,7 +1,7 @@
 """The golden logs in logs/golden/: the paper's scenario, one lockstep run per controller.
 
 `python -m taipan.golden` (or `taipan replay --regenerate-golden`) rewrites them: for each controller it
-runs `taipan run`'s code (`taipan.launcher.run_sitl`: two real processes on loopback, configured over
+runs `taipan run`'s code (`taipan.runs.run_sitl`: two real processes on loopback, configured over
 MAVLink), checks that both fresh logs replay exactly, and only then puts them in place.
 tests/test_replay.py replays every golden log and requires exact agreement, so a change of behaviour of
 the autopilot or the simulator shows there; when the change is intended, regenerate and commit the logs.
@@ -14,6 +14,12 @@ import sys
 import tempfile
 from pathlib import Path
 
+from taipan.processes import LaunchError
+from taipan.replay_autopilot import replay_autopilot
+from taipan.replay_sitl import replay_sitl
+from taipan.runs import RunConfig, run_sitl
+
+REGENERATE_HINT = "python -m taipan.golden"
 GOLDEN_DIR = Path(__file__).resolve().parent.parent / "logs" / "golden"
 CONTROLLERS = ("pd", "smc", "twisting", "supertwisting")
 # The paper's scenario (§II.B): start at the surface at u0 = 1 m/s, reach 2 m. 20 s instead of the
@@ -40,8 +46,6 @@ def realtime_golden_log(directory: Path = GOLDEN_DIR) -> Path:
 def regenerate(directory: Path = GOLDEN_DIR, controllers=CONTROLLERS, realtime: bool = True,
                out=sys.stdout) -> int:
     """Rewrite the golden logs; 1 if any run fails or a fresh log does not replay (that one is kept)."""
-    from taipan.launcher import RunConfig
-
     directory.mkdir(parents=True, exist_ok=True)
     jobs = [(RunConfig(controller=c, depth_m=DEPTH_M, duration_s=DURATION_S, rate_hz=RATE_HZ),
              golden_logs(c, directory)) for c in controllers]
@@ -56,9 +60,6 @@ def regenerate(directory: Path = GOLDEN_DIR, controllers=CONTROLLERS, realtime: 
 
 def _run_into(cfg, targets: dict[str, Path], out) -> bool:
     """One run in a scratch directory; its logs replace `targets` only if they replay exactly."""
-    from taipan.launcher import LaunchError, run_sitl
-    from taipan.replay import replay_autopilot, replay_sitl
-
     name = f"{cfg.controller}{' real time' if cfg.realtime else ''}"
     with tempfile.TemporaryDirectory(prefix="taipan-golden-") as tmp:
         cfg.log_dir, cfg.echo_stderr = tmp, False

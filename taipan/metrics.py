@@ -178,3 +178,26 @@ def paper_claims(metrics: dict[str, dict], scenario: str, mode: str) -> list[dic
     claim("st_converges_faster", "Super-Twisting converges faster than Twisting", HOSMC, st_faster)
     claim("st_less_smooth", "Super-Twisting's control is less smooth than Twisting's", HOSMC, st_rougher)
     return claims
+
+
+# The metrics table of `taipan compare` and `taipan run`: (metric key, column header, format).
+TABLE_COLUMNS = (
+    ("rise_time_s", "rise 10-90 % (s)", "{:.2f}"), ("settling_time_s", "settling 2 % (s)", "{:.2f}"),
+    ("overshoot_pct", "overshoot (%)", "{:.2f}"), ("steady_state_error_m", "ss error (m)", "{:.1e}"),
+    ("peak_delta_s_deg", "max δs (deg)", "{:.1f}"), ("peak_theta_deg", "max θ (deg)", "{:.1f}"),
+    ("fin_travel_deg", "fin travel (deg)", "{:.0f}"), ("chattering_deg_s", "chattering (deg/s)", "{:.3g}"),
+    ("sigma_reach_time_s", "σ within ±0.01 from (s)", "{:.2f}"),
+)
+
+
+def metrics_table(rows: list[tuple[str, dict]]) -> str:
+    """The Markdown metrics table, one (controller, metrics) row each: `taipan compare`'s and `taipan run`'s."""
+    lines = ["| controller | " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |",
+             "|---" * (len(TABLE_COLUMNS) + 1) + "|"]
+    for controller, m in rows:
+        lines.append(f"| {controller} | " + " | ".join(cell(m.get(k), fmt) for k, _, fmt in TABLE_COLUMNS) + " |")
+    return "\n".join(lines)
+
+
+def cell(value, fmt: str) -> str:
+    return "—" if value is None else fmt.format(value)  # never happened, or not applicable (PD's sigma)

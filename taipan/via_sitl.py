@@ -1,156 +1,13 @@
-"""Real-process runs as `Trajectory` records: what `taipan run` reports and `taipan compare --via-sitl` uses.
-
-A run's trajectory is read back from the autopilot's MCAP log, one row per sim-link frame (full rate,
-stamped with simulation time), holding what the autopilot saw and did:
-- the state it observed: its own estimator (`autopilot.estimator.GroundTruthEstimator`) fed with the
-  recorded ODOMETRY frames, so z, theta, q, w, u are exactly its float32 inputs;
-- the command it answered with: HIL_ACTUATOR_CONTROLS `controls[0]` x FIN_MAX_DEG (as sent, so clipped
-  at the fin limit when FIN_LIMIT is on, where the in-process record keeps the law's unclipped value);
-- sigma, u and z_ref: its NAMED_VALUE_FLOAT telemetry, which the launcher requests at every control tick
-  (a lower rate is held between samples, as the autopilot holds its command).
-
-The fin angle the stern planes actually had is the simulator's internal state and is on no MAVLink
-message, so in lockstep it is recovered by replaying the simulator (`taipan_sitl.simulation`, on the
-vehicle as recorded in the SITL's log) on the commands it received; the replay must reproduce the recorded
-depth to float32 precision, or the log is refused. In real time the frames and the commands are not in
-lockstep, so no replay is possible: delta_s is then the commanded angle (meta["delta_s_source"] says so).
-"""
+"""`taipan compare --via-sitl`: the comparison's cases run through the real processes, as `Trajectory`
+records in the in-process runner's order (taipan.run_logs reads each run back from its logs)."""
 from __future__ import annotations
 
 import sys
-from pathlib import Path
+from concurrent.futures import ThreadPoolExecutor
 
-import numpy as np
-
-from autopilot.estimator import GroundTruthEstimator
+from taipan.processes import LaunchError
+from taipan.runs import RunConfig, run_sitl
 from taipan.trajectory import SERIES, Trajectory
-from taipan_link import iter_records, read_metadata
-from taipan_link.schema import decode_frame
-
-# The replayed simulator must give the recorded depths to this: ODOMETRY carries float32, whose spacing
-# near 2 m is 2.4e-7 m; 1e-5 m leaves room for that and nothing else (a wrong vehicle is off by cm).
-REPLAY_TOLERANCE_M = 1e-5
-SIM_TOPICS = ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_CONTROLS",
-              "/gcs/out/NAMED_VALUE_FLOAT", "/gcs/out/PARAM_VALUE")
-
-
-class LogError(ValueError):
-    """A log that cannot give a trajectory (missing messages, replay mismatch)."""
-
-
-def read_autopilot_log(path: str | Path) -> dict:
-    """Per-frame arrays from an autopilot log: t (s), z, theta, q, w, u, controls (3 channels), sigma,
-    u_switch, z_ref, delta_s_cmd, plus the autopilot's parameters as they were at the end of the run.
-
-    Row k is the frame received at t_k with the last command and internals sent before the next frame
-    arrived: in lockstep exactly the answer to t_k (checked by its time_usec); in real time what the
-    autopilot was doing during that frame. Leading frames before its first control tick are left out.
-    """
-    metadata = read_metadata(path)
-    params = {name: float(value) for name, value in metadata.get("taipan.params", {}).items()}
-    lockstep = metadata.get("taipan.run", {}).get("mode") == "lockstep"
-    estimator = GroundTruthEstimator()
-    rows: list[tuple] = []
-    frame = None   # (t_us, z, theta, q, w, u) of the frame being answered
-    latest: dict = {}
-
-    def close_frame() -> None:
-        if frame is None or not {"controls", "sigma", "u", "z_ref"} <= latest.keys():
-            return
-        if lockstep and latest["answered"] != frame[0]:
-            raise LogError(f"{path}: lockstep frame at {frame[0]} us answered for {latest['answered']} us")
-        rows.append((*frame, *latest["controls"], latest["fin_max_deg"], latest["sigma"], latest["u"],
-                     latest["z_ref"]))
-
-    for record in iter_records(path, SIM_TOPICS):
-        data = record.data
-        if record.msg_name == "ODOMETRY":
-            estimator.update(decode_frame(data["_raw"]))
-        elif record.msg_name == "HIL_SENSOR":
-            if frame is not None and data["time_usec"] == frame[0]:
-                continue  # the SITL re-sent a frame: the autopilot answered it again, identically
-            close_frame()
-            obs = estimator.observation
-            frame = None if obs is None else (data["time_usec"], obs.depth, obs.pitch, obs.q, obs.w, obs.u)
-        elif record.msg_name == "HIL_ACTUATOR_CONTROLS":
-            latest.update(controls=data["controls"][:3], answered=data["time_usec"],
-                          fin_max_deg=params["FIN_MAX_DEG"])
-        elif record.msg_name == "NAMED_VALUE_FLOAT":
-            latest[data["name"]] = data["value"]
-        elif record.msg_name == "PARAM_VALUE":
-            params[data["param_id"]] = float(data["param_value"])
-    close_frame()
-    if len(rows) < 2:
-        raise LogError(f"{path}: fewer than 2 answered sim-link frames")
-    table = np.array(rows, dtype=float)
-    columns = {key: table[:, i] for i, key in enumerate(
-        ("t", "z", "theta", "q", "w", "u", "stern", "rudder", "propeller", "fin_max_deg", "sigma",
-         "u_switch", "z_ref"))}
-    columns["t"] = columns["t"] / 1e6
-    columns["delta_s_cmd"] = columns["stern"] * np.radians(columns.pop("fin_max_deg"))
-    columns["params"] = params
-    columns["metadata"] = metadata
-    return columns
-
-
-def replay_fins(sitl_log: str | Path, run: dict, controls_by_frame: np.ndarray,
-                recorded_z: np.ndarray) -> tuple[np.ndarray, float]:
-    """The stern-plane angle at each frame, by replaying the simulator on the commands it received;
-    also the largest depth difference between the replay and the recording."""
-    from taipan.replay import ReplayError, restore_vehicle
-    from taipan_sitl import model as mdl
-    from taipan_sitl.process import command_from_controls
-    from taipan_sitl.simulation import Simulation
-
-    try:  # the vehicle as recorded (its parameters are in the log), whatever its file says today
-        vehicle = restore_vehicle(run, [])
-    except ReplayError as exc:
-        raise LogError(f"{sitl_log}: {exc}") from exc
-    run_meta = run["taipan.run"]
-    paper = run_meta["paper"] == "true"
-    model = mdl.TaipanModel(vehicle, ideal_fins=paper)
-    sim = Simulation(model, float(run_meta["rate_hz"]),
-                     state=model.trim_state(depth=float(run_meta["initial_depth"])))
-    command = model.trim_command()
-    n = len(recorded_z)
-    fins, replayed_z = np.empty(n), np.empty(n)
-    for k in range(n):
-        fins[k], replayed_z[k] = sim.state[mdl.FIN_S], sim.state[mdl.POS_D]
-        controls = [*controls_by_frame[k]] + [0.0] * 13
-        try:  # the SITL's own conversion and checks; a refused command holds the last one, as it does
-            command = command_from_controls(controls, model.fin_max_rad, model.rpm_max, paper)
-        except ValueError:
-            pass
-        sim.advance(command)
-    error = float(np.max(np.abs(replayed_z - recorded_z)))
-    if error > REPLAY_TOLERANCE_M:
-        raise LogError(f"{sitl_log}: replaying the simulator misses the recorded depth by {error:.3g} m "
-                       f"(> {REPLAY_TOLERANCE_M:g} m): not a lockstep run of this vehicle")
-    return fins, error
-
-
-def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, controller: str,
-                         scenario: str) -> Trajectory:
-    """The Trajectory of one run from its two logs (the SITL's gives the vehicle, mode and clock)."""
-    cols = read_autopilot_log(autopilot_log)
-    params = cols.pop("params")
-    metadata = cols.pop("metadata")
-    controls = np.column_stack([cols.pop(key) for key in ("stern", "rudder", "propeller")])
-    sitl_run = read_metadata(sitl_log)
-    paper = sitl_run["taipan.run"]["paper"] == "true"
-    realtime = sitl_run["taipan.run"]["mode"] != "lockstep"
-    meta = {"rate_hz": float(metadata["taipan.run"]["rate_hz"]), "params": params,
-            "fin_max_deg": None if paper else params["FIN_MAX_DEG"],
-            "logs": {"autopilot": str(autopilot_log), "sitl": str(sitl_log)}}
-    if realtime:
-        cols["delta_s"] = cols["delta_s_cmd"].copy()
-        meta["delta_s_source"] = "commanded angle (real time: frames and commands not in lockstep)"
-    else:
-        cols["delta_s"], meta["replay_max_depth_error_m"] = replay_fins(
-            sitl_log, sitl_run, controls, cols["z"])
-        meta["delta_s_source"] = "simulator replay on the recorded commands"
-    return Trajectory(controller=controller, mode="paper" if paper else "saturated", scenario=scenario,
-                      source="sitl", meta=meta, **cols)
 
 
 def run_via_sitl(vehicle, scenarios, controllers, modes=("saturated", "paper"), rate_hz: float = 50.0,
@@ -162,10 +19,6 @@ def run_via_sitl(vehicle, scenarios, controllers, modes=("saturated", "paper"), 
     no disturbance input and the autopilot observes the exact state, so a current, a pitch moment,
     sensor noise or a perturbed plant stay in process (`LaunchError` naming the scenario).
     """
-    from concurrent.futures import ThreadPoolExecutor
-
-    from taipan.launcher import LaunchError, RunConfig, run_sitl
-
     for s in scenarios:
         if s.vertical_current or s.pitch_moment or s.noise_std or s.derivative_scale != 1.0:
             raise LaunchError(f"scenario {s.name!r} needs in-process disturbances; --via-sitl runs only "

@@ -12,6 +12,7 @@ from taipan_link.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_l
 from taipan_link.udp import LinkError, MavlinkUdpLink
 from taipan_sitl.model import TaipanModel
 from taipan_sitl.process import COMPONENT_ID, EXIT_USAGE, SYSTEM_ID, Sitl
+from taipan_sitl.run_record import SitlRunRecord
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
 
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10..500 Hz is the supported, tested range (DESIGN.md §1)
@@ -56,15 +57,10 @@ def main(argv: list[str] | None = None) -> int:
     model = TaipanModel(vehicle, ideal_fins=args.paper)
     recorder = None
     if not args.no_log:
-        metadata = {
-            "taipan.run": {"process": "taipan-sitl", "rate_hz": args.rate,
-                           "mode": "realtime" if args.realtime else "lockstep", "paper": args.paper,
-                           "duration_s": args.duration, "timeout_s": args.timeout, "initial_depth": args.depth,
-                           "seed": 0, "seed_note": "no random inputs: the simulation is deterministic"},
-            "taipan.vehicle": {"name": vehicle.name, "path": str(vehicle.path), "sha256": vehicle.sha256,
-                               "params": vehicle.params},
-            "taipan.software": software_metadata(),
-        }
+        record = SitlRunRecord(rate_hz=args.rate, lockstep=not args.realtime, paper=args.paper,
+                               duration_s=args.duration, timeout_s=args.timeout, initial_depth=args.depth,
+                               vehicle=vehicle)
+        metadata = {**record.to_metadata(), "taipan.software": software_metadata()}
         try:
             recorder = open_process_log("sitl", args.log_dir, metadata)
         except RecordingError as exc:

@@ -25,7 +25,7 @@ import math
 
 import numpy as np
 
-from taipan_sitl.vehicle import Vehicle, load_vehicle, mass_matrix
+from taipan_sitl.vehicle import Vehicle, cruise_rpm, load_vehicle, mass_matrix
 
 # State indices.
 POS_N, POS_E, POS_D = 0, 1, 2
@@ -61,8 +61,7 @@ class TaipanModel:
         self.fin_rate_max = math.radians(p["rate_max_deg_s"])
         self.rpm_max = p["rpm_max"]
         self.mass_matrix = mass_matrix(p)
-        # Thrust balances axial drag at u0 (the only surge forces at level, steady trim).
-        self.cruise_rpm = math.sqrt(-p["Xuu"] * self.u0 * abs(self.u0) / p["thrust_coeff"])
+        self.cruise_rpm = cruise_rpm(p)
         self.lift = self._calibrate_lift()
         self._forces, self._rates, self._step = _build_equations(p, self.mass_matrix, self.lift,
                                                                  self.ideal_fins)

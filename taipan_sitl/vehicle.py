@@ -67,6 +67,13 @@ class Vehicle:
         return self.params[key]
 
 
+def cruise_rpm(params: dict[str, float]) -> float:
+    """The propeller speed that trims u0: thrust k n|n| balances the axial drag Xuu u0|u0| (the only surge
+    forces at level, steady trim), so the model and the autopilot's speed hold start from the same number."""
+    u0 = params["u0"]
+    return math.sqrt(-params["Xuu"] * u0 * abs(u0) / params["thrust_coeff"])
+
+
 def list_vehicles() -> list[str]:
     return sorted(p.stem for p in VEHICLE_DIR.glob("*.toml"))
 

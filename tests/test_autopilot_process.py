@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.controllers import make_controller
 from autopilot.depth_hold import DepthHold, Observation, Setpoint
-from taipan.launcher import ManagedProcess
+from taipan.processes import ManagedProcess
 from taipan_link import reader
 from taipan_link.udp import MavlinkUdpLink
 from taipan_sitl.model import POS_D, RATE_Q, RATE_R, VEL_U, VEL_W, TaipanModel, euler_angles

@@ -21,7 +21,7 @@ from groundstation.cli import (EXIT_BAD_INPUT, EXIT_DENIED, EXIT_OK, EXIT_TIMEOU
                                read_profile)
 from groundstation.client import (BadInput, CommandDenied, GroundStation, LinkTimeout, UnknownParameter,
                                   Unsupported, parse_connection)
-from taipan.launcher import Processes, RunConfig, vehicle_params
+from taipan.runs import RunConfig, start_processes, vehicle_params
 
 
 def f32(value):
@@ -38,7 +38,7 @@ def free_udp_port():
 def idle_vehicle(tmp_path_factory):
     """A lockstep pair that is never armed: the autopilot answers the GCS, the simulation never starts."""
     cfg = RunConfig(log_dir=str(tmp_path_factory.mktemp("logs")), echo_stderr=False)
-    with Processes(cfg, start_when_armed=True, duration=False) as procs:
+    with start_processes(cfg, start_when_armed=True, duration=False) as procs:
         yield procs
 
 
@@ -52,7 +52,7 @@ def gcs(idle_vehicle):
 def live_pair(tmp_path, gcs_target="none"):
     """A real-time pair, simulating from the start (telemetry flows at once)."""
     cfg = RunConfig(realtime=True, log_dir=str(tmp_path), echo_stderr=False)
-    return Processes(cfg, gcs_target=gcs_target, start_when_armed=False, duration=False)
+    return start_processes(cfg, gcs_target=gcs_target, start_when_armed=False, duration=False)
 
 
 @pytest.fixture(scope="module")

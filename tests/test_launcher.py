@@ -5,6 +5,7 @@ the same controller; two lockstep runs are identical; a parameter changed over M
 the control; failures (a dead process, a refused configuration) end the run with an error and no
 process left behind.
 """
+import dataclasses
 import io
 import json
 import math
@@ -24,13 +25,15 @@ from autopilot.controllers import make_controller
 from autopilot.params import CONTROLLER_NAMES
 from groundstation.client import GroundStation
 from taipan.inprocess import make_plant, run_one
-from taipan.launcher import LaunchError, RunConfig, run_sitl
 from taipan.metrics import SETTLE_BAND
+from taipan.processes import LaunchError
 from taipan.progress import Progress, format_progress
-from taipan.replay import frame_identity
+from taipan.run_logs import LogError, read_autopilot_log, replay_fins, trajectory_from_logs
+from taipan.runs import RunConfig, run_sitl
 from taipan.scenarios import get_scenario
-from taipan.via_sitl import LogError, read_autopilot_log, replay_fins, trajectory_from_logs
 from taipan_link import iter_records, read_metadata
+from taipan_link.identity import frame_identity
+from taipan_sitl.run_record import SitlRunRecord
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, load_vehicle
 
 # Simulated seconds per controller, enough to be inside the settling band of taipan.metrics (2 % of the
@@ -162,10 +165,10 @@ def test_the_fin_replay_refuses_a_log_it_does_not_reproduce(baseline):
     run had) miss the recorded depths: the trajectory builder refuses instead of inventing fin angles."""
     cols = read_autopilot_log(baseline.logs["autopilot"])
     controls = np.column_stack([cols["stern"], cols["rudder"], cols["propeller"]])
-    run = read_metadata(baseline.logs["sitl"])
+    run = SitlRunRecord.from_metadata(read_metadata(baseline.logs["sitl"]))
     fins, error = replay_fins(baseline.logs["sitl"], run, controls, cols["z"])
     assert error < 1e-6 and np.max(np.abs(fins)) == pytest.approx(math.radians(20.0))
-    run["taipan.run"] = {**run["taipan.run"], "paper": "true"}
+    run = dataclasses.replace(run, paper=True)
     with pytest.raises(LogError, match="replaying the simulator misses the recorded depth"):
         replay_fins(baseline.logs["sitl"], run, controls, cols["z"])
 

@@ -17,9 +17,12 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan.golden import CONTROLLERS, golden_logs, realtime_golden_log
-from taipan.replay import (ACTUATORS, EXIT_MISMATCH, EXIT_OK, EXIT_UNREPLAYABLE, REGENERATE_HINT, ReplayError,
-                           frame_identity, message_identity, replay_autopilot, replay_sitl)
+from taipan.golden import CONTROLLERS, REGENERATE_HINT, golden_logs, realtime_golden_log
+from taipan.replay_autopilot import ACTUATORS, replay_autopilot
+from taipan.replay_cmd import EXIT_MISMATCH, EXIT_OK, EXIT_UNREPLAYABLE
+from taipan.replay_report import ReplayError
+from taipan.replay_sitl import replay_sitl
+from taipan_link.identity import frame_identity, message_identity
 from autopilot.core import COMPONENT_ID, SYSTEM_ID
 from taipan_link.reader import iter_frames, iter_records
 from taipan_link.schema import FrameError, decode_frame
@@ -209,7 +212,7 @@ def test_fresh_lockstep_run_with_mid_run_changes_replays(tmp_path):
     the cruise speed and the depth setpoint while the simulation runs: both logs replay bit for bit, the
     changes being inputs like any other. (The cruise speed rather than a depth gain: the stern plane is
     saturated for the first seconds of the dive, so a depth gain changes nothing there.)"""
-    from taipan.launcher import RunConfig, run_sitl
+    from taipan.runs import RunConfig, run_sitl
 
     sent = {}
 
@@ -456,7 +459,7 @@ def test_cli_exit_codes(capsys, tmp_path):
     included): 1 for a difference, 2 for a log it cannot replay."""
     import argparse
 
-    from taipan import replay
+    from taipan import replay_cmd as replay
 
     parser = argparse.ArgumentParser(prog="taipan")
     replay.register(parser.add_subparsers(dest="command", required=True))

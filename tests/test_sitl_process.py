@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan.launcher import ManagedProcess
+from taipan.processes import ManagedProcess
 from taipan_link import reader
 from taipan_link.udp import MavlinkUdpLink
 from taipan_sitl.model import TaipanModel

@@ -1,0 +1,77 @@
+"""The autopilot's run record: what its log's metadata says about the run, written and read back here.
+
+`taipan-autopilot` writes it at start (`to_metadata`); replay and the trajectory reader read it back
+(`from_metadata`) from the strings a recording holds. The recorder stores a string value as it is and
+any other value as JSON, so a field that is a string here is read as it is and every other is JSON.
+A log whose record lacks a field or holds a value of the wrong kind is refused with a ValueError
+naming the field; nothing is guessed.
+"""
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from typing import Mapping
+
+PROCESS = "taipan-autopilot"
+RUN, PARAMS = "taipan.run", "taipan.params"
+MODES = ("lockstep", "realtime")
+SEED_NOTE = "no random inputs: the autopilot is deterministic"
+
+
+@dataclass(frozen=True)
+class AutopilotRunRecord:
+    rate_hz: float
+    lockstep: bool
+    depth_setpoint: float          # the initial setpoint, m
+    start_when_armed: bool
+    controller: str | None         # the CTRL_TYPE name at start (None: a log that did not record it)
+    params: dict[str, float] = field(default_factory=dict)   # the whole parameter table at start
+
+    @property
+    def mode(self) -> str:
+        return MODES[0] if self.lockstep else MODES[1]
+
+    def to_metadata(self) -> dict[str, dict]:
+        run = {"process": PROCESS, "rate_hz": self.rate_hz, "mode": self.mode}
+        if self.controller is not None:
+            run["controller"] = self.controller
+        run.update(depth_setpoint=self.depth_setpoint, start_when_armed=self.start_when_armed, seed=0,
+                   seed_note=SEED_NOTE)
+        return {RUN: run, PARAMS: dict(self.params)}
+
+    @classmethod
+    def from_metadata(cls, metadata: Mapping[str, Mapping[str, str]]) -> "AutopilotRunRecord":
+        run = metadata.get(RUN)
+        if run is None or run.get("process") != PROCESS:
+            raise ValueError(f"no {RUN!r} metadata of {PROCESS}: not an autopilot log")
+        mode = run.get("mode")
+        if mode not in MODES:
+            raise ValueError(f"unknown run mode {mode!r} (expected lockstep or realtime)")
+        logged = metadata.get(PARAMS)
+        if logged is None:
+            raise ValueError(f"no {PARAMS!r} metadata: the autopilot's parameters were not recorded")
+        return cls(rate_hz=_number(run, "rate_hz"), lockstep=mode == MODES[0],
+                   depth_setpoint=_number(run, "depth_setpoint"),
+                   start_when_armed=_json(run, "start_when_armed", bool),
+                   controller=run.get("controller"),
+                   params={name: _number(logged, name, PARAMS) for name in logged})
+
+
+def _json(section: Mapping[str, str], key: str, kind, where: str = RUN):
+    if key not in section:
+        raise ValueError(f"{where} has no {key!r}: this log lacks what the run record needs")
+    try:
+        value = json.loads(section[key])
+    except (TypeError, ValueError):
+        value = ...   # not JSON: refused below, whatever `kind` is
+    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+        raise ValueError(f"{where} {key!r}: {section[key]!r} is not a {getattr(kind, '__name__', 'number')}")
+    return value
+
+
+def _number(section: Mapping[str, str], key: str, where: str = RUN) -> float:
+    value = _json(section, key, (int, float), where)
+    if not math.isfinite(value):
+        raise ValueError(f"{where} {key!r}: {value!r} is not finite")
+    return value

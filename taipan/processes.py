@@ -1,0 +1,159 @@
+"""Supervision of the two child processes of a run: start them, read their announced ports and logs,
+stop them (SIGINT -> SIGTERM -> SIGKILL), and make sure none outlives the launcher.
+
+It knows nothing of what the processes are configured to do: the caller gives their command lines.
+"""
+from __future__ import annotations
+
+import ctypes
+import queue
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections import deque
+from typing import Callable
+
+STARTUP_TIMEOUT_S = 30.0  # a process prints its ports after importing numpy/scipy: slow on a loaded machine
+STOP_GRACE_S = 5.0        # SIGINT -> SIGTERM -> SIGKILL, each after this long
+
+
+class LaunchError(RuntimeError):
+    """A process failed to start, died, or a configuration command failed."""
+
+
+try:  # looked up here, in the parent: the child between fork and exec must only make the call
+    _PRCTL = ctypes.CDLL(None, use_errno=True).prctl if sys.platform == "linux" else None
+except (OSError, AttributeError):
+    _PRCTL = None
+PR_SET_PDEATHSIG = 1
+
+
+def _die_with_parent() -> None:
+    """Child side of Popen: get SIGTERM if the launcher itself dies, so no orphan keeps running."""
+    _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+class ManagedProcess:
+    """A child process whose stdout lines are queued (for `SIM_PORT`/`GCS_PORT`/`LOG`) and whose stderr
+    is forwarded with a name prefix and kept (the tail goes into error messages)."""
+
+    def __init__(self, name: str, argv: list[str], echo_stderr: bool | Callable[[str], None] = True):
+        self.name = name
+        self.argv = argv
+        self.stdout_lines: queue.Queue[str] = queue.Queue()
+        self.stderr_tail: deque[str] = deque(maxlen=20)
+        self._echo = echo_stderr
+        self.proc = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
+                                     stderr=subprocess.PIPE, text=True, bufsize=1,
+                                     preexec_fn=_die_with_parent if _PRCTL is not None else None)
+        self._readers = [threading.Thread(target=self._read, args=(stream, sink), daemon=True)
+                         for stream, sink in ((self.proc.stdout, self._on_stdout),
+                                              (self.proc.stderr, self._on_stderr))]
+        for reader in self._readers:
+            reader.start()
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def _read(self, stream, sink) -> None:
+        for line in stream:  # keeps the pipe drained, so the child never blocks on a full pipe
+            sink(line.rstrip("\n"))
+
+    def _on_stdout(self, line: str) -> None:
+        self.stdout_lines.put(line)
+
+    def _on_stderr(self, line: str) -> None:
+        self.stderr_tail.append(line)
+        if callable(self._echo):
+            self._echo(f"[{self.name}] {line}")
+        elif self._echo:
+            print(f"[{self.name}] {line}", file=sys.stderr, flush=True)
+
+    def describe_exit(self) -> str:
+        tail = " | ".join(list(self.stderr_tail)[-5:])
+        return f"{self.name} exited with code {self.proc.returncode}" + (f": {tail}" if tail else "")
+
+    def read_tag(self, tag: str, timeout_s: float = STARTUP_TIMEOUT_S) -> str:
+        """The value of the first stdout line ``TAG value``; `LaunchError` if the process dies first."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            try:
+                line = self.stdout_lines.get(timeout=0.05)
+            except queue.Empty:
+                if self.proc.poll() is not None and self.stdout_lines.empty():
+                    self._readers[1].join(timeout=1.0)  # collect the last stderr lines for the message
+                    raise LaunchError(f"{self.describe_exit()} before printing {tag}") from None
+                continue
+            if line.startswith(tag + " "):
+                return line[len(tag) + 1:].strip()
+        raise LaunchError(f"{self.name} printed no {tag} line within {timeout_s:g} s")
+
+    def read_port(self, tag: str) -> int:
+        value = self.read_tag(tag)
+        if not value.isdigit():
+            raise LaunchError(f"{self.name}: unparseable {tag} line {value!r}")
+        return int(value)
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def stop(self, grace_s: float = STOP_GRACE_S) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL, each after ``grace_s``; returns the exit code."""
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.proc.poll() is not None:
+                break
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                print(f"{self.name} (pid {self.pid}) ignored {sig.name}", file=sys.stderr)
+        self.proc.wait()
+        for reader in self._readers:
+            reader.join(timeout=1.0)
+        return self.proc.returncode
+
+
+class Processes:
+    """The SITL and the autopilot of one run; `stop` them in any case (a context manager)."""
+
+    def __init__(self, sitl_argv: list[str], autopilot_argv: Callable[[int], list[str]],
+                 echo_stderr: bool | Callable[[str], None] = True):
+        """`autopilot_argv(sim_port)`: the autopilot's command line, once the SITL has said its port."""
+        self.sitl = ManagedProcess("taipan-sitl", sitl_argv, echo_stderr)
+        self.autopilot: ManagedProcess | None = None
+        try:
+            self.sim_port = self.sitl.read_port("SIM_PORT")
+            self.logs = {"sitl": self.sitl.read_tag("LOG")}
+            self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv(self.sim_port), echo_stderr)
+            self.gcs_port = self.autopilot.read_port("GCS_PORT")
+            self.logs["autopilot"] = self.autopilot.read_tag("LOG")
+        except BaseException:
+            self.stop()
+            raise
+
+    @property
+    def pids(self) -> dict[str, int]:
+        return {"sitl": self.sitl.pid, "autopilot": self.autopilot.pid if self.autopilot else None}
+
+    def dead(self) -> ManagedProcess | None:
+        for process in (self.sitl, self.autopilot):
+            if process is not None and process.poll() is not None:
+                return process
+        return None
+
+    def stop(self) -> dict[str, int]:
+        """SITL first (stopping the autopilot first would leave a lockstep SITL waiting for an answer
+        until its timeout, then exiting with "autopilot stopped answering"), then the autopilot."""
+        codes = {"sitl": self.sitl.stop()}  # an exited process just gives its code
+        if self.autopilot is not None:
+            codes["autopilot"] = self.autopilot.stop()
+        return codes
+
+    def __enter__(self) -> "Processes":
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.stop()

@@ -1,0 +1,79 @@
+"""A recorded process's configuration at its start, rebuilt from its log's run record
+(`autopilot.run_record`, `taipan_sitl.run_record`): what replay runs the recorded inputs through."""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Mapping
+
+from autopilot.core import AutopilotCore
+from autopilot.params import CONTROLLER_NAMES, make_param_table
+from autopilot.run_record import AutopilotRunRecord
+from taipan.replay_report import ReplayError
+from taipan_sitl.model import TaipanModel
+from taipan_sitl.run_record import SitlRunRecord
+from taipan_sitl.vehicle import VehicleError, load_vehicle
+
+
+def autopilot_record(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> AutopilotRunRecord:
+    try:
+        return AutopilotRunRecord.from_metadata(metadata)
+    except ValueError as exc:
+        raise ReplayError(f"{path}: {exc}") from None
+
+
+def sitl_record(path: Path, metadata: Mapping[str, Mapping[str, str]]) -> SitlRunRecord:
+    try:
+        return SitlRunRecord.from_metadata(metadata)
+    except ValueError as exc:
+        raise ReplayError(f"{path}: {exc}") from None
+
+
+def restore_autopilot(record: AutopilotRunRecord, param_overrides: Mapping[str, float] | None = None,
+                      notes: list[str] | None = None) -> AutopilotCore:
+    """An `AutopilotCore` configured as the recorded one was at its start (plus `param_overrides`)."""
+    notes = [] if notes is None else notes
+    table = make_param_table()
+    values = record.params
+    unknown = sorted(set(values) - set(table.names))
+    if unknown:
+        raise ReplayError(f"the log sets parameters this autopilot does not have: {', '.join(unknown)} "
+                          "(renamed or removed since the log was written)")
+    missing = sorted(set(table.names) - set(values))
+    if missing:
+        notes.append(f"parameters not in the log (newer than it), defaults used: {', '.join(missing)}")
+    try:
+        table.set_many(values)
+    except ValueError as exc:
+        raise ReplayError(f"recorded parameters refused by this autopilot: {exc}") from None
+    controller = record.controller
+    if controller is not None and controller != CONTROLLER_NAMES[int(table.get("CTRL_TYPE"))]:
+        raise ReplayError(f"taipan.run says controller {controller!r} but CTRL_TYPE is "
+                          f"{table.get('CTRL_TYPE'):g}: inconsistent metadata")
+    if param_overrides:
+        try:
+            table.set_many(dict(param_overrides))
+        except ValueError as exc:
+            raise ReplayError(f"--param: {exc}") from None
+        notes.append("parameters changed from the recorded ones: "
+                     + ", ".join(f"{k}={v:g}" for k, v in param_overrides.items()))
+    try:
+        return AutopilotCore(rate_hz=float(record.rate_hz), lockstep=record.lockstep,
+                             depth_setpoint=float(record.depth_setpoint),
+                             start_when_armed=record.start_when_armed, table=table)
+    except (TypeError, ValueError) as exc:
+        raise ReplayError(f"recorded configuration refused: {exc}") from None
+
+
+def restore_model(record: SitlRunRecord, notes: list[str]) -> TaipanModel:
+    """The recorded simulator's model, on the vehicle as recorded (its parameters are in the log, so a
+    later edit of the vehicle file does not change the replay); `notes` says whether today's file still
+    has the recorded hash."""
+    vehicle = record.vehicle
+    try:
+        current = load_vehicle(vehicle.name).sha256
+    except (VehicleError, OSError):
+        current = None
+    if current != vehicle.sha256:
+        notes.append(f"vehicle {vehicle.name!r} rebuilt from the log's parameters (today's file "
+                     + ("is missing" if current is None else "has changed") + ")")
+    return TaipanModel(vehicle, ideal_fins=record.paper)

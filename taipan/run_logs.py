@@ -1,0 +1,152 @@
+"""A real-process run as a `Trajectory` record (what `taipan run` reports, `taipan compare --via-sitl`
+compares), read back from its logs.
+
+The rows come from the autopilot's MCAP log, one row per sim-link frame (full rate,
+stamped with simulation time), holding what the autopilot saw and did:
+- the state it observed: its own estimator (`autopilot.estimator.GroundTruthEstimator`) fed with the
+  recorded ODOMETRY frames, so z, theta, q, w, u are exactly its float32 inputs;
+- the command it answered with: HIL_ACTUATOR_CONTROLS `controls[0]` x FIN_MAX_DEG (as sent, so clipped
+  at the fin limit when FIN_LIMIT is on, where the in-process record keeps the law's unclipped value);
+- sigma, u and z_ref: its NAMED_VALUE_FLOAT telemetry, which the launcher requests at every control tick
+  (a lower rate is held between samples, as the autopilot holds its command).
+
+The fin angle the stern planes actually had is the simulator's internal state and is on no MAVLink
+message, so in lockstep it is recovered by replaying the simulator (`taipan_sitl.simulation`, on the
+vehicle as recorded in the SITL's log) on the commands it received; the replay must reproduce the recorded
+depth to float32 precision, or the log is refused. In real time the frames and the commands are not in
+lockstep, so no replay is possible: delta_s is then the commanded angle (meta["delta_s_source"] says so).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from autopilot.estimator import GroundTruthEstimator
+from autopilot.run_record import AutopilotRunRecord
+from taipan.trajectory import Trajectory
+from taipan_link import iter_records, read_metadata
+from taipan_link.schema import decode_frame
+from taipan_sitl import model as mdl
+from taipan_sitl.process import command_from_controls
+from taipan_sitl.run_record import SitlRunRecord
+from taipan_sitl.simulation import Simulation
+
+# The replayed simulator must give the recorded depths to this: ODOMETRY carries float32, whose spacing
+# near 2 m is 2.4e-7 m; 1e-5 m leaves room for that and nothing else (a wrong vehicle is off by cm).
+REPLAY_TOLERANCE_M = 1e-5
+SIM_TOPICS = ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_CONTROLS",
+              "/gcs/out/NAMED_VALUE_FLOAT", "/gcs/out/PARAM_VALUE")
+
+
+class LogError(ValueError):
+    """A log that cannot give a trajectory (missing messages, replay mismatch)."""
+
+
+def read_autopilot_log(path: str | Path) -> dict:
+    """Per-frame arrays from an autopilot log: t (s), z, theta, q, w, u, controls (3 channels), sigma,
+    u_switch, z_ref, delta_s_cmd, plus the autopilot's parameters as they were at the end of the run
+    and its control rate.
+
+    Row k is the frame received at t_k with the last command and internals sent before the next frame
+    arrived: in lockstep exactly the answer to t_k (checked by its time_usec); in real time what the
+    autopilot was doing during that frame. Leading frames before its first control tick are left out.
+    """
+    try:
+        run = AutopilotRunRecord.from_metadata(read_metadata(path))
+    except ValueError as exc:
+        raise LogError(f"{path}: {exc}") from exc
+    params = {name: float(value) for name, value in run.params.items()}
+    lockstep = run.lockstep
+    estimator = GroundTruthEstimator()
+    rows: list[tuple] = []
+    frame = None   # (t_us, z, theta, q, w, u) of the frame being answered
+    latest: dict = {}
+
+    def close_frame() -> None:
+        if frame is None or not {"controls", "sigma", "u", "z_ref"} <= latest.keys():
+            return
+        if lockstep and latest["answered"] != frame[0]:
+            raise LogError(f"{path}: lockstep frame at {frame[0]} us answered for {latest['answered']} us")
+        rows.append((*frame, *latest["controls"], latest["fin_max_deg"], latest["sigma"], latest["u"],
+                     latest["z_ref"]))
+
+    for record in iter_records(path, SIM_TOPICS):
+        data = record.data
+        if record.msg_name == "ODOMETRY":
+            estimator.update(decode_frame(data["_raw"]))
+        elif record.msg_name == "HIL_SENSOR":
+            if frame is not None and data["time_usec"] == frame[0]:
+                continue  # the SITL re-sent a frame: the autopilot answered it again, identically
+            close_frame()
+            obs = estimator.observation
+            frame = None if obs is None else (data["time_usec"], obs.depth, obs.pitch, obs.q, obs.w, obs.u)
+        elif record.msg_name == "HIL_ACTUATOR_CONTROLS":
+            latest.update(controls=data["controls"][:3], answered=data["time_usec"],
+                          fin_max_deg=params["FIN_MAX_DEG"])
+        elif record.msg_name == "NAMED_VALUE_FLOAT":
+            latest[data["name"]] = data["value"]
+        elif record.msg_name == "PARAM_VALUE":
+            params[data["param_id"]] = float(data["param_value"])
+    close_frame()
+    if len(rows) < 2:
+        raise LogError(f"{path}: fewer than 2 answered sim-link frames")
+    table = np.array(rows, dtype=float)
+    columns = {key: table[:, i] for i, key in enumerate(
+        ("t", "z", "theta", "q", "w", "u", "stern", "rudder", "propeller", "fin_max_deg", "sigma",
+         "u_switch", "z_ref"))}
+    columns["t"] = columns["t"] / 1e6
+    columns["delta_s_cmd"] = columns["stern"] * np.radians(columns.pop("fin_max_deg"))
+    columns["params"] = params
+    columns["rate_hz"] = run.rate_hz
+    return columns
+
+
+def replay_fins(sitl_log: str | Path, run: SitlRunRecord, controls_by_frame: np.ndarray,
+                recorded_z: np.ndarray) -> tuple[np.ndarray, float]:
+    """The stern-plane angle at each frame, by replaying the simulator on the commands it received
+    (on the vehicle as recorded, whatever its file says today); also the largest depth difference
+    between the replay and the recording."""
+    model = mdl.TaipanModel(run.vehicle, ideal_fins=run.paper)
+    sim = Simulation(model, float(run.rate_hz), state=model.trim_state(depth=float(run.initial_depth)))
+    command = model.trim_command()
+    n = len(recorded_z)
+    fins, replayed_z = np.empty(n), np.empty(n)
+    for k in range(n):
+        fins[k], replayed_z[k] = sim.state[mdl.FIN_S], sim.state[mdl.POS_D]
+        controls = [*controls_by_frame[k]] + [0.0] * 13
+        try:  # the SITL's own conversion and checks; a refused command holds the last one, as it does
+            command = command_from_controls(controls, model.fin_max_rad, model.rpm_max, run.paper)
+        except ValueError:
+            pass
+        sim.advance(command)
+    error = float(np.max(np.abs(replayed_z - recorded_z)))
+    if error > REPLAY_TOLERANCE_M:
+        raise LogError(f"{sitl_log}: replaying the simulator misses the recorded depth by {error:.3g} m "
+                       f"(> {REPLAY_TOLERANCE_M:g} m): not a lockstep run of this vehicle")
+    return fins, error
+
+
+def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, controller: str,
+                         scenario: str) -> Trajectory:
+    """The Trajectory of one run from its two logs (the SITL's gives the vehicle, mode and clock)."""
+    cols = read_autopilot_log(autopilot_log)
+    params = cols.pop("params")
+    controls = np.column_stack([cols.pop(key) for key in ("stern", "rudder", "propeller")])
+    try:
+        sitl_run = SitlRunRecord.from_metadata(read_metadata(sitl_log))
+    except ValueError as exc:
+        raise LogError(f"{sitl_log}: {exc}") from exc
+    paper = sitl_run.paper
+    meta = {"rate_hz": float(cols.pop("rate_hz")), "params": params,
+            "fin_max_deg": None if paper else params["FIN_MAX_DEG"],
+            "logs": {"autopilot": str(autopilot_log), "sitl": str(sitl_log)}}
+    if not sitl_run.lockstep:
+        cols["delta_s"] = cols["delta_s_cmd"].copy()
+        meta["delta_s_source"] = "commanded angle (real time: frames and commands not in lockstep)"
+    else:
+        cols["delta_s"], meta["replay_max_depth_error_m"] = replay_fins(
+            sitl_log, sitl_run, controls, cols["z"])
+        meta["delta_s_source"] = "simulator replay on the recorded commands"
+    return Trajectory(controller=controller, mode="paper" if paper else "saturated", scenario=scenario,
+                      source="sitl", meta=meta, **cols)

@@ -1,0 +1,176 @@
+"""One run of the simulator and the autopilot as two OS processes on loopback (`taipan run`'s code).
+
+Start `taipan-sitl` (it waits for its autopilot) and `taipan-autopilot` (`--start-when-armed`: it answers
+the GCS at once but contacts the SITL only once armed), configure the autopilot through the
+ground-station library exactly as a person would from MAVProxy (controller parameter, ALT_HOLD, depth
+setpoint, and arming last), so the simulation's first frame already sees the final configuration: that
+is what makes two lockstep runs identical (docs/mavlink.md "Deterministic start"). The SITL stops itself
+at the duration in simulation seconds; the autopilot is then stopped with SIGINT, and the trajectory is
+read back from the logs (taipan.run_logs).
+"""
+from __future__ import annotations
+
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+from autopilot.params import CONTROLLER_NAMES
+from groundstation.client import GcsError, GroundStation
+from taipan.processes import LaunchError, Processes
+from taipan.run_logs import LogError, trajectory_from_logs
+from taipan.trajectory import Trajectory
+from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, cruise_rpm, load_vehicle
+
+GCS_TIMEOUT_S = 10.0      # first heartbeat from the autopilot
+
+
+@dataclass
+class RunConfig:
+    controller: str = "smc"
+    depth_m: float = 2.0
+    duration_s: float = 60.0
+    realtime: bool = False
+    rate_hz: float = 50.0
+    vehicle: str | None = None
+    log_dir: str = "logs"
+    paper: bool = False                     # ideal fins (the SITL's --paper and the autopilot's FIN_LIMIT 0)
+    params: dict[str, float] = field(default_factory=dict)  # extra autopilot parameters, set over MAVLink
+    timeout_s: float | None = None          # wall-clock bound on the whole run; None: from the duration
+    echo_stderr: bool | Callable[[str], None] = True  # the children's stderr: forward, drop, or hand over
+    scenario: str = "paper"                 # the label of the Trajectory records (taipan.scenarios)
+
+    def wall_timeout_s(self) -> float:
+        if self.timeout_s is not None:
+            return self.timeout_s
+        # Real time takes the duration itself; lockstep is normally much faster than real time, but a
+        # loaded 2-core machine may slow it: allow half real-time speed, plus the process start-up.
+        return 30.0 + (1.0 if self.realtime else 2.0) * self.duration_s
+
+
+@dataclass
+class RunResult:
+    config: RunConfig
+    trajectory: Trajectory
+    sim_time_s: float
+    wall_time_s: float
+    pids: dict[str, int]
+    logs: dict[str, str]
+    exit_codes: dict[str, int]
+    reports: dict[str, str]       # each process's closing status line (stderr): frames, ticks, deadlines
+
+
+def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True) -> list[str]:
+    argv = [sys.executable, "-m", "taipan_sitl", "--sim-port", str(sim_port), "--rate", f"{cfg.rate_hz:g}",
+            "--log-dir", cfg.log_dir]
+    if duration:
+        argv += ["--duration", f"{cfg.duration_s:g}"]
+    if cfg.vehicle:
+        argv += ["--vehicle", cfg.vehicle]
+    if cfg.realtime:
+        argv.append("--realtime")
+    if cfg.paper:
+        argv.append("--paper")
+    return argv
+
+
+def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none", start_when_armed: bool = True,
+                   initial_depth: float | None = None) -> list[str]:
+    argv = [sys.executable, "-m", "autopilot", "--sim-port", str(sim_port), "--gcs-port", "0",
+            "--gcs-target", gcs_target, "--rate", f"{cfg.rate_hz:g}", "--log-dir", cfg.log_dir]
+    for name, value in vehicle_params(cfg.vehicle).items():
+        argv += ["--param", f"{name}={value!r}"]
+    if initial_depth is not None:
+        argv += ["--depth", f"{initial_depth:g}"]
+    if cfg.realtime:
+        argv.append("--realtime")
+    if start_when_armed:
+        argv.append("--start-when-armed")
+    return argv
+
+
+def controller_number(name: str) -> int:
+    """The autopilot's CTRL_TYPE value for a controller name (its parameter table is the authority)."""
+    if name not in CONTROLLER_NAMES:
+        raise LaunchError(f"unknown controller {name!r}; the autopilot knows {', '.join(CONTROLLER_NAMES)}")
+    return CONTROLLER_NAMES.index(name)
+
+
+def vehicle_params(vehicle: str | None) -> dict[str, float]:
+    """The autopilot parameters that must agree with the simulated vehicle: the fin and propeller scales
+    of HIL_ACTUATOR_CONTROLS, and the trim the speed hold starts from (as `taipan.inprocess` uses it).
+    They are given on the autopilot's command line, as a vehicle's frame parameters are set at build.
+    Read from the vehicle file as the model reads them (`TaipanModel.fin_max_rad` is radians(max_deg))."""
+    try:
+        p = load_vehicle(vehicle or DEFAULT_VEHICLE).params
+    except VehicleError as exc:
+        raise LaunchError(str(exc)) from exc
+    return {"FIN_MAX_DEG": p["max_deg"], "RPM_MAX": p["rpm_max"], "RPM_CRUISE": cruise_rpm(p),
+            "SPD_CRUISE": p["u0"]}
+
+
+def start_processes(cfg: RunConfig, gcs_target: str = "none", start_when_armed: bool = True,
+                    duration: bool = True, initial_depth: float | None = None) -> Processes:
+    """The SITL and the autopilot of `cfg`, started and announced (ports, logs); stop them in any case."""
+    Path(cfg.log_dir).mkdir(parents=True, exist_ok=True)
+    return Processes(sitl_argv(cfg, duration=duration),
+                     lambda sim_port: autopilot_argv(cfg, sim_port, gcs_target, start_when_armed, initial_depth),
+                     cfg.echo_stderr)
+
+
+def configure(gcs: GroundStation, cfg: RunConfig) -> None:
+    """Everything the run needs, over MAVLink, arming last (the autopilot starts the simulation then)."""
+    gcs.wait_heartbeat(GCS_TIMEOUT_S)
+    gcs.set_param("CTRL_TYPE", controller_number(cfg.controller))
+    if cfg.paper:
+        gcs.set_param("FIN_LIMIT", 0)
+    for name, value in cfg.params.items():
+        gcs.set_param(name, value)
+    # sigma, u, z_ref at every control tick, so the log holds the controller internals at full rate;
+    # asking for twice the rate makes that robust to rounding ("faster than the control rate is sent
+    # once per control tick", docs/mavlink.md).
+    gcs.set_message_interval("NAMED_VALUE_FLOAT", 2 * cfg.rate_hz)
+    gcs.set_mode("ALT_HOLD")
+    gcs.set_depth(cfg.depth_m)
+    gcs.arm()
+
+
+def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
+    """One lockstep (or real-time) run through the two processes; raises `LaunchError` on any failure.
+
+    ``progress`` (a `taipan.progress.Progress`) is updated from GCS telemetry; ``on_tick(gcs, procs)`` is
+    called about every 50 ms while the simulation runs (tests use it to change a parameter mid-run).
+    """
+    started = time.monotonic()
+    with start_processes(cfg) as procs, GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}") as gcs:
+        try:
+            configure(gcs, cfg)
+        except GcsError as exc:
+            raise LaunchError(f"configuring the autopilot: {type(exc).__name__}: {exc}") from exc
+        deadline = started + cfg.wall_timeout_s()
+        while procs.sitl.poll() is None:
+            gcs.pump(0.05)
+            if progress is not None:
+                progress.update(gcs.telemetry.vehicle_time_s or 0.0, gcs.telemetry.depth_m)
+            if on_tick is not None:
+                on_tick(gcs, procs)
+            if procs.autopilot.poll() is not None:
+                raise LaunchError(procs.autopilot.describe_exit() + " during the run")
+            if time.monotonic() > deadline:
+                raise LaunchError(f"run not finished after {cfg.wall_timeout_s():g} s wall time")
+        if procs.sitl.proc.returncode != 0:
+            raise LaunchError(procs.sitl.describe_exit())
+        codes = procs.stop()
+    wall_time_s = time.monotonic() - started
+    if codes.get("autopilot") != 0:
+        raise LaunchError(procs.autopilot.describe_exit() + " on SIGINT")
+    try:
+        trajectory = trajectory_from_logs(procs.logs["autopilot"], procs.logs["sitl"], cfg.controller,
+                                          cfg.scenario)
+    except LogError as exc:  # the run finished but its logs cannot be read back: a failed run, not a crash
+        raise LaunchError(f"reading the run's logs: {exc}") from exc
+    reports = {name: (p.stderr_tail[-1] if p.stderr_tail else "")
+               for name, p in (("sitl", procs.sitl), ("autopilot", procs.autopilot))}
+    return RunResult(cfg, trajectory, float(trajectory.t[-1]), wall_time_s, procs.pids, procs.logs, codes,
+                     reports)
