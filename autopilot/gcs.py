@@ -8,15 +8,12 @@ entries are the core's own methods, so this module only parses, checks and answe
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import telemetry
 from autopilot.telemetry import ONE_SHOT_IDS, STREAM_IDS
 
-if TYPE_CHECKING:
-    from autopilot.core import AutopilotCore
 
 SIM, GCS = "sim", "gcs"          # the link of each (link, message) the core returns
 SYSTEM_ID = 1
@@ -49,7 +46,8 @@ class StatusText:
 class GcsProtocol:
     """The GCS link's handlers over one core: message type -> handler, command id -> handler."""
 
-    def __init__(self, core: AutopilotCore):
+    def __init__(self, core):
+        # core: the AutopilotCore this protocol answers for (not imported: core imports this module).
         self.core = core
         self.handlers = {
             "PARAM_REQUEST_LIST": self.param_request_list,

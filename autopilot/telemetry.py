@@ -8,12 +8,10 @@ from __future__ import annotations
 
 import math
 from importlib import metadata
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-if TYPE_CHECKING:
-    from autopilot.core import AutopilotCore
 
 USEC = 1_000_000
 MIN_INTERVAL_US = 2_000      # fastest stream: 500 Hz, the top of the supported control rates
@@ -93,7 +91,7 @@ class Schedule:
         self.next_due = {}
 
 
-def builders(core: AutopilotCore) -> dict[str, Callable[[], list]]:
+def builders(core) -> dict[str, Callable[[], list]]:
     """Each stream's and one-shot message's builder, bound to what it reads of the core's state."""
     return {
         "HEARTBEAT": lambda: [heartbeat(core.armed, core.mode)],

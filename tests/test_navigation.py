@@ -9,7 +9,8 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.controllers import make_controller
-from autopilot.depth_hold import DepthHold, Observation as HoldObservation, Setpoint
+from autopilot.depth_hold import DepthHold, Setpoint
+from observations import observation
 from autopilot.navigation import SensorEstimator
 from taipan.metrics import SETTLE_BAND, time_inside
 from taipan_sitl import model as mdl
@@ -122,9 +123,10 @@ def fly(duration_s=60.0, seed=1, estimator=None, on_estimate=False, z_ref=2.0, c
         if o is not None:
             estimate[k] = (o.w, o.q, o.pitch, o.depth, o.u, o.roll, o.yaw)
         if on_estimate:
-            obs = HoldObservation(o.w, o.q, o.pitch, o.depth, o.u, o.yaw, o.r)
+            obs = o
         else:
-            obs = HoldObservation(truth[k, 0], truth[k, 1], theta, truth[k, 3], truth[k, 4], psi, s[mdl.RATE_R])
+            obs = observation(w=truth[k, 0], q=truth[k, 1], pitch=theta, depth=truth[k, 3], u=truth[k, 4],
+                              yaw=psi, r=s[mdl.RATE_R])
         out = hold.step(obs, Setpoint(z_ref, 0.0))
         command = np.array([out.delta_s, out.delta_r, out.rpm])
         sim.advance(command)
