@@ -16,8 +16,9 @@ import time
 from pathlib import Path
 
 from taipan import figures
-from taipan.inprocess import DEFAULT_RATE_HZ, MODES, run_in_process
-from taipan.metrics import FOUR, paper_claims, step_metrics
+from autopilot.controllers import PDController
+from taipan.inprocess import DEFAULT_RATE_HZ, MODES, make_plant, run_in_process, run_one
+from taipan.metrics import FOUR, TIE_MARGIN, paper_claims, step_metrics
 from taipan.scenarios import SCENARIOS, get_scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
@@ -35,16 +36,48 @@ TABLE_COLUMNS = (  # (metric key, column header, format)
 
 
 # --- report ------------------------------------------------------------------------------------------
+# The paper's PD gains in the order it prints them (G2 on theta, G3 on q); the default swaps them
+# (docs/controllers.md, decision 4). Both are judged: the claims about PD hold or fail with the order.
+PRINTED_PD = {"PD_SWAP_G23": 0.0}
+PRINTED_PD_KEY = "pd_printed"  # the printed-order PD run's key among a case's metrics
+
+
+def pd_gain_order(tr: Trajectory) -> str | None:
+    """"printed" or "swapped" for a PD run, from the parameters it ran with (the controller's default
+    when the record does not list them); None for the other controllers."""
+    if tr.controller != "pd":
+        return None
+    swap = tr.meta.get("params", {}).get("PD_SWAP_G23", _PD_SWAP_DEFAULT)
+    return "swapped" if swap else "printed"
+
+
+_PD_SWAP_DEFAULT = next(p.default for p in PDController.PARAMS if p.name == "PD_SWAP_G23")
+
+
 def build_report(trajectories: list[Trajectory]) -> dict:
-    """{"runs": [...], "claims": [...], "robustness": [...]} computed from the records alone."""
+    """{"runs": [...], "claims": [...], "robustness": [...]} computed from the records alone.
+
+    A printed-order PD run (pd_gain_order) sits beside the default one: the claims about PD are judged
+    once with each present, the others once."""
     runs, by_case = [], {}
     for tr in trajectories:
         m = step_metrics(tr)
-        runs.append({"controller": tr.controller, "mode": tr.mode, "scenario": tr.scenario,
-                     "source": tr.source, "metrics": m})
-        by_case.setdefault((tr.scenario, tr.mode), {})[tr.controller] = m
-    claims = [c for (scenario, mode), metrics in by_case.items() if scenario == "paper"
-              for c in paper_claims(metrics, scenario, mode)]
+        run = {"controller": tr.controller, "mode": tr.mode, "scenario": tr.scenario,
+               "source": tr.source, "metrics": m}
+        order = pd_gain_order(tr)
+        if order:
+            run["pd_gains"] = order
+        runs.append(run)
+        by_case.setdefault((tr.scenario, tr.mode), {})[PRINTED_PD_KEY if order == "printed" else tr.controller] = m
+    claims = []
+    for (scenario, mode), metrics in by_case.items():
+        if scenario != "paper":
+            continue
+        default = {c: v for c, v in metrics.items() if c != PRINTED_PD_KEY}
+        claims += paper_claims(default, scenario, mode, pd_gains="swapped" if "pd" in default else None)
+        if PRINTED_PD_KEY in metrics:
+            printed = {**default, "pd": metrics[PRINTED_PD_KEY]}
+            claims += [c for c in paper_claims(printed, scenario, mode, pd_gains="printed") if c["pd_gains"]]
     return {"runs": runs, "claims": claims, "robustness": _robustness(by_case)}
 
 
@@ -80,15 +113,24 @@ def markdown(report: dict, header: str = "") -> str:
             cases.append((r["scenario"], r["mode"]))
     for scenario, mode in cases:
         about = SCENARIOS[scenario].description if scenario in SCENARIOS else "external records"
-        rows = [(r["controller"], r["metrics"]) for r in report["runs"]
+        rows = [(_run_label(r), r["metrics"]) for r in report["runs"]
                 if (r["scenario"], r["mode"]) == (scenario, mode)]
         lines += [f"## {scenario} scenario, {mode} mode", "", f"{about}; {MODE_TEXT.get(mode, mode)}.", "",
                   metrics_table(rows), ""]
     if report["claims"]:
-        lines += ["## The paper's claims", ""]
+        lines += ["## The paper's claims", "",
+                  f"Margin: the signed relative difference of the compared numbers (> 0 for the claim); "
+                  f"within ±{TIE_MARGIN:.0%} the claim is a tie. PD's claims are judged with its gains as "
+                  "printed and swapped (the default; docs/controllers.md).", "",
+                  "| claim | mode | PD gains | verdict | margin |", "|---|---|---|---|---|"]
         for c in report["claims"]:
-            verdict = {True: "HOLDS", False: "FAILS", None: "NOT EVALUATED"}[c["holds"]]
-            lines.append(f"- **{verdict}** ({c['mode']}): {c['claim']}. {c['evidence']}.")
+            margin = "—" if c["margin"] is None else f"{c['margin']:+.2%}"
+            lines.append(f"| {c['id']} | {c['mode']} | {c['pd_gains'] or '—'} | {c['verdict'].upper()} "
+                         f"| {margin} |")
+        lines.append("")
+        for c in report["claims"]:
+            gains = f", PD gains {c['pd_gains']}" if c["pd_gains"] else ""
+            lines.append(f"- **{c['verdict'].upper()}** ({c['mode']}{gains}): {c['claim']}. {c['evidence']}.")
         lines.append("")
     if report["robustness"]:
         lines += ["## Robustness: steady-state error in each scenario", "",
@@ -114,6 +156,10 @@ def metrics_table(rows: list[tuple[str, dict]]) -> str:
     return "\n".join(lines)
 
 
+def _run_label(run: dict) -> str:
+    return "pd (printed gains)" if run.get("pd_gains") == "printed" else run["controller"]
+
+
 def _cell(value, fmt: str) -> str:
     return "—" if value is None else fmt.format(value)  # never happened, or not applicable (PD's sigma)
 
@@ -127,6 +173,8 @@ def write_outputs(report: dict, trajectories: list[Trajectory], out_dir: Path,
     written[1].write_text(json.dumps(report, indent=1, allow_nan=False), encoding="utf-8")
     if not with_figures:
         return written
+    # The figures show the default controllers; the printed-order PD is in the tables and verdicts.
+    trajectories = [tr for tr in trajectories if pd_gain_order(tr) != "printed"]
     for scenario in dict.fromkeys(tr.scenario for tr in trajectories):
         runs = [tr for tr in trajectories if tr.scenario == scenario]
         modes = list(dict.fromkeys(tr.mode for tr in runs))
@@ -140,6 +188,20 @@ def write_outputs(report: dict, trajectories: list[Trajectory], out_dir: Path,
         written.append(figures.overlay_figure([tr for tr in runs if tr.controller in FOUR],
                                               folder / "overlay.png", modes))
     return written
+
+
+def printed_pd_runs(vehicle, scenario, modes, rate_hz: float, via_sitl: bool = False) -> list[Trajectory]:
+    """PD with its gains in the printed order, one run per mode, from the same runner as the rest."""
+    if not via_sitl:
+        return [run_one(make_plant(vehicle, scenario, m), scenario, "pd", m, rate_hz, params=PRINTED_PD)
+                for m in modes]
+    from taipan.launcher import RunConfig, run_sitl
+    from taipan.via_sitl import without_final_frame
+
+    return [without_final_frame(run_sitl(RunConfig(
+        controller="pd", depth_m=scenario.depth_step[1], duration_s=scenario.duration_s, rate_hz=rate_hz,
+        vehicle=str(vehicle.path), paper=(m == "paper"), scenario=scenario.name, params=dict(PRINTED_PD),
+        echo_stderr=False)).trajectory) for m in modes]
 
 
 # --- command line ------------------------------------------------------------------------------------
@@ -204,6 +266,13 @@ def main(args: argparse.Namespace) -> int:
     except RuntimeError as exc:  # taipan.launcher.LaunchError: a process failed, or an in-process-only scenario
         print(f"taipan compare: {exc}", file=sys.stderr)
         return 1
+    if "paper" in names:  # the paper's claims, judged for PD's printed gain order too
+        paper = next(s for s in scenarios if s.name == "paper")
+        try:
+            trajectories += printed_pd_runs(vehicle, paper, MODES, args.rate, args.via_sitl)
+        except RuntimeError as exc:
+            print(f"taipan compare: {exc}", file=sys.stderr)
+            return 1
     report = build_report(trajectories)
     report["vehicle"] = {"name": vehicle.name, "sha256": vehicle.sha256}
     written = write_outputs(report, trajectories, args.out, with_figures=not args.no_figures)
@@ -211,7 +280,8 @@ def main(args: argparse.Namespace) -> int:
         print(json.dumps(report, indent=1, allow_nan=False))
     else:
         for c in report["claims"]:
-            verdict = {True: "holds", False: "FAILS", None: "n/a"}[c["holds"]]
-            print(f"[{verdict:5s}] {c['mode']:9s} {c['claim']}: {c['evidence']}")
+            verdict = {"fails": "FAILS", "not evaluated": "n/a"}.get(c["verdict"], c["verdict"])
+            gains = f"PD {c['pd_gains']}" if c["pd_gains"] else ""
+            print(f"[{verdict:5s}] {c['mode']:9s} {gains:10s} {c['claim']}: {c['evidence']}")
         print(f"wrote {len(written)} files to {args.out} in {time.perf_counter() - started:.1f} s")
     return 0

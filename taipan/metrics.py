@@ -56,6 +56,9 @@ def step_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
     tail_travel = np.abs(np.diff(delta_deg[tail])).sum()
     tail_span = t[tail][-1] - t[tail][0]
     sliding = tr.controller in SLIDING_CONTROLLERS
+    theta_deg, q_deg = np.degrees(tr.theta), np.degrees(tr.q)
+    theta_swings = swings(theta_deg, float(np.mean(theta_deg[tail])), THETA_BAND_DEG, THETA_NATURAL_SWINGS)
+    q_swings = swings(q_deg, float(np.mean(q_deg[tail])), Q_BAND_DEG_S, Q_NATURAL_SWINGS)
     return {
         "rise_time_s": None if t10 is None or t90 is None else t90 - t10,
         "settling_time_s": settle,
@@ -73,6 +76,10 @@ def step_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
         "chattering_deg_s": float(tail_travel / tail_span) if tail_span > 0 else math.nan,
         "sigma_reach_time_s": time_inside(t, tr.sigma, SIGMA_BAND) if sliding else None,
         "tail_max_abs_sigma": float(np.max(np.abs(tr.sigma[tail]))) if sliding else None,
+        "theta_swings": theta_swings[0],
+        "theta_counter_swing_deg": theta_swings[1],
+        "q_swings": q_swings[0],
+        "q_counter_swing_deg_s": q_swings[1],
     }
 
 
@@ -80,6 +87,10 @@ def step_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
 FOUR = ("pd", "smc", "twisting", "supertwisting")
 HOSMC = ("twisting", "supertwisting")
 CHATTER_RATIO = 0.1  # "without chattering": at most a tenth of the sign-SMC's fin activity
+# Below this margin a claim is a tie: the model cannot decide it. The +-30 % derivative scenarios move
+# the settling times by 1-3 s of 12-38 s, 5-15 %; a closer call says more about the model's unknown
+# coefficients than about the controllers (docs/controllers.md, "Margins and ties").
+TIE_MARGIN = 0.05
 
 
 def _s(value: float | None, unit: str = "s") -> str:
@@ -91,50 +102,82 @@ def _late(value: float | None) -> float:
     return math.inf if value is None else value
 
 
-def paper_claims(metrics: dict[str, dict], scenario: str, mode: str) -> list[dict]:
-    """One verdict per claim: holds True/False from the numbers (None if a needed run is missing)."""
+def less_margin(a: float | None, b: float | None) -> float:
+    """Signed margin of "a < b" for non-negative quantities: (b - a) / max(|a|, |b|), in [-1, 1];
+    > 0 when a < b. None (never happened) is later than everything: "never < x" is -1, two nevers 0."""
+    a, b = _late(a), _late(b)
+    if a == b:
+        return 0.0
+    if math.isinf(a) or math.isinf(b):
+        return 1.0 if math.isinf(b) else -1.0
+    return (b - a) / max(abs(a), abs(b))
+
+
+def verdict(margin: float | None) -> str:
+    """holds / fails beyond TIE_MARGIN, tie inside it; "not evaluated" without a margin."""
+    if margin is None:
+        return "not evaluated"
+    return "holds" if margin >= TIE_MARGIN else "fails" if margin <= -TIE_MARGIN else "tie"
+
+
+def _pct(margin: float) -> str:
+    return f"{margin:+.2%}"
+
+
+def paper_claims(metrics: dict[str, dict], scenario: str, mode: str, pd_gains: str | None = None) -> list[dict]:
+    """One verdict per claim from the numbers: a signed margin (> 0 for the claim), "holds" / "fails"
+    beyond TIE_MARGIN, "tie" inside it, "not evaluated" if a needed run is missing. `holds` is True,
+    False or None (tie or not evaluated). A claim about PD carries `pd_gains`, the gain order of the PD
+    run in metrics["pd"] ("swapped", the default, or "printed")."""
     m = metrics
     claims = []
 
     def claim(cid, text, needs, judge):
         missing = [c for c in needs if c not in m]
         if missing:
-            holds, evidence = None, f"not evaluated: no run of {', '.join(missing)}"
+            margin, evidence = None, f"not evaluated: no run of {', '.join(missing)}"
         else:
-            holds, evidence = judge()
+            margin, evidence = judge()
+            evidence += f"; margin {_pct(margin)}"
+        v = verdict(margin)
         claims.append({"id": cid, "claim": text, "scenario": scenario, "mode": mode,
-                       "holds": holds, "evidence": evidence})
+                       "holds": {"holds": True, "fails": False}.get(v), "evidence": evidence,
+                       "verdict": v, "margin": margin, "pd_gains": pd_gains if "pd" in needs else None})
 
     def settle(c):
         return m[c]["settling_time_s"]
 
     def pd_slow():
         others = {c: settle(c) for c in FOUR[1:]}
-        slowest = all(_late(settle("pd")) > _late(v) for v in others.values())
-        exponential = m["pd"]["overshoot_pct"] < SETTLE_BAND * 100
-        return slowest and exponential, (
+        slowest_other = max(others.values(), key=_late)
+        overshoot = m["pd"]["overshoot_pct"]
+        limit = SETTLE_BAND * 100
+        # A conjunction: the weaker of its two margins decides.
+        margin = min(less_margin(slowest_other, settle("pd")), less_margin(overshoot, limit))
+        return margin, (
             f"PD settles (2 %) in {_s(settle('pd'))} vs " + ", ".join(f"{c} {_s(v)}" for c, v in others.items())
-            + f"; PD overshoot {m['pd']['overshoot_pct']:.2f} % (exponential if < {SETTLE_BAND * 100:g} %)")
+            + f"; PD overshoot {overshoot:.2f} % (exponential if < {limit:g} %)")
 
     def smc_faster():
-        return _late(settle("smc")) < _late(settle("pd")), (
+        return less_margin(settle("smc"), settle("pd")), (
             f"SMC settles in {_s(settle('smc'))}, PD in {_s(settle('pd'))}")
 
     def hosmc_faster():
-        best = min(_late(settle("pd")), _late(settle("smc")))
-        return all(_late(settle(c)) < best for c in HOSMC), (
+        best = min((settle("pd"), settle("smc")), key=_late)
+        worst = max((settle(c) for c in HOSMC), key=_late)
+        return less_margin(worst, best), (
             f"Twisting {_s(settle('twisting'))}, Super-Twisting {_s(settle('supertwisting'))} vs "
             f"PD {_s(settle('pd'))}, SMC {_s(settle('smc'))}")
 
     def hosmc_precise():
         sse = {c: m[c]["steady_state_error_m"] for c in FOUR}
-        return all(sse[c] < min(sse["pd"], sse["smc"]) for c in HOSMC), (
+        return less_margin(max(sse[c] for c in HOSMC), min(sse["pd"], sse["smc"])), (
             "mean |z - zd| over the last 10 s: " + ", ".join(f"{c} {sse[c]:.2e} m" for c in FOUR))
 
     def no_chattering():
         ref = m["smc_sign"]["chattering_deg_s"]
         chat = {c: m[c]["chattering_deg_s"] for c in HOSMC + ("smc",)}
-        return all(chat[c] <= CHATTER_RATIO * ref for c in HOSMC), (
+        return less_margin(max(chat[c] for c in HOSMC), CHATTER_RATIO * ref), (
             f"fin travel over the last 10 s: sign-SMC {ref:.3g} deg/s; "
             + ", ".join(f"{c} {chat[c]:.3g} deg/s" for c in HOSMC + ("smc",))
             + f" (without chattering: <= {CHATTER_RATIO:g} x sign-SMC)")
@@ -152,21 +195,34 @@ def paper_claims(metrics: dict[str, dict], scenario: str, mode: str) -> list[dic
         def pct(g):
             return "a HOSMC never settles" if g == -math.inf else f"{g:+.0%}"
         g = {k: gain(k) for k in ("settling_time_s", "theta_settling_time_s", "q_settling_time_s")}
-        holds = min(g["theta_settling_time_s"], g["q_settling_time_s"]) > g["settling_time_s"]
-        return holds, ("settling-time gain of the slower HOSMC over the better of PD and SMC: "
-                       f"z {pct(g['settling_time_s'])}, theta {pct(g['theta_settling_time_s'])}, "
-                       f"q {pct(g['q_settling_time_s'])} (bands 2 %, {THETA_BAND_DEG} deg, {Q_BAND_DEG_S} deg/s)")
+        # The gains are already fractions of a settling time: their difference is the margin.
+        margin = min(g["theta_settling_time_s"], g["q_settling_time_s"]) - g["settling_time_s"]
+        margin = 0.0 if math.isnan(margin) else min(1.0, max(-1.0, margin))
+        return margin, ("settling-time gain of the slower HOSMC over the better of PD and SMC: "
+                        f"z {pct(g['settling_time_s'])}, theta {pct(g['theta_settling_time_s'])}, "
+                        f"q {pct(g['q_settling_time_s'])} (bands 2 %, {THETA_BAND_DEG} deg, {Q_BAND_DEG_S} deg/s)")
+
+    def pd_oscillates():
+        theta, q = m["pd"]["theta_counter_swing_deg"], m["pd"]["q_counter_swing_deg_s"]
+        # Both must swing back beyond their band: "a < b" with a = the band, b = the counter-swing.
+        parts = {"theta": less_margin(THETA_BAND_DEG, theta), "q": less_margin(Q_BAND_DEG_S, q)}
+        return min(parts.values()), (
+            f"PD swings back through the final value by theta {theta:.3g} deg (margin {_pct(parts['theta'])}), "
+            f"q {q:.3g} deg/s (margin {_pct(parts['q'])}); oscillates if beyond {THETA_BAND_DEG} deg "
+            f"and {Q_BAND_DEG_S} deg/s; swings beyond them: theta {m['pd']['theta_swings']}, q {m['pd']['q_swings']} "
+            f"(a non-oscillating dive has {THETA_NATURAL_SWINGS} and {Q_NATURAL_SWINGS})")
 
     def st_faster():
         tw, st = m["twisting"]["sigma_reach_time_s"], m["supertwisting"]["sigma_reach_time_s"]
-        return _late(st) < _late(tw), (
+        return less_margin(st, tw), (
             f"|sigma| <= {SIGMA_BAND} for good from: Super-Twisting {_s(st)}, Twisting {_s(tw)}")
 
     def st_rougher():
         tw, st = m["twisting"]["chattering_deg_s"], m["supertwisting"]["chattering_deg_s"]
-        return st > tw, f"chattering index: Super-Twisting {st:.3g} deg/s, Twisting {tw:.3g} deg/s"
+        return less_margin(tw, st), f"chattering index: Super-Twisting {st:.3g} deg/s, Twisting {tw:.3g} deg/s"
 
     claim("pd_slow_exponential", "PD is slow and its depth response exponential", FOUR, pd_slow)
+    claim("pd_oscillations", "PD: q and theta present oscillations", ("pd",), pd_oscillates)
     claim("smc_faster_than_pd", "SMC is faster than PD", ("pd", "smc"), smc_faster)
     claim("hosmc_faster", "Twisting and Super-Twisting are faster than PD and SMC", FOUR, hosmc_faster)
     claim("hosmc_more_precise", "Twisting and Super-Twisting are more precise than PD and SMC", FOUR,
@@ -178,3 +234,42 @@ def paper_claims(metrics: dict[str, dict], scenario: str, mode: str) -> list[dic
     claim("st_converges_faster", "Super-Twisting converges faster than Twisting", HOSMC, st_faster)
     claim("st_less_smooth", "Super-Twisting's control is less smooth than Twisting's", HOSMC, st_rougher)
     return claims
+
+
+# --- oscillation of theta and q (the PD claim "q and theta present oscillations") ----------------------
+# Oscillation, measurably: a swing of theta (or q) back through its final value, beyond the same band
+# that calls it settled (THETA_BAND_DEG, Q_BAND_DEG_S): smaller ripple is what the settling metrics
+# already accept as settled (the band is five times the 2-sliding laws' discrete-time ripple in theta,
+# so that ripple does not count as oscillation). A dive that does not oscillate has one swing of theta
+# (nose down, then back to level) and two of q (pitching down, then up to level); any swing after those
+# is the oscillation, and its peak against the band gives the claim a margin. The final value is the
+# mean over the last TAIL_S, where steady-state error is measured. Swings are found with a hysteresis
+# of a tenth of the band, so a counter-swing under the band is still measured (a continuous margin)
+# while numerical ripple is not.
+THETA_NATURAL_SWINGS = 1
+Q_NATURAL_SWINGS = 2
+SWING_HYSTERESIS = 0.1  # of the band
+
+
+def swing_peaks(x: np.ndarray, final: float, hysteresis: float) -> list[float]:
+    """Peak |x - final| of each swing: a swing is a maximal stretch on one side of the final value,
+    beyond the hysteresis; samples within it belong to no swing and do not split one, so ripple
+    smaller than the hysteresis never counts as a reversal."""
+    e = np.asarray(x, dtype=float) - final
+    side = np.where(e > hysteresis, 1, np.where(e < -hysteresis, -1, 0))
+    keep = np.nonzero(side)[0]
+    if len(keep) == 0:
+        return []
+    starts = np.nonzero(np.diff(side[keep]))[0] + 1
+    return [float(np.max(np.abs(e[idx]))) for idx in np.split(keep, starts)]
+
+
+def swings(x: np.ndarray, final: float, band: float, natural: int) -> tuple[int, float]:
+    """(number of swings beyond the band, largest swing after the first `natural` swings beyond the
+    band); the second is 0 when there are not that many (the response never got under way)."""
+    peaks = swing_peaks(x, final, SWING_HYSTERESIS * band)
+    big = [k for k, v in enumerate(peaks) if v > band]
+    if len(big) < natural:
+        return len(big), 0.0
+    after = big[natural - 1] + 1 if natural else 0
+    return len(big), max(peaks[after:], default=0.0)
