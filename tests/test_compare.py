@@ -11,8 +11,8 @@ import pytest
 
 from taipan import compare
 from taipan.cli import build_parser
-from taipan.inprocess import DisturbedSimulation, make_plant, observe, run_in_process, run_one
-from taipan.metrics import paper_claims, step_metrics
+from taipan.inprocess import MODES, DisturbedSimulation, make_plant, observe, run_in_process, run_one
+from taipan.metrics import TIE_MARGIN, less_margin, paper_claims, step_metrics, swings, verdict
 from taipan.scenarios import HYDRO_KEYS, SCENARIOS, get_scenario, perturbed
 from taipan.trajectory import Trajectory
 from taipan_sitl import model as mdl
@@ -37,6 +37,12 @@ def paper_runs(vehicle):
 @pytest.fixture(scope="module")
 def paper_metrics(paper_runs):
     return {key: step_metrics(tr) for key, tr in paper_runs.items()}
+
+
+@pytest.fixture(scope="module")
+def printed_pd(vehicle):
+    """PD with the gains in the paper's printed order (G2 on theta), both modes."""
+    return compare.printed_pd_runs(vehicle, SCENARIOS["paper"], MODES, 50.0)
 
 
 # --- acceptance ----------------------------------------------------------------------------------------
@@ -89,14 +95,81 @@ def test_sign_smc_chatters_many_times_more_than_twisting_and_super_twisting(pape
 
 
 # --- claims are computed from numbers ------------------------------------------------------------------
-def test_every_paper_claim_gets_a_verdict_with_its_numbers(paper_runs):
-    report = compare.build_report(list(paper_runs.values()))
-    assert len(report["runs"]) == 10
-    assert {(c["id"], c["mode"]) for c in report["claims"]} >= {("pd_slow_exponential", "paper"),
-                                                               ("st_converges_faster", "saturated")}
+def test_every_paper_claim_gets_a_verdict_with_its_numbers(paper_runs, printed_pd):
+    report = compare.build_report(list(paper_runs.values()) + printed_pd)
+    assert len(report["runs"]) == 12
+    assert [r["pd_gains"] for r in report["runs"] if r["controller"] == "pd"] == ["swapped", "swapped",
+                                                                                  "printed", "printed"]
+    keys = [(c["id"], c["mode"], c["pd_gains"]) for c in report["claims"]]
+    assert len(keys) == len(set(keys)) == 2 * (9 + 6)  # per mode: 9 claims, the 6 about PD again printed
+    assert {("pd_oscillations", "paper", "printed"), ("pd_slow_exponential", "saturated", "swapped"),
+            ("st_converges_faster", "saturated", None)} <= set(keys)
     for c in report["claims"]:
-        assert c["holds"] in (True, False) and any(ch.isdigit() for ch in c["evidence"]), c
+        assert c["verdict"] in ("holds", "fails", "tie") and any(ch.isdigit() for ch in c["evidence"]), c
+        assert c["verdict"] == verdict(c["margin"]) and -1.0 <= c["margin"] <= 1.0
+        assert c["holds"] == {"holds": True, "fails": False, "tie": None}[c["verdict"]]
     json.dumps(report, allow_nan=False)  # valid JSON, no NaN
+    md = compare.markdown(report)
+    assert "| pd (printed gains) |" in md and "| hosmc_faster | paper | printed | TIE | -4.97% |" in md
+
+
+def _verdicts(paper_runs, printed_pd):
+    report = compare.build_report(list(paper_runs.values()) + printed_pd)
+    return {(c["id"], c["mode"], c["pd_gains"]): c for c in report["claims"]}
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_real_verdicts_for_both_pd_gain_orders(paper_runs, printed_pd, mode):
+    v = _verdicts(paper_runs, printed_pd)
+
+    def get(cid, gains):
+        return v[(cid, mode, gains)]
+    # Swapped (default): a real dominant pole, no overshoot: slow and exponential by a wide margin
+    # (measured +49 % saturated, +62 % paper), and no counter-swing of theta or q at all.
+    assert get("pd_slow_exponential", "swapped")["verdict"] == "holds"
+    assert get("pd_slow_exponential", "swapped")["margin"] > 0.4
+    assert get("pd_oscillations", "swapped")["margin"] == -1.0
+    # Printed: the complex dominant pair overshoots (3.5 / 6.7 % in depth: not exponential), and theta
+    # swings back through level by more than its 0.5 deg band (0.74 / 1.43 deg), but q's counter-swing
+    # is only 0.11 / 0.21 deg/s: the claim, which needs both, fails on q.
+    assert get("pd_slow_exponential", "printed")["verdict"] == "fails"
+    osc = get("pd_oscillations", "printed")
+    assert osc["verdict"] == "fails" and -0.85 < osc["margin"] < -0.5
+    assert "theta 0.742 deg" in osc["evidence"] or "theta 1.43 deg" in osc["evidence"]
+    # SMC beats either PD clearly; the HOSMC against SMC is within 5 %: a tie (measured +2.0 % saturated,
+    # -4.97 % paper), whichever PD order.
+    for gains in ("swapped", "printed"):
+        assert get("smc_faster_than_pd", gains)["verdict"] == "holds"
+        assert get("hosmc_faster", gains)["verdict"] == "tie"
+        assert abs(get("hosmc_faster", gains)["margin"]) < TIE_MARGIN
+        assert get("hosmc_more_precise", gains)["verdict"] == "fails"
+    assert get("st_converges_faster", None)["verdict"] == "holds"
+    assert get("st_less_smooth", None)["margin"] > 0.09  # measured +9.3 % saturated, +67 % paper
+
+
+def test_a_margin_under_five_percent_is_a_tie(paper_metrics):
+    metrics = {c: dict(paper_metrics[(c, "paper")]) for c in compare.CONTROLLERS}
+
+    def smc_vs_pd(smc, pd):
+        metrics["smc"]["settling_time_s"], metrics["pd"]["settling_time_s"] = smc, pd
+        c = next(c for c in paper_claims(metrics, "paper", "paper") if c["id"] == "smc_faster_than_pd")
+        return c["verdict"], c["margin"], c["holds"]
+    # Margin of "a < b" is (b - a) / max(a, b).
+    assert smc_vs_pd(97.0, 100.0) == ("tie", pytest.approx(0.03), None)
+    assert smc_vs_pd(100.0, 97.0) == ("tie", pytest.approx(-0.03), None)
+    assert smc_vs_pd(93.0, 100.0) == ("holds", pytest.approx(0.07), True)
+    assert smc_vs_pd(100.0, 93.0) == ("fails", pytest.approx(-0.07), False)
+    assert smc_vs_pd(None, 100.0)[:2] == ("fails", -1.0) and smc_vs_pd(None, None)[:2] == ("tie", 0.0)
+    # A threshold claim: chattering at 0.1 x sign-SMC's, 3 % under and 7 % over the threshold.
+    metrics["smc_sign"]["chattering_deg_s"] = 1000.0
+    for c in compare.FOUR[2:]:
+        metrics[c]["chattering_deg_s"] = 97.0
+    chat = next(c for c in paper_claims(metrics, "paper", "paper") if c["id"] == "hosmc_no_chattering")
+    assert (chat["verdict"], chat["margin"]) == ("tie", pytest.approx(0.03))
+    metrics["supertwisting"]["chattering_deg_s"] = 100.0 / 0.93
+    chat = next(c for c in paper_claims(metrics, "paper", "paper") if c["id"] == "hosmc_no_chattering")
+    assert (chat["verdict"], chat["margin"]) == ("fails", pytest.approx(-0.07))
+    assert less_margin(0.0, 0.0) == 0.0 and verdict(None) == "not evaluated"
 
 
 def test_verdicts_follow_the_numbers(paper_metrics):
@@ -156,6 +229,41 @@ def test_overshoot_and_never_settling():
     assert step_metrics(_trajectory(t, z))["overshoot_pct"] == pytest.approx(16.30, abs=0.01)
     m = step_metrics(_trajectory(t, 1.5 * np.minimum(t / 10.0, 1.0)))  # stops at 1.5 m
     assert m["settling_time_s"] is None and m["settled"] is False and m["rise_time_s"] is None
+
+
+def test_swings_count_the_counter_swing_beyond_the_band():
+    t = np.arange(0.0, 60.0, 0.02)
+
+    def bump(at, peak):
+        return peak * np.exp(-((t - at) / 2.0) ** 2)
+    dive = bump(10.0, -10.0)
+    for back, count, counter in ((0.8, 2, 0.8), (0.3, 1, 0.3), (0.03, 1, 0.0)):
+        # A swing through level after the dive: counted when beyond the 0.5 band, measured when beyond
+        # the tenth-of-band hysteresis (0.05), invisible below it.
+        n, swing = swings(dive + bump(25.0, back), 0.0, 0.5, natural=1)
+        assert n == count and swing == pytest.approx(counter, abs=1e-3)
+    # Ripple under the hysteresis is no swing, at level or inside the dive; a response that never
+    # leaves the band has no swing, and nothing counts as a counter-swing.
+    assert swings(dive + 0.04 * np.sin(7 * t), 0.0, 0.5, natural=1) == (1, 0.0)
+    assert swings(0.4 * np.sin(t), 0.0, 0.5, natural=1) == (0, 0.0)
+    # On a trajectory: theta's counter-swing in degrees, q's after its two natural swings.
+    theta = np.radians(dive + bump(25.0, 0.8))
+    tr = _trajectory(t, np.minimum(t / 5.0, 1.0) * 2.0)
+    tr.theta, tr.q = theta, np.gradient(theta, t)
+    m = step_metrics(tr)
+    assert (m["theta_swings"], m["theta_counter_swing_deg"]) == (2, pytest.approx(0.8, abs=1e-3))
+    # q: down, up (the dive's level-off and the rise of the swing back are one swing: q stays within
+    # the hysteresis between them), down: its counter-swing is the bump's steepest slope,
+    # 0.8 sqrt(2 / e) / 2 = 0.343 deg/s, under q's 0.5 deg/s band, as on the printed-gain PD.
+    assert m["q_swings"] == 2 and m["q_counter_swing_deg_s"] == pytest.approx(0.8 * math.sqrt(2 / math.e) / 2, rel=1e-3)
+
+
+def test_pd_gain_order_comes_from_the_run_parameters(paper_runs, printed_pd):
+    assert compare.pd_gain_order(paper_runs[("pd", "paper")]) == "swapped"
+    assert [compare.pd_gain_order(tr) for tr in printed_pd] == ["printed", "printed"]
+    assert compare.pd_gain_order(paper_runs[("smc", "paper")]) is None
+    bare = dataclasses.replace(paper_runs[("pd", "paper")], meta={})  # no parameters: the default
+    assert compare.pd_gain_order(bare) == "swapped"
 
 
 def test_chattering_index_is_fin_travel_per_second_in_degrees():
