@@ -40,6 +40,7 @@ TABLE_COLUMNS = (  # (metric key, column header, format)
 # (docs/controllers.md, decision 4). Both are judged: the claims about PD hold or fail with the order.
 PRINTED_PD = {"PD_SWAP_G23": 0.0}
 PRINTED_PD_KEY = "pd_printed"  # the printed-order PD run's key among a case's metrics
+_PD_SWAP_DEFAULT = next(p.default for p in PDController.PARAMS if p.name == "PD_SWAP_G23")
 
 
 def pd_gain_order(tr: Trajectory) -> str | None:
@@ -49,9 +50,6 @@ def pd_gain_order(tr: Trajectory) -> str | None:
         return None
     swap = tr.meta.get("params", {}).get("PD_SWAP_G23", _PD_SWAP_DEFAULT)
     return "swapped" if swap else "printed"
-
-
-_PD_SWAP_DEFAULT = next(p.default for p in PDController.PARAMS if p.name == "PD_SWAP_G23")
 
 
 def build_report(trajectories: list[Trajectory]) -> dict:
