@@ -11,7 +11,7 @@ from __future__ import annotations
 import math
 from typing import Mapping, NamedTuple
 
-from autopilot.controllers import ControlOutput, DepthController, Param, _as_float, _as_floats
+from autopilot.controllers import ControlOutput, DepthController, IntegralAction, Param, _as_float, _as_floats
 
 PARAMS = (
     # Yaw mirrors pitch on a body of revolution: (Iz - N_rdot) r_dot = N_r r + N_delta delta_r with the
@@ -23,7 +23,25 @@ PARAMS = (
     # drag ~ u^2), so the feed-forward alone holds u_ref at trim; the P term halves a speed error's
     # steady-state effect without fighting the depth loop's transients.
     Param("SPD_KP", 0.5, lambda v: 0.0 <= v <= 5.0, "in [0, 5]", "choice, docs/controllers.md"),
+    # Depth reference model (docs/controllers.md "Depth reference model"): a critically damped
+    # second-order filter of the depth setpoint, its rate and acceleration clipped. Off for the paper's
+    # laws by default (they are the paper's step response, bit for bit), on for the integral variants.
+    Param("REF_MODE", 2.0, lambda v: v in (0.0, 1.0, 2.0), "0 off, 1 on, 2 on for the integral variants",
+          "decision, docs/controllers.md"),
+    # 0.1 m/s: 70 % of the steady dive rate at full stern plane (0.141 m/s at 20 deg on taipan2003's
+    # linearisation), so a dive leaves 6 deg of fin for regulation and disturbances.
+    Param("REF_W_MAX", 0.1, lambda v: 0.01 <= v <= 2.0, "in [0.01, 2] m/s",
+          "steady dive at full fin, docs/controllers.md"),
+    # 0.05 m/s^2: reaches REF_W_MAX in 2 s, the time constant of the paper surface's slowest pole (-0.5).
+    Param("REF_A_MAX", 0.05, lambda v: 0.001 <= v <= 2.0, "in [0.001, 2] m/s^2",
+          "slowest surface pole, docs/controllers.md"),
+    # 0.4 rad/s, critically damped: the integral surface's slowest pole, so the reference never asks the
+    # loop for a faster approach than it has.
+    Param("REF_WN", 0.4, lambda v: 0.01 <= v <= 5.0, "in [0.01, 5] rad/s",
+          "integral surface's slowest pole, docs/controllers.md"),
 )
+
+REF_KEYS = ("ref_z", "ref_w", "ref_set")
 
 
 # NamedTuples, not frozen dataclasses: three are built per control step, and a frozen dataclass costs
@@ -61,7 +79,8 @@ class DepthHold:
     """Depth controller + heading hold + speed hold at one control rate.
 
     ``params``/``set_param`` cover the depth controller's gains and this module's PARAMS together; a bad
-    value raises ValueError and changes nothing. The only state is the depth controller's.
+    value raises ValueError and changes nothing. The state is the depth controller's and, when it is on,
+    the depth reference model's (z_r, its rate): the controller then tracks z_r, not the setpoint.
     """
 
     def __init__(self, controller: DepthController, cruise_rpm: float, cruise_speed: float,
@@ -73,11 +92,17 @@ class DepthHold:
             raise ValueError("cruise_rpm and cruise_speed must be > 0")
         self._specs = {p.name: p for p in PARAMS}
         self._params = {p.name: p.default for p in PARAMS}
+        self._reset_reference()
         self.set_params(params)
 
     @property
     def params(self) -> dict[str, float]:
         return {**self.controller.params, **self._params}
+
+    @property
+    def reference_on(self) -> bool:
+        mode = self._params["REF_MODE"]
+        return mode == 1.0 or (mode == 2.0 and isinstance(self.controller, IntegralAction))
 
     def set_param(self, name: str, value: float) -> None:
         self.set_params({name: value})
@@ -92,16 +117,48 @@ class DepthHold:
             candidate[name] = v
         # The controller validates the rest (unknown names included) before anything is stored.
         self.controller.set_params({k: v for k, v in values.items() if k not in self._specs})
+        was_on = self.reference_on
         self._params = candidate
+        if self.reference_on != was_on:
+            self._reset_reference()   # switched on: start from the vehicle's depth at the next step
+
+    # --- state: the controller's, plus the reference model's when it is on --------------------------
+    def _reset_reference(self) -> None:
+        self._ref_z, self._ref_w, self._ref_set = 0.0, 0.0, False
 
     def get_state(self) -> dict:
-        return self.controller.get_state()
+        state = self.controller.get_state()
+        if self.reference_on:
+            state.update(ref_z=self._ref_z, ref_w=self._ref_w, ref_set=float(self._ref_set))
+        return state
 
     def set_state(self, state: Mapping) -> None:
-        self.controller.set_state(state)
+        """The reference keys are optional (a state taken with the reference off leaves it to start
+        afresh); the rest is the controller's, checked by it."""
+        own = {k: _as_float(k, state[k]) for k in REF_KEYS if k in state}
+        if own and set(own) != set(REF_KEYS):
+            raise ValueError(f"depth hold: reference state needs all of {REF_KEYS}, got {sorted(own)}")
+        self.controller.set_state({k: v for k, v in state.items() if k not in REF_KEYS})
+        if own:
+            self._ref_z, self._ref_w, self._ref_set = own["ref_z"], own["ref_w"], bool(own["ref_set"])
+        else:
+            self._reset_reference()
 
     def reset(self) -> None:
         self.controller.reset()
+        self._reset_reference()
+
+    def reference(self, z: float, depth: float) -> tuple[float, float]:
+        """One step of the depth reference model towards ``depth``; (z_r, z_r rate). Starts at the
+        vehicle's depth z, at rest, on the first step after a reset."""
+        if not self._ref_set:
+            self._ref_z, self._ref_w, self._ref_set = z, 0.0, True
+        p, dt = self._params, self.controller.dt
+        wn, a_max, w_max = p["REF_WN"], p["REF_A_MAX"], p["REF_W_MAX"]
+        accel = max(-a_max, min(a_max, wn * wn * (depth - self._ref_z) - 2.0 * wn * self._ref_w))
+        self._ref_w = max(-w_max, min(w_max, self._ref_w + dt * accel))
+        self._ref_z += dt * self._ref_w
+        return self._ref_z, self._ref_w
 
     def rudder(self, psi: float, r: float, heading: float) -> float:
         """Heading hold: PD on the wrapped heading error (positive rudder turns to port)."""
@@ -118,5 +175,12 @@ class DepthHold:
         # depth controller's integrators move.
         delta_r = self.rudder(obs.psi, obs.r, setpoint.heading)
         rpm = self.propeller(obs.u)
-        out: ControlOutput = self.controller.step((obs.w, obs.q, obs.theta, obs.z), setpoint.depth)
+        depth = setpoint.depth
+        if self.reference_on:
+            # Checked before the reference moves, so a bad observation changes no state.
+            *_, z, depth = _as_floats(("w", "q", "theta", "z", "depth"), (obs.w, obs.q, obs.theta, obs.z, depth))
+            depth, rate = self.reference(z, depth)
+            out: ControlOutput = self.controller.step((obs.w, obs.q, obs.theta, obs.z), depth, rate)
+        else:
+            out = self.controller.step((obs.w, obs.q, obs.theta, obs.z), depth)
         return DepthHoldOutput(out.delta_s, delta_r, rpm, out.sigma, out.u)

@@ -81,3 +81,63 @@ def relative_error(value, reference) -> float:
 
 def paper_errors(design: SmcDesign) -> dict[str, float]:
     return {"K": relative_error(design.K, PAPER_K), "S": relative_error(design.S, PAPER_S)}
+
+
+# --- integral variants (docs/controllers.md "Integral variants") -----------------------------------
+# The integral pole sits just inside the paper's slowest surface pole (-0.5): faster than the PD's
+# dominant -0.114 so a trim error is cancelled within a minute, slower than the surface so the integral
+# mode does not reshape the paper's transient.
+SMC_I_POLES = (0.0, -0.4, -0.5, -0.6, -0.7)
+
+
+def augment_with_integral(A, B) -> tuple[np.ndarray, np.ndarray]:
+    """x_aug = [w, q, theta, z - z_d, xi] with xi_dot = z - z_d: the depth-plane model plus the integral
+    of the depth error (z is the last state of x)."""
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float).reshape(-1)
+    n = A.shape[0]
+    Aa = np.zeros((n + 1, n + 1))
+    Aa[:n, :n] = A
+    Aa[n, n - 1] = 1.0
+    return Aa, np.append(B, 0.0)
+
+
+def smc_integral_design(A, B, poles=SMC_I_POLES) -> SmcDesign:
+    """The paper's SMC procedure on the model augmented with the depth error's integral: K (5 gains) places
+    A_aug - B_aug K at ``poles`` (one of them 0) and S is the left eigenvector of that pole.
+
+    S is scaled so that S^T B equals the paper design's on the same (A, B) (+2.353 on taipan2003), not
+    S[0] = -1: sigma_dot = (S^T B) u then has the paper's sign and size, so the paper's switching laws
+    and their gains (eta, phi, Vm, VM, W, lambda, sigma0) apply unchanged. K[4] comes out 0: the
+    integral acts only through sigma, i.e. through the switching term."""
+    Aa, Ba = augment_with_integral(A, B)
+    d = smc_design(Aa, Ba, poles=poles)
+    S = d.S * (smc_design(A, B).StB / d.StB)
+    return SmcDesign(K=d.K, S=S, closed_loop_poles=d.closed_loop_poles, StB=float(S @ Ba))
+
+
+def pid_closed_loop_poles(A, B, G1: float, theta_gain: float, q_gain: float, ki: float) -> np.ndarray:
+    """Poles of the augmented model under delta = -G1 (z - z_d) - ki xi + theta_gain theta + q_gain q."""
+    Aa, Ba = augment_with_integral(A, B)
+    return closed_loop_poles(Aa, Ba, np.append(pd_gain_vector(G1, theta_gain, q_gain), ki))
+
+
+def pid_integral_gain(A, B, G1: float, theta_gain: float, q_gain: float, ki_max: float = 2.0) -> float:
+    """The PD's gains kept, the integral gain that makes the slowest augmented pole fastest (the largest
+    decay rate min(-Re p) the single new gain can reach)."""
+    from scipy.optimize import minimize_scalar
+
+    def slowest(ki):
+        return float(np.max(pid_closed_loop_poles(A, B, G1, theta_gain, q_gain, ki).real))
+
+    return float(minimize_scalar(slowest, bounds=(0.0, ki_max), method="bounded",
+                                 options={"xatol": 1e-6}).x)
+
+
+def steady_dive(A, B) -> tuple[float, float, float]:
+    """(w, theta, delta) per m/s of steady dive rate on the linear model: q = 0, w_dot = q_dot = 0 and
+    z_dot = 1. The integral variants' feed-forward of the reference model's rate."""
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float).reshape(-1)
+    # unknowns (w, theta, delta); rows w_dot = 0, q_dot = 0, z_dot = 1 (x = [w, q, theta, z])
+    m = np.array([[A[0, 0], A[0, 2], B[0]], [A[1, 0], A[1, 2], B[1]], [A[3, 0], A[3, 2], B[3]]])
+    w, theta, delta = np.linalg.solve(m, [0.0, 0.0, 1.0])
+    return float(w), float(theta), float(delta)

@@ -18,7 +18,8 @@ from autopilot import controllers, depth_hold
 NAME_MAX = 16  # MAVLink param_id is char[16]
 
 # CTRL_TYPE values. Order is part of the MAVLink interface (docs/mavlink.md): append only.
-CONTROLLER_NAMES = ("pd", "smc", "smc_sign", "twisting", "supertwisting")
+CONTROLLER_NAMES = ("pd", "smc", "smc_sign", "twisting", "supertwisting",
+                    "pid", "smc_i", "twisting_i", "supertwisting_i")
 
 
 @dataclass(frozen=True)
@@ -62,10 +63,15 @@ OWN_PARAMS = (
 
 
 def _controller_specs() -> list[ParamSpec]:
+    """One entry per controller parameter not already an autopilot parameter (FIN_MAX_DEG, which the
+    integral variants' anti-windup takes from the same table entry as the output scaling)."""
+    own = {s.name for s in OWN_PARAMS}
     users: dict[str, list[str]] = {}
     first: dict[str, controllers.Param] = {}
     for cls in controllers.CONTROLLERS.values():
         for p in cls.PARAMS:
+            if p.name in own:
+                continue
             users.setdefault(p.name, []).append(cls.NAME)
             first.setdefault(p.name, p)
     return [ParamSpec(n, p.default, p.check, p.rule, "gain of " + ", ".join(users[n]), p.source)
@@ -86,7 +92,7 @@ def build_depth_hold(values: Mapping[str, float], rate_hz: float) -> depth_hold.
 
 
 def _depth_hold_specs() -> list[ParamSpec]:
-    return [ParamSpec(p.name, p.default, p.check, p.rule, "depth hold: heading / speed loop", p.source)
+    return [ParamSpec(p.name, p.default, p.check, p.rule, "depth hold: heading / speed loop, depth reference", p.source)
             for p in depth_hold_params()]
 
 
