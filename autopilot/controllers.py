@@ -320,9 +320,10 @@ class SuperTwisting(SlidingController):
 # design's S^T B = +2.353 (tests/test_integral.py recomputes both).
 INTEGRAL_K = (4.73504, 1.56614, 0.17535, 0.12517, 0.0)
 INTEGRAL_S = (0.66627, -2.88032, -3.84906, 2.00388, 0.29456)
-# autopilot.design.pid_integral_gain with the paper's PD gains (swapped order): the largest decay rate
-# the one new gain reaches, a double pole at -0.0556 (tests/test_integral.py recomputes it).
-PID_KI_DEFAULT = 0.0543
+# autopilot.design.pid_integral_gains with the paper's pitch gains (swapped order): the depth and integral
+# gains of the largest decay rate, two pairs at -0.578 +- 0.484j (damping 0.77) and -6.81 (the paper's G1
+# = 2 alone with an integral reaches only -0.056; tests/test_integral.py recomputes both).
+PID_G1_DEFAULT, PID_KI_DEFAULT = 11.2257, 3.2807
 
 # autopilot.design.steady_dive on the same linearisation: w, theta and delta_s per m/s of steady dive.
 DIVE_PER_RATE = (-0.29437, -1.29437, 2.47237)
@@ -365,20 +366,23 @@ class IntegralAction:
 
 
 class PIDController(IntegralAction, PDController):
-    """PD plus integral: delta_s = -G1 (z - zd) - PID_KI xi + k_theta theta + k_q q."""
+    """PD plus integral: delta_s = -PID_G1 (z - zd) - PID_KI xi + k_theta theta + k_q q, the paper's pitch
+    gains (PD_G2, PD_G3, PD_SWAP_G23 shared with pd), its own depth gain."""
 
     NAME = "pid"
     STATE_KEYS = ("xi", "cmd")
-    PARAMS = PDController.PARAMS + (
+    PARAMS = PDController.PARAMS[1:] + (
+        Param("PID_G1", PID_G1_DEFAULT, _nonneg, ">= 0",
+              "autopilot.design.pid_integral_gains (fastest slowest pole), docs/controllers.md"),
         Param("PID_KI", PID_KI_DEFAULT, _nonneg, ">= 0",
-              "autopilot.design.pid_integral_gain (fastest slowest pole), docs/controllers.md"),
+              "autopilot.design.pid_integral_gains (fastest slowest pole), docs/controllers.md"),
         FIN_MAX_PARAM,
     ) + FEED_FORWARD_PARAMS
 
     def _law(self, w, q, theta, z_err, feed_forward=0.0):
         xi = self._integrate(z_err, -1.0)   # PID_KI >= 0: more xi, less delta
         k_theta, k_q = self.pitch_gains()
-        delta = feed_forward - self._params["PD_G1"] * z_err - self._params["PID_KI"] * xi + k_theta * theta + k_q * q
+        delta = feed_forward - self._params["PID_G1"] * z_err - self._params["PID_KI"] * xi + k_theta * theta + k_q * q
         self._state = {"xi": xi, "cmd": delta}
         return ControlOutput(delta, 0.0, 0.0)
 

@@ -121,16 +121,16 @@ def pid_closed_loop_poles(A, B, G1: float, theta_gain: float, q_gain: float, ki:
     return closed_loop_poles(Aa, Ba, np.append(pd_gain_vector(G1, theta_gain, q_gain), ki))
 
 
-def pid_integral_gain(A, B, G1: float, theta_gain: float, q_gain: float, ki_max: float = 2.0) -> float:
-    """The PD's gains kept, the integral gain that makes the slowest augmented pole fastest (the largest
-    decay rate min(-Re p) the single new gain can reach)."""
-    from scipy.optimize import minimize_scalar
+def pid_integral_gains(A, B, theta_gain: float, q_gain: float, start=(2.0, 0.05)) -> tuple[float, float]:
+    """The PD's pitch gains kept, (G1, ki) that make the slowest augmented pole fastest (the largest decay
+    rate min(-Re p) the depth gain and the integral gain together reach), from the paper's G1."""
+    from scipy.optimize import minimize
 
-    def slowest(ki):
-        return float(np.max(pid_closed_loop_poles(A, B, G1, theta_gain, q_gain, ki).real))
+    def slowest(g):
+        return float(np.max(pid_closed_loop_poles(A, B, g[0], theta_gain, q_gain, g[1]).real))
 
-    return float(minimize_scalar(slowest, bounds=(0.0, ki_max), method="bounded",
-                                 options={"xatol": 1e-6}).x)
+    r = minimize(slowest, start, method="Nelder-Mead", options={"xatol": 1e-7, "fatol": 1e-10, "maxiter": 4000})
+    return float(r.x[0]), float(r.x[1])
 
 
 def steady_dive(A, B) -> tuple[float, float, float]:
