@@ -32,10 +32,11 @@ def light(vehicle, fraction):
     return dataclasses.replace(vehicle, name=f"{vehicle.name}(light {fraction:g})", params=p, sha256=digest)
 
 
-def run(name, duration, fraction=0.0, current=0.0, rate=50.0):
-    """2 m step from the surface, saturated fins; (t, z, fin angle)."""
+def run(name, duration, fraction=0.0, current=0.0, rate=50.0, speed=1.0):
+    """2 m step from the surface, saturated fins, cruising at ``speed`` (rpm in proportion, as steady
+    speed is); (t, z, fin angle)."""
     plant = TaipanModel(light(VEHICLE, fraction) if fraction else VEHICLE)
-    hold = DepthHold(make_controller(name, rate), NOMINAL.cruise_rpm, NOMINAL.u0)
+    hold = DepthHold(make_controller(name, rate), NOMINAL.cruise_rpm * speed, speed)
     sim = DisturbedSimulation(plant, rate, current, 0.0, state=plant.trim_state(depth=0.0))
     n = int(round(duration * rate))
     z, fin = np.empty(n), np.empty(n)
@@ -133,6 +134,15 @@ def test_integral_variants_hold_two_metres_against_trim_and_current(name, case):
     t, z, fin = run(name, 90.0, **case)
     # Measured: <= 0.5 mm (Twisting's limit cycle), the paper's laws 13-28 cm (light) and 23-48 cm (current).
     assert last_10s_error(t, z) < 0.01
+    assert abs(z[-1] - 2.0) < 0.01
+
+
+@pytest.mark.parametrize("name", INTEGRAL)
+def test_integral_variants_hold_two_metres_one_percent_light_at_1_2_m_s(name):
+    """1 % light needs 18.8 deg of the 20 deg fin just to hold depth at 1 m/s (see the next-but-one
+    test); at 1.2 m/s (44 % more fin authority) it is feasible, and the variants hold it to 1 cm."""
+    t, z, fin = run(name, 150.0, fraction=0.01, speed=1.2)
+    assert last_10s_error(t, z) < 0.01     # measured <= 0.75 mm; paper laws 17-35 cm short
     assert abs(z[-1] - 2.0) < 0.01
 
 
