@@ -422,7 +422,8 @@ class SMCTanhIntegral(IntegralSliding, SMCTanh):
 
     NAME = "smc_i"
     STATE_KEYS = ("xi", "cmd")
-    PARAMS = INTEGRAL_SURFACE_PARAMS + SMCTanh.PARAMS[len(SURFACE_PARAMS):] + (FIN_MAX_PARAM,) + FEED_FORWARD_PARAMS
+    PARAMS = (INTEGRAL_SURFACE_PARAMS + SMCTanh.PARAMS[len(SURFACE_PARAMS):] + (FIN_MAX_PARAM,)
+              + FEED_FORWARD_PARAMS)
 
 
 class TwistingIntegral(IntegralSliding, Twisting):
@@ -430,7 +431,8 @@ class TwistingIntegral(IntegralSliding, Twisting):
 
     NAME = "twisting_i"
     STATE_KEYS = ("xi", "cmd", "u", "prev_sigma")
-    PARAMS = INTEGRAL_SURFACE_PARAMS + Twisting.PARAMS[len(SURFACE_PARAMS):] + (FIN_MAX_PARAM,) + FEED_FORWARD_PARAMS
+    PARAMS = (INTEGRAL_SURFACE_PARAMS + Twisting.PARAMS[len(SURFACE_PARAMS):] + (FIN_MAX_PARAM,)
+              + FEED_FORWARD_PARAMS)
 
     def _switching(self, sigma):
         prev = self._state["prev_sigma"]
@@ -447,7 +449,8 @@ class SuperTwistingIntegral(IntegralSliding, SuperTwisting):
 
     NAME = "supertwisting_i"
     STATE_KEYS = ("xi", "cmd", "u1")
-    PARAMS = INTEGRAL_SURFACE_PARAMS + SuperTwisting.PARAMS[len(SURFACE_PARAMS):] + (FIN_MAX_PARAM,) + FEED_FORWARD_PARAMS
+    PARAMS = (INTEGRAL_SURFACE_PARAMS + SuperTwisting.PARAMS[len(SURFACE_PARAMS):] + (FIN_MAX_PARAM,)
+              + FEED_FORWARD_PARAMS)
 
     def _switching(self, sigma):
         p = self._params
