@@ -25,6 +25,7 @@ import math
 
 import numpy as np
 
+from taipan_sitl.environment import SURFACE_SLICES, Environment
 from taipan_sitl.vehicle import Vehicle, load_vehicle, mass_matrix
 
 # State indices.
@@ -50,11 +51,15 @@ CALIBRATION_STEP = 1e-7
 class TaipanModel:
     """The vehicle's equations of motion and a fixed-step RK4 integrator."""
 
-    def __init__(self, vehicle: Vehicle | str | None = None, ideal_fins: bool = False):
+    def __init__(self, vehicle: Vehicle | str | None = None, ideal_fins: bool = False,
+                 environment: Environment | None = None):
         if vehicle is None or isinstance(vehicle, str):
             vehicle = load_vehicle(vehicle) if vehicle else load_vehicle()
+        if environment is not None and not isinstance(environment, Environment):
+            raise ValueError(f"environment must be an Environment, got {type(environment).__name__}")
         self.vehicle = vehicle
         self.ideal_fins = bool(ideal_fins)
+        self.environment = Environment() if environment is None else environment
         p = vehicle.params
         self.u0 = p["u0"]
         self.fin_max_rad = math.radians(p["max_deg"])
@@ -64,8 +69,8 @@ class TaipanModel:
         # Thrust balances axial drag at u0 (the only surge forces at level, steady trim).
         self.cruise_rpm = math.sqrt(-p["Xuu"] * self.u0 * abs(self.u0) / p["thrust_coeff"])
         self.lift = self._calibrate_lift()
-        self._forces, self._rates, self._step = _build_equations(p, self.mass_matrix, self.lift,
-                                                                 self.ideal_fins)
+        self._forces, self._rates, self._step, self._helpers = _build_equations(
+            p, self.mass_matrix, self.lift, self.ideal_fins, self.environment, vehicle.geometry)
         self._batch_step = None       # compiled on first use: numba's import and JIT cost seconds
 
     # -- states ------------------------------------------------------------------------------------------
@@ -116,20 +121,60 @@ class TaipanModel:
         return self.actuator_targets(command)
 
     def generalized_forces(self, state, command) -> np.ndarray:
-        """tau - C(nu) nu - D(nu) nu - g(eta): the right side of M nu_dot = f, body frame, [X Y Z K M N]."""
+        """tau - C(nu) nu - D(nu) nu - g(eta): the right side of M nu_dot = f, body frame, [X Y Z K M N].
+        With the surface on and the hull partly out of the water, M is M_RB + wet M_A (docs/model.md §8)."""
         state = _checked_state(state)
         targets = (self.actuator_targets(command) if state.ndim == 1
                    else self._batch_targets(command, state.shape[0]))
         fins = targets[:2] if self.ideal_fins else (state[..., FIN_S], state[..., FIN_R])
+        if self.environment.surface:      # a per-vehicle branch: one vehicle at a time, on floats
+            if state.ndim == 1:
+                return np.array(self._loads(state.tolist(), float(fins[0]), float(fins[1])))
+            return np.array([self._loads(row, float(fs), float(fr))
+                             for row, fs, fr in zip(state.tolist(), *np.broadcast_arrays(*fins))])
         columns = state.T if state.ndim == 2 else state.tolist()
         down = rotation(*columns[QUAT_W:QUAT_Z + 1])[6:]
         return np.array(self._forces(columns, fins[0], fins[1], *down)).T
+
+    def _loads(self, s: list, fin_s: float, fin_r: float) -> tuple:
+        down = rotation(*s[QUAT_W:QUAT_Z + 1])[6:]
+        emerged, surface_forces = self._helpers[:2]
+        if emerged(s[POS_D], *down):
+            return surface_forces(s, fin_s, fin_r, *down)[:6]
+        return self._forces(s, fin_s, fin_r, *down)
 
     def derivatives(self, state, command) -> np.ndarray:
         state = _checked_state(state)
         if state.ndim == 1:
             return np.array(self._rates(state.tolist(), self.actuator_targets(command)))
+        if self.environment.surface:      # a per-vehicle branch: one vehicle at a time, on floats
+            targets = np.stack(self._batch_targets(command, state.shape[0]), axis=1).tolist()
+            return np.array([self._rates(row, tuple(t)) for row, t in zip(state.tolist(), targets)])
         return np.array(self._rates(list(state.T), self._batch_targets(command, state.shape[0]))).T
+
+    def submerged_fraction(self, state) -> float:
+        """The fraction of the hull's volume under water (1.0 without the surface or fully submerged)."""
+        s = _checked_state(state)
+        if s.ndim != 1:
+            raise ValueError("submerged_fraction takes one vehicle's state")
+        s = s.tolist()
+        down = rotation(*s[QUAT_W:QUAT_Z + 1])[6:]
+        emerged, surface_forces = self._helpers[:2]
+        if not (self.environment.surface and emerged(s[POS_D], *down)):
+            return 1.0
+        return surface_forces(s, 0.0, 0.0, *down)[6]
+
+    def velocity_over_ground(self, state) -> np.ndarray:
+        """Body-axes (u, v, w) over the ground: the state's velocity through the water plus the current
+        at the vehicle's depth, R^T v_c(z). Works on (N, N_STATES)."""
+        state = _checked_state(state)
+        velocity = state[..., VEL_U:VEL_W + 1].copy()
+        if self.environment.has_current:
+            r = rotation(*(state[..., i] for i in range(QUAT_W, QUAT_Z + 1)))
+            c = self.environment.current_at(state[..., POS_D])
+            for axis in range(3):     # (R^T c)_axis = sum over rows of R[row][axis] c[row]
+                velocity[..., axis] += r[axis] * c[0] + r[3 + axis] * c[1] + r[6 + axis] * c[2]
+        return velocity
 
     def rk4_step(self, state, command, dt: float) -> np.ndarray:
         """One classical RK4 step with the command held; returns a new state (quaternion renormalised,
@@ -141,7 +186,7 @@ class TaipanModel:
             return np.array(self._rk4_single(state.tolist(), command, dt))
         targets = self._batch_targets(command, state.shape[0])
         if self._batch_step is None:
-            self._batch_step = _compile_batch_step(self._forces, self._rates, self._step)
+            self._batch_step = _compile_batch_step(self._forces, self._rates, self._step, self._helpers)
         return self._batch_step(np.ascontiguousarray(state), *(np.ascontiguousarray(t) for t in targets),
                                 float(dt))
 
@@ -157,7 +202,7 @@ class TaipanModel:
         lateral mirror -m u0 r) is the paper's separate term, so it is added to the Zq target."""
         p = self.vehicle.params
         zero = dict.fromkeys(("zuw", "zuq", "muw", "muq", "yuv", "yur", "nuv", "nur"), 0.0)
-        forces, _, _ = _build_equations(p, self.mass_matrix, zero, ideal_fins=True)
+        forces = _build_equations(p, self.mass_matrix, zero, ideal_fins=True)[0]
         trim = self.trim_state().tolist()
 
         def total(force_index: int, state_index: int) -> float:
@@ -182,15 +227,110 @@ def central_difference(f, x0: float, h: float) -> float:
     return (f(x0 + h) - f(x0 - h)) / (2.0 * h)
 
 
-def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float], ideal_fins: bool):
-    """Bind every constant as a closure variable (fast local access) and return (forces, rates, step).
+def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float], ideal_fins: bool,
+                     environment: Environment | None = None, geometry: dict[str, float] | None = None):
+    """Bind every constant as a closure variable (fast local access) and return (forces, rates, step,
+    helpers); helpers are the other closures `rates` calls (numba must know them too).
     Constants are plain floats: numpy scalars would make every single-vehicle operation ~5x slower.
     The bodies use only what both Python and numba run (floats, tuples, abs, math.sqrt), so the batch
-    path compiles these very functions (_compile_batch_step)."""
+    path compiles these very functions (_compile_batch_step). An environment feature that is off is a
+    False constant its branch tests, so the ideal world runs today's operations, float for float."""
+    env = Environment() if environment is None else environment
     lon = np.linalg.inv(mm[np.ix_([0, 2, 4], [0, 2, 4])]).tolist()
     lat = np.linalg.inv(mm[np.ix_([1, 3, 5], [1, 3, 5])]).tolist()
-    mm = mm.tolist()
-    lift = {k: float(v) for k, v in lift.items()}
+    # M is block diagonal in (u, w, q) and (v, p, r); each block was inverted once above.
+    (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = lon
+    (t00, t01, t02), (t10, t11, t12), (t20, t21, t22) = lat
+    buoyancy = p["buoyancy"] + env.buoyancy_trim * p["weight"]
+    hydro = _hydro_coefficients(p, lift)
+    forces = _force_function(mm.tolist(), hydro, p["weight"] - buoyancy, p["weight"] * p["zg"],
+                             env.external_force_body + env.external_moment_body)
+    inv_servo, inv_motor = 1.0 / p["servo_tau"], 1.0 / p["motor_tau"]
+    rate_max, fin_max = math.radians(p["rate_max_deg_s"]), math.radians(p["max_deg"])
+    has_current = env.has_current
+    (cn, ce, cd), (sn, se, sd) = env.current_ned, env.current_shear_ned
+    surface = env.surface
+    emerged, surface_forces, accelerations, parts = _surface_functions(p, hydro, buoyancy, env, geometry)
+
+    def rates(s, targets):
+        _, _, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = s
+        ts, tr, trpm = targets
+        r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(e0, e1, e2, e3)
+        if ideal_fins:
+            fin_s, fin_r = ts, tr
+            dfs = dfr = 0.0 * fs        # fins follow the command instantly (set after each step)
+        else:
+            fin_s, fin_r = fs, fr
+            dfs = _clip((ts - fs) * inv_servo, rate_max)
+            dfr = _clip((tr - fr) * inv_servo, rate_max)
+        if surface and emerged(d, r31, r32, r33):
+            au, av, aw, ap, aq, ar = accelerations(surface_forces(s, fin_s, fin_r, r31, r32, r33))
+        else:
+            fx, fy, fz, mx, my, mz = forces(s, fin_s, fin_r, r31, r32, r33)
+            au, aw, aq = l00 * fx + l01 * fz + l02 * my, l10 * fx + l11 * fz + l12 * my, \
+                l20 * fx + l21 * fz + l22 * my
+            av, ap, ar = t00 * fy + t01 * mx + t02 * mz, t10 * fy + t11 * mx + t12 * mz, \
+                t20 * fy + t21 * mx + t22 * mz
+        # eta_dot = J(eta) nu_r + v_c(z): the velocities are the water's, the current carries the vehicle.
+        dn, de, dd = r11 * u + r12 * v + r13 * w, r21 * u + r22 * v + r23 * w, r31 * u + r32 * v + r33 * w
+        if has_current:
+            dn, de, dd = dn + (cn + d * sn), de + (ce + d * se), dd + (cd + d * sd)
+        # Quaternion kinematics: q_dot = 1/2 q * (0, omega).
+        hp, hq, hr = 0.5 * pr, 0.5 * q, 0.5 * r
+        return (dn, de, dd,
+                -e1 * hp - e2 * hq - e3 * hr,
+                e0 * hp + e2 * hr - e3 * hq,
+                e0 * hq + e3 * hp - e1 * hr,
+                e0 * hr + e1 * hq - e2 * hp,
+                au, av, aw, ap, aq, ar,
+                dfs, dfr, (trpm - rpm) * inv_motor)
+
+    def step(s, targets, h):
+        """One classical RK4 step of one vehicle (16 floats in a sequence; returns a tuple): quaternion
+        renormalised (a projection, which keeps the step fourth-order), fin angles held inside their end
+        stops, or in paper mode where they were commanded."""
+        h2 = 0.5 * h
+        k1 = rates(s, targets)
+        k2 = rates(_stage(s, h2, k1), targets)
+        k3 = rates(_stage(s, h2, k2), targets)
+        k4 = rates(_stage(s, h, k3), targets)
+        n, e, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = _stage(s, h / 6.0,
+                                                                         _rk4_slope(k1, k2, k3, k4))
+        scale = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
+        if ideal_fins:
+            fs, fr = targets[0], targets[1]
+        else:
+            fs, fr = _clip(fs, fin_max), _clip(fr, fin_max)
+        return (n, e, d, e0 * scale, e1 * scale, e2 * scale, e3 * scale, u, v, w, pr, q, r, fs, fr, rpm)
+
+    return forces, rates, step, (emerged, surface_forces, accelerations, *parts)
+
+
+# Hydrodynamic coefficients a force function binds (the added mass is in its mass matrix).
+HYDRO_NAMES = ("zuw", "zuq", "muw", "muq", "yuv", "yur", "nuv", "nur", "kup", "xuu", "zww", "zqq", "mww",
+               "mqq", "kpp", "yvv", "yrr", "nvv", "nrr", "zd", "md", "yd", "nd", "kt")
+
+
+def _hydro_coefficients(p: dict[str, float], lift: dict[str, float]) -> dict[str, float]:
+    c = {k: float(v) for k, v in lift.items()}
+    # Roll damping of four fins at radius r_f, each a quarter of the stern-plane pair's lift slope
+    # (docs/model.md §1): K = -2 |Z_uu_delta| r_f^2 |u| p.
+    c["kup"] = -2.0 * abs(p["Zuu_delta"]) * p["fin_radius"] ** 2
+    c["xuu"], c["zww"], c["zqq"], c["mww"], c["mqq"], c["kpp"] = (p[k] for k in ("Xuu", "Zww", "Zqq", "Mww",
+                                                                              "Mqq", "Kpp"))
+    # Lateral cross-flow mirrors the vertical (docs/model.md §1).
+    c["yvv"], c["yrr"], c["nvv"], c["nrr"] = c["zww"], -c["zqq"], -c["mww"], c["mqq"]
+    c["zd"], c["md"] = p["Zuu_delta"], p["Muu_delta"]
+    c["yd"], c["nd"] = -c["zd"], c["md"]      # rudder: mirror of the stern planes, delta_r = -delta'
+    c["kt"] = p["thrust_coeff"]
+    return c
+
+
+def _force_function(mm, c: dict[str, float], net_weight: float, w_zg: float, load: tuple):
+    """The generalized forces of a mass matrix mm (nested lists), hydrodynamic coefficients c, a net
+    weight W - B through the origin, a weight moment arm W zg and a constant body load (6 numbers).
+    Every term is linear in these constants, so the surface model builds its parts (rigid body and
+    weight; added mass and damping; fins) from this one body with the other constants zero."""
     # Momenta [p_lin; h] = M nu: only the non-zero entries of M.
     m_uu, m_uq = mm[0][0], mm[0][4]
     m_vv, m_vp, m_vr = mm[1][1], mm[1][3], mm[1][5]
@@ -198,24 +338,11 @@ def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float]
     m_pv, m_pp = mm[3][1], mm[3][3]
     m_qu, m_qw, m_qq = mm[4][0], mm[4][2], mm[4][4]
     m_rv, m_rr = mm[5][1], mm[5][5]
-    # M is block diagonal in (u, w, q) and (v, p, r); each block was inverted once above.
-    (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = lon
-    (t00, t01, t02), (t10, t11, t12), (t20, t21, t22) = lat
-    zuw, zuq, muw, muq = lift["zuw"], lift["zuq"], lift["muw"], lift["muq"]
-    yuv, yur, nuv, nur = lift["yuv"], lift["yur"], lift["nuv"], lift["nur"]
-    # Roll damping of four fins at radius r_f, each a quarter of the stern-plane pair's lift slope
-    # (docs/model.md §1): K = -2 |Z_uu_delta| r_f^2 |u| p.
-    kup = -2.0 * abs(p["Zuu_delta"]) * p["fin_radius"] ** 2
-    xuu, zww, zqq, mww, mqq, kpp = (p[k] for k in ("Xuu", "Zww", "Zqq", "Mww", "Mqq", "Kpp"))
-    # Lateral cross-flow mirrors the vertical (docs/model.md §1).
-    yvv, yrr, nvv, nrr = zww, -zqq, -mww, mqq
-    zd, md = p["Zuu_delta"], p["Muu_delta"]
-    yd, nd = -zd, md                          # rudder: mirror of the stern planes, delta_r = -delta'
-    kt = p["thrust_coeff"]
-    net_weight = p["weight"] - p["buoyancy"]
-    w_zg = p["weight"] * p["zg"]
-    inv_servo, inv_motor = 1.0 / p["servo_tau"], 1.0 / p["motor_tau"]
-    rate_max, fin_max = math.radians(p["rate_max_deg_s"]), math.radians(p["max_deg"])
+    zuw, zuq, muw, muq, yuv, yur, nuv, nur, kup, xuu, zww, zqq, mww, mqq, kpp, yvv, yrr, nvv, nrr, \
+        zd, md, yd, nd, kt = (float(c[k]) for k in HYDRO_NAMES)
+    net_weight, w_zg = float(net_weight), float(w_zg)
+    lx, ly, lz, lk, lm, ln = (float(x) for x in load)
+    has_load = any(load)
 
     def forces(s, fin_s, fin_r, gx, gy, gz):
         """Generalized forces [X Y Z K M N]; (gx, gy, gz) is the down direction in body axes."""
@@ -241,55 +368,126 @@ def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float]
               + nd * ufr)
         if net_weight:                          # skipped for a neutrally buoyant vehicle (W = B)
             fx, fy, fz = fx + net_weight * gx, fy + net_weight * gy, fz + net_weight * gz
+        if has_load:                            # a constant external force and moment, body axes
+            fx, fy, fz, mx, my, mz = fx + lx, fy + ly, fz + lz, mx + lk, my + lm, mz + ln
         return fx, fy, fz, mx, my, mz
 
-    def rates(s, targets):
-        _, _, _, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = s
-        ts, tr, trpm = targets
-        r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(e0, e1, e2, e3)
-        if ideal_fins:
-            fx, fy, fz, mx, my, mz = forces(s, ts, tr, r31, r32, r33)
-            dfs = dfr = 0.0 * fs        # fins follow the command instantly (set after each step)
-        else:
-            fx, fy, fz, mx, my, mz = forces(s, fs, fr, r31, r32, r33)
-            dfs = _clip((ts - fs) * inv_servo, rate_max)
-            dfr = _clip((tr - fr) * inv_servo, rate_max)
-        # Quaternion kinematics: q_dot = 1/2 q * (0, omega).
-        hp, hq, hr = 0.5 * pr, 0.5 * q, 0.5 * r
-        return (r11 * u + r12 * v + r13 * w,
-                r21 * u + r22 * v + r23 * w,
-                r31 * u + r32 * v + r33 * w,
-                -e1 * hp - e2 * hq - e3 * hr,
-                e0 * hp + e2 * hr - e3 * hq,
-                e0 * hq + e3 * hp - e1 * hr,
-                e0 * hr + e1 * hq - e2 * hp,
-                l00 * fx + l01 * fz + l02 * my,
-                t00 * fy + t01 * mx + t02 * mz,
-                l10 * fx + l11 * fz + l12 * my,
-                t10 * fy + t11 * mx + t12 * mz,
-                l20 * fx + l21 * fz + l22 * my,
-                t20 * fy + t21 * mx + t22 * mz,
-                dfs, dfr, (trpm - rpm) * inv_motor)
+    return forces
 
-    def step(s, targets, h):
-        """One classical RK4 step of one vehicle (16 floats in a sequence; returns a tuple): quaternion
-        renormalised (a projection, which keeps the step fourth-order), fin angles held inside their end
-        stops, or in paper mode where they were commanded."""
-        h2 = 0.5 * h
-        k1 = rates(s, targets)
-        k2 = rates(_stage(s, h2, k1), targets)
-        k3 = rates(_stage(s, h2, k2), targets)
-        k4 = rates(_stage(s, h, k3), targets)
-        n, e, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = _stage(s, h / 6.0,
-                                                                         _rk4_slope(k1, k2, k3, k4))
-        scale = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
-        if ideal_fins:
-            fs, fr = targets[0], targets[1]
-        else:
-            fs, fr = _clip(fs, fin_max), _clip(fr, fin_max)
-        return (n, e, d, e0 * scale, e1 * scale, e2 * scale, e3 * scale, u, v, w, pr, q, r, fs, fr, rpm)
 
-    return forces, rates, step
+def _surface_functions(p: dict[str, float], hydro: dict[str, float], buoyancy: float, env: Environment,
+                       geometry: dict[str, float] | None):
+    """(emerged, surface_forces, accelerations, parts) for the free surface at z = 0 (docs/model.md §8).
+
+    emerged(d, gx, gy, gz): is any of the hull or fins above the surface (cheap; otherwise the fully
+    submerged equations run, today's floats). surface_forces: the generalized forces with buoyancy from
+    the submerged volume at its centroid, added mass and damping times the submerged fraction, fin lift
+    times the fins' wetted fraction; returns them and that fraction. accelerations: nu_dot from
+    M(wet) = M_RB + wet M_A, solved per block (a closed-form 3 x 3 solve). parts: the force functions
+    surface_forces calls."""
+    if env.surface and not geometry:
+        raise ValueError("the free surface needs the vehicle's [geometry] section (length, diameter, "
+                         "fin_span); this vehicle has none")
+    geometry = geometry or {"length": 1.0, "diameter": 1.0, "fin_span": 1.0}   # unused when surface off
+    half_length, radius = 0.5 * geometry["length"], 0.5 * geometry["diameter"]
+    fin_span = geometry["fin_span"]
+    half_span = 0.5 * fin_span
+    # The fins' centre of pressure: the stern-plane force's lever, M_delta = -x_fin Z_delta.
+    fin_x = -p["Muu_delta"] / p["Zuu_delta"] if p["Zuu_delta"] else -half_length
+    slices = SURFACE_SLICES
+    slice_dx = 2.0 * half_length / slices
+    slice_first = -half_length + 0.5 * slice_dx
+    weight, w_zg = p["weight"], p["weight"] * p["zg"]
+    rigid = mass_matrix(dict(p, Xudot=0.0, Zwdot=0.0, Zqdot=0.0, Mwdot=0.0, Mqdot=0.0, Kpdot=0.0))
+    added = mass_matrix(dict(p, mass=0.0, Ix=0.0, Iy=0.0, Iz=0.0))
+    zero_hydro = dict.fromkeys(HYDRO_NAMES, 0.0)
+    # Three parts of one force body, linear in its constants: dry (rigid-body Coriolis, thrust, weight at
+    # the CG, the external load), wet (added-mass Coriolis, damping, lift), fins (their lift alone).
+    dry = _force_function(rigid.tolist(), dict(zero_hydro, kt=hydro["kt"]), weight, w_zg,
+                          env.external_force_body + env.external_moment_body)
+    wet_part = _force_function(added.tolist(), dict(hydro, zd=0.0, md=0.0, yd=0.0, nd=0.0, kt=0.0),
+                               0.0, 0.0, (0.0,) * 6)
+    fin_part = _force_function(np.zeros((6, 6)).tolist(),
+                               dict(zero_hydro, **{k: hydro[k] for k in ("zd", "md", "yd", "nd")}),
+                               0.0, 0.0, (0.0,) * 6)
+    lon_rb, lon_a = (tuple(m[np.ix_([0, 2, 4], [0, 2, 4])].ravel().tolist()) for m in (rigid, added))
+    lat_rb, lat_a = (tuple(m[np.ix_([1, 3, 5], [1, 3, 5])].ravel().tolist()) for m in (rigid, added))
+
+    def emerged(d, gx, gy, gz):
+        hull_top = d - abs(gx) * half_length - radius * math.sqrt(gy * gy + gz * gz)
+        return hull_top < 0.0 or d + gx * fin_x - half_span < 0.0
+
+    def surface_forces(s, fin_s, fin_r, gx, gy, gz):
+        d = s[2]
+        # Each slice's section is a circle of the hull's radius; the water line cuts it at a distance
+        # -depth / sin_axis from its centre along the section's down direction, leaving a segment.
+        section_down = math.sqrt(gy * gy + gz * gz)      # |down projected on the section's plane|
+        volume = moment_x = moment_eta = 0.0
+        for i in range(slices):
+            x = slice_first + i * slice_dx
+            depth = d + gx * x
+            if radius * section_down <= 1e-12 * radius:  # hull vertical: sections all in or all out
+                area, eta = (1.0 if depth > 0.0 else 0.0), 0.0
+            else:
+                k = -depth / (radius * section_down)     # water line, in radii, up the section
+                if k <= -1.0:
+                    area, eta = 1.0, 0.0
+                elif k >= 1.0:
+                    area, eta = 0.0, 0.0
+                else:
+                    root = math.sqrt(1.0 - k * k)
+                    segment = math.acos(k) - k * root    # submerged area / radius^2
+                    area = segment / math.pi
+                    eta = 2.0 * radius * root * root * root / (3.0 * segment)
+            volume += area
+            moment_x += area * x
+            moment_eta += area * eta
+        wet = volume / slices
+        if volume > 0.0:
+            xb = moment_x / volume
+            eta_b = moment_eta / volume
+            yb, zb = (eta_b * gy / section_down, eta_b * gz / section_down) if section_down > 0.0 \
+                else (0.0, 0.0)
+        else:
+            xb = yb = zb = 0.0
+        fin_wet = (d + gx * fin_x + half_span) / fin_span
+        fin_wet = 0.0 if fin_wet < 0.0 else (1.0 if fin_wet > 1.0 else fin_wet)
+        dx, dy, dz, dk, dm, dn = dry(s, 0.0, 0.0, gx, gy, gz)
+        hx, hy, hz, hk, hm, hn = wet_part(s, 0.0, 0.0, gx, gy, gz)
+        fx, fy, fz, fk, fm, fn = fin_part(s, fin_s, fin_r, gx, gy, gz)
+        b = buoyancy * wet                                # upward, at the submerged centroid
+        bx, by, bz = -b * gx, -b * gy, -b * gz
+        return (dx + wet * hx + fin_wet * fx + bx,
+                dy + wet * hy + fin_wet * fy + by,
+                dz + wet * hz + fin_wet * fz + bz,
+                dk + wet * hk + fin_wet * fk + (yb * bz - zb * by),
+                dm + wet * hm + fin_wet * fm + (zb * bx - xb * bz),
+                dn + wet * hn + fin_wet * fn + (xb * by - yb * bx),
+                wet)
+
+    def accelerations(f):
+        fx, fy, fz, mx, my, mz, wet = f
+        au, aw, aq = _solve3(_blend9(lon_rb, lon_a, wet), fx, fz, my)
+        av, ap, ar = _solve3(_blend9(lat_rb, lat_a, wet), fy, mx, mz)
+        return au, av, aw, ap, aq, ar
+
+    return emerged, surface_forces, accelerations, (dry, wet_part, fin_part)
+
+
+def _blend9(a, b, t):
+    """a + t b for two 3 x 3 matrices, row-major 9-tuples."""
+    return (a[0] + t * b[0], a[1] + t * b[1], a[2] + t * b[2], a[3] + t * b[3], a[4] + t * b[4],
+            a[5] + t * b[5], a[6] + t * b[6], a[7] + t * b[7], a[8] + t * b[8])
+
+
+def _solve3(a, b0, b1, b2):
+    """x with A x = b for a 3 x 3 A (row-major 9-tuple): the adjugate over the determinant."""
+    a00, a01, a02, a10, a11, a12, a20, a21, a22 = a
+    c00, c01, c02 = a11 * a22 - a12 * a21, a12 * a20 - a10 * a22, a10 * a21 - a11 * a20
+    inv_det = 1.0 / (a00 * c00 + a01 * c01 + a02 * c02)
+    return ((c00 * b0 + (a02 * a21 - a01 * a22) * b1 + (a01 * a12 - a02 * a11) * b2) * inv_det,
+            (c01 * b0 + (a00 * a22 - a02 * a20) * b1 + (a02 * a10 - a00 * a12) * b2) * inv_det,
+            (c02 * b0 + (a01 * a20 - a00 * a21) * b1 + (a00 * a11 - a01 * a10) * b2) * inv_det)
 
 
 # One vehicle's RK4 stages, written out: numba has no tuple comprehension, and in Python this form is
@@ -339,7 +537,7 @@ def _clip(x, limit):
     return np.clip(x, -limit, limit)
 
 
-def _compile_batch_step(forces, rates, step):
+def _compile_batch_step(forces, rates, step, helpers=()):
     """The batch RK4: a compiled loop over the vehicles that calls the one-vehicle `step` of
     _build_equations, compiled by numba from the same Python function. No fastmath: numba then keeps
     Python's IEEE operations in source order, and each vehicle's step is bit for bit the one-vehicle
@@ -349,7 +547,7 @@ def _compile_batch_step(forces, rates, step):
     never hit). cache=True keeps the machine code in __pycache__ between processes, one entry per vehicle
     and fin mode (their numbers are compile-time constants)."""
     numba = _numba()
-    for function in (forces, rates, step):
+    for function in (*helpers, forces, rates, step):
         numba.extending.register_jitable(function)
 
     @numba.njit(cache=True)
@@ -374,7 +572,7 @@ def _numba():
         raise ImportError("stepping a batch of vehicles (state (N, N_STATES)) needs numba: "
                           "pip install 'numba>=0.60'") from error
 
-    for helper in (rotation, _clip, _as_tuple, _stage, _rk4_slope):
+    for helper in (rotation, _clip, _as_tuple, _stage, _rk4_slope, _blend9, _solve3):
         numba.extending.register_jitable(helper)
     return numba
 

@@ -6,6 +6,9 @@ all-or-nothing: every key is checked (present, a real finite number, sign where 
 a non-empty source) and the first problem raises `VehicleError` naming the key as ``section.key``.
 Only then is a `Vehicle` returned, so nothing half-loads.
 
+An optional `[geometry]` section (GEOMETRY: hull length and diameter, fin span) is needed only to model
+the free surface (taipan_sitl.environment); it is kept out of `params`, which logs record whole.
+
 The lateral plane is not in the file: it mirrors the vertical plane by the hull's symmetry, and
 `taipan_sitl.model` derives it (docs/model.md).
 """
@@ -49,6 +52,10 @@ SCHEMA: dict[str, dict[str, str]] = {
 }
 
 
+# Optional: the hull as a cylinder and the fins' vertical reach, for the free surface (docs/model.md §8).
+GEOMETRY: dict[str, str] = {"length": "+", "diameter": "+", "fin_span": "+"}
+
+
 class VehicleError(ValueError):
     """A vehicle file is missing, malformed or physically impossible; the message names the key."""
 
@@ -62,6 +69,7 @@ class Vehicle:
     units: dict[str, str] = field(repr=False)
     sources: dict[str, str] = field(repr=False)
     sha256: str = ""                  # of the canonical (sorted JSON) content, for log metadata
+    geometry: dict[str, float] = field(default_factory=dict, repr=False)  # GEOMETRY keys, or empty
 
     def __getitem__(self, key: str) -> float:
         return self.params[key]
@@ -94,7 +102,7 @@ def parse_vehicle(data: dict, path: Path = Path("<memory>")) -> Vehicle:
     for key in ("name", "description"):
         if not isinstance(data.get(key), str) or not data[key].strip():
             raise VehicleError(f"{path}: '{key}' must be a non-empty string")
-    unknown = set(data) - set(SCHEMA) - {"name", "description"}
+    unknown = set(data) - set(SCHEMA) - {"name", "description", "geometry"}
     if unknown:
         raise VehicleError(f"{path}: unknown key '{sorted(unknown)[0]}'")
     params, units, sources = {}, {}, {}
@@ -107,11 +115,21 @@ def parse_vehicle(data: dict, path: Path = Path("<memory>")) -> Vehicle:
             raise VehicleError(f"{path}: unknown key '{section}.{sorted(extra)[0]}'")
         for key, sign in keys.items():
             params[key], units[key], sources[key] = _parse_entry(table, section, key, sign, path)
+    geometry = {}
+    if "geometry" in data:
+        table = data["geometry"]
+        if not isinstance(table, dict):
+            raise VehicleError(f"{path}: 'geometry' must be a section")
+        extra = set(table) - set(GEOMETRY)
+        if extra:
+            raise VehicleError(f"{path}: unknown key 'geometry.{sorted(extra)[0]}'")
+        for key, sign in GEOMETRY.items():
+            geometry[key], units[key], sources[key] = _parse_entry(table, "geometry", key, sign, path)
     _check_physics(params, path)
     canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return Vehicle(name=data["name"], description=data["description"], path=path, params=params,
                    units=units, sources=sources,
-                   sha256=hashlib.sha256(canonical.encode()).hexdigest())
+                   sha256=hashlib.sha256(canonical.encode()).hexdigest(), geometry=geometry)
 
 
 def _parse_entry(table: dict, section: str, key: str, sign: str, path: Path):

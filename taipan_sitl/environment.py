@@ -1,0 +1,82 @@
+"""The world the vehicle moves in: ballast trim, water current, a constant external load, the free surface.
+
+`Environment()` is the paper's ideal world: neutral buoyancy, still water, no disturbance, no surface (the
+vehicle is always fully submerged). `TaipanModel(vehicle, environment=...)` puts an environment into its
+equations (docs/model.md §8 gives them and their sources). The environment has no water density: buoyancy
+comes from the vehicle file's B (and the trim fraction), and the surface scales it by the submerged
+fraction of the hull's volume, so density is the vehicle file's choice alone (through B).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, fields
+
+Vector = tuple[float, float, float]
+ZERO: Vector = (0.0, 0.0, 0.0)
+
+# Slices along the hull for the submerged volume at the surface: each section is a circle cut by the
+# water line (a circular segment, exact), summed by the midpoint rule, so a level hull's volume is exact
+# and a pitched one's is off by O(1/SURFACE_SLICES^2): 16 keeps it within 0.05 % of a 1024-slice sum up to
+# 10 deg of pitch half out of the water (tests/test_environment.py; 8 slices: 0.08 %).
+SURFACE_SLICES = 16
+
+
+@dataclass(frozen=True)
+class Environment:
+    """Every field is validated at construction; a bad one raises ValueError naming it."""
+    buoyancy_trim: float = 0.0          # B = B_file + trim W (B = W (1 + trim) for a neutral file); > 0 light
+    current_ned: Vector = ZERO          # m/s, water velocity over the ground at z = 0, NED
+    current_shear_ned: Vector = ZERO    # (m/s)/m: current(z) = current_ned + z current_shear_ned
+    external_force_body: Vector = ZERO  # N, constant, body axes, through the origin (centre of buoyancy)
+    external_moment_body: Vector = ZERO  # N m, constant, body axes
+    surface: bool = False               # model the free surface at z = 0
+
+    def __post_init__(self):
+        trim = _number("buoyancy_trim", self.buoyancy_trim)
+        if not trim > -1.0:
+            raise ValueError(f"buoyancy_trim must be > -1 (no buoyancy left at -1), got {trim}")
+        object.__setattr__(self, "buoyancy_trim", trim)
+        for name in ("current_ned", "current_shear_ned", "external_force_body", "external_moment_body"):
+            object.__setattr__(self, name, _vector(name, getattr(self, name)))
+        if not isinstance(self.surface, bool):
+            raise ValueError(f"surface must be true or false, got {self.surface!r}")
+
+    @classmethod
+    def from_mapping(cls, data) -> "Environment":
+        """From a TOML table or CLI dict: same keys as the fields; unknown keys are refused by name."""
+        if not isinstance(data, dict):
+            raise ValueError(f"environment must be a table of keys, got {type(data).__name__}")
+        known = {f.name for f in fields(cls)}
+        for key in data:
+            if key not in known:
+                raise ValueError(f"unknown environment key {key!r}; known: {', '.join(sorted(known))}")
+        return cls(**data)
+
+    @property
+    def has_current(self) -> bool:
+        return self.current_ned != ZERO or self.current_shear_ned != ZERO
+
+    @property
+    def has_load(self) -> bool:
+        return self.external_force_body != ZERO or self.external_moment_body != ZERO
+
+    def current_at(self, depth: float) -> Vector:
+        """Water velocity over the ground at `depth` (m, positive down), NED, m/s."""
+        (cn, ce, cd), (sn, se, sd) = self.current_ned, self.current_shear_ned
+        return (cn + depth * sn, ce + depth * se, cd + depth * sd)
+
+
+def _number(name: str, value) -> float:
+    # bool is an int subclass; a true/false where a number belongs is a typo.
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise ValueError(f"{name} must be a number, got {value!r}")
+    value = float(value)
+    if not math.isfinite(value):
+        raise ValueError(f"{name} must be finite, got {value}")
+    return value
+
+
+def _vector(name: str, value) -> Vector:
+    if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__") or len(value) != 3:
+        raise ValueError(f"{name} must be 3 numbers, got {value!r}")
+    return tuple(_number(f"{name}[{i}]", x) for i, x in enumerate(value))
