@@ -228,7 +228,8 @@ def central_difference(f, x0: float, h: float) -> float:
 
 
 def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float], ideal_fins: bool,
-                     environment: Environment | None = None, geometry: dict[str, float] | None = None):
+                     environment: Environment | None = None, geometry: dict[str, float] | None = None,
+                     slices: int = SURFACE_SLICES):
     """Bind every constant as a closure variable (fast local access) and return (forces, rates, step,
     helpers); helpers are the other closures `rates` calls (numba must know them too).
     Constants are plain floats: numpy scalars would make every single-vehicle operation ~5x slower.
@@ -250,7 +251,8 @@ def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float]
     has_current = env.has_current
     (cn, ce, cd), (sn, se, sd) = env.current_ned, env.current_shear_ned
     surface = env.surface
-    emerged, surface_forces, accelerations, parts = _surface_functions(p, hydro, buoyancy, env, geometry)
+    emerged, surface_forces, accelerations, parts = _surface_functions(p, hydro, buoyancy, env, geometry,
+                                                                      slices)
 
     def rates(s, targets):
         _, _, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = s
@@ -376,7 +378,7 @@ def _force_function(mm, c: dict[str, float], net_weight: float, w_zg: float, loa
 
 
 def _surface_functions(p: dict[str, float], hydro: dict[str, float], buoyancy: float, env: Environment,
-                       geometry: dict[str, float] | None):
+                       geometry: dict[str, float] | None, slices: int):
     """(emerged, surface_forces, accelerations, parts) for the free surface at z = 0 (docs/model.md §8).
 
     emerged(d, gx, gy, gz): is any of the hull or fins above the surface (cheap; otherwise the fully
@@ -394,7 +396,6 @@ def _surface_functions(p: dict[str, float], hydro: dict[str, float], buoyancy: f
     half_span = 0.5 * fin_span
     # The fins' centre of pressure: the stern-plane force's lever, M_delta = -x_fin Z_delta.
     fin_x = -p["Muu_delta"] / p["Zuu_delta"] if p["Zuu_delta"] else -half_length
-    slices = SURFACE_SLICES
     slice_dx = 2.0 * half_length / slices
     slice_first = -half_length + 0.5 * slice_dx
     weight, w_zg = p["weight"], p["weight"] * p["zg"]
