@@ -2,8 +2,9 @@
 
 No sockets and no processes: the same DepthHold the autopilot runs, fed with the model's ground truth
 (as the paper does), its command held over each control period while the model integrates (the
-simulator's Simulation: RK4, an integer number of substeps). This is the fast path of `taipan compare`;
-the real-process path builds the same Trajectory from recorded messages.
+simulator's Simulation: RK4, an integer number of substeps). A scenario's current and moment are its
+plant model's environment (taipan_sitl.environment), inside the equations. This is the fast path of
+`taipan compare`; the real-process path builds the same Trajectory from recorded messages.
 """
 from __future__ import annotations
 
@@ -25,41 +26,6 @@ MODES = ("saturated", "paper")  # vehicle fin limits; paper mode = ideal fins (T
 DEFAULT_RATE_HZ = 50.0          # DESIGN §1: control loop 50 Hz
 
 
-class DisturbedSimulation(Simulation):
-    """Simulation plus a constant earth-frame vertical current and a constant body pitch moment.
-
-    The model has no disturbance input, so both are added by operator splitting after every RK4
-    substep: the current moves the vehicle with the water (the model's velocities are relative to the
-    water, as its hydrodynamics need), exact for a constant current; the moment adds dt M^-1 tau to nu
-    in two symmetric half kicks (second order in the 10 ms substep).
-    """
-
-    def __init__(self, model: TaipanModel, control_rate_hz: float, vertical_current: float,
-                 pitch_moment: float, **kw):
-        super().__init__(model, control_rate_hz, **kw)
-        self.vertical_current = vertical_current
-        tau = np.zeros(6)
-        tau[4] = pitch_moment
-        self.nu_dot = np.linalg.solve(model.mass_matrix, tau)
-
-    def advance(self, command) -> np.ndarray:
-        command = np.asarray(command, dtype=float)
-        if not np.all(np.isfinite(command)):
-            raise ValueError(f"command must be finite, got {command}")
-        state = self.state.copy()
-        half_kick = 0.5 * self.dt * self.nu_dot
-        for _ in range(self.substeps):
-            # Strang splitting: half the moment's kick, the model's step, the other half. Symmetric, so
-            # an equilibrium of model + disturbance stays one (a one-sided kick drifts by O(dt)).
-            state[mdl.NU] += half_kick
-            state = self.model.rk4_step(state, command, self.dt)
-            state[mdl.NU] += half_kick
-            state[mdl.POS_D] += self.vertical_current * self.dt
-        self.state = state
-        self.periods += 1
-        return state
-
-
 @dataclass(frozen=True)
 class Plant:
     """Everything a run needs from the vehicle, built once per (vehicle, scenario, mode)."""
@@ -72,16 +38,16 @@ def make_plant(vehicle: Vehicle, scenario: Scenario, mode: str) -> Plant:
     if mode not in MODES:
         raise ValueError(f"unknown mode {mode!r}; known: {MODES}")
     nominal = TaipanModel(vehicle, ideal_fins=True)
-    model = TaipanModel(scenario.plant_vehicle(vehicle), ideal_fins=(mode == "paper"))
+    model = TaipanModel(scenario.plant_vehicle(vehicle), ideal_fins=(mode == "paper"),
+                        environment=scenario.environment)
     return Plant(model, nominal.cruise_rpm, nominal.u0)
 
 
-def observe(state: np.ndarray, vertical_current: float) -> tuple[np.ndarray, float, float, float]:
-    """Ground truth as the autopilot would get it: x = [w, q, theta, z] with w over ground (the body
-    heave component of the water velocity plus the current), u, psi, r."""
-    phi, theta, psi = euler_angles(state)
-    # Earth-down unit vector in body axes is R^T e_z; its body-z component is cos(phi) cos(theta).
-    w_ground = state[mdl.VEL_W] + vertical_current * np.cos(phi) * np.cos(theta)
+def observe(model: TaipanModel, state: np.ndarray) -> tuple[np.ndarray, float, float, float]:
+    """Ground truth as the autopilot would get it: x = [w, q, theta, z] with w over ground (the model's
+    heave through the water plus the body-z component of the current), u, psi, r."""
+    _, theta, psi = euler_angles(state)
+    w_ground = model.velocity_over_ground(state)[2]
     x = np.array([w_ground, state[mdl.RATE_Q], theta, state[mdl.POS_D]])
     return x, float(state[mdl.VEL_U]), float(psi), float(state[mdl.RATE_R])
 
@@ -92,15 +58,14 @@ def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
     z0, z_ref = scenario.depth_step
     hold = DepthHold(make_controller(controller, rate_hz, **(params or {})), plant.cruise_rpm,
                      plant.cruise_speed)
-    sim = DisturbedSimulation(plant.model, rate_hz, scenario.vertical_current, scenario.pitch_moment,
-                              state=plant.model.trim_state(depth=z0))
+    sim = Simulation(plant.model, rate_hz, state=plant.model.trim_state(depth=z0))
     rng = np.random.default_rng(scenario.seed)
     n = int(round(scenario.duration_s * rate_hz))
     rec = {k: np.empty(n) for k in ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch")}
     setpoint = Setpoint(depth=z_ref, heading=0.0)
     for k in range(n):
         state = sim.state
-        x, u, psi, r = observe(state, scenario.vertical_current)
+        x, u, psi, r = observe(plant.model, state)
         seen = x + rng.normal(0.0, scenario.noise_std) if scenario.noise_std else x
         out = hold.step(Observation(w=seen[0], q=seen[1], theta=seen[2], z=seen[3], u=u, psi=psi, r=r),
                         setpoint)

@@ -11,6 +11,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 
+from taipan_sitl.environment import Environment
 from taipan_sitl.vehicle import Vehicle
 
 # Hydrodynamic coefficients (not rigid body, not the trim speed): what a model of an AUV gets wrong.
@@ -31,6 +32,12 @@ class Scenario:
     seed: int = 0
     depth_step: tuple[float, float] = (0.0, 2.0)  # paper §II.B: initial depth 0 m, objective 2 m
     duration_s: float = 60.0                     # the paper's figures span 60 s
+
+    @property
+    def environment(self) -> Environment:
+        """The plant's world: the current and the moment enter its equations (docs/model.md §8)."""
+        return Environment(current_ned=(0.0, 0.0, self.vertical_current),
+                           external_moment_body=(0.0, self.pitch_moment, 0.0))
 
     def plant_vehicle(self, vehicle: Vehicle) -> Vehicle:
         """The vehicle the plant uses in this scenario (the nominal one when nothing is perturbed)."""

@@ -11,12 +11,13 @@ import pytest
 
 from taipan import compare
 from taipan.cli import build_parser
-from taipan.inprocess import DisturbedSimulation, make_plant, observe, run_in_process, run_one
+from taipan.inprocess import make_plant, observe, run_in_process, run_one
 from taipan.metrics import paper_claims, step_metrics
 from taipan.scenarios import HYDRO_KEYS, SCENARIOS, get_scenario, perturbed
 from taipan.trajectory import Trajectory
 from taipan_sitl import model as mdl
 from taipan_sitl.model import TaipanModel
+from taipan_sitl.simulation import Simulation
 from taipan_sitl.vehicle import load_vehicle
 
 FOUR = ("pd", "smc", "twisting", "supertwisting")
@@ -190,34 +191,35 @@ def test_trajectory_validates_and_round_trips():
 
 # --- scenarios: the disturbances do what they say ------------------------------------------------------
 def test_vertical_current_carries_the_vehicle_and_shows_in_ground_heave(vehicle):
-    model = TaipanModel(vehicle, ideal_fins=True)
+    model = TaipanModel(vehicle, ideal_fins=True, environment=SCENARIOS["current"].environment)
     rest = model.trim_state(depth=1.0)
     rest[mdl.VEL_U] = rest[mdl.PROP_RPM] = 0.0  # at rest, level, neutrally buoyant: an equilibrium
-    sim = DisturbedSimulation(model, 50.0, vertical_current=0.05, pitch_moment=0.0, state=rest)
+    sim = Simulation(model, 50.0, state=rest)
     for _ in range(250):
         sim.advance((0.0, 0.0, 0.0))
     assert sim.state[mdl.POS_D] == pytest.approx(1.0 + 0.05 * 5.0, abs=1e-9)  # drifts with the water
     assert abs(sim.state[mdl.VEL_W]) < 1e-12  # and feels nothing of it
-    assert observe(sim.state, 0.05)[0][0] == pytest.approx(0.05, abs=1e-12)  # over-ground heave
+    assert observe(model, sim.state)[0][0] == pytest.approx(0.05, abs=1e-12)  # over-ground heave
 
 
 def test_pitch_moment_balances_the_hydrostatic_restoring_moment(vehicle):
     """At rest the only pitch moments are the disturbance and W BG sin(theta): the vehicle stays at
     theta = asin(M / (W BG)) nose up with the moment, and swings back without it."""
-    model = TaipanModel(vehicle, ideal_fins=True)
-    moment = 0.5
+    moment = SCENARIOS["pitch_moment"].pitch_moment
+    held_model = TaipanModel(vehicle, ideal_fins=True, environment=SCENARIOS["pitch_moment"].environment)
+    free_model = TaipanModel(vehicle, ideal_fins=True)
     theta_eq = math.asin(moment / (vehicle["weight"] * vehicle["zg"]))  # 1.74 deg
-    start = model.trim_state(depth=1.0)
+    start = free_model.trim_state(depth=1.0)
     start[mdl.VEL_U] = start[mdl.PROP_RPM] = 0.0
     start[mdl.QUAT] = mdl.quaternion_from_euler(0.0, theta_eq, 0.0)
-    held = DisturbedSimulation(model, 50.0, vertical_current=0.0, pitch_moment=moment, state=start.copy())
-    free = DisturbedSimulation(model, 50.0, vertical_current=0.0, pitch_moment=0.0, state=start.copy())
+    held = Simulation(held_model, 50.0, state=start.copy())
+    free = Simulation(free_model, 50.0, state=start.copy())
     for _ in range(100):
         held.advance((0.0, 0.0, 0.0))
         free.advance((0.0, 0.0, 0.0))
-    # Strang splitting keeps the equilibrium to second order in the 10 ms substep: measured 3e-7 rad
-    # in 2 s, four orders below the free swing's departure.
-    assert mdl.euler_angles(held.state)[1] == pytest.approx(theta_eq, abs=1e-6)
+    # The moment is in the equations, so the equilibrium is one of the integrator too: it holds to
+    # rounding (the former operator splitting drifted 3e-7 rad in 2 s).
+    assert mdl.euler_angles(held.state)[1] == pytest.approx(theta_eq, abs=1e-12)
     assert mdl.euler_angles(free.state)[1] < theta_eq - 0.005  # nose comes down by > 0.3 deg in 2 s
 
 
@@ -302,7 +304,7 @@ def _heading_run(vehicle, rudder_sign, duration=20.0):
     hold = DepthHold(make_controller("smc"), model.cruise_rpm, model.u0)
     psi_log = []
     for _ in range(int(duration * 50)):
-        x, u, psi, r = observe(sim.state, 0.0)
+        x, u, psi, r = observe(model, sim.state)
         out = hold.step(Observation(*x, u=u, psi=psi, r=r), Setpoint(depth=1.0, heading=0.0))
         sim.advance((out.delta_s, rudder_sign * out.delta_r, out.rpm))
         psi_log.append(psi)
