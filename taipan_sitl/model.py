@@ -245,7 +245,7 @@ def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float]
     buoyancy = p["buoyancy"] + env.buoyancy_trim * p["weight"]
     hydro = _hydro_coefficients(p, lift)
     forces = _force_function(mm.tolist(), hydro, p["weight"] - buoyancy, p["weight"] * p["zg"],
-                             env.external_force_body + env.external_moment_body)
+                             env.external_force_body + env.external_moment_body, _shear(p, env))
     inv_servo, inv_motor = 1.0 / p["servo_tau"], 1.0 / p["motor_tau"]
     rate_max, fin_max = math.radians(p["rate_max_deg_s"]), math.radians(p["max_deg"])
     has_current = env.has_current
@@ -328,9 +328,19 @@ def _hydro_coefficients(p: dict[str, float], lift: dict[str, float]) -> dict[str
     return c
 
 
-def _force_function(mm, c: dict[str, float], net_weight: float, w_zg: float, load: tuple):
+def _shear(p: dict[str, float], env: Environment):
+    """(m, m zg, current_d at z = 0, shear_n, shear_e, shear_d) for the rigid-body term of a sheared
+    current, or None without shear."""
+    if env.current_shear_ned == (0.0, 0.0, 0.0):
+        return None
+    return (p["mass"], p["mass"] * p["zg"], env.current_ned[2], *env.current_shear_ned)
+
+
+def _force_function(mm, c: dict[str, float], net_weight: float, w_zg: float, load: tuple,
+                    shear: tuple | None = None):
     """The generalized forces of a mass matrix mm (nested lists), hydrodynamic coefficients c, a net
-    weight W - B through the origin, a weight moment arm W zg and a constant body load (6 numbers).
+    weight W - B through the origin, a weight moment arm W zg, a constant body load (6 numbers) and
+    the rigid-body term of a sheared current (_shear, or None).
     Every term is linear in these constants, so the surface model builds its parts (rigid body and
     weight; added mass and damping; fins) from this one body with the other constants zero."""
     # Momenta [p_lin; h] = M nu: only the non-zero entries of M.
@@ -345,6 +355,8 @@ def _force_function(mm, c: dict[str, float], net_weight: float, w_zg: float, loa
     net_weight, w_zg = float(net_weight), float(w_zg)
     lx, ly, lz, lk, lm, ln = (float(x) for x in load)
     has_load = any(load)
+    has_shear = shear is not None
+    m_rb, m_zg, c_d, s_n, s_e, s_d = (float(x) for x in shear) if has_shear else (0.0,) * 6
 
     def forces(s, fin_s, fin_r, gx, gy, gz):
         """Generalized forces [X Y Z K M N]; (gx, gy, gz) is the down direction in body axes."""
@@ -372,6 +384,16 @@ def _force_function(mm, c: dict[str, float], net_weight: float, w_zg: float, loa
             fx, fy, fz = fx + net_weight * gx, fy + net_weight * gy, fz + net_weight * gz
         if has_load:                            # a constant external force and moment, body axes
             fx, fy, fz, mx, my, mz = fx + lx, fy + ly, fz + lz, mx + lk, my + lm, mz + ln
+        if has_shear:
+            # The current changes along the path at a_c = shear z_dot (NED); nu = nu_r + nu_c, so the
+            # rigid body's M_RB nu_dot gains M_RB [R^T a_c; 0], moved to the right side (docs/model.md §8).
+            r11, r12, r13, r21, r22, r23, _, _, _ = rotation(s[3], s[4], s[5], s[6])
+            z_dot = gx * u + gy * v + gz * w + (c_d + s[2] * s_d)
+            ax = z_dot * (r11 * s_n + r21 * s_e + gx * s_d)
+            ay = z_dot * (r12 * s_n + r22 * s_e + gy * s_d)
+            az = z_dot * (r13 * s_n + r23 * s_e + gz * s_d)
+            fx, fy, fz = fx - m_rb * ax, fy - m_rb * ay, fz - m_rb * az
+            mx, my = mx + m_zg * ay, my - m_zg * ax     # -(m S(r_g)) rows: r_g x (m a) with r_g = (0,0,zg)
         return fx, fy, fz, mx, my, mz
 
     return forces
@@ -405,7 +427,7 @@ def _surface_functions(p: dict[str, float], hydro: dict[str, float], buoyancy: f
     # Three parts of one force body, linear in its constants: dry (rigid-body Coriolis, thrust, weight at
     # the CG, the external load), wet (added-mass Coriolis, damping, lift), fins (their lift alone).
     dry = _force_function(rigid.tolist(), dict(zero_hydro, kt=hydro["kt"]), weight, w_zg,
-                          env.external_force_body + env.external_moment_body)
+                          env.external_force_body + env.external_moment_body, _shear(p, env))
     wet_part = _force_function(added.tolist(), dict(hydro, zd=0.0, md=0.0, yd=0.0, nd=0.0, kt=0.0),
                                0.0, 0.0, (0.0,) * 6)
     fin_part = _force_function(np.zeros((6, 6)).tolist(),

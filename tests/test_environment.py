@@ -177,6 +177,27 @@ def test_sheared_current_drifts_each_depth_at_its_own_speed_and_observation_is_o
     assert batch == pytest.approx(np.stack([expected, expected]), abs=1e-12)
 
 
+def test_shear_adds_the_rigid_body_term_of_the_current_changing_along_the_path(vehicle):
+    shear = (0.05, -0.03, 0.01)
+    sheared = TaipanModel(vehicle, environment=Environment(current_ned=(0.1, 0.0, 0.02),
+                                                          current_shear_ned=shear))
+    uniform = TaipanModel(vehicle, environment=Environment(current_ned=(0.1, 0.0, 0.02)))
+    s = sheared.trim_state(depth=2.0)
+    s[mdl.QUAT] = mdl.quaternion_from_euler(0.2, -0.3, 0.5)
+    s[mdl.VEL_W] = 0.1
+    r = np.array(mdl.rotation(*s[mdl.QUAT])).reshape(3, 3)
+    z_dot = r[2] @ s[mdl.VEL_U:mdl.VEL_W + 1] + 0.02 + 2.0 * 0.01           # over the ground
+    a_body = r.T @ (np.array(shear) * z_dot)
+    rigid = mdl.mass_matrix(dict(vehicle.params, Xudot=0.0, Zwdot=0.0, Zqdot=0.0, Mwdot=0.0, Mqdot=0.0,
+                                 Kpdot=0.0))
+    diff = sheared.generalized_forces(s, (0.0, 0.0, 1000.0)) - uniform.generalized_forces(s, (0.0, 0.0, 1000.0))
+    assert diff == pytest.approx(-rigid[:, :3] @ a_body, abs=1e-12)
+    # Sinking through a current that grows with depth, the vehicle lags the water around it.
+    heavy = TaipanModel(vehicle, environment=Environment(buoyancy_trim=-0.01, current_shear_ned=(0.05, 0, 0)))
+    end = run(heavy, at_rest(heavy, 1.0), REST, 1000)
+    assert end[mdl.VEL_U] < -1e-3
+
+
 # --- the free surface ----------------------------------------------------------------------------------
 def segment_depth(wet: float, radius: float) -> float:
     """Depth of a level cylinder's axis with the fraction `wet` under water (bisection on the area of
