@@ -7,7 +7,11 @@ Equations, every coefficient's source and the calibration are in docs/model.md. 
   returns the vehicle file's total derivatives, plus quadratic cross-flow drag (zero slope at rest);
 - restoring forces from W, B and zg through the rotation matrix (no trig);
 - stern planes and rudder with force ~ u|u| delta, a deflection limit, a rate limit and a first-order servo;
-  a propeller T = k n|n| with a first-order motor lag; cruise rpm trims u0.
+  a propeller T = k n|n| with a first-order motor lag; cruise rpm trims u0;
+- an Environment (taipan_sitl.environment; docs/model.md §8): buoyancy trim, a current the velocities are
+  relative to (eta_dot = J nu_r + v_c(z)), a constant body load, the free surface. A feature that is off
+  is a False constant its branch tests, so Environment() runs the ideal world's operations, float for
+  float.
 
 State (leading batch dimension allowed): NED position, unit quaternion (scalar first), body velocities
 u v w p q r, actuator states (stern-plane and rudder angles, propeller rpm). The derivative is written

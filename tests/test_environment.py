@@ -190,7 +190,8 @@ def test_shear_adds_the_rigid_body_term_of_the_current_changing_along_the_path(v
     a_body = r.T @ (np.array(shear) * z_dot)
     rigid = mdl.mass_matrix(dict(vehicle.params, Xudot=0.0, Zwdot=0.0, Zqdot=0.0, Mwdot=0.0, Mqdot=0.0,
                                  Kpdot=0.0))
-    diff = sheared.generalized_forces(s, (0.0, 0.0, 1000.0)) - uniform.generalized_forces(s, (0.0, 0.0, 1000.0))
+    cmd = (0.0, 0.0, 1000.0)
+    diff = sheared.generalized_forces(s, cmd) - uniform.generalized_forces(s, cmd)
     assert diff == pytest.approx(-rigid[:, :3] @ a_body, abs=1e-12)
     # Sinking through a current that grows with depth, the vehicle lags the water around it.
     heavy = TaipanModel(vehicle, environment=Environment(buoyancy_trim=-0.01, current_shear_ned=(0.05, 0, 0)))
