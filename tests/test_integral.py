@@ -1,22 +1,22 @@
 """The integral variants (pid, smc_i, twisting_i, supertwisting_i), their fin-limited anti-windup and the
 depth reference model, on the nonlinear model in process, on truth (docs/controllers.md "Integral
 variants")."""
-import dataclasses
-import hashlib
-import json
 import math
 
 import numpy as np
 import pytest
 
 from autopilot import design, params as paramdefs
-from autopilot.controllers import (CONTROLLERS, DIVE_PER_RATE, INTEGRAL_K, INTEGRAL_OF, INTEGRAL_S,
+from autopilot.controllers import (DIVE_PER_RATE, INTEGRAL_K, INTEGRAL_OF, INTEGRAL_S,
                                    PID_G1_DEFAULT, PID_KI_DEFAULT, make_controller)
-from autopilot.depth_hold import DepthHold, Observation, Setpoint
-from taipan.inprocess import DisturbedSimulation, observe
+from autopilot.depth_hold import DepthHold, Setpoint
+from observations import observation
+from taipan.inprocess import observe
 from taipan_sitl import model as mdl
 from taipan_sitl.linearize import depth_plane_model
+from taipan_sitl.environment import Environment
 from taipan_sitl.model import TaipanModel
+from taipan_sitl.simulation import Simulation
 from taipan_sitl.vehicle import load_vehicle
 
 INTEGRAL = tuple(INTEGRAL_OF.values())
@@ -24,26 +24,24 @@ VEHICLE = load_vehicle()
 NOMINAL = TaipanModel(VEHICLE, ideal_fins=True)
 
 
-def light(vehicle, fraction):
-    """The vehicle with buoyancy (1 + fraction) x weight (positively buoyant: it wants to rise)."""
-    p = dict(vehicle.params)
-    p["buoyancy"] = p["weight"] * (1.0 + fraction)
-    digest = hashlib.sha256(json.dumps({"base": vehicle.sha256, "light": fraction}).encode()).hexdigest()
-    return dataclasses.replace(vehicle, name=f"{vehicle.name}(light {fraction:g})", params=p, sha256=digest)
+def plant(fraction=0.0, current=0.0):
+    """The vehicle trimmed (1 + fraction) x weight of buoyancy (> 0: it wants to rise) in a vertical
+    current (m/s, > 0 downward)."""
+    return TaipanModel(VEHICLE, environment=Environment(buoyancy_trim=fraction, current_ned=(0.0, 0.0, current)))
 
 
 def run(name, duration, fraction=0.0, current=0.0, rate=50.0, speed=1.0):
     """2 m step from the surface, saturated fins, cruising at ``speed`` (rpm in proportion, as steady
     speed is); (t, z, fin angle)."""
-    plant = TaipanModel(light(VEHICLE, fraction) if fraction else VEHICLE)
+    model = plant(fraction, current)
     hold = DepthHold(make_controller(name, rate), NOMINAL.cruise_rpm * speed, speed)
-    sim = DisturbedSimulation(plant, rate, current, 0.0, state=plant.trim_state(depth=0.0))
+    sim = Simulation(model, rate, state=model.trim_state(depth=0.0))
     n = int(round(duration * rate))
     z, fin = np.empty(n), np.empty(n)
     for k in range(n):
-        x, u, psi, r = observe(sim.state, current)
-        out = hold.step(Observation(*x, u, psi, r), Setpoint(2.0))
-        z[k], fin[k] = x[3], sim.state[mdl.FIN_S]
+        obs = observe(model, sim.state)
+        out = hold.step(obs, Setpoint(2.0))
+        z[k], fin[k] = obs.depth, sim.state[mdl.FIN_S]
         sim.advance((out.delta_s, out.delta_r, out.rpm))
     return np.arange(n) / rate, z, fin
 
@@ -93,7 +91,7 @@ def test_paper_laws_through_depth_hold_are_the_bare_laws(name):
     rng = np.random.default_rng(3)
     for _ in range(200):
         x = rng.normal(0.0, 0.3, 4)
-        assert hold.step(Observation(*x, 1.0, 0.0, 0.0), Setpoint(2.0)).delta_s == bare.step(x, 2.0).delta_s
+        assert hold.step(observation(w=x[0], q=x[1], pitch=x[2], depth=x[3], u=1.0), Setpoint(2.0)).delta_s == bare.step(x, 2.0).delta_s
     assert hold.get_state() == bare.get_state()
 
 
@@ -116,12 +114,12 @@ def test_integrator_stops_while_the_fin_is_pinned(name):
 
 def test_bad_input_changes_no_state():
     hold = DepthHold(make_controller("smc_i"), NOMINAL.cruise_rpm, NOMINAL.u0)
-    hold.step(Observation(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0), Setpoint(2.0))
+    hold.step(observation(u=1.0), Setpoint(2.0))
     before = hold.get_state()
     with pytest.raises(ValueError):
-        hold.step(Observation(math.nan, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0), Setpoint(2.0))
+        hold.step(observation(w=math.nan, u=1.0), Setpoint(2.0))
     with pytest.raises(ValueError):
-        hold.step(Observation(0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0), Setpoint(math.inf))
+        hold.step(observation(u=1.0), Setpoint(math.inf))
     assert hold.get_state() == before
     hold.set_state(before)
     assert hold.get_state() == before
@@ -158,9 +156,8 @@ def test_reference_model_shortens_the_pinned_fin_on_the_paper_step(name):
 def test_one_percent_light_cannot_dive_at_full_fin():
     """Why the 1 % case is not an acceptance run: with the stern plane held at +20 deg and the cruise rpm
     the 1 %-light vehicle climbs (measured 3 mm/s), so no law can take it from 0 to 2 m with these fins."""
-    plant = TaipanModel(light(VEHICLE, 0.01))
-    from taipan_sitl.simulation import Simulation
-    sim = Simulation(plant, 50.0, state=plant.trim_state(depth=5.0))
+    model = plant(0.01)
+    sim = Simulation(model, 50.0, state=model.trim_state(depth=5.0))
     for _ in range(3000):
         sim.advance((math.radians(20.0), 0.0, NOMINAL.cruise_rpm))
     z0 = sim.state[mdl.POS_D]
