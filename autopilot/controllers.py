@@ -15,9 +15,10 @@ import math
 from dataclasses import dataclass
 from typing import Callable, Mapping, NamedTuple, Sequence
 
-# Paper §IV, corrected as DESIGN.md §4 says: the printed k is for delta = +k x; with delta = -K x the
-# same numbers become K = -k = [4.905, 1.9838, 0.5528, 0] (including the theta entry, which (4.5)
-# prints as +0.5528: a typo, see docs/controllers.md). S is the paper's, with its first element -1.
+# Paper §IV, corrected as docs/controllers.md ("Decisions the paper left open", 2) says: the printed k is
+# for delta = +k x; with delta = -K x the same numbers become K = -k = [4.905, 1.9838, 0.5528, 0]
+# (including the theta entry, which (4.5) prints as +0.5528: a typo). S is the paper's, with its first
+# element -1.
 PAPER_K = (4.905, 1.9838, 0.5528, 0.0)
 PAPER_S = (-1.0, -2.4572, -2.2206, 0.7364)
 

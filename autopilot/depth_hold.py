@@ -16,7 +16,7 @@ from autopilot.observation import Observation
 
 PARAMS = (
     # Yaw mirrors pitch on a body of revolution: (Iz - N_rdot) r_dot = N_r r + N_delta delta_r with the
-    # calibrated Iy, M_qdot, M_q, M_delta (DESIGN §3) gives r_dot = -2.71 r - 0.885 delta_r; with
+    # calibrated Iy, M_qdot, M_q, M_delta (docs/model.md §2-3) gives r_dot = -2.71 r - 0.885 delta_r; with
     # delta_r = KP e + KD r the heading poles are -0.89 and -2.0 (docs/controllers.md).
     Param("HDG_KP", 2.0, lambda v: v >= 0.0, ">= 0", "heading pole placement, docs/controllers.md"),
     Param("HDG_KD", 0.2, lambda v: v >= 0.0, ">= 0", "heading pole placement, docs/controllers.md"),

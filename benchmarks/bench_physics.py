@@ -3,7 +3,7 @@ model steps N vehicles at once (state (N, N_STATES)); and what the batch path's 
 
     python benchmarks/bench_physics.py [--vehicles 1000] [--repeats 7] [--skip-first-call]
 
-Targets (issue 2): one vehicle <= 50 us per RK4 step; >= 1e6 vehicle-steps/s at N = 1000.
+Targets: one vehicle <= 50 us per RK4 step; >= 1e6 vehicle-steps/s at N = 1000.
 Each figure is the median over repeats of a timed block (the machine is shared: the median resists
 another process stealing a core for a moment). The batch path is the one-vehicle step compiled by numba
 on first use; its first-call cost is measured in fresh processes with an empty and then a filled numba

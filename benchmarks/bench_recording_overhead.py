@@ -7,11 +7,11 @@ configuration over MAVLink through the ground-station library, arming last), onc
 default) and once with `--no-log` on both, alternating so that a change of machine load hits both alike.
 Timed: from the arm command's acknowledgement (the simulation starts then) until the SITL exits at
 `--duration` simulated seconds, i.e. the lockstep exchange itself, without interpreter start-up (the same
-~1 s either way). Reported: median of the repeats for each, the overhead with/without - 1, and the
+either way). Reported: median of the repeats for each, the overhead with/without - 1, and the
 median of the per-repeat ratios (each repeat runs both back to back); also the
 CPU seconds the two processes used in all (start-up included; `getrusage` of the reaped children), which
 says what recording costs when the wall time is blurred by other load on a shared machine.
-Target (issue 5): overhead under 25 %.
+Target: overhead under 25 %.
 """
 from __future__ import annotations
 

@@ -12,7 +12,7 @@ comparison, which is the autopilot's own cost and the floor for any replay ("cor
 logs are timed too (`replay_sitl`: physics included).
 Times are the process's CPU time (`time.process_time`): the machine is shared, and wall time there
 mostly measures the other tenants; `--wall` uses wall-clock time instead.
-Target (issue 5): at least 20,000 control steps per second.
+Target: at least 20,000 control steps per second.
 """
 from __future__ import annotations
 

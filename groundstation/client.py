@@ -27,7 +27,7 @@ from pymavlink.dialects.v20 import common as mavlink
 from taipan_link import MavlinkUdpLink
 
 # ArduSub's flight-mode numbers (ArduSub/mode.h), the `custom_mode` of HEARTBEAT and MAV_CMD_DO_SET_MODE,
-# so MAVProxy and QGroundControl show the same names (DESIGN §2).
+# so MAVProxy and QGroundControl show the same names (docs/mavlink.md, "Modes").
 ARDUSUB_MODES = {
     "STABILIZE": 0, "ACRO": 1, "ALT_HOLD": 2, "AUTO": 3, "GUIDED": 4, "CIRCLE": 7, "SURFACE": 9,
     "POSHOLD": 16, "MANUAL": 19, "MOTOR_DETECT": 20, "SURFTRAK": 21,

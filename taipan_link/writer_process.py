@@ -29,7 +29,7 @@ from taipan_link import layout
 from taipan_link.mcap_writer import McapWriter
 from taipan_link.schema import FrameError, frame_to_json
 
-FLUSH_INTERVAL_S = 0.5       # issue 5: at most about 1 s of messages at risk if the writer is killed
+FLUSH_INTERVAL_S = 0.5       # target: at most about 1 s of messages lost if the writer is killed too
 PIPE_SIZE = 1024 * 1024      # asked for (Linux): ~0.3 s of a lockstep run's frames before the memory
 WRITER_BATCH_S = 0.002       # the writer waits this long for more after a small read (fewer wake-ups)
 
