@@ -602,6 +602,7 @@ def test_same_inputs_same_outputs_byte_for_byte():
 
 @pytest.mark.parametrize("package, forbidden", [("autopilot.core", "taipan_sitl"), ("autopilot.process", "taipan_sitl"),
                                                 ("taipan_sitl.process", "autopilot")])
+@pytest.mark.process
 def test_the_autopilot_and_the_simulator_never_import_each_other(package, forbidden):
     # docs/ARCHITECTURE.md: a real autopilot does not import its simulator (nor the reverse).
     import subprocess

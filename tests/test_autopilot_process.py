@@ -22,6 +22,8 @@ from taipan_sitl.model import POS_D, RATE_Q, RATE_R, VEL_U, VEL_W, TaipanModel, 
 from taipan_sitl.simulation import Simulation
 from test_sitl_process import StandIn, start_sitl
 
+pytestmark = pytest.mark.process
+
 ALT_HOLD = 2
 
 

@@ -373,6 +373,7 @@ def _cli(argv):
     return build_parser().parse_args(["compare", *argv])
 
 
+@pytest.mark.process
 def test_taipan_compare_runs_as_a_process_and_prints_json(tmp_path):
     proc = subprocess.run([sys.executable, "-m", "taipan", "compare", "--scenario", "pitch_moment",
                            "--duration", "12", "--no-figures", "--json", "--out", str(tmp_path)],
@@ -427,6 +428,7 @@ def test_heading_hold_turns_towards_the_setpoint_on_the_model(vehicle):
     assert np.abs(reversed_psi[-250:]).max() > 20.0
 
 
+@pytest.mark.process
 def test_worker_processes_give_the_same_runs(vehicle):
     cases = [dataclasses.replace(SCENARIOS[n], duration_s=12.0) for n in ("paper", "noise")]
     serial = run_in_process(vehicle, cases, ("smc", "twisting"), modes=("saturated",), jobs=1)

@@ -63,6 +63,7 @@ def taipan2003_json():
     return json.loads(done.stdout)
 
 
+@pytest.mark.process
 def test_taipan_design_json_reproduces_the_paper_within_0_1_percent(taipan2003_json):
     r = taipan2003_json
     for key in ("vehicle", "A", "B", "open_loop_poles", "smc", "pd", "paper_error"):
@@ -75,6 +76,7 @@ def test_taipan_design_json_reproduces_the_paper_within_0_1_percent(taipan2003_j
     assert r["paper_gains"]["smc"]["stable"]
 
 
+@pytest.mark.process
 def test_taipan_design_reports_both_pd_orders_and_the_surge_free_difference(taipan2003_json):
     pg = taipan2003_json["paper_gains"]
     printed = sorted(p[0] for p in pg["pd_printed"]["pitch_poles"])
@@ -88,6 +90,7 @@ def test_taipan_design_reports_both_pd_orders_and_the_surge_free_difference(taip
     assert 5e-3 < sf["S_change"] < 4e-2
 
 
+@pytest.mark.process
 def test_taipan_design_on_the_physical_vehicle_says_the_paper_gains_are_unstable():
     done = run_design("--vehicle", "taipan-physical", "--json")
     r = json.loads(done.stdout)
@@ -101,6 +104,7 @@ def test_taipan_design_on_the_physical_vehicle_says_the_paper_gains_are_unstable
     assert "UNSTABLE" in human and "taipan-physical" in human
 
 
+@pytest.mark.process
 def test_taipan_design_refuses_a_bad_vehicle_naming_it(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text('name = "x"\ndescription = "y"\n')

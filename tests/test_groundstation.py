@@ -68,6 +68,7 @@ def gcs_cli(*args, timeout=30):
 
 # --- library against the idle autopilot ------------------------------------------------------------
 
+@pytest.mark.process
 def test_heartbeat_identifies_a_disarmed_submarine_in_manual(gcs):
     hb = gcs.latest["HEARTBEAT"]
     assert hb.type == mavlink.MAV_TYPE_SUBMARINE
@@ -75,6 +76,7 @@ def test_heartbeat_identifies_a_disarmed_submarine_in_manual(gcs):
     assert gcs.telemetry.mode == "MANUAL" and gcs.telemetry.armed is False
 
 
+@pytest.mark.process
 def test_parameter_list_is_the_autopilots_whole_table(gcs):
     table = make_param_table()
     expected = {**table.values(), **vehicle_params(None)}  # the launcher sets the vehicle's on start
@@ -84,6 +86,7 @@ def test_parameter_list_is_the_autopilots_whole_table(gcs):
         assert value == f32(expected[name]), name
 
 
+@pytest.mark.process
 def test_set_parameter_round_trips_and_a_bad_value_is_denied_and_changes_nothing(gcs):
     assert gcs.set_param("SMC_ETA", 1.75) == 1.75
     assert gcs.get_param("SMC_ETA") == 1.75
@@ -94,6 +97,7 @@ def test_set_parameter_round_trips_and_a_bad_value_is_denied_and_changes_nothing
     assert gcs.get_param("CTRL_TYPE") == before
 
 
+@pytest.mark.process
 def test_unknown_parameter_is_reported_as_such(gcs):
     started = time.monotonic()
     with pytest.raises(UnknownParameter, match="NO_SUCH_PARAM"):
@@ -114,6 +118,7 @@ def test_unknown_parameter_is_reported_as_such(gcs):
     (lambda g: g.set_message_interval("NOT_A_MESSAGE", 1.0), "unknown MAVLink message"),
     (lambda g: g.set_message_interval("ATTITUDE", -1.0), ">= 0"),
 ])
+@pytest.mark.process
 def test_bad_input_is_refused_locally_and_nothing_is_sent(gcs, call, match):
     sent = gcs.link.stats.tx_messages
     with pytest.raises(BadInput, match=match):
@@ -121,6 +126,7 @@ def test_bad_input_is_refused_locally_and_nothing_is_sent(gcs, call, match):
     assert gcs.link.stats.tx_messages == sent
 
 
+@pytest.mark.process
 def test_mode_change_is_acknowledged_and_shown_by_the_heartbeat(gcs):
     gcs.set_mode("ALT_HOLD")
     hb = gcs.request_message("HEARTBEAT")
@@ -129,6 +135,7 @@ def test_mode_change_is_acknowledged_and_shown_by_the_heartbeat(gcs):
     assert gcs.request_message("HEARTBEAT").custom_mode == 19
 
 
+@pytest.mark.process
 def test_depth_setpoints_in_both_frames_are_confirmed_and_an_out_of_range_one_is_denied(gcs):
     gcs.set_depth(1.5)
     assert gcs.latest["POSITION_TARGET_LOCAL_NED"].z == 1.5
@@ -140,11 +147,13 @@ def test_depth_setpoints_in_both_frames_are_confirmed_and_an_out_of_range_one_is
         gcs.set_depth(depth_max + 1.0)
 
 
+@pytest.mark.process
 def test_unknown_command_is_acknowledged_as_unsupported(gcs):
     with pytest.raises(Unsupported, match="MAV_CMD_NAV_TAKEOFF"):
         gcs.command_long(mavlink.MAV_CMD_NAV_TAKEOFF, (0, 0, 0, 0, 0, 0, 10))
 
 
+@pytest.mark.process
 def test_requested_messages_arrive_and_an_unstreamable_interval_is_denied(gcs):
     version = gcs.request_message("AUTOPILOT_VERSION")
     assert version.capabilities & mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2
@@ -200,6 +209,7 @@ class LossyRelay:
         self.sock.close()
 
 
+@pytest.mark.process
 def test_requests_survive_a_lossy_link(idle_vehicle):
     relay = LossyRelay(idle_vehicle.gcs_port, drop_every=3)
     try:
@@ -218,6 +228,7 @@ def test_requests_survive_a_lossy_link(idle_vehicle):
 
 # --- library and CLI against the live (real-time) vehicle ------------------------------------------
 
+@pytest.mark.process
 def test_arming_shows_in_the_heartbeat(live_vehicle):
     with GroundStation.connect(f"udpout:127.0.0.1:{live_vehicle.gcs_port}") as station:
         station.wait_heartbeat(5.0)
@@ -227,6 +238,7 @@ def test_arming_shows_in_the_heartbeat(live_vehicle):
         assert not station.request_message("HEARTBEAT").base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
 
 
+@pytest.mark.process
 def test_watch_listens_where_the_vehicle_sends_and_shows_a_readable_view(tmp_path):
     port = free_udp_port()
     with live_pair(tmp_path, gcs_target=f"127.0.0.1:{port}"):
@@ -241,6 +253,7 @@ def test_watch_listens_where_the_vehicle_sends_and_shows_a_readable_view(tmp_pat
     assert "\x1b" not in result.stdout
 
 
+@pytest.mark.process
 def test_profile_sends_each_setpoint_at_its_vehicle_time(live_vehicle, tmp_path):
     csv = tmp_path / "profile.csv"
     csv.write_text("time_s,depth_m\n0,0.5\n0.6,1.25\n")
@@ -257,6 +270,7 @@ def test_profile_sends_each_setpoint_at_its_vehicle_time(live_vehicle, tmp_path)
 
 # --- CLI exit codes --------------------------------------------------------------------------------
 
+@pytest.mark.process
 def test_cli_exit_codes(idle_vehicle, tmp_path, capsys):
     """`taipan-gcs`'s code in this process (its subprocess runs are the watch and profile tests above)."""
     from groundstation.cli import main

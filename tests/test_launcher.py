@@ -75,6 +75,7 @@ def in_process():
 
 
 @pytest.mark.parametrize("controller", ["pd", "smc", "twisting", "supertwisting"])
+@pytest.mark.process
 def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_path, in_process, capsys):
     from taipan.cli import main  # the command's code in this process; SITL and autopilot are processes
 
@@ -122,6 +123,7 @@ def baseline(tmp_path_factory):
     return _run(tmp_path_factory.mktemp("baseline"))
 
 
+@pytest.mark.process
 def test_two_lockstep_runs_are_identical(baseline, tmp_path):
     again = _run(tmp_path)
     for key in ("t", "z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch", "z_ref"):
@@ -133,6 +135,7 @@ def test_two_lockstep_runs_are_identical(baseline, tmp_path):
         assert len(first) == 601 and first == second, topic
 
 
+@pytest.mark.process
 def test_parameter_changed_mid_run_changes_the_control(baseline, tmp_path):
     """Switch CTRL_TYPE from smc to pd over MAVLink once 5 s have been simulated."""
     sent = []
@@ -160,6 +163,7 @@ def test_parameter_changed_mid_run_changes_the_control(baseline, tmp_path):
     assert np.max(np.abs(changed.delta_s_cmd[k:] - base.delta_s_cmd[k:])) > 0.01  # a real change
 
 
+@pytest.mark.process
 def test_the_fin_replay_refuses_a_log_it_does_not_reproduce(baseline):
     """The recorded commands replayed on another fin model (ideal fins instead of the saturated ones the
     run had) miss the recorded depths: the trajectory builder refuses instead of inventing fin angles."""
@@ -173,6 +177,7 @@ def test_the_fin_replay_refuses_a_log_it_does_not_reproduce(baseline):
         replay_fins(baseline.logs["sitl"], run, controls, cols["z"])
 
 
+@pytest.mark.process
 def test_a_dead_autopilot_fails_the_run_and_leaves_no_process(tmp_path):
     seen = {}
 
@@ -186,6 +191,7 @@ def test_a_dead_autopilot_fails_the_run_and_leaves_no_process(tmp_path):
     assert seen and not alive(seen["sitl"]) and not alive(seen["autopilot"])
 
 
+@pytest.mark.process
 def test_a_refused_configuration_fails_the_run(tmp_path, capsys):
     """The `taipan` command's own code, in this process (its processes are real): exit 1 and the reason."""
     from taipan.cli import main
@@ -205,6 +211,7 @@ def test_a_refused_configuration_fails_the_run(tmp_path, capsys):
     assert code == 1 and "no-such-vehicle" in out.err
 
 
+@pytest.mark.process
 def test_progress_shows_on_a_terminal_and_the_table_follows(tmp_path):
     """`taipan run` on a real pseudo-terminal: a progress line is drawn in place, then the table."""
     master, slave = pty.openpty()
@@ -264,6 +271,7 @@ def test_progress_line_format_and_silence_off_a_terminal():
     assert drawn[4].startswith("[") and "2.0/60.0" in drawn[4] and drawn[4].endswith("\n")
 
 
+@pytest.mark.process
 def test_up_serves_a_listening_ground_station_until_interrupted(tmp_path):
     with GroundStation.connect("udp:127.0.0.1:0") as gcs:  # listen, as MAVProxy and QGroundControl do
         port = gcs.link.port
@@ -289,6 +297,7 @@ def test_up_serves_a_listening_ground_station_until_interrupted(tmp_path):
     assert match and not alive(int(match[1])) and not alive(int(match[2]))
 
 
+@pytest.mark.process
 def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
     """The real-process runner fills the same records, so the comparison's metrics agree. Tolerances: one
     control period (0.02 s) on times; 1e-3 deg/s on the chattering index, whose floor in a process run is
@@ -336,6 +345,7 @@ def test_compare_via_sitl_refuses_scenarios_the_processes_cannot_play(tmp_path, 
     assert "in-process disturbances" in capsys.readouterr().err
 
 
+@pytest.mark.process
 def test_realtime_run_is_paced_by_the_wall_clock(tmp_path):
     result = taipan("run", "--realtime", "--duration", "3", "--log-dir", str(tmp_path), "--json")
     assert result.returncode == 0, result.stderr

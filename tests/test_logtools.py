@@ -52,6 +52,7 @@ def autopilot_log(tmp_path):
     return path
 
 
+@pytest.mark.process
 def test_info_text_and_json(autopilot_log, capsys):
     assert main(["log", "info", str(autopilot_log)]) == 0
     text = capsys.readouterr().out
@@ -68,6 +69,7 @@ def test_info_text_and_json(autopilot_log, capsys):
     assert info["last_publish_time"] - info["first_publish_time"] == (STEPS - 1) * 1_000_000_000 // RATE_HZ
 
 
+@pytest.mark.process
 def test_info_says_when_a_file_is_incomplete(autopilot_log, tmp_path, capsys):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(autopilot_log.read_bytes()[:-200])
@@ -76,6 +78,7 @@ def test_info_says_when_a_file_is_incomplete(autopilot_log, tmp_path, capsys):
     assert info["complete"] is False and info["stopped"]
 
 
+@pytest.mark.process
 def test_plot_draws_every_quantity(autopilot_log, tmp_path, capsys):
     from taipan.logtools import plot_series
     series, absent, label = plot_series(autopilot_log)
@@ -93,6 +96,7 @@ def test_plot_draws_every_quantity(autopilot_log, tmp_path, capsys):
     assert "absent" not in capsys.readouterr().out
 
 
+@pytest.mark.process
 def test_plot_says_what_is_absent(tmp_path, capsys):
     path = tmp_path / "sitl.mcap"
     with McapRecorder(path) as recorder:
@@ -111,6 +115,7 @@ def test_plot_says_what_is_absent(tmp_path, capsys):
     assert series["depth"][1][-1] == pytest.approx(0.9)        # alt -900 mm -> 0.9 m deep
 
 
+@pytest.mark.process
 def test_export_writes_one_flat_csv_per_topic(autopilot_log, tmp_path):
     out = tmp_path / "csv"
     assert main(["log", "export", str(autopilot_log), "--csv", "-o", str(out)]) == 0
@@ -127,6 +132,7 @@ def test_export_writes_one_flat_csv_per_topic(autopilot_log, tmp_path):
     assert odometry[0]["pose_covariance_0"] == ""                 # NaN: an empty cell
 
 
+@pytest.mark.process
 def test_recover_command(autopilot_log, tmp_path, capsys):
     cut = tmp_path / "crashed.mcap"
     cut.write_bytes(autopilot_log.read_bytes()[:-300])
@@ -148,6 +154,7 @@ def test_bad_files_are_clear_errors(tmp_path, capsys, verb):
     assert "No such file" in capsys.readouterr().err
 
 
+@pytest.mark.process
 def test_output_to_a_reader_that_left_ends_quietly():
     """`taipan log info FILE | head`: the reader closes the pipe before the output is written. The CLI
     ends with 141 (128 + SIGPIPE, as a shell reports it) and no traceback."""

@@ -22,7 +22,8 @@ from autopilot.params import make_param_table
 from taipan_link import iter_records
 
 MAVPROXY = shutil.which("mavproxy.py")
-pytestmark = pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install MAVProxy)")
+pytestmark = [pytest.mark.process,
+              pytest.mark.skipif(MAVPROXY is None, reason="MAVProxy is not installed (pip install MAVProxy)")]
 
 
 def free_udp_port():

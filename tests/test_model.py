@@ -286,6 +286,7 @@ def run_python(code: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
 
 
+@pytest.mark.process
 def test_one_vehicle_never_imports_numba_and_the_batch_without_it_says_so():
     """numba's import and JIT cost seconds: a one-vehicle user (the SITL, the tests) must not pay them.
     Without numba the one-vehicle path still works and the batch path says what it needs."""

@@ -86,6 +86,7 @@ def recorded_run(tmp_path):
     return path, sent
 
 
+@pytest.mark.process
 def test_mcap_reader_reads_every_frame_with_schema_and_topics(recorded_run):
     path, sent = recorded_run
     with open(path, "rb") as stream:
@@ -106,6 +107,7 @@ def test_mcap_reader_reads_every_frame_with_schema_and_topics(recorded_run):
     assert controls["properties"]["controls"]["items"]["type"] == ["number", "null"]
 
 
+@pytest.mark.process
 def test_every_raw_frame_decodes_to_the_fields_of_its_json(recorded_run):
     path, _ = recorded_run
     records = list(iter_records(path))
@@ -119,6 +121,7 @@ def test_every_raw_frame_decodes_to_the_fields_of_its_json(recorded_run):
     assert (command.data["param2"], command.data["param3"]) == (None, None)   # inf, NaN -> null
 
 
+@pytest.mark.process
 def test_times_sequence_and_metadata(recorded_run):
     path, _ = recorded_run
     records = list(iter_records(path))
@@ -134,6 +137,7 @@ def test_times_sequence_and_metadata(recorded_run):
     assert metadata["taipan.recording"]["format_version"] == "1"
 
 
+@pytest.mark.process
 def test_without_sim_clock_publish_time_is_log_time(tmp_path):
     with McapRecorder(tmp_path / "gcs.mcap") as recorder:
         recorder.record("out", "gcs", mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None)))
@@ -141,6 +145,7 @@ def test_without_sim_clock_publish_time_is_log_time(tmp_path):
     assert record.publish_time == record.log_time and record.topic == "/gcs/out/HEARTBEAT"
 
 
+@pytest.mark.process
 def test_sim_clock_stamps_until_the_next_setting_and_bad_values_change_nothing(tmp_path):
     heartbeat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None))
     with McapRecorder(tmp_path / "clock.mcap") as recorder:
@@ -218,6 +223,7 @@ class FillsUpWhen(io.BufferedWriter):
         return super().write(data)
 
 
+@pytest.mark.process
 def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, capfd, monkeypatch):
     import taipan_link.recorder as recorder_module
     path, FillsUpWhen.marker = tmp_path / "full.mcap", tmp_path / "disk-is-full-now"
@@ -248,6 +254,7 @@ def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, ca
     assert len(kept) == recorder.recorded and not is_complete(path)
 
 
+@pytest.mark.process
 def test_record_after_close_is_counted(tmp_path):
     recorder = McapRecorder(tmp_path / "x.mcap")
     recorder.close()
@@ -256,6 +263,7 @@ def test_record_after_close_is_counted(tmp_path):
     assert recorder.dropped == 1 and is_complete(tmp_path / "x.mcap")
 
 
+@pytest.mark.process
 def test_every_truncation_of_a_file_reads_a_prefix_without_error(recorded_run, tmp_path):
     path, _ = recorded_run
     full = [r.data["_raw"] for r in iter_records(path)]
@@ -314,6 +322,7 @@ def run_and_kill(log, kill):
     return [bytes(m.get_msgbuf()) for m in received]
 
 
+@pytest.mark.process
 def test_sigkill_of_the_recording_process_loses_nothing_its_writer_finishes_the_file(tmp_path):
     log = tmp_path / "killed.mcap"
     sent_frames = run_and_kill(log, lambda proc: proc.kill())
@@ -324,6 +333,7 @@ def test_sigkill_of_the_recording_process_loses_nothing_its_writer_finishes_the_
     assert read_metadata(log)["run"]["process"] == "steady_recorder"
 
 
+@pytest.mark.process
 def test_sigkill_of_recorder_and_writer_loses_at_most_the_last_second_and_recover_writes_a_complete_copy(
         tmp_path):
     log = tmp_path / "killed.mcap"
@@ -356,6 +366,7 @@ def wait_for_condition(condition, timeout_s):
 
 @pytest.mark.parametrize("signum, options", [(signal.SIGTERM, ()), (signal.SIGINT, ()),
                                              (signal.SIGINT, ("--default-signals",))])
+@pytest.mark.process
 def test_sigterm_and_sigint_finish_the_file_with_its_summary(tmp_path, signum, options):
     """A handler that ends the loop, or Python's KeyboardInterrupt raised wherever the loop was (maybe
     inside send() or record()): either way the file is complete and holds every frame sent."""
@@ -378,6 +389,7 @@ def test_sigterm_and_sigint_finish_the_file_with_its_summary(tmp_path, signum, o
     assert f"RECORDED {len(recorded)}" in out
 
 
+@pytest.mark.process
 def test_recover_refuses_to_overwrite(recorded_run, tmp_path):
     path, _ = recorded_run
     with pytest.raises(ValueError):
@@ -411,6 +423,7 @@ def _copy_with_mcap_writer(path, copy, compression: str) -> list[tuple]:
 
 
 @pytest.mark.parametrize("compression", ["NONE", "LZ4", "ZSTD"])
+@pytest.mark.process
 def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_run, tmp_path, compression):
     """iter_records / iter_frames parse chunk contents themselves: check them against mcap's reader on
     a copy written by mcap's Writer with each compression it offers."""
@@ -424,6 +437,7 @@ def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_
     assert [f.raw for f in iter_frames(copy, [topic])] == [e[3] for e in expected if e[0] == topic]
 
 
+@pytest.mark.process
 def test_a_chunk_changed_after_writing_fails_its_crc_and_ends_the_reading_there(recorded_run, tmp_path, capsys):
     """Uncompressed chunks: a changed digit in one message leaves valid JSON and a valid frame; only the
     chunk CRC tells. The reader stops before that chunk and says why; the summary shows the loss."""
@@ -448,6 +462,7 @@ def test_a_chunk_changed_after_writing_fails_its_crc_and_ends_the_reading_there(
     assert "DAMAGED (reading stopped: McapError: chunk CRC mismatch)" in capsys.readouterr().out
 
 
+@pytest.mark.process
 def test_a_frame_that_is_not_mavlink_is_counted_and_reported_once(tmp_path, capfd):
     good = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None))
     with McapRecorder(tmp_path / "x.mcap") as recorder:
@@ -478,6 +493,7 @@ def random_frames(seed=1, per_type=3):
             yield header + payload + struct.pack("<H", crc.crc)
 
 
+@pytest.mark.process
 def test_every_message_type_of_the_dialect_records_faithfully_and_matches_its_schema(tmp_path):
     jsonschema = pytest.importorskip("jsonschema")
     path = tmp_path / "all.mcap"
@@ -498,6 +514,7 @@ def test_every_message_type_of_the_dialect_records_faithfully_and_matches_its_sc
         validators[record.topic].validate(document)
 
 
+@pytest.mark.process
 def test_a_real_run_leaves_one_complete_faithful_log_per_process(tmp_path):
     """Issue 5 acceptance through the real launcher and processes: one complete MCAP per process that
     mcap's reader reads, every raw frame equal to its JSON, and every HIL_ACTUATOR_CONTROLS the
@@ -520,6 +537,7 @@ def test_a_real_run_leaves_one_complete_faithful_log_per_process(tmp_path):
     assert read_metadata(logs["autopilot"])["taipan.recording"]["format_version"] == "1"
 
 
+@pytest.mark.process
 def test_recorders_open_together_each_finish_and_leave_no_writer_process_behind(tmp_path):
     """The second writer is forked while the first recorder is open: it must let go of the first one's
     pipe, or the first writer would never see its input end."""
@@ -536,6 +554,7 @@ def test_recorders_open_together_each_finish_and_leave_no_writer_process_behind(
             os.waitpid(pid, os.WNOHANG)
 
 
+@pytest.mark.process
 def test_a_writer_killed_mid_run_is_reported_counted_and_the_file_keeps_its_flushed_chunks(tmp_path, capfd):
     path = tmp_path / "writer-killed.mcap"
     mav = mavlink.MAVLink(None, 1, 1)
@@ -558,6 +577,7 @@ def test_a_writer_killed_mid_run_is_reported_counted_and_the_file_keeps_its_flus
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no scheduling policies here")
+@pytest.mark.process
 def test_the_writer_process_goes_back_to_ordinary_scheduling(tmp_path):
     """A real-time loop (`--rt-priority`: SCHED_FIFO) must not pass its priority on to its buffered writer.
     SCHED_BATCH stands in for it here: any process may choose it, and the reset is the same."""
@@ -574,6 +594,7 @@ def test_the_writer_process_goes_back_to_ordinary_scheduling(tmp_path):
 
 
 @pytest.mark.skipif(not Path("/proc/self/fd").exists(), reason="needs /proc")
+@pytest.mark.process
 def test_the_writer_process_keeps_only_its_pipe_its_file_and_stdio(tmp_path):
     with MavlinkUdpLink("open-before", bind=LOOPBACK):      # a socket the recording process holds
         recorder = McapRecorder(tmp_path / "x.mcap")

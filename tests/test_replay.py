@@ -178,6 +178,7 @@ def test_perturbed_actuator_input_is_reported_by_sitl_replay(tmp_path):
 
 # ------------------------------------------------------------------------------------ fresh runs
 
+@pytest.mark.process
 def test_fresh_lockstep_run_with_mid_run_changes_replays(tmp_path):
     """A fresh `taipan run` (`run_sitl`: two real processes over UDP) in which the ground station changes
     the cruise speed and the depth setpoint while the simulation runs: both logs replay bit for bit, the
@@ -325,6 +326,7 @@ def test_changed_vehicle_file_does_not_change_the_sitl_replay(tmp_path):
 
 # ------------------------------------------------------------------------------------ CLI
 
+@pytest.mark.process
 def test_cli_process_agrees_with_json():
     """`python -m taipan replay` as a user runs it (one process: the CLI's start-up is seconds here)."""
     agree = subprocess.run([sys.executable, "-m", "taipan", "replay", str(golden("smc")), "--json"],

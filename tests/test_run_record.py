@@ -23,6 +23,7 @@ def recorded(tmp_path, metadata: dict) -> dict:
     return read_metadata(path)
 
 
+@pytest.mark.process
 def test_autopilot_record_round_trips_through_a_recording(tmp_path):
     record = AutopilotRunRecord(rate_hz=50.0, lockstep=False, depth_setpoint=1.5, start_when_armed=True,
                                 controller="twisting", params=make_param_table().values())
@@ -32,6 +33,7 @@ def test_autopilot_record_round_trips_through_a_recording(tmp_path):
     assert AutopilotRunRecord.from_metadata(recorded(tmp_path, without.to_metadata())) == without
 
 
+@pytest.mark.process
 def test_sitl_record_round_trips_and_names_a_shipped_vehicle(tmp_path):
     record = SitlRunRecord(rate_hz=100.0, lockstep=True, paper=True, duration_s=None, timeout_s=5.0,
                            initial_depth=3.0, vehicle=load_vehicle("taipan-physical"))
@@ -43,6 +45,7 @@ def test_sitl_record_round_trips_and_names_a_shipped_vehicle(tmp_path):
     assert back.to_metadata() == record.to_metadata()
 
 
+@pytest.mark.process
 def test_a_user_vehicle_file_is_recorded_as_given(tmp_path):
     own = tmp_path / "mine.toml"
     shutil.copy(VEHICLE_DIR / "taipan2003.toml", own)
@@ -53,6 +56,7 @@ def test_a_user_vehicle_file_is_recorded_as_given(tmp_path):
 
 @pytest.mark.parametrize("log", [p for c in CONTROLLERS for p in golden_logs(c).values()] + [realtime_golden_log()],
                          ids=lambda p: p.name)
+@pytest.mark.process
 def test_golden_records_are_rewritten_byte_for_byte(log, tmp_path):
     """What today's processes write for the recorded run is what the old log holds (so replay reads old
     logs, and a record read back is the record written)."""

@@ -81,6 +81,7 @@ def kinds(msgs):
     return [m.get_type() for m in msgs]
 
 
+@pytest.mark.process
 def test_waits_for_the_autopilot_then_sends_state_odometry_sensor_and_heartbeat(sitl):
     proc, ap = sitl()
     time.sleep(0.5)
@@ -103,6 +104,7 @@ def test_waits_for_the_autopilot_then_sends_state_odometry_sensor_and_heartbeat(
     assert hsq.zacc == -1000  # -1 g in mG
 
 
+@pytest.mark.process
 def test_lockstep_waits_for_the_answer_echoing_t_and_ignores_stale_ones(sitl):
     proc, ap = sitl("--rate", "50")
     ap.hello()
@@ -116,6 +118,7 @@ def test_lockstep_waits_for_the_answer_echoing_t_and_ignores_stale_ones(sitl):
 
 
 @pytest.mark.parametrize("rate, step_us", [(10, 100_000), (500, 2_000), (30, None)])
+@pytest.mark.process
 def test_frame_times_are_k_over_rate_at_any_supported_rate(sitl, rate, step_us):
     proc, ap = sitl("--rate", str(rate))
     ap.hello()
@@ -163,6 +166,7 @@ def test_magnetometer_is_the_earth_field_in_body_axes():
     assert (sensor.xmag, sensor.ymag, sensor.zmag) == pytest.approx((e, -n, d), abs=1e-6)
 
 
+@pytest.mark.process
 def test_initial_depth_and_its_pressure(sitl):
     proc, ap = sitl("--depth", "3")
     ap.hello()
@@ -173,6 +177,7 @@ def test_initial_depth_and_its_pressure(sitl):
     assert sensor.pressure_alt == pytest.approx(-3.0, abs=1e-6) and hsq.alt == -3000
 
 
+@pytest.mark.process
 def test_garbage_and_bad_commands_neither_crash_nor_stall(sitl, tmp_path):
     proc, ap = sitl("--duration", "0.2")
     ap.hello()
@@ -198,6 +203,7 @@ def test_garbage_and_bad_commands_neither_crash_nor_stall(sitl, tmp_path):
     raw.close()
 
 
+@pytest.mark.process
 def test_autopilot_going_quiet_is_reported_and_the_sitl_exits_non_zero(sitl):
     proc, ap = sitl("--timeout", "0.5")
     ap.hello()
@@ -277,6 +283,7 @@ def test_a_diverging_simulation_is_reported_and_stopped_not_crashed():
     ap.close()
 
 
+@pytest.mark.process
 def test_duration_ends_cleanly_with_a_complete_log(sitl, tmp_path):
     proc, ap = sitl("--duration", "0.1")
     log = proc.read_tag("LOG")
@@ -299,6 +306,7 @@ def test_duration_ends_cleanly_with_a_complete_log(sitl, tmp_path):
     assert meta["taipan.run"]["mode"] == "lockstep" and meta["taipan.run"]["rate_hz"] == "50.0"
 
 
+@pytest.mark.process
 def test_sigterm_while_waiting_and_while_running_stops_cleanly(sitl):
     proc, ap = sitl()
     log = proc.read_tag("LOG")
@@ -312,6 +320,7 @@ def test_sigterm_while_waiting_and_while_running_stops_cleanly(sitl):
     assert proc2.proc.wait(5) == 0
 
 
+@pytest.mark.process
 def test_realtime_is_paced_by_the_wall_clock_and_survives_a_silent_autopilot(sitl):
     proc, ap = sitl("--realtime", "--duration", "1.0", "--timeout", "0.3")
     ap.hello()
@@ -332,6 +341,7 @@ def test_realtime_is_paced_by_the_wall_clock_and_survives_a_silent_autopilot(sit
     (["--rate", "0"], "--rate"), (["--vehicle", "no_such_vehicle"], "no_such_vehicle"),
     (["--timeout", "-1"], "--timeout"),
 ])
+@pytest.mark.process
 def test_bad_command_line_exits_2_with_the_reason(tmp_path, flags, message):
     proc = ManagedProcess("taipan-sitl", [sys.executable, "-m", "taipan_sitl", "--sim-port", "0",
                                           "--log-dir", str(tmp_path), *flags], echo_stderr=False)
