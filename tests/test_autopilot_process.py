@@ -14,6 +14,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.controllers import make_controller
 from autopilot.depth_hold import DepthHold, Setpoint
+from loopback import wait_until
 from observations import observation
 from taipan.processes import ManagedProcess
 from taipan_link import reader
@@ -171,7 +172,7 @@ def test_garbage_and_bad_messages_change_nothing_in_either_process(pair):
                 gcs.link.send(mavlink.MAVLink_command_long_message(1, 1, 176, 0, *[math.nan] * 7))
                 gcs.set_depth(math.nan)
                 gcs.link.send(mavlink.MAVLink_file_transfer_protocol_message(0, 1, 1, [255] * 251))
-                time.sleep(0.01)
+                time.sleep(0.01)   # on purpose: spread over the dive, not one burst before a step
             intruder.close()
         finish(sitl, ap)
         runs.append(sim_traffic(sitl_log))
@@ -194,7 +195,7 @@ def test_bad_actuator_packet_from_a_stranger_does_not_hijack_or_stall_the_sitl(t
     for k in range(10):
         stranger.answer(k * 20_000 + 1, [math.nan] * 16)   # echoes no frame: stale, and NaN
         raw.sendto(b"not mavlink at all", ("127.0.0.1", sim_port))
-        time.sleep(0.01)
+        time.sleep(0.01)   # on purpose: spread over several frames of the run
     try:
         assert sitl.proc.wait(60) == 0
         assert ap.stop() == 0
@@ -292,7 +293,7 @@ def test_realtime_run_keeps_its_period_and_reports_scheduler_statistics(pair):
     gcs.dive(2.0)
     assert sitl.proc.wait(30) == 0
     ap.proc.send_signal(signal.SIGUSR1)           # statistics on request
-    time.sleep(0.5)
+    assert wait_until(lambda: any("ticks at 50 Hz" in l for l in ap.stderr_tail))
     assert ap.stop() == 0
     lines = [l for l in ap.stderr_tail if "ticks at 50 Hz" in l]
     assert len(lines) == 2                        # on request and at exit

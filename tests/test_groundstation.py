@@ -11,7 +11,6 @@ import struct
 import subprocess
 import sys
 import threading
-import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -99,13 +98,12 @@ def test_set_parameter_round_trips_and_a_bad_value_is_denied_and_changes_nothing
 
 @pytest.mark.process
 def test_unknown_parameter_is_reported_as_such(gcs):
-    started = time.monotonic()
-    with pytest.raises(UnknownParameter, match="NO_SUCH_PARAM"):
+    # The autopilot's STATUSTEXT naming the parameter is the answer (quoted after the colon), not the
+    # silence of every retry ("link up, no answer"): no waiting out the retries.
+    with pytest.raises(UnknownParameter, match=r"no parameter 'NO_SUCH_PARAM': .*NO_SUCH_PARAM"):
         gcs.get_param("NO_SUCH_PARAM")
-    with pytest.raises(UnknownParameter):
+    with pytest.raises(UnknownParameter, match=r"no parameter 'NO_SUCH_PARAM': .*NO_SUCH_PARAM"):
         gcs.set_param("NO_SUCH_PARAM", 1.0)
-    # The autopilot's STATUSTEXT answers at once: no waiting out the retries.
-    assert time.monotonic() - started < 1.0
 
 
 @pytest.mark.parametrize("call, match", [
@@ -257,12 +255,13 @@ def test_watch_listens_where_the_vehicle_sends_and_shows_a_readable_view(tmp_pat
 def test_profile_sends_each_setpoint_at_its_vehicle_time(live_vehicle, tmp_path):
     csv = tmp_path / "profile.csv"
     csv.write_text("time_s,depth_m\n0,0.5\n0.6,1.25\n")
-    started = time.monotonic()
     result = gcs_cli("--connect", f"udpout:127.0.0.1:{live_vehicle.gcs_port}", "profile", str(csv))
     assert result.returncode == EXIT_OK, result.stderr
-    # Real time: the second setpoint waited for 0.6 s of vehicle time (0.5 s of it at least, wall).
-    assert time.monotonic() - started >= 0.5
-    assert [line.split()[-2] for line in result.stdout.splitlines()] == ["0.50", "1.25"]
+    lines = [line.split() for line in result.stdout.splitlines()]
+    assert [line[-2] for line in lines] == ["0.50", "1.25"]
+    # Each went at its time on the vehicle's clock (printed: vehicle time since the profile's start).
+    sent_at = [float(line[1]) for line in lines]
+    assert 0.0 <= sent_at[0] < 0.6 <= sent_at[1]
     with GroundStation.connect(f"udpout:127.0.0.1:{live_vehicle.gcs_port}") as station:
         station.wait_heartbeat(5.0)
         assert station.request_message("POSITION_TARGET_LOCAL_NED").z == 1.25

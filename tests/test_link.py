@@ -6,19 +6,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from taipan_link.udp import LinkError, MavlinkUdpLink
+from loopback import wait_for
 
 LOOPBACK = ("127.0.0.1", 0)
-# Generous: a loopback datagram arrives in microseconds; this only bounds a hang on a loaded CI box.
-WAIT_S = 2.0
-
-
-def poll_until(link, count, timeout_s=WAIT_S):
-    """Collect at least `count` messages (or whatever came before the timeout)."""
-    got = []
-    deadline = time.monotonic() + timeout_s
-    while len(got) < count and time.monotonic() < deadline:
-        got += link.poll(0.05)
-    return got
+# Very generous on purpose: a poll of 0.05 s returns in about that; only a hang may take this long, even
+# on a shared, loaded machine that stalls a process for a second or more.
+HANG_S = 10.0
 
 
 def actuator(i):
@@ -55,7 +48,7 @@ def test_round_trip_keeps_fields_ids_and_sequence(pair):
     for i in range(3):
         assert client.send(actuator(i))
     client.send(mavlink.MAVLink_named_value_float_message(42, b"sigma", 0.125))
-    got = poll_until(vehicle, 4)
+    got = wait_for(vehicle, 4)
     assert [m.get_type() for m in got] == ["HIL_ACTUATOR_CONTROLS"] * 3 + ["NAMED_VALUE_FLOAT"]
     for i, msg in enumerate(got[:3]):
         assert msg.time_usec == 1_000_000 + i
@@ -89,7 +82,7 @@ def test_garbage_is_counted_and_dropped_while_good_datagrams_still_arrive(pair, 
     ]
     for data in datagrams:
         raw_socket.sendto(data, ("127.0.0.1", vehicle.port))
-    got = poll_until(vehicle, 3)
+    got = wait_for(vehicle, 3)
     assert [m.time_usec for m in got] == [1_000_001, 1_000_003, 1_000_004]
     stats = vehicle.stats
     assert stats.rx_datagrams == len(datagrams)
@@ -111,7 +104,7 @@ def test_random_bytes_never_raise(pair, raw_socket):
         raw_socket.sendto(data, ("127.0.0.1", vehicle.port))
         sent += 1
     raw_socket.sendto(frame(actuator(9)), ("127.0.0.1", vehicle.port))
-    got = poll_until(vehicle, 1)
+    got = wait_for(vehicle, 1)
     assert got and got[-1].time_usec == 1_000_009
     assert vehicle.stats.rx_datagrams == sent + 1
 
@@ -123,16 +116,16 @@ def test_answers_whoever_last_sent_a_valid_message(pair, raw_socket):
         assert not vehicle.send(actuator(0)), "nobody has talked yet: nowhere to send"
         assert vehicle.stats.tx_no_remote == 1
         client.send(actuator(0))
-        poll_until(vehicle, 1)
+        wait_for(vehicle, 1)
         assert vehicle.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 0, 3))
-        assert [m.get_type() for m in poll_until(client, 1)] == ["HEARTBEAT"]
+        assert [m.get_type() for m in wait_for(client, 1)] == ["HEARTBEAT"]
         other.send(actuator(1))
-        poll_until(vehicle, 1)
+        wait_for(vehicle, 1)
         # Garbage from a third address must not steal the link.
         raw_socket.sendto(b"garbage", ("127.0.0.1", vehicle.port))
         vehicle.poll(0.2)
         vehicle.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 0, 3))
-        assert [m.get_type() for m in poll_until(other, 1)] == ["HEARTBEAT"]
+        assert [m.get_type() for m in wait_for(other, 1)] == ["HEARTBEAT"]
         assert client.poll(0.1) == []
         assert vehicle.remote == other.address
     finally:
@@ -145,12 +138,12 @@ def test_fixed_remote_with_reply_to_sender_starts_there_then_follows(raw_socket)
     vehicle = MavlinkUdpLink("gcs", bind=LOOPBACK, remote=("127.0.0.1", default.port), reply_to_sender=True)
     try:
         vehicle.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 0, 3))
-        assert len(poll_until(default, 1)) == 1
+        assert len(wait_for(default, 1)) == 1
         gcs.remote = ("127.0.0.1", vehicle.port)
         gcs.send(mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3))
-        poll_until(vehicle, 1)
+        wait_for(vehicle, 1)
         vehicle.send(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 0, 3))
-        assert len(poll_until(gcs, 1)) == 1
+        assert len(wait_for(gcs, 1)) == 1
     finally:
         for link in (default, gcs, vehicle):
             link.close()
@@ -160,11 +153,10 @@ def test_poll_waits_at_most_its_timeout(pair):
     vehicle, _ = pair
     start = time.monotonic()
     assert vehicle.poll(0.05) == []
-    # The bound is loose on purpose (a loaded machine); the point is that poll does not hang.
-    assert time.monotonic() - start < WAIT_S
+    assert time.monotonic() - start < HANG_S   # the point: poll does not hang
     start = time.monotonic()
     assert vehicle.poll(0.0) == []
-    assert time.monotonic() - start < WAIT_S
+    assert time.monotonic() - start < HANG_S
 
 
 def test_unencodable_message_is_a_value_error_and_changes_nothing(pair):
@@ -175,7 +167,7 @@ def test_unencodable_message_is_a_value_error_and_changes_nothing(pair):
     assert client.stats.tx_messages == 0 and client.mav.seq == 0
     assert vehicle.poll(0.1) == []
     client.send(actuator(0))
-    assert poll_until(vehicle, 1)[0].get_seq() == 0
+    assert wait_for(vehicle, 1)[0].get_seq() == 0
 
 
 def test_bad_arguments_are_clear_errors(pair):
@@ -205,6 +197,6 @@ def test_a_flood_is_handled_in_bounded_slices(pair, raw_socket):
     # Exactly the bound if the kernel kept that many (it may drop beyond its buffer size).
     assert 0 < vehicle.stats.rx_datagrams <= MAX_DATAGRAMS_PER_POLL
     raw_socket.sendto(frame(actuator(7)), ("127.0.0.1", vehicle.port))
-    got = poll_until(vehicle, 1)
+    got = wait_for(vehicle, 1)
     assert [m.time_usec for m in got] == [1_000_007]
     assert vehicle.stats.rx_malformed == vehicle.stats.rx_datagrams - 1

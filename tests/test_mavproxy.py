@@ -19,6 +19,7 @@ import time
 import pytest
 
 from autopilot.params import make_param_table
+from loopback import wait_until
 from taipan_link import iter_records
 
 MAVPROXY = shutil.which("mavproxy.py")
@@ -158,10 +159,8 @@ def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(t
              z=1.0, vx=0, vy=0, vz=0, afx=0, afy=0, afz=0, yaw=0, yaw_rate=0)
         Action(vehicle).arm()
         telemetry = Telemetry(vehicle)
-        deadline = time.monotonic() + 30.0
-        while not telemetry.position().relative_altitude_m <= -0.05 and time.monotonic() < deadline:
-            time.sleep(0.2)  # (NaN until MAVSDK has a position)
-        assert telemetry.position().relative_altitude_m <= -0.05  # relative altitude = -depth
+        # Relative altitude = -depth (NaN until MAVSDK has a position, and NaN <= x is False).
+        assert wait_until(lambda: telemetry.position().relative_altitude_m <= -0.05, 30.0, every_s=0.2)
         assert telemetry.armed()
     finally:
         up.send_signal(signal.SIGINT)

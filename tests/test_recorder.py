@@ -19,7 +19,7 @@ from taipan_link.reader import is_complete, iter_records, read_metadata, recover
 from taipan_link.recorder import McapRecorder, RecordingError, log_path, software_metadata
 from taipan_link.schema import decode_frame
 from taipan_link.udp import MavlinkUdpLink
-from loopback import wait_for
+from loopback import drain, wait_for, wait_until
 
 HELPER = Path(__file__).parent / "helpers" / "steady_recorder.py"
 LOOPBACK = ("127.0.0.1", 0)
@@ -235,14 +235,13 @@ def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, ca
     for i in range(50):
         recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
         frames += 1
-    deadline = time.monotonic() + 5
-    while recorder.recorded < frames and time.monotonic() < deadline:
-        time.sleep(0.01)
+    assert wait_until(lambda: recorder.recorded == frames)
     FillsUpWhen.marker.touch()
     for i in range(50, 2000):                    # the "control loop" keeps going
         recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
         frames += 1
         if i % 100 == 0:
+            # A control loop's pace, on purpose: the writer meets the full disk while frames still come.
             time.sleep(0.02)
     recorder.close()
     assert recorder.failure and "No space left on device" in recorder.failure
@@ -302,23 +301,15 @@ def start_helper(log, port, *options):
     return proc
 
 
-def receive_for(link, seconds):
-    got = []
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        got += link.poll(0.05)
-    return got
-
-
 def run_and_kill(log, kill):
     """Frames the helper sent (as received) before `kill(proc)`, with what was in flight."""
     with MavlinkUdpLink("test", bind=LOOPBACK) as receiver:
         proc = start_helper(log, receiver.port)
-        received = receive_for(receiver, 2.5)
+        received = wait_for(receiver, 2500, timeout_s=60)   # about 2.5 s of its 1000 messages/s
         kill(proc)
         proc.wait(10)
-        received += receive_for(receiver, 0.2)
-    assert len(received) > 1000, "the helper should have sent ~2500 messages"
+        received += drain(receiver)
+    assert len(received) >= 2500, "the helper should have sent 2500 messages"
     return [bytes(m.get_msgbuf()) for m in received]
 
 
@@ -326,7 +317,7 @@ def run_and_kill(log, kill):
 def test_sigkill_of_the_recording_process_loses_nothing_its_writer_finishes_the_file(tmp_path):
     log = tmp_path / "killed.mcap"
     sent_frames = run_and_kill(log, lambda proc: proc.kill())
-    assert wait_for_condition(lambda: is_complete(log), 10), "the writer should finish the file on its own"
+    assert wait_until(lambda: is_complete(log), 10), "the writer should finish the file on its own"
     kept = [r.data["_raw"] for r in iter_records(log)]
     # Sent, then handed to the recorder: a kill between the two leaves one frame sent and not recorded.
     assert kept == sent_frames[:len(kept)] and len(sent_frames) - len(kept) <= 1
@@ -355,15 +346,6 @@ def test_sigkill_of_recorder_and_writer_loses_at_most_the_last_second_and_recove
     assert [r.data["_raw"] for r in iter_records(out)] == kept
 
 
-def wait_for_condition(condition, timeout_s):
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
-
-
 @pytest.mark.parametrize("signum, options", [(signal.SIGTERM, ()), (signal.SIGINT, ()),
                                              (signal.SIGINT, ("--default-signals",))])
 @pytest.mark.process
@@ -373,10 +355,10 @@ def test_sigterm_and_sigint_finish_the_file_with_its_summary(tmp_path, signum, o
     log = tmp_path / "stopped.mcap"
     with MavlinkUdpLink("test", bind=LOOPBACK) as receiver:
         proc = start_helper(log, receiver.port, *options)
-        received = receive_for(receiver, 1.0)
+        received = wait_for(receiver, 1000, timeout_s=60)   # about 1 s of its stream, then the signal
         proc.send_signal(signum)
         out, _ = proc.communicate(timeout=20)
-        received += receive_for(receiver, 0.2)
+        received += drain(receiver)
     assert proc.returncode == 0 and "DROPPED 0" in out
     assert is_complete(log)
     summary = summarize(log)
@@ -561,12 +543,10 @@ def test_a_writer_killed_mid_run_is_reported_counted_and_the_file_keeps_its_flus
     recorder = McapRecorder(path, flush_interval_s=0.01)
     for i in range(100):
         recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
-    deadline = time.monotonic() + 5
-    while recorder.recorded < 100 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    time.sleep(0.1)                                # a few flush intervals: the 100 frames are on disk
+    assert wait_until(lambda: sum(1 for _ in iter_records(path)) == 100)   # flushed: on disk
     os.kill(recorder._pid, signal.SIGKILL)
-    time.sleep(0.1)
+    # Dead before the next frames (WNOWAIT: still the recorder's to reap), so none of them is written.
+    assert wait_until(lambda: os.waitid(os.P_PID, recorder._pid, os.WEXITED | os.WNOHANG | os.WNOWAIT))
     for i in range(100, 200):                      # the "control loop" keeps going
         recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
     recorder.close(timeout_s=10)
@@ -599,13 +579,10 @@ def test_the_writer_process_keeps_only_its_pipe_its_file_and_stdio(tmp_path):
     with MavlinkUdpLink("open-before", bind=LOOPBACK):      # a socket the recording process holds
         recorder = McapRecorder(tmp_path / "x.mcap")
         try:
-            deadline = time.monotonic() + 5
-            while time.monotonic() < deadline:
-                fds = sorted(int(fd) for fd in os.listdir(f"/proc/{recorder._pid}/fd"))
-                if len(fds) <= 5:
-                    break
-                time.sleep(0.01)
-            targets = [os.readlink(f"/proc/{recorder._pid}/fd/{fd}") for fd in fds if fd > 2]
+            def writer_fds():
+                return sorted(int(fd) for fd in os.listdir(f"/proc/{recorder._pid}/fd"))
+            wait_until(lambda: len(writer_fds()) <= 5)   # it closes what it inherited as it starts
+            targets = [os.readlink(f"/proc/{recorder._pid}/fd/{fd}") for fd in writer_fds() if fd > 2]
         finally:
             recorder.close()
     assert len(targets) == 2 and str(tmp_path / "x.mcap") in targets and any("pipe:" in t for t in targets)

@@ -84,7 +84,7 @@ def kinds(msgs):
 @pytest.mark.process
 def test_waits_for_the_autopilot_then_sends_state_odometry_sensor_and_heartbeat(sitl):
     proc, ap = sitl()
-    time.sleep(0.5)
+    time.sleep(0.5)                     # on purpose: half a second with no autopilot, then
     assert proc.poll() is None          # still waiting, not exited, not timed out
     ap.hello()
     heartbeat, *first = ap.receive()
@@ -211,12 +211,10 @@ def test_autopilot_going_quiet_is_reported_and_the_sitl_exits_non_zero(sitl):
         t = ap.receive()[-1].time_usec
         ap.answer(t)
     ap.receive()
-    started = time.monotonic()
     report = ap.receive(5.0, until="STATUSTEXT")     # we stop answering; it tells us
     assert report and report[-1].severity == mavlink.MAV_SEVERITY_CRITICAL
-    assert "stopped answering" in report[-1].text
+    assert "stopped answering (0.5 s)" in report[-1].text   # it gave up after the --timeout asked
     assert proc.proc.wait(5) == EXIT_PEER_LOST
-    assert time.monotonic() - started < 4.0          # bounded by --timeout, not a hang (0.5 s asked)
     proc.stop()
     assert any("autopilot stopped answering" in line for line in proc.stderr_tail)
 
@@ -332,7 +330,8 @@ def test_realtime_is_paced_by_the_wall_clock_and_survives_a_silent_autopilot(sit
     assert proc.proc.wait(5) == 0                # not a lockstep peer: keeps running, ends at duration
     sensors = [m for m in got if m.get_type() == "HIL_SENSOR"]
     assert len(sensors) == 51                    # t = 0 .. 1 s at 50 Hz
-    assert elapsed > 0.9                         # paced, not free-running (lockstep would take ~10 ms)
+    # Paced, not free-running (lockstep would take ~10 ms). A lower bound: a loaded machine only lengthens it.
+    assert elapsed > 0.9
     texts = [m.text for m in got if m.get_type() == "STATUSTEXT"]
     assert any("stopped answering" in t for t in texts)
 
