@@ -43,6 +43,12 @@ _ENTRY_POINTS = [
 ]
 
 
+def pytest_sessionstart(session):
+    """Caches a library builds by running a child process on first use, built here, before any test: on a
+    fresh machine matplotlib's font list runs fc-list, which would fail the first pure test that plots."""
+    import matplotlib.font_manager  # noqa: F401  (importing it loads or builds the font list)
+
+
 @pytest.hookimpl(wrapper=True)
 def pytest_runtest_setup(item):
     return (yield from _guarded(item))
