@@ -19,7 +19,7 @@ from taipan_link.reader import is_complete, iter_records, read_metadata, recover
 from taipan_link.recorder import McapRecorder, RecordingError, log_path, software_metadata
 from taipan_link.schema import decode_frame
 from taipan_link.udp import MavlinkUdpLink
-from loopback import wait_for
+from loopback import drain, wait_for, wait_until
 
 HELPER = Path(__file__).parent / "helpers" / "steady_recorder.py"
 LOOPBACK = ("127.0.0.1", 0)
@@ -86,6 +86,7 @@ def recorded_run(tmp_path):
     return path, sent
 
 
+@pytest.mark.process
 def test_mcap_reader_reads_every_frame_with_schema_and_topics(recorded_run):
     path, sent = recorded_run
     with open(path, "rb") as stream:
@@ -106,6 +107,7 @@ def test_mcap_reader_reads_every_frame_with_schema_and_topics(recorded_run):
     assert controls["properties"]["controls"]["items"]["type"] == ["number", "null"]
 
 
+@pytest.mark.process
 def test_every_raw_frame_decodes_to_the_fields_of_its_json(recorded_run):
     path, _ = recorded_run
     records = list(iter_records(path))
@@ -119,6 +121,7 @@ def test_every_raw_frame_decodes_to_the_fields_of_its_json(recorded_run):
     assert (command.data["param2"], command.data["param3"]) == (None, None)   # inf, NaN -> null
 
 
+@pytest.mark.process
 def test_times_sequence_and_metadata(recorded_run):
     path, _ = recorded_run
     records = list(iter_records(path))
@@ -134,6 +137,7 @@ def test_times_sequence_and_metadata(recorded_run):
     assert metadata["taipan.recording"]["format_version"] == "1"
 
 
+@pytest.mark.process
 def test_without_sim_clock_publish_time_is_log_time(tmp_path):
     with McapRecorder(tmp_path / "gcs.mcap") as recorder:
         recorder.record("out", "gcs", mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None)))
@@ -141,6 +145,7 @@ def test_without_sim_clock_publish_time_is_log_time(tmp_path):
     assert record.publish_time == record.log_time and record.topic == "/gcs/out/HEARTBEAT"
 
 
+@pytest.mark.process
 def test_sim_clock_stamps_until_the_next_setting_and_bad_values_change_nothing(tmp_path):
     heartbeat = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None))
     with McapRecorder(tmp_path / "clock.mcap") as recorder:
@@ -218,6 +223,7 @@ class FillsUpWhen(io.BufferedWriter):
         return super().write(data)
 
 
+@pytest.mark.process
 def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, capfd, monkeypatch):
     import taipan_link.recorder as recorder_module
     path, FillsUpWhen.marker = tmp_path / "full.mcap", tmp_path / "disk-is-full-now"
@@ -229,14 +235,13 @@ def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, ca
     for i in range(50):
         recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
         frames += 1
-    deadline = time.monotonic() + 5
-    while recorder.recorded < frames and time.monotonic() < deadline:
-        time.sleep(0.01)
+    assert wait_until(lambda: recorder.recorded == frames)
     FillsUpWhen.marker.touch()
     for i in range(50, 2000):                    # the "control loop" keeps going
         recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
         frames += 1
         if i % 100 == 0:
+            # A control loop's pace, on purpose: the writer meets the full disk while frames still come.
             time.sleep(0.02)
     recorder.close()
     assert recorder.failure and "No space left on device" in recorder.failure
@@ -248,6 +253,7 @@ def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, ca
     assert len(kept) == recorder.recorded and not is_complete(path)
 
 
+@pytest.mark.process
 def test_record_after_close_is_counted(tmp_path):
     recorder = McapRecorder(tmp_path / "x.mcap")
     recorder.close()
@@ -256,6 +262,7 @@ def test_record_after_close_is_counted(tmp_path):
     assert recorder.dropped == 1 and is_complete(tmp_path / "x.mcap")
 
 
+@pytest.mark.process
 def test_every_truncation_of_a_file_reads_a_prefix_without_error(recorded_run, tmp_path):
     path, _ = recorded_run
     full = [r.data["_raw"] for r in iter_records(path)]
@@ -294,36 +301,30 @@ def start_helper(log, port, *options):
     return proc
 
 
-def receive_for(link, seconds):
-    got = []
-    deadline = time.monotonic() + seconds
-    while time.monotonic() < deadline:
-        got += link.poll(0.05)
-    return got
-
-
 def run_and_kill(log, kill):
     """Frames the helper sent (as received) before `kill(proc)`, with what was in flight."""
     with MavlinkUdpLink("test", bind=LOOPBACK) as receiver:
         proc = start_helper(log, receiver.port)
-        received = receive_for(receiver, 2.5)
+        received = wait_for(receiver, 2500, timeout_s=60)   # about 2.5 s of its 1000 messages/s
         kill(proc)
         proc.wait(10)
-        received += receive_for(receiver, 0.2)
-    assert len(received) > 1000, "the helper should have sent ~2500 messages"
+        received += drain(receiver)
+    assert len(received) >= 2500, "the helper should have sent 2500 messages"
     return [bytes(m.get_msgbuf()) for m in received]
 
 
+@pytest.mark.process
 def test_sigkill_of_the_recording_process_loses_nothing_its_writer_finishes_the_file(tmp_path):
     log = tmp_path / "killed.mcap"
     sent_frames = run_and_kill(log, lambda proc: proc.kill())
-    assert wait_for_condition(lambda: is_complete(log), 10), "the writer should finish the file on its own"
+    assert wait_until(lambda: is_complete(log), 10), "the writer should finish the file on its own"
     kept = [r.data["_raw"] for r in iter_records(log)]
     # Sent, then handed to the recorder: a kill between the two leaves one frame sent and not recorded.
     assert kept == sent_frames[:len(kept)] and len(sent_frames) - len(kept) <= 1
     assert read_metadata(log)["run"]["process"] == "steady_recorder"
 
 
+@pytest.mark.process
 def test_sigkill_of_recorder_and_writer_loses_at_most_the_last_second_and_recover_writes_a_complete_copy(
         tmp_path):
     log = tmp_path / "killed.mcap"
@@ -345,27 +346,19 @@ def test_sigkill_of_recorder_and_writer_loses_at_most_the_last_second_and_recove
     assert [r.data["_raw"] for r in iter_records(out)] == kept
 
 
-def wait_for_condition(condition, timeout_s):
-    deadline = time.monotonic() + timeout_s
-    while not condition():
-        if time.monotonic() > deadline:
-            return False
-        time.sleep(0.02)
-    return True
-
-
 @pytest.mark.parametrize("signum, options", [(signal.SIGTERM, ()), (signal.SIGINT, ()),
                                              (signal.SIGINT, ("--default-signals",))])
+@pytest.mark.process
 def test_sigterm_and_sigint_finish_the_file_with_its_summary(tmp_path, signum, options):
     """A handler that ends the loop, or Python's KeyboardInterrupt raised wherever the loop was (maybe
     inside send() or record()): either way the file is complete and holds every frame sent."""
     log = tmp_path / "stopped.mcap"
     with MavlinkUdpLink("test", bind=LOOPBACK) as receiver:
         proc = start_helper(log, receiver.port, *options)
-        received = receive_for(receiver, 1.0)
+        received = wait_for(receiver, 1000, timeout_s=60)   # about 1 s of its stream, then the signal
         proc.send_signal(signum)
         out, _ = proc.communicate(timeout=20)
-        received += receive_for(receiver, 0.2)
+        received += drain(receiver)
     assert proc.returncode == 0 and "DROPPED 0" in out
     assert is_complete(log)
     summary = summarize(log)
@@ -378,6 +371,7 @@ def test_sigterm_and_sigint_finish_the_file_with_its_summary(tmp_path, signum, o
     assert f"RECORDED {len(recorded)}" in out
 
 
+@pytest.mark.process
 def test_recover_refuses_to_overwrite(recorded_run, tmp_path):
     path, _ = recorded_run
     with pytest.raises(ValueError):
@@ -411,6 +405,7 @@ def _copy_with_mcap_writer(path, copy, compression: str) -> list[tuple]:
 
 
 @pytest.mark.parametrize("compression", ["NONE", "LZ4", "ZSTD"])
+@pytest.mark.process
 def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_run, tmp_path, compression):
     """iter_records / iter_frames parse chunk contents themselves: check them against mcap's reader on
     a copy written by mcap's Writer with each compression it offers."""
@@ -424,6 +419,7 @@ def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_
     assert [f.raw for f in iter_frames(copy, [topic])] == [e[3] for e in expected if e[0] == topic]
 
 
+@pytest.mark.process
 def test_a_chunk_changed_after_writing_fails_its_crc_and_ends_the_reading_there(recorded_run, tmp_path, capsys):
     """Uncompressed chunks: a changed digit in one message leaves valid JSON and a valid frame; only the
     chunk CRC tells. The reader stops before that chunk and says why; the summary shows the loss."""
@@ -448,6 +444,7 @@ def test_a_chunk_changed_after_writing_fails_its_crc_and_ends_the_reading_there(
     assert "DAMAGED (reading stopped: McapError: chunk CRC mismatch)" in capsys.readouterr().out
 
 
+@pytest.mark.process
 def test_a_frame_that_is_not_mavlink_is_counted_and_reported_once(tmp_path, capfd):
     good = mavlink.MAVLink_heartbeat_message(6, 8, 0, 0, 0, 3).pack(mavlink.MAVLink(None))
     with McapRecorder(tmp_path / "x.mcap") as recorder:
@@ -478,6 +475,7 @@ def random_frames(seed=1, per_type=3):
             yield header + payload + struct.pack("<H", crc.crc)
 
 
+@pytest.mark.process
 def test_every_message_type_of_the_dialect_records_faithfully_and_matches_its_schema(tmp_path):
     jsonschema = pytest.importorskip("jsonschema")
     path = tmp_path / "all.mcap"
@@ -498,6 +496,7 @@ def test_every_message_type_of_the_dialect_records_faithfully_and_matches_its_sc
         validators[record.topic].validate(document)
 
 
+@pytest.mark.process
 def test_a_real_run_leaves_one_complete_faithful_log_per_process(tmp_path):
     """Issue 5 acceptance through the real launcher and processes: one complete MCAP per process that
     mcap's reader reads, every raw frame equal to its JSON, and every HIL_ACTUATOR_CONTROLS the
@@ -520,6 +519,7 @@ def test_a_real_run_leaves_one_complete_faithful_log_per_process(tmp_path):
     assert read_metadata(logs["autopilot"])["taipan.recording"]["format_version"] == "1"
 
 
+@pytest.mark.process
 def test_recorders_open_together_each_finish_and_leave_no_writer_process_behind(tmp_path):
     """The second writer is forked while the first recorder is open: it must let go of the first one's
     pipe, or the first writer would never see its input end."""
@@ -536,18 +536,17 @@ def test_recorders_open_together_each_finish_and_leave_no_writer_process_behind(
             os.waitpid(pid, os.WNOHANG)
 
 
+@pytest.mark.process
 def test_a_writer_killed_mid_run_is_reported_counted_and_the_file_keeps_its_flushed_chunks(tmp_path, capfd):
     path = tmp_path / "writer-killed.mcap"
     mav = mavlink.MAVLink(None, 1, 1)
     recorder = McapRecorder(path, flush_interval_s=0.01)
     for i in range(100):
         recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
-    deadline = time.monotonic() + 5
-    while recorder.recorded < 100 and time.monotonic() < deadline:
-        time.sleep(0.01)
-    time.sleep(0.1)                                # a few flush intervals: the 100 frames are on disk
+    assert wait_until(lambda: sum(1 for _ in iter_records(path)) == 100)   # flushed: on disk
     os.kill(recorder._pid, signal.SIGKILL)
-    time.sleep(0.1)
+    # Dead before the next frames (WNOWAIT: still the recorder's to reap), so none of them is written.
+    assert wait_until(lambda: os.waitid(os.P_PID, recorder._pid, os.WEXITED | os.WNOHANG | os.WNOWAIT))
     for i in range(100, 200):                      # the "control loop" keeps going
         recorder.record("out", "sim", sample_messages(i)[0].pack(mav))
     recorder.close(timeout_s=10)
@@ -558,6 +557,7 @@ def test_a_writer_killed_mid_run_is_reported_counted_and_the_file_keeps_its_flus
 
 
 @pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="no scheduling policies here")
+@pytest.mark.process
 def test_the_writer_process_goes_back_to_ordinary_scheduling(tmp_path):
     """A real-time loop (`--rt-priority`: SCHED_FIFO) must not pass its priority on to its buffered writer.
     SCHED_BATCH stands in for it here: any process may choose it, and the reset is the same."""
@@ -574,17 +574,15 @@ def test_the_writer_process_goes_back_to_ordinary_scheduling(tmp_path):
 
 
 @pytest.mark.skipif(not Path("/proc/self/fd").exists(), reason="needs /proc")
+@pytest.mark.process
 def test_the_writer_process_keeps_only_its_pipe_its_file_and_stdio(tmp_path):
     with MavlinkUdpLink("open-before", bind=LOOPBACK):      # a socket the recording process holds
         recorder = McapRecorder(tmp_path / "x.mcap")
         try:
-            deadline = time.monotonic() + 5
-            while time.monotonic() < deadline:
-                fds = sorted(int(fd) for fd in os.listdir(f"/proc/{recorder._pid}/fd"))
-                if len(fds) <= 5:
-                    break
-                time.sleep(0.01)
-            targets = [os.readlink(f"/proc/{recorder._pid}/fd/{fd}") for fd in fds if fd > 2]
+            def writer_fds():
+                return sorted(int(fd) for fd in os.listdir(f"/proc/{recorder._pid}/fd"))
+            wait_until(lambda: len(writer_fds()) <= 5)   # it closes what it inherited as it starts
+            targets = [os.readlink(f"/proc/{recorder._pid}/fd/{fd}") for fd in writer_fds() if fd > 2]
         finally:
             recorder.close()
     assert len(targets) == 2 and str(tmp_path / "x.mcap") in targets and any("pipe:" in t for t in targets)
