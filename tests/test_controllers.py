@@ -1,5 +1,5 @@
-"""The four depth controllers on the paper's linear depth model (DESIGN.md §3), and the sign/gain-order
-decisions of DESIGN.md §4, each guarded by a test that fails if the decision is reversed."""
+"""The four depth controllers on the paper's linear depth model (docs/model.md §6), and the sign/gain-order
+decisions of docs/controllers.md "Decisions the paper left open", each guarded by a test that fails if the decision is reversed."""
 import math
 
 import numpy as np
@@ -9,7 +9,7 @@ from scipy.linalg import expm
 import autopilot.controllers as ctl
 from autopilot.controllers import CONTROLLERS, PAPER_K, PAPER_S, make_controller
 
-# Linearisation of the paper-calibrated vehicle (DESIGN.md §3), x = [w, q, theta, z], u0 = 1 m/s.
+# Linearisation of the paper-calibrated vehicle (docs/model.md §6), x = [w, q, theta, z], u0 = 1 m/s.
 A = np.array([[-1.9191, -0.2941, 0.0155, 0.0],
               [-3.6168, -2.6839, -0.8354, 0.0],
               [0.0, 1.0, 0.0, 0.0],

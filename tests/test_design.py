@@ -9,7 +9,7 @@ import pytest
 from autopilot import design
 from autopilot.controllers import PAPER_K, PAPER_S
 
-# DESIGN.md §3's linearisation of the paper-calibrated vehicle (4-5 significant digits).
+# docs/model.md §6's linearisation of the paper-calibrated vehicle (4-5 significant digits).
 A = np.array([[-1.9191, -0.2941, 0.0155, 0.0],
               [-3.6168, -2.6839, -0.8354, 0.0],
               [0.0, 1.0, 0.0, 0.0],

@@ -6,12 +6,12 @@ from taipan_sitl.linearize import depth_plane_model, longitudinal_model, pitch_m
 from taipan_sitl.model import TaipanModel
 from taipan_sitl.vehicle import load_vehicle, parse_vehicle
 
-# DESIGN.md §3, printed to 4-5 significant digits.
-DESIGN_A = np.array([[-1.9191, -0.2941, 0.0155, 0.0],
+# docs/model.md §6, printed to 4-5 significant digits.
+PRINTED_A = np.array([[-1.9191, -0.2941, 0.0155, 0.0],
                      [-3.6168, -2.6839, -0.8354, 0.0],
                      [0.0, 1.0, 0.0, 0.0],
                      [1.0, 0.0, -1.0, 0.0]])
-DESIGN_B = np.array([-0.2204, -0.8680, 0.0, 0.0])
+PRINTED_B = np.array([-0.2204, -0.8680, 0.0, 0.0])
 # Central differences with h = 1e-7 on forces of O(100 N per m/s): agreement to ~1e-6 relative.
 NUMERIC = dict(rtol=2e-6, atol=2e-7)
 
@@ -41,8 +41,8 @@ def test_depth_plane_model_has_the_paper_structure(name):
 
 def test_taipan2003_reproduces_design_section_3():
     A, B = depth_plane_model(TaipanModel())
-    np.testing.assert_allclose(A, DESIGN_A, atol=1e-4)       # DESIGN prints 4 decimals
-    np.testing.assert_allclose(B, DESIGN_B, atol=1e-4)
+    np.testing.assert_allclose(A, PRINTED_A, atol=1e-4)       # printed to 4 decimals
+    np.testing.assert_allclose(B, PRINTED_B, atol=1e-4)
     poles = np.sort_complex(np.linalg.eigvals(A))
     np.testing.assert_allclose(poles, np.sort_complex([0, -3.243, -0.680 + 0.222j, -0.680 - 0.222j]),
                                atol=1e-3)
@@ -79,7 +79,7 @@ def test_linearisation_follows_the_model_not_stored_numbers():
     A_ref, B_ref = paper_structure(model.vehicle.params)
     np.testing.assert_allclose(A, A_ref, **NUMERIC)
     np.testing.assert_allclose(B, B_ref, **NUMERIC)
-    assert abs(A[0, 0] - DESIGN_A[0, 0]) > 0.3
+    assert abs(A[0, 0] - PRINTED_A[0, 0]) > 0.3
 
 
 def test_surge_free_model_adds_the_m_zg_inertia_coupling():

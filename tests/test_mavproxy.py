@@ -1,4 +1,4 @@
-"""MAVProxy, run headless as a user would, and MAVSDK, against `taipan up` (issue 4's acceptance).
+"""MAVProxy, run headless as a user would, and MAVSDK, against `taipan up`.
 
 `mavproxy.py --master=udp:127.0.0.1:PORT` listens where the autopilot sends its telemetry; the test types
 MAVProxy commands on its standard input (`param show`, `param set`, `mode ALT_HOLD`, `arm throttle`,

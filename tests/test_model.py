@@ -15,7 +15,7 @@ from taipan_sitl.model import (CMD_RPM, CMD_RUDDER, CMD_STERN, FIN_R, FIN_S, N_S
 from taipan_sitl.simulation import DEFAULT_PHYSICS_DT, Simulation
 
 DT = DEFAULT_PHYSICS_DT
-PAPER_K = np.array([4.905, 1.9838, 0.5528, 0.0])         # paper §IV, delta = -K x (DESIGN.md §4)
+PAPER_K = np.array([4.905, 1.9838, 0.5528, 0.0])         # paper §IV, delta = -K x (docs/controllers.md, decisions)
 PAPER_S = np.array([-1.0, -2.4572, -2.2206, 0.7364])
 
 
@@ -180,7 +180,7 @@ def test_rk4_error_divides_by_16_when_the_step_halves(paper_mode):
 
 def test_default_step_keeps_the_paper_dive_within_1_mm_of_a_10x_finer_step(model):
     """The paper's 0 -> 2 m dive at 50 Hz control, driven by the SMC law written inline (delta = -K x
-    - 2.5 tanh(sigma / 0.4), sigma = S^T (x - x_ref), paper §IV with DESIGN.md §4's signs), fins with
+    - 2.5 tanh(sigma / 0.4), sigma = S^T (x - x_ref), paper §IV with the signs of docs/controllers.md), fins with
     their limits: the default physics step against one 10x finer."""
     def dive(physics_dt):
         sim = Simulation(model, 50.0, physics_dt=physics_dt)

@@ -35,7 +35,7 @@ def test_shipped_vehicles_load_with_a_source_and_unit_for_every_number():
 def test_default_vehicle_is_the_paper_calibrated_one():
     v = load_vehicle()
     assert v.name == "taipan2003"
-    # DESIGN.md §3 set: m = 40, W*BG = Mtheta = 16.434 N m.
+    # docs/model.md §3 fit: m = 40, W*BG = Mtheta = 16.434 N m.
     assert v["mass"] == 40.0
     assert v["weight"] * v["zg"] == pytest.approx(16.434, rel=1e-4)
 
