@@ -1,13 +1,16 @@
 """The in-process closed loop: TAIPAN's nonlinear model and the ALT_HOLD law at a fixed control rate.
 
 No sockets and no processes: the same DepthHold the autopilot runs, fed with the model's ground truth
-(as the paper does), its command held over each control period while the model integrates (the
-simulator's Simulation: RK4, an integer number of substeps). A scenario's current and moment are its
-plant model's environment (taipan_sitl.environment), inside the equations. This is the fast path of
-`taipan compare`; the real-process path builds the same Trajectory from recorded messages.
+(as the paper does) or, when the scenario asks, with SensorEstimator's estimate from the sensor suite's
+samples in their sim-link form, its command held over each control period while the model integrates
+(the simulator's Simulation: RK4, an integer number of substeps), acting a whole number of periods late
+when the scenario has a delay. A scenario's world is its plant model's environment
+(taipan_sitl.environment), inside the equations. This is the fast path of `taipan compare`; the
+real-process path builds the same Trajectory from recorded messages.
 """
 from __future__ import annotations
 
+from collections import deque
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 
@@ -15,15 +18,18 @@ import numpy as np
 
 from autopilot.controllers import make_controller
 from autopilot.depth_hold import DepthHold, Setpoint
+from autopilot.navigation import SensorEstimator
 from autopilot.observation import Observation
-from taipan.scenarios import Scenario
-from taipan.trajectory import Trajectory
+from taipan.scenarios import MODES, Scenario
+from taipan.trajectory import ESTIMATION_SERIES, Trajectory
 from taipan_sitl import model as mdl
 from taipan_sitl.model import TaipanModel, euler_angles
+from taipan_sitl.process import GRAVITY   # the simulator's, for the same accelerometer
+from taipan_sitl.sensor_messages import dvl_message, hil_sensor_message
+from taipan_sitl.sensors import SensorSuite, load_sensors
 from taipan_sitl.simulation import Simulation
 from taipan_sitl.vehicle import Vehicle
 
-MODES = ("saturated", "paper")  # vehicle fin limits; paper mode = ideal fins (TaipanModel ideal_fins)
 DEFAULT_RATE_HZ = 50.0          # DESIGN §1: control loop 50 Hz
 
 
@@ -54,35 +60,94 @@ def observe(model: TaipanModel, state: np.ndarray, time_usec: int = 0) -> Observ
                        state[mdl.RATE_R], tuple(state[mdl.QUAT].tolist()))
 
 
+def delay_periods(delay_ms: float, rate_hz: float) -> int:
+    """The sensor-to-fin delay in whole control periods (the nearest; 20 ms at 50 Hz is one)."""
+    return int(round(delay_ms * rate_hz / 1000.0))
+
+
+def specific_force(model: TaipanModel, state: np.ndarray, command) -> tuple:
+    """What an accelerometer at the origin measures, body axes: nu_dot + omega x v - R^T g, the command
+    being the one the plant is integrating (as taipan_sitl.process.frame_messages has it)."""
+    nu_dot = model.derivatives(state, command)[mdl.NU]
+    vel, rates = state[mdl.NU][:3], state[mdl.NU][3:]
+    down_in_body = np.array(mdl.rotation(*state[mdl.QUAT])[6:9])   # third row of R (body -> NED): R^T e_down
+    f = nu_dot[:3] + np.cross(rates, vel) - GRAVITY * down_in_body
+    return tuple(f.tolist())
+
+
+class _Sensing:
+    """The sensor suite and SensorEstimator of a run: truth -> SensorSample -> the sim-link messages ->
+    the estimator, exactly the path of the processes (taipan_sitl.sensor_messages on both sides)."""
+
+    def __init__(self, model: TaipanModel, scenario: Scenario):
+        self.model = model
+        config = load_sensors(scenario.sensors)
+        self.suite = SensorSuite(config, scenario.seed)
+        # Where the pressure port sits is the installation's geometry, known to whoever sets the
+        # autopilot up: the estimator takes it from the same sensor file (else a pitch moves its depth).
+        self.estimator = SensorEstimator(lever_arm=config["pressure"]["port_lever_arm"])
+
+    def observe(self, state: np.ndarray, command, time_usec: int) -> Observation | None:
+        quat = tuple(state[mdl.QUAT].tolist())
+        sample = self.suite.sample(time_usec, quat, tuple(state[mdl.NU][3:].tolist()),
+                                   specific_force(self.model, state, command), float(state[mdl.POS_D]),
+                                   tuple(self.model.velocity_over_ground(state).tolist()))
+        dvl = dvl_message(sample)
+        if dvl is not None:   # the DVL's ODOMETRY before HIL_SENSOR, the frame's tick
+            self.estimator.update(dvl)
+        self.estimator.update(hil_sensor_message(sample))
+        return self.estimator.observation
+
+
 def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
-            rate_hz: float = DEFAULT_RATE_HZ, params: dict | None = None) -> Trajectory:
-    """One closed-loop run of the scenario's depth step."""
+            rate_hz: float = DEFAULT_RATE_HZ, params: dict | None = None,
+            delay_ms: float | None = None) -> Trajectory:
+    """One closed-loop run of the scenario's depth step (``delay_ms``: the scenario's unless given).
+
+    Per frame k: the truth, what the autopilot observes of it (the exact state, or the sensors through
+    SensorEstimator), the command, and the plant integrating one period. With a delay of d periods the
+    command computed at frame k acts from frame k + d (a FIFO; before that the trim command), as the
+    simulator applies an answer d frames late."""
     z0, z_ref = scenario.depth_step
     hold = DepthHold(make_controller(controller, rate_hz, **(params or {})), plant.cruise_rpm,
                      plant.cruise_speed)
-    sim = Simulation(plant.model, rate_hz, state=plant.model.trim_state(depth=z0))
+    model = plant.model
+    sim = Simulation(model, rate_hz, state=model.trim_state(depth=z0))
     rng = np.random.default_rng(scenario.seed)
+    sensing = _Sensing(model, scenario) if scenario.estimator == "sensors" else None
+    delay = delay_periods(scenario.delay_ms if delay_ms is None else delay_ms, rate_hz)
+    applied = tuple(model.trim_command().tolist())   # what the plant integrates; the SITL starts there
+    pending = deque([applied] * delay)
     n = int(round(scenario.duration_s * rate_hz))
     rec = {k: np.empty(n) for k in ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch")}
+    err = {k: np.empty(n) for k in ESTIMATION_SERIES} if sensing else None
     setpoint = Setpoint(depth=z_ref, heading=0.0)
     for k in range(n):
         state = sim.state
-        obs = observe(plant.model, state, round(k * 1e6 / rate_hz))
-        seen = obs
+        time_usec = round(k * 1e6 / rate_hz)
+        obs = observe(model, state, time_usec)
+        seen = obs if sensing is None else sensing.observe(state, applied, time_usec)
         if scenario.noise_std:  # measurement noise on (w, q, theta, z), the paper's x
             nw, nq, ntheta, nz = rng.normal(0.0, scenario.noise_std)
-            seen = obs._replace(w=obs.w + nw, q=obs.q + nq, pitch=obs.pitch + ntheta, depth=obs.depth + nz)
+            seen = seen._replace(w=seen.w + nw, q=seen.q + nq, pitch=seen.pitch + ntheta, depth=seen.depth + nz)
         out = hold.step(seen, setpoint)
         rec["w"][k], rec["q"][k], rec["theta"][k], rec["z"][k] = obs.w, obs.q, obs.pitch, obs.depth
         rec["u"][k] = obs.u
         rec["delta_s"][k] = state[mdl.FIN_S]
         rec["delta_s_cmd"][k], rec["sigma"][k], rec["u_switch"][k] = out.delta_s, out.sigma, out.u
-        sim.advance((out.delta_s, out.delta_r, out.rpm))
-    meta = {"vehicle": plant.model.vehicle.name, "vehicle_sha256": plant.model.vehicle.sha256,
+        if err is not None:
+            err["z_est_error"][k], err["theta_est_error"][k] = seen.depth - obs.depth, seen.pitch - obs.pitch
+            err["w_est_error"][k], err["q_est_error"][k] = seen.w - obs.w, seen.q - obs.q
+        pending.append((out.delta_s, out.delta_r, out.rpm))
+        applied = pending.popleft()
+        sim.advance(applied)
+    meta = {"vehicle": model.vehicle.name, "vehicle_sha256": model.vehicle.sha256,
             "rate_hz": rate_hz, "physics_dt": sim.dt, "fin_max_deg": None if mode == "paper"
-            else float(np.degrees(plant.model.fin_max_rad)), "params": hold.params}
+            else float(np.degrees(model.fin_max_rad)), "params": hold.params,
+            "estimator": scenario.estimator, "sensors": scenario.sensors, "seed": scenario.seed,
+            "delay_periods": delay, "delay_ms": delay * 1000.0 / rate_hz}
     return Trajectory(controller=controller, mode=mode, scenario=scenario.name,
-                      t=np.arange(n) / rate_hz, z_ref=np.full(n, z_ref), meta=meta, **rec)
+                      t=np.arange(n) / rate_hz, z_ref=np.full(n, z_ref), meta=meta, estimation_error=err, **rec)
 
 
 def run_case(vehicle: Vehicle, scenario: Scenario, mode: str, controllers,
@@ -92,13 +157,15 @@ def run_case(vehicle: Vehicle, scenario: Scenario, mode: str, controllers,
     return [run_one(plant, scenario, c, mode, rate_hz) for c in controllers]
 
 
-def run_in_process(vehicle: Vehicle, scenarios, controllers, modes=MODES, rate_hz: float = DEFAULT_RATE_HZ,
-                   jobs: int = 1) -> list[Trajectory]:
-    """Every controller in every mode on every scenario: the runner `taipan compare` uses by default.
+def run_in_process(vehicle: Vehicle, scenarios, controllers=None, modes=None,
+                   rate_hz: float = DEFAULT_RATE_HZ, jobs: int = 1) -> list[Trajectory]:
+    """Every controller in every mode on every scenario (None: each scenario's own): the runner
+    `taipan compare` uses by default.
 
     With jobs > 1 the (scenario, mode) cases run in worker processes; each case is deterministic and the
     results come back in the order asked, so the output does not depend on jobs."""
-    cases = [(vehicle, s, m, tuple(controllers), rate_hz) for s in scenarios for m in modes]
+    cases = [(vehicle, s, m, tuple(s.controllers if controllers is None else controllers), rate_hz)
+             for s in scenarios for m in (s.modes if modes is None else modes)]
     if jobs <= 1 or len(cases) == 1:
         results = [run_case(*c) for c in cases]
     else:

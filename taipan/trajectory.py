@@ -12,8 +12,11 @@ from dataclasses import dataclass, field
 import numpy as np
 
 SERIES = ("t", "z", "z_ref", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch")
+# Estimate minus truth of what the controller uses, when it ran on an estimator (absent on the exact state).
+ESTIMATION_SERIES = ("z_est_error", "theta_est_error", "w_est_error", "q_est_error")
 UNITS = {"t": "s", "z": "m", "z_ref": "m", "theta": "rad", "q": "rad/s", "w": "m/s", "u": "m/s",
-         "delta_s_cmd": "rad", "delta_s": "rad", "sigma": "-", "u_switch": "rad"}
+         "delta_s_cmd": "rad", "delta_s": "rad", "sigma": "-", "u_switch": "rad",
+         "z_est_error": "m", "theta_est_error": "rad", "w_est_error": "m/s", "q_est_error": "rad/s"}
 
 
 @dataclass
@@ -34,6 +37,7 @@ class Trajectory:
     u_switch: np.ndarray     # the controller's switching / high-order term
     source: str = "in-process"
     meta: dict = field(default_factory=dict)
+    estimation_error: dict | None = None   # ESTIMATION_SERIES -> arrays like t; None: ran on the truth
 
     def __post_init__(self):
         n = None
@@ -46,6 +50,13 @@ class Trajectory:
             elif len(a) != n:
                 raise ValueError(f"trajectory series {name} has {len(a)} samples, t has {n}")
             setattr(self, name, a)
+        if self.estimation_error is not None:
+            if set(self.estimation_error) != set(ESTIMATION_SERIES):
+                raise ValueError(f"estimation_error needs exactly {ESTIMATION_SERIES}")
+            err = {k: np.asarray(v, dtype=float) for k, v in self.estimation_error.items()}
+            if any(a.shape != (n,) for a in err.values()):
+                raise ValueError(f"estimation_error series must have t's {n} samples")
+            self.estimation_error = err
         if n < 2 or not np.all(np.diff(self.t) > 0):
             raise ValueError("trajectory needs at least 2 samples with strictly increasing t")
 
@@ -58,11 +69,21 @@ class Trajectory:
         d = {"controller": self.controller, "mode": self.mode, "scenario": self.scenario,
              "source": self.source, "meta": dict(self.meta)}
         for name in SERIES:
-            d[name] = [None if not math.isfinite(v) else v for v in getattr(self, name).tolist()]
+            d[name] = _listed(getattr(self, name))
+        if self.estimation_error is not None:
+            d["estimation_error"] = {k: _listed(v) for k, v in self.estimation_error.items()}
         return d
 
     @classmethod
     def from_dict(cls, d: dict) -> "Trajectory":
         series = {name: np.array([np.nan if v is None else v for v in d[name]], dtype=float) for name in SERIES}
+        err = d.get("estimation_error")
+        if err is not None:
+            err = {k: np.array([np.nan if v is None else v for v in err[k]], dtype=float) for k in err}
         return cls(controller=d["controller"], mode=d["mode"], scenario=d["scenario"],
-                   source=d.get("source", "in-process"), meta=dict(d.get("meta", {})), **series)
+                   source=d.get("source", "in-process"), meta=dict(d.get("meta", {})), estimation_error=err,
+                   **series)
+
+
+def _listed(a: np.ndarray) -> list:
+    return [None if not math.isfinite(v) else v for v in a.tolist()]
