@@ -17,15 +17,21 @@ from pathlib import Path
 
 from taipan import figures
 from autopilot.controllers import PDController
-from taipan.inprocess import DEFAULT_RATE_HZ, MODES, make_plant, run_in_process, run_one
+from autopilot.controllers import INTEGRAL_OF
+from taipan.inprocess import DEFAULT_RATE_HZ, make_plant, run_in_process, run_one
 from taipan.metrics import FOUR, TIE_MARGIN, cell, metrics_table, paper_claims, step_metrics
-from taipan.scenarios import SCENARIOS, get_scenario
+from taipan.scenarios import MODES, PAPER_CONTROLLERS, SCENARIOS, get_scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
 
 MODE_TEXT = {"saturated": "the vehicle's fin limits", "paper": "paper mode, fins unsaturated and ideal"}
-CONTROLLERS = ("pd", "smc", "smc_sign", "twisting", "supertwisting")
+CONTROLLERS = PAPER_CONTROLLERS
 DEFAULT_OUT = Path("out/compare")
+# The delay sweep: the paper's saturated step with 0, 20 (one 50 Hz period: the realistic world's) and
+# 60 ms from sensors to fins, every law; the fin's limit cycle is what a delay makes of a sliding law.
+SWEEP_DELAYS_MS = (0.0, 20.0, 60.0)
+SWEEP_CONTROLLERS = PAPER_CONTROLLERS + tuple(INTEGRAL_OF.values())
+SWEEP_MODE = "saturated"
 
 
 # --- report ------------------------------------------------------------------------------------------
@@ -70,6 +76,44 @@ def build_report(trajectories: list[Trajectory]) -> dict:
             printed = {**default, "pd": metrics[PRINTED_PD_KEY]}
             claims += [c for c in paper_claims(printed, scenario, mode, pd_gains="printed") if c["pd_gains"]]
     return {"runs": runs, "claims": claims, "robustness": _robustness(by_case)}
+
+
+# --- delay sweep ---------------------------------------------------------------------------------------
+def sweep_scenarios(base=None, delays_ms=SWEEP_DELAYS_MS) -> list:
+    """The paper scenario with each delay, labelled by it (the sweep's records are not comparison runs)."""
+    base = SCENARIOS["paper"] if base is None else base
+    return [dataclasses.replace(base, name=f"{base.name}+{d:g}ms", delay_ms=d, controllers=SWEEP_CONTROLLERS,
+                                modes=(SWEEP_MODE,)) for d in delays_ms]
+
+
+def delay_sweep(trajectories: list[Trajectory], scenarios: list) -> dict:
+    """{"scenario", "mode", "delays_ms", "controllers": {law: [{delay_ms, amplitude_deg, frequency_hz}]}}
+    from the sweep's records (each labelled with its sweep scenario's name)."""
+    delay_of = {s.name: s.delay_ms for s in scenarios}
+    out = {"scenario": "paper", "mode": SWEEP_MODE, "delays_ms": [s.delay_ms for s in scenarios],
+           "controllers": {}}
+    for tr in trajectories:
+        m = step_metrics(tr)
+        out["controllers"].setdefault(tr.controller, []).append(
+            {"delay_ms": delay_of[tr.scenario], "amplitude_deg": m["limit_cycle_amplitude_deg"],
+             "frequency_hz": m["limit_cycle_frequency_hz"]})
+    for cells in out["controllers"].values():
+        cells.sort(key=lambda x: x["delay_ms"])
+    return out
+
+
+def sweep_markdown(sweep: dict) -> list[str]:
+    delays = sweep["delays_ms"]
+    lines = ["## Delay sweep: the fin's limit cycle against the sensor-to-fin delay", "",
+             f"The paper's step, {MODE_TEXT[sweep['mode']]}; amplitude = half the peak-to-peak of δs over "
+             "the last 10 s, frequency of its full swings (— : the fin is still).", "",
+             "| controller | " + " | ".join(f"{d:g} ms (deg @ Hz)" for d in delays) + " |",
+             "|---" * (len(delays) + 1) + "|"]
+    for c, cells in sweep["controllers"].items():
+        lines.append(f"| {c} | " + " | ".join(
+            f"{x['amplitude_deg']:.2f}" + ("" if x["frequency_hz"] is None else f" @ {x['frequency_hz']:.2g}")
+            for x in cells) + " |")
+    return lines + [""]
 
 
 def _robustness(by_case: dict) -> list[dict]:
@@ -133,6 +177,8 @@ def markdown(report: dict, header: str = "") -> str:
             lines.append(f"| {row['scenario']} | {row['mode']} | " + " | ".join(cells)
                          + f" | {row['least_degraded']} |")
         lines.append("")
+    if report.get("delay_sweep"):
+        lines += sweep_markdown(report["delay_sweep"])
     lines += ["Absolute values: max δs and max θ are peaks of |δs| and |θ|; — means never reached, or not "
               "applicable (PD has no σ). Definitions: docs/controllers.md.", ""]
     return "\n".join(lines)
@@ -173,13 +219,10 @@ def printed_pd_runs(vehicle, scenario, modes, rate_hz: float, via_sitl: bool = F
     if not via_sitl:
         return [run_one(make_plant(vehicle, scenario, m), scenario, "pd", m, rate_hz, params=PRINTED_PD)
                 for m in modes]
-    from taipan.runs import RunConfig, run_sitl
-    from taipan.via_sitl import without_final_frame
+    from taipan.via_sitl import run_config, run_via_config
 
-    return [without_final_frame(run_sitl(RunConfig(
-        controller="pd", depth_m=scenario.depth_step[1], duration_s=scenario.duration_s, rate_hz=rate_hz,
-        vehicle=str(vehicle.path), paper=(m == "paper"), scenario=scenario.name, params=dict(PRINTED_PD),
-        echo_stderr=False)).trajectory) for m in modes]
+    return [run_via_config(run_config(vehicle, scenario, "pd", m, rate_hz, params=dict(PRINTED_PD)))
+            for m in modes]
 
 
 # --- command line ------------------------------------------------------------------------------------
@@ -192,6 +235,8 @@ def register(subparsers) -> None:
     p.add_argument("--scenario", default="paper", choices=[*SCENARIOS, "all"],
                    help="scenario to run, or all (default %(default)s)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
+    p.add_argument("--no-delay-sweep", action="store_true",
+                   help="skip the delay sweep (the paper's step at 0, 20, 60 ms sensor-to-fin delay)")
     p.add_argument("--duration", type=_duration, default=None,
                    help="simulated seconds per run (default: the scenario's, 60 s as in the paper)")
     p.add_argument("--via-sitl", action="store_true",
@@ -239,20 +284,28 @@ def main(args: argparse.Namespace) -> int:
     runner = run_in_process
     if args.via_sitl:  # the same records from the real processes, lockstep (taipan.via_sitl)
         from taipan.via_sitl import run_via_sitl as runner
+    sweep = None
     try:
-        trajectories = runner(vehicle, scenarios, CONTROLLERS, MODES, rate_hz=args.rate, jobs=args.jobs)
+        # Each scenario's own controllers and modes (the paper's five on `paper`, with the integral
+        # variants elsewhere).
+        trajectories = runner(vehicle, scenarios, rate_hz=args.rate, jobs=args.jobs)
+        if "paper" in names:  # the paper's claims, judged for PD's printed gain order too
+            paper = next(s for s in scenarios if s.name == "paper")
+            trajectories += printed_pd_runs(vehicle, paper, paper.modes, args.rate, args.via_sitl)
+        if not args.no_delay_sweep:
+            base = SCENARIOS["paper"]
+            if args.duration is not None:
+                base = dataclasses.replace(base, duration_s=args.duration)
+            sweep = sweep_scenarios(base)
+            sweep_runs = runner(vehicle, sweep, rate_hz=args.rate, jobs=args.jobs)
     except RuntimeError as exc:  # taipan.processes.LaunchError: a process failed, or an in-process-only scenario
         print(f"taipan compare: {exc}", file=sys.stderr)
         return 1
-    if "paper" in names:  # the paper's claims, judged for PD's printed gain order too
-        paper = next(s for s in scenarios if s.name == "paper")
-        try:
-            trajectories += printed_pd_runs(vehicle, paper, MODES, args.rate, args.via_sitl)
-        except RuntimeError as exc:
-            print(f"taipan compare: {exc}", file=sys.stderr)
-            return 1
     report = build_report(trajectories)
     report["vehicle"] = {"name": vehicle.name, "sha256": vehicle.sha256}
+    report["scenarios"] = {s.name: dataclasses.asdict(s) for s in scenarios}
+    if sweep is not None:
+        report["delay_sweep"] = delay_sweep(sweep_runs, sweep)
     written = write_outputs(report, trajectories, args.out, with_figures=not args.no_figures)
     if args.json:
         print(json.dumps(report, indent=1, allow_nan=False))

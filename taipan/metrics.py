@@ -76,11 +76,48 @@ def step_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
         "chattering_deg_s": float(tail_travel / tail_span) if tail_span > 0 else math.nan,
         "sigma_reach_time_s": time_inside(t, tr.sigma, SIGMA_BAND) if sliding else None,
         "tail_max_abs_sigma": float(np.max(np.abs(tr.sigma[tail]))) if sliding else None,
+        "fin_rms_deg": float(np.sqrt(np.mean(delta_deg ** 2))),
+        **limit_cycle(t, delta_deg),
+        **estimation_rms(tr),
         "theta_swings": theta_swings[0],
         "theta_counter_swing_deg": theta_swings[1],
         "q_swings": q_swings[0],
         "q_counter_swing_deg_s": q_swings[1],
     }
+
+
+LIMIT_CYCLE_FLOOR_DEG = 0.01   # below this half peak-to-peak the fin is still: no limit cycle to time
+
+
+def limit_cycle(t: np.ndarray, delta_deg: np.ndarray) -> dict[str, float | None]:
+    """The fin's limit cycle over the last TAIL_S: its amplitude (half the peak-to-peak, deg) and its
+    frequency (Hz: full swings from below to above the mean and back, counted with a hysteresis of half
+    the amplitude so that ripple riding on a swing is not a cycle). None when the fin is still."""
+    tail = t >= t[-1] - TAIL_S
+    d, span = delta_deg[tail], t[tail][-1] - t[tail][0]
+    amplitude = float(np.ptp(d)) / 2.0
+    if amplitude < LIMIT_CYCLE_FLOOR_DEG or span <= 0:
+        return {"limit_cycle_amplitude_deg": amplitude, "limit_cycle_frequency_hz": None}
+    e, h = d - d.mean(), 0.5 * amplitude
+    side = np.where(e > h, 1, np.where(e < -h, -1, 0))
+    side = side[side != 0]
+    rises = int(np.count_nonzero(np.diff(side) > 0))   # each -1 -> +1 is one cycle
+    return {"limit_cycle_amplitude_deg": amplitude,
+            "limit_cycle_frequency_hz": rises / span if rises else None}
+
+
+def estimation_rms(tr: Trajectory) -> dict[str, float | None]:
+    """RMS of estimate minus truth over the whole run (depth m, pitch deg, heave m/s, pitch rate deg/s);
+    None when the run controlled on the exact state. Samples before the first estimate (NaN) are left out."""
+    keys = {"depth_estimate_rms_m": ("z_est_error", 1.0), "pitch_estimate_rms_deg": ("theta_est_error", DEG),
+            "w_estimate_rms_m_s": ("w_est_error", 1.0), "q_estimate_rms_deg_s": ("q_est_error", DEG)}
+    err = tr.estimation_error
+    if err is None:
+        return dict.fromkeys(keys)
+    return {k: float(np.sqrt(np.nanmean(err[series] ** 2))) * scale for k, (series, scale) in keys.items()}
+
+
+DEG = math.degrees(1.0)
 
 
 # --- the paper's claims (DESIGN.md §4), judged from the metrics of one scenario and mode ---------------
@@ -244,14 +281,22 @@ TABLE_COLUMNS = (
     ("fin_travel_deg", "fin travel (deg)", "{:.0f}"), ("chattering_deg_s", "chattering (deg/s)", "{:.3g}"),
     ("sigma_reach_time_s", "σ within ±0.01 from (s)", "{:.2f}"),
 )
+# Shown when some row ran on an estimator.
+ESTIMATION_COLUMNS = (
+    ("fin_rms_deg", "fin rms (deg)", "{:.1f}"), ("depth_estimate_rms_m", "z est. rms (m)", "{:.1e}"),
+    ("pitch_estimate_rms_deg", "θ est. rms (deg)", "{:.2f}"),
+)
 
 
 def metrics_table(rows: list[tuple[str, dict]]) -> str:
     """The Markdown metrics table, one (controller, metrics) row each: `taipan compare`'s and `taipan run`'s."""
-    lines = ["| controller | " + " | ".join(h for _, h, _ in TABLE_COLUMNS) + " |",
-             "|---" * (len(TABLE_COLUMNS) + 1) + "|"]
+    columns = TABLE_COLUMNS
+    if any(m.get("depth_estimate_rms_m") is not None for _, m in rows):
+        columns += ESTIMATION_COLUMNS
+    lines = ["| controller | " + " | ".join(h for _, h, _ in columns) + " |",
+             "|---" * (len(columns) + 1) + "|"]
     for controller, m in rows:
-        lines.append(f"| {controller} | " + " | ".join(cell(m.get(k), fmt) for k, _, fmt in TABLE_COLUMNS) + " |")
+        lines.append(f"| {controller} | " + " | ".join(cell(m.get(k), fmt) for k, _, fmt in columns) + " |")
     return "\n".join(lines)
 
 

@@ -40,6 +40,15 @@ class RunConfig:
     timeout_s: float | None = None          # wall-clock bound on the whole run; None: from the duration
     echo_stderr: bool | Callable[[str], None] = True  # the children's stderr: forward, drop, or hand over
     scenario: str = "paper"                 # the label of the Trajectory records (taipan.scenarios)
+    # The world the run happens in (taipan-sitl's worlds) and what is changed in it; see taipan.via_sitl
+    # for how a comparison scenario maps onto these.
+    world: str = "realistic"
+    sensors: str | None = None              # sensor file; None: the world's
+    seed: int = 0
+    delay_ms: float | None = None           # sensor-to-fin delay; None: the world's
+    environment: dict | None = None         # Environment field overrides, e.g. {"buoyancy_trim": 0.005}
+    hydro_scale: float = 1.0
+    estimator: str = "sensors"              # autopilot: "truth" (GroundTruthEstimator) or "sensors"
 
     def wall_timeout_s(self) -> float:
         if self.timeout_s is not None:

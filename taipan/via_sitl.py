@@ -1,49 +1,102 @@
 """`taipan compare --via-sitl`: the comparison's cases run through the real processes, as `Trajectory`
-records in the in-process runner's order (taipan.run_logs reads each run back from its logs)."""
+records in the in-process runner's order (taipan.run_logs reads each run back from its logs).
+
+A scenario (taipan.scenarios) maps onto a RunConfig field for field: its world is taipan-sitl's
+`realistic` when it has sensors, `ideal` (the paper's: W = B, perfect sensors, no DVL, no delay)
+otherwise, and everything the scenario sets is passed explicitly on top of that world (environment,
+hydrodynamic scale, sensor file, seed, delay, estimator), so the world's defaults never decide a number.
+"""
 from __future__ import annotations
 
+import dataclasses
 import sys
 from concurrent.futures import ThreadPoolExecutor
 
+import numpy as np
+
+from autopilot.navigation import SensorEstimator
 from taipan.processes import LaunchError
 from taipan.runs import RunConfig, run_sitl
-from taipan.trajectory import SERIES, Trajectory
+from taipan.trajectory import ESTIMATION_SERIES, SERIES, Trajectory
+from taipan_link import iter_records
+from taipan_link.schema import decode_frame
+from taipan_sitl.environment import Environment
+from taipan_sitl.sensors import SensorError, load_sensors
 
 
-def run_via_sitl(vehicle, scenarios, controllers, modes=("saturated", "paper"), rate_hz: float = 50.0,
+def run_config(vehicle, scenario, controller: str, mode: str, rate_hz: float = 50.0, log_dir: str = "logs",
+               params: dict | None = None) -> RunConfig:
+    """The RunConfig of one (scenario, controller, mode); `LaunchError` for what the processes cannot do."""
+    if scenario.noise_std:
+        raise LaunchError(f"scenario {scenario.name!r} adds noise to the observed state itself, which only "
+                          "the in-process loop can; through the processes noise comes from the sensors "
+                          "(scenario 'realistic')")
+    if scenario.depth_step[0] != 0.0:
+        raise LaunchError(f"scenario {scenario.name!r} starts at {scenario.depth_step[0]} m; the SITL starts at 0 m")
+    world = "realistic" if scenario.sensors else "ideal"
+    environment = None if world == "ideal" and scenario.environment == Environment() \
+        else dataclasses.asdict(scenario.environment)
+    return RunConfig(controller=controller, depth_m=scenario.depth_step[1], duration_s=scenario.duration_s,
+                     rate_hz=rate_hz, vehicle=str(vehicle.path), log_dir=log_dir, paper=(mode == "paper"),
+                     params=dict(params or {}), scenario=scenario.name, echo_stderr=False, world=world,
+                     sensors=scenario.sensors, seed=scenario.seed, delay_ms=scenario.delay_ms,
+                     environment=environment, hydro_scale=scenario.hydro_scale, estimator=scenario.estimator)
+
+
+def run_via_config(cfg: RunConfig) -> Trajectory:
+    """One lockstep run; its record with the estimation error when the autopilot ran on its sensors."""
+    result = run_sitl(cfg)
+    print(f"via SITL: {cfg.controller}/{'paper' if cfg.paper else 'saturated'}/{cfg.scenario}: "
+          f"{result.sim_time_s:g} s simulated in {result.wall_time_s:.1f} s", file=sys.stderr, flush=True)
+    tr = without_final_frame(result.trajectory)
+    if cfg.estimator == "sensors" and cfg.sensors:
+        try:
+            lever_arm = load_sensors(cfg.sensors)["pressure"]["port_lever_arm"]
+        except SensorError as exc:
+            raise LaunchError(str(exc)) from exc
+        tr = dataclasses.replace(tr, estimation_error=estimation_error_from_log(result.logs["autopilot"], tr,
+                                                                                lever_arm))
+    return tr
+
+
+def run_via_sitl(vehicle, scenarios, controllers=None, modes=None, rate_hz: float = 50.0,
                  jobs: int = 1, log_dir: str = "logs") -> list[Trajectory]:
-    """`taipan compare --via-sitl`: every (scenario, mode, controller) as a lockstep `taipan run`.
+    """`taipan compare --via-sitl`: every (scenario, mode, controller) as a lockstep `taipan run`
+    (None: each scenario's own controllers and modes).
 
     Returns the records in `taipan.inprocess.run_in_process`'s order, so the report and figures are the
-    same code and the same layout. Only scenarios the processes can reproduce are accepted: the SITL has
-    no disturbance input and the autopilot observes the exact state, so a current, a pitch moment,
-    sensor noise or a perturbed plant stay in process (`LaunchError` naming the scenario).
-    """
-    for s in scenarios:
-        if s.vertical_current or s.pitch_moment or s.noise_std or s.derivative_scale != 1.0:
-            raise LaunchError(f"scenario {s.name!r} needs in-process disturbances; --via-sitl runs only "
-                              "undisturbed scenarios such as 'paper'")
-        if s.depth_step[0] != 0.0:
-            raise LaunchError(f"scenario {s.name!r} starts at {s.depth_step[0]} m; the SITL starts at 0 m")
-    cases = [RunConfig(controller=c, depth_m=s.depth_step[1], duration_s=s.duration_s, rate_hz=rate_hz,
-                       vehicle=str(vehicle.path), log_dir=log_dir, paper=(m == "paper"), scenario=s.name,
-                       echo_stderr=False)
-             for s in scenarios for m in modes for c in controllers]
-
-    def one(cfg):
-        result = run_sitl(cfg)
-        print(f"via SITL: {cfg.controller}/{'paper' if cfg.paper else 'saturated'}/{cfg.scenario}: "
-              f"{result.sim_time_s:g} s simulated in {result.wall_time_s:.1f} s", file=sys.stderr, flush=True)
-        return without_final_frame(result.trajectory)
-
+    same code and the same layout. Every configuration is built (and refused, naming the scenario)
+    before any process starts."""
+    cases = [run_config(vehicle, s, c, m, rate_hz, log_dir)
+             for s in scenarios for m in (s.modes if modes is None else modes)
+             for c in (s.controllers if controllers is None else controllers)]
     # Each run is two processes in lockstep, mostly waiting on each other: a few at once use the cores.
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        return list(pool.map(one, cases))
+        return list(pool.map(run_via_config, cases))
+
+
+def estimation_error_from_log(autopilot_log, tr: Trajectory, lever_arm) -> dict:
+    """Estimate minus truth at each row of ``tr``, the estimate computed again from the sensor messages
+    the autopilot received, in the order it received them (HIL_SENSOR and the DVL's ODOMETRY; the
+    estimator ignores the truth ODOMETRY), by SensorEstimator set up as taipan.inprocess sets it up. The
+    estimator is a pure function of its messages, so this is the estimate those messages gave; a row
+    whose frame gave no estimate is NaN."""
+    estimator = SensorEstimator(lever_arm=lever_arm)
+    at: dict[int, tuple] = {}
+    for record in iter_records(autopilot_log, ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR")):
+        estimator.update(decode_frame(record.data["_raw"]))
+        obs = estimator.observation
+        if record.msg_name == "HIL_SENSOR" and obs is not None:
+            at.setdefault(int(record.data["time_usec"]), (obs.depth, obs.pitch, obs.w, obs.q))
+    rows = np.array([at.get(int(round(t * 1e6)), (np.nan,) * 4) for t in tr.t], dtype=float)
+    truth = (tr.z, tr.theta, tr.w, tr.q)
+    return {name: rows[:, i] - truth[i] for i, name in enumerate(ESTIMATION_SERIES)}
 
 
 def without_final_frame(tr: Trajectory) -> Trajectory:
     """The record without its frame at t = duration, which the SITL sends (the autopilot sees the final
     state) but the in-process loop does not: both then have rows t = k / rate for k < duration x rate."""
     series = {name: getattr(tr, name)[:-1] for name in SERIES}
+    err = None if tr.estimation_error is None else {k: v[:-1] for k, v in tr.estimation_error.items()}
     return Trajectory(controller=tr.controller, mode=tr.mode, scenario=tr.scenario, source=tr.source,
-                      meta=tr.meta, **series)
+                      meta=tr.meta, estimation_error=err, **series)

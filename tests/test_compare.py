@@ -381,8 +381,12 @@ def test_taipan_compare_runs_as_a_process_and_prints_json(tmp_path):
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
     report = json.loads(proc.stdout)
-    assert len(report["runs"]) == 10 and {r["scenario"] for r in report["runs"]} == {"pitch_moment"}
+    # The paper's four and their integral variants, both modes.
+    assert len(report["runs"]) == 16 and {r["scenario"] for r in report["runs"]} == {"pitch_moment"}
     assert report["claims"] == []  # claims are about the paper scenario
+    sweep = report["delay_sweep"]
+    assert sweep["delays_ms"] == [0.0, 20.0, 60.0] and len(sweep["controllers"]) == 9
+    assert "## Delay sweep" in (tmp_path / "compare.md").read_text()
     assert json.loads((tmp_path / "compare.json").read_text()) == report
     assert (tmp_path / "compare.md").exists() and not list(tmp_path.glob("*.png"))
 

@@ -331,9 +331,10 @@ def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
 def test_compare_via_sitl_refuses_scenarios_the_processes_cannot_play(tmp_path, capsys):
     from taipan.cli import main
 
-    assert main(["compare", "--via-sitl", "--scenario", "hydro_plus30", "--no-figures",
+    assert main(["compare", "--via-sitl", "--scenario", "noise", "--no-figures",
                  "--out", str(tmp_path)]) == 1
-    assert "in-process disturbances" in capsys.readouterr().err
+    assert "only the in-process loop" in capsys.readouterr().err
+    assert not (tmp_path / "compare.json").exists()
 
 
 def test_realtime_run_is_paced_by_the_wall_clock(tmp_path):
