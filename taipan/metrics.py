@@ -17,6 +17,7 @@ THETA_BAND_DEG = 0.5     # pitch "settled" band: our choice, a small fraction of
 Q_BAND_DEG_S = 0.5       # pitch-rate "settled" band, same reasoning
 SIGMA_BAND = 0.01        # sliding band |sigma| (sigma ~ m/s); 1/150 of sigma(0) = -1.47 for the 2 m step
 SLIDING_CONTROLLERS = ("smc", "smc_sign", "twisting", "supertwisting")
+DEG = math.degrees(1.0)
 
 
 def _first_crossing(t: np.ndarray, progress: np.ndarray, level: float) -> float | None:
@@ -115,9 +116,6 @@ def estimation_rms(tr: Trajectory) -> dict[str, float | None]:
     if err is None:
         return dict.fromkeys(keys)
     return {k: float(np.sqrt(np.nanmean(err[series] ** 2))) * scale for k, (series, scale) in keys.items()}
-
-
-DEG = math.degrees(1.0)
 
 
 # --- the paper's claims (DESIGN.md §4), judged from the metrics of one scenario and mode ---------------
