@@ -189,6 +189,7 @@ def test_every_scenario_but_observation_noise_maps_onto_a_run_config():
         run_config(VEHICLE, dataclasses.replace(get_scenario("paper"), depth_step=(1.0, 2.0)), "pd", "paper")
 
 
+@pytest.mark.process
 def test_via_sitl_estimation_error_from_the_recorded_sensor_messages(tmp_path):
     """The estimate computed again from what the autopilot received: on the ideal world's perfect
     sensors (pressure at the origin, exact IMU) it follows the truth closely."""
