@@ -243,7 +243,7 @@ def register(subparsers) -> None:
                    help="run every case through the real taipan-sitl and taipan-autopilot processes "
                    "(lockstep, MAVLink over UDP) instead of in process; same table and figures")
     p.add_argument("--rate", type=_rate, default=DEFAULT_RATE_HZ,
-                   help="control rate in Hz (default %(default)g, DESIGN §1; 10 to 500)")
+                   help="control rate in Hz (default %(default)g; 10 to 500)")
     p.add_argument("--jobs", type=_jobs, default=1,
                    help="worker processes for the runs (default 1; results do not depend on it)")
     p.set_defaults(func=main)

@@ -30,7 +30,7 @@ from taipan_sitl.sensors import SensorSuite, load_sensors
 from taipan_sitl.simulation import Simulation
 from taipan_sitl.vehicle import Vehicle
 
-DEFAULT_RATE_HZ = 50.0          # DESIGN §1: control loop 50 Hz
+DEFAULT_RATE_HZ = 50.0          # the autopilot's default control rate
 
 
 @dataclass(frozen=True)

@@ -1,4 +1,4 @@
-"""Step-response metrics of one Trajectory (issue 3's list; definitions in docs/controllers.md).
+"""Step-response metrics of one Trajectory (definitions in docs/controllers.md "Metrics").
 
 Depth metrics refer to the final setpoint z_ref[-1] and the initial depth z[0]. A metric that does not
 exist for a run (never rose, never settled, no sliding variable) is None, never a made-up number.
@@ -11,8 +11,8 @@ import numpy as np
 
 from taipan.trajectory import Trajectory
 
-SETTLE_BAND = 0.02       # settling band, fraction of the step (issue 3: 2 %)
-TAIL_S = 10.0            # steady-state error and chattering are measured over the last 10 s (issue 3)
+SETTLE_BAND = 0.02       # settling band, fraction of the step (the usual 2 %)
+TAIL_S = 10.0            # steady-state error and chattering are measured over the last 10 s of a run
 THETA_BAND_DEG = 0.5     # pitch "settled" band: our choice, a small fraction of the ~10-40 deg dive pitch
 Q_BAND_DEG_S = 0.5       # pitch-rate "settled" band, same reasoning
 SIGMA_BAND = 0.01        # sliding band |sigma| (sigma ~ m/s); 1/150 of sigma(0) = -1.47 for the 2 m step
@@ -118,7 +118,7 @@ def estimation_rms(tr: Trajectory) -> dict[str, float | None]:
     return {k: float(np.sqrt(np.nanmean(err[series] ** 2))) * scale for k, (series, scale) in keys.items()}
 
 
-# --- the paper's claims (DESIGN.md §4), judged from the metrics of one scenario and mode ---------------
+# --- the paper's claims (its §III-V and conclusion), judged from the metrics of one scenario and mode ---------------
 FOUR = ("pd", "smc", "twisting", "supertwisting")
 HOSMC = ("twisting", "supertwisting")
 CHATTER_RATIO = 0.1  # "without chattering": at most a tenth of the sign-SMC's fin activity

@@ -108,11 +108,11 @@ SCENARIOS: dict[str, Scenario] = {s.name: s for s in (
     Scenario("paper", "the paper's scenario: nominal plant, no current, no disturbance, exact state",
              controllers=PAPER_CONTROLLERS),
     # +-30 %: the usual spread between semi-empirical estimates and tank tests of AUV derivatives
-    # (e.g. Prestero 2001's REMUS comparison), and DESIGN §3's calibrated-vs-geometric gap is larger still.
+    # (e.g. Prestero 2001's REMUS comparison), and the calibrated-vs-geometric gap of docs/model.md §6 is larger still.
     Scenario("hydro_plus30", "plant hydrodynamic derivatives +30 %", hydro_scale=1.3),
     Scenario("hydro_minus30", "plant hydrodynamic derivatives -30 %", hydro_scale=0.7),
     # 0.05 m/s downward: 5 % of the cruise speed; strong for natural down-welling, and about the sink
-    # rate of a vehicle trimmed 0.15 % heavy (0.6 N of a 392 N weight against Zw = -161 kg/s, DESIGN §3).
+    # rate of a vehicle trimmed 0.15 % heavy (0.6 N of a 392 N weight against Zw = -161 kg/s, docs/model.md §3).
     Scenario("current", "constant vertical current 0.05 m/s downward",
              environment=Environment(current_ned=(0.0, 0.0, 0.05))),
     # 0.5 N m nose up: a 50 g payload mass 1 m ahead of the centre of buoyancy (0.05 x 9.81 x 1), a twelfth

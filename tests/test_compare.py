@@ -1,4 +1,4 @@
-"""`taipan compare` on the nonlinear taipan2003 model: the issue's acceptance, the metrics on signals
+"""`taipan compare` on the nonlinear taipan2003 model: the comparison's outputs, the metrics on signals
 with known answers, the disturbances' physics, determinism, and the command line."""
 import dataclasses
 import json

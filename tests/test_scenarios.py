@@ -110,7 +110,7 @@ def sweep():
 def test_delay_sweep_chattering_grows_with_delay(sweep):
     amp = {c: [x["amplitude_deg"] for x in cells] for c, cells in sweep["controllers"].items()}
     # Measured on the saturated paper step: Twisting 5.33 / 7.30 / 11.87 deg, Super-Twisting
-    # 1.71 / 3.71 / 7.09 deg (the 5.3 / 7.3 / 11.9 and 1.7 / 3.7 / 7.1).
+    # 1.71 / 3.71 / 7.09 deg (as measured before the sweep existed: 5.3 / 7.3 / 11.9 and 1.7 / 3.7 / 7.1).
     assert amp["twisting"] == pytest.approx([5.3, 7.3, 11.9], abs=0.1)
     assert amp["supertwisting"] == pytest.approx([1.7, 3.7, 7.1], abs=0.1)
     for c in ("twisting", "supertwisting"):
