@@ -11,6 +11,7 @@ import os
 import signal
 import sys
 
+from autopilot import estimators
 from autopilot.core import COMPONENT_ID, SYSTEM_ID, AutopilotCore
 from autopilot.params import CONTROLLER_NAMES, make_param_table
 from autopilot.process import AutopilotProcess
@@ -43,6 +44,9 @@ def parse_args(argv):
     p.add_argument("--rate", type=float, default=50.0, help="control rate in Hz (default %(default)s)")
     p.add_argument("--realtime", action="store_true", help="wall-clock deadline scheduler (default: lockstep)")
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None, help="initial CTRL_TYPE")
+    p.add_argument("--estimator", choices=estimators.NAMES, default=estimators.DEFAULT,
+                   help="what the control law observes: 'sensors' = estimated from HIL_SENSOR and the DVL "
+                   "(default), 'truth' = the simulator's truth ODOMETRY (the paper's scenario)")
     p.add_argument("--depth", type=float, default=0.0, help="initial depth setpoint in m")
     p.add_argument("--param", action="append", default=[], metavar="NAME=VALUE",
                    help="set a parameter at start (repeatable)")
@@ -78,7 +82,8 @@ def build_core(p: argparse.ArgumentParser, args) -> AutopilotCore:
     try:
         table.set_many(changes)
         return AutopilotCore(rate_hz=args.rate, lockstep=not args.realtime, depth_setpoint=args.depth,
-                             start_when_armed=args.start_when_armed, table=table)
+                             start_when_armed=args.start_when_armed, table=table,
+                             estimator=estimators.build(args.estimator, table.values()))
     except ValueError as exc:
         p.error(str(exc))
 
@@ -97,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         record = AutopilotRunRecord(rate_hz=args.rate, lockstep=not args.realtime,
                                     depth_setpoint=core.depth_ref, start_when_armed=args.start_when_armed,
                                     controller=CONTROLLER_NAMES[int(core.params.get("CTRL_TYPE"))],
-                                    params=core.params.values())
+                                    params=core.params.values(), estimator=args.estimator,
+                                    estimator_params=estimators.params_of(core.estimator))
         metadata = {**record.to_metadata(), "taipan.software": software_metadata()}
         try:
             recorder = open_process_log("autopilot", args.log_dir, metadata)
@@ -149,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
 def stats(process: AutopilotProcess) -> dict:
     core = process.core
     out = {"sim_time_s": core.clock_us / 1e6, "control_ticks": core.tick_count, "bad_datagrams": core.link_errors,
-           "internal_errors": process.internal_errors, "mode": "lockstep" if core.lockstep else "realtime"}
+           "refused_frames": core.frames_refused, "internal_errors": process.internal_errors, "mode": "lockstep" if core.lockstep else "realtime"}
     if not core.lockstep:
         out["scheduler"] = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                             for k, v in process.scheduler.summary().items()}
@@ -169,7 +175,7 @@ def set_realtime_priority(priority: int) -> None:
 def status_line(process: AutopilotProcess) -> str:
     core = process.core
     text = (f"t={core.clock_us / 1e6:.3f} s, {core.tick_count} control ticks, {core.link_errors} bad "
-            f"datagrams, {process.internal_errors} internal errors")
+            f"datagrams, {core.frames_refused} refused frames, {process.internal_errors} internal errors")
     if not core.lockstep:
         text += "; " + process.scheduler.report()
     return text

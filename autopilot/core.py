@@ -23,7 +23,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import params as paramdefs, telemetry
 from autopilot.depth_hold import DepthHoldOutput as Command, Setpoint
-from autopilot.estimator import GroundTruthEstimator
+from autopilot import estimators
 # COMPONENT_ID and USEC too: the process and replay take the autopilot's identity and clock unit from here.
 from autopilot.gcs import COMPONENT_ID, GCS, SIM, SYSTEM_ID, GcsProtocol, StatusText  # noqa: F401
 from autopilot.telemetry import USEC
@@ -43,6 +43,13 @@ GLOBAL_FRAMES = (mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_FRAME_GLOBAL_INT,
 NEUTRAL = Command()   # fins centred, propeller stopped
 PILOT_TIMEOUT_US = USEC  # real time: pilot input older than this is no input (ArduSub's failsafe: 1-3 s)
 AXIS_UNUSED = 32767      # MANUAL_CONTROL: INT16_MAX = axis not provided
+# A sim-link time_usec must lie in [0, MAX_TIME_US): 2^53 us (285 years) keeps it exact as a float and its
+# nanoseconds within the recorder's int64 (2^63 ns is 292 years). In lockstep a HIL_SENSOR may also not
+# run more than MAX_JUMP_US ahead of the last accepted one (a frame is 1-100 ms of simulation; a jump of
+# seconds is a forged or corrupt frame, which would otherwise end the run: every real frame after it
+# would be "older" and ignored), unless it is a restart at 0.
+MAX_TIME_US = 1 << 53
+MAX_JUMP_US = 10 * USEC
 
 
 class AutopilotCore:
@@ -55,7 +62,7 @@ class AutopilotCore:
         self.lockstep = lockstep
         self.start_when_armed = start_when_armed
         self.params = paramdefs.make_param_table() if table is None else table
-        self.estimator = estimator or GroundTruthEstimator()
+        self.estimator = estimators.build(estimators.LEGACY) if estimator is None else estimator
         self.depth_ref = self._checked_depth(depth_setpoint)
         self.heading_ref: float | None = None
         self.armed = False
@@ -69,6 +76,7 @@ class AutopilotCore:
         self.command = NEUTRAL
         self.controls = [0.0] * 16
         self.law_errors = 0          # observations the control law refused (non-finite)
+        self.frames_refused = 0      # sim messages refused for their time_usec (MAX_TIME_US, MAX_JUMP_US)
         self.link_errors = 0         # set by the process: malformed datagrams on both links
         self.loop_load_permille = 0  # set by the real-time process: work / period of the last tick
         self.schedule = telemetry.Schedule()
@@ -139,6 +147,12 @@ class AutopilotCore:
     def _handle_sim(self, msg, kind: str) -> list:
         if kind == "STATUSTEXT":
             return self.text(msg.severity, f"SITL: {msg.text}")
+        stamp = getattr(msg, "time_usec", None)
+        if stamp is not None and not self._time_acceptable(int(stamp)):
+            self.frames_refused += 1
+            if self.frames_refused == 1:
+                return self.text(mavlink.MAV_SEVERITY_WARNING, f"sim {kind} refused: time_usec {int(stamp)}")
+            return []
         if kind != "HIL_SENSOR":
             self.estimator.update(msg)
             return []
@@ -151,6 +165,9 @@ class AutopilotCore:
             if t != 0:
                 return []  # older than what we acted on: out of order, ignored
             out += self._simulation_restarted()
+        # The frame's tick: the estimator takes it before the control step reads the observation (the
+        # sensor estimator's observation comes from it; the truth estimator ignores it).
+        self.estimator.update(msg)
         self.sensor, self.sensor_time_us, self.sim_started = msg, t, True
         self._ticks_on_frame = 0
         if self._frames_lost:
@@ -173,6 +190,12 @@ class AutopilotCore:
         out.append((SIM, self._actuator_message(t)))
         return out + self._due_telemetry()
 
+    def _time_acceptable(self, t: int) -> bool:
+        if not 0 <= t < MAX_TIME_US:
+            return False
+        last = self.sensor_time_us
+        return not self.lockstep or last is None or t == 0 or t - last <= MAX_JUMP_US
+
     def _sim_heartbeat(self) -> list:
         """1 Hz on the autopilot's clock: the SITL hears its autopilot even when it is disarmed."""
         if self.clock_us < self._sim_heartbeat_due:
@@ -189,6 +212,10 @@ class AutopilotCore:
         self._sim_heartbeat_due = 0
         self.home = None
         self._hold.reset()
+        # A new run's vehicle: the sensor estimator starts again (the truth estimator has no memory to
+        # reset, and its observation is already the new run's: ODOMETRY comes before HIL_SENSOR).
+        if hasattr(self.estimator, "reset"):
+            self.estimator.reset()
         return self.text(mavlink.MAV_SEVERITY_NOTICE, "simulation restarted at t = 0")
 
     def _actuator_message(self, time_usec: int):
@@ -275,6 +302,8 @@ class AutopilotCore:
         self._params_version = self.params.version
         self._output_scale = self._output_scales()
         values = self.params.values()
+        if hasattr(self.estimator, "cruise_speed"):
+            self.estimator.cruise_speed = float(values["SPD_CRUISE"])  # its prior follows the speed held
         key = self._hold_key()
         if key == self._built_key:
             name = paramdefs.controller_name(values)

@@ -1,15 +1,18 @@
 """What the autopilot believes about the vehicle, from the sim-link messages.
 
 ``GroundTruthEstimator`` takes the simulator's ground truth (ODOMETRY: float32 position, attitude, body
-velocities and rates) as the paper does: no noise, no filter. An estimator from the raw sensors
-(pressure depth, IMU attitude) can replace it: anything with ``update(msg) -> bool`` and ``observation``
-will do. The autopilot never imports the simulator; attitude maths are redone here from the message.
+velocities and rates) as the paper does: no noise, no filter. ``autopilot.navigation.SensorEstimator``
+estimates from the raw sensors instead (the choice: ``autopilot.estimators``); anything with
+``update(msg) -> bool`` and ``observation`` will do. The autopilot never imports the simulator;
+attitude maths are redone here from the message.
 """
 from __future__ import annotations
 
 import math
 
 from autopilot.observation import Observation
+
+FRAME_LOCAL_NED = 1   # MAV_FRAME_LOCAL_NED: the truth ODOMETRY's frame (docs/mavlink.md "Sim link")
 
 
 def euler_from_quaternion(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
@@ -21,8 +24,9 @@ def euler_from_quaternion(qw: float, qx: float, qy: float, qz: float) -> tuple[f
 
 
 class GroundTruthEstimator:
-    """Observation = the last valid ODOMETRY, with the geodetic position of the last HIL_STATE_QUATERNION
-    (the simulator owns the local origin's place on Earth). Invalid messages are counted and ignored."""
+    """Observation = the last valid truth ODOMETRY (frame_id MAV_FRAME_LOCAL_NED), with the geodetic
+    position of the last HIL_STATE_QUATERNION (the simulator owns the local origin's place on Earth).
+    Invalid messages are counted and ignored; an ODOMETRY in another frame (a DVL's) is not ours."""
 
     def __init__(self):
         self.observation: Observation | None = None
@@ -38,7 +42,8 @@ class GroundTruthEstimator:
             else:
                 self.rejected += 1
             return False
-        if kind != "ODOMETRY":
+        # Only the simulator's truth (LOCAL_NED); a DVL's ODOMETRY (BODY_FRD) is a valid message, not ours.
+        if kind != "ODOMETRY" or msg.frame_id != FRAME_LOCAL_NED:
             return False
         x, y, z, vx, vy, vz = msg.x, msg.y, msg.z, msg.vx, msg.vy, msg.vz
         p, q, r = msg.rollspeed, msg.pitchspeed, msg.yawspeed

@@ -32,20 +32,31 @@ from autopilot.estimator import Observation, euler_from_quaternion
 
 USEC = 1_000_000
 
-# --- environment: the same figures as the simulator's (docs/mavlink.md "Sim link") -------------------
-GRAVITY = 9.80665                  # m/s^2, standard gravity
-SEAWATER_DENSITY = 1025.0          # kg/m^3, DESIGN §2
-ATMOSPHERE_PA = 101325.0           # standard sea-level pressure
-PORT_LEVER_ARM = (0.0, 0.0, -0.125)  # m, pressure port in body axes from the CG: on top of the hull
-# Declination near Montpellier (WMM-2020: field N 0.239, E 0.006 gauss -> atan2 = 1.44 deg east).
+# --- environment and sensors: the simulator's default suite, taipan_sitl/sensors/default.toml (its
+# figures restated, not imported: the autopilot never imports the simulator) -------------------------
+GRAVITY = 9.80665                  # m/s^2, standard gravity ([environment] gravity)
+SEAWATER_DENSITY = 1025.0          # kg/m^3, sea water, DESIGN §2 ([environment] water_density)
+ATMOSPHERE_PA = 101325.0           # standard sea-level pressure ([environment] atmosphere_pa)
+# Pressure port in body axes from the body origin (the centre of buoyancy, whose depth the truth
+# ODOMETRY reports): on top of the hull 0.5 m forward, z = -d/2 with TAIPAN's equivalent diameter
+# d = 0.183 m ([pressure] port_lever_arm). The estimate's depth is the body origin's.
+PORT_LEVER_ARM = (0.5, 0.0, -0.0915)
+# Declination near Montpellier (WMM-2020: field N 0.239, E 0.006 gauss -> atan2 = 1.44 deg east;
+# [environment] mag_ned_gauss).
 DECLINATION_RAD = math.atan2(0.006, 0.239)
-CRUISE_SPEED = 1.0                 # m/s, paper §II.B u0 (the autopilot's SPD_CRUISE default)
-
-# --- sensor figures (the class of MEMS IMU / pressure sensor / DVL the sim-link sensors stand for) ------
-ACCEL_NOISE_DENSITY = 230e-6 * GRAVITY     # m/s^2/sqrt(Hz): the top of the 150-230 ug/sqrt(Hz) range
-PRESSURE_SIGMA_PA = 100.0          # 1 mbar rms, the top of the 0.2-1 mbar range: 1 cm of sea water
-DVL_SIGMA_FLOOR = 0.001            # m/s, DVL noise 1 mm/s + 1 % of the speed rms
+CRUISE_SPEED = 1.0                 # m/s, paper §II.B u0; the autopilot passes its SPD_CRUISE instead
+# BMI088 accelerometer, 175 ug/sqrt(Hz) ([accel] noise_density).
+ACCEL_NOISE_DENSITY = 1.716164e-3  # m/s^2/sqrt(Hz)
+# MS5837-30BA: 20 Pa rms noise and a 10 Pa output step (uniform rounding error, variance step^2 / 12)
+# ([pressure] noise_std, quantum): 20.2 Pa, 2 mm of sea water. Its offset (bias_sigma, 10 mbar after
+# zeroing) is constant, not noise: no filter can tell it from depth, so it is left in the estimate.
+PRESSURE_SIGMA_PA = math.sqrt(20.0 ** 2 + 10.0 ** 2 / 12.0)
+# Water Linked DVL A50: 1 mm/s + 1 % of the speed per ping ([dvl] noise_abs, noise_prop).
+DVL_SIGMA_FLOOR = 0.001            # m/s
 DVL_SIGMA_FRACTION = 0.01
+# BMI088 accelerometer turn-on bias, 20 mg ([accel] bias_sigma): the vertical filter's initial bias
+# uncertainty.
+ACCEL_BIAS_SIGMA = 0.196           # m/s^2
 # Surge/sway smoothing: 1 s, five DVL samples at 5 Hz (noise down by ~2.2). The speed follows the
 # propeller ten times more slowly: the model's surge answers a 20 % rpm step with a 10.8 s time constant
 # (TaipanModel, 63 % of the final speed).
@@ -55,11 +66,12 @@ DVL_TAU = 1.0
 # Tilt and heading: a gyro bias b leaves a steady attitude error b / KP before the integrator has learnt
 # it, and the vehicle's own acceleration (what omega x v does not explain: surge changes, small in a
 # depth manoeuvre at constant propeller speed) errs by a_motion / g through KP. The gyro's noise
-# (0.014 dps/sqrt(Hz)) is not the limit at any KP here: its random walk is 0.04 deg after 10 s. So KP is
-# as high as pays: 0.5 rad/s (2 s time constant). On the model's 0 -> 2 m dive the pitch error falls
-# with KP up to 0.5 and no further (the sweep: docs/estimator.md "Attitude"); beyond it the
-# accelerometer's noise and the motion only get more weight. KI = KP^2 / 4 puts the linearised error loop (s^2 + KP s + KI) at a double pole
-# -KP/2: the bias is learnt in a few seconds without overshoot.
+# (0.014 dps/sqrt(Hz), the BMI088's: [gyro] noise_density) is not the limit at any KP here: its random
+# walk is 0.04 deg after 10 s. So KP is as high as pays: 0.5 rad/s (2 s time constant). On the model's
+# 0 -> 2 m dive the pitch error falls with KP up to 0.5 and no further (the sweep: docs/estimator.md
+# "Attitude"); beyond it the accelerometer's noise and the motion only get more weight. KI = KP^2 / 4
+# puts the linearised error loop (s^2 + KP s + KI) at a double pole -KP/2: the bias is learnt in a few
+# seconds without overshoot.
 KP_ACC = 0.5                       # rad/s
 KP_MAG = 0.5                       # rad/s: heading, same bandwidth
 KI = KP_ACC * KP_ACC / 4.0         # rad/s^2
@@ -73,9 +85,9 @@ BIAS_MAX = math.radians(5.0)       # rad/s: |bias| bound (MEMS gyro turn-on bias
 # ~0.04 mg reached in tens of seconds).
 ACCEL_PSD = ACCEL_NOISE_DENSITY ** 2
 BIAS_PSD = 1e-4 ** 2
-# Initial uncertainty: vertical velocity unknown within 0.5 m/s (half the cruise speed), accelerometer
-# bias within 0.05 m/s^2 (5 mg, a MEMS turn-on bias).
-P0_VD, P0_BIAS = 0.5 ** 2, 0.05 ** 2
+# Initial uncertainty: vertical velocity unknown within 0.5 m/s (half the cruise speed); the
+# accelerometer bias within its turn-on figure (ACCEL_BIAS_SIGMA).
+P0_VD = 0.5 ** 2
 # Attitude uncertainty (rad) that the DVL's rotation to NED inherits: 0.5 deg, the tilt error budget.
 ATTITUDE_SIGMA = math.radians(0.5)
 
@@ -148,11 +160,14 @@ class SensorEstimator:
                  kp_acc: float = KP_ACC, kp_mag: float = KP_MAG, ki: float = KI,
                  kp_align: float = KP_ALIGN, align_s: float = ALIGN_S,
                  pressure_sigma_pa: float = PRESSURE_SIGMA_PA, accel_psd: float = ACCEL_PSD,
-                 bias_psd: float = BIAS_PSD, initial_attitude: tuple[float, float, float] | None = None):
+                 bias_psd: float = BIAS_PSD, accel_bias_sigma: float = ACCEL_BIAS_SIGMA,
+                 dvl_sigma_floor: float = DVL_SIGMA_FLOOR, dvl_sigma_fraction: float = DVL_SIGMA_FRACTION,
+                 initial_attitude: tuple[float, float, float] | None = None):
         values = dict(density=density, atmosphere_pa=atmosphere_pa, gravity=gravity, cruise_speed=cruise_speed,
                       declination=declination, kp_acc=kp_acc, kp_mag=kp_mag, ki=ki, kp_align=kp_align,
                       align_s=align_s, pressure_sigma_pa=pressure_sigma_pa, accel_psd=accel_psd,
-                      bias_psd=bias_psd)
+                      bias_psd=bias_psd, accel_bias_sigma=accel_bias_sigma, dvl_sigma_floor=dvl_sigma_floor,
+                      dvl_sigma_fraction=dvl_sigma_fraction)
         for name, v in values.items():
             v = float(v)
             positive = name in ("density", "gravity", "pressure_sigma_pa")
@@ -169,6 +184,19 @@ class SensorEstimator:
         self.initial_attitude = initial_attitude
         self._rho_g = self.density * self.gravity
         self.reset()
+
+    _PARAM_NAMES = ("lever_arm", "density", "atmosphere_pa", "gravity", "cruise_speed", "declination", "kp_acc",
+                    "kp_mag", "ki", "kp_align", "align_s", "pressure_sigma_pa", "accel_psd", "bias_psd",
+                    "accel_bias_sigma", "dvl_sigma_floor", "dvl_sigma_fraction", "initial_attitude")
+
+    def params(self) -> dict:
+        """The keyword arguments that rebuild this estimator (JSON-ready: lists, floats, None): what a run
+        record keeps, so a replay runs the same filter whatever the defaults have become since."""
+        out = {name: getattr(self, name) for name in self._PARAM_NAMES}
+        out["lever_arm"] = list(self.lever_arm)
+        if self.initial_attitude is not None:
+            out["initial_attitude"] = list(self.initial_attitude)
+        return out
 
     # ------------------------------------------------------------------ state
     def reset(self) -> None:
@@ -227,8 +255,8 @@ class SensorEstimator:
             return
         var = float(msg.velocity_covariance[0])
         if not (math.isfinite(var) and var > 0.0):
-            sigma = DVL_SIGMA_FLOOR + DVL_SIGMA_FRACTION * math.sqrt(vx * vx + vy * vy + vz * vz)
-            var = sigma * sigma
+            # The absolute and proportional parts are independent: their variances add.
+            var = self.dvl_sigma_floor ** 2 + self.dvl_sigma_fraction ** 2 * (vx * vx + vy * vy + vz * vz)
         # Applied at the next HIL_SENSOR (the frame's tick), once the filters stand at the frame's time.
         self._dvl_pending = (vx, vy, vz, var, int(msg.time_usec))
 
@@ -334,7 +362,7 @@ class SensorEstimator:
                 return
             self._kf = [self._pressure_depth(pressure), 0.0, 0.0]
             r = (self.pressure_sigma_pa / self._rho_g) ** 2
-            self._P = (r, 0.0, 0.0, P0_VD, 0.0, P0_BIAS)  # p00 p01 p02 p11 p12 p22
+            self._P = (r, 0.0, 0.0, P0_VD, 0.0, self.accel_bias_sigma ** 2)  # p00 p01 p02 p11 p12 p22
             self._apply_dvl()
             return
         if dt > 0.0 and acc is not None:
@@ -347,7 +375,8 @@ class SensorEstimator:
         self._apply_dvl()
 
     def _pressure_depth(self, pressure_hpa):
-        """Depth of the CG: the port's pressure depth minus the port's depth below the CG (R l)_down."""
+        """Depth of the body origin: the port's pressure depth minus the port's depth below the origin
+        (R l)_down."""
         port_depth = (pressure_hpa * 100.0 - self.atmosphere_pa) / self._rho_g
         dx_, dy_, dz_ = _down_row(self._quat)
         lx, ly, lz = self.lever_arm

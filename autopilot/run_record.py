@@ -13,6 +13,8 @@ import math
 from dataclasses import dataclass, field
 from typing import Mapping
 
+from autopilot import estimators
+
 PROCESS = "taipan-autopilot"
 RUN, PARAMS = "taipan.run", "taipan.params"
 MODES = ("lockstep", "realtime")
@@ -27,6 +29,9 @@ class AutopilotRunRecord:
     start_when_armed: bool
     controller: str | None         # the CTRL_TYPE name at start (None: a log that did not record it)
     params: dict[str, float] = field(default_factory=dict)   # the whole parameter table at start
+    # autopilot.estimators: its name and what rebuilds it exactly; a log without them ran "truth".
+    estimator: str = estimators.LEGACY
+    estimator_params: dict = field(default_factory=dict)
 
     @property
     def mode(self) -> str:
@@ -37,7 +42,9 @@ class AutopilotRunRecord:
         if self.controller is not None:
             run["controller"] = self.controller
         run.update(depth_setpoint=self.depth_setpoint, start_when_armed=self.start_when_armed, seed=0,
-                   seed_note=SEED_NOTE)
+                   seed_note=SEED_NOTE, estimator=self.estimator)
+        if self.estimator_params:
+            run["estimator_params"] = dict(self.estimator_params)
         return {RUN: run, PARAMS: dict(self.params)}
 
     @classmethod
@@ -51,11 +58,16 @@ class AutopilotRunRecord:
         logged = metadata.get(PARAMS)
         if logged is None:
             raise ValueError(f"no {PARAMS!r} metadata: the autopilot's parameters were not recorded")
+        estimator = run.get("estimator", estimators.LEGACY)
+        if estimator not in estimators.NAMES:
+            raise ValueError(f"{RUN} 'estimator': {estimator!r} is not one of {', '.join(estimators.NAMES)}")
+        estimator_params = _json(run, "estimator_params", dict) if "estimator_params" in run else {}
         return cls(rate_hz=_number(run, "rate_hz"), lockstep=mode == MODES[0],
                    depth_setpoint=_number(run, "depth_setpoint"),
                    start_when_armed=_json(run, "start_when_armed", bool),
                    controller=run.get("controller"),
-                   params={name: _number(logged, name, PARAMS) for name in logged})
+                   params={name: _number(logged, name, PARAMS) for name in logged},
+                   estimator=estimator, estimator_params=estimator_params)
 
 
 def _json(section: Mapping[str, str], key: str, kind, where: str = RUN):

@@ -5,6 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Mapping
 
+from autopilot import estimators
 from autopilot.core import AutopilotCore
 from autopilot.params import CONTROLLER_NAMES, make_param_table
 from autopilot.run_record import AutopilotRunRecord
@@ -57,9 +58,14 @@ def restore_autopilot(record: AutopilotRunRecord, param_overrides: Mapping[str, 
         notes.append("parameters changed from the recorded ones: "
                      + ", ".join(f"{k}={v:g}" for k, v in param_overrides.items()))
     try:
+        # The recorded estimator with its recorded parameters: the same filter whatever today's defaults.
+        estimator = estimators.build(record.estimator, params=record.estimator_params)
+    except ValueError as exc:
+        raise ReplayError(f"recorded estimator refused: {exc}") from None
+    try:
         return AutopilotCore(rate_hz=float(record.rate_hz), lockstep=record.lockstep,
                              depth_setpoint=float(record.depth_setpoint),
-                             start_when_armed=record.start_when_armed, table=table)
+                             start_when_armed=record.start_when_armed, table=table, estimator=estimator)
     except (TypeError, ValueError) as exc:
         raise ReplayError(f"recorded configuration refused: {exc}") from None
 

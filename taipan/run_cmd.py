@@ -27,7 +27,7 @@ def _config_from_args(args) -> RunConfig:
         raise LaunchError(str(exc)) from None
     return RunConfig(controller=args.controller, depth_m=args.depth, duration_s=args.duration,
                      realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
-                     paper=args.paper, params=params, timeout_s=args.timeout,
+                     paper=args.paper, params=params, timeout_s=args.timeout, estimator=args.estimator,
                      scenario="paper" if args.depth == 2.0 else f"step to {args.depth:g} m")
 
 
@@ -123,6 +123,8 @@ def register(subparsers) -> None:
     run.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
     _common_options(run)
     run.add_argument("--paper", action="store_true", help="paper mode: ideal, unbounded fins")
+    run.add_argument("--estimator", choices=("sensors", "truth"), default="sensors",
+                     help="the autopilot's --estimator (default sensors; truth = the paper's observation)")
     run.add_argument("--param", action="append", metavar="NAME=VALUE",
                      help="set an autopilot parameter over MAVLink before the start (repeatable)")
     run.add_argument("--timeout", type=float, default=None, metavar="S",

@@ -40,6 +40,7 @@ class RunConfig:
     timeout_s: float | None = None          # wall-clock bound on the whole run; None: from the duration
     echo_stderr: bool | Callable[[str], None] = True  # the children's stderr: forward, drop, or hand over
     scenario: str = "paper"                 # the label of the Trajectory records (taipan.scenarios)
+    estimator: str = "sensors"              # the autopilot's --estimator (truth: the paper's observation)
 
     def wall_timeout_s(self) -> float:
         if self.timeout_s is not None:
@@ -78,7 +79,8 @@ def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True) -> list[
 def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none", start_when_armed: bool = True,
                    initial_depth: float | None = None) -> list[str]:
     argv = [sys.executable, "-m", "autopilot", "--sim-port", str(sim_port), "--gcs-port", "0",
-            "--gcs-target", gcs_target, "--rate", f"{cfg.rate_hz:g}", "--log-dir", cfg.log_dir]
+            "--gcs-target", gcs_target, "--rate", f"{cfg.rate_hz:g}", "--log-dir", cfg.log_dir,
+            "--estimator", cfg.estimator]
     for name, value in vehicle_params(cfg.vehicle).items():
         argv += ["--param", f"{name}={value!r}"]
     if initial_depth is not None:

@@ -17,7 +17,8 @@ def run_via_sitl(vehicle, scenarios, controllers, modes=("saturated", "paper"), 
     Returns the records in `taipan.inprocess.run_in_process`'s order, so the report and figures are the
     same code and the same layout. Only scenarios the processes can reproduce are accepted: the SITL has
     no disturbance input and the autopilot observes the exact state, so a current, a pitch moment,
-    sensor noise or a perturbed plant stay in process (`LaunchError` naming the scenario).
+    sensor noise or a perturbed plant stay in process (`LaunchError` naming the scenario). The autopilot
+    runs `--estimator truth`: the in-process runner observes the truth too.
     """
     for s in scenarios:
         if s.vertical_current or s.pitch_moment or s.noise_std or s.derivative_scale != 1.0:
@@ -27,7 +28,7 @@ def run_via_sitl(vehicle, scenarios, controllers, modes=("saturated", "paper"), 
             raise LaunchError(f"scenario {s.name!r} starts at {s.depth_step[0]} m; the SITL starts at 0 m")
     cases = [RunConfig(controller=c, depth_m=s.depth_step[1], duration_s=s.duration_s, rate_hz=rate_hz,
                        vehicle=str(vehicle.path), log_dir=log_dir, paper=(m == "paper"), scenario=s.name,
-                       echo_stderr=False)
+                       estimator="truth", echo_stderr=False)
              for s in scenarios for m in modes for c in controllers]
 
     def one(cfg):

@@ -22,7 +22,7 @@ RATE_HZ = 50.0
 G = 9.80665
 RHO = 1025.0
 ATM_PA = 101325.0
-LEVER = np.array([0.0, 0.0, -0.125])
+LEVER = np.array([0.5, 0.0, -0.0915])  # the default suite's pressure port, from the body origin
 MAG_NED = np.array([0.239, 0.006, 0.399])  # gauss, the simulator's field
 NAN21 = [math.nan] * 21
 
@@ -205,11 +205,20 @@ def test_converges_from_wrong_initial_attitude():
 
 
 def test_pressure_port_lever_arm():
-    """Level at rest, the port 0.125 m above the CG: the CG is 0.125 m deeper than the port."""
-    port_depth = 1.875
+    """Level at rest, the port 0.0915 m above the body origin (taipan_sitl/sensors/default.toml): the
+    origin is 0.0915 m deeper than the port. Nose up 10 deg, the port 0.5 m forward rises by
+    0.5 sin(10 deg) and the hull's top tilts: the origin is 0.5 sin + 0.0915 cos below the port."""
+    port_depth = 1.9085
     est = SensorEstimator()
     assert est.update(sensor_message(0, pressure_hpa=(ATM_PA + RHO * G * port_depth) / 100.0))
     assert est.observation.depth == pytest.approx(2.0, abs=1e-6)
+    theta = math.radians(10.0)
+    pitched = SensorEstimator(initial_attitude=(0.0, theta, 0.0))
+    acc = (G * math.sin(theta), 0.0, -G * math.cos(theta))   # -R^T g, nose up
+    assert pitched.update(sensor_message(0, acc=acc, pressure_hpa=(ATM_PA + RHO * G * port_depth) / 100.0))
+    assert pitched.observation.pitch == pytest.approx(theta, abs=1e-9)
+    expected = port_depth + 0.5 * math.sin(theta) + 0.0915 * math.cos(theta)
+    assert pitched.observation.depth == pytest.approx(expected, abs=1e-6)
     assert est.observation.pitch == pytest.approx(0.0, abs=1e-9)
     assert est.observation.yaw == pytest.approx(0.0, abs=1e-9)
 
@@ -308,7 +317,7 @@ def test_restarted_stream_is_followed():
         est.update(sensor_message(k * 20_000, pressure_hpa=1200.0))
     assert est.rejected == 1
     assert est.observation.time_usec == 2 * 20_000
-    assert est.observation.depth == pytest.approx((120000.0 - ATM_PA) / (RHO * G) + 0.125, abs=1e-6)
+    assert est.observation.depth == pytest.approx((120000.0 - ATM_PA) / (RHO * G) + 0.0915, abs=1e-6)
 
 
 def test_deterministic_and_state_restores(dive):

@@ -203,7 +203,8 @@ def test_fresh_lockstep_run_with_mid_run_changes_replays(tmp_path):
     assert sitl.ok, sitl.summary()
     assert autopilot.compared == 401   # frames at t = 0 .. 8 s
     # The recorded change is what replay applied: with the PARAM_SET rewritten to keep the old speed, the
-    # outputs agree up to the step the change took effect and differ from there, in the propeller.
+    # outputs agree up to the step the change took effect and differ from there, the propeller first
+    # (the sensor estimator's speed prior follows SPD_CRUISE too, so the stern planes may follow).
     def keep_speed(topic, i, raw):
         if topic == "/gcs/in/PARAM_SET" and decode_frame(raw).param_id == "SPD_CRUISE":
             return repack(raw, param_value=1.0)
@@ -212,7 +213,8 @@ def test_fresh_lockstep_run_with_mid_run_changes_replays(tmp_path):
     kept = replay_autopilot(rewrite_log(Path(logs["autopilot"]), tmp_path / "kept.mcap", frame=keep_speed))
     assert not kept.ok
     assert kept.first_mismatch.time_usec >= 1_000_000
-    assert kept.max_difference_field == "controls[2]"
+    recorded, replayed = (kept.first_mismatch.fields["controls"][k] for k in ("recorded", "replayed"))
+    assert recorded[:2] == replayed[:2] and recorded[2] != replayed[2]
 
 
 def test_crashed_log_replays_up_to_its_torn_tail(tmp_path):

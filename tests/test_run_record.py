@@ -2,10 +2,12 @@
 recording (the recorder turns values into strings), the golden logs' records byte for byte, and bad
 records refused by name."""
 import dataclasses
+import json
 import shutil
 
 import pytest
 
+from autopilot import estimators
 from autopilot.params import make_param_table
 from autopilot.run_record import AutopilotRunRecord
 from taipan.golden import CONTROLLERS, golden_logs, realtime_golden_log
@@ -30,6 +32,23 @@ def test_autopilot_record_round_trips_through_a_recording(tmp_path):
     assert back == record and back.mode == "realtime"
     without = dataclasses.replace(record, controller=None)
     assert AutopilotRunRecord.from_metadata(recorded(tmp_path, without.to_metadata())) == without
+
+
+def test_the_estimator_and_its_parameters_round_trip_and_rebuild_the_same_filter(tmp_path):
+    values = {**make_param_table().values(), "SPD_CRUISE": 1.3}
+    built = estimators.build("sensors", values)
+    assert built.cruise_speed == 1.3    # the prior is the autopilot's speed setting
+    record = AutopilotRunRecord(rate_hz=50.0, lockstep=True, depth_setpoint=2.0, start_when_armed=True,
+                                controller="smc", params=values, estimator="sensors",
+                                estimator_params=estimators.params_of(built))
+    back = AutopilotRunRecord.from_metadata(recorded(tmp_path, record.to_metadata()))
+    assert back == record
+    again = estimators.build(back.estimator, params=back.estimator_params)
+    assert again.params() == built.params()
+    truth = dataclasses.replace(record, estimator="truth", estimator_params={})
+    metadata = recorded(tmp_path, truth.to_metadata())
+    assert "estimator_params" not in metadata["taipan.run"]
+    assert AutopilotRunRecord.from_metadata(metadata) == truth
 
 
 def test_sitl_record_round_trips_and_names_a_shipped_vehicle(tmp_path):
@@ -60,6 +79,9 @@ def test_golden_records_are_rewritten_byte_for_byte(log, tmp_path):
     kind = SitlRunRecord if metadata["taipan.run"]["process"] == "taipan-sitl" else AutopilotRunRecord
     again = recorded(tmp_path, kind.from_metadata(metadata).to_metadata())
     for section, values in again.items():
+        if section == "taipan.run" and kind is AutopilotRunRecord:
+            # These logs predate the estimator choice: read as the truth, and now written so.
+            assert "estimator" not in metadata[section] and values.pop("estimator") == "truth"
         if section != "taipan.recording":
             assert values == metadata[section], section
 
@@ -78,6 +100,12 @@ def test_bad_records_are_refused_by_name():
     refused("run mode 'fast'", **{"taipan.run": {**run, "mode": "fast"}})
     refused("not an autopilot log", **{"taipan.run": {**run, "process": "taipan-sitl"}})
     refused("SMC_PHI", **{"taipan.params": {**metadata["taipan.params"], "SMC_PHI": "NaN"}})
+    refused("'estimator': 'kalman'", **{"taipan.run": {**run, "estimator": "kalman"}})
+    refused("estimator_params", **{"taipan.run": {**run, "estimator": "sensors", "estimator_params": "[1]"}})
+    with pytest.raises(ValueError, match="parameters refused"):
+        estimators.build("sensors", params=json.loads('{"lever": [0, 0, 0]}'))
+    with pytest.raises(ValueError, match="no parameters"):
+        estimators.build("truth", params={"kp_acc": 1.0})
     sitl = read_metadata(golden_logs("smc")["sitl"])
     vehicle = dict(sitl["taipan.vehicle"])
     with pytest.raises(ValueError, match="missing"):

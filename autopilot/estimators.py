@@ -1,0 +1,50 @@
+"""The autopilot's estimator choice (`taipan-autopilot --estimator`), by name, built from the parameter
+table and rebuilt from a run record: the one place that knows both estimators.
+
+- ``sensors`` (the default): `autopilot.navigation.SensorEstimator` on HIL_SENSOR and the DVL, what a
+  vehicle has; its cruise-speed prior is the autopilot's SPD_CRUISE.
+- ``truth``: `autopilot.estimator.GroundTruthEstimator` on the simulator's truth ODOMETRY, as the paper
+  (OCEANS 2003) observes the state; the paper scenario and the golden logs use it.
+"""
+from __future__ import annotations
+
+from typing import Mapping
+
+from autopilot.estimator import GroundTruthEstimator
+from autopilot.navigation import SensorEstimator
+
+NAMES = ("sensors", "truth")
+DEFAULT = "sensors"
+LEGACY = "truth"   # what a log written before the choice existed ran
+
+
+def build(name: str, table_values: Mapping[str, float] | None = None, params: Mapping | None = None):
+    """The estimator `name`; `params` (a run record's) rebuild it exactly, else the defaults with the
+    cruise speed from `table_values["SPD_CRUISE"]`. ValueError on an unknown name or a refused value."""
+    if name == "truth":
+        if params:
+            raise ValueError(f"estimator 'truth' takes no parameters, got {sorted(params)}")
+        return GroundTruthEstimator()
+    if name == "sensors":
+        if params is not None:
+            try:
+                return SensorEstimator(**params)
+            except TypeError as exc:   # an unknown keyword: a record this autopilot cannot rebuild
+                raise ValueError(f"estimator 'sensors' parameters refused: {exc}") from None
+        if table_values is not None and "SPD_CRUISE" in table_values:
+            return SensorEstimator(cruise_speed=table_values["SPD_CRUISE"])
+        return SensorEstimator()
+    raise ValueError(f"unknown estimator {name!r} (expected one of {', '.join(NAMES)})")
+
+
+def name_of(estimator) -> str:
+    if isinstance(estimator, SensorEstimator):
+        return "sensors"
+    if isinstance(estimator, GroundTruthEstimator):
+        return "truth"
+    raise ValueError(f"not one of the autopilot's estimators: {type(estimator).__name__}")
+
+
+def params_of(estimator) -> dict:
+    """What rebuilds it (`build(name, params=...)`): {} for truth."""
+    return estimator.params() if isinstance(estimator, SensorEstimator) else {}
