@@ -44,10 +44,10 @@ NEUTRAL = Command()   # fins centred, propeller stopped
 PILOT_TIMEOUT_US = USEC  # real time: pilot input older than this is no input (ArduSub's failsafe: 1-3 s)
 AXIS_UNUSED = 32767      # MANUAL_CONTROL: INT16_MAX = axis not provided
 # A sim-link time_usec must lie in [0, MAX_TIME_US): 2^53 us (285 years) keeps it exact as a float and its
-# nanoseconds within the recorder's int64 (2^63 ns is 292 years). In lockstep a HIL_SENSOR may also not
-# run more than MAX_JUMP_US ahead of the last accepted one (a frame is 1-100 ms of simulation; a jump of
-# seconds is a forged or corrupt frame, which would otherwise end the run: every real frame after it
-# would be "older" and ignored), unless it is a restart at 0.
+# nanoseconds within the recorder's int64 (2^63 ns is 292 years). Nor may it run more than MAX_JUMP_US
+# ahead of the last accepted HIL_SENSOR, unless it is a restart at 0: a frame is 1-100 ms of simulation,
+# so a jump of seconds is a forged or corrupt frame, which would otherwise end the run (every real frame
+# after it would be "older" and ignored). A SITL whose clock really jumps must restart at 0.
 MAX_TIME_US = 1 << 53
 MAX_JUMP_US = 10 * USEC
 
@@ -194,7 +194,7 @@ class AutopilotCore:
         if not 0 <= t < MAX_TIME_US:
             return False
         last = self.sensor_time_us
-        return not self.lockstep or last is None or t == 0 or t - last <= MAX_JUMP_US
+        return last is None or t == 0 or t - last <= MAX_JUMP_US
 
     def _sim_heartbeat(self) -> list:
         """1 Hz on the autopilot's clock: the SITL hears its autopilot even when it is disarmed."""

@@ -3,6 +3,7 @@
 The ground station here is a bare MAVLink endpoint the test drives message by message (the
 `groundstation` library has its own tests). Trajectories are read back from the processes' MCAP logs.
 """
+import json
 import math
 import signal
 import socket
@@ -100,7 +101,8 @@ def finish(sitl, ap):
 
 
 def test_lockstep_closed_loop_reaches_the_setpoint(pair):
-    sitl, ap, gcs = pair(["--duration", "30"], ["--controller", "supertwisting"])
+    # The paper's observation (the truth): the accuracy asked below is the control law's.
+    sitl, ap, gcs = pair(["--duration", "30"], ["--controller", "supertwisting", "--estimator", "truth"])
     log = ap.read_tag("LOG")
     gcs.dive(2.0)
     finish(sitl, ap)
@@ -115,7 +117,7 @@ def test_lockstep_closed_loop_reaches_the_setpoint(pair):
 
 @pytest.mark.parametrize("rate", [10, 500])
 def test_closed_loop_at_the_ends_of_the_rate_range(pair, rate):
-    sitl, ap, gcs = pair(["--duration", "2", "--rate", str(rate)], ["--rate", str(rate)])
+    sitl, ap, gcs = pair(["--duration", "2", "--rate", str(rate)], ["--rate", str(rate), "--estimator", "truth"])
     log = ap.read_tag("LOG")
     gcs.dive(2.0)
     finish(sitl, ap)
@@ -317,7 +319,7 @@ def test_a_signal_right_after_the_port_line_stops_it_cleanly(tmp_path, sig):
 @pytest.mark.parametrize("flags, message", [
     (["--param", "NO_SUCH=1"], "unknown parameter"), (["--param", "SMC_PHI=0"], "SMC_PHI"),
     (["--rate", "5000"], "--rate"), (["--gcs-target", "nowhere"], "HOST:PORT"),
-    (["--rt-priority", "100"], "--rt-priority"),
+    (["--rt-priority", "100"], "--rt-priority"), (["--estimator", "kalman"], "--estimator"),
 ])
 def test_bad_command_line_exits_2_with_the_reason(tmp_path, flags, message):
     proc = ManagedProcess("taipan-autopilot", [sys.executable, "-m", "autopilot", "--no-log", *flags],
@@ -338,3 +340,54 @@ def test_list_params_prints_every_name_with_its_source():
     rows = {line.split()[0]: line for line in lines[1:]}
     assert {"CTRL_TYPE", "DEPTH_MAX", "SMC_ETA", "ST_W", "HDG_KP", "RPM_CRUISE"} <= set(rows)
     assert all("[" in row and row.rstrip().endswith("]") for row in rows.values())  # every row has a source
+
+
+def frame(t_us, depth=0.0):
+    """A level vehicle at rest: a HIL_SENSOR with every sensor updated (docs/mavlink.md "Sim link")."""
+    return mavlink.MAVLink_hil_sensor_message(t_us, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.239, 0.006, 0.399,
+                                              1013.25 + 1025.0 * 9.80665 * depth / 100.0, 0.0, -depth, 15.0,
+                                              0x1BFF, 0)
+
+
+@pytest.mark.parametrize("realtime", [False, True])
+def test_absurd_frame_times_are_refused_and_counted_and_the_autopilot_keeps_answering(tmp_path, realtime):
+    """time_usec 11 s ahead, 2^50, 2^63, 2^64 - 1: refused, the clock and the log untouched; the next
+    real frame is answered as if they had not come."""
+    sim = MavlinkUdpLink("sim", bind=("127.0.0.1", 0), source_system=1, source_component=1)
+    ap, gcs_port = start_autopilot(tmp_path, sim.port, *(["--realtime"] if realtime else []))
+    try:
+        log = ap.read_tag("LOG")
+        deadline = time.monotonic() + 10.0
+        while sim.remote is None and time.monotonic() < deadline:   # its heartbeat tells us where it is
+            sim.poll(0.05)
+        gcs = Gcs(gcs_port)
+        assert gcs.param_set("SMC_ETA", 1.0).param_value == 1.0   # a GCS that talks gets the warnings
+        absurd = [11_020_000, 1 << 50, 1 << 63, (1 << 64) - 1]
+        for t in [0, 20_000, *absurd, 40_000]:
+            sim.send(frame(t))
+            time.sleep(0.02)
+        answers = []
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and (answers[-1:] != [40_000] if realtime else len(answers) < 3):
+            answers += [m.time_usec for m in sim.poll(0.05) if m.get_type() == "HIL_ACTUATOR_CONTROLS"]
+        # Still answering on both links after them.
+        assert gcs.param_set("SMC_ETA", 2.0).param_value == 2.0
+        assert ap.proc.poll() is None
+        if realtime:   # ticked on the wall clock, stamped with the last accepted frame's time
+            assert answers and set(answers) <= {0, 20_000, 40_000} and answers[-1] == 40_000
+        else:
+            assert answers == [0, 20_000, 40_000]
+        assert ap.stop() == 0
+    finally:
+        ap.stop()
+        sim.close()
+    lines = []
+    while not ap.stdout_lines.empty():
+        lines.append(ap.stdout_lines.get())
+    stats = json.loads(next(line for line in lines if line.startswith("STATS "))[6:])
+    assert stats["refused_frames"] == len(absurd) and stats["internal_errors"] == 0
+    refused = [r.data["text"] for r in reader.iter_records(log, ["/gcs/out/STATUSTEXT"])]
+    assert any("refused: time_usec 11020000" in text for text in refused)
+    stamps = [r.publish_time for r in reader.iter_records(log, ["/sim/in/HIL_SENSOR"])]
+    if not realtime:   # the recorder's clock (sim time in lockstep) followed the accepted frames only
+        assert len(stamps) == 3 + len(absurd) and max(stamps) <= 40_000 * 1000
