@@ -58,6 +58,8 @@ def build_report(trajectories: list[Trajectory]) -> dict:
         order = pd_gain_order(tr)
         if order:
             run["pd_gains"] = order
+        if "estimation_error" in tr.meta:   # a real-process run: what its estimator got wrong
+            run["estimation_error"] = tr.meta["estimation_error"]
         runs.append(run)
         by_case.setdefault((tr.scenario, tr.mode), {})[PRINTED_PD_KEY if order == "printed" else tr.controller] = m
     claims = []

@@ -13,6 +13,7 @@ from dataclasses import asdict
 from datetime import datetime, timezone
 from pathlib import Path
 
+from taipan.run_logs import LogError, estimation_error, estimation_table
 from taipan_link.reader import NotARecording, iter_records, recover, summarize
 
 # Which end a standard message is read from when a file has both (e.g. one process recording both
@@ -75,9 +76,12 @@ def run_info(args) -> int:
 
 def _info(args) -> int:
     summary = summarize(args.file)
+    estimation = _estimation(summary)
     if args.json:
         document = asdict(summary)
         document["duration_s"] = summary.duration_s
+        if estimation is not None:
+            document["estimation_error"] = estimation
         print(json.dumps(document, indent=2))
         return 0
     if summary.complete:
@@ -101,7 +105,22 @@ def _info(args) -> int:
         print(f"  metadata {name}")
         for key, value in values.items():
             print(f"    {key} = {value}")
+    if isinstance(estimation, dict):
+        print("  " + estimation_table(estimation).replace("\n", "\n  "))
+    elif estimation is not None:
+        print(f"  estimation error unavailable: {estimation}")
     return 0
+
+
+def _estimation(summary):
+    """An autopilot log's estimation error (`taipan.run_logs.estimation_error`), the reason it has none as
+    a string, or None for another process's log."""
+    if summary.metadata.get("taipan.run", {}).get("process") != "taipan-autopilot":
+        return None
+    try:
+        return estimation_error(summary.path)
+    except LogError as exc:
+        return str(exc)
 
 
 # -- plot ------------------------------------------------------------------------------------------

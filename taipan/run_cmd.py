@@ -16,6 +16,7 @@ from taipan.metrics import metrics_table, step_metrics
 from taipan.param_args import parse_params
 from taipan.processes import LaunchError
 from taipan.progress import Progress
+from taipan.run_logs import estimation_table
 from taipan.runs import RunConfig, run_sitl, start_processes
 from taipan_sitl.vehicle import DEFAULT_VEHICLE
 
@@ -54,6 +55,7 @@ def run_command(args) -> int:
         "wall_time_s": result.wall_time_s, "processes": result.pids, "logs": result.logs,
         "reports": result.reports,
         "realtime": cfg.realtime, "rate_hz": cfg.rate_hz, "depth_setpoint": cfg.depth_m,
+        "estimator": cfg.estimator, "estimation_error": result.trajectory.meta["estimation_error"],
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -62,6 +64,7 @@ def run_command(args) -> int:
         print(f"final depth {report['final_depth']:.3f} m after {result.sim_time_s:.2f} s simulated "
               f"in {result.wall_time_s:.2f} s wall; pids sitl {result.pids['sitl']} autopilot "
               f"{result.pids['autopilot']}")
+        print(estimation_table(report["estimation_error"]))
         for name, path in result.logs.items():
             print(f"log {name}: {path}")
     return 0

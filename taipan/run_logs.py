@@ -3,8 +3,9 @@ compares), read back from its logs.
 
 The rows come from the autopilot's MCAP log, one row per sim-link frame (full rate,
 stamped with simulation time), holding what the autopilot saw and did:
-- the state it observed: its own estimator (`autopilot.estimator.GroundTruthEstimator`) fed with the
-  recorded ODOMETRY frames, so z, theta, q, w, u are exactly its float32 inputs;
+- the vehicle's state: the simulator's truth ODOMETRY (frame_id MAV_FRAME_LOCAL_NED) as the autopilot
+  received it, read by `autopilot.estimator.GroundTruthEstimator`, so z, theta, q, w, u are its float32
+  values (with `--estimator truth` exactly what the control law observed);
 - the command it answered with: HIL_ACTUATOR_CONTROLS `controls[0]` x FIN_MAX_DEG (as sent, so clipped
   at the fin limit when FIN_LIMIT is on, where the in-process record keeps the law's unclipped value);
 - sigma, u and z_ref: its NAMED_VALUE_FLOAT telemetry, which the launcher requests at every control tick
@@ -15,6 +16,11 @@ message, so in lockstep it is recovered by replaying the simulator (`taipan_sitl
 vehicle as recorded in the SITL's log) on the commands it received; the replay must reproduce the recorded
 depth to float32 precision, or the log is refused. In real time the frames and the commands are not in
 lockstep, so no replay is possible: delta_s is then the commanded angle (meta["delta_s_source"] says so).
+
+What the control law observed is the estimate of the estimator the autopilot's run record names:
+`estimation_error` replays the autopilot (`taipan.replay_autopilot`, so the estimator is the recorded
+one with its recorded parameters, fed exactly what the autopilot fed it) and compares the estimate with
+the truth at every frame.
 """
 from __future__ import annotations
 
@@ -22,8 +28,13 @@ from pathlib import Path
 
 import numpy as np
 
+from autopilot.core import SIM
 from autopilot.estimator import GroundTruthEstimator
 from autopilot.run_record import AutopilotRunRecord
+from taipan.replay_autopilot import ANSWERS, INPUT_LINKS
+from taipan.replay_log import decoded, read_frames
+from taipan.replay_report import ReplayError
+from taipan.replay_restore import restore_autopilot
 from taipan.trajectory import Trajectory
 from taipan_link import iter_records, read_metadata
 from taipan_link.schema import decode_frame
@@ -58,7 +69,7 @@ def read_autopilot_log(path: str | Path) -> dict:
         raise LogError(f"{path}: {exc}") from exc
     params = {name: float(value) for name, value in run.params.items()}
     lockstep = run.lockstep
-    estimator = GroundTruthEstimator()
+    truth = GroundTruthEstimator()   # the LOCAL_NED ODOMETRY only: the DVL's is in BODY_FRD
     rows: list[tuple] = []
     frame = None   # (t_us, z, theta, q, w, u) of the frame being answered
     latest: dict = {}
@@ -74,12 +85,12 @@ def read_autopilot_log(path: str | Path) -> dict:
     for record in iter_records(path, SIM_TOPICS):
         data = record.data
         if record.msg_name == "ODOMETRY":
-            estimator.update(decode_frame(data["_raw"]))
+            truth.update(decode_frame(data["_raw"]))
         elif record.msg_name == "HIL_SENSOR":
             if frame is not None and data["time_usec"] == frame[0]:
                 continue  # the SITL re-sent a frame: the autopilot answered it again, identically
             close_frame()
-            obs = estimator.observation
+            obs = truth.observation
             frame = None if obs is None else (data["time_usec"], obs.depth, obs.pitch, obs.q, obs.w, obs.u)
         elif record.msg_name == "HIL_ACTUATOR_CONTROLS":
             latest.update(controls=data["controls"][:3], answered=data["time_usec"],
@@ -99,7 +110,73 @@ def read_autopilot_log(path: str | Path) -> dict:
     columns["delta_s_cmd"] = columns["stern"] * np.radians(columns.pop("fin_max_deg"))
     columns["params"] = params
     columns["rate_hz"] = run.rate_hz
+    columns["estimator"] = run.estimator
     return columns
+
+
+ESTIMATED = ("depth", "pitch", "w", "q")   # the controllers' state (docs/estimator.md), SI units
+
+
+def estimation_error(autopilot_log: str | Path) -> dict:
+    """The autopilot's estimate minus the simulator's truth at each frame it acted on: {"estimator": name,
+    "frames": n, "depth" | "pitch" | "w" | "q": {"rms", "max" (largest |error|), "mean"}} in m, rad, m/s,
+    rad/s. Frames before the estimate exists are left out (counted in "frames_without_estimate").
+
+    The estimate is the autopilot's own, replayed from its log: its core rebuilt from the run record and
+    fed every recorded input in order (parameter changes included, ticked at the recorded ticks in real
+    time), as `taipan replay` does; the truth is its truth ODOMETRY of the same frame."""
+    path = Path(autopilot_log)
+    try:
+        record = AutopilotRunRecord.from_metadata(read_metadata(path))
+        core = restore_autopilot(record)
+    except (ValueError, ReplayError) as exc:
+        raise LogError(f"{path}: {exc}") from exc
+    core.gcs_telemetry = False
+    truth = GroundTruthEstimator()
+    errors, missing, last_t = [], 0, None
+    try:
+        for topic, _, publish_time, raw in read_frames(path, frozenset(INPUT_LINKS) | {ANSWERS}):
+            if topic == ANSWERS:
+                if not core.lockstep:
+                    core.tick(publish_time // 1000)
+                continue
+            msg = decoded(raw)
+            if topic == f"/{SIM}/in/ODOMETRY":
+                truth.update(msg)
+            try:
+                core.handle_message(INPUT_LINKS[topic], msg)
+            except Exception:  # noqa: BLE001 - as the process: a message that raises is dropped
+                continue
+            if topic != f"/{SIM}/in/HIL_SENSOR" or msg.time_usec == last_t:
+                continue
+            last_t = msg.time_usec
+            est, tru = core.estimator.observation, truth.observation
+            if est is None or tru is None or tru.time_usec != msg.time_usec:
+                missing += 1
+                continue
+            errors.append((est.depth - tru.depth, est.pitch - tru.pitch, est.w - tru.w, est.q - tru.q))
+    except ReplayError as exc:
+        raise LogError(str(exc)) from exc
+    out = {"estimator": record.estimator, "frames": len(errors), "frames_without_estimate": missing}
+    if errors:
+        table = np.array(errors)
+        for i, name in enumerate(ESTIMATED):
+            e = table[:, i]
+            out[name] = {"rms": float(np.sqrt(np.mean(e * e))), "max": float(np.max(np.abs(e))),
+                         "mean": float(np.mean(e))}
+    return out
+
+
+def estimation_table(err: dict) -> str:
+    """`estimation_error`'s result as a few lines for a terminal (depth in cm, angles in degrees)."""
+    lines = [f"estimation error ({err['estimator']} estimator, estimate - truth over {err['frames']} frames):"]
+    for name, scale, unit in (("depth", 100.0, "cm"), ("pitch", 180.0 / np.pi, "deg"), ("w", 1000.0, "mm/s"),
+                              ("q", 180.0 / np.pi, "deg/s")):
+        if name in err:
+            e = err[name]
+            lines.append(f"  {name:<5} rms {e['rms'] * scale:8.3f}  max {e['max'] * scale:8.3f}  "
+                         f"mean {e['mean'] * scale:8.3f} {unit}")
+    return "\n".join(lines)
 
 
 def replay_fins(sitl_log: str | Path, run: SitlRunRecord, controls_by_frame: np.ndarray,
@@ -138,7 +215,8 @@ def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, contro
     except ValueError as exc:
         raise LogError(f"{sitl_log}: {exc}") from exc
     paper = sitl_run.paper
-    meta = {"rate_hz": float(cols.pop("rate_hz")), "params": params,
+    meta = {"rate_hz": float(cols.pop("rate_hz")), "params": params, "estimator": cols.pop("estimator"),
+            "estimation_error": estimation_error(autopilot_log),
             "fin_max_deg": None if paper else params["FIN_MAX_DEG"],
             "logs": {"autopilot": str(autopilot_log), "sitl": str(sitl_log)}}
     if not sitl_run.lockstep:

@@ -14,9 +14,15 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot import estimators
 from autopilot.core import ALT_HOLD, COMPONENT_ID, GCS, SIM, SYSTEM_ID, AutopilotCore
+from autopilot.estimator import GroundTruthEstimator
 from autopilot.params import make_param_table
-from taipan.runs import vehicle_params
+from autopilot.run_record import AutopilotRunRecord
+from taipan.replay_autopilot import replay_autopilot
+from taipan.run_logs import estimation_error
+from taipan.runs import RunConfig, run_sitl, vehicle_params
+from taipan_link import iter_records, read_metadata
 from taipan_link.identity import message_identity
+from taipan_link.schema import decode_frame
 from taipan_sitl import model as mdl
 from taipan_sitl.process import command_from_controls, frame_messages, rotation_body_to_ned
 from taipan_sitl.sensors import SensorSuite, load_sensors
@@ -208,3 +214,40 @@ def test_a_restart_at_zero_restarts_the_sensor_estimator():
         fresh.handle_message(SIM, sensor_msg(k * 20_000, depth=1.0))
     assert core.estimator.observation == fresh.estimator.observation
     assert core.estimator.observation.depth == pytest.approx(1.0 + 0.0915, abs=1e-3)
+
+
+@pytest.fixture(scope="module")
+def process_runs(tmp_path_factory):
+    """Two short lockstep runs through the real processes, one per estimator."""
+    logs = str(tmp_path_factory.mktemp("logs"))
+    return {name: run_sitl(RunConfig(duration_s=3.0, log_dir=logs, estimator=name, echo_stderr=False))
+            for name in ("sensors", "truth")}
+
+
+def test_a_process_run_records_its_estimator_replays_bit_exact_and_reports_its_error(process_runs):
+    for name, result in process_runs.items():
+        log = result.logs["autopilot"]
+        record = AutopilotRunRecord.from_metadata(read_metadata(log))
+        assert record.estimator == name and bool(record.estimator_params) == (name == "sensors")
+        report = replay_autopilot(log)
+        assert report.ok and report.compared == 151, report.summary()
+        err = result.trajectory.meta["estimation_error"]
+        assert result.trajectory.meta["estimator"] == name and err["estimator"] == name
+        assert err["frames"] == 151 and err["frames_without_estimate"] == 0
+        if name == "truth":   # it observes the truth: no error at all
+            assert all(err[k] == {"rms": 0.0, "max": 0.0, "mean": 0.0} for k in ("depth", "pitch", "w", "q"))
+            continue
+        # The replayed core's estimate is the recorded estimator's, fed the recorded sim inputs in order.
+        est = estimators.build(name, params=record.estimator_params)
+        truth = GroundTruthEstimator()
+        depth_errors = []
+        for r in iter_records(log, ["/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR"]):
+            msg = decode_frame(r.data["_raw"])
+            truth.update(msg)
+            if est.update(msg):
+                depth_errors.append(est.observation.depth - truth.observation.depth)
+        depth_errors = np.array(depth_errors)
+        assert err["depth"]["rms"] == pytest.approx(rms(depth_errors), rel=1e-12)
+        assert err["depth"]["max"] == pytest.approx(np.max(np.abs(depth_errors)), rel=1e-12)
+        assert 0.0 < err["depth"]["rms"] <= err["depth"]["max"] < 0.2
+        assert estimation_error(log) == err

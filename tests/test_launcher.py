@@ -79,13 +79,15 @@ def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_
     from taipan.cli import main  # the command's code in this process; SITL and autopilot are processes
 
     duration = DURATION_S[controller]
+    # The truth estimator: the run is compared with the in-process runner, which observes the truth.
     code = main(["run", "--controller", controller, "--depth", "2", "--duration", f"{duration:g}",
-                 "--log-dir", str(tmp_path), "--json"])
+                 "--log-dir", str(tmp_path), "--estimator", "truth", "--json"])
     out = capsys.readouterr()
     assert code == 0, out.err
     report = json.loads(out.out)
     assert {"controller", "metrics", "final_depth", "sim_time_s", "wall_time_s", "processes",
-            "logs"} <= set(report)
+            "logs", "estimator", "estimation_error"} <= set(report)
+    assert report["estimator"] == "truth" and report["estimation_error"]["depth"]["max"] == 0.0
     assert report["controller"] == controller
     assert report["sim_time_s"] == duration
     assert abs(report["final_depth"] - 2.0) < REACH_M
@@ -107,7 +109,9 @@ def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_
 
 
 def _run(tmp_path, controller="smc", duration=12.0, **kw):
-    cfg = RunConfig(controller=controller, duration_s=duration, log_dir=str(tmp_path), echo_stderr=False)
+    # The truth estimator: these runs are compared with the in-process runner, which observes the truth.
+    cfg = RunConfig(controller=controller, duration_s=duration, log_dir=str(tmp_path), estimator="truth",
+                    echo_stderr=False)
     return run_sitl(cfg, **kw)
 
 
