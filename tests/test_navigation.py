@@ -29,17 +29,19 @@ NAN21 = [math.nan] * 21
 
 class Sensors:
     """Seeded sensor models at their own rates: IMU every frame, mag 25 Hz, pressure 10 Hz, DVL 5 Hz with
-    10 % dropouts. Noise: the top of each figure's range (autopilot/navigation.py), sampled at the rate
-    as density * sqrt(rate); constant gyro and accelerometer biases for the filters to find."""
+    10 % dropouts. Noise: the simulator's default suite (taipan_sitl/sensors/default.toml, what the
+    estimator's defaults assume), white noise sampled at the rate as density * sqrt(rate); the pressure
+    rounded to its 0.1 mbar output step; constant gyro and accelerometer biases for the filters to find
+    (the pressure offset, which no filter can find, is left out)."""
 
     def __init__(self, seed: int, gyro_bias=(0.002, -0.003, 0.0015), accel_bias=(0.01, -0.005, 0.02),
                  dvl: bool = True):
         self.dvl = dvl
         self.rng = np.random.default_rng(seed)
         self.gyro_sigma = math.radians(0.014) * math.sqrt(RATE_HZ)
-        self.accel_sigma = 230e-6 * G * math.sqrt(RATE_HZ)
-        self.mag_sigma = 0.003          # 0.3 uT
-        self.pressure_sigma_hpa = 1.0   # 1 mbar
+        self.accel_sigma = 175e-6 * G * math.sqrt(RATE_HZ)
+        self.mag_sigma = 0.003          # 0.3 uT: 20 times the RM3100's, a margin for soft iron
+        self.pressure_sigma_hpa = 0.2   # 0.2 mbar, the MS5837-30BA's
         self.gyro_bias, self.accel_bias = np.array(gyro_bias), np.array(accel_bias)
         self.last = None
 
@@ -62,6 +64,7 @@ class Sensors:
         if k % 5 == 0:
             port_depth = state[mdl.POS_D] + (rot @ LEVER)[2]
             pressure = (ATM_PA + RHO * G * port_depth) / 100.0 + rng.normal(0.0, self.pressure_sigma_hpa)
+            pressure = round(pressure * 10.0) / 10.0
             bits |= 0x200
         self.last = (acc, gyr, mag, pressure)
         out = []
@@ -69,7 +72,7 @@ class Sensors:
             if rng.random() < 0.1:
                 v, quality = [math.nan] * 3, -1
             else:
-                sigma = 0.001 + 0.01 * float(np.linalg.norm(vel))
+                sigma = math.hypot(0.001, 0.01 * float(np.linalg.norm(vel)))
                 v, quality = list(vel + rng.normal(0.0, sigma, 3)), 90
             out.append(mavlink.MAVLink_odometry_message(
                 t, mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_BODY_FRD, math.nan, math.nan, math.nan,
