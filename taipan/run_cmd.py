@@ -82,7 +82,8 @@ def _raise_terminate(signum, frame):
 
 def up_command(args) -> int:
     """Keep both processes running for an interactive ground station until interrupted."""
-    cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir)
+    cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
+                    estimator=args.estimator)
     target = f"127.0.0.1:{args.gcs_port}"
     # Both signals explicitly: a shell starts background jobs with SIGINT ignored, and Python then never
     # raises KeyboardInterrupt, so `kill -INT` would not stop us.
@@ -126,8 +127,6 @@ def register(subparsers) -> None:
     run.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
     _common_options(run)
     run.add_argument("--paper", action="store_true", help="paper mode: ideal, unbounded fins")
-    run.add_argument("--estimator", choices=("sensors", "truth"), default="sensors",
-                     help="the autopilot's --estimator (default sensors; truth = the paper's observation)")
     run.add_argument("--param", action="append", metavar="NAME=VALUE",
                      help="set an autopilot parameter over MAVLink before the start (repeatable)")
     run.add_argument("--timeout", type=float, default=None, metavar="S",
@@ -149,6 +148,9 @@ def register(subparsers) -> None:
 
 def _common_options(parser) -> None:
     parser.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
+    parser.add_argument("--estimator", choices=("sensors", "truth"), default="sensors",
+                        help="the autopilot's --estimator (default sensors; truth = the paper's observation, "
+                        "and the only one with a geodetic position for a GCS map)")
     parser.add_argument("--rate", type=float, default=50.0, help="control rate, Hz (default 50)")
     parser.add_argument("--vehicle", default=None,
                         help=f"vehicle file name or path (default: {DEFAULT_VEHICLE}, the paper-calibrated one)")

@@ -161,3 +161,27 @@ def test_output_to_a_reader_that_left_ends_quietly():
     _, err = proc.communicate(timeout=120)
     assert proc.returncode == 141, err.decode()
     assert b"Traceback" not in err and b"Exception ignored" not in err
+
+
+def test_info_of_an_autopilot_log_adds_its_estimation_error(capsys):
+    """A recorded autopilot's estimate against the truth it received: the golden runs observed the
+    truth, so exactly 0 on each of their frames; a SITL log has no estimate, a log without a usable run
+    record says why."""
+    from taipan.golden import golden_logs
+    logs = golden_logs("smc")
+    assert main(["log", "info", str(logs["autopilot"]), "--json"]) == 0
+    err = json.loads(capsys.readouterr().out)["estimation_error"]
+    assert err["estimator"] == "truth" and err["frames"] == 1001 and err["frames_without_estimate"] == 0
+    assert all(err[k] == {"rms": 0.0, "max": 0.0, "mean": 0.0} for k in ("depth", "pitch", "w", "q"))
+    assert main(["log", "info", str(logs["autopilot"])]) == 0
+    assert "estimation error (truth estimator, estimate - truth over 1001 frames)" in capsys.readouterr().out
+    assert main(["log", "info", str(logs["sitl"]), "--json"]) == 0
+    assert "estimation_error" not in json.loads(capsys.readouterr().out)
+
+
+def test_info_says_why_an_autopilot_log_has_no_estimation_error(tmp_path, capsys):
+    path = tmp_path / "norecord.mcap"
+    with McapRecorder(path, {"taipan.run": {"process": "taipan-autopilot", "mode": "lockstep"}}):
+        pass
+    assert main(["log", "info", str(path)]) == 0
+    assert "estimation error unavailable" in capsys.readouterr().out

@@ -135,8 +135,10 @@ def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(t
 
     ComponentType, Configuration, Mavsdk, Action, MavlinkDirect, MavlinkMessage, Param, Telemetry = _mavsdk()
     port = free_udp_port()
+    # MAVSDK's position (GLOBAL_POSITION_INT) needs a geodetic position: only the truth estimator has one
+    # (the sensor estimator dead-reckons from (0, 0), with no GNSS under water).
     up = subprocess.Popen([sys.executable, "-m", "taipan", "up", "--realtime", "--gcs-port", str(port),
-                           "--log-dir", str(tmp_path)],
+                           "--estimator", "truth", "--log-dir", str(tmp_path)],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
