@@ -155,7 +155,8 @@ def main(argv: list[str] | None = None) -> int:
 def stats(process: AutopilotProcess) -> dict:
     core = process.core
     out = {"sim_time_s": core.clock_us / 1e6, "control_ticks": core.tick_count, "bad_datagrams": core.link_errors,
-           "refused_frames": core.frames_refused, "internal_errors": process.internal_errors, "mode": "lockstep" if core.lockstep else "realtime"}
+           "refused_frames": core.frames_refused, "internal_errors": process.internal_errors,
+           "mode": "lockstep" if core.lockstep else "realtime"}
     if not core.lockstep:
         out["scheduler"] = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                             for k, v in process.scheduler.summary().items()}

@@ -52,7 +52,8 @@ def regenerate(directory: Path = GOLDEN_DIR, controllers=CONTROLLERS, realtime: 
              golden_logs(c, directory)) for c in controllers]
     if realtime:
         jobs.append((RunConfig(controller=REALTIME_CONTROLLER, depth_m=DEPTH_M, duration_s=REALTIME_DURATION_S,
-                               rate_hz=RATE_HZ, realtime=True, estimator="truth"), {"autopilot": realtime_golden_log(directory)}))
+                               rate_hz=RATE_HZ, realtime=True, estimator="truth"),
+                     {"autopilot": realtime_golden_log(directory)}))
     failed = 0
     for cfg, targets in jobs:
         failed += not _run_into(cfg, targets, out)
