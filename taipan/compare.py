@@ -16,11 +16,10 @@ import time
 from pathlib import Path
 
 from taipan import figures
-from autopilot.controllers import PDController
-from autopilot.controllers import INTEGRAL_OF
+from autopilot.controllers import INTEGRAL_OF, PDController
 from taipan.inprocess import DEFAULT_RATE_HZ, make_plant, run_in_process, run_one
 from taipan.metrics import FOUR, TIE_MARGIN, cell, metrics_table, paper_claims, step_metrics
-from taipan.scenarios import MODES, PAPER_CONTROLLERS, SCENARIOS, get_scenario
+from taipan.scenarios import PAPER_CONTROLLERS, SCENARIOS, get_scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
 
@@ -64,6 +63,8 @@ def build_report(trajectories: list[Trajectory]) -> dict:
         order = pd_gain_order(tr)
         if order:
             run["pd_gains"] = order
+        if "estimation_error" in tr.meta:   # a real-process run: what its estimator got wrong
+            run["estimation_error"] = tr.meta["estimation_error"]
         runs.append(run)
         by_case.setdefault((tr.scenario, tr.mode), {})[PRINTED_PD_KEY if order == "printed" else tr.controller] = m
     claims = []

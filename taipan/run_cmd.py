@@ -16,6 +16,7 @@ from taipan.metrics import metrics_table, step_metrics
 from taipan.param_args import parse_params
 from taipan.processes import LaunchError
 from taipan.progress import Progress
+from taipan.run_logs import estimation_table
 from taipan.runs import RunConfig, run_sitl, start_processes
 from taipan_sitl.vehicle import DEFAULT_VEHICLE
 
@@ -27,7 +28,7 @@ def _config_from_args(args) -> RunConfig:
         raise LaunchError(str(exc)) from None
     return RunConfig(controller=args.controller, depth_m=args.depth, duration_s=args.duration,
                      realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
-                     paper=args.paper, params=params, timeout_s=args.timeout,
+                     paper=args.paper, params=params, timeout_s=args.timeout, estimator=args.estimator,
                      scenario="paper" if args.depth == 2.0 else f"step to {args.depth:g} m")
 
 
@@ -54,6 +55,7 @@ def run_command(args) -> int:
         "wall_time_s": result.wall_time_s, "processes": result.pids, "logs": result.logs,
         "reports": result.reports,
         "realtime": cfg.realtime, "rate_hz": cfg.rate_hz, "depth_setpoint": cfg.depth_m,
+        "estimator": cfg.estimator, "estimation_error": result.trajectory.meta["estimation_error"],
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -62,6 +64,7 @@ def run_command(args) -> int:
         print(f"final depth {report['final_depth']:.3f} m after {result.sim_time_s:.2f} s simulated "
               f"in {result.wall_time_s:.2f} s wall; pids sitl {result.pids['sitl']} autopilot "
               f"{result.pids['autopilot']}")
+        print(estimation_table(report["estimation_error"]))
         for name, path in result.logs.items():
             print(f"log {name}: {path}")
     return 0
@@ -79,7 +82,8 @@ def _raise_terminate(signum, frame):
 
 def up_command(args) -> int:
     """Keep both processes running for an interactive ground station until interrupted."""
-    cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir)
+    cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
+                    estimator=args.estimator)
     target = f"127.0.0.1:{args.gcs_port}"
     # Both signals explicitly: a shell starts background jobs with SIGINT ignored, and Python then never
     # raises KeyboardInterrupt, so `kill -INT` would not stop us.
@@ -144,6 +148,9 @@ def register(subparsers) -> None:
 
 def _common_options(parser) -> None:
     parser.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
+    parser.add_argument("--estimator", choices=("sensors", "truth"), default="sensors",
+                        help="the autopilot's --estimator (default sensors; truth = the paper's observation, "
+                        "and the only one with a geodetic position for a GCS map)")
     parser.add_argument("--rate", type=float, default=50.0, help="control rate, Hz (default 50)")
     parser.add_argument("--vehicle", default=None,
                         help=f"vehicle file name or path (default: {DEFAULT_VEHICLE}, the paper-calibrated one)")

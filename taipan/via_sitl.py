@@ -14,14 +14,11 @@ from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 
-from autopilot.navigation import SensorEstimator
 from taipan.processes import LaunchError
+from taipan.run_logs import estimation_series
 from taipan.runs import RunConfig, run_sitl
 from taipan.trajectory import ESTIMATION_SERIES, SERIES, Trajectory
-from taipan_link import iter_records
-from taipan_link.schema import decode_frame
 from taipan_sitl.environment import Environment
-from taipan_sitl.sensors import SensorError, load_sensors
 
 
 def run_config(vehicle, scenario, controller: str, mode: str, rate_hz: float = 50.0, log_dir: str = "logs",
@@ -49,13 +46,8 @@ def run_via_config(cfg: RunConfig) -> Trajectory:
     print(f"via SITL: {cfg.controller}/{'paper' if cfg.paper else 'saturated'}/{cfg.scenario}: "
           f"{result.sim_time_s:g} s simulated in {result.wall_time_s:.1f} s", file=sys.stderr, flush=True)
     tr = without_final_frame(result.trajectory)
-    if cfg.estimator == "sensors" and cfg.sensors:
-        try:
-            lever_arm = load_sensors(cfg.sensors)["pressure"]["port_lever_arm"]
-        except SensorError as exc:
-            raise LaunchError(str(exc)) from exc
-        tr = dataclasses.replace(tr, estimation_error=estimation_error_from_log(result.logs["autopilot"], tr,
-                                                                                lever_arm))
+    if cfg.estimator == "sensors":
+        tr = dataclasses.replace(tr, estimation_error=estimation_rows(result.logs["autopilot"], tr))
     return tr
 
 
@@ -75,22 +67,12 @@ def run_via_sitl(vehicle, scenarios, controllers=None, modes=None, rate_hz: floa
         return list(pool.map(run_via_config, cases))
 
 
-def estimation_error_from_log(autopilot_log, tr: Trajectory, lever_arm) -> dict:
-    """Estimate minus truth at each row of ``tr``, the estimate computed again from the sensor messages
-    the autopilot received, in the order it received them (HIL_SENSOR and the DVL's ODOMETRY; the
-    estimator ignores the truth ODOMETRY), by SensorEstimator set up as taipan.inprocess sets it up. The
-    estimator is a pure function of its messages, so this is the estimate those messages gave; a row
-    whose frame gave no estimate is NaN."""
-    estimator = SensorEstimator(lever_arm=lever_arm)
-    at: dict[int, tuple] = {}
-    for record in iter_records(autopilot_log, ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR")):
-        estimator.update(decode_frame(record.data["_raw"]))
-        obs = estimator.observation
-        if record.msg_name == "HIL_SENSOR" and obs is not None:
-            at.setdefault(int(record.data["time_usec"]), (obs.depth, obs.pitch, obs.w, obs.q))
-    rows = np.array([at.get(int(round(t * 1e6)), (np.nan,) * 4) for t in tr.t], dtype=float)
-    truth = (tr.z, tr.theta, tr.w, tr.q)
-    return {name: rows[:, i] - truth[i] for i, name in enumerate(ESTIMATION_SERIES)}
+def estimation_rows(autopilot_log, tr: Trajectory) -> dict:
+    """Estimate minus truth at each row of ``tr`` (the autopilot's own estimate, replayed from its log by
+    `taipan.run_logs.estimation_series`); a row whose frame gave no estimate is NaN."""
+    _, errors, _ = estimation_series(autopilot_log)
+    rows = np.array([errors.get(int(round(t * 1e6)), (np.nan,) * 4) for t in tr.t], dtype=float)
+    return {name: rows[:, i] for i, name in enumerate(ESTIMATION_SERIES)}
 
 
 def without_final_frame(tr: Trajectory) -> Trajectory:

@@ -22,24 +22,26 @@ RATE_HZ = 50.0
 G = 9.80665
 RHO = 1025.0
 ATM_PA = 101325.0
-LEVER = np.array([0.0, 0.0, -0.125])
+LEVER = np.array([0.5, 0.0, -0.0915])  # the default suite's pressure port, from the body origin
 MAG_NED = np.array([0.239, 0.006, 0.399])  # gauss, the simulator's field
 NAN21 = [math.nan] * 21
 
 
 class Sensors:
     """Seeded sensor models at their own rates: IMU every frame, mag 25 Hz, pressure 10 Hz, DVL 5 Hz with
-    10 % dropouts. Noise: the top of each figure's range (autopilot/navigation.py), sampled at the rate
-    as density * sqrt(rate); constant gyro and accelerometer biases for the filters to find."""
+    10 % dropouts. Noise: the simulator's default suite (taipan_sitl/sensors/default.toml, what the
+    estimator's defaults assume), white noise sampled at the rate as density * sqrt(rate); the pressure
+    rounded to its 0.1 mbar output step; constant gyro and accelerometer biases for the filters to find
+    (the pressure offset, which no filter can find, is left out)."""
 
     def __init__(self, seed: int, gyro_bias=(0.002, -0.003, 0.0015), accel_bias=(0.01, -0.005, 0.02),
                  dvl: bool = True):
         self.dvl = dvl
         self.rng = np.random.default_rng(seed)
         self.gyro_sigma = math.radians(0.014) * math.sqrt(RATE_HZ)
-        self.accel_sigma = 230e-6 * G * math.sqrt(RATE_HZ)
-        self.mag_sigma = 0.003          # 0.3 uT
-        self.pressure_sigma_hpa = 1.0   # 1 mbar
+        self.accel_sigma = 175e-6 * G * math.sqrt(RATE_HZ)
+        self.mag_sigma = 0.003          # 0.3 uT: 20 times the RM3100's, a margin for soft iron
+        self.pressure_sigma_hpa = 0.2   # 0.2 mbar, the MS5837-30BA's
         self.gyro_bias, self.accel_bias = np.array(gyro_bias), np.array(accel_bias)
         self.last = None
 
@@ -62,6 +64,7 @@ class Sensors:
         if k % 5 == 0:
             port_depth = state[mdl.POS_D] + (rot @ LEVER)[2]
             pressure = (ATM_PA + RHO * G * port_depth) / 100.0 + rng.normal(0.0, self.pressure_sigma_hpa)
+            pressure = round(pressure * 10.0) / 10.0
             bits |= 0x200
         self.last = (acc, gyr, mag, pressure)
         out = []
@@ -69,7 +72,7 @@ class Sensors:
             if rng.random() < 0.1:
                 v, quality = [math.nan] * 3, -1
             else:
-                sigma = 0.001 + 0.01 * float(np.linalg.norm(vel))
+                sigma = math.hypot(0.001, 0.01 * float(np.linalg.norm(vel)))
                 v, quality = list(vel + rng.normal(0.0, sigma, 3)), 90
             out.append(mavlink.MAVLink_odometry_message(
                 t, mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_BODY_FRD, math.nan, math.nan, math.nan,
@@ -205,11 +208,20 @@ def test_converges_from_wrong_initial_attitude():
 
 
 def test_pressure_port_lever_arm():
-    """Level at rest, the port 0.125 m above the CG: the CG is 0.125 m deeper than the port."""
-    port_depth = 1.875
+    """Level at rest, the port 0.0915 m above the body origin (taipan_sitl/sensors/default.toml): the
+    origin is 0.0915 m deeper than the port. Nose up 10 deg, the port 0.5 m forward rises by
+    0.5 sin(10 deg) and the hull's top tilts: the origin is 0.5 sin + 0.0915 cos below the port."""
+    port_depth = 1.9085
     est = SensorEstimator()
     assert est.update(sensor_message(0, pressure_hpa=(ATM_PA + RHO * G * port_depth) / 100.0))
     assert est.observation.depth == pytest.approx(2.0, abs=1e-6)
+    theta = math.radians(10.0)
+    pitched = SensorEstimator(initial_attitude=(0.0, theta, 0.0))
+    acc = (G * math.sin(theta), 0.0, -G * math.cos(theta))   # -R^T g, nose up
+    assert pitched.update(sensor_message(0, acc=acc, pressure_hpa=(ATM_PA + RHO * G * port_depth) / 100.0))
+    assert pitched.observation.pitch == pytest.approx(theta, abs=1e-9)
+    expected = port_depth + 0.5 * math.sin(theta) + 0.0915 * math.cos(theta)
+    assert pitched.observation.depth == pytest.approx(expected, abs=1e-6)
     assert est.observation.pitch == pytest.approx(0.0, abs=1e-9)
     assert est.observation.yaw == pytest.approx(0.0, abs=1e-9)
 
@@ -308,7 +320,7 @@ def test_restarted_stream_is_followed():
         est.update(sensor_message(k * 20_000, pressure_hpa=1200.0))
     assert est.rejected == 1
     assert est.observation.time_usec == 2 * 20_000
-    assert est.observation.depth == pytest.approx((120000.0 - ATM_PA) / (RHO * G) + 0.125, abs=1e-6)
+    assert est.observation.depth == pytest.approx((120000.0 - ATM_PA) / (RHO * G) + 0.0915, abs=1e-6)
 
 
 def test_deterministic_and_state_restores(dive):

@@ -190,15 +190,15 @@ def test_every_scenario_but_observation_noise_maps_onto_a_run_config():
 
 
 @pytest.mark.process
-def test_via_sitl_estimation_error_from_the_recorded_sensor_messages(tmp_path):
-    """The estimate computed again from what the autopilot received: on the ideal world's perfect
-    sensors (pressure at the origin, exact IMU) it follows the truth closely."""
+def test_via_sitl_estimation_error_is_the_autopilots_own_estimate(tmp_path):
+    """Through the processes in the realistic world, the estimation error is the estimate the autopilot
+    itself acted on, replayed from its log, against the simulator's truth: inside the accuracy the
+    default sensors allow (depth < 2 cm, pitch < 0.5 deg rms)."""
     from taipan.via_sitl import run_via_config
 
-    cfg = run_config(VEHICLE, dataclasses.replace(SCENARIOS["paper"], duration_s=12.0), "smc", "saturated",
-                     log_dir=str(tmp_path))
-    cfg = dataclasses.replace(cfg, sensors="perfect", estimator="sensors")
+    cfg = run_config(VEHICLE, dataclasses.replace(SCENARIOS["realistic"], duration_s=12.0), "smc_i",
+                     "saturated", log_dir=str(tmp_path))
     tr = run_via_config(cfg)
     assert tr.source == "sitl" and set(tr.estimation_error) == set(ESTIMATION_SERIES)
     m = step_metrics(tr)
-    assert m["depth_estimate_rms_m"] < 0.005 and m["pitch_estimate_rms_deg"] < 0.1
+    assert m["depth_estimate_rms_m"] < 0.02 and m["pitch_estimate_rms_deg"] < 0.5
