@@ -54,9 +54,9 @@ PRESSURE_SIGMA_PA = math.sqrt(20.0 ** 2 + 10.0 ** 2 / 12.0)
 # Water Linked DVL A50: 1 mm/s + 1 % of the speed per ping ([dvl] noise_abs, noise_prop).
 DVL_SIGMA_FLOOR = 0.001            # m/s
 DVL_SIGMA_FRACTION = 0.01
-# BMI088 accelerometer turn-on bias, 20 mg ([accel] bias_sigma): the vertical filter's initial bias
-# uncertainty.
-ACCEL_BIAS_SIGMA = 0.196           # m/s^2
+# Accelerometer offset left after calibration, 3 mg (the simulator's default suite, [accel] bias_sigma):
+# the vertical filter's initial bias uncertainty.
+ACCEL_BIAS_SIGMA = 0.0294          # m/s^2
 # Surge/sway smoothing: 1 s, five DVL samples at 5 Hz (noise down by ~2.2). The speed follows the
 # propeller ten times more slowly: the model's surge answers a 20 % rpm step with a 10.8 s time constant
 # (TaipanModel, 63 % of the final speed).

@@ -128,15 +128,13 @@ def test_sensor_estimator_closes_the_loop_on_the_default_suite(sensor_dive):
     truth, est, _, suite = sensor_dive
     err = est - truth
     after = slice(int(10 * RATE_HZ), None)   # aligned, and the port under water (at 0 m it is above it)
-    # The pressure sensor's offset (drawn from bias_sigma, 10 mbar) is a depth the estimator cannot
-    # tell from the real one: the estimate is the truth plus it.
+    # What is left is what no filter can see: the pressure sensor's offset (bias_sigma 0.5 mbar after
+    # zeroing) is a depth the estimator cannot tell from the real one, and the accelerometer's offset
+    # (3 mg after calibration) tilts the gravity direction by b_x / g.
     offset = suite.biases["pressure"] / RHO_G
-    assert abs(offset) > 0.05    # seed 1 draws a large one (-8.4 cm): the check below means something
-    assert rms(err[after, 0] - offset) < 0.01                              # depth, m
-    # The accelerometer's turn-on bias (20 mg sigma) tilts the gravity direction by b_x / g: the pitch
-    # estimate carries it as a constant once aligned.
     tilt = suite.biases["accel"][0] / G
-    assert abs(tilt) > math.radians(0.5)
+    assert rms(err[after, 0]) < 0.02 and rms(err[after, 1]) < math.radians(0.5)   # the acceptance bounds
+    assert rms(err[after, 0] - offset) < 0.01                              # depth, m: the rest is small
     assert rms(err[after, 1] - tilt) < math.radians(0.3)                   # pitch
     assert rms(err[after, 2]) < 0.02       # w, m/s: the paper's noisy scenario's level, which the laws take
     assert rms(err[after, 3]) < 0.003                                      # q, rad/s
@@ -224,6 +222,7 @@ def process_runs(tmp_path_factory):
             for name in ("sensors", "truth")}
 
 
+@pytest.mark.process
 def test_a_process_run_records_its_estimator_replays_bit_exact_and_reports_its_error(process_runs):
     for name, result in process_runs.items():
         log = result.logs["autopilot"]
