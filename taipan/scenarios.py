@@ -6,19 +6,12 @@ only the plant or the measurements are off. Magnitudes and their reasons are bes
 """
 from __future__ import annotations
 
-import dataclasses
-import hashlib
-import json
 from dataclasses import dataclass
 
 from taipan_sitl.environment import Environment
-from taipan_sitl.vehicle import Vehicle
-
-# Hydrodynamic coefficients (not rigid body, not the trim speed): what a model of an AUV gets wrong.
-HYDRO_KEYS = ("Xudot", "Zwdot", "Zqdot", "Mwdot", "Mqdot", "Kpdot",
-              "Zw", "Zq", "Mw", "Mq",
-              "Xuu", "Zww", "Zqq", "Mww", "Mqq", "Kpp",
-              "Zuu_delta", "Muu_delta")
+# HYDRO_KEYS: what a model of an AUV gets wrong (taipan_sitl.vehicle); the SITL scales the same ones.
+from taipan_sitl.vehicle import HYDRO_KEYS, Vehicle  # noqa: F401  (re-exported for the scenarios' users)
+from taipan_sitl.vehicle import scale_hydrodynamics as perturbed
 
 
 @dataclass(frozen=True)
@@ -42,21 +35,6 @@ class Scenario:
     def plant_vehicle(self, vehicle: Vehicle) -> Vehicle:
         """The vehicle the plant uses in this scenario (the nominal one when nothing is perturbed)."""
         return perturbed(vehicle, self.derivative_scale) if self.derivative_scale != 1.0 else vehicle
-
-
-def perturbed(vehicle: Vehicle, scale: float) -> Vehicle:
-    """A copy of the vehicle with every hydrodynamic coefficient multiplied by scale (> 0).
-
-    Scaling by a positive factor keeps every sign rule of taipan_sitl.vehicle and the added-mass symmetry;
-    the mass matrix stays positive definite for the +-30 % used here (M_RB dominates the change).
-    """
-    if not scale > 0.0:
-        raise ValueError(f"derivative scale must be > 0, got {scale}")
-    params = dict(vehicle.params)
-    for key in HYDRO_KEYS:
-        params[key] = params[key] * scale
-    digest = hashlib.sha256(json.dumps({"base": vehicle.sha256, "hydro_scale": scale}).encode()).hexdigest()
-    return dataclasses.replace(vehicle, name=f"{vehicle.name}(hydro x{scale:g})", params=params, sha256=digest)
 
 
 SCENARIOS: dict[str, Scenario] = {s.name: s for s in (

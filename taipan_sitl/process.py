@@ -1,8 +1,9 @@
 """The simulator process: the TAIPAN model behind PX4's simulator protocol on a UDP sim link.
 
-Per frame at simulation time t it sends HIL_STATE_QUATERNION, ODOMETRY and HIL_SENSOR (the tick the
+Per frame at simulation time t it sends HIL_STATE_QUATERNION, the truth ODOMETRY, the DVL's ODOMETRY
+when it sampled (if the world has one) and HIL_SENSOR (the sensor suite's measurements: the tick the
 autopilot steps on), plus a HEARTBEAT once per simulated second, and applies the HIL_ACTUATOR_CONTROLS
-that answers it. Lockstep (default): wait for the answer echoing t, then integrate one period: as fast as
+that answers it, delay_frames frames later (the world's latency). Lockstep (default): wait for the answer echoing t, then integrate one period: as fast as
 the two processes allow, and deterministic. Real time: frames on a wall-clock deadline, the latest good
 command applied. docs/mavlink.md "Sim link" is the specification; this module knows nothing of the
 autopilot beyond those messages.
@@ -12,12 +13,15 @@ from __future__ import annotations
 import math
 import sys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from taipan_sitl import model as m
+from taipan_sitl.sensor_messages import dvl_message, hil_sensor_message
+from taipan_sitl.sensors import SensorSuite, load_sensors
 from taipan_sitl.simulation import Simulation
 
 USEC = 1_000_000
@@ -70,40 +74,55 @@ def local_to_global(north: float, east: float) -> tuple[int, int]:
     return int(round(lat * 1e7)), int(round(lon * 1e7))
 
 
+_NAN21 = [math.nan] * 21  # covariances unknown (MAVLink: NaN first element = unknown)
+
+
 def _clip_int(value: float, lo: int, hi: int) -> int:
     return int(max(lo, min(hi, round(value))))
 
 
-def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray, time_usec: int) -> list:
-    """HIL_STATE_QUATERNION, ODOMETRY, HIL_SENSOR for the state at time_usec (HIL_SENSOR last: the tick)."""
+def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray, time_usec: int,
+                   sensors: SensorSuite | None = None, dvl: bool = False) -> list:
+    """HIL_STATE_QUATERNION, truth ODOMETRY, the DVL's ODOMETRY (when `dvl` and it sampled) and
+    HIL_SENSOR (last: the tick) for the state at time_usec. `sensors` measures the truth (called once per
+    frame, time non-decreasing); None: the perfect suite, freshly built (every sensor samples)."""
+    if sensors is None:
+        sensors = SensorSuite(load_sensors("perfect"), 0, model.environment.surface)
     s = state
-    quat = [float(c) for c in s[m.QUAT]]
+    quat = s[m.QUAT].tolist()
     rot = rotation_body_to_ned(*quat)
-    vel_body = s[m.NU][:3]
+    vel_body = s[m.NU][:3]      # through the water (the model's nu_r)
     rates = s[m.NU][3:]
-    vel_ned = rot @ vel_body
-    # Accelerometer: specific force in body axes, f = v_dot + omega x v - R^T g (-g on z at rest, level).
+    rates_f = rates.tolist()
+    # Over the ground: what a GPS, a DVL or a motion-capture system sees; through the water without current.
+    vel_ground = model.velocity_over_ground(s) if model.environment.has_current else vel_body
+    vel_ground_f = vel_ground.tolist()
+    vel_ned = rot @ vel_ground
+    # Accelerometer: specific force in body axes, f = v_dot + omega x v - R^T g (-g on z at rest, level),
+    # with v through the water: exact for a uniform current (its body-axes rate is -omega x R^T v_c, which
+    # cancels the difference of the omega x v terms).
     nu_dot = model.derivatives(s, command)[m.NU]
     accel = nu_dot[:3] + np.cross(rates, vel_body) - rot.T @ np.array([0.0, 0.0, GRAVITY])
-    mag = rot.T @ np.array(MAG_NED_GAUSS)
-    depth = float(s[m.POS_D])
-    lat, lon = local_to_global(float(s[m.POS_N]), float(s[m.POS_E]))
+    depth, north, east = float(s[m.POS_D]), float(s[m.POS_N]), float(s[m.POS_E])
+    sample = sensors.sample(time_usec, quat, rates_f, accel.tolist(), depth, vel_ground_f)
+    lat, lon = local_to_global(north, east)
     mg = [_clip_int(a / GRAVITY * 1000.0, -32768, 32767) for a in accel]
     cms = [_clip_int(v * 100.0, -32768, 32767) for v in vel_ned]
-    speed_cms = _clip_int(abs(float(vel_body[0])) * 100.0, 0, 65535)
-    nan21 = [math.nan] * 21  # covariances unknown (MAVLink: NaN first element = unknown)
-    return [
+    speed_cms = _clip_int(abs(float(vel_body[0])) * 100.0, 0, 65535)   # airspeed: through the water
+    messages = [
         mavlink.MAVLink_hil_state_quaternion_message(
-            time_usec, quat, *map(float, rates), lat, lon, _clip_int(-depth * 1000.0, -2**31, 2**31 - 1),
+            time_usec, quat, *rates_f, lat, lon, _clip_int(-depth * 1000.0, -2**31, 2**31 - 1),
             *cms, speed_cms, speed_cms, *mg),
+        # The truth (frame LOCAL_NED, MOCAP, quality 100): for logging, comparison and the paper scenario.
         mavlink.MAVLink_odometry_message(
             time_usec, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
-            float(s[m.POS_N]), float(s[m.POS_E]), depth, quat, *map(float, vel_body), *map(float, rates),
-            nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100),
-        mavlink.MAVLink_hil_sensor_message(
-            time_usec, *map(float, accel), *map(float, rates), *map(float, mag), pressure_hpa(depth), 0.0,
-            -depth, WATER_TEMPERATURE_C, SENSOR_FIELDS, 0),
+            north, east, depth, quat, *vel_ground_f, *rates_f,
+            _NAN21, _NAN21, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100),
     ]
+    if dvl and sample.dvl_updated:
+        messages.append(dvl_message(sample))
+    messages.append(hil_sensor_message(sample))
+    return messages
 
 
 def command_from_controls(controls, fin_max_rad: float, rpm_max: float, paper: bool) -> np.ndarray:
@@ -147,11 +166,22 @@ class Sitl:
     initial_depth: float = 0.0
     stderr: object = sys.stderr
     recorder: object = None
+    sensors: SensorSuite | None = None   # None: the perfect suite (the paper's exact measurements)
+    dvl: bool = False                    # send the DVL's ODOMETRY when it samples
+    delay_frames: int = 0                # the answer to frame k drives the integration from frame k + this
     stats: SitlStats = field(default_factory=SitlStats)
 
     def __post_init__(self):
+        if isinstance(self.delay_frames, bool) or not isinstance(self.delay_frames, int) or self.delay_frames < 0:
+            raise ValueError(f"delay_frames must be a whole number of frames >= 0, got {self.delay_frames!r}")
+        if self.sensors is None:
+            self.sensors = SensorSuite(load_sensors("perfect"), 0, self.model.environment.surface)
         self.sim = Simulation(self.model, self.rate_hz, state=self.model.trim_state(depth=self.initial_depth))
-        self.command = self.model.trim_command()
+        self.command = self.model.trim_command()     # what the integration applies now
+        self.latest = self.command                   # the last good command received
+        # The latency: commands wait here whole frames (so lockstep stays deterministic); the trim
+        # command fills the pipe until the first answer comes out of it.
+        self._pipe = deque([self.command] * self.delay_frames)
         self.paper = self.model.ideal_fins
         self.stopping = False          # set by a signal handler: finish the frame, then stop
         self._next_heartbeat_us = 0
@@ -177,14 +207,14 @@ class Sitl:
             self.link.send(mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
             self._next_heartbeat_us = t + USEC
-        for msg in frame_messages(self.model, self.sim.state, self.command, t):
+        for msg in frame_messages(self.model, self.sim.state, self.command, t, self.sensors, self.dvl):
             self.link.send(msg)
         self.stats.frames += 1
 
     def _accept(self, msg) -> bool:
         """Apply one HIL_ACTUATOR_CONTROLS if valid; count and hold the last command if not."""
         try:
-            self.command = command_from_controls(msg.controls, self.model.fin_max_rad, self.model.rpm_max,
+            self.latest = command_from_controls(msg.controls, self.model.fin_max_rad, self.model.rpm_max,
                                                  self.paper)
             return True
         except ValueError as exc:
@@ -198,7 +228,14 @@ class Sitl:
         self.link.send(mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0))
 
     def _advance(self) -> bool:
-        """Integrate one period; False (reported) if the model left the finite numbers."""
+        """Integrate one period on the command delay_frames old; False (reported) if the model left the
+        finite numbers."""
+        pipe = self._pipe
+        if pipe:
+            pipe.append(self.latest)
+            self.command = pipe.popleft()
+        else:
+            self.command = self.latest
         state = self.sim.advance(self.command)
         if np.all(np.abs(state) < STATE_BOUND):  # False for NaN too
             return True
@@ -206,7 +243,7 @@ class Sitl:
         return False
 
     def _neutral(self) -> None:
-        self.command = np.array([0.0, 0.0, 0.0])
+        self.latest = np.array([0.0, 0.0, 0.0])
 
     def _peer_lost(self, waited_s: float) -> None:
         self.stats.peer_lost += 1

@@ -240,8 +240,12 @@ class _Clock:
 class SensorSuite:
     """Every sensor of one vehicle, sampled on its own clock. See the module docstring and docs/sensors.md."""
 
-    def __init__(self, config: SensorConfig, seed: int):
+    def __init__(self, config: SensorConfig, seed: int, surface: bool = True):
+        """`surface`: the world has a free surface at z = 0 (Environment.surface), so a port above it reads
+        the atmosphere; without one the water goes on above z = 0 (the paper's always-submerged world) and
+        the pressure stays hydrostatic there."""
         p = config.params
+        self._surface = surface
         self.config = config
         env = p["environment"]
         self._rho_g = env["water_density"] * env["gravity"]
@@ -383,7 +387,7 @@ class SensorSuite:
             # Third row of R (body -> NED): the down component of the port's lever arm.
             port_depth = depth + (2.0 * (x * z - w * y) * lx + 2.0 * (y * z + w * x) * ly
                                   + (1.0 - 2.0 * (x * x + y * y)) * lz)
-            if port_depth < 0.0:
+            if port_depth < 0.0 and self._surface:
                 port_depth = 0.0                      # out of the water: the atmosphere
             pa = self._atm + self._rho_g * port_depth
             if self._p_exact:

@@ -14,6 +14,7 @@ The lateral plane is not in the file: it mirrors the vertical plane by the hull'
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -54,6 +55,14 @@ SCHEMA: dict[str, dict[str, str]] = {
 
 # Optional: the hull as a cylinder and the fins' vertical reach, for the free surface (docs/model.md §8).
 GEOMETRY: dict[str, str] = {"length": "+", "diameter": "+", "fin_span": "+"}
+
+
+# Hydrodynamic coefficients (not rigid body, not the trim speed): what a model of an AUV gets wrong, and
+# what `scale_hydrodynamics` (the SITL's --hydro-scale, the comparison's perturbed plants) scales.
+HYDRO_KEYS = ("Xudot", "Zwdot", "Zqdot", "Mwdot", "Mqdot", "Kpdot",
+              "Zw", "Zq", "Mw", "Mq",
+              "Xuu", "Zww", "Zqq", "Mww", "Mqq", "Kpp",
+              "Zuu_delta", "Muu_delta")
 
 
 class VehicleError(ValueError):
@@ -185,3 +194,18 @@ def mass_matrix(p: dict[str, float]) -> np.ndarray:
     mm[2, 4], mm[4, 2] = -p["Zqdot"], -p["Mwdot"]
     mm[1, 5], mm[5, 1] = p["Zqdot"], p["Mwdot"]      # -Yrdot, -Nvdot (mirrored)
     return mm
+
+
+def scale_hydrodynamics(vehicle: Vehicle, scale: float) -> Vehicle:
+    """A copy of the vehicle with every HYDRO_KEYS coefficient multiplied by scale (> 0).
+
+    Scaling by a positive factor keeps every sign rule of the schema and the added-mass symmetry; the
+    mass matrix stays positive definite for the +-30 % the comparison uses (M_RB dominates the change).
+    """
+    if isinstance(scale, bool) or not isinstance(scale, (int, float)) or not 0.0 < scale < math.inf:
+        raise ValueError(f"derivative scale must be a finite number > 0, got {scale!r}")
+    params = dict(vehicle.params)
+    for key in HYDRO_KEYS:
+        params[key] = params[key] * scale
+    digest = hashlib.sha256(json.dumps({"base": vehicle.sha256, "hydro_scale": scale}).encode()).hexdigest()
+    return dataclasses.replace(vehicle, name=f"{vehicle.name}(hydro x{scale:g})", params=params, sha256=digest)

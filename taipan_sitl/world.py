@@ -1,0 +1,134 @@
+"""Worlds: the environment, the sensor suite and the latency a simulation runs in, as one named file.
+
+A world file (taipan_sitl/worlds/*.toml) is TOML data like a vehicle file: every entry is
+``key = { value = ..., unit = "...", source = "..." }``, sections `environment` (the fields of
+`taipan_sitl.environment.Environment`), `sensors` (`suite`: a sensor file name or path; `dvl`: whether
+the DVL's messages are sent) and `latency` (`delay_ms`). Loading is all-or-nothing, the first problem
+raising `WorldError` naming ``section.key``. `ideal` is the paper's world, `realistic` the default.
+"""
+from __future__ import annotations
+
+import tomllib
+from dataclasses import dataclass, fields
+from pathlib import Path
+
+from taipan_sitl.environment import Environment
+
+WORLD_DIR = Path(__file__).with_name("worlds")
+DEFAULT_WORLD = "realistic"
+MAX_DELAY_MS = 1000.0     # beyond a second a "delay" is a lost link, not a latency
+
+
+class WorldError(ValueError):
+    """A world file is missing, malformed or impossible; the message names the key."""
+
+
+@dataclass(frozen=True)
+class World:
+    name: str
+    description: str
+    path: Path
+    environment: Environment
+    sensors: str          # sensor file name or path (taipan_sitl.sensors.load_sensors)
+    dvl: bool             # send the DVL's ODOMETRY
+    delay_ms: float
+
+
+def list_worlds() -> list[str]:
+    return sorted(p.stem for p in WORLD_DIR.glob("*.toml"))
+
+
+def world_path(name_or_path: str | Path) -> Path:
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.parent != Path("."):
+        return candidate
+    return WORLD_DIR / f"{name_or_path}.toml"
+
+
+def check_delay_ms(value) -> float:
+    """A sensor-to-actuator delay in ms: a finite number in [0, MAX_DELAY_MS]; ValueError otherwise."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not 0.0 <= value <= MAX_DELAY_MS:
+        raise ValueError(f"must be a number of ms in [0, {MAX_DELAY_MS:g}], got {value!r}")
+    return float(value)
+
+
+def delay_frames(delay_ms: float, rate_hz: float) -> int:
+    """The delay in whole frames at the frame rate (lockstep has no finer time)."""
+    return round(delay_ms * rate_hz / 1000.0)
+
+
+def load_world(name_or_path: str | Path = DEFAULT_WORLD) -> World:
+    path = world_path(name_or_path)
+    if not path.is_file():
+        raise WorldError(f"no world file {path} (known: {', '.join(list_worlds())})")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise WorldError(f"{path}: not valid TOML: {exc}") from exc
+    return parse_world(data, path)
+
+
+SECTIONS = {
+    "environment": tuple(f.name for f in fields(Environment)),
+    "sensors": ("suite", "dvl"),
+    "latency": ("delay_ms",),
+}
+
+
+def parse_world(data: dict, path: Path = Path("<memory>")) -> World:
+    for key in ("name", "description"):
+        if not isinstance(data.get(key), str) or not data[key].strip():
+            raise WorldError(f"{path}: '{key}' must be a non-empty string")
+    unknown = set(data) - set(SECTIONS) - {"name", "description"}
+    if unknown:
+        raise WorldError(f"{path}: unknown key '{sorted(unknown)[0]}'")
+    values: dict[str, dict] = {}
+    for section, keys in SECTIONS.items():
+        table = data.get(section)
+        if not isinstance(table, dict):
+            raise WorldError(f"{path}: missing section '{section}'")
+        extra = set(table) - set(keys)
+        if extra:
+            raise WorldError(f"{path}: unknown key '{section}.{sorted(extra)[0]}'")
+        values[section] = {key: _entry(table, section, key, path) for key in keys}
+    env = values["environment"]
+    try:
+        environment = Environment(**env)
+    except ValueError as exc:
+        raise WorldError(f"{path}: 'environment.{_field_of(exc, env)}': {exc}") from None
+    sensors = values["sensors"]
+    if not isinstance(sensors["suite"], str) or not sensors["suite"].strip():
+        raise WorldError(f"{path}: 'sensors.suite' must be a sensor file name or path")
+    if not isinstance(sensors["dvl"], bool):
+        raise WorldError(f"{path}: 'sensors.dvl' must be true or false")
+    try:
+        delay = check_delay_ms(values["latency"]["delay_ms"])
+    except ValueError as exc:
+        raise WorldError(f"{path}: 'latency.delay_ms' {exc}") from None
+    return World(name=data["name"], description=data["description"], path=path, environment=environment,
+                 sensors=sensors["suite"], dvl=sensors["dvl"], delay_ms=delay)
+
+
+def _entry(table: dict, section: str, key: str, path: Path):
+    where = f"{path}: '{section}.{key}'"
+    if key not in table:
+        raise WorldError(f"{where} is missing")
+    entry = table[key]
+    if not isinstance(entry, dict) or set(entry) - {"value", "unit", "source"} or "value" not in entry:
+        raise WorldError(f"{where} must be a table {{ value = ..., unit = \"...\", source = \"...\" }}")
+    for text_key in ("unit", "source"):
+        if not isinstance(entry.get(text_key), str) or not entry[text_key].strip():
+            raise WorldError(f"{where}: '{text_key}' must be a non-empty string")
+    value = entry["value"]
+    return tuple(value) if isinstance(value, list) else value
+
+
+def _field_of(exc: ValueError, env: dict) -> str:
+    """The Environment field an error is about (its messages start with the field's name)."""
+    text = str(exc)
+    return next((k for k in sorted(env, key=len, reverse=True) if text.startswith(k)), "?")
+
+
+def environment_mapping(env: Environment) -> dict:
+    """An Environment as plain JSON-able data (lists for vectors), the form logs record."""
+    return {f.name: (list(v) if isinstance(v := getattr(env, f.name), tuple) else v) for f in fields(env)}
