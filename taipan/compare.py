@@ -179,7 +179,7 @@ def printed_pd_runs(vehicle, scenario, modes, rate_hz: float, via_sitl: bool = F
     return [without_final_frame(run_sitl(RunConfig(
         controller="pd", depth_m=scenario.depth_step[1], duration_s=scenario.duration_s, rate_hz=rate_hz,
         vehicle=str(vehicle.path), paper=(m == "paper"), scenario=scenario.name, params=dict(PRINTED_PD),
-        echo_stderr=False)).trajectory) for m in modes]
+        world="ideal", echo_stderr=False)).trajectory) for m in modes]
 
 
 # --- command line ------------------------------------------------------------------------------------

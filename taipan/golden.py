@@ -22,7 +22,7 @@ from taipan.runs import RunConfig, run_sitl
 REGENERATE_HINT = "python -m taipan.golden"
 GOLDEN_DIR = Path(__file__).resolve().parent.parent / "logs" / "golden"
 CONTROLLERS = ("pd", "smc", "twisting", "supertwisting")
-# The paper's scenario (§II.B): start at the surface at u0 = 1 m/s, reach 2 m. 20 s instead of the
+# The paper's scenario (§II.B) in the paper's (ideal) world: start at the surface at u0 = 1 m/s, reach 2 m. 20 s instead of the
 # figures' span keeps the four pairs of logs near 4 MB; every controller is past its transient by then.
 DEPTH_M = 2.0
 DURATION_S = 20.0
@@ -47,11 +47,12 @@ def regenerate(directory: Path = GOLDEN_DIR, controllers=CONTROLLERS, realtime: 
                out=sys.stdout) -> int:
     """Rewrite the golden logs; 1 if any run fails or a fresh log does not replay (that one is kept)."""
     directory.mkdir(parents=True, exist_ok=True)
-    jobs = [(RunConfig(controller=c, depth_m=DEPTH_M, duration_s=DURATION_S, rate_hz=RATE_HZ),
+    jobs = [(RunConfig(controller=c, depth_m=DEPTH_M, duration_s=DURATION_S, rate_hz=RATE_HZ,
+                          world="ideal"),
              golden_logs(c, directory)) for c in controllers]
     if realtime:
         jobs.append((RunConfig(controller=REALTIME_CONTROLLER, depth_m=DEPTH_M, duration_s=REALTIME_DURATION_S,
-                               rate_hz=RATE_HZ, realtime=True), {"autopilot": realtime_golden_log(directory)}))
+                               rate_hz=RATE_HZ, realtime=True, world="ideal"), {"autopilot": realtime_golden_log(directory)}))
     failed = 0
     for cfg, targets in jobs:
         failed += not _run_into(cfg, targets, out)

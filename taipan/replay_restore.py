@@ -11,6 +11,7 @@ from autopilot.run_record import AutopilotRunRecord
 from taipan.replay_report import ReplayError
 from taipan_sitl.model import TaipanModel
 from taipan_sitl.run_record import SitlRunRecord
+from taipan_sitl.sensors import SensorSuite
 from taipan_sitl.vehicle import VehicleError, load_vehicle
 
 
@@ -76,4 +77,10 @@ def restore_model(record: SitlRunRecord, notes: list[str]) -> TaipanModel:
     if current != vehicle.sha256:
         notes.append(f"vehicle {vehicle.name!r} rebuilt from the log's parameters (today's file "
                      + ("is missing" if current is None else "has changed") + ")")
-    return TaipanModel(vehicle, ideal_fins=record.paper)
+    return TaipanModel(vehicle, ideal_fins=record.paper, environment=record.resolved_world.environment)
+
+
+def restore_sensors(record: SitlRunRecord) -> SensorSuite:
+    """The recorded sensor suite, from its recorded configuration and seed: the same noise, draw for draw."""
+    world = record.resolved_world
+    return SensorSuite(world.sensors, record.seed, world.environment.surface)

@@ -1,5 +1,6 @@
 """Replay of a lockstep simulator log (`taipan replay --sitl FILE`): the vehicle, rate, paper mode,
-duration and initial depth come from the metadata; the recorded HIL_ACTUATOR_CONTROLS (and everything
+duration, initial depth and the world (environment, sensor suite and seed, DVL, delay) come from the
+metadata; the recorded HIL_ACTUATOR_CONTROLS (and everything
 else the SITL received) are fed through `taipan_sitl.process.Sitl`, the simulator's own loop, on a link
 that reads the log instead of a socket; every frame it sends is compared with the recorded one byte for
 byte.
@@ -15,7 +16,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from taipan.replay_log import SITL, check_read_whole, checked_head, decoded, is_input, read_frames
 from taipan.replay_report import Comparator, ReplayError, ReplayReport
-from taipan.replay_restore import restore_model, sitl_record
+from taipan.replay_restore import restore_model, restore_sensors, sitl_record
 from taipan_link.schema import frame_header
 from taipan_sitl.process import COMPONENT_ID, SYSTEM_ID, Sitl
 
@@ -61,7 +62,10 @@ def replay_sitl(path: Path | str) -> ReplayReport:
         raise ReplayError(f"{path}: a real-time SITL log is paced by the wall clock (which command a frame "
                           "used depends on when it arrived), so it cannot be replayed exactly; "
                           "only lockstep SITL logs replay")
-    model = restore_model(run, report.notes)
+    try:
+        model = restore_model(run, report.notes)
+    except ValueError as exc:
+        raise ReplayError(f"recorded configuration refused: {exc}") from None
     recorded: list[bytes] = []
 
     def inbound() -> Iterator[bytes]:
@@ -81,7 +85,9 @@ def replay_sitl(path: Path | str) -> ReplayReport:
     try:
         sitl = Sitl(model, link, rate_hz=float(run.rate_hz), realtime=False,
                     duration_s=None if run.duration_s is None else float(run.duration_s),
-                    timeout_s=float(run.timeout_s), initial_depth=float(run.initial_depth), stderr=io.StringIO())
+                    timeout_s=float(run.timeout_s), initial_depth=float(run.initial_depth), stderr=io.StringIO(),
+                    sensors=restore_sensors(run), dvl=run.resolved_world.dvl,
+                    delay_frames=run.resolved_world.delay_frames)
     except (TypeError, ValueError) as exc:
         raise ReplayError(f"recorded configuration refused: {exc}") from None
     sitl.run()

@@ -18,6 +18,7 @@ lockstep, so no replay is possible: delta_s is then the commanded angle (meta["d
 """
 from __future__ import annotations
 
+from collections import deque
 from pathlib import Path
 
 import numpy as np
@@ -105,11 +106,13 @@ def read_autopilot_log(path: str | Path) -> dict:
 def replay_fins(sitl_log: str | Path, run: SitlRunRecord, controls_by_frame: np.ndarray,
                 recorded_z: np.ndarray) -> tuple[np.ndarray, float]:
     """The stern-plane angle at each frame, by replaying the simulator on the commands it received
-    (on the vehicle as recorded, whatever its file says today); also the largest depth difference
-    between the replay and the recording."""
-    model = mdl.TaipanModel(run.vehicle, ideal_fins=run.paper)
+    (on the vehicle, in the environment and with the delay as recorded, whatever the files say today);
+    also the largest depth difference between the replay and the recording."""
+    world = run.resolved_world
+    model = mdl.TaipanModel(run.vehicle, ideal_fins=run.paper, environment=world.environment)
     sim = Simulation(model, float(run.rate_hz), state=model.trim_state(depth=float(run.initial_depth)))
     command = model.trim_command()
+    pipe = deque([command] * world.delay_frames)   # the SITL's latency: the answer to k acts from k + d
     n = len(recorded_z)
     fins, replayed_z = np.empty(n), np.empty(n)
     for k in range(n):
@@ -119,7 +122,8 @@ def replay_fins(sitl_log: str | Path, run: SitlRunRecord, controls_by_frame: np.
             command = command_from_controls(controls, model.fin_max_rad, model.rpm_max, run.paper)
         except ValueError:
             pass
-        sim.advance(command)
+        pipe.append(command)
+        sim.advance(pipe.popleft())
     error = float(np.max(np.abs(replayed_z - recorded_z)))
     if error > REPLAY_TOLERANCE_M:
         raise LogError(f"{sitl_log}: replaying the simulator misses the recorded depth by {error:.3g} m "

@@ -40,6 +40,13 @@ class RunConfig:
     timeout_s: float | None = None          # wall-clock bound on the whole run; None: from the duration
     echo_stderr: bool | Callable[[str], None] = True  # the children's stderr: forward, drop, or hand over
     scenario: str = "paper"                 # the label of the Trajectory records (taipan.scenarios)
+    # The simulator's world (taipan_sitl/worlds; docs/mavlink.md "Worlds"): "ideal" is the paper's.
+    world: str = "realistic"
+    sensors: str | None = None              # sensor suite name or path; None: the world's
+    seed: int = 0                           # every random draw of the simulator
+    delay_ms: float | None = None           # sensor-to-actuator delay; None: the world's
+    environment: dict | None = None         # Environment field overrides (buoyancy_trim, current_ned, ...)
+    hydro_scale: float = 1.0                # every hydrodynamic derivative of the plant times this
 
     def wall_timeout_s(self) -> float:
         if self.timeout_s is not None:
@@ -72,7 +79,34 @@ def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True) -> list[
         argv.append("--realtime")
     if cfg.paper:
         argv.append("--paper")
+    argv += ["--world", cfg.world, "--seed", str(cfg.seed)]
+    if cfg.sensors is not None:
+        argv += ["--sensors", cfg.sensors]
+    if cfg.delay_ms is not None:
+        argv += ["--delay-ms", repr(float(cfg.delay_ms))]
+    if cfg.hydro_scale != 1.0:
+        argv += ["--hydro-scale", repr(float(cfg.hydro_scale))]
+    for name, value in (cfg.environment or {}).items():
+        argv += environment_flag(name, value)
     return argv
+
+
+# RunConfig.environment's keys (taipan_sitl.environment.Environment fields) and taipan-sitl's flags.
+ENVIRONMENT_FLAGS = {"buoyancy_trim": "--trim", "current_ned": "--current", "current_shear_ned": "--shear",
+                     "external_force_body": "--force", "external_moment_body": "--moment"}
+
+
+def environment_flag(name: str, value) -> list[str]:
+    """taipan-sitl's flag for one Environment field override (floats as repr: exact on the way)."""
+    if name == "surface":
+        if not isinstance(value, bool):
+            raise LaunchError(f"environment surface: {value!r} is not true or false")
+        return ["--surface" if value else "--no-surface"]
+    if name not in ENVIRONMENT_FLAGS:
+        raise LaunchError(f"unknown environment key {name!r}; known: surface, {', '.join(ENVIRONMENT_FLAGS)}")
+    if name == "buoyancy_trim":
+        return [ENVIRONMENT_FLAGS[name], repr(float(value))]
+    return [ENVIRONMENT_FLAGS[name], ",".join(repr(float(v)) for v in value)]
 
 
 def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none", start_when_armed: bool = True,

@@ -27,7 +27,7 @@ def run_via_sitl(vehicle, scenarios, controllers, modes=("saturated", "paper"), 
             raise LaunchError(f"scenario {s.name!r} starts at {s.depth_step[0]} m; the SITL starts at 0 m")
     cases = [RunConfig(controller=c, depth_m=s.depth_step[1], duration_s=s.duration_s, rate_hz=rate_hz,
                        vehicle=str(vehicle.path), log_dir=log_dir, paper=(m == "paper"), scenario=s.name,
-                       echo_stderr=False)
+                       world="ideal", echo_stderr=False)
              for s in scenarios for m in modes for c in controllers]
 
     def one(cfg):

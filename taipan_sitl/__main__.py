@@ -5,6 +5,8 @@ Flags and exit codes: docs/mavlink.md "Processes, ports and flags".
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import math
 import signal
 import sys
 
@@ -12,10 +14,27 @@ from taipan_link.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_l
 from taipan_link.udp import LinkError, MavlinkUdpLink
 from taipan_sitl.model import TaipanModel
 from taipan_sitl.process import COMPONENT_ID, EXIT_USAGE, SYSTEM_ID, Sitl
-from taipan_sitl.run_record import SitlRunRecord
-from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
+from taipan_sitl.run_record import SitlRunRecord, WorldRecord
+from taipan_sitl.sensors import SensorError, SensorSuite, load_sensors
+from taipan_sitl.vehicle import DEFAULT_VEHICLE, Vehicle, VehicleError, load_vehicle, scale_hydrodynamics
+from taipan_sitl.world import DEFAULT_WORLD, WorldError, check_delay_ms, delay_frames, load_world
 
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10..500 Hz is the supported, tested range (DESIGN.md §1)
+# The flags that override one Environment field of the world each.
+ENVIRONMENT_FLAGS = {"trim": "buoyancy_trim", "current": "current_ned", "shear": "current_shear_ned",
+                     "force": "external_force_body", "moment": "external_moment_body", "surface": "surface"}
+
+
+def _vector(text: str) -> tuple[float, float, float]:
+    """'a,b,c' -> three finite floats (argparse turns the ValueError into a usage error naming the flag)."""
+    parts = text.split(",")
+    values = tuple(float(p) for p in parts)        # ValueError on a non-number
+    if len(values) != 3 or not all(map(math.isfinite, values)):
+        raise ValueError(text)
+    return values
+
+
+_vector.__name__ = "three comma-separated finite numbers"   # argparse names the type in its error
 
 
 def parse_args(argv):
@@ -31,6 +50,22 @@ def parse_args(argv):
     p.add_argument("--paper", action="store_true",
                    help="paper mode: ideal fins (no limit, no rate limit, no lag), values beyond +-1 accepted")
     p.add_argument("--depth", type=float, default=0.0, help="initial depth in m (default %(default)s)")
+    w = p.add_argument_group("world", "the environment, sensors and latency (docs/mavlink.md \"Worlds\")")
+    w.add_argument("--world", default=DEFAULT_WORLD,
+                   help="world name (ideal, realistic) or .toml path (default %(default)s)")
+    w.add_argument("--sensors", default=None, help="sensor suite name or .toml path (default: the world's)")
+    w.add_argument("--seed", type=int, default=0, help="seed of every random draw (default %(default)s)")
+    w.add_argument("--delay-ms", type=float, default=None, metavar="MS",
+                   help="sensor-to-actuator delay, rounded to whole frames (default: the world's)")
+    w.add_argument("--trim", type=float, default=None, metavar="F",
+                   help="buoyancy trim fraction, > 0 light (default: the world's)")
+    for flag, what in (("current", "current at z = 0, NED m/s"), ("shear", "current shear, NED (m/s)/m"),
+                       ("force", "constant body force, N"), ("moment", "constant body moment K,M,N, N m")):
+        w.add_argument(f"--{flag}", type=_vector, default=None, metavar="X,Y,Z", help=f"{what} (default: the world's)")
+    w.add_argument("--surface", action=argparse.BooleanOptionalAction, default=None,
+                   help="model the free surface at z = 0 (default: the world's)")
+    w.add_argument("--hydro-scale", type=float, default=1.0, metavar="S",
+                   help="every hydrodynamic derivative of the plant times S (default %(default)s)")
     p.add_argument("--log-dir", default=DEFAULT_LOG_DIR, help="MCAP log directory (default %(default)s)")
     p.add_argument("--no-log", action="store_true", help="do not record")
     args = p.parse_args(argv)
@@ -44,22 +79,54 @@ def parse_args(argv):
         p.error("--timeout must be > 0")
     if not 0.0 <= args.depth <= 1000.0:
         p.error("--depth must be within [0, 1000] m")
+    if not 0 <= args.seed < 2**63:
+        p.error("--seed must be within [0, 2^63)")
+    if args.delay_ms is not None:
+        try:
+            check_delay_ms(args.delay_ms)
+        except ValueError as exc:
+            p.error(f"--delay-ms {exc}")
+    if args.trim is not None and not (math.isfinite(args.trim) and args.trim > -1.0):
+        p.error("--trim must be a finite fraction > -1")
+    if not (math.isfinite(args.hydro_scale) and args.hydro_scale > 0.0):
+        p.error("--hydro-scale must be a finite number > 0")
     return args
+
+
+def resolve_world(args, vehicle: Vehicle) -> tuple[WorldRecord, Vehicle]:
+    """The world file with the command line's overrides, and the vehicle as simulated in it; ValueError
+    naming the flag or the file's key."""
+    world = load_world(args.world)
+    overrides = {field: getattr(args, flag) for flag, field in ENVIRONMENT_FLAGS.items()
+                 if getattr(args, flag) is not None}
+    try:
+        environment = dataclasses.replace(world.environment, **overrides)
+    except ValueError as exc:
+        flag = next((f for f, field in ENVIRONMENT_FLAGS.items() if str(exc).startswith(field)), "world")
+        raise ValueError(f"--{flag}: {exc}") from None
+    sensors = load_sensors(args.sensors or world.sensors)
+    delay_ms = world.delay_ms if args.delay_ms is None else float(args.delay_ms)
+    if args.hydro_scale != 1.0:
+        vehicle = scale_hydrodynamics(vehicle, args.hydro_scale)
+    record = WorldRecord(name=world.name, environment=environment, sensors=sensors, dvl=world.dvl,
+                         delay_ms=delay_ms, delay_frames=delay_frames(delay_ms, args.rate),
+                         hydro_scale=float(args.hydro_scale))
+    return record, vehicle
 
 
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
-        vehicle = load_vehicle(args.vehicle)
-    except (VehicleError, OSError) as exc:
+        world, vehicle = resolve_world(args, load_vehicle(args.vehicle))
+        model = TaipanModel(vehicle, ideal_fins=args.paper, environment=world.environment)
+    except (VehicleError, WorldError, SensorError, OSError, ValueError) as exc:
         print(f"taipan-sitl: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    model = TaipanModel(vehicle, ideal_fins=args.paper)
     recorder = None
     if not args.no_log:
         record = SitlRunRecord(rate_hz=args.rate, lockstep=not args.realtime, paper=args.paper,
                                duration_s=args.duration, timeout_s=args.timeout, initial_depth=args.depth,
-                               vehicle=vehicle)
+                               vehicle=vehicle, world=world, seed=args.seed)
         metadata = {**record.to_metadata(), "taipan.software": software_metadata()}
         try:
             recorder = open_process_log("sitl", args.log_dir, metadata)
@@ -75,7 +142,9 @@ def main(argv: list[str] | None = None) -> int:
             recorder.close()
         return EXIT_USAGE
     sitl = Sitl(model, link, rate_hz=args.rate, realtime=args.realtime, duration_s=args.duration,
-                timeout_s=args.timeout, initial_depth=args.depth, recorder=recorder)
+                timeout_s=args.timeout, initial_depth=args.depth, recorder=recorder,
+                sensors=SensorSuite(world.sensors, args.seed, world.environment.surface), dvl=world.dvl,
+                delay_frames=world.delay_frames)
 
     def stop(signum, frame):
         sitl.stopping = True

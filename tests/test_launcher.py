@@ -106,8 +106,10 @@ def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_
     assert process_run.meta["replay_max_depth_error_m"] < 1e-6
 
 
-def _run(tmp_path, controller="smc", duration=12.0, **kw):
-    cfg = RunConfig(controller=controller, duration_s=duration, log_dir=str(tmp_path), echo_stderr=False)
+def _run(tmp_path, controller="smc", duration=12.0, world="ideal", **kw):
+    # The ideal world: the paper's, which the in-process reference runs in.
+    cfg = RunConfig(controller=controller, duration_s=duration, log_dir=str(tmp_path), echo_stderr=False,
+                    world=world)
     return run_sitl(cfg, **kw)
 
 
