@@ -18,6 +18,7 @@ from taipan.processes import LaunchError
 from taipan.progress import Progress
 from taipan.runs import RunConfig, run_sitl, start_processes
 from taipan_sitl.vehicle import DEFAULT_VEHICLE
+from taipan_sitl.world import DEFAULT_WORLD
 
 
 def _config_from_args(args) -> RunConfig:
@@ -28,7 +29,8 @@ def _config_from_args(args) -> RunConfig:
     return RunConfig(controller=args.controller, depth_m=args.depth, duration_s=args.duration,
                      realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
                      paper=args.paper, params=params, timeout_s=args.timeout,
-                     scenario="paper" if args.depth == 2.0 else f"step to {args.depth:g} m")
+                     scenario="paper" if args.depth == 2.0 else f"step to {args.depth:g} m",
+                     world=args.world, seed=args.seed, delay_ms=args.delay_ms)
 
 
 def run_command(args) -> int:
@@ -79,7 +81,8 @@ def _raise_terminate(signum, frame):
 
 def up_command(args) -> int:
     """Keep both processes running for an interactive ground station until interrupted."""
-    cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir)
+    cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
+                    world=args.world, seed=args.seed, delay_ms=args.delay_ms)
     target = f"127.0.0.1:{args.gcs_port}"
     # Both signals explicitly: a shell starts background jobs with SIGINT ignored, and Python then never
     # raises KeyboardInterrupt, so `kill -INT` would not stop us.
@@ -148,3 +151,9 @@ def _common_options(parser) -> None:
     parser.add_argument("--vehicle", default=None,
                         help=f"vehicle file name or path (default: {DEFAULT_VEHICLE}, the paper-calibrated one)")
     parser.add_argument("--log-dir", default="logs", help="where the MCAP logs go (default logs/)")
+    parser.add_argument("--world", default=DEFAULT_WORLD,
+                        help="the simulator's world: ideal (the paper's), realistic or a .toml path "
+                        "(default %(default)s; docs/mavlink.md \"Worlds\")")
+    parser.add_argument("--seed", type=int, default=0, help="the simulator's random seed (default 0)")
+    parser.add_argument("--delay-ms", type=float, default=None, metavar="MS",
+                        help="sensor-to-actuator delay, whole frames (default: the world's)")

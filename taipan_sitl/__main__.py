@@ -37,8 +37,14 @@ def _vector(text: str) -> tuple[float, float, float]:
 _vector.__name__ = "three comma-separated finite numbers"   # argparse names the type in its error
 
 
+class _Parser(argparse.ArgumentParser):
+    def error(self, message):
+        """One line naming the flag (the whole usage is in --help), exit code 2."""
+        self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see --help)\n")
+
+
 def parse_args(argv):
-    p = argparse.ArgumentParser(prog="taipan-sitl", description="TAIPAN AUV simulator (MAVLink sim link, "
+    p = _Parser(prog="taipan-sitl", description="TAIPAN AUV simulator (MAVLink sim link, "
                                 "PX4 simulator protocol over UDP). See docs/mavlink.md.")
     p.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="vehicle name or .toml path (default %(default)s)")
     p.add_argument("--sim-port", type=int, default=4560, help="UDP port to bind on 127.0.0.1; 0 = ephemeral")

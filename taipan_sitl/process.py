@@ -243,7 +243,10 @@ class Sitl:
         return False
 
     def _neutral(self) -> None:
-        self.latest = np.array([0.0, 0.0, 0.0])
+        """The vehicle's own failsafe: at once, not through the command latency (commands in flight lost)."""
+        neutral = np.array([0.0, 0.0, 0.0])
+        self.command = self.latest = neutral
+        self._pipe = deque([neutral] * self.delay_frames)
 
     def _peer_lost(self, waited_s: float) -> None:
         self.stats.peer_lost += 1

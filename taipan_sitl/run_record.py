@@ -49,7 +49,8 @@ class WorldRecord:
         c = self.sensors
         return {"name": self.name, "environment": environment_mapping(self.environment),
                 "sensors": c.name, "sensors_sha256": c.sha256,
-                "sensors_config": {"description": c.description, "params": c.params},
+                "sensors_config": {"description": c.description, "params": {
+                    sec: {k: _json_safe(v) for k, v in table.items()} for sec, table in c.params.items()}},
                 "dvl": self.dvl, "delay_ms": self.delay_ms, "delay_frames": self.delay_frames,
                 "hydro_scale": self.hydro_scale}
 
@@ -68,7 +69,8 @@ class WorldRecord:
         for sec, table in params.items():
             if sec not in SENSOR_SCHEMA or not isinstance(table, dict):
                 raise ValueError(f"{WORLD} 'sensors_config': unknown sensor section {sec!r}")
-            document[sec] = {k: {"value": v, "unit": "-", "source": "the log"} for k, v in table.items()}
+            document[sec] = {k: {"value": _from_json_safe(v), "unit": "-", "source": "the log"}
+                             for k, v in table.items()}
         try:
             sensors = parse_sensors(document, Path(name or "<log>"))
         except SensorError as exc:
@@ -81,6 +83,20 @@ class WorldRecord:
         return cls(name=section.get("name", "?"), environment=environment, sensors=sensors,
                    dvl=_json(section, "dvl", bool, WORLD), delay_ms=_number(section, "delay_ms", WORLD),
                    delay_frames=frames, hydro_scale=scale)
+
+
+# Strict JSON has no infinity, and a sensor limit may be one (switched off): written as a string.
+_INFINITIES = {"inf": math.inf, "-inf": -math.inf}
+
+
+def _json_safe(value):
+    if isinstance(value, float) and math.isinf(value):
+        return "inf" if value > 0 else "-inf"
+    return value
+
+
+def _from_json_safe(value):
+    return _INFINITIES.get(value, value) if isinstance(value, str) else value
 
 
 def ideal_world() -> WorldRecord:

@@ -80,7 +80,7 @@ def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_
 
     duration = DURATION_S[controller]
     code = main(["run", "--controller", controller, "--depth", "2", "--duration", f"{duration:g}",
-                 "--log-dir", str(tmp_path), "--json"])
+                 "--world", "ideal", "--log-dir", str(tmp_path), "--json"])
     out = capsys.readouterr()
     assert code == 0, out.err
     report = json.loads(out.out)

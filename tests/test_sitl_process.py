@@ -29,8 +29,10 @@ CRUISE = [0.0, 0.0, 1013.8912216159465 / 1525.0] + [0.0] * 13   # the trim rpm, 
 
 
 def start_sitl(tmp_path, *flags):
+    # The ideal world (the paper's: exact sensors, no DVL, no delay) unless a test asks for another.
     proc = ManagedProcess("taipan-sitl", [sys.executable, "-m", "taipan_sitl", "--sim-port", "0",
-                                          "--log-dir", str(tmp_path), *flags], echo_stderr=False)
+                                          "--log-dir", str(tmp_path), "--world", "ideal", *flags],
+                          echo_stderr=False)
     return proc, proc.read_port("SIM_PORT")
 
 
