@@ -101,14 +101,18 @@ def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray,
     # Accelerometer: specific force in body axes, f = v_dot + omega x v - R^T g (-g on z at rest, level),
     # with v through the water: exact for a uniform current (its body-axes rate is -omega x R^T v_c, which
     # cancels the difference of the omega x v terms).
-    nu_dot = model.derivatives(s, command)[m.NU]
-    accel = nu_dot[:3] + np.cross(rates, vel_body) - rot.T @ np.array([0.0, 0.0, GRAVITY])
+    # On floats, operation for operation what numpy's elementwise cross, + and - do (so bit for bit).
+    ud, vd, wd = model.derivatives(s, command)[m.VEL_U:m.VEL_W + 1].tolist()
+    p, q, r = rates_f
+    u, v, w = vel_body.tolist()
+    gx, gy, gz = (rot.T @ np.array([0.0, 0.0, GRAVITY])).tolist()
+    accel = ((ud + (q * w - r * v)) - gx, (vd + (r * u - p * w)) - gy, (wd + (p * v - q * u)) - gz)
     depth, north, east = float(s[m.POS_D]), float(s[m.POS_N]), float(s[m.POS_E])
-    sample = sensors.sample(time_usec, quat, rates_f, accel.tolist(), depth, vel_ground_f)
+    sample = sensors.sample(time_usec, quat, rates_f, accel, depth, vel_ground_f)
     lat, lon = local_to_global(north, east)
     mg = [_clip_int(a / GRAVITY * 1000.0, -32768, 32767) for a in accel]
     cms = [_clip_int(v * 100.0, -32768, 32767) for v in vel_ned]
-    speed_cms = _clip_int(abs(float(vel_body[0])) * 100.0, 0, 65535)   # airspeed: through the water
+    speed_cms = _clip_int(abs(u) * 100.0, 0, 65535)   # airspeed: through the water
     messages = [
         mavlink.MAVLink_hil_state_quaternion_message(
             time_usec, quat, *rates_f, lat, lon, _clip_int(-depth * 1000.0, -2**31, 2**31 - 1),
