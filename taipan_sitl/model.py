@@ -171,6 +171,15 @@ class TaipanModel:
         """Body-axes (u, v, w) over the ground: the state's velocity through the water plus the current
         at the vehicle's depth, R^T v_c(z). Works on (N, N_STATES)."""
         state = _checked_state(state)
+        if state.ndim == 1:   # one vehicle on floats (the simulator's per-frame path), the same operations
+            s = state.tolist()
+            u, v, w = s[VEL_U:VEL_W + 1]
+            if not self.environment.has_current:
+                return np.array([u, v, w])
+            r = rotation(*s[QUAT_W:QUAT_Z + 1])
+            cn, ce, cd = self.environment.current_at(s[POS_D])
+            return np.array([u + (r[0] * cn + r[3] * ce + r[6] * cd), v + (r[1] * cn + r[4] * ce + r[7] * cd),
+                             w + (r[2] * cn + r[5] * ce + r[8] * cd)])
         velocity = state[..., VEL_U:VEL_W + 1].copy()
         if self.environment.has_current:
             r = rotation(*(state[..., i] for i in range(QUAT_W, QUAT_Z + 1)))
