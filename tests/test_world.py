@@ -199,6 +199,12 @@ def test_a_realistic_run_replays_bit_for_bit(realistic):
     assert kinds.count(mavlink.MAVLink_odometry_message) == 101 + 11    # truth every frame, DVL at 5 Hz
 
 
+def test_taipan_replay_of_a_realistic_sitl_log_agrees(realistic, capsys):
+    from taipan.cli import main
+    assert main(["replay", "--sitl", str(realistic.logs["sitl"])]) == 0
+    assert "AGREE" in capsys.readouterr().out
+
+
 def test_realistic_runs_are_deterministic_for_a_seed(realistic, tmp_path):
     same = realistic_run(tmp_path / "same")
     assert sitl_stream(same.logs["sitl"]) == sitl_stream(realistic.logs["sitl"])
