@@ -135,8 +135,10 @@ def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(t
 
     ComponentType, Configuration, Mavsdk, Action, MavlinkDirect, MavlinkMessage, Param, Telemetry = _mavsdk()
     port = free_udp_port()
+    # The ideal world: at rest at the surface the vehicle stays at 0 m until the dive it is sent on (in
+    # the realistic one it settles into the water at once, before MAVSDK has armed it).
     up = subprocess.Popen([sys.executable, "-m", "taipan", "up", "--realtime", "--gcs-port", str(port),
-                           "--log-dir", str(tmp_path)],
+                           "--world", "ideal", "--log-dir", str(tmp_path)],
                           stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         sdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
