@@ -47,12 +47,12 @@ def regenerate(directory: Path = GOLDEN_DIR, controllers=CONTROLLERS, realtime: 
                out=sys.stdout) -> int:
     """Rewrite the golden logs; 1 if any run fails or a fresh log does not replay (that one is kept)."""
     directory.mkdir(parents=True, exist_ok=True)
-    jobs = [(RunConfig(controller=c, depth_m=DEPTH_M, duration_s=DURATION_S, rate_hz=RATE_HZ,
-                          world="ideal"),
+    jobs = [(RunConfig(controller=c, depth_m=DEPTH_M, duration_s=DURATION_S, rate_hz=RATE_HZ, world="ideal"),
              golden_logs(c, directory)) for c in controllers]
     if realtime:
         jobs.append((RunConfig(controller=REALTIME_CONTROLLER, depth_m=DEPTH_M, duration_s=REALTIME_DURATION_S,
-                               rate_hz=RATE_HZ, realtime=True, world="ideal"), {"autopilot": realtime_golden_log(directory)}))
+                               rate_hz=RATE_HZ, realtime=True, world="ideal"),
+                     {"autopilot": realtime_golden_log(directory)}))
     failed = 0
     for cfg, targets in jobs:
         failed += not _run_into(cfg, targets, out)

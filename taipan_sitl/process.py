@@ -3,8 +3,8 @@
 Per frame at simulation time t it sends HIL_STATE_QUATERNION, the truth ODOMETRY, the DVL's ODOMETRY
 when it sampled (if the world has one) and HIL_SENSOR (the sensor suite's measurements: the tick the
 autopilot steps on), plus a HEARTBEAT once per simulated second, and applies the HIL_ACTUATOR_CONTROLS
-that answers it, delay_frames frames later (the world's latency). Lockstep (default): wait for the answer echoing t, then integrate one period: as fast as
-the two processes allow, and deterministic. Real time: frames on a wall-clock deadline, the latest good
+that answers it, delay_frames frames later (the world's latency). Lockstep (default): wait for the
+answer echoing t, then integrate one period: as fast as the two processes allow, and deterministic. Real time: frames on a wall-clock deadline, the latest good
 command applied. docs/mavlink.md "Sim link" is the specification; this module knows nothing of the
 autopilot beyond those messages.
 """

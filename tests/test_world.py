@@ -153,7 +153,8 @@ def test_a_realistic_world_record_round_trips(tmp_path):
     world = load_world("realistic")
     record = SitlRunRecord(rate_hz=50.0, lockstep=True, paper=False, duration_s=2.0, timeout_s=5.0,
                            initial_depth=0.0, vehicle=load_vehicle(), seed=7,
-                           world=WorldRecord("realistic", world.environment, load_sensors("default"), True, 20.0, 1, 1.0))
+                           world=WorldRecord("realistic", world.environment, load_sensors("default"), True,
+                                             20.0, 1, 1.0))
     log = open_process_log("sitl", str(tmp_path), record.to_metadata())
     log.close()
     back = SitlRunRecord.from_metadata(read_metadata(log.path))
