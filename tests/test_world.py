@@ -215,3 +215,14 @@ def test_realistic_runs_are_deterministic_for_a_seed(realistic, tmp_path):
     # The truth of the first frame is the same (the seed is the sensors'), its measurements are not.
     first_truth = [r for d, r in a if d == "out" and frame_header(r)[0] == mavlink.MAVLINK_MSG_ID_ODOMETRY][0]
     assert first_truth in [r for d, r in b]
+
+
+def test_runconfig_world_fields_reach_the_simulator_as_flags():
+    from taipan_sitl.__main__ import parse_args, resolve_world
+    cfg = RunConfig(world="ideal", sensors="default", seed=5, delay_ms=40.0, hydro_scale=0.7,
+                    environment={"buoyancy_trim": 0.01, "current_ned": (0.1, 0.0, 0.0), "surface": True})
+    args = parse_args(sitl_argv(cfg)[3:])          # past the interpreter, "-m" and the module
+    world, vehicle = resolve_world(args, load_vehicle())
+    assert world.name == "ideal" and world.sensors.name == "default" and args.seed == 5
+    assert world.delay_frames == 2 and world.hydro_scale == 0.7 and vehicle["Zw"] == load_vehicle()["Zw"] * 0.7
+    assert world.environment == Environment(buoyancy_trim=0.01, current_ned=(0.1, 0.0, 0.0), surface=True)
