@@ -82,7 +82,7 @@ def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_
     duration = DURATION_S[controller]
     # The truth estimator: the run is compared with the in-process runner, which observes the truth.
     code = main(["run", "--controller", controller, "--depth", "2", "--duration", f"{duration:g}",
-                 "--log-dir", str(tmp_path), "--estimator", "truth", "--json"])
+                 "--world", "ideal", "--estimator", "truth", "--log-dir", str(tmp_path), "--json"])
     out = capsys.readouterr()
     assert code == 0, out.err
     report = json.loads(out.out)
@@ -109,10 +109,10 @@ def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_
     assert process_run.meta["replay_max_depth_error_m"] < 1e-6
 
 
-def _run(tmp_path, controller="smc", duration=12.0, **kw):
-    # The truth estimator: these runs are compared with the in-process runner, which observes the truth.
-    cfg = RunConfig(controller=controller, duration_s=duration, log_dir=str(tmp_path), estimator="truth",
-                    echo_stderr=False)
+def _run(tmp_path, controller="smc", duration=12.0, world="ideal", **kw):
+    # The ideal world and the truth estimator: the paper's, which the in-process reference runs in.
+    cfg = RunConfig(controller=controller, duration_s=duration, log_dir=str(tmp_path), echo_stderr=False,
+                    world=world, estimator="truth")
     return run_sitl(cfg, **kw)
 
 

@@ -186,6 +186,7 @@ def test_info_of_an_autopilot_log_adds_its_estimation_error(capsys):
     assert "estimation_error" not in json.loads(capsys.readouterr().out)
 
 
+@pytest.mark.process
 def test_info_says_why_an_autopilot_log_has_no_estimation_error(tmp_path, capsys):
     path = tmp_path / "norecord.mcap"
     with McapRecorder(path, {"taipan.run": {"process": "taipan-autopilot", "mode": "lockstep"}}):
