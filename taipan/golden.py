@@ -1,4 +1,5 @@
-"""The golden logs in logs/golden/: the paper's scenario, one lockstep run per controller.
+"""The golden logs in logs/golden/: the paper's scenario, one lockstep run per controller, and the realistic
+world with the sensor estimator for two of the integral laws.
 
 `python -m taipan.golden` (or `taipan replay --regenerate-golden`) rewrites them: for each controller it
 runs `taipan run`'s code (`taipan.runs.run_sitl`: two real processes on loopback, configured over
@@ -22,20 +23,23 @@ from taipan.runs import RunConfig, run_sitl
 REGENERATE_HINT = "python -m taipan.golden"
 GOLDEN_DIR = Path(__file__).resolve().parent.parent / "logs" / "golden"
 CONTROLLERS = ("pd", "smc", "twisting", "supertwisting")
-# The paper's scenario (§II.B) in the paper's (ideal) world: start at the surface at u0 = 1 m/s, reach 2 m. 20 s instead of the
-# figures' span keeps the four pairs of logs near 4 MB; every controller is past its transient by then.
+# The realistic world (sensors, DVL, delay, trim, current, surface) through the sensor estimator: the
+# path a vehicle's autopilot takes, replayed bit for bit like the paper's. Two laws keep the folder small.
+REALISTIC_CONTROLLERS = ("smc_i", "supertwisting_i")
+# The paper's scenario (§II.B) in the paper's (ideal) world: start at the surface at u0 = 1 m/s, reach
+# 2 m. 20 s instead of the figures' span keeps the logs near 5 MB; every controller is past its transient.
 DEPTH_M = 2.0
 DURATION_S = 20.0
-RATE_HZ = 50.0   # the default control rate (DESIGN.md §1)
+RATE_HZ = 50.0   # the autopilot's default control rate
 # One real-time run too: its autopilot log replays on the recorded tick times (a real-time SITL log
 # cannot replay exactly: which command a frame used depends on the wall clock). Short: it takes wall time.
 REALTIME_CONTROLLER = "smc"
 REALTIME_DURATION_S = 3.0
 
 
-def golden_logs(controller: str, directory: Path = GOLDEN_DIR) -> dict[str, Path]:
-    """The golden autopilot and SITL log of one controller."""
-    stem = f"{controller}-{DEPTH_M:g}m-{DURATION_S:g}s"
+def golden_logs(controller: str, directory: Path = GOLDEN_DIR, world: str = "ideal") -> dict[str, Path]:
+    """The golden autopilot and SITL log of one controller in one world."""
+    stem = f"{controller}-{DEPTH_M:g}m-{DURATION_S:g}s" + ("" if world == "ideal" else f"-{world}")
     return {"autopilot": directory / f"{stem}-autopilot.mcap", "sitl": directory / f"{stem}-sitl.mcap"}
 
 
@@ -44,11 +48,14 @@ def realtime_golden_log(directory: Path = GOLDEN_DIR) -> Path:
 
 
 def regenerate(directory: Path = GOLDEN_DIR, controllers=CONTROLLERS, realtime: bool = True,
-               out=sys.stdout) -> int:
+               out=sys.stdout, realistic_controllers=REALISTIC_CONTROLLERS) -> int:
     """Rewrite the golden logs; 1 if any run fails or a fresh log does not replay (that one is kept)."""
     directory.mkdir(parents=True, exist_ok=True)
-    jobs = [(RunConfig(controller=c, depth_m=DEPTH_M, duration_s=DURATION_S, rate_hz=RATE_HZ, world="ideal", estimator="truth"),
-             golden_logs(c, directory)) for c in controllers]
+    jobs = [(RunConfig(controller=c, depth_m=DEPTH_M, duration_s=DURATION_S, rate_hz=RATE_HZ, world="ideal",
+                       estimator="truth"), golden_logs(c, directory)) for c in controllers]
+    jobs += [(RunConfig(controller=c, depth_m=DEPTH_M, duration_s=DURATION_S, rate_hz=RATE_HZ, world="realistic",
+                        seed=0, estimator="sensors"), golden_logs(c, directory, "realistic"))
+             for c in realistic_controllers]
     if realtime:
         jobs.append((RunConfig(controller=REALTIME_CONTROLLER, depth_m=DEPTH_M, duration_s=REALTIME_DURATION_S,
                                rate_hz=RATE_HZ, realtime=True, world="ideal", estimator="truth"),
@@ -61,14 +68,21 @@ def regenerate(directory: Path = GOLDEN_DIR, controllers=CONTROLLERS, realtime: 
 
 def _run_into(cfg, targets: dict[str, Path], out) -> bool:
     """One run in a scratch directory; its logs replace `targets` only if they replay exactly."""
-    name = f"{cfg.controller}{' real time' if cfg.realtime else ''}"
+    name = f"{cfg.controller} ({cfg.world}{', real time' if cfg.realtime else ''})"
     with tempfile.TemporaryDirectory(prefix="taipan-golden-") as tmp:
-        cfg.log_dir, cfg.echo_stderr = tmp, False
+        # A relative log folder, from inside the scratch one: the recorded command lines then name no
+        # folder of this machine (the golden logs are files of the project).
+        cfg.log_dir, cfg.echo_stderr = "golden", False
+        here = os.getcwd()
+        os.chdir(tmp)
         try:
             result = run_sitl(cfg)
         except LaunchError as exc:
             print(f"{name}: run failed, golden logs kept: {exc}", file=out)
             return False
+        finally:
+            os.chdir(here)
+        result.logs = {kind: os.path.join(tmp, path) for kind, path in result.logs.items()}
         replay = {"autopilot": replay_autopilot, "sitl": replay_sitl}
         checks = [replay[kind](result.logs[kind]) for kind in targets]
         bad = [c for c in checks if not c.ok]

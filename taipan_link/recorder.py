@@ -102,9 +102,19 @@ def software_metadata() -> dict[str, str]:
         "pymavlink": version("pymavlink"),
         "mcap": version("mcap"),
         "python": sys.version.split()[0],
-        "command_line": shlex.join([sys.executable] + sys.argv),
+        "command_line": _command_line(),
         "pid": str(os.getpid()),
     }
+
+
+def _command_line() -> str:
+    """How the process was started, as a user would type it: `python -m package ...` for a package's
+    __main__, the script's file name otherwise. Not the interpreter's or the script's absolute path: a
+    log says what was run, not where this machine keeps it (the golden logs are files of the project)."""
+    script = os.path.normpath(sys.argv[0]) if sys.argv and sys.argv[0] else ""
+    head, name = os.path.split(script)
+    start = ["python", "-m", os.path.basename(head)] if name == "__main__.py" else [name or "python"]
+    return shlex.join(start + sys.argv[1:])
 
 
 def _metadata_strings(name: str, data: Mapping) -> dict[str, str]:

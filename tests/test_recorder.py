@@ -168,9 +168,14 @@ def test_sim_clock_stamps_until_the_next_setting_and_bad_values_change_nothing(t
     assert [r.publish_time for r in records[:3]] == [2**63 - 1, 40_000_000, 40_000_000]
     assert records[3].publish_time == records[3].log_time and recorder.ok
 
-def test_software_metadata_and_log_path():
+def test_software_metadata_and_log_path(monkeypatch):
     info = software_metadata()
-    assert info["pymavlink"] == "2.4.50" and sys.argv[0] in info["command_line"]
+    assert info["pymavlink"] == "2.4.50" and sys.executable not in info["command_line"]
+    # What was run, as a user types it, without this machine's folders.
+    monkeypatch.setattr(sys, "argv", ["/somewhere/site-packages/taipan_sitl/__main__.py", "--log-dir", "a b"])
+    assert software_metadata()["command_line"] == "python -m taipan_sitl --log-dir 'a b'"
+    monkeypatch.setattr(sys, "argv", ["/usr/local/bin/taipan-gcs", "depth", "2"])
+    assert software_metadata()["command_line"] == "taipan-gcs depth 2"
     # 2026-12-14 03:15:02.123 UTC
     path = log_path("autopilot", "logs", time_ns=1_797_218_102_123_000_000, pid=42)
     assert path == Path("logs/20261214-031502.123-autopilot-42.mcap")

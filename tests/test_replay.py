@@ -17,12 +17,12 @@ from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan.golden import CONTROLLERS, REGENERATE_HINT, golden_logs, realtime_golden_log
+from taipan.golden import CONTROLLERS, REALISTIC_CONTROLLERS, REGENERATE_HINT, golden_logs, realtime_golden_log
 from taipan.replay_autopilot import replay_autopilot
 from taipan.replay_cmd import EXIT_MISMATCH, EXIT_OK, EXIT_UNREPLAYABLE
 from taipan.replay_report import ReplayError
 from taipan.replay_sitl import replay_sitl
-from taipan_link.reader import iter_records
+from taipan_link.reader import iter_records, read_metadata
 from taipan_link.schema import decode_frame
 
 PERIOD_US = 20_000   # golden logs run at 50 Hz
@@ -30,8 +30,11 @@ REGENERATE = (f"If this behaviour change is intended, regenerate the golden logs
               "(or `taipan replay --regenerate-golden`) and commit logs/golden/.")
 
 
-def golden(controller: str, kind: str = "autopilot") -> Path:
-    path = golden_logs(controller)[kind]
+GOLDEN_RUNS = [(c, "ideal") for c in CONTROLLERS] + [(c, "realistic") for c in REALISTIC_CONTROLLERS]
+
+
+def golden(controller: str, kind: str = "autopilot", world: str = "ideal") -> Path:
+    path = golden_logs(controller, world=world)[kind]
     if not path.is_file():
         pytest.fail(f"golden log {path} is missing. {REGENERATE}")
     return path
@@ -92,18 +95,18 @@ def recorded_controls(path: Path) -> list[list[float]]:
 
 # ------------------------------------------------------------------------------------ golden logs
 
-@pytest.mark.parametrize("controller", CONTROLLERS)
-def test_golden_autopilot_log_replays_exactly(controller):
-    report = replay_autopilot(golden(controller))
+@pytest.mark.parametrize("controller, world", GOLDEN_RUNS)
+def test_golden_autopilot_log_replays_exactly(controller, world):
+    report = replay_autopilot(golden(controller, world=world))
     assert report.ok, f"golden {controller} autopilot log no longer replays:\n{report.summary()}\n{REGENERATE}"
     # 20 s at 50 Hz: frames t = 0 .. 20 s inclusive, one control step and one answer each.
     assert report.compared == report.control_steps == 1001
     assert report.max_difference == 0.0
 
 
-@pytest.mark.parametrize("controller", CONTROLLERS)
-def test_golden_sitl_log_replays_exactly(controller):
-    report = replay_sitl(golden(controller, "sitl"))
+@pytest.mark.parametrize("controller, world", GOLDEN_RUNS)
+def test_golden_sitl_log_replays_exactly(controller, world):
+    report = replay_sitl(golden(controller, "sitl", world))
     assert report.ok, f"golden {controller} SITL log no longer replays:\n{report.summary()}\n{REGENERATE}"
     # Three state messages per frame (1001 frames) plus a heartbeat per simulated second.
     assert report.compared >= 3 * 1001 + 20
@@ -128,6 +131,19 @@ def test_golden_logs_reach_the_paper_depth():
         odometry = list(iter_records(golden(controller), ["/sim/in/ODOMETRY"]))
         assert odometry[0].data["z"] == pytest.approx(0.0, abs=1e-6)
         assert odometry[-1].data["z"] == pytest.approx(2.0, abs=0.05), controller
+
+
+def test_realistic_golden_logs_fly_on_the_sensors_not_the_truth():
+    """The realistic golden runs: the autopilot received the DVL and measured HIL_SENSORs, estimated with
+    the sensor estimator, and dived from the surface towards 2 m (20 s is inside the integral laws'
+    reference-limited descent, so only the direction and the bound are checked)."""
+    for controller in REALISTIC_CONTROLLERS:
+        path = golden(controller, world="realistic")
+        assert read_metadata(path)["taipan.run"]["estimator"] == "sensors"
+        dvl = [r for r in iter_records(path, ["/sim/in/ODOMETRY"]) if r.data["frame_id"] == 12]   # BODY_FRD
+        assert len(dvl) >= 5 * 20 - 1                                       # 5 Hz for 20 s
+        truth = [r.data["z"] for r in iter_records(path, ["/sim/in/ODOMETRY"]) if r.data["frame_id"] == 1]
+        assert 0.5 < truth[-1] < 2.05, controller
 
 
 # ------------------------------------------------------------------------------------ the check can fail

@@ -10,7 +10,7 @@ import pytest
 from autopilot import estimators
 from autopilot.params import make_param_table
 from autopilot.run_record import AutopilotRunRecord
-from taipan.golden import CONTROLLERS, golden_logs, realtime_golden_log
+from taipan.golden import CONTROLLERS, REALISTIC_CONTROLLERS, golden_logs, realtime_golden_log
 from taipan_link.reader import read_metadata
 from taipan_link.recorder import McapRecorder
 from taipan_sitl.run_record import SitlRunRecord
@@ -74,8 +74,11 @@ def test_a_user_vehicle_file_is_recorded_as_given(tmp_path):
     assert recorded(tmp_path, record.to_metadata())["taipan.vehicle"]["path"] == str(own)
 
 
-@pytest.mark.parametrize("log", [p for c in CONTROLLERS for p in golden_logs(c).values()] + [realtime_golden_log()],
-                         ids=lambda p: p.name)
+GOLDEN = ([p for c in CONTROLLERS for p in golden_logs(c).values()] + [realtime_golden_log()]
+          + [p for c in REALISTIC_CONTROLLERS for p in golden_logs(c, world="realistic").values()])
+
+
+@pytest.mark.parametrize("log", GOLDEN, ids=lambda p: p.name)
 @pytest.mark.process
 def test_golden_records_are_rewritten_byte_for_byte(log, tmp_path):
     """What today's processes write for the recorded run is what the old log holds (so replay reads old
@@ -84,9 +87,6 @@ def test_golden_records_are_rewritten_byte_for_byte(log, tmp_path):
     kind = SitlRunRecord if metadata["taipan.run"]["process"] == "taipan-sitl" else AutopilotRunRecord
     again = recorded(tmp_path, kind.from_metadata(metadata).to_metadata())
     for section, values in again.items():
-        if section == "taipan.run" and kind is AutopilotRunRecord:
-            # These logs predate the estimator choice: read as the truth, and now written so.
-            assert "estimator" not in metadata[section] and values.pop("estimator") == "truth"
         if section != "taipan.recording":
             assert values == metadata[section], section
 
