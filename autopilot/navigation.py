@@ -35,7 +35,7 @@ USEC = 1_000_000
 # --- environment and sensors: the simulator's default suite, taipan_sitl/sensors/default.toml (its
 # figures restated, not imported: the autopilot never imports the simulator) -------------------------
 GRAVITY = 9.80665                  # m/s^2, standard gravity ([environment] gravity)
-SEAWATER_DENSITY = 1025.0          # kg/m^3, sea water, DESIGN §2 ([environment] water_density)
+SEAWATER_DENSITY = 1025.0          # kg/m^3, typical sea water ([environment] water_density)
 ATMOSPHERE_PA = 101325.0           # standard sea-level pressure ([environment] atmosphere_pa)
 # Pressure port in body axes from the body origin (the centre of buoyancy, whose depth the truth
 # ODOMETRY reports): on top of the hull 0.5 m forward, z = -d/2 with TAIPAN's equivalent diameter
@@ -48,9 +48,20 @@ CRUISE_SPEED = 1.0                 # m/s, paper §II.B u0; the autopilot passes 
 # BMI088 accelerometer, 175 ug/sqrt(Hz) ([accel] noise_density).
 ACCEL_NOISE_DENSITY = 1.716164e-3  # m/s^2/sqrt(Hz)
 # MS5837-30BA: 20 Pa rms noise and a 10 Pa output step (uniform rounding error, variance step^2 / 12)
-# ([pressure] noise_std, quantum): 20.2 Pa, 2 mm of sea water. Its offset (bias_sigma, 10 mbar after
-# zeroing) is constant, not noise: no filter can tell it from depth, so it is left in the estimate.
+# ([pressure] noise_std, quantum): 20.2 Pa, 2 mm of sea water. Its offset ([pressure] bias_sigma) is
+# constant, not noise: no filter can tell it from depth once under water, so it is taken out before the
+# dive, by zeroing at the surface (below).
 PRESSURE_SIGMA_PA = math.sqrt(20.0 ** 2 + 10.0 ** 2 / 12.0)
+# Zeroing at the surface, as ArduSub calibrates its depth sensor's ground pressure at boot: the mean
+# pressure of the first ZERO_S of samples is the surface reference, which takes the sensor's offset and
+# the day's atmosphere out of every later depth. 0.5 s is 5 samples at 10 Hz (noise / sqrt(5) = 0.9 mm)
+# and it ends early at the first sample more than 3 sigma above the mean so far: the port getting wet as
+# a dive from the surface begins (a vehicle started at the waterline sinks into the water at once). A
+# start under water is recognised by a first reading more than
+# ZERO_MAX_DEPTH below the nominal atmosphere: then the nominal atmosphere stays the reference, and the
+# offset stays in the estimate.
+ZERO_S = 0.5
+ZERO_MAX_DEPTH = 0.3               # m of water over the port against the nominal atmosphere
 # Water Linked DVL A50: 1 mm/s + 1 % of the speed per ping ([dvl] noise_abs, noise_prop).
 DVL_SIGMA_FLOOR = 0.001            # m/s
 DVL_SIGMA_FRACTION = 0.01
@@ -162,12 +173,12 @@ class SensorEstimator:
                  pressure_sigma_pa: float = PRESSURE_SIGMA_PA, accel_psd: float = ACCEL_PSD,
                  bias_psd: float = BIAS_PSD, accel_bias_sigma: float = ACCEL_BIAS_SIGMA,
                  dvl_sigma_floor: float = DVL_SIGMA_FLOOR, dvl_sigma_fraction: float = DVL_SIGMA_FRACTION,
-                 initial_attitude: tuple[float, float, float] | None = None):
+                 initial_attitude: tuple[float, float, float] | None = None, zero_s: float = ZERO_S):
         values = dict(density=density, atmosphere_pa=atmosphere_pa, gravity=gravity, cruise_speed=cruise_speed,
                       declination=declination, kp_acc=kp_acc, kp_mag=kp_mag, ki=ki, kp_align=kp_align,
                       align_s=align_s, pressure_sigma_pa=pressure_sigma_pa, accel_psd=accel_psd,
                       bias_psd=bias_psd, accel_bias_sigma=accel_bias_sigma, dvl_sigma_floor=dvl_sigma_floor,
-                      dvl_sigma_fraction=dvl_sigma_fraction)
+                      dvl_sigma_fraction=dvl_sigma_fraction, zero_s=zero_s)
         for name, v in values.items():
             v = float(v)
             positive = name in ("density", "gravity", "pressure_sigma_pa")
@@ -187,7 +198,7 @@ class SensorEstimator:
 
     _PARAM_NAMES = ("lever_arm", "density", "atmosphere_pa", "gravity", "cruise_speed", "declination", "kp_acc",
                     "kp_mag", "ki", "kp_align", "align_s", "pressure_sigma_pa", "accel_psd", "bias_psd",
-                    "accel_bias_sigma", "dvl_sigma_floor", "dvl_sigma_fraction", "initial_attitude")
+                    "accel_bias_sigma", "dvl_sigma_floor", "dvl_sigma_fraction", "initial_attitude", "zero_s")
 
     def params(self) -> dict:
         """The keyword arguments that rebuild this estimator (JSON-ready: lists, floats, None): what a run
@@ -215,9 +226,12 @@ class SensorEstimator:
         self._dvl: tuple[float, float, int] | None = None   # smoothed DVL surge, sway; its time_usec
         self._dvl_pending: tuple[float, float, float, float] | None = None  # vx, vy, vz, variance
         self._ne = (0.0, 0.0)               # dead-reckoned north, east
+        # Surface zeroing: (first sample's time_usec, sum of samples in Pa, count); None once decided.
+        self._zeroing: tuple[int | None, float, int] | None = (None, 0.0, 0) if self.zero_s > 0.0 else None
+        self._p_ref = self.atmosphere_pa    # the pressure taken as the surface's
 
     _STATE_KEYS = ("observation", "rejected", "_t", "_t0", "_gap_t", "_quat", "_bias", "_gyro", "_acc", "_kf", "_P",
-                   "_dvl", "_dvl_pending", "_ne")
+                   "_dvl", "_dvl_pending", "_ne", "_zeroing", "_p_ref")
 
     def get_state(self) -> dict:
         """Everything that changes with the messages, as plain values (copies)."""
@@ -304,9 +318,28 @@ class SensorEstimator:
             self._acc = acc
         u, v = self._dvl[:2] if self._dvl is not None else (self.cruise_speed, 0.0)
         self._attitude_step(dt, t, gyr_prev, acc if has_acc else None, mag if has_mag else None, u, v)
+        if has_p and self._zeroing is not None:
+            self._zero(t, pressure * 100.0)
         self._vertical_step(dt, self._acc, pressure if has_p else None)
         self._t = t
         return self._publish(t)
+
+    def _zero(self, t: int, pressure_pa: float) -> None:
+        """One pressure sample of the zeroing window: the reference is the running mean until the window
+        ends (then it stays); a first sample from under water ends it at once with the nominal reference."""
+        t_first, total, n = self._zeroing
+        if t_first is None:
+            if (pressure_pa - self.atmosphere_pa) / self._rho_g > ZERO_MAX_DEPTH:
+                self._zeroing = None        # started under water: nothing to zero against
+                return
+            t_first = t
+        if t - t_first >= self.zero_s * USEC or (n and pressure_pa - total / n > 3.0 * self.pressure_sigma_pa):
+            # Window over, or the port is getting wet (a dive from the surface starts at once): the
+            # reference stays the mean of the samples before.
+            self._zeroing = None
+            return
+        total, n = total + pressure_pa, n + 1
+        self._zeroing, self._p_ref = (t_first, total, n), total / n
 
     # ------------------------------------------------------------------ attitude (Mahony)
     def _align(self, acc, mag):
@@ -377,7 +410,7 @@ class SensorEstimator:
     def _pressure_depth(self, pressure_hpa):
         """Depth of the body origin: the port's pressure depth minus the port's depth below the origin
         (R l)_down."""
-        port_depth = (pressure_hpa * 100.0 - self.atmosphere_pa) / self._rho_g
+        port_depth = (pressure_hpa * 100.0 - self._p_ref) / self._rho_g
         dx_, dy_, dz_ = _down_row(self._quat)
         lx, ly, lz = self.lever_arm
         return port_depth - (dx_ * lx + dy_ * ly + dz_ * lz)

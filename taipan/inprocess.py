@@ -82,7 +82,7 @@ class _Sensing:
     def __init__(self, model: TaipanModel, scenario: Scenario):
         self.model = model
         config = load_sensors(scenario.sensors)
-        self.suite = SensorSuite(config, scenario.seed)
+        self.suite = SensorSuite(config, scenario.seed, model.environment.surface)   # as the SITL builds it
         # Where the pressure port sits is the installation's geometry, known to whoever sets the
         # autopilot up: the estimator takes it from the same sensor file (else a pitch moves its depth).
         self.estimator = SensorEstimator(lever_arm=config["pressure"]["port_lever_arm"])

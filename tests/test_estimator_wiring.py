@@ -128,20 +128,21 @@ def test_sensor_estimator_closes_the_loop_on_the_default_suite(sensor_dive):
     truth, est, _, suite = sensor_dive
     err = est - truth
     after = slice(int(10 * RATE_HZ), None)   # aligned, and the port under water (at 0 m it is above it)
-    # What is left is what no filter can see: the pressure sensor's offset (bias_sigma 0.5 mbar after
-    # zeroing) is a depth the estimator cannot tell from the real one, and the accelerometer's offset
-    # (3 mg after calibration) tilts the gravity direction by b_x / g.
+    # The pressure sensor's offset (bias_sigma 10 mbar) would be a depth no filter can tell from the real
+    # one; zeroing at the surface takes it out. The accelerometer's offset (3 mg after calibration) tilts
+    # the gravity direction by b_x / g: that stays in the pitch.
     offset = suite.biases["pressure"] / RHO_G
     tilt = suite.biases["accel"][0] / G
-    assert rms(err[after, 0]) < 0.02 and rms(err[after, 1]) < math.radians(0.5)   # the acceptance bounds
-    assert rms(err[after, 0] - offset) < 0.01                              # depth, m: the rest is small
+    assert abs(offset) > 0.05                      # a large offset was drawn (-8.4 cm at this seed) ...
+    assert rms(err[after, 0]) < 0.01               # ... and is gone from the depth estimate
+    assert rms(err[after, 1]) < math.radians(0.5)  # the acceptance bound on pitch
     assert rms(err[after, 1] - tilt) < math.radians(0.3)                   # pitch
     assert rms(err[after, 2]) < 0.02       # w, m/s: the paper's noisy scenario's level, which the laws take
     assert rms(err[after, 3]) < 0.003                                      # q, rad/s
     # The loop holds its estimate near 2 m: off by the SMC surface's own response to the pitch error
-    # (its theta term balanced by a depth error), a few cm here; the vehicle is off by the offset too.
+    # (its theta term balanced by a depth error), a few cm here; the truth is where the estimate says.
     assert est[-1, 0] == pytest.approx(2.0, abs=0.05)
-    assert truth[-1, 0] == pytest.approx(est[-1, 0] - offset, abs=0.01)
+    assert truth[-1, 0] == pytest.approx(est[-1, 0], abs=0.01)
 
 
 def test_a_sensor_run_is_deterministic_and_truth_ignores_the_dvl():

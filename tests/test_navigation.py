@@ -62,7 +62,7 @@ class Sensors:
             mag = rot.T @ MAG_NED + rng.normal(0.0, self.mag_sigma, 3)
             bits |= 0x1C0
         if k % 5 == 0:
-            port_depth = state[mdl.POS_D] + (rot @ LEVER)[2]
+            port_depth = max(0.0, state[mdl.POS_D] + (rot @ LEVER)[2])   # above water: the atmosphere
             pressure = (ATM_PA + RHO * G * port_depth) / 100.0 + rng.normal(0.0, self.pressure_sigma_hpa)
             pressure = round(pressure * 10.0) / 10.0
             bits |= 0x200
@@ -172,8 +172,10 @@ def test_dive_errors_with_dvl(dive):
     assert math.degrees(rms(est[:, 2] - truth[:, 2])) < 0.5  # pitch
     assert math.degrees(rms(est[:, 5] - truth[:, 5])) < 0.5  # roll
     # Heave: the controllers are shown to tolerate 0.02 m/s rms of noise on w (the paper's noisy
-    # scenario, taipan.scenarios); with the DVL the error is several times below that.
-    assert rms(est[:, 0] - truth[:, 0]) < 0.008
+    # scenario, taipan.scenarios); with the DVL the error is several times below that once the port is
+    # wet (at the surface the pressure reads the atmosphere, whatever the depth of the hull's axis).
+    assert rms(est[:, 0] - truth[:, 0]) < 0.02
+    assert rms(est[500:, 0] - truth[500:, 0]) < 0.008
     # Pitch rate: the gyro's own noise (1.7e-3 rad/s per sample) and nothing more.
     assert rms(est[:, 1] - truth[:, 1]) < 0.003
     assert rms(est[:, 4] - truth[:, 4]) < 0.008         # surge: the DVL low-passed (1 % noise: 10 mm/s)
