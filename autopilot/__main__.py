@@ -20,7 +20,7 @@ from taipan_link.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_l
 from taipan_link.udp import LinkError, MavlinkUdpLink
 
 EXIT_USAGE = 2
-MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10..500 Hz is the supported, tested range (DESIGN.md §1)
+MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10-500 Hz is the supported, tested range (docs/mavlink.md)
 
 
 def host_port(text: str) -> tuple[str, int] | None:

@@ -52,7 +52,7 @@ OWN_PARAMS = (
     ranged("FIN_MAX_DEG", 20.0, 1.0, 60.0, "stern plane and rudder deflection limit (deg): controls = "
            "delta / FIN_MAX", "taipan2003 fins.max_deg (MSS remus100.m +-20 deg, an assumption)"),
     ranged("FIN_LIMIT", 1, 0, 1, "1: clip fin commands to +-FIN_MAX; 0: paper mode, unclipped (needs the "
-           "SITL's --paper)", "DESIGN.md §3: every comparison also runs unsaturated", integer=True),
+           "SITL's --paper)", "taipan compare runs every law both saturated and unsaturated (docs/controllers.md)", integer=True),
     ranged("RPM_MAX", 1525.0, 1.0, 10000.0, "propeller speed at controls[2] = 1 (rpm)",
            "taipan2003 propeller.rpm_max (MSS remus100.m n_max)"),
     ranged("RPM_CRUISE", 1013.8912216159465, 1.0, 10000.0, "propeller speed giving SPD_CRUISE at trim (rpm), the "

@@ -19,7 +19,7 @@ from taipan_sitl.sensors import SensorError, SensorSuite, load_sensors
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, Vehicle, VehicleError, load_vehicle, scale_hydrodynamics
 from taipan_sitl.world import DEFAULT_WORLD, WorldError, check_delay_ms, delay_frames, load_world
 
-MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10..500 Hz is the supported, tested range (DESIGN.md §1)
+MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10-500 Hz is the supported, tested range (docs/mavlink.md)
 # The flags that override one Environment field of the world each.
 ENVIRONMENT_FLAGS = {"trim": "buoyancy_trim", "current": "current_ned", "shear": "current_shear_ned",
                      "force": "external_force_body", "moment": "external_moment_body", "surface": "surface"}

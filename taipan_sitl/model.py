@@ -203,7 +203,8 @@ class TaipanModel:
                                 float(dt))
 
     def _rk4_single(self, s, command, dt: float) -> tuple:
-        """The one-vehicle path on Python floats (numpy calls cost ~1 us each, more than the physics)."""
+        """The one-vehicle path on Python floats: a numpy call's fixed cost exceeds the physics it would do
+        (benchmarks/README.md "Physics")."""
         return self._step(s, self.actuator_targets(command), dt)
 
     # -- calibration -------------------------------------------------------------------------------------
@@ -526,7 +527,7 @@ def _solve3(a, b0, b1, b2):
 
 
 # One vehicle's RK4 stages, written out: numba has no tuple comprehension, and in Python this form is
-# also twice as fast as a list comprehension over zip (~1.5 us against ~3 us here).
+# also faster than a list comprehension over zip (benchmarks/README.md "Physics").
 def _as_tuple(s):
     """The 16 states of one vehicle (a row of the batch: numba unpacks tuples much faster than arrays)."""
     return (s[0], s[1], s[2], s[3], s[4], s[5], s[6], s[7], s[8], s[9], s[10], s[11], s[12], s[13], s[14],

@@ -28,7 +28,7 @@ USEC = 1_000_000
 SYSTEM_ID, COMPONENT_ID = 1, mavlink.MAV_COMP_ID_IMU   # the simulator plays the vehicle's sensors
 
 # Environment (docs/mavlink.md "Sim link"): sea water, standard gravity and atmosphere.
-SEAWATER_DENSITY = 1025.0            # kg/m^3, DESIGN.md §2
+SEAWATER_DENSITY = 1025.0            # kg/m^3, a typical sea-water density (docs/sensors.md)
 GRAVITY = 9.80665                    # m/s^2, standard gravity
 ATMOSPHERE_PA = 101325.0             # standard sea-level pressure
 WATER_TEMPERATURE_C = 15.0           # a constant: no thermocline is modelled

@@ -1,6 +1,6 @@
 """`taipan run` / `taipan up`: the whole system as real processes on loopback (ephemeral ports).
 
-Issue 4's acceptance: a lockstep run reaches 2 m with each controller and matches the in-process run of
+What this checks: a lockstep run reaches 2 m with each controller and matches the in-process run of
 the same controller; two lockstep runs are identical; a parameter changed over MAVLink mid-run changes
 the control; failures (a dead process, a refused configuration) end the run with an error and no
 process left behind.
@@ -36,8 +36,8 @@ from taipan_link.identity import frame_identity
 from taipan_sitl.run_record import SitlRunRecord
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, load_vehicle
 
-# Simulated seconds per controller, enough to be inside the settling band of taipan.metrics (2 % of the
-# 2 m step, issue 3) at the end: PD is the paper's slow, exponential one (1.970 m at 40 s in process);
+# Simulated seconds per controller, enough to be inside the settling band of taipan.metrics (SETTLE_BAND,
+# 2 % of the 2 m step) at the end: PD is the paper's slow, exponential one (1.970 m at 40 s in process);
 # the sliding controllers are within 3 cm by 20 s.
 DURATION_S = {"pd": 45.0, "smc": 25.0, "twisting": 25.0, "supertwisting": 25.0}
 REACH_M = SETTLE_BAND * 2.0

@@ -503,7 +503,7 @@ def test_every_message_type_of_the_dialect_records_faithfully_and_matches_its_sc
 
 @pytest.mark.process
 def test_a_real_run_leaves_one_complete_faithful_log_per_process(tmp_path):
-    """Issue 5 acceptance through the real launcher and processes: one complete MCAP per process that
+    """Through the real launcher and processes: one complete MCAP per process that
     mcap's reader reads, every raw frame equal to its JSON, and every HIL_ACTUATOR_CONTROLS the
     autopilot sent in the SITL's log as received, byte for byte, in the same order."""
     log_dir = tmp_path / "logs"

@@ -135,7 +135,7 @@ def test_frame_times_are_k_over_rate_at_any_supported_rate(sitl, rate, step_us):
 
 
 def test_pressure_follows_depth_with_seawater_density():
-    # 1025 kg/m^3 and standard gravity (DESIGN.md §2): 3 m of sea water is 301.55 hPa.
+    # 1025 kg/m^3 (typical sea water, docs/sensors.md) and standard gravity: 3 m of sea water is 301.55 hPa.
     assert pressure_hpa(3.0) - pressure_hpa(0.0) == pytest.approx(1025 * 9.80665 * 3 / 100, rel=1e-12)
 
 
