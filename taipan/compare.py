@@ -210,7 +210,8 @@ def write_outputs(report: dict, trajectories: list[Trajectory], out_dir: Path,
                 written.append(figures.controller_figure([tr for tr in runs if tr.controller == c],
                                                          folder / f"{c}.png", fin_max))
             written.append(figures.chattering_figure(runs, folder / "chattering.png", modes))
-        written.append(figures.overlay_figure([tr for tr in runs if tr.controller in FOUR],
+        shown = FOUR + tuple(INTEGRAL_OF[c] for c in FOUR)   # the paper's four and, off the paper, their variants
+        written.append(figures.overlay_figure([tr for tr in runs if tr.controller in shown],
                                               folder / "overlay.png", modes))
     return written
 

@@ -13,6 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 from matplotlib import ticker  # noqa: E402
 import numpy as np  # noqa: E402
 
+from autopilot.controllers import INTEGRAL_OF  # noqa: E402
 from taipan.metrics import step_metrics  # noqa: E402
 from taipan.trajectory import Trajectory  # noqa: E402
 
@@ -25,6 +26,11 @@ MODE_STYLE = {"saturated": dict(color="tab:blue", lw=1.4, zorder=3),
               "paper": dict(color="tab:orange", lw=1.1, ls="--", zorder=2)}
 CONTROLLER_COLOR = {"pd": "tab:gray", "smc": "tab:blue", "smc_sign": "tab:purple", "twisting": "tab:green",
                     "supertwisting": "tab:red"}
+# An integral variant is drawn dashed in its law's colour, so each pair reads as one law with and without.
+for _law, _variant in INTEGRAL_OF.items():
+    TITLES[_variant] = f"{TITLES[_law]} + integral"
+    CONTROLLER_COLOR[_variant] = CONTROLLER_COLOR[_law]
+INTEGRAL_VARIANTS = frozenset(INTEGRAL_OF.values())
 DEG = math.degrees(1.0)
 PANELS = (("z", "depth z (m)", 1.0), ("theta", "pitch θ (deg)", DEG), ("q", "pitch rate q (deg/s)", DEG),
           ("delta_s", "stern planes δs (deg)", DEG))
@@ -64,6 +70,7 @@ def overlay_figure(trs: list[Trajectory], path: Path, modes: list[str]) -> Path:
         for ax, (series, ylabel, scale) in zip(axes[:, col], PANELS):
             for tr in runs:
                 ax.plot(tr.t, getattr(tr, series) * scale, lw=1.2, color=CONTROLLER_COLOR.get(tr.controller),
+                        ls="--" if tr.controller in INTEGRAL_VARIANTS else "-",
                         label=TITLES.get(tr.controller, tr.controller))
             ax.grid(alpha=0.3)
             if col == 0:
@@ -72,9 +79,14 @@ def overlay_figure(trs: list[Trajectory], path: Path, modes: list[str]) -> Path:
             _depth_axis(axes[0, col], runs)
         axes[0, col].set_title(MODE_LABELS.get(mode, mode))
         axes[-1, col].set_xlabel("time t (s)")
-    axes[0, 0].legend(loc="upper right", fontsize=8)
-    fig.suptitle(f"PD, SMC, Twisting, Super-Twisting: {trs[0].scenario} scenario")
-    return _save(fig, path, left=0.07, right=0.98, top=0.92, bottom=0.06, hspace=0.1, wspace=0.15)
+    axes[0, 0].legend(loc="upper right", fontsize=7, ncol=2 if len({tr.controller for tr in trs}) > 5 else 1)
+    with_integral = any(tr.controller in INTEGRAL_VARIANTS for tr in trs)
+    fig.suptitle(f"{trs[0].scenario} scenario: PD, SMC, Twisting, Super-Twisting"
+                 + ("\n(dashed: with integral action)" if with_integral else ""))
+    # One column needs a wider left margin than two for the same y labels to fit.
+    return _save(fig, path, left=0.13 if len(modes) == 1 else 0.07, right=0.98, top=0.89 if with_integral else 0.92,
+                 bottom=0.06,
+                 hspace=0.1, wspace=0.15)
 
 
 def chattering_figure(trs: list[Trajectory], path: Path, modes: list[str], window_s: float = 2.0) -> Path:
