@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 from typing import Mapping, NamedTuple
 
-from autopilot.controllers import ControlOutput, DepthController, IntegralAction, Param, _as_float, _as_floats
+from autopilot.integral_laws import IntegralAction
+from autopilot.paper_laws import ControlOutput, DepthController, Param, _as_float, _as_floats
 from autopilot.observation import Observation
 
 PARAMS = (

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping
 
-from autopilot import controllers, depth_hold
+from autopilot import controllers, depth_hold, paper_laws
 
 NAME_MAX = 16  # MAVLink param_id is char[16]
 
@@ -153,7 +153,7 @@ class ParamTable:
             spec = self._specs.get(name)
             if spec is None:
                 raise ValueError(f"unknown parameter {name!r}")
-            v = controllers._as_float(name, value)   # the one check of a number for the autopilot
+            v = paper_laws._as_float(name, value)   # the one check of a number for the autopilot
             if spec.integer and v != round(v):
                 raise ValueError(f"{name}: {v} must be an integer")
             if not spec.check(v):

@@ -7,6 +7,7 @@ import pytest
 from scipy.linalg import expm
 
 import autopilot.controllers as ctl
+import autopilot.paper_laws as paper_laws
 from autopilot.controllers import CONTROLLERS, PAPER_K, PAPER_S, make_controller
 
 # Linearisation of the paper-calibrated vehicle (docs/model.md §6), x = [w, q, theta, z], u0 = 1 m/s.
@@ -71,8 +72,8 @@ def test_switching_sign_opposes_s_transpose_b():
 
 # --- Twisting: the third branch uses VM -------------------------------------------------------------
 def _twisting_with(monkeypatch, branches):
-    original = ctl.twisting_rate
-    monkeypatch.setattr(ctl, "twisting_rate",
+    original = paper_laws.twisting_rate   # the paper's Twisting calls the one in its own module
+    monkeypatch.setattr(paper_laws, "twisting_rate",
                         lambda u, s, trend, vm, vbig: original(u, s, trend, *branches(vm, vbig)))
     return simulate_linear(make_controller("twisting"))
 

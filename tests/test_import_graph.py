@@ -101,8 +101,10 @@ def test_import_direction(package):
     assert wrong == []
 
 
-@pytest.mark.parametrize("module", ["autopilot.controllers", "autopilot.design", "taipan_sitl.vehicle",
-                                    "taipan_sitl.model", "taipan_sitl.simulation", "taipan_sitl.linearize"])
+@pytest.mark.parametrize("module", ["autopilot.controllers", "autopilot.paper_laws", "autopilot.integral_laws",
+                                    "autopilot.design", "taipan_sitl.vehicle", "taipan_sitl.model",
+                                    "taipan_sitl.forces", "taipan_sitl.hull", "taipan_sitl.batch_step",
+                                    "taipan_sitl.simulation", "taipan_sitl.linearize"])
 def test_the_laws_and_the_model_know_no_mavlink(module):
     source = MODULES[module].read_text(encoding="utf-8")
     assert not {t for t in GRAPH[module] if t.startswith("taipan_link")} and "pymavlink" not in source
