@@ -3,20 +3,15 @@ DVL (an ODOMETRY in MAV_FRAME_BODY_FRD). The simulator's truth ODOMETRY (MAV_FRA
 
 Two small filters, on Python floats (equations and every default's source: docs/estimator.md):
 
-- attitude: a Mahony complementary filter (explicit complementary filter on SO(3)) with gyro-bias
-  integration. The accelerometer corrects roll and pitch, after the centripetal term omega x v is taken
-  off (v from the DVL or the cruise speed); the magnetometer corrects only the heading, about the Earth
-  vertical, so a magnetic disturbance cannot tilt the estimate. Rates are the gyro minus the bias.
+- attitude (autopilot.attitude): a Mahony complementary filter (explicit complementary filter on SO(3))
+  with gyro-bias integration. The accelerometer corrects roll and pitch, after the centripetal term
+  omega x v is taken off (v from the DVL or the cruise speed); the magnetometer corrects only the heading,
+  about the Earth vertical, so a magnetic disturbance cannot tilt the estimate. Rates are the gyro minus
+  the bias.
 - depth: a 3-state Kalman filter [depth, down velocity, accelerometer down bias], driven by the specific
   force rotated to NED plus g, corrected by the pressure depth (the port's lever arm taken off with the
   estimated attitude) and by the DVL's down velocity. Body heave w follows from the down velocity, the
   attitude and the surge (DVL, else its last value, else the cruise speed).
-
-Why hand-written rather than the `ahrs` package (PyPI): its Mahony alone costs several times this whole
-update per frame (numpy on 3-vectors; measured by benchmarks/bench_navigation.py, figures in
-docs/estimator.md) where replays step thousands of frames a second; its magnetometer correction acts on
-all three axes, so a magnetic error tilts the attitude; and it has no omega x v term for a vehicle that
-moves forward.
 
 Same interface as ``GroundTruthEstimator``: ``update(msg) -> bool``, ``observation``, ``rejected``. A
 message with a non-finite or out-of-range value it would use, an absurd timestamp or a malformed DVL is
@@ -28,6 +23,8 @@ from __future__ import annotations
 import math
 from typing import Mapping
 
+from autopilot.attitude import (ALIGN_S, KI, KP_ACC, KP_ALIGN, KP_MAG, align, down_row, mahony_step,
+                                quat_from_euler)
 from autopilot.estimator import Observation, euler_from_quaternion
 
 USEC = 1_000_000
@@ -73,24 +70,7 @@ ACCEL_BIAS_SIGMA = 0.0294          # m/s^2
 # (TaipanModel, 63 % of the final speed).
 DVL_TAU = 1.0
 
-# --- filter tuning ----------------------------------------------------------------------------------
-# Tilt and heading: a gyro bias b leaves a steady attitude error b / KP before the integrator has learnt
-# it, and the vehicle's own acceleration (what omega x v does not explain: surge changes, small in a
-# depth manoeuvre at constant propeller speed) errs by a_motion / g through KP. The gyro's noise
-# (0.014 dps/sqrt(Hz), the BMI088's: [gyro] noise_density) is not the limit at any KP here: its random
-# walk is 0.04 deg after 10 s. So KP is as high as pays: 0.5 rad/s (2 s time constant). On the model's
-# 0 -> 2 m dive the pitch error falls with KP up to 0.5 and no further (the sweep: docs/estimator.md
-# "Attitude"); beyond it the accelerometer's noise and the motion only get more weight. KI = KP^2 / 4
-# puts the linearised error loop (s^2 + KP s + KI) at a double pole -KP/2: the bias is learnt in a few
-# seconds without overshoot.
-KP_ACC = 0.5                       # rad/s
-KP_MAG = 0.5                       # rad/s: heading, same bandwidth
-KI = KP_ACC * KP_ACC / 4.0         # rad/s^2
-# Alignment: for the first ALIGN_S of data the gains are higher (0.5 s time constant) and the bias frozen
-# (an integrator fed a large initial error would wind up), so a wrong initial attitude is pulled in fast.
-KP_ALIGN = 2.0
-ALIGN_S = 5.0
-BIAS_MAX = math.radians(5.0)       # rad/s: |bias| bound (MEMS gyro turn-on bias is within +-2 dps)
+# --- filter tuning (the attitude gains are autopilot.attitude's) ----------------------------------------
 # Vertical filter process noise: accelerometer white noise (PSD = density^2) on the down velocity, and a
 # bias random walk of 1e-4 m/s^2/sqrt(s) (0.01 mg/sqrt(s): a MEMS accelerometer's bias instability of
 # ~0.04 mg reached in tens of seconds).
@@ -113,47 +93,6 @@ MAX_GAP_US = USEC                  # a timestamp jumping further than 1 s is abs
 # HIL_SENSOR fields_updated bits (docs/mavlink.md "Sim link").
 ACCEL_BITS, GYRO_BITS, MAG_BITS, PRESSURE_BIT = 0x007, 0x038, 0x1C0, 0x200
 FRAME_BODY_FRD, FRAME_LOCAL_NED = 12, 1   # MAV_FRAME_BODY_FRD, MAV_FRAME_LOCAL_NED
-
-
-def _quat_multiply_exp(q, wx, wy, wz, dt):
-    """q (x) exp(omega dt / 2): exact rotation at a constant body rate over dt, renormalised."""
-    qw, qx, qy, qz = q
-    rate = math.sqrt(wx * wx + wy * wy + wz * wz)
-    half = 0.5 * rate * dt
-    if half > 1e-9:
-        s = math.sin(half) / rate
-        c = math.cos(half)
-    else:
-        s, c = 0.5 * dt, 1.0
-    dw, dx, dy, dz = c, wx * s, wy * s, wz * s
-    nw = qw * dw - qx * dx - qy * dy - qz * dz
-    nx = qw * dx + qx * dw + qy * dz - qz * dy
-    ny = qw * dy - qx * dz + qy * dw + qz * dx
-    nz = qw * dz + qx * dy - qy * dx + qz * dw
-    n = math.sqrt(nw * nw + nx * nx + ny * ny + nz * nz)
-    return (nw / n, nx / n, ny / n, nz / n)
-
-
-def _down_row(q):
-    """Third row of R(q) (body -> NED): the body components of the Earth's down axis."""
-    qw, qx, qy, qz = q
-    return (2.0 * (qx * qz - qw * qy), 2.0 * (qy * qz + qw * qx), 1.0 - 2.0 * (qx * qx + qy * qy))
-
-
-def _quat_from_euler(roll, pitch, yaw):
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
-            cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy)
-
-
-def _heading_of_field(q, mx, my, mz):
-    """Heading of the horizontal field rotated to NED by q (rad from north)."""
-    qw, qx, qy, qz = q
-    n = (1 - 2 * (qy * qy + qz * qz)) * mx + 2 * (qx * qy - qw * qz) * my + 2 * (qx * qz + qw * qy) * mz
-    e = 2 * (qx * qy + qw * qz) * mx + (1 - 2 * (qx * qx + qz * qz)) * my + 2 * (qy * qz - qw * qx) * mz
-    return math.atan2(e, n)
 
 
 def _finite_within(values, bound):
@@ -217,7 +156,7 @@ class SensorEstimator:
         self._t: int | None = None          # time_usec of the last accepted HIL_SENSOR
         self._t0: int | None = None         # first accepted one: the alignment clock
         self._gap_t: int | None = None      # a refused jump's time: the stream may have moved on for real
-        self._quat = None if self.initial_attitude is None else _quat_from_euler(*self.initial_attitude)
+        self._quat = None if self.initial_attitude is None else quat_from_euler(*self.initial_attitude)
         self._bias = (0.0, 0.0, 0.0)
         self._gyro = (0.0, 0.0, 0.0)        # last gyro sample (fields repeat between samples)
         self._acc: tuple[float, float, float] | None = None  # last accelerometer sample
@@ -306,7 +245,7 @@ class SensorEstimator:
         if self._quat is None:
             if not has_acc:
                 return False  # no attitude to start from yet
-            self._quat = self._align(acc, mag if has_mag else None)
+            self._quat = align(acc, mag if has_mag else None, self.declination)
         if self._t0 is None:
             self._t0 = t
         self._gap_t = None
@@ -342,51 +281,14 @@ class SensorEstimator:
         self._zeroing, self._p_ref = (t_first, total, n), total / n
 
     # ------------------------------------------------------------------ attitude (Mahony)
-    def _align(self, acc, mag):
-        """TRIAD-like start: roll and pitch from the specific force, heading from the field."""
-        ax, ay, az = acc
-        roll = math.atan2(-ay, -az)
-        pitch = math.atan2(ax, math.hypot(ay, az))
-        q = _quat_from_euler(roll, pitch, 0.0)
-        yaw = 0.0 if mag is None else self.declination - _heading_of_field(q, *mag)
-        return _quat_from_euler(roll, pitch, yaw)
-
     def _attitude_step(self, dt, t, gyr_prev, acc, mag, u, v):
-        q = self._quat
-        bx, by, bz = self._bias
         aligning = (t - self._t0) / USEC < self.align_s
         kp_acc = self.kp_align if aligning else self.kp_acc
         kp_mag = self.kp_align if aligning else self.kp_mag
-        gx, gy, gz = self._gyro
-        # Trapezoid over the interval: the mean of the last two gyro samples.
-        px, py, pz = 0.5 * (gx + gyr_prev[0]) - bx, 0.5 * (gy + gyr_prev[1]) - by, 0.5 * (gz + gyr_prev[2]) - bz
-        dx_, dy_, dz_ = _down_row(q)
-        ax_ = ay_ = az_ = 0.0   # accelerometer (tilt) error
-        mag_err = 0.0           # heading error, about the Earth's down axis
-        if acc is not None:
-            # f = v_dot + omega x v - R^T g: take off omega x v (v = (u, v, w), w from the last estimate).
-            w = self.observation.w if self.observation is not None else 0.0
-            p_, q_, r_ = gx - bx, gy - by, gz - bz
-            fx = acc[0] - (q_ * w - r_ * v)
-            fy = acc[1] - (r_ * u - p_ * w)
-            fz = acc[2] - (p_ * v - q_ * u)
-            norm = math.sqrt(fx * fx + fy * fy + fz * fz)
-            if norm > 0.5 * self.gravity:  # else: not a gravity direction, skip the tilt correction
-                fx, fy, fz = fx / norm, fy / norm, fz / norm
-                # The expected direction of f is -down; error = f_measured x f_expected.
-                vx, vy, vz = -dx_, -dy_, -dz_
-                ax_, ay_, az_ = fy * vz - fz * vy, fz * vx - fx * vz, fx * vy - fy * vx
-        if mag is not None:
-            mag_err = math.remainder(self.declination - _heading_of_field(q, *mag), 2.0 * math.pi)
-        ex, ey, ez = ax_ + mag_err * dx_, ay_ + mag_err * dy_, az_ + mag_err * dz_
-        if dt > 0.0:
-            if not aligning:
-                b = (bx - self.ki * dt * ex, by - self.ki * dt * ey, bz - self.ki * dt * ez)
-                self._bias = tuple(max(-BIAS_MAX, min(BIAS_MAX, c)) for c in b)
-            cx = kp_acc * ax_ + kp_mag * mag_err * dx_
-            cy = kp_acc * ay_ + kp_mag * mag_err * dy_
-            cz = kp_acc * az_ + kp_mag * mag_err * dz_
-            self._quat = _quat_multiply_exp(q, px + cx, py + cy, pz + cz, dt)
+        w = self.observation.w if self.observation is not None else 0.0   # heave from the last estimate
+        self._quat, self._bias = mahony_step(self._quat, self._bias, self._gyro, gyr_prev, acc, mag, u, v, w,
+                                             dt, kp_acc, kp_mag, self.ki, not aligning, self.gravity,
+                                             self.declination)
 
     # ------------------------------------------------------------------ depth (Kalman)
     def _vertical_step(self, dt, acc, pressure):
@@ -400,7 +302,7 @@ class SensorEstimator:
             return
         if dt > 0.0 and acc is not None:
             # Down acceleration = down row of R . f + g (the IMU's held sample between its samples).
-            dx_, dy_, dz_ = _down_row(self._quat)
+            dx_, dy_, dz_ = down_row(self._quat)
             a = dx_ * acc[0] + dy_ * acc[1] + dz_ * acc[2] + self.gravity
             self._predict(dt, a)
         if pressure is not None:
@@ -411,7 +313,7 @@ class SensorEstimator:
         """Depth of the body origin: the port's pressure depth minus the port's depth below the origin
         (R l)_down."""
         port_depth = (pressure_hpa * 100.0 - self._p_ref) / self._rho_g
-        dx_, dy_, dz_ = _down_row(self._quat)
+        dx_, dy_, dz_ = down_row(self._quat)
         lx, ly, lz = self.lever_arm
         return port_depth - (dx_ * lx + dy_ * ly + dz_ * lz)
 
@@ -459,7 +361,7 @@ class SensorEstimator:
             gap = max(0.0, (t - t_last) / USEC)
             a = gap / (DVL_TAU + gap)
             self._dvl = (u + a * (vx - u), v + a * (vy - v), t)
-        dx_, dy_, dz_ = _down_row(self._quat)
+        dx_, dy_, dz_ = down_row(self._quat)
         down = dx_ * vx + dy_ * vy + dz_ * vz
         # The rotation to NED carries the attitude error: |v| sigma_att adds to the DVL's own noise.
         att = ATTITUDE_SIGMA * math.sqrt(vx * vx + vy * vy + vz * vz)
@@ -470,7 +372,7 @@ class SensorEstimator:
         if self._kf is None:
             return False
         q = self._quat
-        dx_, dy_, dz_ = _down_row(q)
+        dx_, dy_, dz_ = down_row(q)
         u, v = self._dvl[:2] if self._dvl is not None else (self.cruise_speed, 0.0)
         # v_down = R31 u + R32 v + R33 w, solved for w (R33 = cos(phi) cos(theta), kept away from 0).
         r33 = dz_ if abs(dz_) > 0.1 else math.copysign(0.1, dz_)
