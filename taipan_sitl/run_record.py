@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Mapping
 
 from taipan_sitl.environment import Environment
-from taipan_sitl.sensors import SCHEMA as SENSOR_SCHEMA
+from taipan_sitl.sensor_files import SCHEMA as SENSOR_SCHEMA
 from taipan_sitl.sensors import SensorConfig, SensorError, load_sensors, parse_sensors
 from taipan_sitl.vehicle import GEOMETRY, SCHEMA, VEHICLE_DIR, Vehicle
 from taipan_sitl.world import environment_mapping

@@ -5,9 +5,8 @@ returns a `SensorSample`: the latest sample of every sensor and which sensors pr
 frame. It knows nothing of MAVLink; the bit masks it reports follow HIL_SENSOR's `fields_updated` layout
 (docs/mavlink.md "Sim link") only so the process need not translate them.
 
-Sensor files (taipan_sitl/sensors/*.toml) are TOML data like vehicle files: every entry is
-``key = { value = ..., unit = "...", source = "..." }`` and loading is all-or-nothing, the first problem
-raising `SensorError` naming ``section.key``. docs/sensors.md gives the equations and the sources.
+Sensor files (taipan_sitl/sensors/*.toml) load through taipan_sitl.sensor_files (`load_sensors`, all or
+nothing, `SensorError` naming ``section.key``). docs/sensors.md gives the equations and the sources.
 
 Determinism: every sensor draws from its own PCG64 stream, spawned from `np.random.SeedSequence(seed)`
 in a fixed order, and consumes a fixed number of draws per sample whatever the truth (a DVL dropout still
@@ -17,19 +16,16 @@ as Python floats: the per-frame work is scalar arithmetic on floats.
 """
 from __future__ import annotations
 
-import hashlib
-import json
 import math
-import tomllib
-from dataclasses import dataclass, field
 from fractions import Fraction
-from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-SENSOR_DIR = Path(__file__).with_name("sensors")
-DEFAULT_SENSORS = "default"
+# Sensor files load and validate in taipan_sitl.sensor_files; its names are importable from here too.
+from taipan_sitl.sensor_files import (DEFAULT_SENSORS, SCHEMA, SENSOR_DIR, SensorConfig, SensorError,
+                                      list_sensor_files, load_sensors, parse_sensors, sensors_path)
+
 USEC = 1_000_000
 
 # HIL_SENSOR fields_updated bits (docs/mavlink.md "Sim link"), as plain integers.
@@ -39,149 +35,13 @@ MAG_BITS = 0x1C0            # xmag, ymag, zmag
 PRESSURE_BITS = 0x200 | 0x800   # abs_pressure and pressure_alt: one sensor, one sample
 TEMPERATURE_BITS = 0x1000
 
-# Entry kinds: "+" > 0, "0+" >= 0, "" any finite, "limit" any but NaN (inf switches a limit off),
-# "prob" in [0, 1], "vec3" three finite numbers, "bool" true/false.
-SCHEMA: dict[str, dict[str, str]] = {
-    "environment": {
-        "water_density": "+", "gravity": "+", "atmosphere_pa": "+", "mag_ned_gauss": "vec3",
-        "water_temperature_c": "", "seabed_depth": "limit",
-    },
-    "pressure": {
-        "rate_hz": "+", "port_lever_arm": "vec3", "noise_std": "0+", "bias": "", "bias_sigma": "0+",
-        "quantum": "0+",
-    },
-    "gyro": {
-        "rate_hz": "+", "noise_density": "0+", "bias": "vec3", "bias_sigma": "0+", "bias_random_walk": "0+",
-    },
-    "accel": {
-        "rate_hz": "+", "noise_density": "0+", "bias": "vec3", "bias_sigma": "0+",
-    },
-    "mag": {
-        "rate_hz": "+", "noise_std": "0+",
-    },
-    "temperature": {
-        "enabled": "bool", "rate_hz": "+", "noise_std": "0+",
-    },
-    "dvl": {
-        "rate_hz": "+", "noise_abs": "0+", "noise_prop": "0+", "min_altitude": "limit",
-        "max_altitude": "limit", "min_depth": "limit", "dropout_probability": "prob",
-    },
-}
 # The order streams are spawned in: fixed forever, so adding a sensor at the end changes no other stream.
 STREAMS = ("pressure", "gyro", "accel", "mag", "temperature", "dvl_noise", "dvl_dropout")
 BLOCK_SAMPLES = 1024        # samples of noise drawn at once per stream
 
-
-class SensorError(ValueError):
-    """A sensor file is missing, malformed or impossible; the message names the key."""
-
-
-@dataclass(frozen=True)
-class SensorConfig:
-    name: str
-    description: str
-    path: Path
-    params: dict[str, dict]           # section -> key -> value (float, bool or 3-tuple of floats)
-    units: dict[str, str] = field(repr=False)     # "section.key" -> unit
-    sources: dict[str, str] = field(repr=False)   # "section.key" -> source
-    sha256: str = ""                  # of the canonical (sorted JSON) content, for log metadata
-
-    def __getitem__(self, section: str) -> dict:
-        return self.params[section]
-
-
-def list_sensor_files() -> list[str]:
-    return sorted(p.stem for p in SENSOR_DIR.glob("*.toml"))
-
-
-def sensors_path(name_or_path: str | Path) -> Path:
-    candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.parent != Path("."):
-        return candidate
-    return SENSOR_DIR / f"{name_or_path}.toml"
-
-
-def load_sensors(name_or_path: str | Path = DEFAULT_SENSORS) -> SensorConfig:
-    path = sensors_path(name_or_path)
-    if not path.is_file():
-        raise SensorError(f"no sensor file {path} (known: {', '.join(list_sensor_files())})")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SensorError(f"{path}: not valid TOML: {exc}") from exc
-    return parse_sensors(data, path)
-
-
-def parse_sensors(data: dict, path: Path = Path("<memory>")) -> SensorConfig:
-    """Validate a parsed sensor document completely, then build the SensorConfig."""
-    for key in ("name", "description"):
-        if not isinstance(data.get(key), str) or not data[key].strip():
-            raise SensorError(f"{path}: '{key}' must be a non-empty string")
-    unknown = set(data) - set(SCHEMA) - {"name", "description"}
-    if unknown:
-        raise SensorError(f"{path}: unknown key '{sorted(unknown)[0]}'")
-    params, units, sources = {}, {}, {}
-    for section, keys in SCHEMA.items():
-        table = data.get(section)
-        if not isinstance(table, dict):
-            raise SensorError(f"{path}: missing section '{section}'")
-        extra = set(table) - set(keys)
-        if extra:
-            raise SensorError(f"{path}: unknown key '{section}.{sorted(extra)[0]}'")
-        params[section] = {}
-        for key, kind in keys.items():
-            value, unit, source = _parse_entry(table, section, key, kind, path)
-            params[section][key] = value
-            units[f"{section}.{key}"], sources[f"{section}.{key}"] = unit, source
-    dvl = params["dvl"]
-    if not dvl["min_altitude"] < dvl["max_altitude"]:
-        raise SensorError(f"{path}: 'dvl.max_altitude' must exceed dvl.min_altitude "
-                          f"({dvl['max_altitude']} <= {dvl['min_altitude']})")
-    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
-    return SensorConfig(name=data["name"], description=data["description"], path=path, params=params,
-                        units=units, sources=sources, sha256=hashlib.sha256(canonical.encode()).hexdigest())
-
-
-def _number(value, where: str, allow_inf: bool = False) -> float:
-    # bool is an int subclass in Python; a true/false here is a typo, not a number.
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise SensorError(f"{where}: value must be a number, got {type(value).__name__}")
-    value = float(value)
-    if math.isnan(value) or (math.isinf(value) and not allow_inf):
-        raise SensorError(f"{where}: value must be finite, got {value}")
-    return value
-
-
-def _parse_entry(table: dict, section: str, key: str, kind: str, path: Path):
-    where = f"{path}: '{section}.{key}'"
-    if key not in table:
-        raise SensorError(f"{where} is missing")
-    entry = table[key]
-    if not isinstance(entry, dict) or set(entry) - {"value", "unit", "source"}:
-        raise SensorError(f"{where} must be a table {{ value = ..., unit = \"...\", source = \"...\" }}")
-    if "value" not in entry:
-        raise SensorError(f"{where}: 'value' is missing")
-    raw = entry["value"]
-    if kind == "bool":
-        if not isinstance(raw, bool):
-            raise SensorError(f"{where}: value must be true or false, got {type(raw).__name__}")
-        value = raw
-    elif kind == "vec3":
-        if not isinstance(raw, list) or len(raw) != 3:
-            raise SensorError(f"{where}: value must be a list of 3 numbers")
-        value = tuple(_number(v, where) for v in raw)
-    else:
-        value = _number(raw, where, allow_inf=(kind == "limit"))
-        if kind == "+" and value <= 0.0:
-            raise SensorError(f"{where}: value must be positive, got {value}")
-        if kind == "0+" and value < 0.0:
-            raise SensorError(f"{where}: value must be >= 0, got {value}")
-        if kind == "prob" and not 0.0 <= value <= 1.0:
-            raise SensorError(f"{where}: value must be a probability in [0, 1], got {value}")
-    for text_key in ("unit", "source"):
-        if not isinstance(entry.get(text_key), str) or not entry[text_key].strip():
-            raise SensorError(f"{where}: '{text_key}' must be a non-empty string")
-    return value, entry["unit"], entry["source"]
+__all__ = ["DEFAULT_SENSORS", "SCHEMA", "SENSOR_DIR", "SensorConfig", "SensorError", "list_sensor_files",
+           "load_sensors", "parse_sensors", "sensors_path", "SensorSample", "SensorSuite", "STREAMS",
+           "BLOCK_SAMPLES", "USEC", "ACCEL_BITS", "GYRO_BITS", "MAG_BITS", "PRESSURE_BITS", "TEMPERATURE_BITS"]
 
 
 class SensorSample(NamedTuple):
