@@ -8,8 +8,8 @@ from importlib import import_module
 _MODULE_OF = {
     "Frame": "reader", "LogRecord": "reader", "iter_frames": "reader", "iter_records": "reader",
     "read_metadata": "reader", "recover": "reader", "summarize": "reader",
-    "McapRecorder": "recorder", "RecordingError": "recorder", "log_path": "recorder",
-    "software_metadata": "recorder",
+    "McapRecorder": "recorder", "RecordingError": "recorder", "log_path": "log_names",
+    "software_metadata": "log_names",
     "LinkError": "udp", "LinkStats": "udp", "MavlinkUdpLink": "udp",
 }
 __all__ = sorted(_MODULE_OF)

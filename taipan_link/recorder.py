@@ -26,17 +26,16 @@ import json
 import mmap
 import os
 import select
-import shlex
 import signal
 import sys
 import time
 import weakref
-from datetime import datetime, timezone
-from importlib import metadata as importlib_metadata
 from pathlib import Path
 from typing import Mapping
 
 from taipan_link import layout
+# Where a process log goes and what it says of the software: taipan_link.log_names, importable from here too.
+from taipan_link.log_names import DEFAULT_LOG_DIR, log_path, software_metadata
 from taipan_link.mcap_writer import McapWriter
 from taipan_link.writer_process import (FLUSH_INTERVAL_S, KIND_METADATA, KIND_OF_DIRECTION, MAX_NAME_BYTES,
                                         PIPE_RECORD, PIPE_SIZE, STATUS_SIZE, read_status, run_writer)
@@ -44,7 +43,6 @@ from taipan_link.writer_process import (FLUSH_INTERVAL_S, KIND_METADATA, KIND_OF
 # Frames the writer has not taken yet wait in the pipe, then in the recording process's memory (a
 # writer stalled by a hung disk); beyond this many bytes (~300,000 frames) they are dropped and counted.
 MAX_UNSENT_BYTES = 64 * 1024 * 1024
-DEFAULT_LOG_DIR = "logs"
 _MAX_SIM_TIME_NS = 2**63 - 1   # publish_time travels the pipe as a signed 64-bit integer
 
 _open_recorders: "weakref.WeakSet[McapRecorder]" = weakref.WeakSet()
@@ -59,6 +57,9 @@ def _after_fork_in_child() -> None:
 
 os.register_at_fork(after_in_child=_after_fork_in_child)
 
+__all__ = ["DEFAULT_LOG_DIR", "MAX_UNSENT_BYTES", "McapRecorder", "RecordingError", "log_path",
+           "open_process_log", "software_metadata"]
+
 
 class RecordingError(Exception):
     """The recording cannot start (directory or file not writable, disk full at start)."""
@@ -69,18 +70,6 @@ class RecordingError(Exception):
         self.reason = reason
 
 
-def log_path(process: str, log_dir: Path | str = DEFAULT_LOG_DIR, *, time_ns: int | None = None,
-             pid: int | None = None) -> Path:
-    """`<log_dir>/<UTC yyyymmdd-HHMMSS.mmm>-<process>-<pid>.mcap`: fixed-width UTC time first, so
-    file names sort by start time."""
-    if not process or any(c in process for c in "/\\ \t\n"):
-        raise ValueError(f"process name {process!r} must be non-empty, without slashes or spaces")
-    time_ns = time.time_ns() if time_ns is None else time_ns
-    stamp = datetime.fromtimestamp(time_ns // 1_000_000_000, tz=timezone.utc).strftime("%Y%m%d-%H%M%S")
-    millis = (time_ns // 1_000_000) % 1000
-    return Path(log_dir) / f"{stamp}.{millis:03d}-{process}-{os.getpid() if pid is None else pid}.mcap"
-
-
 def open_process_log(process: str, log_dir: Path | str, metadata: dict) -> "McapRecorder":
     """A simulation process's recording of one run, in `log_path(process, log_dir)`. Its simulation
     clock starts at 0, so what arrives before the first frame is stamped 0, not with the wall clock.
@@ -88,33 +77,6 @@ def open_process_log(process: str, log_dir: Path | str, metadata: dict) -> "Mcap
     recorder = McapRecorder(log_path(process, log_dir), metadata)
     recorder.set_sim_time_ns(0)
     return recorder
-
-
-def software_metadata() -> dict[str, str]:
-    """Versions and the command line, for the caller's run metadata."""
-    def version(package: str) -> str:
-        try:
-            return importlib_metadata.version(package)
-        except importlib_metadata.PackageNotFoundError:
-            return "unknown"
-    return {
-        "taipan_sitl": version("taipan-sitl"),
-        "pymavlink": version("pymavlink"),
-        "mcap": version("mcap"),
-        "python": sys.version.split()[0],
-        "command_line": _command_line(),
-        "pid": str(os.getpid()),
-    }
-
-
-def _command_line() -> str:
-    """How the process was started, as a user would type it: `python -m package ...` for a package's
-    __main__, the script's file name otherwise. Not the interpreter's or the script's absolute path: a
-    log says what was run, not where this machine keeps it (the golden logs are files of the project)."""
-    script = os.path.normpath(sys.argv[0]) if sys.argv and sys.argv[0] else ""
-    head, name = os.path.split(script)
-    start = ["python", "-m", os.path.basename(head)] if name == "__main__.py" else [name or "python"]
-    return shlex.join(start + sys.argv[1:])
 
 
 def _metadata_strings(name: str, data: Mapping) -> dict[str, str]:
