@@ -12,7 +12,7 @@ import signal
 import sys
 
 from autopilot import estimators
-from autopilot.core import COMPONENT_ID, SYSTEM_ID, AutopilotCore
+from autopilot.core import COMPONENT_ID, SIM, SYSTEM_ID, AutopilotCore
 from autopilot.params import CONTROLLER_NAMES, make_param_table
 from autopilot.process import AutopilotProcess
 from autopilot.run_record import AutopilotRunRecord
@@ -37,6 +37,9 @@ def parse_args(argv):
                                 "vehicle on the GCS link, PX4's simulator protocol on the sim link. "
                                 "See docs/mavlink.md.")
     p.add_argument("--sim-port", type=int, default=4560, help="the SITL's UDP port on 127.0.0.1")
+    p.add_argument("--sim-local-port", type=int, default=0, metavar="PORT",
+                   help="UDP port the sim link binds on 127.0.0.1 (the launcher gives it to the SITL as its "
+                   "--peer-port); 0 = ephemeral")
     p.add_argument("--gcs-port", type=int, default=0, help="UDP port of the GCS link; 0 = ephemeral")
     p.add_argument("--gcs-target", type=host_port, default=("127.0.0.1", 14550),
                    help="where telemetry goes until a GCS talks to us (default 127.0.0.1:14550; none = "
@@ -63,7 +66,7 @@ def parse_args(argv):
         p.error(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz")
     if not 0 <= args.rt_priority <= 99:
         p.error("--rt-priority must be 0..99")
-    for port in (args.sim_port, args.gcs_port):
+    for port in (args.sim_port, args.sim_local_port, args.gcs_port):
         if not 0 <= port <= 65535:
             p.error("ports must be 0..65535")
     return p, args
@@ -112,8 +115,10 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_USAGE
     links = []
     try:
-        links.append(MavlinkUdpLink("sim", remote=("127.0.0.1", args.sim_port), source_system=SYSTEM_ID,
-                                    source_component=COMPONENT_ID, recorder=recorder))
+        # Sim-link messages are believed only from the SITL's port: a stranger's frames are not read.
+        sitl = ("127.0.0.1", args.sim_port)
+        links.append(MavlinkUdpLink("sim", bind=("127.0.0.1", args.sim_local_port), remote=sitl, peer=sitl,
+                                    source_system=SYSTEM_ID, source_component=COMPONENT_ID, recorder=recorder))
         links.append(MavlinkUdpLink("gcs", bind=("127.0.0.1", args.gcs_port), remote=args.gcs_target,
                                     source_system=SYSTEM_ID, source_component=COMPONENT_ID, recorder=recorder,
                                     reply_to_sender=True))
@@ -155,7 +160,8 @@ def main(argv: list[str] | None = None) -> int:
 def stats(process: AutopilotProcess) -> dict:
     core = process.core
     out = {"sim_time_s": core.clock_us / 1e6, "control_ticks": core.tick_count, "bad_datagrams": core.link_errors,
-           "refused_frames": core.frames_refused, "internal_errors": process.internal_errors,
+           "refused_frames": core.frames_refused, "foreign_datagrams": process.links[SIM].stats.rx_foreign,
+           "internal_errors": process.internal_errors,
            "mode": "lockstep" if core.lockstep else "realtime"}
     if not core.lockstep:
         out["scheduler"] = {k: (None if isinstance(v, float) and math.isnan(v) else v)
@@ -176,7 +182,8 @@ def set_realtime_priority(priority: int) -> None:
 def status_line(process: AutopilotProcess) -> str:
     core = process.core
     text = (f"t={core.clock_us / 1e6:.3f} s, {core.tick_count} control ticks, {core.link_errors} bad "
-            f"datagrams, {core.frames_refused} refused frames, {process.internal_errors} internal errors")
+            f"datagrams, {core.frames_refused} refused frames, {process.links[SIM].stats.rx_foreign} foreign "
+            f"datagrams, {process.internal_errors} internal errors")
     if not core.lockstep:
         text += "; " + process.scheduler.report()
     return text

@@ -13,7 +13,9 @@ scheduler's wall clock since start, passed to ``tick``.
 
 The process also tells the core a few facts that only shape telemetry, never the control: bad datagram
 counts (``link_errors``), the loop's load (``loop_load_permille``) and a wall second without frames in
-lockstep (``frames_stopped``).
+lockstep (``frames_stopped``). One fact does reach the control, through the GCS failsafe: the wall
+clock (``wall_us``) GCS heartbeats are timed on, in both modes, since a ground station lives in wall
+time whatever the simulation's pace. Left None (a replay, an in-process run) there is no GCS failsafe.
 """
 from __future__ import annotations
 
@@ -21,7 +23,7 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot import params as paramdefs, telemetry
+from autopilot import failsafe, params as paramdefs, telemetry
 from autopilot.depth_hold import DepthHoldOutput as Command, Setpoint
 from autopilot import estimators
 # COMPONENT_ID and USEC too: the process and replay take the autopilot's identity and clock unit from here.
@@ -85,6 +87,9 @@ class AutopilotCore:
         self.home: tuple | None = None
         self.pilot: tuple | None = None  # MANUAL: last MANUAL_CONTROL (x, z, r, clock_us)
         self._frames_lost = False    # reported that the SITL went quiet, not yet back
+        self.failsafes = failsafe.Failsafes()
+        self.wall_us: int | None = None              # set by the process: monotonic wall clock (us)
+        self.last_gcs_heartbeat_us: int | None = None  # wall_us of the last GCS HEARTBEAT
         self._ticks_on_frame = 0     # real time: control ticks since the last new frame
         self._hold = paramdefs.build_depth_hold(self.params.values(), self.rate_hz)
         self._built_key = self._hold_key()
@@ -104,6 +109,8 @@ class AutopilotCore:
             return []
         if link == SIM:
             return self._handle_sim(msg, kind)
+        if kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS and self.wall_us is not None:
+            self.last_gcs_heartbeat_us = self.wall_us   # the GCS failsafe's clock starts at the first one
         return self.gcs.handle(msg)
 
     def tick(self, now_us: int) -> list[tuple[str, object]]:
@@ -111,23 +118,25 @@ class AutopilotCore:
         self.clock_us = int(now_us)
         out = []
         if self.sim_started and not self._frames_lost:
-            # A second of ticks on one frame: the SITL has gone quiet (the tick counts, not the wall).
+            # FS_SIM_TIMEOUT of ticks on one frame: the SITL has gone quiet (the tick counts, not the wall).
             self._ticks_on_frame += 1
-            if self._ticks_on_frame > self.rate_hz:
-                out += self.frames_stopped()
+            if failsafe.sim_link_lost(self._ticks_on_frame, self.rate_hz, self.params):
+                out += self.frames_stopped(f"failsafe: no SITL frames for "
+                                           f"{self.params.get('FS_SIM_TIMEOUT'):g} s: fins neutral")
         if self._sim_link_open():
             out += self._control_step()
             out += self._sim_heartbeat()
             out.append((SIM, self._actuator_message(self.sensor_time_us or 0)))
         return out + self._due_telemetry()
 
-    def frames_stopped(self) -> list[tuple[str, object]]:
-        """The frames stopped coming (lockstep: the process saw a wall second without one): tell the GCS,
-        once until they come back."""
+    def frames_stopped(self, why: str = "no frames from the SITL for 1 s") -> list[tuple[str, object]]:
+        """The frames stopped coming (lockstep: the process saw a wall second without one; real time:
+        FS_SIM_TIMEOUT of ticks, and the commands go neutral until they come back): tell the GCS, once
+        until they come back."""
         if self._frames_lost:
             return []
         self._frames_lost = True
-        return self.text(mavlink.MAV_SEVERITY_WARNING, "no frames from the SITL for 1 s")
+        return self.text(mavlink.MAV_SEVERITY_WARNING, why)
 
     def idle(self, sim_hello: bool = True) -> list[tuple[str, object]]:
         """No frames flowing (before the first, or the SITL went quiet): a heartbeat on each link.
@@ -228,8 +237,11 @@ class AutopilotCore:
         self.tick_count += 1
         self._apply_params()
         obs = self.estimator.observation
-        command, out = NEUTRAL, []
-        if self.armed and self.mode == MANUAL:
+        out = self._failsafe_step(obs)
+        command = NEUTRAL
+        if self._frames_lost and not self.lockstep:
+            pass  # the sim-link failsafe: no frame for FS_SIM_TIMEOUT, fins neutral and propeller off
+        elif self.armed and self.mode == MANUAL:
             command = self._pilot_command()
         elif self.armed and obs is not None:
             if self.heading_ref is None:
@@ -246,8 +258,30 @@ class AutopilotCore:
                 command = NEUTRAL
                 if self.law_errors == 1:
                     out += self.text(mavlink.MAV_SEVERITY_ERROR, f"control law refused observation: {exc}")
+        if self.failsafes.pitch_limited and obs is not None:
+            command = command._replace(delta_s=failsafe.limit_stern(command.delta_s, obs.pitch, self.params))
         self.command = command
         self.controls = self._normalise(command)
+        return out
+
+    def _failsafe_step(self, obs) -> list:
+        """Run the failsafes (autopilot.failsafe) on this step's estimate and apply what they decide."""
+        actions = self.failsafes.check(
+            self.params, armed=self.armed, surfacing=self.mode == SURFACE,
+            depth=None if obs is None else obs.depth, pitch=None if obs is None else obs.pitch,
+            depth_ref=self.depth_ref, wall_us=self.wall_us, last_gcs_us=self.last_gcs_heartbeat_us)
+        out: list = []
+        for action in actions:
+            out += self.text(action.severity, action.text)
+            if action.kind == failsafe.SETPOINT:
+                self.depth_ref = action.depth
+            elif action.kind == failsafe.HOLD:
+                self.depth_ref = action.depth
+                out += self._set_mode(ALT_HOLD)
+            elif action.kind == failsafe.SURFACE:
+                out += self._set_mode(SURFACE)
+            elif action.kind == failsafe.DISARM:
+                out += self.command_arm((0.0,))[1]
         return out
 
     def _pilot_command(self) -> Command:

@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping
 
-from autopilot import controllers, depth_hold, paper_laws
+from autopilot import controllers, depth_hold, failsafe, paper_laws
 
 NAME_MAX = 16  # MAVLink param_id is char[16]
 
@@ -59,6 +59,19 @@ OWN_PARAMS = (
            "speed hold's feed-forward", "taipan2003: TaipanModel.cruise_rpm"),
     ranged("SPD_CRUISE", 1.0, 0.1, 3.0, "cruise speed held by the propeller (m/s)",
            "paper §II.B: u0 = 1 m/s"),
+    # Failsafes (autopilot.failsafe, docs/mavlink.md "Failsafes"). The GCS pair has ArduSub's names, values
+    # and timeout default (ArduSub Parameters.cpp, failsafe.cpp).
+    ranged("FS_GCS_ENABLE", failsafe.GCS_SURFACE, 0, len(failsafe.GCS_ACTION_NAMES) - 1,
+           "GCS heartbeat lost: " + ", ".join(f"{i} {n}" for i, n in enumerate(failsafe.GCS_ACTION_NAMES)),
+           "ArduSub FS_GCS_ENABLE values; default surface, not ArduSub's disarm (a tethered ROV's choice): an "
+           "untethered AUV is found and heard again at the surface", integer=True),
+    ranged("FS_GCS_TIMEOUT", 5.0, 0.5, 120.0, "GCS heartbeat lost after this long without one (s)",
+           "ArduSub FS_GCS_TIMEOUT default 5 s; 0.5 s floor: two 1 Hz heartbeats must fit in twice it"),
+    ranged("FS_SIM_TIMEOUT", 1.0, 0.1, 10.0, "real time: no frame from the SITL for this long (s): fins "
+           "neutral, propeller off", "choice: 50 missed frames at 50 Hz, the 1 s after which the link "
+           "counted as stopped before (and the pilot-input timeout)"),
+    ranged("PITCH_MAX_DEG", 45.0, 5.0, 90.0, "beyond this pitch (deg) the stern planes may not steepen it",
+           "choice: half-way to vertical, four times the steepest pitch of the paper's 2 m dives (11 deg, logs/golden)"),
 )
 
 

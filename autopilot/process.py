@@ -75,6 +75,7 @@ class AutopilotProcess:
         self.internal_errors = 0
         self.last_sim_send = -math.inf
         self.scheduler = SchedulerStats(1.0 / core.rate_hz)
+        self._started = time.monotonic()
 
     # ------------------------------------------------------------------ plumbing
     def _send(self, outgoing) -> None:
@@ -88,7 +89,12 @@ class AutopilotProcess:
             except ValueError as exc:  # a message we built cannot be encoded: our bug, not fatal
                 self._internal_error(f"not sent: {exc}")
 
+    def _stamp_wall(self) -> None:
+        """The wall clock the core times GCS heartbeats on (its GCS failsafe), in both modes."""
+        self.core.wall_us = int((time.monotonic() - self._started) * USEC)
+
     def _handle(self, link: str, msg) -> None:
+        self._stamp_wall()
         try:
             outgoing = self.core.handle_message(link, msg)
         except Exception as exc:  # noqa: BLE001 - network input must never stop the vehicle
@@ -151,6 +157,7 @@ class AutopilotProcess:
             woke = time.monotonic()
             self.scheduler.add(woke - deadline, None if previous_tick is None else woke - previous_tick)
             previous_tick = woke
+            self._stamp_wall()
             try:
                 outgoing = self.core.tick(round(k * period * USEC))
             except Exception as exc:  # noqa: BLE001 - a control-law bug must not stop the loop

@@ -8,6 +8,7 @@ from __future__ import annotations
 import ctypes
 import queue
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -33,6 +34,15 @@ PR_SET_PDEATHSIG = 1
 def _die_with_parent() -> None:
     """Child side of Popen: get SIGTERM if the launcher itself dies, so no orphan keeps running."""
     _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
+
+
+def free_udp_port() -> int:
+    """A UDP port on 127.0.0.1 free now, for a child to bind: the kernel's pick of an ephemeral port,
+    released at once. Another process could take it before the child binds (the child then exits 2,
+    port in use, and the launch fails with that message); ephemeral picks are spread over ~28000 ports."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
 
 
 class ManagedProcess:

@@ -18,7 +18,7 @@ from typing import Callable
 
 from autopilot.params import CONTROLLER_NAMES
 from groundstation.client import GcsError, GroundStation
-from taipan.processes import LaunchError, Processes
+from taipan.processes import LaunchError, Processes, free_udp_port
 from taipan.run_logs import LogError, trajectory_from_logs
 from taipan.trajectory import Trajectory
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, cruise_rpm, load_vehicle
@@ -69,9 +69,12 @@ class RunResult:
     reports: dict[str, str]       # each process's closing status line (stderr): frames, ticks, deadlines
 
 
-def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True) -> list[str]:
+def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True, peer_port: int | None = None) -> list[str]:
+    """``peer_port``: the autopilot's sim-link port, the only address the SITL will serve."""
     argv = [sys.executable, "-m", "taipan_sitl", "--sim-port", str(sim_port), "--rate", f"{cfg.rate_hz:g}",
             "--log-dir", cfg.log_dir]
+    if peer_port is not None:
+        argv += ["--peer-port", str(peer_port)]
     if duration:
         argv += ["--duration", f"{cfg.duration_s:g}"]
     if cfg.vehicle:
@@ -111,10 +114,13 @@ def environment_flag(name: str, value) -> list[str]:
 
 
 def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none", start_when_armed: bool = True,
-                   initial_depth: float | None = None) -> list[str]:
+                   initial_depth: float | None = None, sim_local_port: int = 0) -> list[str]:
+    """``sim_local_port``: the port its sim link binds (the SITL's ``--peer-port``); 0 = ephemeral."""
     argv = [sys.executable, "-m", "autopilot", "--sim-port", str(sim_port), "--gcs-port", "0",
             "--gcs-target", gcs_target, "--rate", f"{cfg.rate_hz:g}", "--log-dir", cfg.log_dir,
             "--estimator", cfg.estimator]
+    if sim_local_port:
+        argv += ["--sim-local-port", str(sim_local_port)]
     for name, value in vehicle_params(cfg.vehicle).items():
         argv += ["--param", f"{name}={value!r}"]
     if initial_depth is not None:
@@ -148,10 +154,16 @@ def vehicle_params(vehicle: str | None) -> dict[str, float]:
 
 def start_processes(cfg: RunConfig, gcs_target: str = "none", start_when_armed: bool = True,
                     duration: bool = True, initial_depth: float | None = None) -> Processes:
-    """The SITL and the autopilot of `cfg`, started and announced (ports, logs); stop them in any case."""
+    """The SITL and the autopilot of `cfg`, started and announced (ports, logs); stop them in any case.
+
+    Each is told the other's sim-link port, so the SITL serves only this autopilot and the autopilot
+    believes only this SITL (docs/mavlink.md "Sim link"). The autopilot's port is chosen here, before
+    the SITL starts, since the SITL needs it at start."""
     Path(cfg.log_dir).mkdir(parents=True, exist_ok=True)
-    return Processes(sitl_argv(cfg, duration=duration),
-                     lambda sim_port: autopilot_argv(cfg, sim_port, gcs_target, start_when_armed, initial_depth),
+    peer_port = free_udp_port()
+    return Processes(sitl_argv(cfg, duration=duration, peer_port=peer_port),
+                     lambda sim_port: autopilot_argv(cfg, sim_port, gcs_target, start_when_armed, initial_depth,
+                                                     sim_local_port=peer_port),
                      cfg.echo_stderr)
 
 

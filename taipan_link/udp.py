@@ -39,6 +39,7 @@ class LinkStats:
     tx_bytes: int = 0
     tx_errors: int = 0         # socket errors on send (buffer full, network unreachable)
     tx_no_remote: int = 0      # send() before anyone talked to a link without a fixed remote
+    rx_foreign: int = 0        # datagrams from an address other than the link's peer, dropped unread
 
     @property
     def bad_datagrams(self) -> int:
@@ -66,11 +67,14 @@ class MavlinkUdpLink:
     `bind=(host, 0)` takes an ephemeral port (see `port`). With `remote=None` the link answers whoever
     last sent it a valid message, as a vehicle's GCS port does; `reply_to_sender=True` does the same
     with a default remote to start from (the autopilot's GCS link: 127.0.0.1:14550 until a GCS talks).
+    `peer=(host, port)` ties the link to one address: datagrams from any other are counted
+    (`stats.rx_foreign`) and dropped unread, so they are neither decoded nor recorded (the sim link,
+    whose two ends know each other's ports). `lock_peer()` ties it to whoever it answers now.
     """
 
     def __init__(self, name: str, bind: tuple[str, int] | None = None, remote: tuple[str, int] | None = None,
                  source_system: int = 1, source_component: int = 1, recorder=None,
-                 reply_to_sender: bool | None = None):
+                 reply_to_sender: bool | None = None, peer: tuple[str, int] | None = None):
         if not isinstance(name, str) or not name or "/" in name or " " in name:
             raise ValueError(f"link name {name!r} must be non-empty, without '/' or spaces (it names topics)")
         for what, value in (("source_system", source_system), ("source_component", source_component)):
@@ -81,6 +85,7 @@ class MavlinkUdpLink:
         self.name = name
         self.remote = None if remote is None else _check_address("remote", remote)
         self.reply_to_sender = remote is None if reply_to_sender is None else bool(reply_to_sender)
+        self.peer = None if peer is None else _check_address("peer", peer)
         self.recorder = recorder
         self.stats = LinkStats()
         self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
@@ -149,9 +154,19 @@ class MavlinkUdpLink:
             except OSError:
                 self.stats.rx_errors += 1
                 break
+            if self.peer is not None and sender != self.peer:
+                self.stats.rx_foreign += 1
+                continue
             if self._parse_datagram(data, messages) and self.reply_to_sender:
                 self.remote = sender
         return messages
+
+    def lock_peer(self) -> None:
+        """From now on hear only the address this link answers (the first that talked to it), and
+        answer it whoever else talks."""
+        if self.remote is not None:
+            self.peer = self.remote
+            self.reply_to_sender = False
 
     def _parse_datagram(self, data: bytes, out: list) -> bool:
         """Append the datagram's valid messages to `out`; True if there was at least one."""

@@ -48,6 +48,9 @@ def parse_args(argv):
                                 "PX4 simulator protocol over UDP). See docs/mavlink.md.")
     p.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="vehicle name or .toml path (default %(default)s)")
     p.add_argument("--sim-port", type=int, default=4560, help="UDP port to bind on 127.0.0.1; 0 = ephemeral")
+    p.add_argument("--peer-port", type=int, default=None, metavar="PORT",
+                   help="the autopilot's sim-link port on 127.0.0.1: serve only that address (the launcher "
+                   "gives it); without it, the first address that talks is served (a warning)")
     p.add_argument("--rate", type=float, default=50.0, help="frame rate in Hz (default %(default)s)")
     p.add_argument("--realtime", action="store_true", help="pace frames by the wall clock (default: lockstep)")
     p.add_argument("--duration", type=float, default=None, help="stop at this simulation time (s)")
@@ -79,6 +82,8 @@ def parse_args(argv):
         p.error(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz")
     if not 0 <= args.sim_port <= 65535:
         p.error("--sim-port must be 0..65535")
+    if args.peer_port is not None and not 0 < args.peer_port <= 65535:
+        p.error("--peer-port must be 1..65535")
     if args.duration is not None and not args.duration >= 0:
         p.error("--duration must be >= 0")
     if not args.timeout > 0:
@@ -139,8 +144,13 @@ def main(argv: list[str] | None = None) -> int:
         except RecordingError as exc:
             print(f"taipan-sitl: {exc}", file=sys.stderr)
             return EXIT_USAGE
+    if args.peer_port is None:
+        print("taipan-sitl: no --peer-port: serving the first address that talks to the sim port "
+              "(a stranger talking first would be served instead of the autopilot)", file=sys.stderr, flush=True)
+    peer = None if args.peer_port is None else ("127.0.0.1", args.peer_port)
     try:
-        link = MavlinkUdpLink("sim", bind=("127.0.0.1", args.sim_port), source_system=SYSTEM_ID,
+        link = MavlinkUdpLink("sim", bind=("127.0.0.1", args.sim_port), remote=peer, peer=peer,
+                              reply_to_sender=peer is None, source_system=SYSTEM_ID,
                               source_component=COMPONENT_ID, recorder=recorder)
     except LinkError as exc:
         print(f"taipan-sitl: {exc}", file=sys.stderr)
@@ -170,7 +180,8 @@ def main(argv: list[str] | None = None) -> int:
     s = sitl.stats
     print(f"taipan-sitl: t={sitl.time_usec / 1e6:.3f} s, {s.frames} frames, {s.rejected_commands} commands "
           f"rejected, {s.stale_answers} stale answers, {s.late_frames} late frames, "
-          f"{link.stats.bad_datagrams} bad datagrams", file=sys.stderr, flush=True)
+          f"{link.stats.bad_datagrams} bad datagrams, {link.stats.rx_foreign} foreign datagrams",
+          file=sys.stderr, flush=True)
     return code
 
 

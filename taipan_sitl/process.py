@@ -260,11 +260,17 @@ class Sitl:
 
     # ---------------------------------------------------------------- phases
     def wait_for_autopilot(self) -> bool:
-        """No frames until the autopilot has said anything. False if told to stop meanwhile."""
+        """No frames until the autopilot has said anything. False if told to stop meanwhile.
+
+        A link given its peer (`--peer-port`) hears nobody else already; one that was not is tied here
+        to the first address that talked: frames keep going to it, and nobody else's messages are read."""
         while not self.stopping:
             if self.link.poll(0.1):
-                # One autopilot per simulator: frames keep going to this one, whoever else talks.
-                self.link.reply_to_sender = False
+                lock = getattr(self.link, "lock_peer", None)
+                if lock is not None:
+                    lock()
+                else:
+                    self.link.reply_to_sender = False
                 return True
         return False
 

@@ -372,7 +372,7 @@ def test_real_time_tells_the_gcs_once_when_frames_stop_and_when_they_resume():
     said = []
     for k in range(1, 120):   # 50 Hz ticks, no new frame after the first: quiet after 1 s of ticks
         said += texts(core.tick(k * FRAME_US))
-    assert said == ["no frames from the SITL for 1 s"]
+    assert said == ["failsafe: no SITL frames for 1 s: fins neutral"]
     assert texts(frame(core, 20 * FRAME_US)) == ["frames from the SITL again"]
 
 

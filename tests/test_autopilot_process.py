@@ -189,8 +189,8 @@ def test_bad_actuator_packet_from_a_stranger_does_not_hijack_or_stall_the_sitl(t
     ap, gcs_port = start_autopilot(tmp_path, sim_port, "--start-when-armed", "--depth", "1")
     gcs = Gcs(gcs_port)
     gcs.dive(1.0)
-    # Mid-run (the SITL serves the first peer it hears; a stranger racing the autopilot's very first
-    # message is out of scope, docs/mavlink.md).
+    # Mid-run (without --peer-port the SITL serves the first peer it hears and reads nobody else; the
+    # race for that first message is tests/test_failsafe.py's).
     gcs.wait(lambda m: m.get_type() == "LOCAL_POSITION_NED" and m.time_boot_ms >= 1000)
     stranger = StandIn(sim_port)
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -205,7 +205,7 @@ def test_bad_actuator_packet_from_a_stranger_does_not_hijack_or_stall_the_sitl(t
         sitl.stop()
         ap.stop()
     tail = " ".join(sitl.stderr_tail)
-    assert "10 bad datagrams" in tail and "10 stale answers" in tail
+    assert "20 foreign datagrams" in tail and "0 stale answers" in tail   # none of it even read
     assert stranger.receive(0.2, until=None) == []   # frames kept going to the autopilot, not to us
     stranger.close()
     raw.close()

@@ -185,7 +185,10 @@ def test_garbage_and_bad_commands_neither_crash_nor_stall(sitl, tmp_path):
     ap.hello()
     raw = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     t = ap.receive()[-1].time_usec
-    raw.sendto(b"\xfd\x09garbage-not-mavlink", ap.link.remote)   # a corrupt datagram
+    # A corrupt datagram from the autopilot's own address (read, counted bad) and one from a stranger
+    # (the SITL serves its first peer only: counted foreign, not read).
+    ap.link._sock.sendto(b"\xfd\x09garbage-not-mavlink", ap.link.remote)
+    raw.sendto(b"\xfd\x09garbage-not-mavlink", ap.link.remote)
     ap.answer(t, [math.nan] + [0.0] * 15)                                 # NaN: rejected, counted
     t = ap.receive()[-1].time_usec
     assert t == 20_000                       # a rejected answer still ends the wait: no stall
@@ -200,7 +203,7 @@ def test_garbage_and_bad_commands_neither_crash_nor_stall(sitl, tmp_path):
     assert proc.proc.wait(5) == 0
     proc.stop()
     summary = " ".join(proc.stderr_tail)
-    assert "3 commands rejected" in summary and "1 bad datagrams" in summary
+    assert "3 commands rejected" in summary and "1 bad datagrams" in summary and "1 foreign datagrams" in summary
     assert "actuator command rejected" in summary    # reported once, with the reason
     raw.close()
 
