@@ -8,7 +8,8 @@ clock, the state estimate, the mode and the last GCS heartbeat, and applies the 
   been heard (ArduSub: "we've never seen a GCS, so we don't failsafe if we stop seeing it"). The action
   runs once per loss and only armed; the warning repeats every 30 s. A heartbeat back clears it with a
   notice; the mode the failsafe chose stays until the GCS changes it (ArduSub).
-- Depth envelope (``DEPTH_MAX``), in every mode: deeper than DEPTH_MAX, armed, not surfacing: SURFACE.
+- Depth envelope (``DEPTH_MAX``, ``FS_DEPTH_MARGIN``), in every mode: deeper than DEPTH_MAX +
+  FS_DEPTH_MARGIN (the margin lets a setpoint at DEPTH_MAX overshoot), armed, not surfacing: SURFACE.
   A setpoint deeper than DEPTH_MAX (DEPTH_MAX lowered under it) is clamped to DEPTH_MAX.
 - Pitch limit (``PITCH_MAX_DEG``), in every mode: beyond it the stern planes may not push the pitch
   further out (``limit_stern``), so the hydrostatic moment (BG) and the law bring the nose back.
@@ -70,7 +71,7 @@ class Failsafes:
             surfacing = True
         if any(a.kind == DISARM for a in out):
             armed = False
-        out += self._envelope(armed, surfacing, depth, depth_max)
+        out += self._envelope(armed, surfacing, depth, depth_max, depth_max + params.get("FS_DEPTH_MARGIN"))
         out += self._pitch(params, pitch)
         return out
 
@@ -101,10 +102,10 @@ class Failsafes:
             out.append(Action(SURFACE, CRITICAL, "failsafe GCS: surface"))
         return out
 
-    def _envelope(self, armed, surfacing, depth, depth_max) -> list[Action]:
+    def _envelope(self, armed, surfacing, depth, depth_max, limit) -> list[Action]:
         if depth is None:
             return []
-        if depth <= depth_max:
+        if depth <= limit:
             if not self.too_deep:
                 return []
             self.too_deep = False
@@ -114,7 +115,7 @@ class Failsafes:
             return []
         # Once per entry into a mode other than SURFACE while too deep: the GCS may choose another mode,
         # and is overruled again while the vehicle is still beyond the envelope.
-        return [Action(SURFACE, CRITICAL, f"failsafe: depth {depth:.2f} m > DEPTH_MAX {depth_max:g}: surface")]
+        return [Action(SURFACE, CRITICAL, f"failsafe: depth {depth:.2f} m beyond DEPTH_MAX {depth_max:g}")]
 
     def _pitch(self, params, pitch) -> list[Action]:
         if pitch is None:

@@ -70,6 +70,9 @@ OWN_PARAMS = (
     ranged("FS_SIM_TIMEOUT", 1.0, 0.1, 10.0, "real time: no frame from the SITL for this long (s): fins "
            "neutral, propeller off", "choice: 50 missed frames at 50 Hz, the 1 s after which the link "
            "counted as stopped before (and the pilot-input timeout)"),
+    ranged("FS_DEPTH_MARGIN", 0.5, 0.0, 10.0, "the depth failsafe trips this far beyond DEPTH_MAX (m), so a "
+           "setpoint at DEPTH_MAX may overshoot", "choice: a quarter of the paper's 2 m step, 250 times the "
+           "largest overshoot of its laws (2 mm, logs/golden)"),
     ranged("PITCH_MAX_DEG", 45.0, 5.0, 90.0, "beyond this pitch (deg) the stern planes may not steepen it",
            "choice: half-way to vertical, four times the steepest pitch of the paper's 2 m dives (11 deg, logs/golden)"),
 )
