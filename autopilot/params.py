@@ -66,7 +66,8 @@ OWN_PARAMS = (
            "ArduSub FS_GCS_ENABLE values; default surface, not ArduSub's disarm (a tethered ROV's choice): an "
            "untethered AUV is found and heard again at the surface", integer=True),
     ranged("FS_GCS_TIMEOUT", 5.0, 0.5, 120.0, "GCS heartbeat lost after this long without one (s)",
-           "ArduSub FS_GCS_TIMEOUT default 5 s; 0.5 s floor: two 1 Hz heartbeats must fit in twice it"),
+           "ArduSub FS_GCS_TIMEOUT default 5 s; floor 0.5 s, for a GCS beating faster than 1 Hz (below 1 s a "
+           "1 Hz GCS would time out between its own heartbeats)"),
     ranged("FS_SIM_TIMEOUT", 1.0, 0.1, 10.0, "real time: no frame from the SITL for this long (s): fins "
            "neutral, propeller off", "choice: 50 missed frames at 50 Hz, the 1 s after which the link "
            "counted as stopped before (and the pilot-input timeout)"),
