@@ -17,7 +17,8 @@ from autopilot.params import CONTROLLER_NAMES, make_param_table
 from autopilot.process import AutopilotProcess
 from autopilot.run_record import AutopilotRunRecord
 from taipan_link.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_log, software_metadata
-from taipan_link.udp import LinkError, MavlinkUdpLink
+from autopilot.gcs import UNSIGNED_IDS
+from taipan_link.udp import LinkError, MavlinkUdpLink, load_signing_key
 
 EXIT_USAGE = 2
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10-500 Hz is the supported, tested range (docs/mavlink.md)
@@ -57,6 +58,9 @@ def parse_args(argv):
                    help="contact the SITL only once armed (deterministic start, docs/mavlink.md)")
     p.add_argument("--log-dir", default=DEFAULT_LOG_DIR, help="MCAP log directory (default %(default)s)")
     p.add_argument("--no-log", action="store_true", help="do not record")
+    p.add_argument("--signing-key", metavar="FILE", default=None,
+                   help="MAVLink 2 signing on the GCS link with this 32-byte key (taipan-gcs keygen): only "
+                   "signed frames may command; telemetry is signed (docs/mavlink.md)")
     p.add_argument("--list-params", action="store_true", help="print the parameter table and exit")
     args = p.parse_args(argv)
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
@@ -66,6 +70,12 @@ def parse_args(argv):
     for port in (args.sim_port, args.gcs_port):
         if not 0 <= port <= 65535:
             p.error("ports must be 0..65535")
+    args.key = None
+    if args.signing_key is not None:
+        try:
+            args.key = load_signing_key(args.signing_key)
+        except ValueError as exc:
+            p.error(str(exc))
     return p, args
 
 
@@ -116,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
                                     source_component=COMPONENT_ID, recorder=recorder))
         links.append(MavlinkUdpLink("gcs", bind=("127.0.0.1", args.gcs_port), remote=args.gcs_target,
                                     source_system=SYSTEM_ID, source_component=COMPONENT_ID, recorder=recorder,
-                                    reply_to_sender=True))
+                                    reply_to_sender=False, signing_key=args.key, allow_unsigned=UNSIGNED_IDS))
     except LinkError as exc:
         print(f"taipan-autopilot: {exc}", file=sys.stderr)
         for link in links:
@@ -156,11 +166,20 @@ def stats(process: AutopilotProcess) -> dict:
     core = process.core
     out = {"sim_time_s": core.clock_us / 1e6, "control_ticks": core.tick_count, "bad_datagrams": core.link_errors,
            "refused_frames": core.frames_refused, "internal_errors": process.internal_errors,
-           "mode": "lockstep" if core.lockstep else "realtime"}
+           "mode": "lockstep" if core.lockstep else "realtime", "gcs": gcs_stats(process)}
     if not core.lockstep:
         out["scheduler"] = {k: (None if isinstance(v, float) and math.isnan(v) else v)
                             for k, v in process.scheduler.summary().items()}
     return out
+
+
+def gcs_stats(process: AutopilotProcess) -> dict:
+    """What the GCS link refused: signing (unsigned, bad signature, replayed), a foreign system id, and
+    PARAM_REQUEST_LISTs dropped by the pacing."""
+    link = process.links["gcs"].stats
+    return {"signing": process.links["gcs"].signing, "unsigned": link.rx_unsigned,
+            "bad_signature": link.rx_bad_signature, "replayed": link.rx_replayed,
+            "foreign_sysid": process.core.gcs.refused, "param_lists_dropped": process.param_lists_dropped}
 
 
 def set_realtime_priority(priority: int) -> None:
@@ -177,6 +196,9 @@ def status_line(process: AutopilotProcess) -> str:
     core = process.core
     text = (f"t={core.clock_us / 1e6:.3f} s, {core.tick_count} control ticks, {core.link_errors} bad "
             f"datagrams, {core.frames_refused} refused frames, {process.internal_errors} internal errors")
+    g = gcs_stats(process)
+    text += (f"; GCS refused: {g['unsigned']} unsigned, {g['bad_signature']} bad signature, {g['replayed']} "
+             f"replayed, {g['foreign_sysid']} foreign system id, {g['param_lists_dropped']} param lists")
     if not core.lockstep:
         text += "; " + process.scheduler.report()
     return text

@@ -24,6 +24,13 @@ STATUSTEXT_LEN = 50
 FTP_NAK, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 129, 7, 10
 FTP_OPEN_OPCODES = (3, 4, 6, 11)  # ListDirectory, OpenFileRO, CreateFile, OpenFileWO
 
+# Who may command (docs/mavlink.md "Who may command"). Reading is open to any GCS, as on ArduPilot: these
+# messages change nothing, and with signing on they are the only ids the link accepts unsigned.
+READ_ONLY_MESSAGES = ("HEARTBEAT", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PING", "FILE_TRANSFER_PROTOCOL")
+UNSIGNED_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{n}") for n in READ_ONLY_MESSAGES)
+READ_ONLY_COMMANDS = (mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
+                      mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_GET_HOME_POSITION)
+
 
 class StatusText:
     """STATUSTEXT, chunked as MAVLink 2 says for a text over 50 characters (shared id, chunk_seq)."""
@@ -49,6 +56,7 @@ class GcsProtocol:
     def __init__(self, core):
         # core: the AutopilotCore this protocol answers for (not imported: core imports this module).
         self.core = core
+        self.refused = 0   # commanding messages from a system id other than SYSID_MYGCS
         self.handlers = {
             "PARAM_REQUEST_LIST": self.param_request_list,
             "PARAM_REQUEST_READ": self.param_request_read,
@@ -84,7 +92,25 @@ class GcsProtocol:
                 or getattr(msg, "target_component", 0) not in (0, COMPONENT_ID):
             return []
         handler = self.handlers.get(msg.get_type())
-        return handler(msg) if handler else []
+        if handler is None:
+            return []
+        if not self.may_command(msg) and not self.read_only(msg):
+            self.refused += 1
+            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+                return [(GCS, mavlink.MAVLink_command_ack_message(
+                    msg.command, mavlink.MAV_RESULT_DENIED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))]
+            return []
+        return handler(msg)
+
+    def may_command(self, msg) -> bool:
+        """The sender is the GCS that owns the vehicle (SYSID_MYGCS, ArduPilot's parameter)."""
+        return msg.get_srcSystem() == int(self.params.get("SYSID_MYGCS"))
+
+    @staticmethod
+    def read_only(msg) -> bool:
+        kind = msg.get_type()
+        return kind in READ_ONLY_MESSAGES or (kind in ("COMMAND_LONG", "COMMAND_INT")
+                                              and msg.command in READ_ONLY_COMMANDS)
 
     # --- parameters
     def param_request_list(self, msg):
@@ -109,6 +135,9 @@ class GcsProtocol:
         except ValueError as exc:
             return [(GCS, self._param_value(name))] + self.core.text(mavlink.MAV_SEVERITY_WARNING, str(exc))
         return [(GCS, self._param_value(name))]
+
+    def param_value(self, name: str):
+        return self._param_value(name)
 
     def _param_value(self, name: str):
         return mavlink.MAVLink_param_value_message(

@@ -57,9 +57,26 @@ OWN_PARAMS = (
            "taipan2003 propeller.rpm_max (MSS remus100.m n_max)"),
     ranged("RPM_CRUISE", 1013.8912216159465, 1.0, 10000.0, "propeller speed giving SPD_CRUISE at trim (rpm), the "
            "speed hold's feed-forward", "taipan2003: TaipanModel.cruise_rpm"),
+    ranged("SYSID_MYGCS", 255, 1, 255, "system id of the GCS that may command (arm, modes, setpoints, "
+           "parameters, streams); other ids may only read", "ArduPilot's SYSID_MYGCS, default 255 (MAVProxy, "
+           "QGroundControl)", integer=True),
     ranged("SPD_CRUISE", 1.0, 0.1, 3.0, "cruise speed held by the propeller (m/s)",
            "paper §II.B: u0 = 1 m/s"),
 )
+
+
+# Every gain without a finite range of its own gets |value| <= GAIN_MAX. Why 1000: the states are in SI
+# (m, rad, m/s, rad/s), so a gain of 1000 already turns 1 mm or 1 mrad of error into 1 rad of fin, past the
+# widest fin limit FIN_MAX_DEG allows (60 deg = 1.05 rad); a larger gain can only saturate the fins and
+# amplify sensor noise. Every default is below 15, so the bound leaves the designs two orders of headroom.
+GAIN_MAX = 1000.0
+
+
+def _bounded(name: str, default: float, check, rule: str):
+    """(check, rule), with |v| <= GAIN_MAX added when `check` accepts values beyond it (an open range)."""
+    if not (check(10 * GAIN_MAX) or check(-10 * GAIN_MAX)):
+        return check, rule
+    return (lambda v: check(v) and -GAIN_MAX <= v <= GAIN_MAX), f"{rule}, |v| <= {GAIN_MAX:g}"
 
 
 def _controller_specs() -> list[ParamSpec]:
@@ -74,8 +91,8 @@ def _controller_specs() -> list[ParamSpec]:
                 continue
             users.setdefault(p.name, []).append(cls.NAME)
             first.setdefault(p.name, p)
-    return [ParamSpec(n, p.default, p.check, p.rule, "gain of " + ", ".join(users[n]), p.source)
-            for n, p in first.items()]
+    return [ParamSpec(n, p.default, *_bounded(n, p.default, p.check, p.rule), "gain of " + ", ".join(users[n]),
+                      p.source) for n, p in first.items()]
 
 
 def depth_hold_params():
@@ -92,8 +109,8 @@ def build_depth_hold(values: Mapping[str, float], rate_hz: float) -> depth_hold.
 
 
 def _depth_hold_specs() -> list[ParamSpec]:
-    return [ParamSpec(p.name, p.default, p.check, p.rule, "depth hold: heading / speed loop, depth reference", p.source)
-            for p in depth_hold_params()]
+    return [ParamSpec(p.name, p.default, *_bounded(p.name, p.default, p.check, p.rule),
+                      "depth hold: heading / speed loop, depth reference", p.source) for p in depth_hold_params()]
 
 
 def default_specs() -> list[ParamSpec]:

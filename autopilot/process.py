@@ -5,6 +5,13 @@ Real time: a deadline scheduler calls ``core.tick`` at start + k / rate (wall cl
 are computed from k, never from the previous wake-up, so sleep error does not accumulate into drift; a
 tick that starts after the next deadline has passed skips the ticks it missed (counted) instead of
 bursting to catch up. Lateness and period statistics are printed at exit and on SIGUSR1.
+
+The GCS link (docs/mavlink.md "Who may command"): telemetry goes to the GCS that owns the vehicle, the
+address of the last valid frame from system SYSID_MYGCS (signed, when signing is on); the answers to a
+request go to the address it came from, so several GCSs each hear their own. A parameter listing is paced:
+at most PARAM_VALUES_PER_PASS PARAM_VALUE per control tick (lockstep: per loop pass), at most MAX_PARAM_LISTS listings at once, and a
+PARAM_REQUEST_LIST from an address whose listing is running or began under PARAM_LIST_HOLDOFF_S ago is
+dropped, so no amount of GCS traffic multiplies into work that starves the control tick.
 """
 from __future__ import annotations
 
@@ -12,6 +19,7 @@ import math
 import sys
 import time
 from array import array
+from collections import deque
 from dataclasses import dataclass, field
 
 from autopilot.core import GCS, SIM, USEC, AutopilotCore
@@ -19,6 +27,11 @@ from autopilot.core import GCS, SIM, USEC, AutopilotCore
 IDLE_HEARTBEAT_S = 1.0   # wall-clock heartbeat while no frames flow (docs/mavlink.md)
 FRAME_SILENCE_S = 1.0    # frames this far apart mean the SITL is not running
 LOCKSTEP_POLL_S = 0.005  # how long the loop waits on the sim link before looking at the GCS link
+# PARAM_REQUEST_LIST pacing: 10 per pass is 500 PARAM_VALUE/s at the 50 Hz default, a whole table in 0.1 s;
+# the hold-off is MAVProxy's and QGroundControl's retry interval, so a GCS that retries is not starved.
+PARAM_VALUES_PER_PASS = 10
+PARAM_LIST_HOLDOFF_S = 1.0
+MAX_PARAM_LISTS = 4
 
 
 def percentile(sorted_values, fraction: float) -> float:
@@ -75,26 +88,58 @@ class AutopilotProcess:
         self.internal_errors = 0
         self.last_sim_send = -math.inf
         self.scheduler = SchedulerStats(1.0 / core.rate_hz)
+        self.param_lists: dict[tuple, tuple[float, deque]] = {}  # address -> (started, PARAM_VALUEs to send)
+        self.param_lists_dropped = 0   # PARAM_REQUEST_LISTs dropped by the pacing
 
     # ------------------------------------------------------------------ plumbing
-    def _send(self, outgoing) -> None:
+    def _send(self, outgoing, gcs_to=None) -> None:
+        """Send; GCS messages go to `gcs_to` (the asker of what they answer) or else to the owner GCS."""
         if self.recorder is not None:
             self.recorder.set_sim_time_ns(self.core.clock_us * 1000)
         for link, msg in outgoing:
             if link == SIM:
                 self.last_sim_send = time.monotonic()
             try:
-                self.links[link].send(msg)
+                self.links[link].send(msg, gcs_to if link == GCS else None)
             except ValueError as exc:  # a message we built cannot be encoded: our bug, not fatal
                 self._internal_error(f"not sent: {exc}")
 
-    def _handle(self, link: str, msg) -> None:
+    def _handle(self, link: str, msg, sender=None, signed: bool = False) -> None:
+        if link == GCS:
+            gcs_link = self.links[GCS]
+            if self.core.gcs.may_command(msg) and (signed or not getattr(gcs_link, "signing", False)):
+                gcs_link.remote = sender   # the owner: telemetry goes to it from now on
+            if msg.get_type() == "PARAM_REQUEST_LIST" and not self._param_list_allowed(sender):
+                self.param_lists_dropped += 1
+                return
         try:
             outgoing = self.core.handle_message(link, msg)
         except Exception as exc:  # noqa: BLE001 - network input must never stop the vehicle
             self._internal_error(f"{msg.get_type()} on {link} dropped: {type(exc).__name__}: {exc}")
             return
-        self._send(outgoing)
+        if link == GCS and msg.get_type() == "PARAM_REQUEST_LIST":
+            self.param_lists[sender] = (time.monotonic(), deque(outgoing))
+            return
+        self._send(outgoing, sender if link == GCS else None)
+
+    def _param_list_allowed(self, sender) -> bool:
+        running = self.param_lists.get(sender)
+        if running is not None and (running[1] or time.monotonic() - running[0] < PARAM_LIST_HOLDOFF_S):
+            return False
+        busy = sum(1 for _, queue in self.param_lists.values() if queue)
+        return busy < MAX_PARAM_LISTS
+
+    def _pace_param_lists(self) -> None:
+        """Up to PARAM_VALUES_PER_PASS of the listings in progress, shared out in turn."""
+        budget = PARAM_VALUES_PER_PASS
+        now = time.monotonic()
+        for address, (started, queue) in list(self.param_lists.items()):
+            n = min(len(queue), max(1, budget // max(1, len(self.param_lists))))
+            if n and budget > 0:
+                self._send([queue.popleft() for _ in range(n)], address)
+                budget -= n
+            if not queue and now - started >= PARAM_LIST_HOLDOFF_S:
+                del self.param_lists[address]
 
     def _internal_error(self, text: str) -> None:
         self.internal_errors += 1
@@ -104,9 +149,13 @@ class AutopilotProcess:
     def _service(self, link: str, timeout_s: float) -> bool:
         """Handle what is waiting on one link; True if a HIL_SENSOR came in."""
         got_frame = False
-        for msg in self.links[link].poll(timeout_s):
-            got_frame |= msg.get_type() == "HIL_SENSOR"
-            self._handle(link, msg)
+        if link == GCS:
+            for msg, sender, signed in self.links[GCS].poll_from(timeout_s):
+                self._handle(GCS, msg, sender, signed)
+        else:
+            for msg in self.links[link].poll(timeout_s):
+                got_frame |= msg.get_type() == "HIL_SENSOR"
+                self._handle(link, msg)
         self.core.link_errors = sum(l.stats.bad_datagrams for l in self.links.values())
         return got_frame
 
@@ -125,6 +174,8 @@ class AutopilotProcess:
             self._service(GCS, 0.0)
             if self._service(SIM, LOCKSTEP_POLL_S):
                 last_frame = time.monotonic()
+            if self.param_lists:
+                self._pace_param_lists()
             now = time.monotonic()
             if self.core.sim_started and now - last_frame > FRAME_SILENCE_S:
                 self._send(self.core.frames_stopped())   # says so once per silence
@@ -157,6 +208,8 @@ class AutopilotProcess:
                 self._internal_error(f"tick {k} failed: {type(exc).__name__}: {exc}")
                 outgoing = []
             self._send(outgoing)
+            if self.param_lists:
+                self._pace_param_lists()
             done = time.monotonic()
             self.core.loop_load_permille = int(1000 * (done - woke) / period)  # SYS_STATUS.load
             next_k = k + 1

@@ -14,7 +14,9 @@ from pymavlink.dialects.v20 import common as mavlink
 
 
 USEC = 1_000_000
-MIN_INTERVAL_US = 2_000      # fastest stream: 500 Hz, the top of the supported control rates
+# Fastest stream: 50 Hz, ArduPilot's cap on its stream rates (SRn_* parameters, 0-50 Hz) and the default
+# control rate: the state a stream reports changes once per control tick, so a faster stream repeats it.
+MIN_INTERVAL_US = 20_000
 
 # name -> (default interval in us or None = off, data-stream group of REQUEST_DATA_STREAM)
 STREAMS = {

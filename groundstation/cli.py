@@ -7,6 +7,9 @@
       mode ALT_HOLD                           an ArduSub mode name
       watch [--duration S] [--period S]       live depth, pitch, fins, mode, link health
       profile FILE.csv [--clock vehicle|wall] (time s, depth m) rows, sent at their times
+      keygen FILE [--force]                   a new MAVLink 2 signing key (32 random bytes, mode 0600)
+
+`--key FILE` signs every frame with that key (the autopilot's --signing-key) and hears only signed ones.
 
 Exit codes (also in docs/usage.md): 0 ok, 1 other failure (e.g. cannot open the port), 2 bad input
 (refused locally, or an unknown parameter), 3 timeout (no heartbeat or no answer after retries),
@@ -20,6 +23,7 @@ import math
 import os
 import sys
 
+from taipan_link.udp import SIGNING_KEY_LEN, load_signing_key
 from groundstation.client import (
     ARDUSUB_MODES, BadInput, CommandDenied, GcsError, GroundStation, LinkTimeout, MAX_DEPTH_M, Telemetry,
     UnknownParameter, Unsupported,
@@ -44,7 +48,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "udp:127.0.0.1:14550); udpout:HOST:PORT sends to a vehicle listening there")
     parser.add_argument("--timeout", type=float, default=5.0, metavar="S",
                         help="seconds to wait for the vehicle's first heartbeat (default 5)")
+    parser.add_argument("--key", metavar="FILE", default=None,
+                        help="MAVLink 2 signing key file (taipan-gcs keygen): sign every frame with it")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+
+    keygen = commands.add_parser("keygen", help="write a new signing key: 32 random bytes, mode 0600")
+    keygen.add_argument("file")
+    keygen.add_argument("--force", action="store_true", help="overwrite an existing file")
 
     depth = commands.add_parser("depth", help="send a depth setpoint (m, positive down)")
     depth.add_argument("depth_m", type=float)
@@ -176,6 +186,21 @@ def run_profile(gcs: GroundStation, points, clock: str, frame: str, stall_s: flo
         print(f"t {now() - start:8.2f} s  depth setpoint {depth:.2f} m", file=out, flush=True)
 
 
+def keygen(path: str, force: bool) -> None:
+    """32 bytes from the OS's CSPRNG, written to a file only its owner can read."""
+    flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
+    try:
+        fd = os.open(path, flags, 0o600)
+    except FileExistsError:
+        raise BadInput(f"{path} exists: not overwritten (--force to replace the key)") from None
+    except OSError as exc:
+        raise GcsError(f"cannot write {path}: {exc.strerror}") from None
+    with os.fdopen(fd, "wb") as f:
+        os.fchmod(f.fileno(), 0o600)   # an existing file replaced with --force keeps no wider mode
+        f.write(os.urandom(SIGNING_KEY_LEN))
+    print(f"signing key written to {path} (keep it secret; give it to taipan-autopilot --signing-key)")
+
+
 def execute(args, gcs: GroundStation) -> None:
     if args.command == "depth":
         gcs.set_depth(args.depth_m, frame=args.frame)
@@ -202,9 +227,18 @@ def execute(args, gcs: GroundStation) -> None:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
+        if args.command == "keygen":
+            keygen(args.file, args.force)
+            return EXIT_OK
         if args.command == "profile":
             read_profile(args.file)  # bad input fails before any connection is made
-        with GroundStation.connect(args.connect) as gcs:
+        key = None
+        if args.key is not None:
+            try:
+                key = load_signing_key(args.key)
+            except ValueError as exc:
+                raise BadInput(str(exc)) from None
+        with GroundStation.connect(args.connect, signing_key=key) as gcs:
             gcs.wait_heartbeat(args.timeout)
             execute(args, gcs)
         sys.stdout.flush()   # here, inside the try: a reader that left shows now, not at exit

@@ -161,11 +161,16 @@ class GroundStation:
         self._text_id = 0                     # id of the STATUSTEXT being reassembled
 
     @classmethod
-    def connect(cls, url: str = "udp:127.0.0.1:14550", recorder=None) -> "GroundStation":
+    def connect(cls, url: str = "udp:127.0.0.1:14550", recorder=None, signing_key: bytes | None = None,
+                system_id: int = GCS_SYSTEM_ID) -> "GroundStation":
+        """`signing_key`: MAVLink 2 signing (the vehicle's key): every frame sent is signed and only
+        frames signed with the key are heard. `system_id`: this GCS's id (the vehicle's SYSID_MYGCS)."""
         bind, remote = parse_connection(url)
         try:
-            link = MavlinkUdpLink("gcs", bind, remote=remote, source_system=GCS_SYSTEM_ID,
-                                  source_component=GCS_COMPONENT_ID, recorder=recorder)
+            link = MavlinkUdpLink("gcs", bind, remote=remote, source_system=system_id,
+                                  source_component=GCS_COMPONENT_ID, recorder=recorder, signing_key=signing_key)
+        except ValueError as exc:
+            raise BadInput(str(exc)) from exc
         except OSError as exc:
             raise GcsError(f"cannot open {url}: {exc}") from exc
         return cls(link)

@@ -85,7 +85,8 @@ def _raise_terminate(signum, frame):
 def up_command(args) -> int:
     """Keep both processes running for an interactive ground station until interrupted."""
     cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
-                    world=args.world, seed=args.seed, delay_ms=args.delay_ms, estimator=args.estimator)
+                    world=args.world, seed=args.seed, delay_ms=args.delay_ms, estimator=args.estimator,
+                    signing_key=args.signing_key)
     target = f"127.0.0.1:{args.gcs_port}"
     # Both signals explicitly: a shell starts background jobs with SIGINT ignored, and Python then never
     # raises KeyboardInterrupt, so `kill -INT` would not stop us.
@@ -98,7 +99,8 @@ def up_command(args) -> int:
             print(f"taipan-sitl pid {procs.sitl.pid} (sim port {procs.sim_port}), taipan-autopilot pid "
                   f"{procs.autopilot.pid}: telemetry to udp {target}, commands on udp "
                   f"127.0.0.1:{procs.gcs_port}", flush=True)
-            print(f"connect: mavproxy.py --master=udp:{target}   or   taipan-gcs --connect udp:{target} "
+            key = f" --key {args.signing_key}" if args.signing_key else ""
+            print(f"connect: mavproxy.py --master=udp:{target}   or   taipan-gcs --connect udp:{target}{key} "
                   f"watch   ({'real time' if args.realtime else 'lockstep: starts when armed'}); "
                   "Ctrl-C stops", flush=True)
             for name, path in procs.logs.items():
@@ -144,6 +146,9 @@ def register(subparsers) -> None:
     up.add_argument("--depth", type=float, default=0.0,
                     help="initial depth setpoint, m (default 0): MAVProxy and QGroundControl have no "
                     "absolute-depth command, so ALT_HOLD holds this until a setpoint message arrives")
+    up.add_argument("--signing-key", metavar="FILE", default=None,
+                    help="MAVLink 2 signing on the GCS link with this key file (taipan-gcs keygen FILE): "
+                    "only signed frames may command the vehicle")
     _common_options(up)
     up.set_defaults(func=up_command)
 

@@ -47,6 +47,7 @@ class RunConfig:
     delay_ms: float | None = None           # sensor-to-actuator delay; None: the world's
     environment: dict | None = None         # Environment field overrides (buoyancy_trim, current_ned, ...)
     hydro_scale: float = 1.0                # every hydrodynamic derivative of the plant times this
+    signing_key: str | None = None          # autopilot --signing-key FILE (MAVLink 2 signing on the GCS link)
     estimator: str = "sensors"              # autopilot: "truth" (GroundTruthEstimator) or "sensors"
 
     def wall_timeout_s(self) -> float:
@@ -123,6 +124,8 @@ def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none", star
         argv.append("--realtime")
     if start_when_armed:
         argv.append("--start-when-armed")
+    if cfg.signing_key is not None:
+        argv += ["--signing-key", cfg.signing_key]
     return argv
 
 

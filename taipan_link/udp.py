@@ -5,11 +5,18 @@ frames in each, so a truncated or corrupt datagram can never swallow the start o
 stream parser that carries bytes over would). Whatever is not a whole, CRC-valid frame of a known
 message is counted in `stats` and dropped; network input never raises and never blocks beyond the
 timeout the caller gives.
+
+MAVLink 2 signing (https://mavlink.io/en/guide/message_signing.html) is pymavlink's own: with a
+`signing_key` every frame sent is signed and every frame received must carry a valid signature with a
+fresh timestamp, except the message ids in `allow_unsigned` (pymavlink's allow_unsigned_callback, as
+ArduPilot accepts a few unsigned ids). Refused frames are counted (unsigned, bad signature, replayed)
+and dropped before anyone sees them, so they are never recorded either.
 """
 from __future__ import annotations
 
 import select
 import socket
+import time
 from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -18,6 +25,26 @@ from taipan_link.schema import INCOMPAT_FLAG_SIGNED, MAGIC_V1, MAGIC_V2, FrameEr
 
 MAX_DATAGRAM = 65535
 MAX_DATAGRAMS_PER_POLL = 1024   # bounds one poll() under a flood; the rest waits in the socket buffer
+SIGNING_KEY_LEN = 32             # MAVLink 2 signing: a 32-byte secret key
+SIGNING_EPOCH_S = 1420070400     # signing timestamps count 10 us units since 2015-01-01 00:00 UTC
+
+
+def signing_timestamp(now_s: float | None = None) -> int:
+    """The MAVLink 2 signing timestamp of wall-clock time `now_s` (default: now)."""
+    return int(((time.time() if now_s is None else now_s) - SIGNING_EPOCH_S) * 100_000)
+
+
+def load_signing_key(path) -> bytes:
+    """The 32-byte secret key stored raw in `path` (`taipan-gcs keygen`); ValueError if it is not one."""
+    try:
+        with open(path, "rb") as f:
+            key = f.read(SIGNING_KEY_LEN + 1)
+    except OSError as exc:
+        raise ValueError(f"signing key {path}: {exc.strerror}") from None
+    if len(key) != SIGNING_KEY_LEN:
+        raise ValueError(f"signing key {path}: expected {SIGNING_KEY_LEN} bytes, found "
+                         f"{len(key) if len(key) <= SIGNING_KEY_LEN else 'more'}")
+    return key
 
 
 class LinkError(OSError):
@@ -35,6 +62,9 @@ class LinkStats:
     rx_bad_crc: int = 0        # whole frame, checksum wrong (or undecodable payload)
     rx_unknown_id: int = 0     # whole frame of a message id the common dialect does not define
     rx_errors: int = 0         # socket errors on receive
+    rx_unsigned: int = 0       # signing on: a frame without signature whose id must be signed
+    rx_bad_signature: int = 0  # signing on: signature wrong (another key) or timestamp too old for a new stream
+    rx_replayed: int = 0       # signing on: timestamp not newer than the last one of its stream (a replay)
     tx_messages: int = 0
     tx_bytes: int = 0
     tx_errors: int = 0         # socket errors on send (buffer full, network unreachable)
@@ -44,6 +74,11 @@ class LinkStats:
     def bad_datagrams(self) -> int:
         """Everything received and dropped as not a whole, valid frame of a known message."""
         return self.rx_malformed + self.rx_truncated + self.rx_bad_crc + self.rx_unknown_id
+
+    @property
+    def refused_signing(self) -> int:
+        """Valid frames refused by signing (unsigned, bad signature, replayed)."""
+        return self.rx_unsigned + self.rx_bad_signature + self.rx_replayed
 
     def as_dict(self) -> dict[str, int]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -65,12 +100,14 @@ class MavlinkUdpLink:
 
     `bind=(host, 0)` takes an ephemeral port (see `port`). With `remote=None` the link answers whoever
     last sent it a valid message, as a vehicle's GCS port does; `reply_to_sender=True` does the same
-    with a default remote to start from (the autopilot's GCS link: 127.0.0.1:14550 until a GCS talks).
+    with a default remote to start from. `poll_from` also gives each message's sender and whether it
+    was signed, for a caller that chooses its remote itself (the autopilot's GCS link: the owner GCS).
     """
 
     def __init__(self, name: str, bind: tuple[str, int] | None = None, remote: tuple[str, int] | None = None,
                  source_system: int = 1, source_component: int = 1, recorder=None,
-                 reply_to_sender: bool | None = None):
+                 reply_to_sender: bool | None = None, signing_key: bytes | None = None,
+                 allow_unsigned: frozenset[int] = frozenset()):
         if not isinstance(name, str) or not name or "/" in name or " " in name:
             raise ValueError(f"link name {name!r} must be non-empty, without '/' or spaces (it names topics)")
         for what, value in (("source_system", source_system), ("source_component", source_component)):
@@ -84,6 +121,16 @@ class MavlinkUdpLink:
         self.recorder = recorder
         self.stats = LinkStats()
         self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
+        self.signing = signing_key is not None
+        if self.signing:
+            if not isinstance(signing_key, (bytes, bytearray)) or len(signing_key) != SIGNING_KEY_LEN:
+                raise ValueError(f"signing key must be {SIGNING_KEY_LEN} bytes")
+            allowed = frozenset(allow_unsigned)
+            signing = self.mav.signing
+            signing.secret_key = bytes(signing_key)
+            signing.sign_outgoing = True
+            signing.timestamp = signing_timestamp()
+            signing.allow_unsigned_callback = lambda mav, msg_id: msg_id in allowed
         if bind is None:
             # Bind now, on the interface that reaches the remote, so `port` is known before any send.
             loopback = self.remote[0] in ("localhost", "::1") or self.remote[0].startswith("127.")
@@ -105,15 +152,17 @@ class MavlinkUdpLink:
     def port(self) -> int:
         return self._sock.getsockname()[1]
 
-    def send(self, msg: mavlink.MAVLink_message) -> bool:
-        """Encode and send one message; False (counted) if there is nowhere to send it or the socket
-        refused it. A message that cannot be encoded (a field out of range) is the caller's bug:
-        ValueError, and nothing is sent or counted."""
-        remote = self.remote
+    def send(self, msg: mavlink.MAVLink_message, to: tuple[str, int] | None = None) -> bool:
+        """Encode and send one message to `to` (default: the remote); False (counted) if there is nowhere
+        to send it or the socket refused it. A message that cannot be encoded (a field out of range) is
+        the caller's bug: ValueError, and nothing is sent or counted."""
+        remote = self.remote if to is None else to
         if remote is None:
             self.stats.tx_no_remote += 1
             return False
         mav = self.mav
+        if self.signing:  # timestamps follow the wall clock (pymavlink adds one per frame between)
+            mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
         try:
             frame = msg.pack(mav)
         except Exception as exc:   # struct.error, TypeError, IndexError from the field values
@@ -133,7 +182,11 @@ class MavlinkUdpLink:
 
     def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
         """Every valid message waiting now; if none, wait up to `timeout_s` for the first datagram."""
-        messages: list[mavlink.MAVLink_message] = []
+        return [m for m, _, _ in self.poll_from(timeout_s)]
+
+    def poll_from(self, timeout_s: float = 0.0) -> list[tuple[mavlink.MAVLink_message, tuple, bool]]:
+        """Like `poll`, as (message, sender address, signed with our key) triples."""
+        messages: list = []
         sock = self._sock
         waited = timeout_s <= 0
         for _ in range(MAX_DATAGRAMS_PER_POLL):
@@ -149,8 +202,11 @@ class MavlinkUdpLink:
             except OSError:
                 self.stats.rx_errors += 1
                 break
-            if self._parse_datagram(data, messages) and self.reply_to_sender:
-                self.remote = sender
+            first = len(messages)
+            if self._parse_datagram(data, messages):
+                if self.reply_to_sender:
+                    self.remote = sender
+                messages[first:] = [(m, sender, signed) for m, signed in messages[first:]]
         return messages
 
     def _parse_datagram(self, data: bytes, out: list) -> bool:
@@ -178,22 +234,61 @@ class MavlinkUdpLink:
                 stats.rx_malformed += 1   # unknown incompat flags: MAVLink 2 says drop the frame
                 start += length
                 continue
-            try:
-                msg = decode(bytearray(data[start:start + length]))
-            except Exception:   # MAVError mostly; any decode failure of network input is a bad frame
-                stats.rx_bad_crc += 1
-                start += length
-                continue
+            frame = bytearray(data[start:start + length])
+            if self.signing:
+                msg, signed = self._decode_signed(frame)
+            else:
+                try:
+                    msg, signed = decode(frame), False
+                except Exception:   # MAVError mostly; any decode failure of network input is a bad frame
+                    msg = None
+                    stats.rx_bad_crc += 1
             start += length
+            if msg is None:
+                continue
             if isinstance(msg, mavlink.MAVLink_unknown):
                 stats.rx_unknown_id += 1
                 continue
-            out.append(msg)
+            out.append((msg, signed))
             found = True
             stats.rx_messages += 1
             if self.recorder is not None:
                 self.recorder.record("in", self.name, msg._msgbuf)
         return found
+
+    def _decode_signed(self, frame: bytearray):
+        """(message or None, signed): pymavlink checks the signature and the timestamp; this classifies
+        what it refused and undoes its one side effect of a bad frame."""
+        signing, stats = self.mav.signing, self.stats
+        is_signed = frame[0] == MAGIC_V2 and frame[2] & INCOMPAT_FLAG_SIGNED and len(frame) > 13
+        key = stamp = previous = None
+        if is_signed:
+            key = (frame[-13], frame[5], frame[6])   # (link id, system, component): one signing stream
+            stamp = int.from_bytes(frame[-12:-6], "little")
+            previous = signing.stream_timestamps.get(key)
+        good, rejected = signing.goodsig_count, signing.reject_count
+        try:
+            msg = self.mav.decode(frame)
+        except Exception:   # MAVError: bad CRC, or a signature refused
+            msg = None
+        signed = signing.goodsig_count > good
+        if is_signed and not signed:
+            # pymavlink stores a stream's timestamp before it checks the signature: a forged frame with a
+            # far-future timestamp would lock the real sender's stream out. Only a good signature may move it.
+            if previous is None:
+                signing.stream_timestamps.pop(key, None)
+            else:
+                signing.stream_timestamps[key] = previous
+        if signing.reject_count > rejected:
+            if not is_signed:
+                stats.rx_unsigned += 1
+            elif previous is not None and stamp <= previous:
+                stats.rx_replayed += 1
+            else:
+                stats.rx_bad_signature += 1
+        elif msg is None:
+            stats.rx_bad_crc += 1
+        return msg, signed
 
     def close(self) -> None:
         """Close the socket (the recorder belongs to the process and is closed by it)."""
