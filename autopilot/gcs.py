@@ -96,10 +96,15 @@ class GcsProtocol:
             return []
         if not self.may_command(msg) and not self.read_only(msg):
             self.refused += 1
-            if msg.get_type() in ("COMMAND_LONG", "COMMAND_INT"):
+            kind = msg.get_type()
+            if kind in ("COMMAND_LONG", "COMMAND_INT"):
                 return [(GCS, mavlink.MAVLink_command_ack_message(
                     msg.command, mavlink.MAV_RESULT_DENIED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))]
-            return []
+            name = _param_name(msg.param_id) if kind == "PARAM_SET" else None
+            if name in self.params:   # answered as a refused value: unchanged, and why
+                return [(GCS, self._param_value(name))] + self.core.text(
+                    mavlink.MAV_SEVERITY_WARNING, f"{name}: system {msg.get_srcSystem()} is not SYSID_MYGCS")
+            return []   # setpoints and sticks stream: no answer to each
         return handler(msg)
 
     def may_command(self, msg) -> bool:

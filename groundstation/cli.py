@@ -7,7 +7,7 @@
       mode ALT_HOLD                           an ArduSub mode name
       watch [--duration S] [--period S]       live depth, pitch, fins, mode, link health
       profile FILE.csv [--clock vehicle|wall] (time s, depth m) rows, sent at their times
-      keygen FILE [--force]                   a new MAVLink 2 signing key (32 random bytes, mode 0600)
+      keygen FILE [--force] [--passphrase W]  a new MAVLink 2 signing key (32 random bytes, mode 0600)
 
 `--key FILE` signs every frame with that key (the autopilot's --signing-key) and hears only signed ones.
 
@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import hashlib
 import math
 import os
 import sys
@@ -55,6 +56,9 @@ def build_parser() -> argparse.ArgumentParser:
     keygen = commands.add_parser("keygen", help="write a new signing key: 32 random bytes, mode 0600")
     keygen.add_argument("file")
     keygen.add_argument("--force", action="store_true", help="overwrite an existing file")
+    keygen.add_argument("--passphrase", metavar="WORD", default=None,
+                        help="derive the key as sha256(WORD), as MAVProxy's `signing key WORD` does, instead of "
+                        "drawing it at random")
 
     depth = commands.add_parser("depth", help="send a depth setpoint (m, positive down)")
     depth.add_argument("depth_m", type=float)
@@ -186,8 +190,12 @@ def run_profile(gcs: GroundStation, points, clock: str, frame: str, stall_s: flo
         print(f"t {now() - start:8.2f} s  depth setpoint {depth:.2f} m", file=out, flush=True)
 
 
-def keygen(path: str, force: bool) -> None:
-    """32 bytes from the OS's CSPRNG, written to a file only its owner can read."""
+def keygen(path: str, force: bool, passphrase: str | None = None) -> None:
+    """32 bytes from the OS's CSPRNG (or MAVProxy's sha256 of a passphrase), written to a file only its
+    owner can read."""
+    if passphrase is not None and (not passphrase or not passphrase.isascii()):
+        raise BadInput("--passphrase must be non-empty ASCII (MAVProxy encodes it as ASCII)")
+    key = os.urandom(SIGNING_KEY_LEN) if passphrase is None else hashlib.sha256(passphrase.encode()).digest()
     flags = os.O_WRONLY | os.O_CREAT | (os.O_TRUNC if force else os.O_EXCL)
     try:
         fd = os.open(path, flags, 0o600)
@@ -197,7 +205,7 @@ def keygen(path: str, force: bool) -> None:
         raise GcsError(f"cannot write {path}: {exc.strerror}") from None
     with os.fdopen(fd, "wb") as f:
         os.fchmod(f.fileno(), 0o600)   # an existing file replaced with --force keeps no wider mode
-        f.write(os.urandom(SIGNING_KEY_LEN))
+        f.write(key)
     print(f"signing key written to {path} (keep it secret; give it to taipan-autopilot --signing-key)")
 
 
@@ -228,7 +236,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         if args.command == "keygen":
-            keygen(args.file, args.force)
+            keygen(args.file, args.force, args.passphrase)
             return EXIT_OK
         if args.command == "profile":
             read_profile(args.file)  # bad input fails before any connection is made
