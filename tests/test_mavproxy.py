@@ -174,3 +174,49 @@ def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(t
     log = re.search(r"log autopilot: (\S+)", out)[1]
     modes = [r.data["custom_mode"] for r in iter_records(log, ["/gcs/out/HEARTBEAT"])]
     assert 2 in modes  # the autopilot itself reported ALT_HOLD
+
+
+def test_mavproxy_signing_module_commands_a_signed_autopilot_only_once_it_has_the_key(tmp_path):
+    """`taipan up --signing-key`: MAVProxy reads the parameters unsigned, its unsigned PARAM_SET is never
+    answered ("Failed to set"); after `signing key WORD` (its sha256 key, what `taipan-gcs keygen --passphrase` writes) it
+    sets a parameter and arms."""
+    key = tmp_path / "vehicle.key"
+    made = subprocess.run([sys.executable, "-m", "groundstation.cli", "keygen", str(key), "--passphrase",
+                           "taipan-test"], capture_output=True, text=True, timeout=30)
+    assert made.returncode == 0, made.stderr
+    port = free_udp_port()
+    up = subprocess.Popen([sys.executable, "-m", "taipan", "up", "--realtime", "--gcs-port", str(port),
+                           "--signing-key", str(key), "--log-dir", str(tmp_path)],
+                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    mavproxy = subprocess.Popen([MAVPROXY, f"--master=udp:127.0.0.1:{port}", "--no-state"], cwd=tmp_path,
+                                stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
+                                text=True)
+    console = Console(mavproxy)
+    try:
+        assert int(console.expect(r"Received (\d+) parameters", 60.0)[1]) == len(make_param_table())
+        console.type("param set SMC_ETA 1.25")              # unsigned: dropped by the autopilot
+        console.expect(r"Failed to set SMC_ETA to 1.25")
+        console.type("module load signing")                 # loaded by default in recent MAVProxy
+        console.expect(r"module signing already loaded|Loaded module signing")
+        console.type("signing key taipan-test")
+        console.expect(r"Setup signing key")
+        console.type("param set SMC_ETA 1.5")
+        assert console.poll("param show SMC_ETA", r"SMC_ETA\s+(\S+)", lambda v: float(v) == 1.5)
+        console.type("arm throttle")
+        console.expect(r"COMPONENT_ARM_DISARM: ACCEPTED")
+    finally:
+        mavproxy.stdin.close()
+        try:
+            mavproxy.wait(20)
+        except subprocess.TimeoutExpired:
+            mavproxy.kill()
+            mavproxy.wait()
+        up.send_signal(signal.SIGINT)
+        out, err = up.communicate(timeout=30)
+    assert up.returncode == 0, err
+    log = re.search(r"log autopilot: (\S+)", out)[1]
+    answers = [r.data["param_value"] for r in iter_records(log, ["/gcs/out/PARAM_VALUE"])
+               if r.data["param_id"] == "SMC_ETA"]
+    assert 1.5 in answers and 1.25 not in answers
+    received = [r.data["param_value"] for r in iter_records(log, ["/gcs/in/PARAM_SET"])]
+    assert received and 1.25 not in received           # the unsigned one never reached the autopilot
