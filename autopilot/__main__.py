@@ -40,8 +40,8 @@ def parse_args(argv):
     p.add_argument("--sim-port", type=int, default=4560, help="the SITL's UDP port on 127.0.0.1")
     p.add_argument("--gcs-port", type=int, default=0, help="UDP port of the GCS link; 0 = ephemeral")
     p.add_argument("--gcs-target", type=host_port, default=("127.0.0.1", 14550),
-                   help="where telemetry goes until a GCS talks to us (default 127.0.0.1:14550; none = "
-                   "only answer)")
+                   help="where telemetry goes until the owner GCS (SYSID_MYGCS) talks to us (default "
+                   "127.0.0.1:14550; none = only answer)")
     p.add_argument("--rate", type=float, default=50.0, help="control rate in Hz (default %(default)s)")
     p.add_argument("--realtime", action="store_true", help="wall-clock deadline scheduler (default: lockstep)")
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None, help="initial CTRL_TYPE")
