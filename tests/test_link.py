@@ -200,3 +200,41 @@ def test_a_flood_is_handled_in_bounded_slices(pair, raw_socket):
     got = wait_for(vehicle, 1)
     assert [m.time_usec for m in got] == [1_000_007]
     assert vehicle.stats.rx_malformed == vehicle.stats.rx_datagrams - 1
+
+
+def _signed(msg, key, timestamp, sysid=255, compid=190):
+    mav = mavlink.MAVLink(None, sysid, compid)
+    mav.signing.secret_key, mav.signing.sign_outgoing, mav.signing.timestamp = key, True, timestamp
+    return msg.pack(mav)
+
+
+def test_signing_accepts_the_key_only_counts_each_refusal_and_a_forger_cannot_lock_a_stream_out(raw_socket):
+    """pymavlink checks the signature; the link counts unsigned, wrong-key and replayed frames apart, lets
+    the allowed ids through unsigned, and undoes the stream timestamp a forged frame would have set."""
+    key, other = bytes(range(32)), bytes(range(1, 33))
+    ping = mavlink.MAVLink_ping_message(1, 2, 0, 0)
+    param_set = mavlink.MAVLink_param_set_message(1, 1, b"SMC_ETA", 3.0, mavlink.MAV_PARAM_TYPE_REAL32)
+    with MavlinkUdpLink("gcs", bind=LOOPBACK, signing_key=key,
+                        allow_unsigned=frozenset({mavlink.MAVLINK_MSG_ID_PING})) as link:
+        now = link.mav.signing.timestamp
+        to = ("127.0.0.1", link.port)
+        raw_socket.sendto(_signed(param_set, other, now + 10**9), to)   # forged, timestamp far ahead
+        raw_socket.sendto(frame(param_set, 255, 190), to)                # unsigned
+        raw_socket.sendto(_signed(param_set, key, now + 5), to)          # good
+        raw_socket.sendto(_signed(param_set, key, now + 5), to)          # the same again: a replay
+        raw_socket.sendto(frame(ping, 255, 190), to)                     # unsigned, but allowed
+        got = []
+        deadline = time.monotonic() + HANG_S
+        while len(got) < 2 and time.monotonic() < deadline:
+            got += link.poll_from(0.05)
+        assert [(m.get_type(), signed) for m, _, signed in got] == [("PARAM_SET", True), ("PING", False)]
+        s = link.stats
+        assert (s.rx_unsigned, s.rx_bad_signature, s.rx_replayed) == (1, 1, 1)
+        # The forged far-future timestamp did not become the stream's: the real sender still gets through.
+        raw_socket.sendto(_signed(param_set, key, now + 6), to)
+        later = []
+        deadline = time.monotonic() + HANG_S
+        while not later and time.monotonic() < deadline:
+            later = link.poll_from(0.05)
+        assert [(m.get_type(), signed) for m, _, signed in later] == [("PARAM_SET", True)]
+        assert link.mav.signing.stream_timestamps[(0, 255, 190)] == now + 6
