@@ -329,3 +329,22 @@ def test_a_param_list_flood_does_not_make_the_lockstep_run_miss(tmp_path):
         sim.close()
     stats = stop_and_stats(ap)
     assert stats["gcs"]["param_lists_dropped"] >= sent_requests - (math.ceil(elapsed) + 2)
+
+
+def test_taipan_gcs_commands_a_signed_autopilot_with_key_only(tmp_path, keys):
+    ap, port = start_autopilot(tmp_path, "--signing-key", str(keys[0]))
+
+    def gcs(*args):
+        return subprocess.run([sys.executable, "-m", "groundstation.cli", "--connect", f"udpout:127.0.0.1:{port}",
+                               "--timeout", "2", *args], capture_output=True, text=True, timeout=60)
+    try:
+        without = gcs("param", "set", "SMC_ETA", "3")
+        wrong = gcs("--key", str(keys[1]), "param", "set", "SMC_ETA", "3")
+        signed = gcs("--key", str(keys[0]), "param", "set", "SMC_ETA", "3.25")
+        read = gcs("--key", str(keys[0]), "param", "get", "SMC_ETA")
+    finally:
+        stats = stop_and_stats(ap)["gcs"]
+    assert without.returncode == 3 and wrong.returncode == 3          # nothing answers them: timeouts
+    assert signed.returncode == 0 and "SMC_ETA = 3.25" in signed.stdout, signed.stderr
+    assert read.returncode == 0 and "SMC_ETA = 3.25" in read.stdout
+    assert stats["unsigned"] >= 1 and stats["bad_signature"] >= 1
