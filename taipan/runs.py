@@ -21,6 +21,7 @@ from groundstation.client import GcsError, GroundStation
 from taipan.processes import LaunchError, Processes
 from taipan.run_logs import LogError, trajectory_from_logs
 from taipan.trajectory import Trajectory
+from taipan_link.udp import load_signing_key
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, cruise_rpm, load_vehicle
 
 GCS_TIMEOUT_S = 10.0      # first heartbeat from the autopilot
@@ -182,7 +183,12 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
     called about every 50 ms while the simulation runs (tests use it to change a parameter mid-run).
     """
     started = time.monotonic()
-    with start_processes(cfg) as procs, GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}") as gcs:
+    try:
+        key = None if cfg.signing_key is None else load_signing_key(cfg.signing_key)
+    except ValueError as exc:
+        raise LaunchError(str(exc)) from None
+    with start_processes(cfg) as procs, \
+            GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}", signing_key=key) as gcs:
         try:
             configure(gcs, cfg)
         except GcsError as exc:
