@@ -8,10 +8,11 @@ bursting to catch up. Lateness and period statistics are printed at exit and on 
 
 The GCS link (docs/mavlink.md "Who may command"): telemetry goes to the GCS that owns the vehicle, the
 address of the last valid frame from system SYSID_MYGCS (signed, when signing is on); the answers to a
-request go to the address it came from, so several GCSs each hear their own. A parameter listing is paced:
-at most PARAM_VALUES_PER_PASS PARAM_VALUE per control tick (lockstep: per loop pass), at most MAX_PARAM_LISTS listings at once, and a
-PARAM_REQUEST_LIST from an address whose listing is running or began under PARAM_LIST_HOLDOFF_S ago is
-dropped, so no amount of GCS traffic multiplies into work that starves the control tick.
+request go to the address it came from, so several GCSs each hear their own. A parameter listing is
+paced: at most PARAM_VALUES_PER_PASS PARAM_VALUE per control tick (lockstep: per loop pass), at most
+MAX_PARAM_LISTS listings at once, and a PARAM_REQUEST_LIST from an address whose listing is running or
+began under PARAM_LIST_HOLDOFF_S ago is dropped, so no amount of GCS traffic multiplies into work that
+starves the control tick.
 """
 from __future__ import annotations
 

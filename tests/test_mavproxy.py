@@ -178,8 +178,8 @@ def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(t
 
 def test_mavproxy_signing_module_commands_a_signed_autopilot_only_once_it_has_the_key(tmp_path):
     """`taipan up --signing-key`: MAVProxy reads the parameters unsigned, its unsigned PARAM_SET is never
-    answered ("Failed to set"); after `signing key WORD` (its sha256 key, what `taipan-gcs keygen --passphrase` writes) it
-    sets a parameter and arms."""
+    answered ("Failed to set"); after `signing key WORD` (its sha256 key, what `taipan-gcs keygen
+    --passphrase` writes) it sets a parameter and arms."""
     key = tmp_path / "vehicle.key"
     made = subprocess.run([sys.executable, "-m", "groundstation.cli", "keygen", str(key), "--passphrase",
                            "taipan-test"], capture_output=True, text=True, timeout=30)
