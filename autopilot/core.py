@@ -109,7 +109,8 @@ class AutopilotCore:
             return []
         if link == SIM:
             return self._handle_sim(msg, kind)
-        if kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS and self.wall_us is not None:
+        if (kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS and self.wall_us is not None
+                and self.gcs.may_command(msg)):   # only the owning GCS (SYSID_MYGCS) keeps the vehicle
             self.last_gcs_heartbeat_us = self.wall_us   # the GCS failsafe's clock starts at the first one
         return self.gcs.handle(msg)
 

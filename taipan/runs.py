@@ -21,6 +21,7 @@ from groundstation.client import GcsError, GroundStation
 from taipan.processes import LaunchError, Processes, free_udp_port
 from taipan.run_logs import LogError, trajectory_from_logs
 from taipan.trajectory import Trajectory
+from taipan_link.udp import load_signing_key
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, cruise_rpm, load_vehicle
 
 GCS_TIMEOUT_S = 10.0      # first heartbeat from the autopilot
@@ -47,6 +48,7 @@ class RunConfig:
     delay_ms: float | None = None           # sensor-to-actuator delay; None: the world's
     environment: dict | None = None         # Environment field overrides (buoyancy_trim, current_ned, ...)
     hydro_scale: float = 1.0                # every hydrodynamic derivative of the plant times this
+    signing_key: str | None = None          # autopilot --signing-key FILE (MAVLink 2 signing on the GCS link)
     estimator: str = "sensors"              # autopilot: "truth" (GroundTruthEstimator) or "sensors"
 
     def wall_timeout_s(self) -> float:
@@ -129,6 +131,8 @@ def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none", star
         argv.append("--realtime")
     if start_when_armed:
         argv.append("--start-when-armed")
+    if cfg.signing_key is not None:
+        argv += ["--signing-key", cfg.signing_key]
     return argv
 
 
@@ -191,7 +195,12 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
     called about every 50 ms while the simulation runs (tests use it to change a parameter mid-run).
     """
     started = time.monotonic()
-    with start_processes(cfg) as procs, GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}") as gcs:
+    try:
+        key = None if cfg.signing_key is None else load_signing_key(cfg.signing_key)
+    except ValueError as exc:
+        raise LaunchError(str(exc)) from None
+    with start_processes(cfg) as procs, \
+            GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}", signing_key=key) as gcs:
         try:
             configure(gcs, cfg)
         except GcsError as exc:
