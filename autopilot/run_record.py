@@ -8,12 +8,11 @@ naming the field; nothing is guessed.
 """
 from __future__ import annotations
 
-import json
-import math
 from dataclasses import dataclass, field
 from typing import Mapping
 
 from autopilot import estimators
+from taipan_link.metadata import finite_number, json_value
 
 PROCESS = "taipan-autopilot"
 RUN, PARAMS = "taipan.run", "taipan.params"
@@ -71,19 +70,8 @@ class AutopilotRunRecord:
 
 
 def _json(section: Mapping[str, str], key: str, kind, where: str = RUN):
-    if key not in section:
-        raise ValueError(f"{where} has no {key!r}: this log lacks what the run record needs")
-    try:
-        value = json.loads(section[key])
-    except (TypeError, ValueError):
-        value = ...   # not JSON: refused below, whatever `kind` is
-    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
-        raise ValueError(f"{where} {key!r}: {section[key]!r} is not a {getattr(kind, '__name__', 'number')}")
-    return value
+    return json_value(section, key, kind, where)
 
 
 def _number(section: Mapping[str, str], key: str, where: str = RUN) -> float:
-    value = _json(section, key, (int, float), where)
-    if not math.isfinite(value):
-        raise ValueError(f"{where} {key!r}: {value!r} is not finite")
-    return value
+    return finite_number(section, key, where)

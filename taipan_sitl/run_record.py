@@ -15,7 +15,6 @@ naming the field; nothing is guessed.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -26,6 +25,7 @@ from taipan_sitl.sensor_files import SCHEMA as SENSOR_SCHEMA
 from taipan_sitl.sensors import SensorConfig, SensorError, load_sensors, parse_sensors
 from taipan_sitl.vehicle import GEOMETRY, SCHEMA, VEHICLE_DIR, Vehicle
 from taipan_sitl.world import environment_mapping
+from taipan_link.metadata import finite_number, json_value
 
 PROCESS = "taipan-sitl"
 RUN, VEHICLE, WORLD = "taipan.run", "taipan.vehicle", "taipan.world"
@@ -189,19 +189,8 @@ def recorded_vehicle(metadata: Mapping[str, Mapping[str, str]]) -> Vehicle:
 
 
 def _json(section: Mapping[str, str], key: str, kind, where: str = RUN):
-    if key not in section:
-        raise ValueError(f"{where} has no {key!r}: this log lacks what the run record needs")
-    try:
-        value = json.loads(section[key])
-    except (TypeError, ValueError):
-        value = ...   # not JSON: refused below, whatever `kind` is
-    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
-        raise ValueError(f"{where} {key!r}: {section[key]!r} is not a {getattr(kind, '__name__', 'number')}")
-    return value
+    return json_value(section, key, kind, where)
 
 
 def _number(section: Mapping[str, str], key: str, where: str = RUN) -> float:
-    value = _json(section, key, (int, float), where)
-    if not math.isfinite(value):
-        raise ValueError(f"{where} {key!r}: {value!r} is not finite")
-    return value
+    return finite_number(section, key, where)

@@ -7,9 +7,9 @@ from __future__ import annotations
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
+from taipan_sitl.toml_files import names_in, read_toml, resolve
 
 SENSOR_DIR = Path(__file__).with_name("sensors")
 DEFAULT_SENSORS = "default"
@@ -63,24 +63,15 @@ class SensorConfig:
 
 
 def list_sensor_files() -> list[str]:
-    return sorted(p.stem for p in SENSOR_DIR.glob("*.toml"))
+    return names_in(SENSOR_DIR)
 
 
 def sensors_path(name_or_path: str | Path) -> Path:
-    candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.parent != Path("."):
-        return candidate
-    return SENSOR_DIR / f"{name_or_path}.toml"
+    return resolve(name_or_path, SENSOR_DIR)
 
 
 def load_sensors(name_or_path: str | Path = DEFAULT_SENSORS) -> SensorConfig:
-    path = sensors_path(name_or_path)
-    if not path.is_file():
-        raise SensorError(f"no sensor file {path} (known: {', '.join(list_sensor_files())})")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise SensorError(f"{path}: not valid TOML: {exc}") from exc
+    path, data = read_toml(name_or_path, SENSOR_DIR, "sensor", SensorError)
     return parse_sensors(data, path)
 
 

@@ -18,11 +18,11 @@ import dataclasses
 import hashlib
 import json
 import math
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+from taipan_sitl.toml_files import names_in, read_toml, resolve
 
 VEHICLE_DIR = Path(__file__).with_name("vehicles")
 DEFAULT_VEHICLE = "taipan2003"
@@ -92,24 +92,15 @@ def cruise_rpm(params: dict[str, float]) -> float:
 
 
 def list_vehicles() -> list[str]:
-    return sorted(p.stem for p in VEHICLE_DIR.glob("*.toml"))
+    return names_in(VEHICLE_DIR)
 
 
 def vehicle_path(name_or_path: str | Path) -> Path:
-    candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.parent != Path("."):
-        return candidate
-    return VEHICLE_DIR / f"{name_or_path}.toml"
+    return resolve(name_or_path, VEHICLE_DIR)
 
 
 def load_vehicle(name_or_path: str | Path = DEFAULT_VEHICLE) -> Vehicle:
-    path = vehicle_path(name_or_path)
-    if not path.is_file():
-        raise VehicleError(f"no vehicle file {path} (known vehicles: {', '.join(list_vehicles())})")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise VehicleError(f"{path}: not valid TOML: {exc}") from exc
+    path, data = read_toml(name_or_path, VEHICLE_DIR, "vehicle", VehicleError)
     return parse_vehicle(data, path)
 
 

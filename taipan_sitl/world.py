@@ -8,11 +8,11 @@ raising `WorldError` naming ``section.key``. `ideal` is the paper's world, `real
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, fields
 from pathlib import Path
 
 from taipan_sitl.environment import Environment
+from taipan_sitl.toml_files import names_in, read_toml, resolve
 
 WORLD_DIR = Path(__file__).with_name("worlds")
 DEFAULT_WORLD = "realistic"
@@ -35,14 +35,11 @@ class World:
 
 
 def list_worlds() -> list[str]:
-    return sorted(p.stem for p in WORLD_DIR.glob("*.toml"))
+    return names_in(WORLD_DIR)
 
 
 def world_path(name_or_path: str | Path) -> Path:
-    candidate = Path(name_or_path)
-    if candidate.suffix == ".toml" or candidate.parent != Path("."):
-        return candidate
-    return WORLD_DIR / f"{name_or_path}.toml"
+    return resolve(name_or_path, WORLD_DIR)
 
 
 def check_delay_ms(value) -> float:
@@ -58,13 +55,7 @@ def delay_frames(delay_ms: float, rate_hz: float) -> int:
 
 
 def load_world(name_or_path: str | Path = DEFAULT_WORLD) -> World:
-    path = world_path(name_or_path)
-    if not path.is_file():
-        raise WorldError(f"no world file {path} (known: {', '.join(list_worlds())})")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
-        raise WorldError(f"{path}: not valid TOML: {exc}") from exc
+    path, data = read_toml(name_or_path, WORLD_DIR, "world", WorldError)
     return parse_world(data, path)
 
 

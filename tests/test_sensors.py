@@ -317,5 +317,5 @@ def test_bad_structure_is_refused_naming_the_key(tmp_path):
     bad.write_text("name = 'x'\n[pressure\n")
     with pytest.raises(sn.SensorError, match="not valid TOML"):
         sn.load_sensors(bad)
-    with pytest.raises(sn.SensorError, match="no sensor file .*known: default, perfect"):
+    with pytest.raises(sn.SensorError, match="no sensor file .*known sensors: default, perfect"):
         sn.load_sensors("nonesuch")

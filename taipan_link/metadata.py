@@ -1,0 +1,30 @@
+"""Reading a log's metadata back: MCAP metadata values are strings, the recorder writes anything but a
+string as JSON text (exact for floats), so a run record reads each value as JSON of an expected kind.
+One place for the simulator's and the autopilot's run records, which may not import each other."""
+from __future__ import annotations
+
+import json
+import math
+from typing import Mapping
+
+
+def json_value(section: Mapping[str, str], key: str, kind, where: str):
+    """The value of `key` in the metadata `section` (named `where` in errors), parsed as JSON and of
+    type `kind` (a type or a tuple of them; a bool is not a number). ValueError naming the key."""
+    if key not in section:
+        raise ValueError(f"{where} has no {key!r}: this log lacks what the run record needs")
+    try:
+        value = json.loads(section[key])
+    except (TypeError, ValueError):
+        value = ...   # not JSON: refused below, whatever `kind` is
+    if not isinstance(value, kind) or (kind is not bool and isinstance(value, bool)):
+        raise ValueError(f"{where} {key!r}: {section[key]!r} is not a {getattr(kind, '__name__', 'number')}")
+    return value
+
+
+def finite_number(section: Mapping[str, str], key: str, where: str) -> float:
+    """`json_value` of a finite int or float."""
+    value = json_value(section, key, (int, float), where)
+    if not math.isfinite(value):
+        raise ValueError(f"{where} {key!r}: {value!r} is not finite")
+    return value

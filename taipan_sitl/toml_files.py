@@ -1,0 +1,31 @@
+"""The simulator's data files (vehicles, sensor suites, worlds): a name in a shipped folder or a path,
+read as TOML, with errors that name the file. One place for the three kinds."""
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+
+
+def names_in(folder: Path) -> list[str]:
+    """The shipped files of one kind, by name."""
+    return sorted(p.stem for p in folder.glob("*.toml"))
+
+
+def resolve(name_or_path: str | Path, folder: Path) -> Path:
+    """A shipped file's path from its name, or the path given (anything with a folder or a .toml)."""
+    candidate = Path(name_or_path)
+    if candidate.suffix == ".toml" or candidate.parent != Path("."):
+        return candidate
+    return folder / f"{name_or_path}.toml"
+
+
+def read_toml(name_or_path: str | Path, folder: Path, kind: str, error: type[Exception]) -> tuple[Path, dict]:
+    """(path, parsed document) of a `kind` file ("vehicle", "sensor", "world"); `error` (a ValueError
+    subclass) when there is no such file or it is not TOML."""
+    path = resolve(name_or_path, folder)
+    if not path.is_file():
+        raise error(f"no {kind} file {path} (known {kind}s: {', '.join(names_in(folder))})")
+    try:
+        return path, tomllib.loads(path.read_text(encoding="utf-8"))
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from exc
