@@ -53,19 +53,41 @@ def register(subparsers) -> None:
     rec.set_defaults(func=run_recover)
 
 
+# Exit codes of every verb (docs/recording.md "Tools"): 0 the file is complete and every check passed;
+# 1 it was read but is incomplete (a crash) or damaged: what was lost is said (`recover` still wrote its
+# copy); 2 it cannot be read at all (missing, not a regular file, not MCAP) or the command is wrong.
+EXIT_OK, EXIT_DAMAGED, EXIT_UNREADABLE = 0, 1, 2
+
+
 def _fail(verb: str, message: str) -> int:
     print(f"taipan log {verb}: {message}", file=sys.stderr)
-    return 2
+    return EXIT_UNREADABLE
 
 
 def _guard(verb: str, action, args) -> int:
-    """Turn the expected failures (missing file, not a recording, existing output) into exit 2."""
+    """Turn every failure into one line and exit 2: a damaged file is never a traceback."""
     try:
         return action(args)
-    except (FileNotFoundError, IsADirectoryError, PermissionError, FileExistsError) as exc:
+    except (FileNotFoundError, IsADirectoryError, PermissionError, FileExistsError, NotADirectoryError) as exc:
         return _fail(verb, f"{exc.strerror}: {exc.filename}")
     except (NotARecording, ValueError) as exc:
         return _fail(verb, str(exc))
+    except BrokenPipeError:
+        raise   # the CLI's own handling (a reader that left)
+    except (Exception, MemoryError, RecursionError) as exc:  # noqa: BLE001 - a file crafted to break a reader
+        return _fail(verb, f"{args.file}: unreadable ({type(exc).__name__}: {str(exc)[:200]})")
+
+
+def _state(summary) -> str:
+    """complete, DAMAGED or INCOMPLETE, with why and what was lost, in one line."""
+    why = "; ".join(([f"reading stopped: {summary.stopped}"] if summary.stopped else []) + summary.damage[:3]
+                    + ([f"{len(summary.damage) - 3} more"] if len(summary.damage) > 3 else []))
+    lost = f" [{summary.lost}]" if summary.lost else ""
+    if summary.ok:
+        return "complete"
+    if summary.complete or summary.damage:
+        return f"DAMAGED ({why}){lost}"
+    return f"INCOMPLETE (no summary; {why}){lost}"
 
 
 # -- info ------------------------------------------------------------------------------------------
@@ -82,13 +104,10 @@ def _info(args) -> int:
         document["duration_s"] = summary.duration_s
         if estimation is not None:
             document["estimation_error"] = estimation
+        document["ok"] = summary.ok
         print(json.dumps(document, indent=2))
-        return 0
-    if summary.complete:
-        state = "complete" if summary.stopped is None else f"DAMAGED (reading stopped: {summary.stopped})"
-    else:
-        state = f"INCOMPLETE (no summary; reading stopped: {summary.stopped})"
-    print(f"{summary.path}: {state}")
+        return EXIT_OK if summary.ok else EXIT_DAMAGED
+    print(f"{summary.path}: {_state(summary)}")
     if summary.first_log_time is not None:
         start = datetime.fromtimestamp(summary.first_log_time / 1e9, tz=timezone.utc)
         print(f"  start     {start.isoformat(timespec='milliseconds')}")
@@ -109,7 +128,9 @@ def _info(args) -> int:
         print("  " + estimation_table(estimation).replace("\n", "\n  "))
     elif estimation is not None:
         print(f"  estimation error unavailable: {estimation}")
-    return 0
+    if not summary.ok:
+        print(f"taipan log info: {summary.path}: {_state(summary)}", file=sys.stderr)
+    return EXIT_OK if summary.ok else EXIT_DAMAGED
 
 
 def _estimation(summary):
@@ -301,9 +322,12 @@ def run_recover(args) -> int:
 def _recover(args) -> int:
     output = args.output or args.file.with_name(args.file.stem + ".recovered.mcap")
     report = recover(args.file, output)
-    if report.source_complete:
-        print(f"{report.source} was already complete; copied {report.messages} messages to {report.output}")
-    else:
-        print(f"recovered {report.messages} messages from {report.source} into {report.output} "
-              f"(reading stopped: {report.stopped or 'end of file'})")
-    return 0
+    if report.source_ok:
+        print(f"{report.source} was already complete and undamaged; copied {report.messages} messages "
+              f"to {report.output}")
+        return EXIT_OK
+    why = "; ".join(([f"reading stopped: {report.stopped}"] if report.stopped else []) + report.damage[:3])
+    lost = f" [{report.lost}]" if report.lost else ""
+    print(f"recovered {report.messages} messages from {report.source} into {report.output} "
+          f"({'damaged' if report.damage else 'incomplete'}: {why}){lost}")
+    return EXIT_DAMAGED

@@ -15,6 +15,10 @@ import base64
 import binascii
 import io
 import json
+import os
+import stat
+import struct
+import zlib
 from dataclasses import dataclass, field
 from functools import partial
 from pathlib import Path
@@ -28,8 +32,9 @@ from mcap.writer import CompressionType, Writer
 
 from taipan_link import layout
 from taipan_link.mcap_scan import (MAGIC, MESSAGE_AFTER_CHANNEL, MESSAGE_HEADER_SIZE, RECORD_HEADER,
-                                   RECORD_HEADER_SIZE, TORN_TAIL_ERRORS, LinearScan, mcap_records,
+                                   RECORD_HEADER_SIZE, TORN_TAIL_ERRORS, LinearScan, Records,
                                    message_record_bytes)
+from taipan_link.schema import frame_crc_ok, frame_to_json
 
 
 class LogRecord(NamedTuple):
@@ -57,8 +62,20 @@ class NotARecording(ValueError):
 
 
 def _open(path: Path | str):
-    """Open a recording for reading; NotARecording if it does not even start like an MCAP file."""
-    stream = open(path, "rb")
+    """Open a recording for reading; NotARecording if it is not a regular file (a FIFO would block the
+    open, /dev/zero never ends: refused before anything is read) or does not start like an MCAP file."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except IsADirectoryError:
+        raise NotARecording(f"{path}: a directory, not a recording") from None
+    try:
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            raise NotARecording(f"{path}: not a regular file")
+        os.set_blocking(fd, True)
+        stream = os.fdopen(fd, "rb")
+    except BaseException:
+        os.close(fd)
+        raise
     if stream.read(len(MAGIC)) != MAGIC:
         stream.close()
         raise NotARecording(f"{path}: not an MCAP file")
@@ -78,19 +95,51 @@ def read_summary(path: Path | str):
         return None if reader is None else reader.get_summary()
 
 
+# Footer record at the end of a complete file: opcode, length 20, summary_start uint64,
+# summary_offset_start uint64, summary_crc uint32; then the magic.
+_FOOTER = struct.Struct("<BQQQI")
+
+
+def footer_problem(stream) -> str | None:
+    """Why the file's footer and summary cannot be trusted, None if they can (or the file has none:
+    `_complete_reader` tells those apart). Checked before mcap's reader sees the summary: the footer's
+    offsets must lie in the file and the summary's CRC (which covers those offsets too) must match."""
+    size = os.fstat(stream.fileno()).st_size
+    tail = _FOOTER.size + len(MAGIC)
+    if size < len(MAGIC) + tail:
+        return "too short for a footer"
+    stream.seek(size - tail)
+    opcode, length, summary_start, offset_start, crc = _FOOTER.unpack(stream.read(_FOOTER.size))
+    footer_at = size - tail
+    if opcode != Opcode.FOOTER or length != 20:
+        return "no footer record before the closing magic"
+    if summary_start and not (len(MAGIC) <= summary_start <= footer_at):
+        return f"footer's summary start {summary_start} lies outside the file"
+    if offset_start and not (summary_start <= offset_start <= footer_at):
+        return f"footer's summary offset start {offset_start} lies outside the summary"
+    if crc and summary_start:
+        stream.seek(summary_start)
+        summary = stream.read(footer_at - summary_start)
+        if zlib.crc32(struct.pack("<BQQQ", opcode, length, summary_start, offset_start),
+                      zlib.crc32(summary)) != crc:
+            return "summary CRC mismatch"
+    return None
+
+
 def _complete_reader(stream):
-    """mcap's seeking reader with the summary read (it keeps it), None if the file is not complete."""
+    """mcap's seeking reader with the summary read (it keeps it), None if the file is not complete or
+    its summary is damaged (`footer_problem`)."""
     stream.seek(0, 2)
     if stream.tell() < 2 * len(MAGIC):
         return None
     stream.seek(-len(MAGIC), 2)
-    if stream.read(len(MAGIC)) != MAGIC:
+    if stream.read(len(MAGIC)) != MAGIC or footer_problem(stream) is not None:
         return None
     stream.seek(0)
     reader = make_reader(stream)
     try:
         return reader if reader.get_summary() is not None else None
-    except TORN_TAIL_ERRORS:
+    except (*TORN_TAIL_ERRORS, TypeError, AttributeError):
         return None
 
 
@@ -118,22 +167,49 @@ _MESSAGE, _CHANNEL = int(Opcode.MESSAGE), int(Opcode.CHANNEL)   # plain ints: co
 def _iter_messages(path: Path | str, topics: Iterable[str] | None = None,
                    scan: LinearScan | None = None, frames: bool = False) -> Iterator:
     """Messages in file order (`_Message`, or with `frames` the `Frame` alone), complete or crashed file
-    alike; `scan` gets why a crashed file's reading stopped. The records are parsed here with one struct
-    unpack each, several times faster than mcap's per-record objects (replay reads every message of a
-    log), and a topic filter skips a message before copying it."""
+    alike; `scan` gets why the reading stopped and what was damaged and lost. The records are parsed here
+    with one struct unpack each, several times faster than mcap's per-record objects (replay reads every
+    message of a log), and a topic filter skips a message before copying it. A complete file's channels
+    come from its (CRC-checked) summary too, so that a lost chunk does not take the channels it
+    defined, and every later message on them, with it."""
     wanted = None if topics is None else set(topics)
     scan = scan or LinearScan()
     channels: dict[int, str | None] = {}   # channel id -> topic, None if the topic is not wanted
     with _open(path) as stream:
+        reader = _complete_reader(stream)
+        if reader is not None:
+            for channel in reader.get_summary().channels.values():
+                channels[channel.id] = channel.topic if wanted is None or channel.topic in wanted else None
+        stream.seek(0)
         for records in message_record_bytes(stream, scan):
-            yield from _chunk_messages(records, channels, wanted, frames)
+            try:
+                messages = _chunk_messages(records, channels, wanted, frames, scan)
+            except (*TORN_TAIL_ERRORS, UnicodeDecodeError) as exc:
+                scan.bad_chunks += records.trusted
+                scan.unknown_losses += records.trusted
+                scan.note(f"records unreadable ({type(exc).__name__}: {exc}); their messages are lost")
+                continue
+            yield from messages
 
 
-def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[str] | None,
-                    frames: bool) -> list:
+def _salvaged_frame(data: bytes) -> bytes | None:
+    """The raw frame of a message salvaged from a damaged chunk, None unless the document is exactly
+    what the recorder writes for a frame that passes its own MAVLink checksum (so neither the frame nor
+    its decoded fields carry the damage)."""
+    try:
+        raw = decode_data(data)[layout.RAW_KEY]
+        return raw if frame_crc_ok(raw) and frame_to_json(raw)[1] == data else None
+    except (ValueError, KeyError, TypeError, binascii.Error):
+        return None
+
+
+def _chunk_messages(records: Records, channels: dict[int, str | None], wanted: set[str] | None,
+                    frames: bool, scan: LinearScan | None = None) -> list:
     """The wanted messages of one chunk's records, parsed in one go: a list, not a generator, because a
     tight loop over the chunk and then the consumer's over the list is measurably faster than switching
-    between the two per message (benchmarks/README.md); a chunk is at most about a second of recording."""
+    between the two per message (benchmarks/README.md); a chunk is at most about a second of recording.
+    Records salvaged from a damaged chunk (`records.trusted` False) keep only messages that check."""
+    data, trusted = records
     out = []
     append = out.append
     unpack_record, unpack_message = RECORD_HEADER.unpack_from, MESSAGE_AFTER_CHANNEL.unpack_from
@@ -143,10 +219,23 @@ def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[st
     while position < end:
         opcode, length = unpack_record(data, position)
         position += RECORD_HEADER_SIZE
+        if position + length > end:
+            raise ValueError("a record runs past the end of its chunk")
         if opcode == _MESSAGE:
+            if length < MESSAGE_HEADER_SIZE:
+                raise ValueError("a message record shorter than its header")
             # The channel id alone first: most records of a log are skipped (another topic) after it.
             topic = channels.get(data[position] | data[position + 1] << 8)
-            if topic is not None:
+            if not trusted:   # every salvaged message is checked, so that the loss is counted right
+                start, stop = position + MESSAGE_HEADER_SIZE, position + length
+                raw = _salvaged_frame(data[start:stop])
+                if raw is None and scan is not None:
+                    scan.lost_messages += 1
+                elif raw is not None and topic is not None:
+                    sequence, log_time, publish_time = unpack_message(data, position + 2)
+                    append(new_frame((topic, log_time, publish_time, raw)) if frames else
+                           _Message(topic, log_time, publish_time, sequence, data[start:stop]))
+            elif topic is not None:
                 sequence, log_time, publish_time = unpack_message(data, position + 2)
                 start, stop = position + MESSAGE_HEADER_SIZE, position + length
                 if not frames:
@@ -163,8 +252,14 @@ def _chunk_messages(data: bytes, channels: dict[int, str | None], wanted: set[st
                         raw = decode_data(data[start:stop])[layout.RAW_KEY]
                     append(new_frame((topic, log_time, publish_time, raw)))   # Frame(...) without its __new__
         elif opcode == _CHANNEL:
-            channel = Channel.read(ReadDataStream(io.BytesIO(data[position:position + length])))
-            channels[channel.id] = channel.topic if wanted is None or channel.topic in wanted else None
+            try:
+                channel = Channel.read(ReadDataStream(io.BytesIO(data[position:position + length])))
+            except (*TORN_TAIL_ERRORS, UnicodeDecodeError):
+                if trusted:
+                    raise
+                channel = None
+            if channel is not None and channel.id not in channels:
+                channels[channel.id] = channel.topic if wanted is None or channel.topic in wanted else None
         position += length
     return out
 
@@ -199,8 +294,39 @@ def read_head(path: Path | str):
         if reader is not None:
             return reader.get_summary(), {m.name: dict(m.metadata) for m in reader.iter_metadata()}
         stream.seek(0)
-        return None, {r.name: dict(r.metadata) for r in mcap_records(stream, LinearScan())
-                      if isinstance(r, Metadata)}
+        return None, {r.name: dict(r.metadata) for r in _walk(stream, LinearScan()) if isinstance(r, Metadata)}
+
+
+_RECORD_CLASSES = {int(Opcode.SCHEMA): Schema, int(Opcode.CHANNEL): Channel, int(Opcode.METADATA): Metadata}
+
+
+def _walk(stream, scan: LinearScan, summary=None) -> Iterator:
+    """Schema, Channel and Metadata records as mcap's objects and messages as `_Message` (topic = the
+    channel id, as text), in file order, damaged chunks salvaged (their messages checked one by one).
+    For `recover` and the metadata of a file without a summary."""
+    for blob in message_record_bytes(stream, scan):
+        data, position, end = blob.data, 0, len(blob.data)
+        while position + RECORD_HEADER_SIZE <= end:
+            opcode, length = RECORD_HEADER.unpack_from(data, position)
+            body = data[position + RECORD_HEADER_SIZE:position + RECORD_HEADER_SIZE + length]
+            position += RECORD_HEADER_SIZE + length
+            if len(body) < length:
+                break
+            if opcode == _MESSAGE and length >= MESSAGE_HEADER_SIZE:
+                channel, sequence, log_time, publish_time = _MESSAGE_FIELDS.unpack_from(body)
+                document = body[MESSAGE_HEADER_SIZE:]
+                if blob.trusted or _salvaged_frame(document) is not None:
+                    yield _Message(channel, log_time, publish_time, sequence, document)
+                else:
+                    scan.lost_messages += 1
+            elif opcode in _RECORD_CLASSES:
+                try:
+                    yield _RECORD_CLASSES[opcode].read(ReadDataStream(io.BytesIO(body)))
+                except (*TORN_TAIL_ERRORS, UnicodeDecodeError) as exc:
+                    scan.note(f"a {_RECORD_CLASSES[opcode].__name__} record is unreadable ({type(exc).__name__})")
+
+
+_MESSAGE_FIELDS = struct.Struct("<HIQQ")
 
 
 def check_format(metadata: dict[str, dict[str, str]]) -> None:
@@ -233,7 +359,9 @@ class LogSummary:
     sim_time: bool               # publish times are simulation time (else they repeat the wall clock)
     topics: dict[str, TopicSummary] = field(default_factory=dict)
     metadata: dict[str, dict[str, str]] = field(default_factory=dict)
-    stopped: str | None = None   # why the reading ended early (a crashed file's torn tail, a damaged chunk)
+    stopped: str | None = None   # why the reading ended early (a crashed file's torn tail), None if it did not
+    damage: list[str] = field(default_factory=list)   # what was found wrong (and skipped)
+    lost: str = ""               # what was lost, in one phrase ("" if nothing)
 
     @property
     def duration_s(self) -> float:
@@ -241,9 +369,56 @@ class LogSummary:
             return 0.0
         return (self.last_log_time - self.first_log_time) / 1e9
 
+    @property
+    def ok(self) -> bool:
+        """Complete and undamaged: every check passed."""
+        return self.complete and self.stopped is None and not self.damage
+
+
+def _summary_damage(stream, summary, scan: LinearScan, count: int) -> list[str]:
+    """What a complete file's summary says that the data section does not."""
+    damage = []
+    statistics = summary.statistics
+    if statistics is not None:
+        if statistics.message_count != count:
+            damage.append(f"the summary counts {statistics.message_count} messages, {count} were read")
+        if statistics.chunk_count != scan.chunks:
+            damage.append(f"the summary counts {statistics.chunk_count} chunks, {scan.chunks} were found")
+    indexed = sorted(index.chunk_start_offset for index in summary.chunk_indexes)
+    if indexed != sorted(scan.chunk_offsets):
+        damage.append("the chunk index does not point at the chunks found")
+    if not scan.data_end:
+        damage.append("no data end record before the summary")
+    elif scan.data_section_crc:
+        stream.seek(0)
+        # The data section CRC covers every byte from the magic up to the data end record's CRC field.
+        data_end = _data_end_offset(stream)
+        if data_end is not None:
+            stream.seek(0)
+            crc, remaining = 0, data_end + RECORD_HEADER_SIZE
+            while remaining:
+                piece = stream.read(min(remaining, 1 << 20))
+                if not piece:
+                    break
+                crc, remaining = zlib.crc32(piece, crc), remaining - len(piece)
+            if crc != scan.data_section_crc:
+                damage.append("data section CRC mismatch")
+    return damage
+
+
+def _data_end_offset(stream) -> int | None:
+    """Offset of the data end record: it is the record just before the summary, 13 bytes long."""
+    stream.seek(0)
+    reader_stream = stream
+    size = os.fstat(reader_stream.fileno()).st_size
+    reader_stream.seek(size - _FOOTER.size - len(MAGIC))
+    _, _, summary_start, _, _ = _FOOTER.unpack(reader_stream.read(_FOOTER.size))
+    at = (summary_start or size - _FOOTER.size - len(MAGIC)) - (RECORD_HEADER_SIZE + 4)
+    return at if at >= len(MAGIC) else None
+
 
 def summarize(path: Path | str) -> LogSummary:
-    """Counts, time spans, metadata and completeness of one recording."""
+    """Counts, time spans, metadata, completeness and damage of one recording."""
     head, metadata = read_head(path)
     complete = head is not None
     topics: dict[str, TopicSummary] = {}
@@ -266,11 +441,21 @@ def summarize(path: Path | str) -> LogSummary:
         first_pub = p if first_pub is None else min(first_pub, p)
         last_pub = p if last_pub is None else max(last_pub, p)
         all_wall = all_wall and p == t
-    # A complete file whose walk still ended early is damaged (a chunk that fails its CRC, say): say so.
-    stopped = scan.stopped if scan.stopped or complete else "no footer"
+    damage = list(scan.damage)
+    with _open(path) as stream:
+        if complete:
+            damage += _summary_damage(stream, head, scan, count)
+            stopped = scan.stopped
+        else:
+            problem = footer_problem(stream)
+            stream.seek(-len(MAGIC), 2)
+            if stream.read(len(MAGIC)) == MAGIC and problem is not None:
+                damage.append(f"footer or summary damaged: {problem}")
+            stopped = scan.stopped or "no footer"
+    lost = scan.lost() if scan.bad_chunks or scan.skipped_bytes else ""
     return LogSummary(str(path), complete, count, first_log, last_log, first_pub, last_pub,
                       sim_time=count > 0 and not all_wall, topics=dict(sorted(topics.items())),
-                      metadata=metadata, stopped=stopped)
+                      metadata=metadata, stopped=stopped, damage=damage, lost=lost)
 
 
 @dataclass
@@ -280,36 +465,81 @@ class RecoveryReport:
     source_complete: bool
     messages: int
     stopped: str | None
+    damage: list[str] = field(default_factory=list)
+    lost: str = ""
+
+    @property
+    def source_ok(self) -> bool:
+        return self.source_complete and self.stopped is None and not self.damage
 
 
 def recover(path: Path | str, output: Path | str) -> RecoveryReport:
-    """Write a complete, indexed copy of a recording with every message that can be read from it."""
+    """Write a complete, indexed copy of a recording with every message that can be read from it:
+    damaged chunks salvaged, each salvaged message checked (`_salvaged_frame`). The copy is written to
+    a temporary name and renamed at the end, so a failure leaves no partial output."""
     path, output = Path(path), Path(output)
     if output.resolve() == path.resolve():
         raise ValueError("the recovered copy must be a different file from the source")
-    complete = is_complete(path)
+    if output.exists() or output.is_symlink():
+        raise FileExistsError(17, "File exists", str(output))
     scan = LinearScan()
     count = 0
-    with _open(path) as stream, open(output, "xb") as out:
-        writer = Writer(out, compression=CompressionType.ZSTD)
-        writer.start(profile="", library="taipan-sitl recover")
-        schema_ids: dict[int, int] = {}
-        channel_ids: dict[int, int] = {}
-        for record in mcap_records(stream, scan):
-            if isinstance(record, Schema):
-                schema_ids[record.id] = writer.register_schema(record.name, record.encoding, record.data)
-            elif isinstance(record, Channel):
-                channel_ids[record.id] = writer.register_channel(
-                    record.topic, record.message_encoding, schema_ids.get(record.schema_id, 0),
-                    dict(record.metadata))
-            elif isinstance(record, Metadata):
-                writer.add_metadata(record.name, dict(record.metadata))
-            elif record.channel_id in channel_ids:
-                writer.add_message(channel_ids[record.channel_id], record.log_time, record.data,
-                                   record.publish_time, record.sequence)
-                count += 1
-        writer.add_metadata(layout.RECOVERED_METADATA, {
-            "source": path.name, "source_complete": json.dumps(complete), "messages": str(count),
-            "stopped": scan.stopped or ("footer reached" if complete else "end of file")})
-        writer.finish()
-    return RecoveryReport(str(path), str(output), complete, count, scan.stopped)
+    partial_output = output.with_name(output.name + ".partial")
+    with _open(path) as stream, open(partial_output, "xb") as out:
+        try:
+            reader = _complete_reader(stream)
+            summary = reader.get_summary() if reader is not None else None
+            complete = summary is not None
+            stream.seek(0)
+            writer = Writer(out, compression=CompressionType.ZSTD)
+            writer.start(profile="", library="taipan-sitl recover")
+            schemas: dict[int, Schema] = dict(summary.schemas) if complete else {}
+            channels: dict[int, Channel] = dict(summary.channels) if complete else {}
+            schema_ids: dict[int, int] = {}
+            channel_ids: dict[int, int] = {}
+
+            def channel_id(source_id: int) -> int | None:
+                if source_id not in channel_ids and source_id in channels:
+                    channel = channels[source_id]
+                    if channel.schema_id not in schema_ids and channel.schema_id in schemas:
+                        schema = schemas[channel.schema_id]
+                        schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding, schema.data)
+                    channel_ids[source_id] = writer.register_channel(
+                        channel.topic, channel.message_encoding, schema_ids.get(channel.schema_id, 0),
+                        dict(channel.metadata))
+                return channel_ids.get(source_id)
+
+            for record in _walk(stream, scan):
+                if isinstance(record, Schema):
+                    schemas.setdefault(record.id, record)
+                elif isinstance(record, Channel):
+                    channels.setdefault(record.id, record)
+                elif isinstance(record, Metadata):
+                    writer.add_metadata(record.name, dict(record.metadata))
+                else:
+                    target = channel_id(record.topic)
+                    if target is not None:
+                        writer.add_message(target, record.log_time, record.data, record.publish_time,
+                                           record.sequence)
+                        count += 1
+            if complete:
+                damage = list(scan.damage) + _summary_damage(stream, summary, scan, count)
+            else:
+                damage = list(scan.damage)
+                problem = footer_problem(stream)
+                stream.seek(-len(MAGIC), 2)
+                if stream.read(len(MAGIC)) == MAGIC and problem is not None:
+                    damage.append(f"footer or summary damaged: {problem}")
+            lost = scan.lost() if scan.bad_chunks or scan.skipped_bytes else ""
+            writer.add_metadata(layout.RECOVERED_METADATA, {
+                "source": path.name, "source_complete": json.dumps(complete), "messages": str(count),
+                "stopped": scan.stopped or ("footer reached" if complete else "end of file"),
+                "damage": "; ".join(damage), "lost": lost})
+            writer.finish()
+        except BaseException:
+            out.close()
+            partial_output.unlink(missing_ok=True)
+            raise
+    os.replace(partial_output, output)
+    return RecoveryReport(str(path), str(output), complete, count,
+                          scan.stopped if complete or scan.stopped else "end of file", damage, lost)

@@ -253,6 +253,24 @@ def frame_to_json(raw: bytes) -> tuple[MessageCodec, bytes]:
         raise FrameError(str(exc)) from exc
 
 
+def frame_crc_ok(raw: bytes) -> bool:
+    """True if `raw` is one whole frame of the dialect whose MAVLink checksum (X.25 with the message's
+    CRC_EXTRA) matches: how a message salvaged from a damaged chunk is told from garbage."""
+    try:
+        length = frame_length(raw)
+        msgid = frame_header(raw)[0]
+        crc_extra = mavlink.mavlink_map[msgid].crc_extra
+    except (FrameError, KeyError, IndexError):
+        return False
+    if length != len(raw):
+        return False
+    header_len = HEADER_LEN_V2 if raw[0] == MAGIC_V2 else HEADER_LEN_V1
+    crc_at = header_len + raw[1]
+    crc = mavlink.x25crc(raw[1:crc_at])
+    crc.accumulate(bytes((crc_extra,)))
+    return crc.crc == (raw[crc_at] | raw[crc_at + 1] << 8)
+
+
 class _MessageBuilder:
     """Frame -> pymavlink message for one type, planned once: where each field sits in the unpacked
     payload (as pymavlink's decode places them), and the attributes pymavlink's constructor sets besides

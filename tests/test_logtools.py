@@ -73,7 +73,7 @@ def test_info_text_and_json(autopilot_log, capsys):
 def test_info_says_when_a_file_is_incomplete(autopilot_log, tmp_path, capsys):
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(autopilot_log.read_bytes()[:-200])
-    assert main(["log", "info", str(cut), "--json"]) == 0
+    assert main(["log", "info", str(cut), "--json"]) == 1   # incomplete: read, said, not ok
     info = json.loads(capsys.readouterr().out)
     assert info["complete"] is False and info["stopped"]
 
@@ -136,7 +136,7 @@ def test_export_writes_one_flat_csv_per_topic(autopilot_log, tmp_path):
 def test_recover_command(autopilot_log, tmp_path, capsys):
     cut = tmp_path / "crashed.mcap"
     cut.write_bytes(autopilot_log.read_bytes()[:-300])
-    assert main(["log", "recover", str(cut)]) == 0
+    assert main(["log", "recover", str(cut)]) == 1                 # written, but the source was incomplete
     output = tmp_path / "crashed.recovered.mcap"
     assert "recovered" in capsys.readouterr().out and is_complete(output)
     assert [r.data["_raw"] for r in iter_records(output)] == [r.data["_raw"] for r in iter_records(cut)]

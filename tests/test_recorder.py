@@ -425,9 +425,11 @@ def test_fast_readers_agree_with_mcap_reader_for_any_chunk_compression(recorded_
 
 
 @pytest.mark.process
-def test_a_chunk_changed_after_writing_fails_its_crc_and_ends_the_reading_there(recorded_run, tmp_path, capsys):
-    """Uncompressed chunks: a changed digit in one message leaves valid JSON and a valid frame; only the
-    chunk CRC tells. The reader stops before that chunk and says why; the summary shows the loss."""
+def test_a_chunk_changed_after_writing_fails_its_crc_and_loses_only_the_changed_message(recorded_run, tmp_path,
+                                                                                      capsys):
+    """Uncompressed chunks: a changed digit in one message leaves valid JSON and a valid frame; the chunk
+    CRC tells. The chunk is salvaged message by message (each document must be exactly the recorder's
+    JSON of a frame that passes its MAVLink checksum): only the changed one is lost, and said so."""
     from taipan_link.mcap_scan import LinearScan
     from taipan_link.reader import _iter_messages, iter_frames
     path, _ = recorded_run
@@ -439,14 +441,15 @@ def test_a_chunk_changed_after_writing_fails_its_crc_and_ends_the_reading_there(
     copy.write_bytes(bytes(data))
     scan = LinearScan()
     read = [tuple(f) for f in _iter_messages(copy, scan=scan, frames=True)]
-    assert 0 < len(read) < len(expected) and read == expected[:len(read)]
-    assert "CRC" in scan.stopped
+    assert len(read) == len(expected) - 1 and all(frame in expected for frame in read)
+    assert scan.stopped is None and scan.bad_chunks == 1 and "CRC" in scan.damage[0]
     assert [tuple(f) for f in iter_frames(copy)] == read
     summary = summarize(copy)
-    assert summary.complete and "CRC" in summary.stopped and summary.message_count == len(read)
+    assert summary.complete and not summary.ok and summary.message_count == len(read)
+    assert "1 messages lost" in summary.lost
     from taipan.cli import main
-    assert main(["log", "info", str(copy)]) == 0
-    assert "DAMAGED (reading stopped: McapError: chunk CRC mismatch)" in capsys.readouterr().out
+    assert main(["log", "info", str(copy)]) == 1
+    assert "DAMAGED" in capsys.readouterr().out
 
 
 @pytest.mark.process
