@@ -16,6 +16,8 @@ from dataclasses import dataclass, field
 
 from autopilot.core import GCS, SIM, USEC, AutopilotCore
 
+MAV_SEVERITY_ERROR = 3   # MAVLink MAV_SEVERITY_ERROR (common.xml)
+
 IDLE_HEARTBEAT_S = 1.0   # wall-clock heartbeat while no frames flow (docs/mavlink.md)
 FRAME_SILENCE_S = 1.0    # frames this far apart mean the SITL is not running
 LOCKSTEP_POLL_S = 0.005  # how long the loop waits on the sim link before looking at the GCS link
@@ -73,6 +75,7 @@ class AutopilotProcess:
         self.stderr = stderr
         self.stopping = False
         self.internal_errors = 0
+        self.recording_reported = False
         self.last_sim_send = -math.inf
         self.scheduler = SchedulerStats(1.0 / core.rate_hz)
 
@@ -87,6 +90,10 @@ class AutopilotProcess:
                 self.links[link].send(msg)
             except ValueError as exc:  # a message we built cannot be encoded: our bug, not fatal
                 self._internal_error(f"not sent: {exc}")
+        if self.recorder is not None and not self.recording_reported and not self.recorder.ok:
+            # Once, when the recording goes bad (disk full, I/O error): the GCS hears it, the loop goes on.
+            self.recording_reported = True
+            self._send(self.core.text(MAV_SEVERITY_ERROR, self.recorder.health))
 
     def _handle(self, link: str, msg) -> None:
         try:

@@ -17,7 +17,7 @@ from taipan.param_args import parse_params
 from taipan.processes import LaunchError
 from taipan.progress import Progress
 from taipan.run_logs import estimation_table
-from taipan.runs import RunConfig, run_sitl, start_processes
+from taipan.runs import LogDirError, RecordingFailed, RunConfig, run_sitl, start_processes
 from taipan_sitl.vehicle import DEFAULT_VEHICLE
 from taipan_sitl.world import DEFAULT_WORLD
 
@@ -47,15 +47,24 @@ def run_command(args) -> int:
         with Progress(cfg.duration_s, enabled=None if not args.json else False) as progress:
             cfg.echo_stderr = progress.note  # the children's messages go above the progress line
             result = run_sitl(cfg, progress)
+    except RecordingFailed as exc:
+        print(f"taipan run: {exc}", file=sys.stderr)
+        if args.json:
+            r = exc.result
+            print(json.dumps({"controller": cfg.controller, "metrics": None, "recording_ok": False,
+                              "recording_problems": exc.problems, "wall_time_s": r.wall_time_s,
+                              "processes": r.pids, "logs": r.logs, "reports": r.reports}, indent=2))
+        return 1
     except LaunchError as exc:
         print(f"taipan run: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, LogDirError) else 1
     metrics = step_metrics(result.trajectory)
     report = {
         "controller": cfg.controller, "metrics": metrics,
         "final_depth": float(result.trajectory.z[-1]), "sim_time_s": result.sim_time_s,
         "wall_time_s": result.wall_time_s, "processes": result.pids, "logs": result.logs,
-        "reports": result.reports,
+        "reports": result.reports, "recording_ok": result.recording_ok,
+        "recording_problems": result.recording_problems,
         "realtime": cfg.realtime, "rate_hz": cfg.rate_hz, "depth_setpoint": cfg.depth_m,
         "estimator": cfg.estimator, "estimation_error": result.trajectory.meta["estimation_error"],
     }
@@ -112,7 +121,7 @@ def up_command(args) -> int:
         return 0
     except LaunchError as exc:
         print(f"taipan up: {exc}", file=sys.stderr)
-        return 1
+        return 2 if isinstance(exc, LogDirError) else 1
     finally:
         for sig, handler in previous.items():
             signal.signal(sig, handler)

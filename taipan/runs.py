@@ -10,6 +10,8 @@ read back from the logs (taipan.run_logs).
 """
 from __future__ import annotations
 
+import math
+import os
 import sys
 import time
 from dataclasses import dataclass, field
@@ -67,6 +69,30 @@ class RunResult:
     logs: dict[str, str]
     exit_codes: dict[str, int]
     reports: dict[str, str]       # each process's closing status line (stderr): frames, ticks, deadlines
+    recording_problems: list[str] = field(default_factory=list)   # what the recorders reported (empty: ok)
+
+    @property
+    def recording_ok(self) -> bool:
+        return not self.recording_problems
+
+
+class RecordingFailed(LaunchError):
+    """The run finished but a recording failed on the way (disk full, I/O error), so its logs cannot give
+    the trajectory; `problems` says what the processes reported, `result` the run without a trajectory."""
+
+    def __init__(self, message: str, problems: list[str], result: "RunResult"):
+        super().__init__(message)
+        self.problems = problems
+        self.result = result
+
+
+def _recording_problems(procs, statustexts: list[str]) -> list[str]:
+    """What the processes said of their recordings: the autopilot's STATUSTEXT (recorder.health) and the
+    writers' lines on stderr (`recording to ... failed`)."""
+    found = [f"autopilot STATUSTEXT: {text}" for text in statustexts]
+    for name, p in (("sitl", procs.sitl), ("autopilot", procs.autopilot)):
+        found += [f"{name}: {line}" for line in p.stderr_tail if line.startswith("recording") and "fail" in line]
+    return list(dict.fromkeys(found))
 
 
 def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True) -> list[str]:
@@ -149,10 +175,25 @@ def vehicle_params(vehicle: str | None) -> dict[str, float]:
 def start_processes(cfg: RunConfig, gcs_target: str = "none", start_when_armed: bool = True,
                     duration: bool = True, initial_depth: float | None = None) -> Processes:
     """The SITL and the autopilot of `cfg`, started and announced (ports, logs); stop them in any case."""
-    Path(cfg.log_dir).mkdir(parents=True, exist_ok=True)
+    check_log_dir(cfg.log_dir)
     return Processes(sitl_argv(cfg, duration=duration),
                      lambda sim_port: autopilot_argv(cfg, sim_port, gcs_target, start_when_armed, initial_depth),
                      cfg.echo_stderr)
+
+
+class LogDirError(LaunchError):
+    """--log-dir cannot hold the logs (under a regular file, not writable): a usage error, exit 2."""
+
+
+def check_log_dir(log_dir: str) -> None:
+    """Create `log_dir` and make sure a file can be created in it, before any process starts, so that
+    a bad --log-dir is one clear line and not a process's exit during the start-up."""
+    try:
+        Path(log_dir).mkdir(parents=True, exist_ok=True)
+        if not os.access(log_dir, os.W_OK | os.X_OK):
+            raise PermissionError(13, "Permission denied", log_dir)
+    except OSError as exc:
+        raise LogDirError(f"--log-dir {log_dir}: {exc.strerror or exc}") from None
 
 
 def configure(gcs: GroundStation, cfg: RunConfig) -> None:
@@ -185,8 +226,13 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
         except GcsError as exc:
             raise LaunchError(f"configuring the autopilot: {type(exc).__name__}: {exc}") from exc
         deadline = started + cfg.wall_timeout_s()
+        statustexts: list[str] = []
         while procs.sitl.poll() is None:
             gcs.pump(0.05)
+            text = gcs.telemetry.statustext
+            if text and text.startswith("recording") and not any(t.startswith(text) for t in statustexts):
+                # A long STATUSTEXT arrives in chunks: keep the whole text, not each prefix of it.
+                statustexts[:] = [t for t in statustexts if not text.startswith(t)] + [text]
             if progress is not None:
                 progress.update(gcs.telemetry.vehicle_time_s or 0.0, gcs.telemetry.depth_m)
             if on_tick is not None:
@@ -201,12 +247,18 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
     wall_time_s = time.monotonic() - started
     if codes.get("autopilot") != 0:
         raise LaunchError(procs.autopilot.describe_exit() + " on SIGINT")
+    reports = {name: (p.stderr_tail[-1] if p.stderr_tail else "")
+               for name, p in (("sitl", procs.sitl), ("autopilot", procs.autopilot))}
+    problems = _recording_problems(procs, statustexts)
     try:
         trajectory = trajectory_from_logs(procs.logs["autopilot"], procs.logs["sitl"], cfg.controller,
                                           cfg.scenario)
     except LogError as exc:  # the run finished but its logs cannot be read back: a failed run, not a crash
+        if problems:
+            raise RecordingFailed(f"the recording failed during the run ({problems[0]}); its logs give no "
+                                  "trajectory", problems,
+                                  RunResult(cfg, None, math.nan, wall_time_s, procs.pids, procs.logs, codes,
+                                            reports, problems)) from exc
         raise LaunchError(f"reading the run's logs: {exc}") from exc
-    reports = {name: (p.stderr_tail[-1] if p.stderr_tail else "")
-               for name, p in (("sitl", procs.sitl), ("autopilot", procs.autopilot))}
     return RunResult(cfg, trajectory, float(trajectory.t[-1]), wall_time_s, procs.pids, procs.logs, codes,
-                     reports)
+                     reports, problems)

@@ -137,8 +137,11 @@ class McapRecorder:
             # buffered in this process's copy of the file when the writer takes it over
         except OSError as exc:
             if file is not None:
-                file.close()
-                self.path.unlink(missing_ok=True)
+                try:
+                    file.close()   # flushes again, fails again on a full disk, but closes the descriptor
+                except OSError:
+                    pass
+                self.path.unlink(missing_ok=True)   # nothing left behind: not even an empty file
             raise RecordingError(self.path, exc.strerror or str(exc)) from exc
         self._status = mmap.mmap(-1, STATUS_SIZE)   # anonymous and shared: the forked writer writes it
         read_fd, self._pipe = os.pipe()
