@@ -329,5 +329,5 @@ def _recover(args) -> int:
     why = "; ".join(([f"reading stopped: {report.stopped}"] if report.stopped else []) + report.damage[:3])
     lost = f" [{report.lost}]" if report.lost else ""
     print(f"recovered {report.messages} messages from {report.source} into {report.output} "
-          f"({'damaged' if report.damage else 'incomplete'}: {why}){lost}")
+          f"({'damaged' if report.damage else 'incomplete'}: {why}){lost}", file=sys.stderr)
     return EXIT_DAMAGED

@@ -7,7 +7,8 @@ from typing import Iterable, Iterator
 
 from autopilot.run_record import PROCESS as AUTOPILOT
 from taipan.replay_report import ReplayError
-from taipan_link.reader import Frame, check_format, iter_frames, read_head
+from taipan_link.mcap_scan import LinearScan
+from taipan_link.reader import Frame, check_format, footer_damage, iter_frames, read_head
 from taipan_link.schema import decode_frame
 from taipan_sitl.run_record import PROCESS as SITL
 
@@ -17,10 +18,13 @@ def checked_head(path: Path, process: str):
     version's format; ReplayError saying what is wrong otherwise."""
     try:
         summary, metadata = read_head(path)
+        damage = footer_damage(path) if summary is None else None
     except OSError as exc:
         raise ReplayError(f"cannot read {path}: {exc.strerror or exc}") from exc
     except Exception as exc:  # noqa: BLE001 - mcap raises many kinds on a file that is not MCAP
         raise ReplayError(f"{path} is not a readable MCAP recording: {type(exc).__name__}: {exc}") from exc
+    if damage is not None:
+        raise ReplayError(f"{path} is damaged: footer or summary: {damage}")
     try:
         check_format(metadata)
     except ValueError as exc:
@@ -41,11 +45,15 @@ def checked_head(path: Path, process: str):
 def read_frames(path: Path, topics: Iterable[str] | None = None) -> Iterator[Frame]:
     """The recorded frames (topic, log time, publish time, raw frame) in recording order; a file that
     cannot be read (torn tails are not that: they end the iteration) raises ReplayError."""
+    scan = LinearScan()
     try:
         # An exception the consumer raises is not thrown in here: only the reading's land in `except`.
-        yield from iter_frames(path, topics)
+        yield from iter_frames(path, topics, scan)
     except Exception as exc:  # noqa: BLE001 - mcap and zstandard raise many kinds on a damaged file
         raise ReplayError(f"{path}: unreadable: {type(exc).__name__}: {exc}") from exc
+    if scan.damaged:   # salvaged frames replay, but a replay of a damaged log proves nothing: refused
+        raise ReplayError(f"{path} is damaged: {scan.damage[0]}" + (f" [{scan.lost()}]" if scan.bad_chunks
+                                                                    or scan.skipped_bytes else ""))
 
 
 def is_input(topic: str) -> bool:

@@ -126,6 +126,17 @@ def footer_problem(stream) -> str | None:
     return None
 
 
+def footer_damage(path: Path | str) -> str | None:
+    """Why a file that ends with the MCAP magic has a footer or summary that cannot be trusted; None if
+    it has a good one, or none at all (a crashed file)."""
+    with _open(path) as stream:
+        stream.seek(0, 2)
+        if stream.tell() < 2 * len(MAGIC):
+            return None
+        stream.seek(-len(MAGIC), 2)
+        return footer_problem(stream) if stream.read(len(MAGIC)) == MAGIC else None
+
+
 def _complete_reader(stream):
     """mcap's seeking reader with the summary read (it keeps it), None if the file is not complete or
     its summary is damaged (`footer_problem`)."""
@@ -277,9 +288,11 @@ def iter_records(path: Path | str, topics: Iterable[str] | None = None) -> Itera
         yield LogRecord(message.topic, message.log_time, message.publish_time, decode_data(message.data))
 
 
-def iter_frames(path: Path | str, topics: Iterable[str] | None = None) -> Iterator[Frame]:
-    """Like `iter_records`, but only the raw frame (what replay needs), without parsing the JSON."""
-    return _iter_messages(path, topics, frames=True)
+def iter_frames(path: Path | str, topics: Iterable[str] | None = None,
+                scan: LinearScan | None = None) -> Iterator[Frame]:
+    """Like `iter_records`, but only the raw frame (what replay needs), without parsing the JSON;
+    `scan` gets what was damaged and lost."""
+    return _iter_messages(path, topics, scan=scan, frames=True)
 
 
 def read_metadata(path: Path | str) -> dict[str, dict[str, str]]:

@@ -138,7 +138,7 @@ def test_recover_command(autopilot_log, tmp_path, capsys):
     cut.write_bytes(autopilot_log.read_bytes()[:-300])
     assert main(["log", "recover", str(cut)]) == 1                 # written, but the source was incomplete
     output = tmp_path / "crashed.recovered.mcap"
-    assert "recovered" in capsys.readouterr().out and is_complete(output)
+    assert "recovered" in capsys.readouterr().err and is_complete(output)
     assert [r.data["_raw"] for r in iter_records(output)] == [r.data["_raw"] for r in iter_records(cut)]
     assert main(["log", "recover", str(cut)]) == 2                 # the copy exists: refuse, say so
     assert "File exists" in capsys.readouterr().err

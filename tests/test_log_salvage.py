@@ -1,0 +1,198 @@
+"""Damaged, crafted and hostile files through `taipan log info`, `taipan log recover` and `taipan replay`:
+each says what is wrong in one line, exits non-zero, and stays within bounded time and memory; a golden
+log with bytes zeroed inside a chunk is salvaged almost whole."""
+from __future__ import annotations
+
+import json
+import os
+import random
+import struct
+import subprocess
+import sys
+import zlib
+from pathlib import Path
+
+import pytest
+import zstandard
+
+from taipan_link.mcap_scan import MAGIC, LinearScan
+from taipan_link.reader import _iter_messages, read_summary, summarize
+
+GOLDEN = Path(__file__).resolve().parent.parent / "logs" / "golden" / "smc-2m-20s-autopilot.mcap"
+# The bounds the brief sets for one command on a hostile file; what they measure is in the report.
+MAX_SECONDS, MAX_RSS_MB = 5.0, 200
+
+# Runs one command in a child of a child, so that ru_maxrss is that command's alone.
+_MEASURE = r"""
+import json, resource, subprocess, sys, time
+start = time.monotonic()
+p = subprocess.run(sys.argv[1:], capture_output=True, text=True, stdin=subprocess.DEVNULL)
+print(json.dumps({"rc": p.returncode, "out": p.stdout, "err": p.stderr, "s": time.monotonic() - start,
+                  "rss_mb": resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024}))
+"""
+
+
+def _measured(*argv: str) -> dict:
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    done = subprocess.run([sys.executable, "-c", _MEASURE, sys.executable, "-m", "taipan", *argv],
+                          capture_output=True, text=True, env=env, timeout=60)
+    return json.loads(done.stdout)
+
+
+def _record(opcode: int, body: bytes) -> bytes:
+    return struct.pack("<BQ", opcode, len(body)) + body
+
+
+def _chunk(records: bytes, compressed: bytes, compression: str, claimed: int, crc: int = 0) -> bytes:
+    name = compression.encode()
+    return _record(0x06, struct.pack("<QQQII", 0, 0, claimed, crc, len(name)) + name
+                   + struct.pack("<Q", len(compressed)) + compressed)
+
+
+def _header() -> bytes:
+    return MAGIC + _record(0x01, struct.pack("<I", 0) + struct.pack("<I", 4) + b"test")
+
+
+def _flip(data: bytes, bit: int) -> bytes:
+    out = bytearray(data)
+    out[bit // 8] ^= 1 << (bit % 8)
+    return bytes(out)
+
+
+def _first_chunk(data: bytes) -> tuple[int, int]:
+    """(start, length) of the first chunk record's compressed records in a recorder's file."""
+    position = len(MAGIC)
+    while True:
+        opcode, length = struct.unpack_from("<BQ", data, position)
+        if opcode == 0x06:
+            name_length = struct.unpack_from("<I", data, position + 9 + 28)[0]
+            start = position + 9 + 32 + name_length + 8
+            return start, position + 9 + length - start
+        position += 9 + length
+
+
+def _crafted(tmp_path: Path) -> dict[str, Path]:
+    golden = GOLDEN.read_bytes()
+    files: dict[str, bytes] = {
+        "truncated": golden[:len(golden) // 2],
+        "zero-length": b"",
+        "magic only": MAGIC,
+    }
+    start, length = _first_chunk(golden)
+    files["bit-flipped chunk"] = _flip(golden, 8 * (start + length // 2) + 3)
+    # 256 MiB of zeros in about 8 KB of zstd, claimed honestly: over the size cap.
+    bomb = zstandard.ZstdCompressor(level=19).compress(bytes(256 << 20))
+    files["zstd bomb"] = _header() + _chunk(bomb, bomb, "zstd", 256 << 20)
+    # Under the size cap but a ratio no recording has.
+    small_bomb = zstandard.ZstdCompressor(level=19).compress(bytes(60 << 20))
+    files["zstd bomb under the cap"] = _header() + _chunk(small_bomb, small_bomb, "zstd", 60 << 20)
+    files["huge record length"] = _header() + struct.pack("<BQ", 0x06, 2**62) + bytes(64)
+    footer_at = len(golden) - 8 - 29
+    files["footer summary_start 2^62"] = golden[:footer_at + 9] + struct.pack("<Q", 2**62) + golden[footer_at + 17:]
+    garbage_channel = _record(0x04, os.urandom(40))
+    files["garbage channel record"] = _header() + _chunk(garbage_channel, garbage_channel, "", len(garbage_channel))
+    files["garbage after the header"] = _header() + os.urandom(4096)
+    paths = {}
+    for name, data in files.items():
+        path = tmp_path / (name.replace(" ", "_").replace("^", "") + ".mcap")
+        path.write_bytes(data)
+        paths[name] = path
+    fifo = tmp_path / "fifo.mcap"
+    os.mkfifo(fifo)
+    paths["FIFO"] = fifo
+    paths["/dev/zero"] = Path("/dev/zero")
+    paths["directory"] = tmp_path / "adir"
+    paths["directory"].mkdir()
+    return paths
+
+
+@pytest.mark.process
+def test_every_command_refuses_a_hostile_file_in_one_line_quickly_and_in_bounded_memory(tmp_path):
+    worst_s = worst_mb = 0.0
+    for name, path in _crafted(tmp_path).items():
+        out = tmp_path / f"recovered-{path.name}"
+        for argv in (("log", "info", str(path)), ("log", "recover", str(path), "-o", str(out)),
+                     ("replay", str(path))):
+            run = _measured(*argv)
+            what = f"{name}: taipan {' '.join(argv[:2])}"
+            if name == "truncated" and argv[0] == "replay":
+                # What a crash leaves: replay compares up to the tear, by design (docs/replay.md).
+                assert run["rc"] == 0 and "AGREE" in run["out"] and run["s"] < MAX_SECONDS, run
+                continue
+            assert run["rc"] in (1, 2), f"{what}: exit {run['rc']}\n{run['out']}{run['err']}"
+            assert "Traceback" not in run["err"] + run["out"], f"{what}:\n{run['err']}"
+            lines = [line for line in run["err"].splitlines() if line.strip()]
+            assert 1 <= len(lines) <= 2, f"{what}: {run['err']!r}"   # replay: its line and nothing else
+            assert run["s"] < MAX_SECONDS, f"{what}: {run['s']:.1f} s"
+            assert run["rss_mb"] < MAX_RSS_MB, f"{what}: {run['rss_mb']:.0f} MB"
+            worst_s, worst_mb = max(worst_s, run["s"]), max(worst_mb, run["rss_mb"])
+    print(f"worst command: {worst_s:.2f} s, {worst_mb:.0f} MB")
+
+
+def test_the_zstd_bomb_is_refused_before_it_is_decompressed(tmp_path):
+    bomb = zstandard.ZstdCompressor(level=19).compress(bytes(256 << 20))
+    path = tmp_path / "bomb.mcap"
+    path.write_bytes(_header() + _chunk(bomb, bomb, "zstd", 256 << 20))
+    scan = LinearScan()
+    assert list(_iter_messages(path, scan=scan)) == []
+    assert scan.bad_chunks == 1 and "cap" in scan.damage[0]
+
+
+def _zeroed(data: bytes, at: int, count: int = 400) -> bytes:
+    return data[:at] + bytes(count) + data[at + count:]
+
+
+def test_recover_keeps_every_other_chunk_and_only_genuine_messages_when_400_bytes_are_zeroed(tmp_path):
+    """400 bytes zeroed at random places inside the chunks of a golden log: `recover` writes every other
+    chunk whole, keeps what the zstd stream gives before the damage (and, when the damage decodes, every
+    message that still checks), and nothing that is not a recorded message. zstd cannot be decoded past
+    damage, so the rest of the damaged chunk is lost: the fraction recovered depends on where the zeros
+    land (reported, not asserted beyond the chunk bound)."""
+    from taipan.cli import main
+    from taipan_link.reader import iter_records
+    golden = GOLDEN.read_bytes()
+    summary = read_summary(GOLDEN)
+    total = summary.statistics.message_count
+    original = {r.data["_raw"] for r in iter_records(GOLDEN)}
+    largest = max(index.uncompressed_size for index in summary.chunk_indexes)
+    rng = random.Random(400)
+    fractions = []
+    for trial in range(6):
+        index = rng.choice(summary.chunk_indexes)
+        start = index.chunk_start_offset + 9 + 32 + len(index.compression) + 8
+        at = rng.randrange(start, start + index.compressed_size - 400)
+        damaged, out = tmp_path / f"zeroed-{trial}.mcap", tmp_path / f"out-{trial}.mcap"
+        damaged.write_bytes(_zeroed(golden, at))
+        assert main(["log", "recover", str(damaged), "-o", str(out)]) == 1
+        recovered = [r.data["_raw"] for r in iter_records(out)]
+        assert all(raw in original for raw in recovered)
+        info = summarize(damaged)
+        assert not info.ok and info.message_count == len(recovered) and "1 of 5 chunks damaged" in info.lost
+        lost = int(info.lost.split(", ")[1].split()[0])
+        assert lost == total - len(recovered)      # the loss said is the loss there is
+        # At most one chunk is lost: a chunk holds under (its uncompressed bytes / 300) messages, a
+        # recorded message being over 300 bytes of JSON.
+        assert total - len(recovered) <= largest / 300
+        fractions.append(len(recovered) / total)
+    print("recovered fractions: " + ", ".join(f"{f:.3f}" for f in sorted(fractions)))
+
+
+def test_single_bit_flips_of_a_golden_log_are_detected(tmp_path):
+    """30 random single-bit flips anywhere in the file: each must make `summarize` report the file as
+    not ok (damaged or incomplete). Flips that cannot be detected without a data-section CRC (the
+    header's library string, a metadata value) are counted and must stay a small minority."""
+    golden = GOLDEN.read_bytes()
+    rng = random.Random(2003)
+    undetected = []
+    for trial in range(30):
+        bit = rng.randrange(8 * len(golden))
+        path = tmp_path / f"flip-{trial}.mcap"
+        path.write_bytes(_flip(golden, bit))
+        try:
+            ok = summarize(path).ok
+        except ValueError:   # no MCAP magic any more: refused, which is detection too
+            ok = False
+        if ok:
+            undetected.append(bit // 8)
+    print(f"single-bit flips undetected: {len(undetected)} of 30 at bytes {undetected}")
+    assert len(undetected) <= 3, undetected
