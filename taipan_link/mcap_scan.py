@@ -119,6 +119,7 @@ class _Chunk:
         self.indexed = 0            # message index entries
         self.index_entries: list[tuple[int, int, int]] = []   # (channel, log_time, offset)
         self.index_error: str | None = None
+        self.indexes_torn = False   # the file ends before all its message indexes
 
 
 def message_record_bytes(stream, scan: LinearScan) -> Iterator[Records]:
@@ -176,6 +177,8 @@ def message_record_bytes(stream, scan: LinearScan) -> Iterator[Records]:
             yield Records(head + read(length))
         position = end
     if chunk is not None:
+        # The file ends (torn) among the chunk's message indexes: those are incomplete, not wrong.
+        chunk.indexes_torn = scan.stopped is not None
         yield from _finish_chunk(chunk, scan)
 
 
@@ -288,7 +291,7 @@ def _finish_chunk(chunk: _Chunk, scan: LinearScan) -> Iterator[Records]:
     """Check the chunk against its indexes and times; yield what can be read; count what cannot."""
     where = f"chunk at byte {chunk.offset}"
     if chunk.error is None:
-        problem = _check_index(chunk)
+        problem = None if chunk.indexes_torn else _check_index(chunk)
         if problem is None:
             yield Records(chunk.records)
             return

@@ -196,3 +196,54 @@ def test_single_bit_flips_of_a_golden_log_are_detected(tmp_path):
             undetected.append(bit // 8)
     print(f"single-bit flips undetected: {len(undetected)} of 30 at bytes {undetected}")
     assert len(undetected) <= 3, undetected
+
+
+def _file_size_limit(limit: int):
+    """A child's RLIMIT_FSIZE: a write past `limit` bytes fails with EFBIG, the kernel's real refusal (the
+    unprivileged stand-in for a full disk; Python ignores SIGXFSZ, so the write returns the error)."""
+    import resource
+
+    def apply():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (limit, resource.RLIM_INFINITY))
+    return apply
+
+
+@pytest.mark.process
+def test_a_recording_that_fails_mid_run_is_reported_and_the_run_goes_on(tmp_path):
+    """Both processes' files stop growing at 150 kB: the run still reaches its duration, the autopilot's
+    STATUSTEXT (recorder.health) reaches the ground station, and `taipan run --json` says recording_ok
+    false, with what each process reported."""
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    done = subprocess.run([sys.executable, "-m", "taipan", "run", "--duration", "10", "--json",
+                           "--log-dir", str(tmp_path)], capture_output=True, text=True, env=env, timeout=120,
+                          preexec_fn=_file_size_limit(150_000))
+    assert "Traceback" not in done.stderr
+    report = json.loads(done.stdout)
+    assert done.returncode == 1 and report["recording_ok"] is False
+    problems = " | ".join(report["recording_problems"])
+    assert "autopilot STATUSTEXT: recording failed" in problems and "File too large" in problems
+    assert "t=10.000 s" in report["reports"]["autopilot"] and "t=10.000 s" in report["reports"]["sitl"]
+
+
+@pytest.mark.process
+def test_no_file_is_left_when_the_disk_refuses_the_first_write(tmp_path):
+    code = ("import sys\nfrom taipan_link.recorder import McapRecorder, RecordingError\n"
+            "try:\n    McapRecorder(sys.argv[1])\nexcept RecordingError as exc:\n    print(exc)\n")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    done = subprocess.run([sys.executable, "-c", code, str(tmp_path / "a.mcap")], capture_output=True,
+                          text=True, env=env, timeout=60, preexec_fn=_file_size_limit(0))
+    assert done.stdout.startswith("cannot record to") and "File too large" in done.stdout, done
+    assert "Traceback" not in done.stderr and list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("command", [["taipan_sitl", "--duration", "1"], ["autopilot"],
+                                     ["taipan", "run", "--duration", "1"], ["taipan", "up"]])
+def test_a_log_dir_under_a_regular_file_is_one_line_and_exit_2(tmp_path, command):
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
+    done = subprocess.run([sys.executable, "-m", *command, "--log-dir", str(blocker / "logs")],
+                          capture_output=True, text=True, env=env, timeout=60)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and "Not a directory" in lines[0], done.stderr
