@@ -1,12 +1,14 @@
-"""Reading recordings: complete files and files cut short by a crash, through one set of functions.
+"""Reading recordings: complete files, files cut short by a crash and damaged files, through one set of
+functions.
 
-Messages are read linearly, record by record (`message_record_bytes`; mcap's `StreamReader` for the
-metadata and schemas that `recover` copies), which for a file without a footer (the process was killed)
-means every chunk that was written whole, stopping at the torn tail; for a complete file it is the
-same walk, ending at the data section's end. So both kinds of file give the same records in the same
-order, file order, which is the order the process recorded them in (log times from the wall clock may
-step backwards; the order never does). mcap's indexed `make_reader` is used for the summary
-(completeness) and metadata of complete files.
+Messages, metadata and schemas are read linearly, record by record (`message_record_bytes`), which for
+a file without a footer (the process was killed) means every chunk that was written whole, stopping at
+the torn tail; for a complete file it is the same walk, ending at the data section's end; a damaged
+chunk is salvaged as far as it checks and the walk goes on (docs/recording.md "What is checked, what is
+salvaged"). So every kind of file gives its records in file order, which is the order the process
+recorded them in (log times from the wall clock may step backwards; the order never does). mcap's
+indexed `make_reader` is used for the summary (completeness) and metadata of complete files, only once
+the footer's offsets and the summary's CRC have been checked (`footer_problem`).
 Every reader in the project goes through `iter_records` / `iter_frames`, `read_metadata` and `summarize`.
 """
 from __future__ import annotations
@@ -544,6 +546,9 @@ def recover(path: Path | str, output: Path | str) -> RecoveryReport:
                 if stream.read(len(MAGIC)) == MAGIC and problem is not None:
                     damage.append(f"footer or summary damaged: {problem}")
             lost = scan.lost() if scan.bad_chunks or scan.skipped_bytes else ""
+            if count == 0:   # nothing worth a copy: say why instead of writing an empty one
+                why = "; ".join(([scan.stopped] if scan.stopped else []) + damage[:2]) or "no messages"
+                raise ValueError(f"{path}: no message could be recovered ({why})")
             writer.add_metadata(layout.RECOVERED_METADATA, {
                 "source": path.name, "source_complete": json.dumps(complete), "messages": str(count),
                 "stopped": scan.stopped or ("footer reached" if complete else "end of file"),
