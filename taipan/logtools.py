@@ -14,7 +14,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from taipan.run_logs import LogError, estimation_error, estimation_table
-from taipan_link.reader import NotARecording, iter_records, recover, summarize
+from taipan_link.log_recover import recover
+from taipan_link.reader import NotARecording, iter_records, summarize
 
 # Which end a standard message is read from when a file has both (e.g. one process recording both
 # links): the autopilot's view, state and setpoints received, commands and internals sent.

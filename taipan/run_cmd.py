@@ -78,6 +78,9 @@ def run_command(args) -> int:
         print(estimation_table(report["estimation_error"]))
         for name, path in result.logs.items():
             print(f"log {name}: {path}")
+    if not result.recording_ok:   # the run went on, but its logs miss what the recorders could not write
+        print(f"taipan run: recording failed: {result.recording_problems[0]}", file=sys.stderr)
+        return 1
     return 0
 
 

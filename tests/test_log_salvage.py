@@ -210,19 +210,19 @@ def _file_size_limit(limit: int):
 
 @pytest.mark.process
 def test_a_recording_that_fails_mid_run_is_reported_and_the_run_goes_on(tmp_path):
-    """Both processes' files stop growing at 150 kB: the run still reaches its duration, the autopilot's
+    """Both processes' files stop growing at 60 kB: the run still reaches its duration, the autopilot's
     STATUSTEXT (recorder.health) reaches the ground station, and `taipan run --json` says recording_ok
     false, with what each process reported."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
-    done = subprocess.run([sys.executable, "-m", "taipan", "run", "--duration", "10", "--json",
+    done = subprocess.run([sys.executable, "-m", "taipan", "run", "--duration", "20", "--json",
                            "--log-dir", str(tmp_path)], capture_output=True, text=True, env=env, timeout=120,
-                          preexec_fn=_file_size_limit(150_000))
+                          preexec_fn=_file_size_limit(60_000))
     assert "Traceback" not in done.stderr
     report = json.loads(done.stdout)
     assert done.returncode == 1 and report["recording_ok"] is False
     problems = " | ".join(report["recording_problems"])
     assert "autopilot STATUSTEXT: recording failed" in problems and "File too large" in problems
-    assert "t=10.000 s" in report["reports"]["autopilot"] and "t=10.000 s" in report["reports"]["sitl"]
+    assert "t=20.000 s" in report["reports"]["autopilot"] and "t=20.000 s" in report["reports"]["sitl"]
 
 
 @pytest.mark.process
