@@ -1,0 +1,147 @@
+"""Lockstep `taipan run` against the bare exchange it is built on, and where its CPU goes.
+
+    python benchmarks/bench_lockstep.py [--duration 600] [--rates 50,200] [--repeats 3]
+                                        [--exchange-steps 10000] [--controller smc] [--json]
+
+Each repeat runs, back to back at each rate, the bare two-process pymavlink exchange
+(benchmarks/bench_exchange.py: the sim link's messages, nothing else) and the full stack of
+`taipan run --duration D --rate R` (`taipan.runs.run_sitl`: the SITL, the autopilot, their recording
+writers and this process as the launcher and ground station, recording on), alternating so that a change
+of machine load hits both alike. Reported per rate, medians of the repeats: wall microseconds per
+simulated step of each, the run's rate over the exchange's (the target is a ratio, since both scale
+with the machine), the run's real-time factor, and the CPU microseconds per simulated step of every
+process of the run.
+
+The run is timed from the first call of run_sitl's `on_tick` (the autopilot is armed: the simulation is
+running) to the last one before the SITL exits; the launcher calls it every 50 ms, so the phase is
+short by at most 50 ms, which is why D should be long (a 600 s run at 50 Hz is 30000 steps, about 20 s
+of wall time). CPU per process is utime + stime from /proc/<pid>/stat (the launcher's own, the SITL's,
+the autopilot's and each one's writer child from /proc/<pid>/task/<pid>/children), sampled at each
+`on_tick`: the difference between the first and the last sample, so the start-up and the closing
+flush of the logs are not counted, divided by the steps run between them.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from bench_exchange import exchange  # noqa: E402
+
+from taipan.runs import RunConfig, run_sitl  # noqa: E402
+
+CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
+TARGET_RATIO = {50.0: 0.7, 200.0: 0.6}   # run rate / bare exchange rate (the lockstep issue's targets)
+TARGET_REALTIME_50HZ = 70.0
+
+
+def cpu_s(pid: int | str) -> float | None:
+    """utime + stime of one process (all its threads), seconds; None once it is gone."""
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            fields = f.read().rpartition(")")[2].split()
+    except OSError:
+        return None
+    return (int(fields[11]) + int(fields[12])) * CLOCK_TICK_S   # fields 14 and 15 of proc(5)
+
+
+def children(pid: int) -> list[int]:
+    try:
+        with open(f"/proc/{pid}/task/{pid}/children") as f:
+            return [int(c) for c in f.read().split()]
+    except OSError:
+        return []
+
+
+class Sampler:
+    """run_sitl's on_tick: the CPU of every process of the run, at each call."""
+
+    def __init__(self):
+        self.first: tuple[float, dict] | None = None
+        self.last: tuple[float, dict] | None = None
+
+    def __call__(self, gcs, procs) -> None:
+        now = time.perf_counter()
+        sample = {"launcher": cpu_s("self")}
+        for name, proc in (("sitl", procs.sitl), ("autopilot", procs.autopilot)):
+            sample[name] = cpu_s(proc.pid)
+            for i, child in enumerate(children(proc.pid)):
+                sample[f"{name}_writer" + (f"{i}" if i else "")] = cpu_s(child)
+        if any(v is None for v in sample.values()) or (self.first and sample.keys() != self.first[1].keys()):
+            return   # a process is closing (the SITL's writer first): the previous sample is the last whole one
+        if self.first is None:
+            self.first = (now, sample)
+        self.last = (now, sample)
+
+
+def run_once(cfg: RunConfig) -> dict:
+    sampler = Sampler()
+    result = run_sitl(cfg, on_tick=sampler)
+    (t0, first), (t1, last) = sampler.first, sampler.last
+    steps = round(cfg.duration_s * cfg.rate_hz) + 1
+    # Steps between the samples, from the pace of the whole phase (the last sample is < 50 ms from the end).
+    wall_per_step = (t1 - t0) / steps
+    cpu = {name: (last[name] - first[name]) / (t1 - t0) * wall_per_step * 1e6 for name in first}
+    return {"us_per_step": wall_per_step * 1e6, "cpu_us_per_step": cpu, "sim_time_s": result.sim_time_s}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--duration", type=float, default=600.0, help="simulated seconds of each run")
+    parser.add_argument("--rates", default="50,200", help="comma-separated simulation rates (Hz)")
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--exchange-steps", type=int, default=10000)
+    parser.add_argument("--controller", default="smc")
+    parser.add_argument("--json", action="store_true")
+    args = parser.parse_args(argv)
+    rates = [float(r) for r in args.rates.split(",")]
+    report = {"duration_s": args.duration, "repeats": args.repeats, "cpus": os.cpu_count(), "rates": {}}
+    with tempfile.TemporaryDirectory() as log_dir:
+        samples = {rate: {"exchange": [], "runs": []} for rate in rates}
+        for _ in range(args.repeats):
+            for rate in rates:
+                samples[rate]["exchange"].append(exchange(args.exchange_steps, rate) / args.exchange_steps * 1e6)
+                cfg = RunConfig(controller=args.controller, duration_s=args.duration, rate_hz=rate,
+                                log_dir=log_dir, echo_stderr=False)
+                samples[rate]["runs"].append(run_once(cfg))
+    for rate in rates:
+        ex = samples[rate]["exchange"]
+        runs = samples[rate]["runs"]
+        run_us = [r["us_per_step"] for r in runs]
+        ratios = [e / r for e, r in zip(ex, run_us)]
+        names = sorted({n for r in runs for n in r["cpu_us_per_step"]})
+        cpu = {n: statistics.median(r["cpu_us_per_step"].get(n, 0.0) for r in runs) for n in names}
+        report["rates"][f"{rate:g}"] = {
+            "exchange_us_per_step": ex, "run_us_per_step": run_us,
+            "exchange_median_us": statistics.median(ex), "run_median_us": statistics.median(run_us),
+            "ratio_median": statistics.median(ratios),
+            "run_realtime_factor": 1e6 / statistics.median(run_us) / rate,
+            "exchange_realtime_factor": 1e6 / statistics.median(ex) / rate,
+            "cpu_us_per_step": cpu, "target_ratio": TARGET_RATIO.get(rate)}
+    if args.json:
+        print(json.dumps(report, indent=2))
+        return 0
+    print(f"lockstep run ({args.controller}, {args.duration:g} s simulated, recording on) vs the bare exchange, "
+          f"{args.repeats} repeats, {os.cpu_count()} CPUs")
+    for rate, r in report["rates"].items():
+        target = r["target_ratio"]
+        print(f"  {rate:>4} Hz: exchange {r['exchange_median_us']:.0f} us/step "
+              f"({r['exchange_realtime_factor']:.0f}x real time), run {r['run_median_us']:.0f} us/step "
+              f"({r['run_realtime_factor']:.1f}x real time), ratio {r['ratio_median']:.2f}"
+              + (f" (target >= {target:g})" if target else "")
+              + (f", real-time target >= {TARGET_REALTIME_50HZ:g}x" if rate == "50" else ""))
+        print("        CPU us per simulated step: "
+              + ", ".join(f"{n} {v:.0f}" for n, v in r["cpu_us_per_step"].items())
+              + f"; total {sum(r['cpu_us_per_step'].values()):.0f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
