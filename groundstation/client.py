@@ -190,6 +190,11 @@ class GroundStation:
         """Call ``callback(msg)`` for every message from the vehicle (e.g. to log or display)."""
         self._listeners.append(callback)
 
+    def ignore(self, *messages: str | int) -> None:
+        """Drop these message types unread from now on (by name or id; none: hear everything again):
+        for a stream the vehicle must send, e.g. for its own log, that this station does not need."""
+        self.link.skip_ids = frozenset(self._message_id(m) for m in messages)
+
     def pump(self, timeout_s: float = 0.0) -> list:
         """Receive what has arrived (waiting up to ``timeout_s``), update `telemetry`, return the messages."""
         self._heartbeat_if_due()

@@ -6,7 +6,8 @@ ground-station library exactly as a person would from MAVProxy (controller param
 setpoint, and arming last), so the simulation's first frame already sees the final configuration: that
 is what makes two lockstep runs identical (docs/mavlink.md "Deterministic start"). The SITL stops itself
 at the duration in simulation seconds; the autopilot is then stopped with SIGINT, and the trajectory is
-read back from the logs (taipan.run_logs).
+read back from the logs (taipan.run_logs). Meanwhile the launcher keeps the GCS link alive (its 1 Hz
+heartbeat: the autopilot's GCS failsafe) and hears only the little telemetry it asked for.
 """
 from __future__ import annotations
 
@@ -17,6 +18,7 @@ from pathlib import Path
 from typing import Callable
 
 from autopilot.params import CONTROLLER_NAMES
+from autopilot.telemetry import STREAMS
 from groundstation.client import GcsError, GroundStation
 from taipan.processes import LaunchError, Processes, free_udp_port
 from taipan.run_logs import LogError, trajectory_from_logs
@@ -25,6 +27,14 @@ from taipan_link.udp import load_signing_key
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, cruise_rpm, load_vehicle
 
 GCS_TIMEOUT_S = 10.0      # first heartbeat from the autopilot
+# What the launcher needs of the GCS link during a run: the autopilot's HEARTBEAT (it is alive) and
+# LOCAL_POSITION_NED (vehicle time and depth, for the progress line and `on_tick`), at their default rates;
+# NAMED_VALUE_FLOAT is sent for the autopilot's log (the trajectory's sigma, u, z_ref) but read from the
+# log, not here. Every other stream is turned off (MAV_CMD_SET_MESSAGE_INTERVAL, interval -1).
+KEPT_STREAMS = ("HEARTBEAT", "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT")
+QUIET_STREAMS = tuple(name for name, (interval, _) in STREAMS.items()
+                      if interval is not None and name not in KEPT_STREAMS)
+PUMP_PERIOD_S = 0.05      # the launcher looks at the processes and the GCS link this often during a run
 
 
 @dataclass
@@ -172,7 +182,8 @@ def start_processes(cfg: RunConfig, gcs_target: str = "none", start_when_armed: 
 
 
 def configure(gcs: GroundStation, cfg: RunConfig) -> None:
-    """Everything the run needs, over MAVLink, arming last (the autopilot starts the simulation then)."""
+    """Everything the run needs, over MAVLink, arming last (the autopilot starts the simulation then),
+    and of the GCS telemetry only the streams the run needs (KEPT_STREAMS)."""
     gcs.wait_heartbeat(GCS_TIMEOUT_S)
     gcs.set_param("CTRL_TYPE", controller_number(cfg.controller))
     if cfg.paper:
@@ -183,6 +194,11 @@ def configure(gcs: GroundStation, cfg: RunConfig) -> None:
     # asking for twice the rate makes that robust to rounding ("faster than the control rate is sent
     # once per control tick", docs/mavlink.md).
     gcs.set_message_interval("NAMED_VALUE_FLOAT", 2 * cfg.rate_hz)
+    # Lockstep streams run on simulation time, tens of times faster than the wall clock: whatever the run
+    # does not need would cost the autopilot, its recorder and this process for nothing. Set before
+    # arming, so the autopilot's log is the same on every run.
+    for name in QUIET_STREAMS:
+        gcs.set_message_interval(name, 0)
     gcs.set_mode("ALT_HOLD")
     gcs.set_depth(cfg.depth_m)
     gcs.arm()
@@ -206,8 +222,13 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
         except GcsError as exc:
             raise LaunchError(f"configuring the autopilot: {type(exc).__name__}: {exc}") from exc
         deadline = started + cfg.wall_timeout_s()
+        gcs.ignore("NAMED_VALUE_FLOAT")
         while procs.sitl.poll() is None:
-            gcs.pump(0.05)
+            # Sleep, then take what has come: waiting on the socket would wake for every datagram. What
+            # overflows the socket's buffer meanwhile is dropped by the kernel (the heartbeat and the
+            # position come again; a command's answer, in `on_tick`, is waited for actively).
+            time.sleep(PUMP_PERIOD_S)
+            gcs.pump(0.0)
             if progress is not None:
                 progress.update(gcs.telemetry.vehicle_time_s or 0.0, gcs.telemetry.depth_m)
             if on_tick is not None:

@@ -70,6 +70,7 @@ class LinkStats:
     tx_errors: int = 0         # socket errors on send (buffer full, network unreachable)
     tx_no_remote: int = 0      # send() before anyone talked to a link without a fixed remote
     rx_foreign: int = 0        # datagrams from an address other than the link's peer, dropped unread
+    rx_skipped: int = 0        # frames of an id in the link's `skip_ids`, dropped undecoded
 
     @property
     def bad_datagrams(self) -> int:
@@ -107,6 +108,8 @@ class MavlinkUdpLink:
     whose two ends know each other's ports). `lock_peer()` ties it to whoever it answers now.
     `poll_from` also gives each message's sender and whether it
     was signed, for a caller that chooses its remote itself (the autopilot's GCS link: the owner GCS).
+    Frames whose message id is in `skip_ids` are dropped before decoding (counted in `stats.rx_skipped`,
+    never checked, signed or recorded): for a receiver that wants a stream sent but not read.
     """
 
     def __init__(self, name: str, bind: tuple[str, int] | None = None, remote: tuple[str, int] | None = None,
@@ -126,6 +129,7 @@ class MavlinkUdpLink:
         self.peer = None if peer is None else _check_address("peer", peer)
         self.recorder = recorder
         self.stats = LinkStats()
+        self.skip_ids: frozenset[int] = frozenset()
         self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.signing = signing_key is not None
         if self.signing:
@@ -231,6 +235,7 @@ class MavlinkUdpLink:
         stats.rx_datagrams += 1
         stats.rx_bytes += len(data)
         decode = self.mav.decode
+        skip = self.skip_ids
         found = False
         start, end = 0, len(data)
         while start < end:
@@ -248,6 +253,11 @@ class MavlinkUdpLink:
                 return found
             if data[start] == MAGIC_V2 and data[start + 2] & ~INCOMPAT_FLAG_SIGNED:
                 stats.rx_malformed += 1   # unknown incompat flags: MAVLink 2 says drop the frame
+                start += length
+                continue
+            if skip and (data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+                         if data[start] == MAGIC_V2 else data[start + 5]) in skip:
+                stats.rx_skipped += 1
                 start += length
                 continue
             frame = bytearray(data[start:start + length])

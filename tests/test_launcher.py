@@ -29,7 +29,7 @@ from taipan.metrics import SETTLE_BAND
 from taipan.processes import LaunchError
 from taipan.progress import Progress, format_progress
 from taipan.run_logs import LogError, read_autopilot_log, replay_fins, trajectory_from_logs
-from taipan.runs import RunConfig, run_sitl
+from taipan.runs import KEPT_STREAMS, QUIET_STREAMS, RunConfig, run_sitl
 from taipan.scenarios import get_scenario
 from taipan_link import iter_records, read_metadata
 from taipan_link.identity import frame_identity
@@ -137,6 +137,18 @@ def test_two_lockstep_runs_are_identical(baseline, tmp_path):
                        ("/sim/out/HIL_SENSOR", "sitl")):
         first, second = _sim_link_frames(baseline.logs[log], topic), _sim_link_frames(again.logs[log], topic)
         assert len(first) == 601 and first == second, topic
+
+
+@pytest.mark.process
+def test_the_run_keeps_only_the_telemetry_it_needs(baseline):
+    """Every stream but KEPT_STREAMS is off before the first frame, and NAMED_VALUE_FLOAT still comes at
+    every control tick (601 frames of 12 s at 50 Hz, four values each): the trajectory's sigma, u, z_ref."""
+    log = baseline.logs["autopilot"]
+    assert "ATTITUDE" in QUIET_STREAMS and "NAMED_VALUE_FLOAT" in KEPT_STREAMS
+    assert not list(iter_records(log, [f"/gcs/out/{name}" for name in QUIET_STREAMS]))
+    named = [r.data["name"] for r in iter_records(log, ["/gcs/out/NAMED_VALUE_FLOAT"])]
+    assert len(named) == 4 * 601 and named.count("sigma") == 601
+    assert list(iter_records(log, ["/gcs/out/LOCAL_POSITION_NED"]))
 
 
 @pytest.mark.process

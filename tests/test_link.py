@@ -238,3 +238,23 @@ def test_signing_accepts_the_key_only_counts_each_refusal_and_a_forger_cannot_lo
             later = link.poll_from(0.05)
         assert [(m.get_type(), signed) for m, _, signed in later] == [("PARAM_SET", True)]
         assert link.mav.signing.stream_timestamps[(0, 255, 190)] == now + 6
+
+
+def test_skipped_ids_are_dropped_undecoded_and_counted_in_both_mavlink_versions(pair, raw_socket):
+    """A frame of a skipped id is not decoded (a corrupt CRC does not count as bad) and not returned;
+    other frames of the same datagram, and MAVLink 1 frames, are told apart by their own id."""
+    vehicle, client = pair
+    vehicle.skip_ids = frozenset({mavlink.MAVLINK_MSG_ID_NAMED_VALUE_FLOAT})
+    named = frame(mavlink.MAVLink_named_value_float_message(42, b"sigma", 0.125))
+    corrupt_named = named[:-1] + bytes([named[-1] ^ 0xFF])
+    mav1 = mavlink.MAVLink(None, 7, 9)
+    named_v1 = mavlink.MAVLink_named_value_float_message(43, b"u", 1.0).pack(mav1, force_mavlink1=True)
+    raw_socket.sendto(named + frame(actuator(1)) + corrupt_named, ("127.0.0.1", vehicle.port))
+    raw_socket.sendto(named_v1, ("127.0.0.1", vehicle.port))
+    client.send(actuator(2))
+    got = wait_for(vehicle, 2)
+    assert [m.time_usec for m in got] == [1_000_001, 1_000_002]
+    assert vehicle.stats.rx_skipped == 3 and vehicle.stats.bad_datagrams == 0
+    vehicle.skip_ids = frozenset()
+    client.send(mavlink.MAVLink_named_value_float_message(44, b"z_ref", 2.0))
+    assert [m.name for m in wait_for(vehicle, 1)] == ["z_ref"]
