@@ -21,7 +21,8 @@ from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan_link.schema import INCOMPAT_FLAG_SIGNED, MAGIC_V1, MAGIC_V2, FrameError, frame_length
+from taipan_link.schema import (HEADER_LEN_V1, HEADER_LEN_V2, INCOMPAT_FLAG_SIGNED, MAGIC_V1, MAGIC_V2, FrameError,
+                                decode_frame, frame_length)
 
 MAX_DATAGRAM = 65535
 MAX_DATAGRAMS_PER_POLL = 1024   # bounds one poll() under a flood; the rest waits in the socket buffer
@@ -45,6 +46,29 @@ def load_signing_key(path) -> bytes:
         raise ValueError(f"signing key {path}: expected {SIGNING_KEY_LEN} bytes, found "
                          f"{len(key) if len(key) <= SIGNING_KEY_LEN else 'more'}")
     return key
+
+
+class _Unknown:
+    """A whole frame of an id the common dialect does not define (counted, as pymavlink's MAVLink_unknown)."""
+
+
+def _decode_checked(frame: bytes):
+    """pymavlink's `MAVLink.decode` of one whole unsigned-link frame, message for message (header, buffer,
+    fields: `taipan_link.schema.decode_frame`, tests/test_link.py), with the CRC checked as pymavlink
+    checks it (over the frame after the magic byte, and the type's CRC_EXTRA) but without its generic
+    per-field work. FrameError (or struct.error) if the frame does not decode; `_Unknown` for an id
+    outside the dialect. A signature a sender appended is neither checked nor refused, as by pymavlink
+    without a key."""
+    v2 = frame[0] == MAGIC_V2
+    cls = mavlink.mavlink_map.get(frame[7] | frame[8] << 8 | frame[9] << 16 if v2 else frame[5])
+    if cls is None:
+        return _Unknown
+    crc_at = (HEADER_LEN_V2 if v2 else HEADER_LEN_V1) + frame[1]
+    crc = mavlink.x25crc(frame[1:crc_at])
+    crc.accumulate(bytes((cls.crc_extra,)))
+    if crc.crc != frame[crc_at] | frame[crc_at + 1] << 8:
+        raise FrameError("bad CRC")
+    return decode_frame(frame)
 
 
 class LinkError(OSError):
@@ -234,7 +258,6 @@ class MavlinkUdpLink:
         stats = self.stats
         stats.rx_datagrams += 1
         stats.rx_bytes += len(data)
-        decode = self.mav.decode
         skip = self.skip_ids
         found = False
         start, end = 0, len(data)
@@ -260,19 +283,18 @@ class MavlinkUdpLink:
                 stats.rx_skipped += 1
                 start += length
                 continue
-            frame = bytearray(data[start:start + length])
             if self.signing:
-                msg, signed = self._decode_signed(frame)
+                msg, signed = self._decode_signed(bytearray(data[start:start + length]))
             else:
                 try:
-                    msg, signed = decode(frame), False
-                except Exception:   # MAVError mostly; any decode failure of network input is a bad frame
+                    msg, signed = _decode_checked(data[start:start + length]), False
+                except Exception:   # FrameError, struct.error: any decode failure of network input is a bad frame
                     msg = None
                     stats.rx_bad_crc += 1
             start += length
             if msg is None:
                 continue
-            if isinstance(msg, mavlink.MAVLink_unknown):
+            if msg is _Unknown or isinstance(msg, mavlink.MAVLink_unknown):
                 stats.rx_unknown_id += 1
                 continue
             out.append((msg, signed))

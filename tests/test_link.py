@@ -1,4 +1,5 @@
 """MavlinkUdpLink on real loopback sockets (ephemeral ports, so tests can run in parallel)."""
+import math
 import socket
 import time
 
@@ -258,3 +259,56 @@ def test_skipped_ids_are_dropped_undecoded_and_counted_in_both_mavlink_versions(
     vehicle.skip_ids = frozenset()
     client.send(mavlink.MAVLink_named_value_float_message(44, b"z_ref", 2.0))
     assert [m.name for m in wait_for(vehicle, 1)] == ["z_ref"]
+
+
+def _same(a, b) -> bool:
+    if isinstance(a, float) and isinstance(b, float) and a != a and b != b:
+        return True   # NaN where the other has NaN
+    if isinstance(a, (list, tuple)) and isinstance(b, (list, tuple)):
+        return type(a) is type(b) and len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b))
+    return type(a) is type(b) and a == b
+
+
+def test_a_received_message_is_pymavlinks_decode_attribute_for_attribute(pair, raw_socket):
+    """What poll returns equals pymavlink's MAVLink.decode of the same frame (fields, header, buffer,
+    CRC), for the sim link's messages, a text field, a trimmed MAVLink 2 payload, MAVLink 1 and a frame
+    its sender signed; a frame with a wrong CRC is counted and dropped."""
+    vehicle, _ = pair
+    nan21 = [math.nan] * 21
+    signer = mavlink.MAVLink(None, 5, 6)
+    signer.signing.secret_key = bytes(range(32))
+    signer.signing.sign_outgoing = True
+    signer.signing.timestamp = 1
+    mav1 = mavlink.MAVLink(None, 7, 9)
+    frames = [
+        frame(mavlink.MAVLink_odometry_message(20_000, mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_BODY_FRD,
+                                               1.5, -0.25, 2.0, [1.0, 0.0, 0.0, 0.0], 1.0, 0.0, 0.0, 0.0, 0.0,
+                                               0.0, nan21, nan21, 0, mavlink.MAV_ESTIMATOR_TYPE_MOCAP, 100)),
+        frame(mavlink.MAVLink_hil_sensor_message(20_000, 0.0, 0.0, -9.80665, 0.0, 0.0, 0.0, 0.239, 0.006, 0.399,
+                                                 1214.4, 0.0, -2.0, 15.0, 0x1BFF, 0)),
+        frame(mavlink.MAVLink_hil_state_quaternion_message(20_000, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0,
+                                                           435200000, 39300000, -2000, 100, 0, 0, 100, 100,
+                                                           0, 0, -1000)),
+        frame(actuator(3)),
+        frame(mavlink.MAVLink_statustext_message(4, b"fins neutral", 0, 0)),
+        frame(mavlink.MAVLink_heartbeat_message(12, 0, 0, 0, 0, 3)),   # zeros at the end: trimmed
+        mavlink.MAVLink_named_value_float_message(42, b"sigma", 0.125).pack(mav1, force_mavlink1=True),
+        mavlink.MAVLink_named_value_float_message(43, b"u", -1.5).pack(signer),
+    ]
+    for raw in frames:
+        raw_socket.sendto(raw, ("127.0.0.1", vehicle.port))
+    bad = bytearray(frames[1])
+    bad[-1] ^= 0xFF
+    raw_socket.sendto(bytes(bad), ("127.0.0.1", vehicle.port))
+    got = wait_for(vehicle, len(frames))
+    assert len(got) == len(frames) and vehicle.stats.rx_bad_crc == 1
+    reference = mavlink.MAVLink(None)
+    for raw, msg in zip(frames, got):
+        expected = reference.decode(bytearray(raw))
+        mine, theirs = vars(msg), vars(expected)
+        assert mine.keys() == theirs.keys(), msg.get_type()
+        for key in theirs:
+            if key == "_header":
+                assert vars(mine[key]) == vars(theirs[key])
+            else:
+                assert _same(mine[key], theirs[key]), (msg.get_type(), key, mine[key], theirs[key])
