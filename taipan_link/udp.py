@@ -21,7 +21,8 @@ from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan_link.schema import INCOMPAT_FLAG_SIGNED, MAGIC_V1, MAGIC_V2, FrameError, frame_length
+from taipan_link.schema import (HEADER_LEN_V1, HEADER_LEN_V2, INCOMPAT_FLAG_SIGNED, MAGIC_V1, MAGIC_V2, FrameError,
+                                decode_frame, frame_length)
 
 MAX_DATAGRAM = 65535
 MAX_DATAGRAMS_PER_POLL = 1024   # bounds one poll() under a flood; the rest waits in the socket buffer
@@ -47,6 +48,29 @@ def load_signing_key(path) -> bytes:
     return key
 
 
+class _Unknown:
+    """A whole frame of an id the common dialect does not define (counted, as pymavlink's MAVLink_unknown)."""
+
+
+def _decode_checked(frame: bytes):
+    """pymavlink's `MAVLink.decode` of one whole unsigned-link frame, message for message (header, buffer,
+    fields: `taipan_link.schema.decode_frame`, tests/test_link.py), with the CRC checked as pymavlink
+    checks it (over the frame after the magic byte, and the type's CRC_EXTRA) but without its generic
+    per-field work. FrameError (or struct.error) if the frame does not decode; `_Unknown` for an id
+    outside the dialect. A signature a sender appended is neither checked nor refused, as by pymavlink
+    without a key."""
+    v2 = frame[0] == MAGIC_V2
+    cls = mavlink.mavlink_map.get(frame[7] | frame[8] << 8 | frame[9] << 16 if v2 else frame[5])
+    if cls is None:
+        return _Unknown
+    crc_at = (HEADER_LEN_V2 if v2 else HEADER_LEN_V1) + frame[1]
+    crc = mavlink.x25crc(frame[1:crc_at])
+    crc.accumulate(bytes((cls.crc_extra,)))
+    if crc.crc != frame[crc_at] | frame[crc_at + 1] << 8:
+        raise FrameError("bad CRC")
+    return decode_frame(frame)
+
+
 class LinkError(OSError):
     """The link cannot be set up (bad address, port in use)."""
 
@@ -70,6 +94,7 @@ class LinkStats:
     tx_errors: int = 0         # socket errors on send (buffer full, network unreachable)
     tx_no_remote: int = 0      # send() before anyone talked to a link without a fixed remote
     rx_foreign: int = 0        # datagrams from an address other than the link's peer, dropped unread
+    rx_skipped: int = 0        # frames of an id in the link's `skip_ids`, dropped undecoded
 
     @property
     def bad_datagrams(self) -> int:
@@ -107,6 +132,8 @@ class MavlinkUdpLink:
     whose two ends know each other's ports). `lock_peer()` ties it to whoever it answers now.
     `poll_from` also gives each message's sender and whether it
     was signed, for a caller that chooses its remote itself (the autopilot's GCS link: the owner GCS).
+    Frames whose message id is in `skip_ids` are dropped before decoding (counted in `stats.rx_skipped`,
+    never checked, signed or recorded): for a receiver that wants a stream sent but not read.
     """
 
     def __init__(self, name: str, bind: tuple[str, int] | None = None, remote: tuple[str, int] | None = None,
@@ -126,6 +153,7 @@ class MavlinkUdpLink:
         self.peer = None if peer is None else _check_address("peer", peer)
         self.recorder = recorder
         self.stats = LinkStats()
+        self.skip_ids: frozenset[int] = frozenset()
         self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.signing = signing_key is not None
         if self.signing:
@@ -230,7 +258,7 @@ class MavlinkUdpLink:
         stats = self.stats
         stats.rx_datagrams += 1
         stats.rx_bytes += len(data)
-        decode = self.mav.decode
+        skip = self.skip_ids
         found = False
         start, end = 0, len(data)
         while start < end:
@@ -250,19 +278,23 @@ class MavlinkUdpLink:
                 stats.rx_malformed += 1   # unknown incompat flags: MAVLink 2 says drop the frame
                 start += length
                 continue
-            frame = bytearray(data[start:start + length])
+            if skip and (data[start + 7] | data[start + 8] << 8 | data[start + 9] << 16
+                         if data[start] == MAGIC_V2 else data[start + 5]) in skip:
+                stats.rx_skipped += 1
+                start += length
+                continue
             if self.signing:
-                msg, signed = self._decode_signed(frame)
+                msg, signed = self._decode_signed(bytearray(data[start:start + length]))
             else:
                 try:
-                    msg, signed = decode(frame), False
-                except Exception:   # MAVError mostly; any decode failure of network input is a bad frame
+                    msg, signed = _decode_checked(data[start:start + length]), False
+                except Exception:   # FrameError, struct.error: any decode failure of network input is a bad frame
                     msg = None
                     stats.rx_bad_crc += 1
             start += length
             if msg is None:
                 continue
-            if isinstance(msg, mavlink.MAVLink_unknown):
+            if msg is _Unknown or isinstance(msg, mavlink.MAVLink_unknown):
                 stats.rx_unknown_id += 1
                 continue
             out.append((msg, signed))
