@@ -23,7 +23,7 @@ import math
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from autopilot import failsafe, params as paramdefs, telemetry
+from autopilot import failsafe, params as paramdefs, telemetry, wire
 from autopilot.depth_hold import DepthHoldOutput as Command, Setpoint
 from autopilot import estimators
 # COMPONENT_ID and USEC too: the process and replay take the autopilot's identity and clock unit from here.
@@ -79,6 +79,7 @@ class AutopilotCore:
         self.controls = [0.0] * 16
         self.law_errors = 0          # observations the control law refused (non-finite)
         self.frames_refused = 0      # sim messages refused for their time_usec (MAX_TIME_US, MAX_JUMP_US)
+        self.misfits = 0             # messages refused because a field does not fit its type (autopilot.wire)
         self.link_errors = 0         # set by the process: malformed datagrams on both links
         self.loop_load_permille = 0  # set by the real-time process: work / period of the last tick
         self.schedule = telemetry.Schedule()
@@ -106,6 +107,12 @@ class AutopilotCore:
         """Feed one received message; return what to send."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
+            return []
+        why = wire.misfit(msg)
+        if why is not None:
+            self.misfits += 1
+            if self.misfits == 1:
+                return self.text(mavlink.MAV_SEVERITY_WARNING, f"{kind} refused: {why}")
             return []
         if link == SIM:
             return self._handle_sim(msg, kind)

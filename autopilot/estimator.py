@@ -13,6 +13,15 @@ import math
 from autopilot.observation import Observation
 
 FRAME_LOCAL_NED = 1   # MAV_FRAME_LOCAL_NED: the truth ODOMETRY's frame (docs/mavlink.md "Sim link")
+# What a truth ODOMETRY can say of this vehicle; beyond it a value is a forged or corrupt message, refused
+# before it reaches a control law. Horizontal position: 10 000 km, a quarter of Earth's circumference, past
+# which a local NED plane means nothing. Depth: 100 m above the water (a breach is centimetres) to 11 000 m
+# (Challenger Deep, 10 935 m). Speed: 10 m/s, ten times the paper's cruise speed u0 = 1 m/s (§II.B) and
+# the DVL's range (autopilot.navigation). Rates: 2000 deg/s, a MEMS gyro's widest range (ditto).
+POSITION_BOUND = 1e7
+DEPTH_RANGE = (-100.0, 11_000.0)
+SPEED_BOUND = 10.0
+RATE_BOUND = math.radians(2000.0)
 
 
 def euler_from_quaternion(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
@@ -50,7 +59,11 @@ class GroundTruthEstimator:
         qw, qx, qy, qz = msg.q
         # The norm is NaN or infinite if a component is: the range check below refuses both.
         norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        if not (0.9 < norm < 1.1 and all(map(math.isfinite, (x, y, z, vx, vy, vz, p, q, r)))):
+        # Written as chained comparisons: each is False for NaN, so one test refuses NaN, inf and absurd.
+        if not (0.9 < norm < 1.1 and -POSITION_BOUND <= x <= POSITION_BOUND and -POSITION_BOUND <= y <= POSITION_BOUND
+                and DEPTH_RANGE[0] <= z <= DEPTH_RANGE[1] and -SPEED_BOUND <= vx <= SPEED_BOUND
+                and -SPEED_BOUND <= vy <= SPEED_BOUND and -SPEED_BOUND <= vz <= SPEED_BOUND
+                and -RATE_BOUND <= p <= RATE_BOUND and -RATE_BOUND <= q <= RATE_BOUND and -RATE_BOUND <= r <= RATE_BOUND):
             self.rejected += 1
             return False
         quat = (qw / norm, qx / norm, qy / norm, qz / norm)

@@ -41,6 +41,7 @@ EARTH_RADIUS_M = 6378137.0
 
 SENSOR_FIELDS = 0x1BFF  # accel, gyro, mag (bits 0-8), abs_pressure (9), pressure_alt (11), temperature (12)
 USED_CHANNELS = 3       # controls[0] stern planes, [1] rudder, [2] propeller; the rest must be 0
+CONTROL_CHANNELS = 16   # HIL_ACTUATOR_CONTROLS.controls is float[16]
 
 # Paper mode lets fin commands past the limit (ideal fins), but not without bound: a finite yet absurd
 # value would drive the model to inf. 100 x FIN_MAX (35 rad at 20 deg) is 8x the largest the paper's
@@ -131,7 +132,12 @@ def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray,
 
 def command_from_controls(controls, fin_max_rad: float, rpm_max: float, paper: bool) -> np.ndarray:
     """HIL_ACTUATOR_CONTROLS.controls -> model command [delta_s, delta_r, rpm]; ValueError if refused."""
-    values = [float(c) for c in controls]
+    try:
+        values = [float(c) for c in controls]
+    except (TypeError, ValueError):
+        raise ValueError("actuator values are not numbers") from None
+    if len(values) != CONTROL_CHANNELS:
+        raise ValueError(f"{len(values)} actuator values, not {CONTROL_CHANNELS}")
     if not all(map(math.isfinite, values)):
         raise ValueError("non-finite actuator value")
     if any(v != 0.0 for v in values[USED_CHANNELS:]):
