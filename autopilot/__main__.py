@@ -170,7 +170,8 @@ def main(argv: list[str] | None = None) -> int:
 def stats(process: AutopilotProcess) -> dict:
     core = process.core
     out = {"sim_time_s": core.clock_us / 1e6, "control_ticks": core.tick_count, "bad_datagrams": core.link_errors,
-           "refused_frames": core.frames_refused, "foreign_datagrams": process.links[SIM].stats.rx_foreign,
+           "refused_frames": core.frames_refused, "misfit_messages": core.misfits,
+           "foreign_datagrams": process.links[SIM].stats.rx_foreign,
            "internal_errors": process.internal_errors,
            "mode": "lockstep" if core.lockstep else "realtime", "gcs": gcs_stats(process)}
     if not core.lockstep:
@@ -185,7 +186,8 @@ def gcs_stats(process: AutopilotProcess) -> dict:
     link = process.links["gcs"].stats
     return {"signing": process.links["gcs"].signing, "unsigned": link.rx_unsigned,
             "bad_signature": link.rx_bad_signature, "replayed": link.rx_replayed,
-            "foreign_sysid": process.core.gcs.refused, "param_lists_dropped": process.param_lists_dropped}
+            "foreign_sysid": process.core.gcs.refused, "param_lists_dropped": process.param_lists_dropped,
+            "datagrams": link.rx_datagrams, "budget_exhausted_ticks": process.gcs_budget_exhausted}
 
 
 def set_realtime_priority(priority: int) -> None:
@@ -201,7 +203,8 @@ def set_realtime_priority(priority: int) -> None:
 def status_line(process: AutopilotProcess) -> str:
     core = process.core
     text = (f"t={core.clock_us / 1e6:.3f} s, {core.tick_count} control ticks, {core.link_errors} bad "
-            f"datagrams, {core.frames_refused} refused frames, {process.links[SIM].stats.rx_foreign} foreign "
+            f"datagrams, {core.frames_refused} refused frames, {core.misfits} misfit messages, "
+            f"{process.links[SIM].stats.rx_foreign} foreign "
             f"datagrams, {process.internal_errors} internal errors")
     g = gcs_stats(process)
     text += (f"; GCS refused: {g['unsigned']} unsigned, {g['bad_signature']} bad signature, {g['replayed']} "

@@ -10,6 +10,7 @@ echoed fields would not encode) and is refused whole. Non-finite floats do fit (
 from __future__ import annotations
 
 import math
+import struct
 
 INT_RANGES = {f"{sign}int{bits}_t": ((0, 2 ** bits - 1) if sign == "u" else (-2 ** (bits - 1), 2 ** (bits - 1) - 1))
               for sign in ("u", "") for bits in (8, 16, 32, 64)}
@@ -52,6 +53,8 @@ def _check_for(cls):
     floats = tuple(n for n, t, k in layout if not k and t == "float")
     doubles = tuple(n for n, t, k in layout if not k and t == "double")
     rest = tuple(f for f in layout if f[2] or f[1] == "char")
+    # float arrays (quaternions, covariances): struct packs them at C speed and refuses what does not fit.
+    packers = {n: struct.Struct(f"<{k}f") for n, t, k in rest if t == "float"}
 
     def check(msg) -> str | None:
         get = msg.__dict__.get
@@ -71,7 +74,14 @@ def _check_for(cls):
                 return f"{n} does not fit double"
         for n, t, k in rest:
             v = get(n)
-            if t == "uint8_t" and k and isinstance(v, (list, tuple)) and len(v) == k:
+            packer = packers.get(n)
+            if packer is not None and isinstance(v, (list, tuple)) and len(v) == k:
+                try:
+                    packer.pack(*v)
+                    continue
+                except (struct.error, OverflowError, TypeError):
+                    pass   # the slow path says which element
+            elif t == "uint8_t" and k and isinstance(v, (list, tuple)) and len(v) == k:
                 try:
                     bytes(v)   # every element an int in 0..255, at C speed
                     continue
