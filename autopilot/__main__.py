@@ -187,7 +187,7 @@ def gcs_stats(process: AutopilotProcess) -> dict:
     return {"signing": process.links["gcs"].signing, "unsigned": link.rx_unsigned,
             "bad_signature": link.rx_bad_signature, "replayed": link.rx_replayed,
             "foreign_sysid": process.core.gcs.refused, "param_lists_dropped": process.param_lists_dropped,
-            "datagrams": link.rx_datagrams}
+            "datagrams": link.rx_datagrams, "budget_exhausted_ticks": process.gcs_budget_exhausted}
 
 
 def set_realtime_priority(priority: int) -> None:

@@ -33,6 +33,14 @@ LOCKSTEP_POLL_S = 0.005  # how long the loop waits on the sim link before lookin
 PARAM_VALUES_PER_PASS = 10
 PARAM_LIST_HOLDOFF_S = 1.0
 MAX_PARAM_LISTS = 4
+# Real time: the GCS link's share of each control period. A datagram costs the loop 50-100 us (decode,
+# checks, answer: benchmarks/README.md "Hostile GCS traffic"), so a flood of 20 000/s would need the whole
+# CPU and more; past its share the GCS link waits (the kernel drops what its socket buffer cannot hold)
+# and the rest of the period is the sim link's and the control tick's. A quarter of 20 ms at 50 Hz is
+# 50-100 datagrams a tick, 2 500-5 000/s: a hundred times what a GCS sends. It is read in batches of
+# GCS_BATCH, the budget checked between them, so one batch (about 1-2 ms) bounds the overrun.
+GCS_SHARE = 0.25
+GCS_BATCH = 16
 
 
 def percentile(sorted_values, fraction: float) -> float:
@@ -92,6 +100,7 @@ class AutopilotProcess:
         self._started = time.monotonic()
         self.param_lists: dict[tuple, tuple[float, deque]] = {}  # address -> (started, PARAM_VALUEs to send)
         self.param_lists_dropped = 0   # PARAM_REQUEST_LISTs dropped by the pacing
+        self.gcs_budget_exhausted = 0  # real time: ticks whose GCS_SHARE ran out (GCS datagrams left waiting)
 
     # ------------------------------------------------------------------ plumbing
     def _send(self, outgoing, gcs_to=None) -> None:
@@ -153,11 +162,13 @@ class AutopilotProcess:
         if self.internal_errors <= 20:  # enough to diagnose, never a flood
             print(f"taipan-autopilot: {text}", file=self.stderr, flush=True)
 
-    def _service(self, link: str, timeout_s: float) -> bool:
-        """Handle what is waiting on one link; True if a HIL_SENSOR came in."""
+    def _service(self, link: str, timeout_s: float, limit: int | None = None) -> bool:
+        """Handle what is waiting on one link (GCS: at most `limit` datagrams); True if a HIL_SENSOR came in."""
         got_frame = False
         if link == GCS:
-            for msg, sender, signed in self.links[GCS].poll_from(timeout_s):
+            polled = self.links[GCS].poll_from(timeout_s) if limit is None else \
+                self.links[GCS].poll_from(timeout_s, limit)
+            for msg, sender, signed in polled:
                 self._handle(GCS, msg, sender, signed)
         else:
             for msg in self.links[link].poll(timeout_s):
@@ -196,10 +207,17 @@ class AutopilotProcess:
         start = time.monotonic()
         k = 0
         previous_tick = None
+        gcs_budget = GCS_SHARE * period
         while not self.stopping:
             deadline = start + k * period
-            while True:  # service both links until the deadline
-                self._service(GCS, 0.0)
+            gcs_spent = 0.0
+            while True:  # service both links until the deadline, the GCS link within its share
+                if gcs_spent < gcs_budget:
+                    began = time.monotonic()
+                    self._service(GCS, 0.0, GCS_BATCH)
+                    gcs_spent += time.monotonic() - began
+                    if gcs_spent >= gcs_budget:
+                        self.gcs_budget_exhausted += 1
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0 or self.stopping:
                     break

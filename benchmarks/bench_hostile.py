@@ -131,7 +131,7 @@ def one_run(flood_s: float, rate: float, lists: float) -> dict:
             "gap_p99_us": s["period_error_p99_us"], "gap_max_us": s["period_error_max_us"],
             "late_p99_us": s["lateness_p99_us"], "depth_err_max_m": float(err.max()),
             "depth_err_rms_m": float(np.sqrt(np.mean(err ** 2))), "gcs_read_per_s": stats["gcs"]["datagrams"] / max(1e-9, flood_to - flood_from + SETTLE_S + 1.0),
-            "foreign_sysid": stats["gcs"]["foreign_sysid"],
+            "budget_ticks": stats["gcs"].get("budget_exhausted_ticks", 0), "foreign_sysid": stats["gcs"]["foreign_sysid"],
             "lists_dropped": stats["gcs"]["param_lists_dropped"], "internal_errors": stats["internal_errors"]}
 
 

@@ -190,12 +190,14 @@ class MavlinkUdpLink:
         """Every valid message waiting now; if none, wait up to `timeout_s` for the first datagram."""
         return [m for m, _, _ in self.poll_from(timeout_s)]
 
-    def poll_from(self, timeout_s: float = 0.0) -> list[tuple[mavlink.MAVLink_message, tuple, bool]]:
-        """Like `poll`, as (message, sender address, signed with our key) triples."""
+    def poll_from(self, timeout_s: float = 0.0, limit: int = MAX_DATAGRAMS_PER_POLL
+                  ) -> list[tuple[mavlink.MAVLink_message, tuple, bool]]:
+        """Like `poll`, as (message, sender address, signed with our key) triples; at most `limit`
+        datagrams read (the rest wait in the socket buffer)."""
         messages: list = []
         sock = self._sock
         waited = timeout_s <= 0
-        for _ in range(MAX_DATAGRAMS_PER_POLL):
+        for _ in range(min(limit, MAX_DATAGRAMS_PER_POLL)):
             try:
                 data, sender = sock.recvfrom(MAX_DATAGRAM)
             except BlockingIOError:
