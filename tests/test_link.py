@@ -238,3 +238,18 @@ def test_signing_accepts_the_key_only_counts_each_refusal_and_a_forger_cannot_lo
             later = link.poll_from(0.05)
         assert [(m.get_type(), signed) for m, _, signed in later] == [("PARAM_SET", True)]
         assert link.mav.signing.stream_timestamps[(0, 255, 190)] == now + 6
+
+
+def test_poll_from_reads_at_most_limit_datagrams_and_leaves_the_rest_waiting(pair):
+    """The real-time autopilot reads its GCS link in batches (autopilot.process GCS_BATCH): a limit must
+    hold, and what it did not read must still be there for the next poll."""
+    vehicle, client = pair
+    for i in range(40):
+        client.send(actuator(i))
+    got = []
+    deadline = time.monotonic() + HANG_S
+    while len(got) < 40 and time.monotonic() < deadline:
+        batch = vehicle.poll_from(0.05, limit=16)
+        assert len(batch) <= 16
+        got += batch
+    assert [m.time_usec for m, _, _ in got] == [1_000_000 + i for i in range(40)]
