@@ -24,6 +24,10 @@ SPEED_BOUND = 10.0
 RATE_BOUND = math.radians(2000.0)
 
 
+def _within(values, bound: float) -> bool:
+    return all(-bound <= v <= bound for v in values)
+
+
 def euler_from_quaternion(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
     """ZYX (yaw, pitch, roll) Euler angles of a unit quaternion, as (roll, pitch, yaw)."""
     roll = math.atan2(2.0 * (qw * qx + qy * qz), 1.0 - 2.0 * (qx * qx + qy * qy))
@@ -59,11 +63,9 @@ class GroundTruthEstimator:
         qw, qx, qy, qz = msg.q
         # The norm is NaN or infinite if a component is: the range check below refuses both.
         norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        # Written as chained comparisons: each is False for NaN, so one test refuses NaN, inf and absurd.
-        if not (0.9 < norm < 1.1 and -POSITION_BOUND <= x <= POSITION_BOUND and -POSITION_BOUND <= y <= POSITION_BOUND
-                and DEPTH_RANGE[0] <= z <= DEPTH_RANGE[1] and -SPEED_BOUND <= vx <= SPEED_BOUND
-                and -SPEED_BOUND <= vy <= SPEED_BOUND and -SPEED_BOUND <= vz <= SPEED_BOUND
-                and -RATE_BOUND <= p <= RATE_BOUND and -RATE_BOUND <= q <= RATE_BOUND and -RATE_BOUND <= r <= RATE_BOUND):
+        # Chained comparisons, each False for NaN: one test refuses NaN, inf and the absurd.
+        if not (0.9 < norm < 1.1 and _within((x, y), POSITION_BOUND) and DEPTH_RANGE[0] <= z <= DEPTH_RANGE[1]
+                and _within((vx, vy, vz), SPEED_BOUND) and _within((p, q, r), RATE_BOUND)):
             self.rejected += 1
             return False
         quat = (qw / norm, qx / norm, qy / norm, qz / norm)

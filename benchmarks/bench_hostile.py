@@ -38,7 +38,8 @@ def flood_frames() -> list[bytes]:
     stranger = mavlink.MAVLink(None, srcSystem=7, srcComponent=190)
     owner = mavlink.MAVLink(None, srcSystem=255, srcComponent=190)
     kinds = [
-        (stranger, mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 0, 0, 0, 0, 0, 0, 0)),
+        (stranger, mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                        0, 0, 0, 0, 0, 0, 0)),
         (stranger, mavlink.MAVLink_param_set_message(1, 1, b"DEPTH_MAX", 0.5, mavlink.MAV_PARAM_TYPE_REAL32)),
         (stranger, mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0FF8,
                                                                          0, 0, 0.0, 0, 0, 0, 0, 0, 0, 0, 0)),
@@ -130,8 +131,9 @@ def one_run(flood_s: float, rate: float, lists: float) -> dict:
             "missed": s["missed_deadlines"], "overruns": s["overruns"], "ticks": s["ticks"],
             "gap_p99_us": s["period_error_p99_us"], "gap_max_us": s["period_error_max_us"],
             "late_p99_us": s["lateness_p99_us"], "depth_err_max_m": float(err.max()),
-            "depth_err_rms_m": float(np.sqrt(np.mean(err ** 2))), "gcs_read_per_s": stats["gcs"]["datagrams"] / max(1e-9, flood_to - flood_from + SETTLE_S + 1.0),
-            "budget_ticks": stats["gcs"].get("budget_exhausted_ticks", 0), "foreign_sysid": stats["gcs"]["foreign_sysid"],
+            "depth_err_rms_m": float(np.sqrt(np.mean(err ** 2))), "gcs_datagrams_read": stats["gcs"]["datagrams"],
+            "budget_ticks": stats["gcs"].get("budget_exhausted_ticks", 0),
+            "foreign_sysid": stats["gcs"]["foreign_sysid"],
             "lists_dropped": stats["gcs"]["param_lists_dropped"], "internal_errors": stats["internal_errors"]}
 
 

@@ -134,7 +134,8 @@ def flying_core(estimator="truth"):
     core = AutopilotCore(estimator=estimators.build(estimator))
     core.wall_us = 0
     for msg in (GCS_BASELINES["HEARTBEAT"],
-                mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0),
+                mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 0,
+                                                     1, 0, 0, 0, 0, 0, 0),
                 mavlink.MAVLink_command_long_message(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, ALT_HOLD, 0, 0, 0, 0, 0),
                 mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0FF8,
                                                                       0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0, 0)):
