@@ -13,6 +13,19 @@ import math
 from autopilot.observation import Observation
 
 FRAME_LOCAL_NED = 1   # MAV_FRAME_LOCAL_NED: the truth ODOMETRY's frame (docs/mavlink.md "Sim link")
+# What a truth ODOMETRY can say of this vehicle; beyond it a value is a forged or corrupt message, refused
+# before it reaches a control law. Horizontal position: 10 000 km, a quarter of Earth's circumference, past
+# which a local NED plane means nothing. Depth: 100 m above the water (a breach is centimetres) to 11 000 m
+# (Challenger Deep, 10 935 m). Speed: 10 m/s, ten times the paper's cruise speed u0 = 1 m/s (§II.B) and
+# the DVL's range (autopilot.navigation). Rates: 2000 deg/s, a MEMS gyro's widest range (ditto).
+POSITION_BOUND = 1e7
+DEPTH_RANGE = (-100.0, 11_000.0)
+SPEED_BOUND = 10.0
+RATE_BOUND = math.radians(2000.0)
+
+
+def _within(values, bound: float) -> bool:
+    return all(-bound <= v <= bound for v in values)
 
 
 def euler_from_quaternion(qw: float, qx: float, qy: float, qz: float) -> tuple[float, float, float]:
@@ -50,7 +63,9 @@ class GroundTruthEstimator:
         qw, qx, qy, qz = msg.q
         # The norm is NaN or infinite if a component is: the range check below refuses both.
         norm = math.sqrt(qw * qw + qx * qx + qy * qy + qz * qz)
-        if not (0.9 < norm < 1.1 and all(map(math.isfinite, (x, y, z, vx, vy, vz, p, q, r)))):
+        # Chained comparisons, each False for NaN: one test refuses NaN, inf and the absurd.
+        if not (0.9 < norm < 1.1 and _within((x, y), POSITION_BOUND) and DEPTH_RANGE[0] <= z <= DEPTH_RANGE[1]
+                and _within((vx, vy, vz), SPEED_BOUND) and _within((p, q, r), RATE_BOUND)):
             self.rejected += 1
             return False
         quat = (qw / norm, qx / norm, qy / norm, qz / norm)

@@ -312,3 +312,18 @@ def test_a_received_message_is_pymavlinks_decode_attribute_for_attribute(pair, r
                 assert vars(mine[key]) == vars(theirs[key])
             else:
                 assert _same(mine[key], theirs[key]), (msg.get_type(), key, mine[key], theirs[key])
+
+
+def test_poll_from_reads_at_most_limit_datagrams_and_leaves_the_rest_waiting(pair):
+    """The real-time autopilot reads its GCS link in batches (autopilot.process GCS_BATCH): a limit must
+    hold, and what it did not read must still be there for the next poll."""
+    vehicle, client = pair
+    for i in range(40):
+        client.send(actuator(i))
+    got = []
+    deadline = time.monotonic() + HANG_S
+    while len(got) < 40 and time.monotonic() < deadline:
+        batch = vehicle.poll_from(0.05, limit=16)
+        assert len(batch) <= 16
+        got += batch
+    assert [m.time_usec for m, _, _ in got] == [1_000_000 + i for i in range(40)]
