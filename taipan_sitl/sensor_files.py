@@ -9,7 +9,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from taipan_sitl.toml_files import names_in, read_toml, resolve
+from taipan_sitl.toml_files import check_layout, names_in, read_toml, resolve
 
 SENSOR_DIR = Path(__file__).with_name("sensors")
 DEFAULT_SENSORS = "default"
@@ -77,20 +77,10 @@ def load_sensors(name_or_path: str | Path = DEFAULT_SENSORS) -> SensorConfig:
 
 def parse_sensors(data: dict, path: Path = Path("<memory>")) -> SensorConfig:
     """Validate a parsed sensor document completely, then build the SensorConfig."""
-    for key in ("name", "description"):
-        if not isinstance(data.get(key), str) or not data[key].strip():
-            raise SensorError(f"{path}: '{key}' must be a non-empty string")
-    unknown = set(data) - set(SCHEMA) - {"name", "description"}
-    if unknown:
-        raise SensorError(f"{path}: unknown key '{sorted(unknown)[0]}'")
+    check_layout(data, path, SCHEMA, SensorError)
     params, units, sources = {}, {}, {}
     for section, keys in SCHEMA.items():
-        table = data.get(section)
-        if not isinstance(table, dict):
-            raise SensorError(f"{path}: missing section '{section}'")
-        extra = set(table) - set(keys)
-        if extra:
-            raise SensorError(f"{path}: unknown key '{section}.{sorted(extra)[0]}'")
+        table = data[section]
         params[section] = {}
         for key, kind in keys.items():
             value, unit, source = _parse_entry(table, section, key, kind, path)

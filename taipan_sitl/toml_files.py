@@ -29,3 +29,22 @@ def read_toml(name_or_path: str | Path, folder: Path, kind: str, error: type[Exc
         return path, tomllib.loads(path.read_text(encoding="utf-8"))
     except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
         raise error(f"{path}: not valid TOML: {exc}") from exc
+
+
+def check_layout(data: dict, path: Path, sections, error: type[Exception], optional=()) -> None:
+    """The shape every data file shares: a non-empty `name` and `description`, no unknown top-level key,
+    each of `sections` (name -> its keys) present as a table with no unknown key; `optional` names
+    top-level keys a kind allows besides (checked by its own parser). `error` names the first problem."""
+    for key in ("name", "description"):
+        if not isinstance(data.get(key), str) or not data[key].strip():
+            raise error(f"{path}: '{key}' must be a non-empty string")
+    unknown = set(data) - set(sections) - {"name", "description", *optional}
+    if unknown:
+        raise error(f"{path}: unknown key '{sorted(unknown)[0]}'")
+    for section, keys in sections.items():
+        table = data.get(section)
+        if not isinstance(table, dict):
+            raise error(f"{path}: missing section '{section}'")
+        extra = set(table) - set(keys)
+        if extra:
+            raise error(f"{path}: unknown key '{section}.{sorted(extra)[0]}'")

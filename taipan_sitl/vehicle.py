@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from taipan_sitl.toml_files import names_in, read_toml, resolve
+from taipan_sitl.toml_files import check_layout, names_in, read_toml, resolve
 
 VEHICLE_DIR = Path(__file__).with_name("vehicles")
 DEFAULT_VEHICLE = "taipan2003"
@@ -106,22 +106,11 @@ def load_vehicle(name_or_path: str | Path = DEFAULT_VEHICLE) -> Vehicle:
 
 def parse_vehicle(data: dict, path: Path = Path("<memory>")) -> Vehicle:
     """Validate a parsed vehicle document completely, then build the Vehicle."""
-    for key in ("name", "description"):
-        if not isinstance(data.get(key), str) or not data[key].strip():
-            raise VehicleError(f"{path}: '{key}' must be a non-empty string")
-    unknown = set(data) - set(SCHEMA) - {"name", "description", "geometry"}
-    if unknown:
-        raise VehicleError(f"{path}: unknown key '{sorted(unknown)[0]}'")
+    check_layout(data, path, SCHEMA, VehicleError, optional=("geometry",))
     params, units, sources = {}, {}, {}
     for section, keys in SCHEMA.items():
-        table = data.get(section)
-        if not isinstance(table, dict):
-            raise VehicleError(f"{path}: missing section '{section}'")
-        extra = set(table) - set(keys)
-        if extra:
-            raise VehicleError(f"{path}: unknown key '{section}.{sorted(extra)[0]}'")
         for key, sign in keys.items():
-            params[key], units[key], sources[key] = _parse_entry(table, section, key, sign, path)
+            params[key], units[key], sources[key] = _parse_entry(data[section], section, key, sign, path)
     geometry = {}
     if "geometry" in data:
         table = data["geometry"]

@@ -12,7 +12,7 @@ from dataclasses import dataclass, fields
 from pathlib import Path
 
 from taipan_sitl.environment import Environment
-from taipan_sitl.toml_files import names_in, read_toml, resolve
+from taipan_sitl.toml_files import check_layout, names_in, read_toml, resolve
 
 WORLD_DIR = Path(__file__).with_name("worlds")
 DEFAULT_WORLD = "realistic"
@@ -67,21 +67,9 @@ SECTIONS = {
 
 
 def parse_world(data: dict, path: Path = Path("<memory>")) -> World:
-    for key in ("name", "description"):
-        if not isinstance(data.get(key), str) or not data[key].strip():
-            raise WorldError(f"{path}: '{key}' must be a non-empty string")
-    unknown = set(data) - set(SECTIONS) - {"name", "description"}
-    if unknown:
-        raise WorldError(f"{path}: unknown key '{sorted(unknown)[0]}'")
-    values: dict[str, dict] = {}
-    for section, keys in SECTIONS.items():
-        table = data.get(section)
-        if not isinstance(table, dict):
-            raise WorldError(f"{path}: missing section '{section}'")
-        extra = set(table) - set(keys)
-        if extra:
-            raise WorldError(f"{path}: unknown key '{section}.{sorted(extra)[0]}'")
-        values[section] = {key: _entry(table, section, key, path) for key in keys}
+    check_layout(data, path, SECTIONS, WorldError)
+    values = {section: {key: _entry(data[section], section, key, path) for key in keys}
+              for section, keys in SECTIONS.items()}
     env = values["environment"]
     try:
         environment = Environment(**env)
