@@ -12,11 +12,10 @@ from dataclasses import dataclass, field
 from typing import Mapping
 
 from autopilot import estimators
-from taipan_link.metadata import finite_number, json_value
+from taipan_link.metadata import RUN_MODES as MODES, finite_number, json_value, run_section
 
 PROCESS = "taipan-autopilot"
 RUN, PARAMS = "taipan.run", "taipan.params"
-MODES = ("lockstep", "realtime")
 SEED_NOTE = "no random inputs: the autopilot is deterministic"
 
 
@@ -48,12 +47,7 @@ class AutopilotRunRecord:
 
     @classmethod
     def from_metadata(cls, metadata: Mapping[str, Mapping[str, str]]) -> "AutopilotRunRecord":
-        run = metadata.get(RUN)
-        if run is None or run.get("process") != PROCESS:
-            raise ValueError(f"no {RUN!r} metadata of {PROCESS}: not an autopilot log")
-        mode = run.get("mode")
-        if mode not in MODES:
-            raise ValueError(f"unknown run mode {mode!r} (expected lockstep or realtime)")
+        run, lockstep = run_section(metadata, RUN, PROCESS, "an autopilot")
         logged = metadata.get(PARAMS)
         if logged is None:
             raise ValueError(f"no {PARAMS!r} metadata: the autopilot's parameters were not recorded")
@@ -61,7 +55,7 @@ class AutopilotRunRecord:
         if estimator not in estimators.NAMES:
             raise ValueError(f"{RUN} 'estimator': {estimator!r} is not one of {', '.join(estimators.NAMES)}")
         estimator_params = _json(run, "estimator_params", dict) if "estimator_params" in run else {}
-        return cls(rate_hz=_number(run, "rate_hz"), lockstep=mode == MODES[0],
+        return cls(rate_hz=_number(run, "rate_hz"), lockstep=lockstep,
                    depth_setpoint=_number(run, "depth_setpoint"),
                    start_when_armed=_json(run, "start_when_armed", bool),
                    controller=run.get("controller"),

@@ -28,3 +28,19 @@ def finite_number(section: Mapping[str, str], key: str, where: str) -> float:
     if not math.isfinite(value):
         raise ValueError(f"{where} {key!r}: {value!r} is not finite")
     return value
+
+
+RUN_MODES = ("lockstep", "realtime")
+
+
+def run_section(metadata: Mapping[str, Mapping[str, str]], name: str, process: str,
+                kind: str) -> tuple[Mapping[str, str], bool]:
+    """(the `name` section written by `process`, whether the run was lockstep); ValueError saying the
+    log is not a `kind` log ("an autopilot", "a simulator") or its run mode is unknown."""
+    run = metadata.get(name)
+    if run is None or run.get("process") != process:
+        raise ValueError(f"no {name!r} metadata of {process}: not {kind} log")
+    mode = run.get("mode")
+    if mode not in RUN_MODES:
+        raise ValueError(f"unknown run mode {mode!r} (expected lockstep or realtime)")
+    return run, mode == RUN_MODES[0]

@@ -25,11 +25,10 @@ from taipan_sitl.sensor_files import SCHEMA as SENSOR_SCHEMA
 from taipan_sitl.sensors import SensorConfig, SensorError, load_sensors, parse_sensors
 from taipan_sitl.vehicle import GEOMETRY, SCHEMA, VEHICLE_DIR, Vehicle
 from taipan_sitl.world import environment_mapping
-from taipan_link.metadata import finite_number, json_value
+from taipan_link.metadata import RUN_MODES as MODES, finite_number, json_value, run_section
 
 PROCESS = "taipan-sitl"
 RUN, VEHICLE, WORLD = "taipan.run", "taipan.vehicle", "taipan.world"
-MODES = ("lockstep", "realtime")
 SEED_NOTE = "no random inputs: the simulation is deterministic"   # logs from before worlds
 SEED_USE = "every random draw (the sensors' noise and biases) comes from this seed"
 
@@ -143,16 +142,11 @@ class SitlRunRecord:
 
     @classmethod
     def from_metadata(cls, metadata: Mapping[str, Mapping[str, str]]) -> "SitlRunRecord":
-        run = metadata.get(RUN)
-        if run is None or run.get("process") != PROCESS:
-            raise ValueError(f"no {RUN!r} metadata of {PROCESS}: not a simulator log")
-        mode = run.get("mode")
-        if mode not in MODES:
-            raise ValueError(f"unknown run mode {mode!r} (expected lockstep or realtime)")
+        run, lockstep = run_section(metadata, RUN, PROCESS, "a simulator")
         duration = _json(run, "duration_s", (int, float, type(None)))
         world = None if WORLD not in metadata else WorldRecord.from_metadata(metadata[WORLD])
         seed = _json(run, "seed", int) if world is not None else 0
-        return cls(rate_hz=_number(run, "rate_hz"), lockstep=mode == MODES[0], paper=_json(run, "paper", bool),
+        return cls(rate_hz=_number(run, "rate_hz"), lockstep=lockstep, paper=_json(run, "paper", bool),
                    duration_s=None if duration is None else _number(run, "duration_s"),
                    timeout_s=_number(run, "timeout_s"), initial_depth=_number(run, "initial_depth"),
                    vehicle=recorded_vehicle(metadata), world=world, seed=seed)
