@@ -74,6 +74,23 @@ class Console:
         return False
 
 
+def stop(mavproxy, up) -> tuple[str, str]:
+    """End MAVProxy as a typed session ends (end of input), then `taipan up` by SIGINT: its output."""
+    mavproxy.stdin.close()
+    try:
+        mavproxy.wait(20)
+    except subprocess.TimeoutExpired:
+        mavproxy.kill()
+        mavproxy.wait()
+    up.send_signal(signal.SIGINT)
+    return up.communicate(timeout=30)
+
+
+def eta_answers(log) -> list[float]:
+    """The SMC_ETA values the autopilot answered with (its own record of PARAM_VALUE)."""
+    return [r.data["param_value"] for r in iter_records(log, ["/gcs/out/PARAM_VALUE"])
+            if r.data["param_id"] == "SMC_ETA"]
+
 def test_mavproxy_lists_and_sets_parameters_arms_switches_to_alt_hold_and_sees_the_dive(tmp_path):
     port = free_udp_port()
     up = subprocess.Popen([sys.executable, "-m", "taipan", "up", "--realtime", "--gcs-port", str(port),
@@ -102,19 +119,11 @@ def test_mavproxy_lists_and_sets_parameters_arms_switches_to_alt_hold_and_sees_t
         console.type("disarm")
         console.expect(r"COMPONENT_ARM_DISARM: ACCEPTED")
     finally:
-        mavproxy.stdin.close()  # end of input: MAVProxy exits as at the end of a typed session
-        try:
-            mavproxy.wait(20)
-        except subprocess.TimeoutExpired:
-            mavproxy.kill()
-            mavproxy.wait()
-        up.send_signal(signal.SIGINT)
-        out, err = up.communicate(timeout=30)
+        out, err = stop(mavproxy, up)
     assert up.returncode == 0, err
     # The autopilot's own record: it answered MAVProxy's PARAM_SET with the new value.
     log = re.search(r"log autopilot: (\S+)", out)[1]
-    answers = [r.data["param_value"] for r in iter_records(log, ["/gcs/out/PARAM_VALUE"])
-               if r.data["param_id"] == "SMC_ETA"]
+    answers = eta_answers(log)
     assert 1.5 in answers
 
 
@@ -205,18 +214,10 @@ def test_mavproxy_signing_module_commands_a_signed_autopilot_only_once_it_has_th
         console.type("arm throttle")
         console.expect(r"COMPONENT_ARM_DISARM: ACCEPTED")
     finally:
-        mavproxy.stdin.close()
-        try:
-            mavproxy.wait(20)
-        except subprocess.TimeoutExpired:
-            mavproxy.kill()
-            mavproxy.wait()
-        up.send_signal(signal.SIGINT)
-        out, err = up.communicate(timeout=30)
+        out, err = stop(mavproxy, up)
     assert up.returncode == 0, err
     log = re.search(r"log autopilot: (\S+)", out)[1]
-    answers = [r.data["param_value"] for r in iter_records(log, ["/gcs/out/PARAM_VALUE"])
-               if r.data["param_id"] == "SMC_ETA"]
+    answers = eta_answers(log)
     assert 1.5 in answers and 1.25 not in answers
     received = [r.data["param_value"] for r in iter_records(log, ["/gcs/in/PARAM_SET"])]
     assert received and 1.25 not in received           # the unsigned one never reached the autopilot
