@@ -1,13 +1,6 @@
-"""One vehicle's RK4 stage arithmetic on 16-tuples, and the numba compilation that steps N vehicles with
-the very functions the one-vehicle path runs (docs/model.md §7). numba is imported on first use only."""
+"""One vehicle's RK4 stage arithmetic on 16-tuples, which the one-vehicle step runs in Python and the batch
+step (taipan_sitl.batch_kernel) compiles with numba (docs/model.md §7)."""
 from __future__ import annotations
-
-import functools
-
-import numpy as np
-
-from taipan_sitl.forces import clip, rotation
-from taipan_sitl.hull import blend9, solve3
 
 
 # One vehicle's RK4 stages, written out: numba has no tuple comprehension, and in Python this form is
@@ -36,43 +29,3 @@ def rk4_slope(k1, k2, k3, k4):
             k1[10] + 2.0 * (k2[10] + k3[10]) + k4[10], k1[11] + 2.0 * (k2[11] + k3[11]) + k4[11],
             k1[12] + 2.0 * (k2[12] + k3[12]) + k4[12], k1[13] + 2.0 * (k2[13] + k3[13]) + k4[13],
             k1[14] + 2.0 * (k2[14] + k3[14]) + k4[14], k1[15] + 2.0 * (k2[15] + k3[15]) + k4[15])
-
-
-def compile_batch_step(forces, rates, step, helpers=()):
-    """The batch RK4: a compiled loop over the vehicles that calls the one-vehicle `step` of
-    _build_equations, compiled by numba from the same Python function. No fastmath: numba then keeps
-    Python's IEEE operations in source order, and each vehicle's step is bit for bit the one-vehicle
-    path's. register_jitable leaves the Python functions as they are and lets numba compile them where
-    compiled code calls them; njit dispatchers in the closures would not do, because numba's cache key
-    hashes the pickled closure and a dispatcher pickles with a random per-process id (the cache would
-    never hit). cache=True keeps the machine code in __pycache__ between processes, one entry per vehicle
-    and fin mode (their numbers are compile-time constants)."""
-    numba = _numba()
-    for function in (*helpers, forces, rates, step):
-        numba.extending.register_jitable(function)
-
-    @numba.njit(cache=True)
-    def step_all(states, target_s, target_r, target_rpm, h):
-        out = np.empty_like(states)
-        for i in range(states.shape[0]):
-            new = step(_as_tuple(states[i]), (target_s[i], target_r[i], target_rpm[i]), h)
-            for j in range(out.shape[1]):
-                out[i, j] = new[j]
-        return out
-
-    return step_all
-
-
-@functools.cache
-def _numba():
-    """Import numba (only the batch path needs it) and let it compile the module's float helpers."""
-    try:
-        import numba
-        import numba.extending
-    except ImportError as error:
-        raise ImportError("stepping a batch of vehicles (state (N, 16)) needs numba: "
-                          "pip install 'numba>=0.60'") from error
-
-    for helper in (rotation, clip, _as_tuple, stage, rk4_slope, blend9, solve3):
-        numba.extending.register_jitable(helper)
-    return numba

@@ -8,20 +8,26 @@ import math
 import numpy as np
 
 from taipan_sitl.environment import Environment
-from taipan_sitl.forces import HYDRO_NAMES, force_function, shear_term
+from taipan_sitl.forces import HYDRO_NAMES, force_constants, forces, shear_term
 from taipan_sitl.vehicle import mass_matrix
 
 
-def surface_functions(p: dict[str, float], hydro: dict[str, float], buoyancy: float, env: Environment,
-                       geometry: dict[str, float] | None, slices: int):
-    """(emerged, surface_forces, accelerations, parts) for the free surface at z = 0 (docs/model.md §8).
+# The hull's own constants, in the order the surface functions unpack them (docs/model.md §8): its half
+# length and radius, the fins' span and centre of pressure, the slices, the buoyancy they share out, and
+# the rigid-body and added-mass blocks of M (row-major 3 x 3) that the wet mass matrix blends.
+HULL_NAMES = ("half_length", "radius", "fin_span", "half_span", "fin_x", "slice_dx", "slice_first", "slices",
+              "buoyancy", *(f"lon_rb{i}" for i in range(9)), *(f"lon_a{i}" for i in range(9)),
+              *(f"lat_rb{i}" for i in range(9)), *(f"lat_a{i}" for i in range(9)))
+# The force bodies of the three parts (each FORCE_NAMES long) follow the hull's constants.
+SURFACE_PARTS = ("dry", "wet", "fin")
 
-    emerged(d, gx, gy, gz): is any of the hull or fins above the surface (cheap; otherwise the fully
-    submerged equations run, today's floats). surface_forces: the generalized forces with buoyancy from
-    the submerged volume at its centroid, added mass and damping times the submerged fraction, fin lift
-    times the fins' wetted fraction; returns them and that fraction. accelerations: nu_dot from
-    M(wet) = M_RB + wet M_A, solved per block (a closed-form 3 x 3 solve). parts: the force functions
-    surface_forces calls."""
+
+def surface_constants(p: dict[str, float], hydro: dict[str, float], buoyancy: float, env: Environment,
+                      geometry: dict[str, float] | None, slices: int) -> tuple:
+    """(hull, dry, wet, fin): the constants of the free surface at z = 0 (HULL_NAMES, then one
+    force_constants tuple per part: dry = rigid-body Coriolis, thrust, weight at the CG, the external load;
+    wet = added-mass Coriolis, damping, lift; fin = the fins' lift alone; one force body, linear in its
+    constants)."""
     if env.surface and not geometry:
         raise ValueError("the free surface needs the vehicle's [geometry] section (length, diameter, "
                          "fin_span); this vehicle has none")
@@ -37,77 +43,90 @@ def surface_functions(p: dict[str, float], hydro: dict[str, float], buoyancy: fl
     rigid = mass_matrix(dict(p, Xudot=0.0, Zwdot=0.0, Zqdot=0.0, Mwdot=0.0, Mqdot=0.0, Kpdot=0.0))
     added = mass_matrix(dict(p, mass=0.0, Ix=0.0, Iy=0.0, Iz=0.0))
     zero_hydro = dict.fromkeys(HYDRO_NAMES, 0.0)
-    # Three parts of one force body, linear in its constants: dry (rigid-body Coriolis, thrust, weight at
-    # the CG, the external load), wet (added-mass Coriolis, damping, lift), fins (their lift alone).
-    dry = force_function(rigid.tolist(), dict(zero_hydro, kt=hydro["kt"]), weight, w_zg,
+    dry = force_constants(rigid.tolist(), dict(zero_hydro, kt=hydro["kt"]), weight, w_zg,
                           env.external_force_body + env.external_moment_body, shear_term(p, env))
-    wet_part = force_function(added.tolist(), dict(hydro, zd=0.0, md=0.0, yd=0.0, nd=0.0, kt=0.0),
-                               0.0, 0.0, (0.0,) * 6)
-    fin_part = force_function(np.zeros((6, 6)).tolist(),
-                               dict(zero_hydro, **{k: hydro[k] for k in ("zd", "md", "yd", "nd")}),
-                               0.0, 0.0, (0.0,) * 6)
-    lon_rb, lon_a = (tuple(m[np.ix_([0, 2, 4], [0, 2, 4])].ravel().tolist()) for m in (rigid, added))
-    lat_rb, lat_a = (tuple(m[np.ix_([1, 3, 5], [1, 3, 5])].ravel().tolist()) for m in (rigid, added))
+    wet = force_constants(added.tolist(), dict(hydro, zd=0.0, md=0.0, yd=0.0, nd=0.0, kt=0.0),
+                          0.0, 0.0, (0.0,) * 6)
+    fin = force_constants(np.zeros((6, 6)).tolist(),
+                          dict(zero_hydro, **{k: hydro[k] for k in ("zd", "md", "yd", "nd")}),
+                          0.0, 0.0, (0.0,) * 6)
+    blocks = [m[np.ix_(axes, axes)].ravel().tolist() for axes in ([0, 2, 4], [1, 3, 5]) for m in (rigid, added)]
+    hull = tuple(float(x) for x in (half_length, radius, fin_span, half_span, fin_x, slice_dx, slice_first,
+                                    slices, buoyancy, *(x for block in blocks for x in block)))
+    return hull, dry, wet, fin
 
-    def emerged(d, gx, gy, gz):
-        hull_top = d - abs(gx) * half_length - radius * math.sqrt(gy * gy + gz * gz)
-        return hull_top < 0.0 or d + gx * fin_x - half_span < 0.0
 
-    def surface_forces(s, fin_s, fin_r, gx, gy, gz):
-        d = s[2]
-        # Each slice's section is a circle of the hull's radius; the water line cuts it at a distance
-        # -depth / sin_axis from its centre along the section's down direction, leaving a segment.
-        section_down = math.sqrt(gy * gy + gz * gz)      # |down projected on the section's plane|
-        volume = moment_x = moment_eta = 0.0
-        for i in range(slices):
-            x = slice_first + i * slice_dx
-            depth = d + gx * x
-            if radius * section_down <= 1e-12 * radius:  # hull vertical: sections all in or all out
-                area, eta = (1.0 if depth > 0.0 else 0.0), 0.0
-            else:
-                k = -depth / (radius * section_down)     # water line, in radii, up the section
-                if k <= -1.0:
-                    area, eta = 1.0, 0.0
-                elif k >= 1.0:
-                    area, eta = 0.0, 0.0
-                else:
-                    root = math.sqrt(1.0 - k * k)
-                    segment = math.acos(k) - k * root    # submerged area / radius^2
-                    area = segment / math.pi
-                    eta = 2.0 * radius * root * root * root / (3.0 * segment)
-            volume += area
-            moment_x += area * x
-            moment_eta += area * eta
-        wet = volume / slices
-        if volume > 0.0:
-            xb = moment_x / volume
-            eta_b = moment_eta / volume
-            yb, zb = (eta_b * gy / section_down, eta_b * gz / section_down) if section_down > 0.0 \
-                else (0.0, 0.0)
+def emerged(d, gx, gy, gz, k):
+    """Is any of the hull or fins above the surface (cheap; otherwise the fully submerged equations run)?
+    k: surface_constants."""
+    half_length, radius, _, half_span, fin_x = k[0][:5]
+    hull_top = d - abs(gx) * half_length - radius * math.sqrt(gy * gy + gz * gz)
+    return hull_top < 0.0 or d + gx * fin_x - half_span < 0.0
+
+
+def surface_forces(s, fin_s, fin_r, gx, gy, gz, k):
+    """The generalized forces with buoyancy from the submerged volume at its centroid, added mass and
+    damping times the submerged fraction, fin lift times the fins' wetted fraction; returns them and that
+    fraction. k: surface_constants."""
+    hull, dry, wet_part, fin_part = k
+    half_length, radius, fin_span, half_span, fin_x, slice_dx, slice_first, slices, buoyancy = hull[:9]
+    n_slices = int(slices)
+    d = s[2]
+    # Each slice's section is a circle of the hull's radius; the water line cuts it at a distance
+    # -depth / sin_axis from its centre along the section's down direction, leaving a segment.
+    section_down = math.sqrt(gy * gy + gz * gz)      # |down projected on the section's plane|
+    volume = moment_x = moment_eta = 0.0
+    for i in range(n_slices):
+        x = slice_first + i * slice_dx
+        depth = d + gx * x
+        if radius * section_down <= 1e-12 * radius:  # hull vertical: sections all in or all out
+            area, eta = (1.0 if depth > 0.0 else 0.0), 0.0
         else:
-            xb = yb = zb = 0.0
-        fin_wet = (d + gx * fin_x + half_span) / fin_span
-        fin_wet = 0.0 if fin_wet < 0.0 else (1.0 if fin_wet > 1.0 else fin_wet)
-        dx, dy, dz, dk, dm, dn = dry(s, 0.0, 0.0, gx, gy, gz)
-        hx, hy, hz, hk, hm, hn = wet_part(s, 0.0, 0.0, gx, gy, gz)
-        fx, fy, fz, fk, fm, fn = fin_part(s, fin_s, fin_r, gx, gy, gz)
-        b = buoyancy * wet                                # upward, at the submerged centroid
-        bx, by, bz = -b * gx, -b * gy, -b * gz
-        return (dx + wet * hx + fin_wet * fx + bx,
-                dy + wet * hy + fin_wet * fy + by,
-                dz + wet * hz + fin_wet * fz + bz,
-                dk + wet * hk + fin_wet * fk + (yb * bz - zb * by),
-                dm + wet * hm + fin_wet * fm + (zb * bx - xb * bz),
-                dn + wet * hn + fin_wet * fn + (xb * by - yb * bx),
-                wet)
+            kw = -depth / (radius * section_down)    # water line, in radii, up the section
+            if kw <= -1.0:
+                area, eta = 1.0, 0.0
+            elif kw >= 1.0:
+                area, eta = 0.0, 0.0
+            else:
+                root = math.sqrt(1.0 - kw * kw)
+                segment = math.acos(kw) - kw * root  # submerged area / radius^2
+                area = segment / math.pi
+                eta = 2.0 * radius * root * root * root / (3.0 * segment)
+        volume += area
+        moment_x += area * x
+        moment_eta += area * eta
+    wet = volume / n_slices
+    if volume > 0.0:
+        xb = moment_x / volume
+        eta_b = moment_eta / volume
+        yb, zb = (eta_b * gy / section_down, eta_b * gz / section_down) if section_down > 0.0 \
+            else (0.0, 0.0)
+    else:
+        xb = yb = zb = 0.0
+    fin_wet = (d + gx * fin_x + half_span) / fin_span
+    fin_wet = 0.0 if fin_wet < 0.0 else (1.0 if fin_wet > 1.0 else fin_wet)
+    dx, dy, dz, dk, dm, dn = forces(s, 0.0, 0.0, gx, gy, gz, dry)
+    hx, hy, hz, hk, hm, hn = forces(s, 0.0, 0.0, gx, gy, gz, wet_part)
+    fx, fy, fz, fk, fm, fn = forces(s, fin_s, fin_r, gx, gy, gz, fin_part)
+    b = buoyancy * wet                                # upward, at the submerged centroid
+    bx, by, bz = -b * gx, -b * gy, -b * gz
+    return (dx + wet * hx + fin_wet * fx + bx,
+            dy + wet * hy + fin_wet * fy + by,
+            dz + wet * hz + fin_wet * fz + bz,
+            dk + wet * hk + fin_wet * fk + (yb * bz - zb * by),
+            dm + wet * hm + fin_wet * fm + (zb * bx - xb * bz),
+            dn + wet * hn + fin_wet * fn + (xb * by - yb * bx),
+            wet)
 
-    def accelerations(f):
-        fx, fy, fz, mx, my, mz, wet = f
-        au, aw, aq = solve3(blend9(lon_rb, lon_a, wet), fx, fz, my)
-        av, ap, ar = solve3(blend9(lat_rb, lat_a, wet), fy, mx, mz)
-        return au, av, aw, ap, aq, ar
 
-    return emerged, surface_forces, accelerations, (dry, wet_part, fin_part)
+def accelerations(f, k):
+    """nu_dot from M(wet) = M_RB + wet M_A, solved per block (a closed-form 3 x 3 solve); f is
+    surface_forces' result, k the surface_constants."""
+    fx, fy, fz, mx, my, mz, wet = f
+    hull = k[0]
+    au, aw, aq = solve3(blend9(hull[9:18], hull[18:27], wet), fx, fz, my)
+    av, ap, ar = solve3(blend9(hull[27:36], hull[36:45], wet), fy, mx, mz)
+    return au, av, aw, ap, aq, ar
 
 
 def blend9(a, b, t):

@@ -28,10 +28,10 @@ import math
 
 import numpy as np
 
-from taipan_sitl.batch_step import compile_batch_step, rk4_slope, stage
+from taipan_sitl.batch_step import rk4_slope, stage
 from taipan_sitl.environment import SURFACE_SLICES, Environment
-from taipan_sitl.forces import clip, force_function, hydro_coefficients, rotation, shear_term
-from taipan_sitl.hull import surface_functions
+from taipan_sitl.forces import clip, force_constants, forces, hydro_coefficients, rotation, shear_term
+from taipan_sitl.hull import accelerations, emerged, surface_constants, surface_forces
 from taipan_sitl.vehicle import Vehicle, cruise_rpm, load_vehicle, mass_matrix
 
 # State indices.
@@ -74,9 +74,9 @@ class TaipanModel:
         self.mass_matrix = mass_matrix(p)
         self.cruise_rpm = cruise_rpm(p)
         self.lift = self._calibrate_lift()
-        self._forces, self._rates, self._step, self._helpers = _build_equations(
-            p, self.mass_matrix, self.lift, self.ideal_fins, self.environment, vehicle.geometry)
-        self._batch_step = None       # compiled on first use: numba's import and JIT cost seconds
+        self.constants = equation_constants(p, self.mass_matrix, self.lift, self.environment,
+                                            vehicle.geometry)
+        self._batch = None            # (stepper, params of N rows): numba's import and JIT cost seconds
 
     # -- states ------------------------------------------------------------------------------------------
     def trim_state(self, depth: float = 0.0, heading: float = 0.0) -> np.ndarray:
@@ -100,20 +100,15 @@ class TaipanModel:
                 raise ValueError(f"command must have {N_COMMANDS} components, got shape {command.shape}")
             if not np.isfinite(command).all():
                 raise ValueError("command must be finite")
-            ds, dr, rpm = command[:, 0], command[:, 1], command[:, 2]
-            if not self.ideal_fins:
-                ds = np.clip(ds, -self.fin_max_rad, self.fin_max_rad)
-                dr = np.clip(dr, -self.fin_max_rad, self.fin_max_rad)
-            return ds, dr, np.clip(rpm, -self.rpm_max, self.rpm_max)
+            return clipped_targets(command[:, 0], command[:, 1], command[:, 2], self.constants[0],
+                                   self.ideal_fins)
         values = command.tolist() if isinstance(command, np.ndarray) else list(command)
         if len(values) != N_COMMANDS or not all(isinstance(x, (int, float)) for x in values):
             raise ValueError(f"command must be {N_COMMANDS} numbers, got {command!r}")
         ds, dr, rpm = (float(x) for x in values)
         if not (math.isfinite(ds) and math.isfinite(dr) and math.isfinite(rpm)):
             raise ValueError(f"command must be finite, got {values}")
-        if not self.ideal_fins:
-            ds, dr = clip(ds, self.fin_max_rad), clip(dr, self.fin_max_rad)
-        return ds, dr, clip(rpm, self.rpm_max)
+        return clipped_targets(ds, dr, rpm, self.constants[0], self.ideal_fins)
 
     def _batch_targets(self, command, n: int):
         """Targets for N vehicles; one (3,) command is shared by all of them."""
@@ -139,23 +134,24 @@ class TaipanModel:
                              for row, fs, fr in zip(state.tolist(), *np.broadcast_arrays(*fins))])
         columns = state.T if state.ndim == 2 else state.tolist()
         down = rotation(*columns[QUAT_W:QUAT_Z + 1])[6:]
-        return np.array(self._forces(columns, fins[0], fins[1], *down)).T
+        return np.array(forces(columns, fins[0], fins[1], *down, self.constants[1])).T
 
     def _loads(self, s: list, fin_s: float, fin_r: float) -> tuple:
         down = rotation(*s[QUAT_W:QUAT_Z + 1])[6:]
-        emerged, surface_forces = self._helpers[:2]
-        if emerged(s[POS_D], *down):
-            return surface_forces(s, fin_s, fin_r, *down)[:6]
-        return self._forces(s, fin_s, fin_r, *down)
+        _, force_k, surface_k = self.constants
+        if emerged(s[POS_D], *down, surface_k):
+            return surface_forces(s, fin_s, fin_r, *down, surface_k)[:6]
+        return forces(s, fin_s, fin_r, *down, force_k)
 
     def derivatives(self, state, command) -> np.ndarray:
         state = _checked_state(state)
+        k, ideal = self.constants, self.ideal_fins
         if state.ndim == 1:
-            return np.array(self._rates(state.tolist(), self.actuator_targets(command)))
+            return np.array(rates(state.tolist(), self.actuator_targets(command), k, ideal))
         if self.environment.surface:      # a per-vehicle branch: one vehicle at a time, on floats
             targets = np.stack(self._batch_targets(command, state.shape[0]), axis=1).tolist()
-            return np.array([self._rates(row, tuple(t)) for row, t in zip(state.tolist(), targets)])
-        return np.array(self._rates(list(state.T), self._batch_targets(command, state.shape[0]))).T
+            return np.array([rates(row, tuple(t), k, ideal) for row, t in zip(state.tolist(), targets)])
+        return np.array(rates(list(state.T), self._batch_targets(command, state.shape[0]), k, ideal)).T
 
     def submerged_fraction(self, state) -> float:
         """The fraction of the hull's volume under water (1.0 without the surface or fully submerged)."""
@@ -164,10 +160,10 @@ class TaipanModel:
             raise ValueError("submerged_fraction takes one vehicle's state")
         s = s.tolist()
         down = rotation(*s[QUAT_W:QUAT_Z + 1])[6:]
-        emerged, surface_forces = self._helpers[:2]
-        if not (self.environment.surface and emerged(s[POS_D], *down)):
+        surface_k = self.constants[2]
+        if not (self.environment.surface and emerged(s[POS_D], *down, surface_k)):
             return 1.0
-        return surface_forces(s, 0.0, 0.0, *down)[6]
+        return surface_forces(s, 0.0, 0.0, *down, surface_k)[6]
 
     def velocity_over_ground(self, state) -> np.ndarray:
         """Body-axes (u, v, w) over the ground: the state's velocity through the water plus the current
@@ -198,16 +194,20 @@ class TaipanModel:
         state = _checked_state(state)
         if state.ndim == 1:
             return np.array(self._rk4_single(state.tolist(), command, dt))
-        targets = self._batch_targets(command, state.shape[0])
-        if self._batch_step is None:
-            self._batch_step = compile_batch_step(self._forces, self._rates, self._step, self._helpers)
-        return self._batch_step(np.ascontiguousarray(state), *(np.ascontiguousarray(t) for t in targets),
-                                float(dt))
+        n = state.shape[0]
+        self._batch_targets(command, n)                     # the same checks as the one-vehicle path
+        commands = np.ascontiguousarray(np.broadcast_to(np.asarray(command, dtype=float), (n, N_COMMANDS)))
+        if self._batch is None or self._batch[1].shape[0] != n:
+            from taipan_sitl.batch_params import BatchStepper, flatten_constants
+            stepper = self._batch[0] if self._batch else BatchStepper(self.ideal_fins)
+            self._batch = stepper, np.tile(flatten_constants(self.constants), (n, 1))
+        stepper, params = self._batch
+        return stepper.step(state, commands, params, float(dt))
 
     def _rk4_single(self, s, command, dt: float) -> tuple:
         """The one-vehicle path on Python floats: a numpy call's fixed cost exceeds the physics it would do
         (benchmarks/README.md "Physics")."""
-        return self._step(s, self.actuator_targets(command), dt)
+        return step(s, self.actuator_targets(command), dt, self.constants, self.ideal_fins)
 
     # -- calibration -------------------------------------------------------------------------------------
     def _calibrate_lift(self) -> dict[str, float]:
@@ -217,14 +217,14 @@ class TaipanModel:
         lateral mirror -m u0 r) is the paper's separate term, so it is added to the Zq target."""
         p = self.vehicle.params
         zero = dict.fromkeys(("zuw", "zuq", "muw", "muq", "yuv", "yur", "nuv", "nur"), 0.0)
-        forces = _build_equations(p, self.mass_matrix, zero, ideal_fins=True)[0]
+        force_k = equation_constants(p, self.mass_matrix, zero)[1]
         trim = self.trim_state().tolist()
 
         def total(force_index: int, state_index: int) -> float:
             def f(x: float) -> float:
                 s = list(trim)
                 s[state_index] = x
-                return forces(s, 0.0, 0.0, *rotation(*s[QUAT_W:QUAT_Z + 1])[6:])[force_index]
+                return forces(s, 0.0, 0.0, *rotation(*s[QUAT_W:QUAT_Z + 1])[6:], force_k)[force_index]
             return central_difference(f, trim[state_index], CALIBRATION_STEP)
 
         m, u = p["mass"], abs(self.u0)
@@ -242,85 +242,103 @@ def central_difference(f, x0: float, h: float) -> float:
     return (f(x0 + h) - f(x0 - h)) / (2.0 * h)
 
 
-def _build_equations(p: dict[str, float], mm: np.ndarray, lift: dict[str, float], ideal_fins: bool,
-                     environment: Environment | None = None, geometry: dict[str, float] | None = None,
-                     slices: int = SURFACE_SLICES):
-    """Bind every constant as a closure variable (fast local access) and return (forces, rates, step,
-    helpers); helpers are the other closures `rates` calls (numba must know them too).
-    Constants are plain floats: numpy scalars would make every single-vehicle operation ~5x slower.
-    The bodies use only what both Python and numba run (floats, tuples, abs, math.sqrt), so the batch
-    path compiles these very functions (compile_batch_step). An environment feature that is off is a
-    False constant its branch tests, so the ideal world runs today's operations, float for float."""
+# The constants `rates` and `step` read, in the order they unpack them: the inverses of M's two blocks,
+# the actuators' lags and limits, the current and its shear, and the flags of the current and the surface.
+RATES_NAMES = (*(f"lon_inv{i}" for i in range(9)), *(f"lat_inv{i}" for i in range(9)), "inv_servo",
+               "inv_motor", "rate_max", "fin_max", "rpm_max", "has_current", "current_n", "current_e",
+               "current_d", "shear_n", "shear_e", "shear_d", "surface")
+FIN_MAX, RPM_MAX = RATES_NAMES.index("fin_max"), RATES_NAMES.index("rpm_max")
+
+
+def equation_constants(p: dict[str, float], mm: np.ndarray, lift: dict[str, float],
+                       environment: Environment | None = None, geometry: dict[str, float] | None = None,
+                       slices: int = SURFACE_SLICES) -> tuple:
+    """(rates, forces, surface): every number the equations read, as nested tuples of plain floats
+    (RATES_NAMES; forces.FORCE_NAMES; hull.surface_constants). The equations take them as an argument, so
+    one compiled batch step serves every vehicle (taipan_sitl.batch_params flattens them to one row per
+    run). Plain floats: numpy scalars would make every single-vehicle operation ~5x slower. An
+    environment feature that is off is a zero flag its branch tests, so the ideal world runs today's
+    operations, float for float."""
     env = Environment() if environment is None else environment
-    lon = np.linalg.inv(mm[np.ix_([0, 2, 4], [0, 2, 4])]).tolist()
-    lat = np.linalg.inv(mm[np.ix_([1, 3, 5], [1, 3, 5])]).tolist()
-    # M is block diagonal in (u, w, q) and (v, p, r); each block was inverted once above.
-    (l00, l01, l02), (l10, l11, l12), (l20, l21, l22) = lon
-    (t00, t01, t02), (t10, t11, t12), (t20, t21, t22) = lat
+    # M is block diagonal in (u, w, q) and (v, p, r); each block is inverted once here.
+    lon = np.linalg.inv(mm[np.ix_([0, 2, 4], [0, 2, 4])]).ravel().tolist()
+    lat = np.linalg.inv(mm[np.ix_([1, 3, 5], [1, 3, 5])]).ravel().tolist()
     buoyancy = p["buoyancy"] + env.buoyancy_trim * p["weight"]
     hydro = hydro_coefficients(p, lift)
-    forces = force_function(mm.tolist(), hydro, p["weight"] - buoyancy, p["weight"] * p["zg"],
-                             env.external_force_body + env.external_moment_body, shear_term(p, env))
-    inv_servo, inv_motor = 1.0 / p["servo_tau"], 1.0 / p["motor_tau"]
-    rate_max, fin_max = math.radians(p["rate_max_deg_s"]), math.radians(p["max_deg"])
-    has_current = env.has_current
-    (cn, ce, cd), (sn, se, sd) = env.current_ned, env.current_shear_ned
-    surface = env.surface
-    emerged, surface_forces, accelerations, parts = surface_functions(p, hydro, buoyancy, env, geometry,
-                                                                      slices)
+    force_k = force_constants(mm.tolist(), hydro, p["weight"] - buoyancy, p["weight"] * p["zg"],
+                              env.external_force_body + env.external_moment_body, shear_term(p, env))
+    rates_k = tuple(float(x) for x in (
+        *lon, *lat, 1.0 / p["servo_tau"], 1.0 / p["motor_tau"], math.radians(p["rate_max_deg_s"]),
+        math.radians(p["max_deg"]), p["rpm_max"], env.has_current, *env.current_ned, *env.current_shear_ned,
+        env.surface))
+    return rates_k, force_k, surface_constants(p, hydro, buoyancy, env, geometry, slices)
 
-    def rates(s, targets):
-        _, _, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = s
-        ts, tr, trpm = targets
-        r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(e0, e1, e2, e3)
-        if ideal_fins:
-            fin_s, fin_r = ts, tr
-            dfs = dfr = 0.0 * fs        # fins follow the command instantly (set after each step)
-        else:
-            fin_s, fin_r = fs, fr
-            dfs = clip((ts - fs) * inv_servo, rate_max)
-            dfr = clip((tr - fr) * inv_servo, rate_max)
-        if surface and emerged(d, r31, r32, r33):
-            au, av, aw, ap, aq, ar = accelerations(surface_forces(s, fin_s, fin_r, r31, r32, r33))
-        else:
-            fx, fy, fz, mx, my, mz = forces(s, fin_s, fin_r, r31, r32, r33)
-            au, aw, aq = l00 * fx + l01 * fz + l02 * my, l10 * fx + l11 * fz + l12 * my, \
-                l20 * fx + l21 * fz + l22 * my
-            av, ap, ar = t00 * fy + t01 * mx + t02 * mz, t10 * fy + t11 * mx + t12 * mz, \
-                t20 * fy + t21 * mx + t22 * mz
-        # eta_dot = J(eta) nu_r + v_c(z): the velocities are the water's, the current carries the vehicle.
-        dn, de, dd = r11 * u + r12 * v + r13 * w, r21 * u + r22 * v + r23 * w, r31 * u + r32 * v + r33 * w
-        if has_current:
-            dn, de, dd = dn + (cn + d * sn), de + (ce + d * se), dd + (cd + d * sd)
-        # Quaternion kinematics: q_dot = 1/2 q * (0, omega).
-        hp, hq, hr = 0.5 * pr, 0.5 * q, 0.5 * r
-        return (dn, de, dd,
-                -e1 * hp - e2 * hq - e3 * hr,
-                e0 * hp + e2 * hr - e3 * hq,
-                e0 * hq + e3 * hp - e1 * hr,
-                e0 * hr + e1 * hq - e2 * hp,
-                au, av, aw, ap, aq, ar,
-                dfs, dfr, (trpm - rpm) * inv_motor)
 
-    def step(s, targets, h):
-        """One classical RK4 step of one vehicle (16 floats in a sequence; returns a tuple): quaternion
-        renormalised (a projection, which keeps the step fourth-order), fin angles held inside their end
-        stops, or in paper mode where they were commanded."""
-        h2 = 0.5 * h
-        k1 = rates(s, targets)
-        k2 = rates(stage(s, h2, k1), targets)
-        k3 = rates(stage(s, h2, k2), targets)
-        k4 = rates(stage(s, h, k3), targets)
-        n, e, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = stage(s, h / 6.0,
-                                                                         rk4_slope(k1, k2, k3, k4))
-        scale = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
-        if ideal_fins:
-            fs, fr = targets[0], targets[1]
-        else:
-            fs, fr = clip(fs, fin_max), clip(fr, fin_max)
-        return (n, e, d, e0 * scale, e1 * scale, e2 * scale, e3 * scale, u, v, w, pr, q, r, fs, fr, rpm)
+def clipped_targets(ds, dr, rpm, rates_k, ideal_fins):
+    """What the actuators move towards: the command clipped to the limits (fins only when not ideal);
+    floats or arrays."""
+    if not ideal_fins:
+        ds, dr = clip(ds, rates_k[FIN_MAX]), clip(dr, rates_k[FIN_MAX])
+    return ds, dr, clip(rpm, rates_k[RPM_MAX])
 
-    return forces, rates, step, (emerged, surface_forces, accelerations, *parts)
+
+def rates(s, targets, k, ideal_fins):
+    """The state's derivative for actuator targets (clipped_targets) and constants k
+    (equation_constants); floats, numpy columns or compiled."""
+    _, _, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = s
+    ts, tr, trpm = targets
+    rates_k, force_k, surface_k = k
+    l00, l01, l02, l10, l11, l12, l20, l21, l22, t00, t01, t02, t10, t11, t12, t20, t21, t22, \
+        inv_servo, inv_motor, rate_max, _, _, has_current, cn, ce, cd, sn, se, sd, surface = rates_k
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(e0, e1, e2, e3)
+    if ideal_fins:
+        fin_s, fin_r = ts, tr
+        dfs = dfr = 0.0 * fs        # fins follow the command instantly (set after each step)
+    else:
+        fin_s, fin_r = fs, fr
+        dfs = clip((ts - fs) * inv_servo, rate_max)
+        dfr = clip((tr - fr) * inv_servo, rate_max)
+    if surface and emerged(d, r31, r32, r33, surface_k):
+        au, av, aw, ap, aq, ar = accelerations(surface_forces(s, fin_s, fin_r, r31, r32, r33, surface_k),
+                                               surface_k)
+    else:
+        fx, fy, fz, mx, my, mz = forces(s, fin_s, fin_r, r31, r32, r33, force_k)
+        au, aw, aq = l00 * fx + l01 * fz + l02 * my, l10 * fx + l11 * fz + l12 * my, \
+            l20 * fx + l21 * fz + l22 * my
+        av, ap, ar = t00 * fy + t01 * mx + t02 * mz, t10 * fy + t11 * mx + t12 * mz, \
+            t20 * fy + t21 * mx + t22 * mz
+    # eta_dot = J(eta) nu_r + v_c(z): the velocities are the water's, the current carries the vehicle.
+    dn, de, dd = r11 * u + r12 * v + r13 * w, r21 * u + r22 * v + r23 * w, r31 * u + r32 * v + r33 * w
+    if has_current:
+        dn, de, dd = dn + (cn + d * sn), de + (ce + d * se), dd + (cd + d * sd)
+    # Quaternion kinematics: q_dot = 1/2 q * (0, omega).
+    hp, hq, hr = 0.5 * pr, 0.5 * q, 0.5 * r
+    return (dn, de, dd,
+            -e1 * hp - e2 * hq - e3 * hr,
+            e0 * hp + e2 * hr - e3 * hq,
+            e0 * hq + e3 * hp - e1 * hr,
+            e0 * hr + e1 * hq - e2 * hp,
+            au, av, aw, ap, aq, ar,
+            dfs, dfr, (trpm - rpm) * inv_motor)
+
+
+def step(s, targets, h, k, ideal_fins):
+    """One classical RK4 step of one vehicle (16 floats in a sequence; returns a tuple): quaternion
+    renormalised (a projection, which keeps the step fourth-order), fin angles held inside their end
+    stops, or in paper mode where they were commanded."""
+    h2 = 0.5 * h
+    k1 = rates(s, targets, k, ideal_fins)
+    k2 = rates(stage(s, h2, k1), targets, k, ideal_fins)
+    k3 = rates(stage(s, h2, k2), targets, k, ideal_fins)
+    k4 = rates(stage(s, h, k3), targets, k, ideal_fins)
+    n, e, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = stage(s, h / 6.0, rk4_slope(k1, k2, k3, k4))
+    scale = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
+    if ideal_fins:
+        fs, fr = targets[0], targets[1]
+    else:
+        fin_max = k[0][FIN_MAX]
+        fs, fr = clip(fs, fin_max), clip(fr, fin_max)
+    return (n, e, d, e0 * scale, e1 * scale, e2 * scale, e3 * scale, u, v, w, pr, q, r, fs, fr, rpm)
 
 
 def _checked_state(state) -> np.ndarray:

@@ -222,8 +222,8 @@ def test_submerged_fraction_of_the_hull(vehicle):
     assert model.submerged_fraction(at_rest(model, d)) == pytest.approx(0.8, abs=1e-9)
     # Pitched: 16 slices against a fine midpoint sum of the same sections (the docstring's figure).
     fine = TaipanModel(vehicle, environment=Environment(surface=True))
-    fine._helpers = mdl._build_equations(vehicle.params, fine.mass_matrix, fine.lift, False,
-                                         Environment(surface=True), vehicle.geometry, slices=1024)[3]
+    fine.constants = mdl.equation_constants(vehicle.params, fine.mass_matrix, fine.lift,
+                                            Environment(surface=True), vehicle.geometry, slices=1024)
     for theta in (2.0, 5.0, 10.0):
         s = at_rest(model, 0.05, math.radians(theta))
         assert model.submerged_fraction(s) == pytest.approx(fine.submerged_fraction(s), rel=5e-4)

@@ -94,19 +94,19 @@ def test_at_rest_with_no_input_it_stays_put(model):
 def test_coriolis_terms_do_no_work():
     """C(nu) nu in Kirchhoff form is power-free: nu . C(nu) nu = 0 for any nu. Checked on the model's own
     force function with every dissipative and driving term zeroed (level attitude: no restoring work)."""
-    from taipan_sitl.model import _build_equations, rotation
+    from taipan_sitl.model import equation_constants, forces, rotation
     from taipan_sitl.vehicle import load_vehicle, mass_matrix
     p = dict(load_vehicle().params)
     for key in ("Xuu", "Zww", "Zqq", "Mww", "Mqq", "Kpp", "Zuu_delta", "Muu_delta"):
         p[key] = 0.0
     zero = dict.fromkeys(("zuw", "zuq", "muw", "muq", "yuv", "yur", "nuv", "nur"), 0.0)
-    forces = _build_equations(p, mass_matrix(p), zero, ideal_fins=True)[0]
+    force_k = equation_constants(p, mass_matrix(p), zero)[1]
     rng = np.random.default_rng(2)
     for _ in range(20):
         s = np.zeros(N_STATES)
         s[QUAT.start] = 1.0
         s[VEL_U:RATE_R + 1] = rng.normal(0.0, 1.0, 6)
-        f = np.array(forces(s.tolist(), 0.0, 0.0, *rotation(1.0, 0.0, 0.0, 0.0)[6:]))
+        f = np.array(forces(s.tolist(), 0.0, 0.0, *rotation(1.0, 0.0, 0.0, 0.0)[6:], force_k))
         nu = s[VEL_U:RATE_R + 1]
         assert abs(nu @ f) < 1e-12 * np.abs(f).max() * np.abs(nu).max() * 6
         assert np.abs(f).max() > 1.0                      # and the terms are really there

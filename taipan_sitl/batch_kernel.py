@@ -1,0 +1,172 @@
+"""The compiled batch step: the one-vehicle `step` of taipan_sitl.model, compiled by numba and called for
+every row of a batch with that row's parameters (taipan_sitl.batch_params), and its on-disk cache, keyed on
+everything the machine code depends on (docs/model.md §7). Importing this module imports numba.
+
+Why a key of our own: numba's index key is the kernel's signature, the CPU (name and features), the
+bytecode of the kernel alone and the pickled values of its closure variables, and its freshness stamp is
+the content of the one file that defines the kernel. The functions the kernel calls (registered with
+register_jitable, in forces.py, hull.py, model.py, batch_step.py) are compiled into the same machine code
+but are in neither, so an edit to any of them left numba loading the machine code of the old source. Here
+the cache folder and the stamp are a hash of the source files of every function compiled into the kernel,
+of every constant global they read, and of the Python, numba, llvmlite and numpy versions; numba's own key
+still adds the signature and the CPU. Nothing else reaches the machine code: the vehicle's numbers are
+arguments, not compile-time constants.
+"""
+from __future__ import annotations
+
+import functools
+import hashlib
+import inspect
+import os
+import sys
+import types
+from pathlib import Path
+
+import numpy as np
+
+try:
+    import llvmlite
+    import numba
+    import numba.extending
+    from numba.core import types as nb_types
+    from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLocator
+except ImportError as error:
+    raise ImportError("stepping a batch of vehicles (state (N, 16)) needs numba: "
+                      "pip install 'numba>=0.60'") from error
+
+from taipan_sitl.batch_params import BOUNDS
+from taipan_sitl.batch_step import _as_tuple, rk4_slope, stage
+from taipan_sitl.forces import clip, forces, rotation
+from taipan_sitl.hull import accelerations, blend9, emerged, solve3, surface_forces
+from taipan_sitl.model import clipped_targets, rates, step
+
+# Every Python function the kernel runs. register_jitable leaves them as they are for the one-vehicle path
+# and lets numba compile them where compiled code calls them; a function missing here fails to compile,
+# so this list is complete, and the cache key below hashes their files.
+COMPILED = (rotation, clip, _as_tuple, stage, rk4_slope, blend9, solve3, forces, emerged, surface_forces,
+            accelerations, clipped_targets, rates, step)
+for _function in COMPILED:
+    numba.extending.register_jitable(_function)
+
+(_R0, _R1), (_F0, _F1), (_H0, _H1), (_D0, _D1), (_W0, _W1), (_G0, _G1) = BOUNDS
+
+
+@numba.extending.intrinsic
+def _block(typingctx, row, start, stop):
+    """row[start:stop] of a contiguous float64 row as a tuple, start and stop compile-time constants: one
+    load per element (numba's to_fixed_tuple fills a tuple by a runtime index, copying it at each
+    element, which cost more than the step)."""
+    if not (isinstance(start, nb_types.IntegerLiteral) and isinstance(stop, nb_types.IntegerLiteral)):
+        raise numba.core.errors.RequireLiteralValue("a block's bounds must be constants")
+    if row.ndim != 1 or row.layout != "C" or row.dtype != nb_types.float64:
+        raise numba.core.errors.TypingError(f"a parameter row must be contiguous float64, got {row}")
+    first, count = start.literal_value, stop.literal_value - start.literal_value
+    tuple_type = nb_types.UniTuple(nb_types.float64, count)
+
+    def codegen(context, builder, signature, args):
+        data = context.make_array(signature.args[0])(context, builder, args[0]).data
+        values = [builder.load(builder.gep(data, [context.get_constant(nb_types.intp, first + i)]))
+                  for i in range(count)]
+        return context.make_tuple(builder, tuple_type, values)
+
+    return tuple_type(row, start, stop), codegen
+
+
+def _step_all(states, commands, params, h, ideal_fins):
+    """One RK4 step of each row: its parameters cut into the nested tuples of TaipanModel.constants (tuples
+    unpack much faster than arrays in numba), its command clipped as the one-vehicle path clips it."""
+    out = np.empty_like(states)
+    for i in range(states.shape[0]):
+        row = params[i]
+        k = (_block(row, _R0, _R1), _block(row, _F0, _F1),
+             (_block(row, _H0, _H1), _block(row, _D0, _D1), _block(row, _W0, _W1), _block(row, _G0, _G1)))
+        targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
+        new = step(_as_tuple(states[i]), targets, h, k, ideal_fins)
+        for j in range(out.shape[1]):
+            out[i, j] = new[j]
+    return out
+
+
+def _code_names(code: types.CodeType):
+    """The global names a code object and the code nested in it read."""
+    yield from code.co_names
+    for const in code.co_consts:
+        if isinstance(const, types.CodeType):
+            yield from _code_names(const)
+
+
+@functools.cache
+def source_digest() -> str:
+    """sha256 of what the kernel's machine code depends on besides its signature and the CPU (which
+    numba's index key holds): the source files of the kernel and of every function compiled into it, the
+    value of every constant global they read, and the versions of Python, numba, llvmlite and numpy."""
+    digest = hashlib.sha256()
+
+    def add(text) -> None:
+        digest.update(text if isinstance(text, bytes) else str(text).encode())
+        digest.update(b"\0")
+
+    for version in (sys.version, numba.__version__, llvmlite.__version__, np.__version__):
+        add(version)
+    functions = (*COMPILED, _step_all)
+    for path in sorted({inspect.getsourcefile(f) for f in functions}):
+        add(Path(path).name)
+        add(Path(path).read_bytes())
+    for f in functions:
+        for name in sorted(set(_code_names(f.__code__))):
+            value = f.__globals__.get(name)
+            if isinstance(value, (bool, int, float, str, tuple)):
+                add(f"{f.__module__}.{name}={value!r}")
+    return digest.hexdigest()
+
+
+class _SourceKeyedLocator(_CacheLocator):
+    """The cache folder taipan-batch-<digest> under NUMBA_CACHE_DIR, or else under this package's
+    __pycache__; the digest is also the index's freshness stamp."""
+
+    def __init__(self, py_func, py_file):
+        self._lineno = py_func.__code__.co_firstlineno
+        self._digest = source_digest()
+        base = numba.config.CACHE_DIR or os.path.join(os.path.dirname(py_file), "__pycache__")
+        self._cache_path = os.path.join(base, f"taipan-batch-{self._digest[:20]}")
+
+    def get_cache_path(self):
+        return self._cache_path
+
+    def get_source_stamp(self):
+        return self._digest
+
+    def get_disambiguator(self):
+        return str(self._lineno)
+
+    @classmethod
+    def from_function(cls, py_func, py_file):
+        self = cls(py_func, py_file)
+        try:
+            self.ensure_cache_path()
+        except OSError:          # not writable: numba then compiles in memory (no locator, no cache)
+            return None
+        return self
+
+
+class _SourceKeyedImpl(CompileResultCacheImpl):
+    _locator_classes = [_SourceKeyedLocator]
+
+
+class _SourceKeyedCache(FunctionCache):
+    _impl_class = _SourceKeyedImpl
+
+
+@functools.cache
+def kernel():
+    """The compiled batch step, one per process: (states, commands, params, h, ideal_fins) -> states.
+    Its machine code is loaded from the source-keyed cache when there (no fastmath: each row's step is
+    bit for bit the one-vehicle path's)."""
+    dispatcher = numba.njit(_step_all)
+    # NUMBA_CACHE_LOCATOR_CLASSES would replace our locator inside numba; then compile in memory only.
+    if not numba.config.CACHE_LOCATOR_CLASSES:
+        try:
+            dispatcher._cache = _SourceKeyedCache(dispatcher.py_func)
+        except RuntimeError:     # no writable cache folder
+            pass
+    return dispatcher

@@ -1,0 +1,78 @@
+"""Per-run vehicle parameters for the batch step: every number the equations read, one row per run, and the
+stepper that advances N runs at once with one compilation per process, whatever their parameters
+(docs/model.md §7).
+
+A campaign draws a perturbed Vehicle and Environment per run (a replaced coefficient, a trim, a current, a
+load) and converts each with `param_vector`; the derived numbers (the inverse mass-matrix blocks, the
+calibrated lift, the buoyancy with its trim, the surface parts, the actuator limits and lags) are computed
+here in Python by the very code the one-vehicle model runs, so row i of a batch steps exactly as
+`TaipanModel(vehicle_i, ideal_fins, environment_i)` does. numba is imported by the first `BatchStepper`.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from taipan_sitl.environment import Environment
+from taipan_sitl.forces import FORCE_NAMES
+from taipan_sitl.hull import HULL_NAMES, SURFACE_PARTS
+from taipan_sitl.model import N_COMMANDS, N_STATES, RATES_NAMES, TaipanModel
+from taipan_sitl.vehicle import Vehicle
+
+# The blocks of a row, in the order of TaipanModel.constants: (rates, forces, (hull, dry, wet, fin)).
+BLOCKS = (("rates", RATES_NAMES), ("forces", FORCE_NAMES), ("hull", HULL_NAMES),
+          *((part, FORCE_NAMES) for part in SURFACE_PARTS))
+PARAM_NAMES: tuple[str, ...] = tuple(f"{block}.{name}" for block, names in BLOCKS for name in names)
+N_PARAMS = len(PARAM_NAMES)
+# (start, stop) of each block in a row; the compiled step cuts its rows with them.
+BOUNDS = tuple((sum(len(n) for _, n in BLOCKS[:i]), sum(len(n) for _, n in BLOCKS[:i + 1]))
+               for i in range(len(BLOCKS)))
+
+
+def flatten_constants(constants: tuple) -> np.ndarray:
+    """TaipanModel.constants as one row (N_PARAMS,) of float64, in PARAM_NAMES order."""
+    rates_k, force_k, (hull_k, *parts) = constants
+    return np.array([*rates_k, *force_k, *hull_k, *(x for part in parts for x in part)], dtype=np.float64)
+
+
+def param_vector(vehicle: Vehicle, environment: Environment | None = None) -> np.ndarray:
+    """The (N_PARAMS,) row of one run: what TaipanModel(vehicle, environment=environment) binds. The fin
+    mode is not a parameter (BatchStepper's)."""
+    if not isinstance(vehicle, Vehicle):
+        raise ValueError(f"vehicle must be a Vehicle, got {type(vehicle).__name__}")
+    return flatten_constants(TaipanModel(vehicle, environment=environment).constants)
+
+
+class BatchStepper:
+    """RK4 steps of N independent vehicles, each with its own parameter row (param_vector).
+
+    The compiled code takes the parameters and the fin mode as arguments, so one compilation (or one load
+    from the on-disk cache, taipan_sitl.batch_kernel) serves every vehicle and both fin modes."""
+
+    def __init__(self, ideal_fins: bool = False):
+        from taipan_sitl.batch_kernel import kernel      # imports numba: only the batch path pays it
+        self.ideal_fins = bool(ideal_fins)
+        self._kernel = kernel()
+
+    def step(self, states, commands, params, dt) -> np.ndarray:
+        """One RK4 step of every vehicle with its command held: states (N, 16), commands (N, 3)
+        [delta_s_cmd rad, delta_r_cmd rad, rpm_cmd], params (N, N_PARAMS), dt in s. Rows are
+        independent; returns the new (N, 16) states (quaternions renormalised, fins inside their stops)."""
+        states = _checked("states", states, N_STATES)
+        n = states.shape[0]
+        commands = _checked("commands", commands, N_COMMANDS, n)
+        params = _checked("params", params, N_PARAMS, n)
+        if not np.isfinite(commands).all():
+            raise ValueError("commands must be finite")
+        if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0.0 < dt < math.inf:
+            raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        return self._kernel(states, commands, params, float(dt), self.ideal_fins)
+
+
+def _checked(name: str, array, width: int, rows: int | None = None) -> np.ndarray:
+    array = np.asarray(array, dtype=np.float64)
+    if array.ndim != 2 or array.shape[1] != width or (rows is not None and array.shape[0] != rows):
+        want = f"({rows if rows is not None else 'N'}, {width})"
+        raise ValueError(f"{name} must have shape {want}, got {array.shape}")
+    return np.ascontiguousarray(array)
