@@ -28,7 +28,6 @@ try:
     import llvmlite
     import numba
     import numba.extending
-    from numba.core import types as nb_types
     from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLocator
 except ImportError as error:
     raise ImportError("stepping a batch of vehicles (state (N, 16)) needs numba: "
@@ -51,35 +50,15 @@ for _function in COMPILED:
 (_R0, _R1), (_F0, _F1), (_H0, _H1), (_D0, _D1), (_W0, _W1), (_G0, _G1) = BOUNDS
 
 
-@numba.extending.intrinsic
-def _block(typingctx, row, start, stop):
-    """row[start:stop] of a contiguous float64 row as a tuple, start and stop compile-time constants: one
-    load per element (numba's to_fixed_tuple fills a tuple by a runtime index, copying it at each
-    element, which cost more than the step)."""
-    if not (isinstance(start, nb_types.IntegerLiteral) and isinstance(stop, nb_types.IntegerLiteral)):
-        raise numba.core.errors.RequireLiteralValue("a block's bounds must be constants")
-    if row.ndim != 1 or row.layout != "C" or row.dtype != nb_types.float64:
-        raise numba.core.errors.TypingError(f"a parameter row must be contiguous float64, got {row}")
-    first, count = start.literal_value, stop.literal_value - start.literal_value
-    tuple_type = nb_types.UniTuple(nb_types.float64, count)
-
-    def codegen(context, builder, signature, args):
-        data = context.make_array(signature.args[0])(context, builder, args[0]).data
-        values = [builder.load(builder.gep(data, [context.get_constant(nb_types.intp, first + i)]))
-                  for i in range(count)]
-        return context.make_tuple(builder, tuple_type, values)
-
-    return tuple_type(row, start, stop), codegen
-
-
 def _step_all(states, commands, params, h, ideal_fins):
-    """One RK4 step of each row: its parameters cut into the nested tuples of TaipanModel.constants (tuples
-    unpack much faster than arrays in numba), its command clipped as the one-vehicle path clips it."""
+    """One RK4 step of each row: its parameters cut into views shaped like TaipanModel.constants (nested
+    tuples of floats in Python, the same nesting of array views here: the compiled functions are not
+    inlined, and a view passes a pointer where a tuple would pass every number on the stack at each
+    call), its command clipped as the one-vehicle path clips it."""
     out = np.empty_like(states)
     for i in range(states.shape[0]):
         row = params[i]
-        k = (_block(row, _R0, _R1), _block(row, _F0, _F1),
-             (_block(row, _H0, _H1), _block(row, _D0, _D1), _block(row, _W0, _W1), _block(row, _G0, _G1)))
+        k = (row[_R0:_R1], row[_F0:_F1], (row[_H0:_H1], row[_D0:_D1], row[_W0:_W1], row[_G0:_G1]))
         targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
         new = step(_as_tuple(states[i]), targets, h, k, ideal_fins)
         for j in range(out.shape[1]):
@@ -95,6 +74,23 @@ def _code_names(code: types.CodeType):
             yield from _code_names(const)
 
 
+def compiled_sources() -> list[Path]:
+    """The source files of the kernel and of every function compiled into it."""
+    return sorted({Path(inspect.getsourcefile(f)) for f in (*COMPILED, _step_all)})
+
+
+def compiled_constants() -> list[str]:
+    """'module.name=value' of every constant global the compiled functions read (frozen into the
+    machine code at compile time)."""
+    constants = set()
+    for f in (*COMPILED, _step_all):
+        for name in set(_code_names(f.__code__)):
+            value = f.__globals__.get(name)
+            if isinstance(value, (bool, int, float, str, tuple)):
+                constants.add(f"{f.__module__}.{name}={value!r}")
+    return sorted(constants)
+
+
 @functools.cache
 def source_digest() -> str:
     """sha256 of what the kernel's machine code depends on besides its signature and the CPU (which
@@ -108,15 +104,11 @@ def source_digest() -> str:
 
     for version in (sys.version, numba.__version__, llvmlite.__version__, np.__version__):
         add(version)
-    functions = (*COMPILED, _step_all)
-    for path in sorted({inspect.getsourcefile(f) for f in functions}):
-        add(Path(path).name)
-        add(Path(path).read_bytes())
-    for f in functions:
-        for name in sorted(set(_code_names(f.__code__))):
-            value = f.__globals__.get(name)
-            if isinstance(value, (bool, int, float, str, tuple)):
-                add(f"{f.__module__}.{name}={value!r}")
+    for path in compiled_sources():
+        add(path.name)
+        add(path.read_bytes())
+    for constant in compiled_constants():
+        add(constant)
     return digest.hexdigest()
 
 
