@@ -32,8 +32,9 @@ GCS_TIMEOUT_S = 10.0      # first heartbeat from the autopilot
 # What the launcher needs of the GCS link during a run: the autopilot's HEARTBEAT (it is alive) and
 # LOCAL_POSITION_NED (vehicle time and depth, for the progress line and `on_tick`), at their default rates;
 # NAMED_VALUE_FLOAT is sent for the autopilot's log (the trajectory's sigma, u, z_ref) but read from the
-# log, not here. Every other stream is turned off (MAV_CMD_SET_MESSAGE_INTERVAL, interval -1).
-KEPT_STREAMS = ("HEARTBEAT", "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT")
+# log, not here; ATTITUDE likewise, for the pitch the Foxglove layout plots (foxglove/taipan-depth.json).
+# Every other stream is turned off (MAV_CMD_SET_MESSAGE_INTERVAL, interval -1).
+KEPT_STREAMS = ("HEARTBEAT", "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT", "ATTITUDE")
 QUIET_STREAMS = tuple(name for name, (interval, _) in STREAMS.items()
                       if interval is not None and name not in KEPT_STREAMS)
 PUMP_PERIOD_S = 0.05      # the launcher looks at the processes and the GCS link this often during a run

@@ -8,7 +8,10 @@ base64). MAVLink field names never start with `_`, so the reserved keys cannot c
 The fields are decoded from the frame bytes, never from the Python object that was sent: a sent float is
 rounded to float32 on the wire and a string longer than its field is cut, and the JSON must say what the
 frame says. NaN and infinity (MAVLink uses NaN for "not set") have no JSON form and are written as
-`null`; the raw frame keeps the exact bits.
+`null`; the raw frame keeps the exact bits. The schema still types every float as the one type
+`number`: Foxglove's JSON-schema parser accepts a single type string per field and no other, and it
+never validates a document against its schema, so it loads such a null and plots it as no value
+(docs/recording.md, "Foxglove").
 """
 from __future__ import annotations
 
@@ -76,7 +79,9 @@ def _field_schema(ctype: str, array_length: int, units: str, enum: str, display:
     if ctype == "char":
         return {"type": "string", "description": description}
     if ctype in _FLOAT_TYPES:
-        item = {"type": ["number", "null"]}
+        # One type string, as Foxglove requires; a non-finite value is written null (module docstring).
+        item = {"type": "number"}
+        description += ", null for NaN or infinity"
     else:
         low, high = _INTEGER_RANGES[ctype]
         item = {"type": "integer", "minimum": low, "maximum": high}

@@ -144,11 +144,11 @@ def test_the_run_keeps_only_the_telemetry_it_needs(baseline):
     """Every stream but KEPT_STREAMS is off before the first frame, and NAMED_VALUE_FLOAT still comes at
     every control tick (601 frames of 12 s at 50 Hz, four values each): the trajectory's sigma, u, z_ref."""
     log = baseline.logs["autopilot"]
-    assert "ATTITUDE" in QUIET_STREAMS and "NAMED_VALUE_FLOAT" in KEPT_STREAMS
+    assert "VFR_HUD" in QUIET_STREAMS and "NAMED_VALUE_FLOAT" in KEPT_STREAMS and "ATTITUDE" in KEPT_STREAMS
     assert not list(iter_records(log, [f"/gcs/out/{name}" for name in QUIET_STREAMS]))
     named = [r.data["name"] for r in iter_records(log, ["/gcs/out/NAMED_VALUE_FLOAT"])]
     assert len(named) == 4 * 601 and named.count("sigma") == 601
-    assert list(iter_records(log, ["/gcs/out/LOCAL_POSITION_NED"]))
+    assert list(iter_records(log, ["/gcs/out/LOCAL_POSITION_NED"])) and list(iter_records(log, ["/gcs/out/ATTITUDE"]))
 
 
 @pytest.mark.process

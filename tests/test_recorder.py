@@ -105,7 +105,7 @@ def test_mcap_reader_reads_every_frame_with_schema_and_topics(recorded_run):
         assert list(document) == list(properties)          # every field, in schema order
     controls = json.loads(next(s for s in summary.schemas.values() if s.name == "mavlink.HIL_ACTUATOR_CONTROLS").data)
     assert controls["properties"]["controls"]["maxItems"] == 16
-    assert controls["properties"]["controls"]["items"]["type"] == ["number", "null"]
+    assert controls["properties"]["controls"]["items"]["type"] == "number"   # one type: Foxglove's parser
 
 
 @pytest.mark.process
@@ -486,7 +486,8 @@ def random_frames(seed=1, per_type=3):
 
 @pytest.mark.process
 def test_every_message_type_of_the_dialect_records_faithfully_and_matches_its_schema(tmp_path):
-    jsonschema = pytest.importorskip("jsonschema")
+    pytest.importorskip("jsonschema")
+    from foxglove_rules import RecordingValidator   # Draft 2020-12 plus the null rule of non-finite floats
     path = tmp_path / "all.mcap"
     frames = list(random_frames())
     with McapRecorder(path) as recorder:
@@ -496,7 +497,7 @@ def test_every_message_type_of_the_dialect_records_faithfully_and_matches_its_sc
     with open(path, "rb") as stream:
         schemas = {channel.topic: json.loads(schema.data)
                    for schema, channel, _ in make_reader(stream).iter_messages()}
-    validators = {topic: jsonschema.Draft202012Validator(schema) for topic, schema in schemas.items()}
+    validators = {topic: RecordingValidator(schema) for topic, schema in schemas.items()}
     records = list(iter_records(path))
     assert [r.data["_raw"] for r in records] == frames
     for record in records:
