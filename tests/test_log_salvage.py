@@ -167,7 +167,10 @@ def test_recover_keeps_every_other_chunk_and_only_genuine_messages_when_400_byte
         recovered = [r.data["_raw"] for r in iter_records(out)]
         assert all(raw in original for raw in recovered)
         info = summarize(damaged)
-        assert not info.ok and info.message_count == len(recovered) and "1 of 5 chunks damaged" in info.lost
+        # The chunk count is the golden log's own: chunks end every 0.5 s of wall clock, so a regeneration
+        # on a busier machine makes more of them.
+        chunks = len(summary.chunk_indexes)
+        assert not info.ok and info.message_count == len(recovered) and f"1 of {chunks} chunks damaged" in info.lost
         lost = int(info.lost.split(", ")[1].split()[0])
         assert lost == total - len(recovered)      # the loss said is the loss there is
         # At most one chunk is lost: a chunk holds under (its uncompressed bytes / 300) messages, a
