@@ -40,13 +40,19 @@ def foxglove_datatypes(path):
 
 
 @pytest.fixture(scope="module")
-def fresh_log(tmp_path_factory):
-    """The autopilot's log of a short `taipan run` (both links, every message it sends in a run)."""
+def fresh_logs(tmp_path_factory):
+    """{"autopilot": path, "sitl": path} of a short `taipan run` in the default (realistic) world."""
     log_dir = tmp_path_factory.mktemp("foxglove") / "logs"
     run = subprocess.run([sys.executable, "-m", "taipan", "run", "--controller", "smc_i", "--duration", "3",
                           "--log-dir", str(log_dir), "--json"], capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, run.stderr
-    return Path(json.loads(run.stdout)["logs"]["autopilot"])
+    return {name: Path(path) for name, path in json.loads(run.stdout)["logs"].items()}
+
+
+@pytest.fixture(scope="module")
+def fresh_log(fresh_logs):
+    """The autopilot's log: both links, every message the autopilot sends or receives in a run."""
+    return fresh_logs["autopilot"]
 
 
 @pytest.fixture(scope="module")
@@ -96,9 +102,10 @@ def test_every_golden_log_loads_in_foxglove(path):
 
 
 @pytest.mark.process
-def test_a_fresh_run_log_loads_in_foxglove(fresh_log):
-    parsed = foxglove_datatypes(fresh_log)
-    assert {"/sim/in/ODOMETRY", "/sim/out/HIL_ACTUATOR_CONTROLS", "/gcs/out/NAMED_VALUE_FLOAT"} <= set(parsed)
+def test_a_fresh_run_log_loads_in_foxglove(fresh_logs):
+    autopilot, sitl = foxglove_datatypes(fresh_logs["autopilot"]), foxglove_datatypes(fresh_logs["sitl"])
+    assert {"/sim/in/ODOMETRY", "/sim/out/HIL_ACTUATOR_CONTROLS", "/gcs/out/NAMED_VALUE_FLOAT"} <= set(autopilot)
+    assert {"/sim/out/ODOMETRY", "/sim/out/HIL_SENSOR", "/sim/in/HIL_ACTUATOR_CONTROLS"} <= set(sitl)
 
 
 @pytest.mark.process
