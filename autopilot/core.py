@@ -54,6 +54,15 @@ MAX_TIME_US = 1 << 53
 MAX_JUMP_US = 10 * USEC
 
 
+def _mode_refusal(base_mode: float, custom_mode: float) -> str | None:
+    """Why a mode request (SET_MODE or DO_SET_MODE) is refused; None if it is not."""
+    if not math.isfinite(base_mode) or not int(base_mode) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+        return "mode refused: no custom-mode flag in base_mode"
+    if custom_mode not in MODE_NAMES:
+        return f"mode {custom_mode:g} refused: not one of " + " ".join(MODE_NAMES[m] for m in sorted(MODE_NAMES))
+    return None
+
+
 class AutopilotCore:
     def __init__(self, rate_hz: float = 50.0, lockstep: bool = True, depth_setpoint: float = 0.0,
                  start_when_armed: bool = False, table: paramdefs.ParamTable | None = None,
@@ -315,7 +324,7 @@ class AutopilotCore:
         z = 500 if msg.z == AXIS_UNUSED else msg.z
         r = 0 if msg.r == AXIS_UNUSED else msg.r
         if not (-1000 <= x <= 1000 and 0 <= z <= 1000 and -1000 <= r <= 1000):
-            return self.text(mavlink.MAV_SEVERITY_WARNING, f"manual control out of range: x {x} z {z} r {r}")
+            return self.refusal(f"manual control out of range: x {x} z {z} r {r}")
         self.pilot = (x, z, r, self.clock_us)
         return []
 
@@ -361,15 +370,16 @@ class AutopilotCore:
 
     # ------------------------------------------------------------------ modes
     def on_set_mode(self, msg):
-        if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or msg.custom_mode not in MODE_NAMES:
-            return self.text(mavlink.MAV_SEVERITY_WARNING, f"mode {msg.custom_mode} refused")
+        why = _mode_refusal(msg.base_mode, msg.custom_mode)
+        if why:
+            return self.refusal(why)
         return self._set_mode(msg.custom_mode)
 
     def command_set_mode(self, p):
         """MAV_CMD_DO_SET_MODE: p = (base mode, custom mode, ...)."""
-        if not math.isfinite(p[0]) or not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED \
-                or p[1] not in MODE_NAMES:
-            return mavlink.MAV_RESULT_DENIED, []
+        why = _mode_refusal(p[0], p[1])
+        if why:
+            return mavlink.MAV_RESULT_DENIED, self.refusal(why)
         return mavlink.MAV_RESULT_ACCEPTED, self._set_mode(int(p[1]))
 
     def _set_mode(self, mode: int) -> list:
@@ -383,7 +393,7 @@ class AutopilotCore:
     def command_arm(self, p):
         """MAV_CMD_COMPONENT_ARM_DISARM: p[0] = 1 arms, 0 disarms."""
         if p[0] not in (0.0, 1.0):
-            return mavlink.MAV_RESULT_DENIED, []
+            return mavlink.MAV_RESULT_DENIED, self.refusal(f"arming refused: param1 {p[0]:g} is not 1 (arm) or 0")
         arm = p[0] == 1.0
         out: list = []
         if arm != self.armed:
@@ -396,6 +406,13 @@ class AutopilotCore:
             if arm and self.start_when_armed and not self.sim_started:
                 out.append((SIM, self._heartbeat()))  # the SITL starts on hearing us
         return mavlink.MAV_RESULT_ACCEPTED, out
+
+    def prearm_ok(self) -> bool:
+        """The pre-arm check (SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK): the SITL's frames flow, or,
+        with --start-when-armed before the first one, the simulation starts on arming."""
+        if self.sim_started:
+            return not self._frames_lost
+        return self.start_when_armed
 
     # ------------------------------------------------------------------ setpoints
     def on_set_position_target_local_ned(self, msg):
@@ -434,12 +451,16 @@ class AutopilotCore:
         return depth
 
     def _reject_setpoint(self, why: str) -> list:
-        return self.text(mavlink.MAV_SEVERITY_WARNING, f"setpoint rejected: {why}")
+        return self.refusal(f"setpoint rejected: {why}")
 
     # ------------------------------------------------------------------ what the core says
     def text(self, severity: int, text: str) -> list:
         """A STATUSTEXT (chunked if long) for the GCS."""
         return self.statustext.to_gcs(severity, text)
+
+    def refusal(self, text: str) -> list:
+        """Why input was refused, as a WARNING STATUSTEXT, rate-limited (autopilot.gcs.RefusalTexts)."""
+        return self.gcs.refusal(text)
 
     def build(self, name: str) -> list:
         """The message(s) of a stream or request; [] if there is nothing to report yet."""

@@ -8,6 +8,7 @@ entries are the core's own methods, so this module only parses, checks and answe
 from __future__ import annotations
 
 import math
+import struct
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -23,6 +24,35 @@ STATUSTEXT_LEN = 50
 # MAVFTP (https://mavlink.io/en/services/ftp.html): header layout and the codes we answer with.
 FTP_NAK, FTP_ERR_UNKNOWN_COMMAND, FTP_ERR_FILE_NOT_FOUND = 129, 7, 10
 FTP_OPEN_OPCODES = (3, 4, 6, 11)  # ListDirectory, OpenFileRO, CreateFile, OpenFileWO
+
+# Parameter values on the wire (https://mavlink.io/en/services/parameter.html#parameter-encoding). An
+# integer parameter goes out as MAV_PARAM_TYPE_INT32 with its value C-cast into the float param_value
+# (3 -> 3.0): ArduPilot's encoding, which the HEARTBEAT's MAV_AUTOPILOT_ARDUPILOTMEGA makes MAVSDK (its
+# parameter client picks Cast for ArduPilot, Bitwise otherwise), MAVProxy and QGroundControl expect, and
+# which AUTOPILOT_VERSION says (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST). A PARAM_SET of an integer
+# type is taken in either encoding: a finite whole number is a C-cast; anything else (a denormal, NaN)
+# is the integer's bytes in the float's low bytes, PX4's bytewise encoding. Every integer in the ranges
+# of the table is a denormal bytewise, so the two never meet there; the first integer whose bytes read as
+# a whole float is 0x3F800000 (1.0), far beyond every integer parameter's range.
+INT_PARAM_FORMATS = {mavlink.MAV_PARAM_TYPE_UINT8: "<B", mavlink.MAV_PARAM_TYPE_INT8: "<b",
+                     mavlink.MAV_PARAM_TYPE_UINT16: "<H", mavlink.MAV_PARAM_TYPE_INT16: "<h",
+                     mavlink.MAV_PARAM_TYPE_UINT32: "<I", mavlink.MAV_PARAM_TYPE_INT32: "<i"}
+
+
+def encode_param(value: float, integer: bool) -> tuple[float, int]:
+    """(param_value, param_type) of a PARAM_VALUE: REAL32 as is, an integer parameter C-cast as INT32."""
+    return (float(value), mavlink.MAV_PARAM_TYPE_INT32) if integer else (value, mavlink.MAV_PARAM_TYPE_REAL32)
+
+
+def decode_param_set(value: float, param_type: int) -> float:
+    """The number a PARAM_SET means: an integer type's value C-cast or bytewise (above); REAL32, no type
+    (0, what pymavlink's param_set_send leaves) or an unknown one: the float itself."""
+    fmt = INT_PARAM_FORMATS.get(param_type)
+    if fmt is None or (math.isfinite(value) and value == int(value)):
+        return value
+    raw = struct.pack("<f", value)   # NaN payloads survive the float32 -> double -> float32 trip
+    return float(struct.unpack(fmt, raw[:struct.calcsize(fmt)])[0])
+
 
 # Who may command (docs/mavlink.md "Who may command"). Reading is open to any GCS, as on ArduPilot: these
 # messages change nothing, and with signing on they are the only ids the link accepts unsigned.
@@ -50,6 +80,48 @@ class StatusText:
         return [(GCS, m) for m in self.messages(severity, text)]
 
 
+class RefusalTexts:
+    """Rate limit of the STATUSTEXTs that answer refused input (an unsupported or denied command, a bad
+    setpoint, parameter or mode), so that a flood of bad messages cannot flood the GCS link with texts:
+    one text is said at most once per REPEAT_US, and all of them together at most RATE_PER_S a second
+    (a token bucket of BURST). Why 5 a second: a STATUSTEXT is 66 bytes in a MAVLink 2 frame, so 5 a
+    second is 330 B/s, 6 % of a 57600-baud telemetry radio (SiK, 5.76 kB/s), and a person reads no faster.
+    The answers the protocol owes (COMMAND_ACK, PARAM_VALUE) are never limited; what is not said is counted."""
+
+    REPEAT_US = 1_000_000
+    RATE_PER_S = 5.0
+    BURST = 5.0
+
+    def __init__(self):
+        self._said: dict[str, int] = {}   # text -> when it was last said
+        self._tokens = self.BURST
+        self._at: int | None = None
+        self.suppressed = 0
+
+    def allow(self, text: str, now_us: int) -> bool:
+        if self._at is not None and now_us > self._at:
+            self._tokens = min(self.BURST, self._tokens + (now_us - self._at) * self.RATE_PER_S / 1e6)
+        self._at = now_us if self._at is None else max(self._at, now_us)
+        last = self._said.get(text)
+        if (last is not None and 0 <= now_us - last < self.REPEAT_US) or self._tokens < 1.0:
+            self.suppressed += 1
+            return False
+        self._tokens -= 1.0
+        if len(self._said) > 64:   # at most RATE_PER_S new entries a second: keep only the recent ones
+            self._said = {t: at for t, at in self._said.items() if 0 <= now_us - at < self.REPEAT_US}
+        self._said[text] = now_us
+        return True
+
+
+def command_name(command: int) -> str:
+    """NAME (number) of a MAV_CMD, without its MAV_CMD_ prefix, for a text; "command N" for a number
+    common.xml does not define."""
+    entry = mavlink.enums["MAV_CMD"].get(command)
+    if entry is None or entry.name.endswith("ENUM_END"):
+        return f"command {command}"
+    return f"{entry.name.removeprefix('MAV_CMD_')} ({command})"
+
+
 class GcsProtocol:
     """The GCS link's handlers over one core: message type -> handler, command id -> handler."""
 
@@ -57,6 +129,8 @@ class GcsProtocol:
         # core: the AutopilotCore this protocol answers for (not imported: core imports this module).
         self.core = core
         self.refused = 0   # commanding messages from a system id other than SYSID_MYGCS
+        self.refusal_texts = RefusalTexts()
+        self._rc_override_said = False
         self.handlers = {
             "PARAM_REQUEST_LIST": self.param_request_list,
             "PARAM_REQUEST_READ": self.param_request_read,
@@ -67,6 +141,7 @@ class GcsProtocol:
             "COMMAND_LONG": self.command,
             "COMMAND_INT": self.command,
             "SET_MODE": core.on_set_mode,
+            "RC_CHANNELS_OVERRIDE": self.rc_channels_override,
             "MANUAL_CONTROL": core.on_manual_control,
             "SET_POSITION_TARGET_LOCAL_NED": core.on_set_position_target_local_ned,
             "SET_POSITION_TARGET_GLOBAL_INT": core.on_set_position_target_global_int,
@@ -86,6 +161,14 @@ class GcsProtocol:
     def params(self):
         return self.core.params
 
+    def refusal(self, text: str) -> list:
+        """A WARNING STATUSTEXT saying why input was refused, unless RefusalTexts holds it back. Timed on
+        the wall clock the process gives the core (a GCS lives in wall time), else on the core's clock."""
+        now = self.core.wall_us if self.core.wall_us is not None else self.core.clock_us
+        if not self.refusal_texts.allow(text, now):
+            return []
+        return self.core.text(mavlink.MAV_SEVERITY_WARNING, text)
+
     def handle(self, msg) -> list:
         """One message from the GCS link; messages for another system or component are ignored."""
         if getattr(msg, "target_system", 0) not in (0, SYSTEM_ID) \
@@ -100,10 +183,10 @@ class GcsProtocol:
             if kind in ("COMMAND_LONG", "COMMAND_INT"):
                 return [(GCS, mavlink.MAVLink_command_ack_message(
                     msg.command, mavlink.MAV_RESULT_DENIED, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()))]
-            name = _param_name(msg.param_id) if kind == "PARAM_SET" else None
-            if name in self.params:   # answered as a refused value: unchanged, and why
-                return [(GCS, self._param_value(name))] + self.core.text(
-                    mavlink.MAV_SEVERITY_WARNING, f"{name}: system {msg.get_srcSystem()} is not SYSID_MYGCS")
+            name = self.params.canonical(_param_name(msg.param_id)) if kind == "PARAM_SET" else None
+            if name is not None:   # answered as a refused value: unchanged, and why
+                return [(GCS, self._param_value(name))] + self.refusal(
+                    f"{name}: system {msg.get_srcSystem()} is not SYSID_MYGCS")
             return []   # setpoints and sticks stream: no answer to each
         return handler(msg)
 
@@ -124,30 +207,33 @@ class GcsProtocol:
     def param_request_read(self, msg):
         if msg.param_index >= 0:
             if msg.param_index >= len(self.params):
-                return self.core.text(mavlink.MAV_SEVERITY_WARNING, f"no parameter index {msg.param_index}")
+                return self.refusal(f"no parameter index {msg.param_index}")
             return [(GCS, self._param_value(self.params.names[msg.param_index]))]
-        name = _param_name(msg.param_id)
-        if name not in self.params:
-            return self.core.text(mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}")
+        given = _param_name(msg.param_id)
+        name = self.params.canonical(given)
+        if name is None:
+            return self.refusal(f"unknown parameter {given}")
         return [(GCS, self._param_value(name))]
 
     def param_set(self, msg):
-        name = _param_name(msg.param_id)
-        if name not in self.params:
-            return self.core.text(mavlink.MAV_SEVERITY_WARNING, f"unknown parameter {name}")
+        """Names in any case (the answer has the table's); the value in either integer encoding."""
+        given = _param_name(msg.param_id)
+        name = self.params.canonical(given)
+        if name is None:
+            return self.refusal(f"unknown parameter {given}")
         try:
-            self.params.set(name, msg.param_value)
+            self.params.set(name, decode_param_set(msg.param_value, msg.param_type))
         except ValueError as exc:
-            return [(GCS, self._param_value(name))] + self.core.text(mavlink.MAV_SEVERITY_WARNING, str(exc))
+            return [(GCS, self._param_value(name))] + self.refusal(str(exc))
         return [(GCS, self._param_value(name))]
 
     def param_value(self, name: str):
         return self._param_value(name)
 
     def _param_value(self, name: str):
-        return mavlink.MAVLink_param_value_message(
-            name.encode(), self.params.get(name), mavlink.MAV_PARAM_TYPE_REAL32, len(self.params),
-            self.params.index(name))
+        value, param_type = encode_param(self.params.get(name), self.params.spec(name).integer)
+        return mavlink.MAVLink_param_value_message(name.encode(), value, param_type, len(self.params),
+                                                   self.params.index(name))
 
     # --- link services
     def ping(self, msg):
@@ -159,6 +245,14 @@ class GcsProtocol:
     def request_data_stream(self, msg):
         self.core.schedule.set_group(msg.req_stream_id, msg.req_message_rate, bool(msg.start_stop))
         return []
+
+    def rc_channels_override(self, msg):
+        """Not honoured: the pilot's sticks are MANUAL_CONTROL (ArduSub's own). Said once a run, as a
+        GCS that sends it sends it at its RC rate."""
+        if self._rc_override_said:
+            return []
+        self._rc_override_said = True
+        return self.core.text(mavlink.MAV_SEVERITY_WARNING, "RC_CHANNELS_OVERRIDE ignored: use MANUAL_CONTROL")
 
     def file_transfer_protocol(self, msg):
         """No file system: every open is FileNotFound and everything else UnknownCommand, at once, so
@@ -179,6 +273,7 @@ class GcsProtocol:
         out: list = []
         if handler is None:
             result = mavlink.MAV_RESULT_UNSUPPORTED
+            out = self.refusal(f"{command_name(msg.command)} unsupported")
         else:
             result, out = handler((msg.param1, msg.param2, msg.param3, msg.param4))
         ack = mavlink.MAVLink_command_ack_message(msg.command, result, 0, 0, msg.get_srcSystem(),
@@ -189,8 +284,10 @@ class GcsProtocol:
         name = STREAM_IDS.get(_message_id(p[0]))
         interval = p[1]
         # MESSAGE_INTERVAL reports it as int32 microseconds: longer ones (35 min) cannot be said back.
-        if name is None or not math.isfinite(interval) or not -1 <= interval <= 2**31 - 1:
-            return mavlink.MAV_RESULT_DENIED, []
+        if name is None:
+            return mavlink.MAV_RESULT_DENIED, self.refusal(f"no stream of message {p[0]:g}")
+        if not math.isfinite(interval) or not -1 <= interval <= 2**31 - 1:
+            return mavlink.MAV_RESULT_DENIED, self.refusal(f"message interval {interval:g} us refused")
         if interval == 0:
             self.core.schedule.set_default(name)
         else:
@@ -200,7 +297,7 @@ class GcsProtocol:
     def get_message_interval(self, p):
         name = STREAM_IDS.get(_message_id(p[0]))
         if name is None:
-            return mavlink.MAV_RESULT_DENIED, []
+            return mavlink.MAV_RESULT_DENIED, self.refusal(f"no stream of message {p[0]:g}")
         interval = self.core.schedule.intervals[name]
         return mavlink.MAV_RESULT_ACCEPTED, [(GCS, mavlink.MAVLink_message_interval_message(
             int(p[0]), -1 if interval is None else interval))]
@@ -210,7 +307,8 @@ class GcsProtocol:
         name = STREAM_IDS.get(msg_id) or ONE_SHOT_IDS.get(msg_id)
         messages = self.core.build(name) if name else []
         if not messages:
-            return mavlink.MAV_RESULT_DENIED, []
+            why = "nothing to report yet" if name else "not a message this vehicle sends"
+            return mavlink.MAV_RESULT_DENIED, self.refusal(f"message {p[0]:g} refused: {why}")
         return mavlink.MAV_RESULT_ACCEPTED, [(GCS, m) for m in messages]
 
     def capabilities(self, p):
@@ -219,7 +317,7 @@ class GcsProtocol:
     def home(self, p):
         home = self.core.build("HOME_POSITION")
         if not home:  # no frame yet: like ArduPilot without a position fix
-            return mavlink.MAV_RESULT_FAILED, []
+            return mavlink.MAV_RESULT_FAILED, self.refusal("no home position yet: no frame")
         return mavlink.MAV_RESULT_ACCEPTED, [(GCS, m) for m in home]
 
 

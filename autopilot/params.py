@@ -6,16 +6,31 @@ and states their sources), and the depth-hold loops (``autopilot.depth_hold``). 
 several controllers (the sliding surface S and nominal gains K) is one entry.
 
 Order is alphabetical and fixed for a run, so a PARAM_VALUE index means the same name throughout.
-Values are floats (MAVLink REAL32); enums and flags must hold integer values.
+Values are held as floats; the enums, flags and ids named in INTEGER_PARAMS hold integers and go on the
+wire as MAVLink INT32 (``autopilot.gcs`` encodes them). Names are matched without regard to case
+(MAVProxy's and ArduPilot's rule); the table's own spelling, upper case, is the canonical one.
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Callable, Iterable, Mapping
 
 from autopilot import controllers, depth_hold, failsafe, paper_laws
 
 NAME_MAX = 16  # MAVLink param_id is char[16]
+
+# The parameters whose values are integers by their meaning, the one place that says so: an enum, a flag
+# or an id has no value between two of its numbers. All INT32 on the wire: MAVSDK's get_param_int takes
+# INT8/16/32 alike and INT32 holds every range here. Every other parameter is a gain, a limit or a time: REAL32.
+INTEGER_PARAMS = (
+    "CTRL_TYPE",      # enum: the depth controller (CONTROLLER_NAMES)
+    "FIN_LIMIT",      # flag: fins clipped or paper mode
+    "FS_GCS_ENABLE",  # enum: ArduSub's GCS failsafe action
+    "PD_SWAP_G23",    # flag: PD's gain order (autopilot.paper_laws)
+    "REF_MODE",       # enum: depth reference model off / on / integral variants (autopilot.depth_hold)
+    "SYSID_MYGCS",    # id: a MAVLink system id
+)
 
 # CTRL_TYPE values. Order is part of the MAVLink interface (docs/mavlink.md): append only.
 CONTROLLER_NAMES = ("pd", "smc", "smc_sign", "twisting", "supertwisting",
@@ -33,16 +48,16 @@ class ParamSpec:
     integer: bool = False
 
 
-def ranged(name, default, lo, hi, description, source, integer=False) -> ParamSpec:
+def ranged(name, default, lo, hi, description, source) -> ParamSpec:
     """A parameter accepted on the closed interval [lo, hi]."""
     return ParamSpec(name, float(default), lambda v: lo <= v <= hi, f"in [{lo:g}, {hi:g}]",
-                     description, source, integer)
+                     description, source)
 
 
 OWN_PARAMS = (
     ranged("CTRL_TYPE", CONTROLLER_NAMES.index("smc"), 0, len(CONTROLLER_NAMES) - 1,
            "depth controller: " + ", ".join(f"{i} {n}" for i, n in enumerate(CONTROLLER_NAMES)),
-           "paper §III-V; default smc, the paper's reference design (§IV)", integer=True),
+           "paper §III-V; default smc, the paper's reference design (§IV)"),
     ranged("DEPTH_MAX", 20.0, 0.5, 200.0, "deepest depth setpoint accepted (m)",
            "choice: a safety envelope for a very-shallow-water AUV (Vaganay et al. 1998, paper ref. 12), "
            "10x the paper's 2 m scenario"),
@@ -52,14 +67,14 @@ OWN_PARAMS = (
     ranged("FIN_MAX_DEG", 20.0, 1.0, 60.0, "stern plane and rudder deflection limit (deg): controls = "
            "delta / FIN_MAX", "taipan2003 fins.max_deg (MSS remus100.m +-20 deg, an assumption)"),
     ranged("FIN_LIMIT", 1, 0, 1, "1: clip fin commands to +-FIN_MAX; 0: paper mode, unclipped (needs the "
-           "SITL's --paper)", "taipan compare runs every law both saturated and unsaturated (docs/controllers.md)", integer=True),
+           "SITL's --paper)", "taipan compare runs every law both saturated and unsaturated (docs/controllers.md)"),
     ranged("RPM_MAX", 1525.0, 1.0, 10000.0, "propeller speed at controls[2] = 1 (rpm)",
            "taipan2003 propeller.rpm_max (MSS remus100.m n_max)"),
     ranged("RPM_CRUISE", 1013.8912216159465, 1.0, 10000.0, "propeller speed giving SPD_CRUISE at trim (rpm), the "
            "speed hold's feed-forward", "taipan2003: TaipanModel.cruise_rpm"),
     ranged("SYSID_MYGCS", 255, 1, 255, "system id of the GCS that may command (arm, modes, setpoints, "
            "parameters, streams); other ids may only read", "ArduPilot's SYSID_MYGCS, default 255 (MAVProxy, "
-           "QGroundControl)", integer=True),
+           "QGroundControl)"),
     ranged("SPD_CRUISE", 1.0, 0.1, 3.0, "cruise speed held by the propeller (m/s)",
            "paper §II.B: u0 = 1 m/s"),
     # Failsafes (autopilot.failsafe, docs/mavlink.md "Failsafes"). The GCS pair has ArduSub's names, values
@@ -67,7 +82,7 @@ OWN_PARAMS = (
     ranged("FS_GCS_ENABLE", failsafe.GCS_SURFACE, 0, len(failsafe.GCS_ACTION_NAMES) - 1,
            "GCS heartbeat lost: " + ", ".join(f"{i} {n}" for i, n in enumerate(failsafe.GCS_ACTION_NAMES)),
            "ArduSub FS_GCS_ENABLE values; default surface, not ArduSub's disarm (a tethered ROV's choice): an "
-           "untethered AUV is found and heard again at the surface", integer=True),
+           "untethered AUV is found and heard again at the surface"),
     ranged("FS_GCS_TIMEOUT", 5.0, 0.5, 120.0, "GCS heartbeat lost after this long without one (s)",
            "ArduSub FS_GCS_TIMEOUT default 5 s; floor 0.5 s, for a GCS beating faster than 1 Hz (below 1 s a "
            "1 Hz GCS would time out between its own heartbeats)"),
@@ -131,7 +146,11 @@ def _depth_hold_specs() -> list[ParamSpec]:
 
 
 def default_specs() -> list[ParamSpec]:
-    return list(OWN_PARAMS) + _controller_specs() + _depth_hold_specs()
+    specs = list(OWN_PARAMS) + _controller_specs() + _depth_hold_specs()
+    unknown = set(INTEGER_PARAMS) - {s.name for s in specs}
+    if unknown:
+        raise ValueError(f"INTEGER_PARAMS names no parameter: {sorted(unknown)}")
+    return [dataclasses.replace(s, integer=s.name in INTEGER_PARAMS) for s in specs]
 
 
 class ParamTable:
@@ -153,11 +172,18 @@ class ParamTable:
         self.version = 0   # counts accepted changes: users re-read the table when it moves
         self.names = sorted(self._specs)
         self._index = {n: i for i, n in enumerate(self.names)}
+        self._by_upper = {n.upper(): n for n in self.names}
+        if len(self._by_upper) != len(self.names):
+            raise ValueError("parameter names differing only in case")
         self._validators = list(validators)
         self._values = {s.name: s.default for s in specs}
 
     def __contains__(self, name: str) -> bool:
         return name in self._specs
+
+    def canonical(self, name: str) -> str | None:
+        """The table's spelling of `name`, matched without regard to case; None if it is not one."""
+        return self._by_upper.get(name.upper())
 
     def __len__(self) -> int:
         return len(self.names)
@@ -183,10 +209,11 @@ class ParamTable:
 
     def set_many(self, changes: Mapping[str, float]) -> dict[str, float]:
         candidate = dict(self._values)
-        for name, value in changes.items():
-            spec = self._specs.get(name)
-            if spec is None:
-                raise ValueError(f"unknown parameter {name!r}")
+        for given, value in changes.items():
+            name = self.canonical(given)
+            if name is None:
+                raise ValueError(f"unknown parameter {given!r}")
+            spec = self._specs[name]
             v = paper_laws._as_float(name, value)   # the one check of a number for the autopilot
             if spec.integer and v != round(v):
                 raise ValueError(f"{name}: {v} must be an integer")
@@ -197,14 +224,15 @@ class ParamTable:
             validate(candidate)
         self._values = candidate
         self.version += 1
-        return {n: candidate[n] for n in changes}
+        return {n: candidate[self.canonical(n)] for n in changes}
 
     def describe(self) -> str:
         """The table as text (``taipan-autopilot --list-params``)."""
-        lines = [f"{'NAME':<16} {'DEFAULT':>10}  {'RANGE':<28} DESCRIPTION [SOURCE]"]
+        lines = [f"{'NAME':<16} {'TYPE':<6} {'DEFAULT':>10}  {'RANGE':<28} DESCRIPTION [SOURCE]"]
         for n in self.names:
             s = self._specs[n]
-            lines.append(f"{n:<16} {s.default:>10.6g}  {s.rule:<28} {s.description} [{s.source}]")
+            kind = "INT32" if s.integer else "REAL32"
+            lines.append(f"{n:<16} {kind:<6} {s.default:>10.6g}  {s.rule:<28} {s.description} [{s.source}]")
         return "\n".join(lines)
 
 

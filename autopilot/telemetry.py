@@ -35,7 +35,10 @@ STREAM_IDS = {getattr(mavlink, f"MAVLINK_MSG_ID_{n}"): n for n in STREAMS}
 ONE_SHOT_IDS = {mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION: "AUTOPILOT_VERSION",
                 mavlink.MAVLINK_MSG_ID_HOME_POSITION: "HOME_POSITION"}
 
+# PARAM_ENCODE_C_CAST: integer parameters C-cast into PARAM_VALUE's float (autopilot.gcs), as the
+# HEARTBEAT's MAV_AUTOPILOT_ARDUPILOTMEGA already tells MAVSDK and MAVProxy.
 CAPABILITIES = (mavlink.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+                | mavlink.MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST
                 | mavlink.MAV_PROTOCOL_CAPABILITY_COMMAND_INT
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_LOCAL_NED
                 | mavlink.MAV_PROTOCOL_CAPABILITY_SET_POSITION_TARGET_GLOBAL_INT)
@@ -98,7 +101,7 @@ def builders(core) -> dict[str, Callable[[], list]]:
     return {
         "HEARTBEAT": lambda: [heartbeat(core.armed, core.mode)],
         "SYS_STATUS": lambda: sys_status(core.sensor is not None, core.loop_load_permille, core.link_errors,
-                                         core.law_errors),
+                                         core.law_errors, core.armed or core.prearm_ok()),
         "ATTITUDE": lambda: attitude(core.clock_us, core.estimator.observation),
         "LOCAL_POSITION_NED": lambda: local_position_ned(core.clock_us, core.estimator.observation),
         "GLOBAL_POSITION_INT": lambda: global_position_int(core.clock_us, core.estimator.observation),
@@ -129,17 +132,27 @@ def base_mode(armed: bool) -> int:
 
 
 def heartbeat(armed: bool, custom_mode: int):
+    """ArduSub's identity: MAV_TYPE_SUBMARINE from MAV_AUTOPILOT_ARDUPILOTMEGA, so a ground station reads
+    custom_mode as ArduSub's modes and the parameters as ArduPilot's encoding (autopilot.gcs). MAVSDK
+    names the modes from its ArduCopter table, whose numbers ArduSub's share: STABILIZE is Stabilized,
+    ALT_HOLD Altctl, AUTO Mission, GUIDED Offboard, SURFACE (Copter's LAND, 9) Land; MANUAL (19) it
+    calls Unknown, as it does for ArduSub itself."""
     state = mavlink.MAV_STATE_ACTIVE if armed else mavlink.MAV_STATE_STANDBY
-    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_GENERIC,
+    return mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA,
                                              base_mode(armed), custom_mode, state, 3)
 
 
-def sys_status(have_sensors: bool, load_permille: int, link_errors: int, law_errors: int) -> list:
+def sys_status(have_sensors: bool, load_permille: int, link_errors: int, law_errors: int,
+               prearm_ok: bool = False) -> list:
+    """``prearm_ok``: the pre-arm check passes (or the vehicle is armed: MAVLink's rule for the bit),
+    which MAVSDK reports as ``health.is_armable``."""
     # No fence is present, so none is breached: the geofence health bit says so, as ArduPilot's
     # does (MAVProxy announces "fence breach" on a SYS_STATUS without it).
-    health = (SENSORS if have_sensors else 0) | mavlink.MAV_SYS_STATUS_GEOFENCE
+    present = SENSORS | mavlink.MAV_SYS_STATUS_PREARM_CHECK
+    health = ((SENSORS if have_sensors else 0) | mavlink.MAV_SYS_STATUS_GEOFENCE
+              | (mavlink.MAV_SYS_STATUS_PREARM_CHECK if prearm_ok else 0))
     return [mavlink.MAVLink_sys_status_message(
-        SENSORS, SENSORS, health, min(load_permille, 1000), 0xFFFF, -1, -1, 0, min(link_errors, 0xFFFF),
+        present, present, health, min(load_permille, 1000), 0xFFFF, -1, -1, 0, min(link_errors, 0xFFFF),
         min(law_errors, 0xFFFF), 0, 0, 0)]
 
 

@@ -392,7 +392,7 @@ def heartbeat(core):
 def test_heartbeat_is_a_submarine_with_ardusub_mode_numbers_and_armed_flag():
     core = AutopilotCore()
     hb = heartbeat(core)
-    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_GENERIC, 19)
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 19)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     core = armed_core()
@@ -408,6 +408,7 @@ def test_mode_changes_and_refusals():
     assert ack(command(core, 176, 1, 7), 176) == mavlink.MAV_RESULT_DENIED   # 7: not a mode we have
     assert ack(command(core, 176, 0, 2), 176) == mavlink.MAV_RESULT_DENIED   # no custom-mode flag
     assert ack(command(core, 176, math.nan, 2), 176) == mavlink.MAV_RESULT_DENIED
+    core.wall_us = 2_000_000   # past the refusal texts' repeat interval: the same reason is said again
     out = feed(core, GCS, gcs(mavlink.MAVLink_set_mode_message(1, 0, 2)))
     assert texts(out) and heartbeat(core).custom_mode == 4
     assert ack(command(core, 176, 1, 2, long=False), 176) == mavlink.MAV_RESULT_ACCEPTED  # COMMAND_INT

@@ -83,6 +83,7 @@ def gcs_baselines():
         "FILE_TRANSFER_PROTOCOL": mavlink.MAVLink_file_transfer_protocol_message(0, 1, 1, [0, 0, 0, 4] + [0] * 247),
         "SET_MODE": mavlink.MAVLink_set_mode_message(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 0),
         "MANUAL_CONTROL": mavlink.MAVLink_manual_control_message(1, 100, 0, 400, -100, 0),
+        "RC_CHANNELS_OVERRIDE": mavlink.MAVLink_rc_channels_override_message(1, 1, *[1500] * 8, *[0] * 10),
         "SET_POSITION_TARGET_LOCAL_NED": mavlink.MAVLink_set_position_target_local_ned_message(
             0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0FF8 & ~1024, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0.5, 0),
         "SET_POSITION_TARGET_GLOBAL_INT": mavlink.MAVLink_set_position_target_global_int_message(
