@@ -17,6 +17,7 @@ import threading
 import time
 
 import pytest
+from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.params import make_param_table
 from loopback import wait_until
@@ -108,6 +109,8 @@ def test_mavproxy_lists_and_sets_parameters_arms_switches_to_alt_hold_and_sees_t
         console.type("param set SMC_ETA 1.5")
         # `param show` reads MAVProxy's copy, updated when the vehicle's PARAM_VALUE answer arrives.
         assert console.poll("param show SMC_ETA", r"SMC_ETA\s+(\S+)", lambda v: float(v) == 1.5)
+        console.type("param set ctrl_type 2")   # an INT32 parameter, named in lower case as users type it
+        assert console.poll("param show CTRL_TYPE", r"CTRL_TYPE\s+(\S+)", lambda v: float(v) == 2)
         console.type("mode ALT_HOLD")
         console.expect(r"DO_SET_MODE: ACCEPTED")
         console.expect(r"Mode ALT_HOLD")
@@ -125,6 +128,9 @@ def test_mavproxy_lists_and_sets_parameters_arms_switches_to_alt_hold_and_sees_t
     log = re.search(r"log autopilot: (\S+)", out)[1]
     answers = eta_answers(log)
     assert 1.5 in answers
+    ctrl = [(r.data["param_type"], r.data["param_value"]) for r in iter_records(log, ["/gcs/out/PARAM_VALUE"])
+            if r.data["param_id"] == "CTRL_TYPE"]
+    assert (mavlink.MAV_PARAM_TYPE_INT32, 2.0) in ctrl and all(t == mavlink.MAV_PARAM_TYPE_INT32 for t, _ in ctrl)
 
 
 def _mavsdk():
@@ -134,17 +140,18 @@ def _mavsdk():
         from mavsdk.plugins.action import Action
         from mavsdk.plugins.mavlink_direct import MavlinkDirect, MavlinkMessage
         from mavsdk.plugins.param import Param
-        from mavsdk.plugins.telemetry import Telemetry
+        from mavsdk.plugins.telemetry import FlightMode, Telemetry
     except ImportError:
         return None
-    return ComponentType, Configuration, Mavsdk, Action, MavlinkDirect, MavlinkMessage, Param, Telemetry
+    return ComponentType, Configuration, Mavsdk, Action, MavlinkDirect, MavlinkMessage, Param, Telemetry, FlightMode
 
 
 @pytest.mark.skipif(_mavsdk() is None, reason="MAVSDK 4 is not installed (pip install mavsdk)")
-def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(tmp_path):
+def test_mavsdk_sets_typed_parameters_sees_armable_and_the_mode_arms_and_sends_a_depth_setpoint(tmp_path):
     import json
 
-    ComponentType, Configuration, Mavsdk, Action, MavlinkDirect, MavlinkMessage, Param, Telemetry = _mavsdk()
+    (ComponentType, Configuration, Mavsdk, Action, MavlinkDirect, MavlinkMessage, Param, Telemetry,
+     FlightMode) = _mavsdk()
     port = free_udp_port()
     # The ideal world: at rest at the surface the vehicle stays at 0 m until the dive it is sent on (in
     # the realistic one it settles into the water at once, before MAVSDK has armed it). MAVSDK's position
@@ -162,6 +169,11 @@ def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(t
         param = Param(vehicle)
         param.set_param_float("SMC_ETA", 2.0)
         assert param.get_param_float("SMC_ETA") == 2.0
+        param.set_param_int("CTRL_TYPE", 3)          # raises ParamError unless PARAM_VALUE says INT32
+        assert param.get_param_int("CTRL_TYPE") == 3
+        telemetry = Telemetry(vehicle)
+        # SYS_STATUS's pre-arm bit, once frames flow (real time: at once), is MAVSDK's is_armable.
+        assert wait_until(lambda: telemetry.health().is_armable, 10.0, every_s=0.2)
         # MAVSDK's flight modes are PX4's; ArduSub's ALT_HOLD and the depth go as raw MAVLink.
         direct = MavlinkDirect(vehicle)
         send = lambda name, **fields: direct.send_message(MavlinkMessage(
@@ -171,8 +183,9 @@ def test_mavsdk_sets_a_parameter_switches_mode_arms_and_sends_a_depth_setpoint(t
              param6=0, param7=0)
         send("SET_POSITION_TARGET_LOCAL_NED", time_boot_ms=0, coordinate_frame=1, type_mask=3579, x=0, y=0,
              z=1.0, vx=0, vy=0, vz=0, afx=0, afy=0, afz=0, yaw=0, yaw_rate=0)
+        # ArduSub's ALT_HOLD (2) is ArduCopter's number too: MAVSDK's ArduPilot table names it Altctl.
+        assert wait_until(lambda: telemetry.flight_mode() == FlightMode.ALTCTL, 10.0, every_s=0.2)
         Action(vehicle).arm()
-        telemetry = Telemetry(vehicle)
         # Relative altitude = -depth (NaN until MAVSDK has a position, and NaN <= x is False).
         assert wait_until(lambda: telemetry.position().relative_altitude_m <= -0.05, 30.0, every_s=0.2)
         assert telemetry.armed()
