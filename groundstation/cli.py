@@ -24,6 +24,7 @@ import math
 import os
 import sys
 
+from taipan_link.cli_args import OneLineParser, finite_number, number_in, positive_seconds, signing_key_file
 from taipan_link.udp import SIGNING_KEY_LEN, load_signing_key
 from groundstation.client import (
     ARDUSUB_MODES, BadInput, CommandDenied, GcsError, GroundStation, LinkTimeout, MAX_DEPTH_M, Telemetry,
@@ -42,14 +43,15 @@ WATCH_RATES_HZ = {"ATTITUDE": 10, "LOCAL_POSITION_NED": 10, "SERVO_OUTPUT_RAW": 
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="taipan-gcs", description="Command-line MAVLink ground station "
+    # Every usage error one line naming the flag, exit 2 (EXIT_BAD_INPUT), before any socket opens.
+    parser = OneLineParser(prog="taipan-gcs", description="Command-line MAVLink ground station "
                                      "for the TAIPAN autopilot (or any ArduSub-like vehicle).")
     parser.add_argument("--connect", default="udp:127.0.0.1:14550", metavar="URL",
                         help="udp:HOST:PORT listens where the vehicle sends telemetry (default "
                         "udp:127.0.0.1:14550); udpout:HOST:PORT sends to a vehicle listening there")
-    parser.add_argument("--timeout", type=float, default=5.0, metavar="S",
+    parser.add_argument("--timeout", type=positive_seconds, default=5.0, metavar="S",
                         help="seconds to wait for the vehicle's first heartbeat (default 5)")
-    parser.add_argument("--key", metavar="FILE", default=None,
+    parser.add_argument("--key", type=signing_key_file, metavar="FILE", default=None,
                         help="MAVLink 2 signing key file (taipan-gcs keygen): sign every frame with it")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
@@ -61,7 +63,7 @@ def build_parser() -> argparse.ArgumentParser:
                         "drawing it at random")
 
     depth = commands.add_parser("depth", help="send a depth setpoint (m, positive down)")
-    depth.add_argument("depth_m", type=float)
+    depth.add_argument("depth_m", type=number_in(0.0, MAX_DEPTH_M, "m"))
     depth.add_argument("--frame", choices=("local", "global"), default="local",
                        help="SET_POSITION_TARGET_LOCAL_NED (z = depth) or _GLOBAL_INT (alt = -depth)")
 
@@ -70,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     actions.add_parser("get", help="read one parameter").add_argument("name")
     setter = actions.add_parser("set", help="write one parameter")
     setter.add_argument("name")
-    setter.add_argument("value", type=float)
+    setter.add_argument("value", type=finite_number)
     actions.add_parser("list", help="every parameter")
 
     for name in ("arm", "disarm"):
@@ -78,11 +80,11 @@ def build_parser() -> argparse.ArgumentParser:
         cmd.add_argument("--force", action="store_true", help="override the vehicle's checks")
 
     mode = commands.add_parser("mode", help=f"set the flight mode ({', '.join(ARDUSUB_MODES)})")
-    mode.add_argument("name")
+    mode.add_argument("name", type=str.upper, choices=ARDUSUB_MODES)
 
     watch = commands.add_parser("watch", help="live view of depth, pitch, fins, mode and link health")
-    watch.add_argument("--duration", type=float, default=None, metavar="S", help="stop after S seconds")
-    watch.add_argument("--period", type=float, default=0.2, metavar="S", help="refresh period (0.2 s)")
+    watch.add_argument("--duration", type=positive_seconds, default=None, metavar="S", help="stop after S seconds")
+    watch.add_argument("--period", type=positive_seconds, default=0.2, metavar="S", help="refresh period (0.2 s)")
 
     profile = commands.add_parser("profile", help="follow a depth profile from a CSV of (time s, depth m)")
     profile.add_argument("file")
@@ -201,8 +203,8 @@ def keygen(path: str, force: bool, passphrase: str | None = None) -> None:
         fd = os.open(path, flags, 0o600)
     except FileExistsError:
         raise BadInput(f"{path} exists: not overwritten (--force to replace the key)") from None
-    except OSError as exc:
-        raise GcsError(f"cannot write {path}: {exc.strerror}") from None
+    except OSError as exc:   # a path the user gave that cannot hold the key: bad input, exit 2
+        raise BadInput(f"cannot write {path}: {exc.strerror}") from None
     with os.fdopen(fd, "wb") as f:
         os.fchmod(f.fileno(), 0o600)   # an existing file replaced with --force keeps no wider mode
         f.write(key)
@@ -233,7 +235,10 @@ def execute(args, gcs: GroundStation) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except SystemExit as exc:   # a usage error (its one line is out) or --help: the code, as a return
+        return exc.code
     try:
         if args.command == "keygen":
             keygen(args.file, args.force, args.passphrase)

@@ -443,10 +443,10 @@ class GroundStation:
         A vehicle answers an unknown name with silence (MAVLink's parameter protocol), ours also with a
         STATUSTEXT naming it: either way, silence on a live link means `UnknownParameter`.
         """
-        def answer(msg) -> bool:
-            if msg.get_type() == "STATUSTEXT" and name in msg.text and "unknown" in msg.text.lower():
+        def answer(msg) -> bool:   # names match in any case, as the vehicle matches them (MAVProxy's rule)
+            if msg.get_type() == "STATUSTEXT" and name.upper() in msg.text.upper() and "unknown" in msg.text.lower():
                 raise UnknownParameter(f"vehicle has no parameter {name!r}: {msg.text}")
-            return msg.get_type() == "PARAM_VALUE" and msg.param_id == name
+            return msg.get_type() == "PARAM_VALUE" and msg.param_id.upper() == name.upper()
 
         for _ in range(retries + 1):
             self.link.send(request)

@@ -11,6 +11,8 @@ import importlib
 import os
 import sys
 
+from taipan_link.cli_args import OneLineParser
+
 # Subcommand name -> the module that registers it (a module may register several).
 SUBCOMMANDS = {
     "design": "taipan.design_cmd",
@@ -26,7 +28,7 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
     """The parser; given the arguments, only the chosen subcommand's module is imported, so `taipan run`
     does not pay for scipy.signal or matplotlib (seconds on a loaded machine). Without a known
     subcommand (help, a typo) every module registers, so help lists them all."""
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(   # every usage error one line naming the flag, exit 2 (taipan_link.cli_args)
         prog="taipan",
         description="TAIPAN SITL: simulate LIRMM's TAIPAN AUV and compare PD, SMC, Twisting and "
         "Super-Twisting depth controllers.",
@@ -41,7 +43,10 @@ def build_parser(argv: list[str] | None = None) -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     argv = sys.argv[1:] if argv is None else list(argv)
-    args = build_parser(argv).parse_args(argv)
+    try:
+        args = build_parser(argv).parse_args(argv)
+    except SystemExit as exc:   # a usage error (its one line is out) or --help: the code, as a return
+        return exc.code
     try:
         code = int(args.func(args) or 0)
         sys.stdout.flush()   # here, inside the try: a reader that left shows now, not at exit

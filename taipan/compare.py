@@ -21,6 +21,7 @@ from taipan.inprocess import DEFAULT_RATE_HZ, make_plant, run_in_process, run_on
 from taipan.metrics import FOUR, TIE_MARGIN, cell, metrics_table, paper_claims, step_metrics
 from taipan.scenarios import PAPER_CONTROLLERS, SCENARIOS, get_scenario
 from taipan.trajectory import Trajectory
+from taipan_link.cli_args import RATE_RANGE_HZ, int_in, number_in, rate_hz, writable_dir
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
 
 MODE_TEXT = {"saturated": "the vehicle's fin limits", "paper": "paper mode, fins unsaturated and ideal"}
@@ -232,44 +233,25 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("compare", help="reproduce the paper's controller comparison (in process)",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("--vehicle", default=DEFAULT_VEHICLE, help="vehicle name or TOML path (default %(default)s)")
-    p.add_argument("--out", type=Path, default=DEFAULT_OUT, help="output folder (default %(default)s)")
+    p.add_argument("--out", type=lambda text: Path(writable_dir(text)), default=DEFAULT_OUT,
+                   help="output folder (default %(default)s)")
     p.add_argument("--json", action="store_true", help="print the JSON report on stdout")
     p.add_argument("--scenario", default="paper", choices=[*SCENARIOS, "all"],
                    help="scenario to run, or all (default %(default)s)")
     p.add_argument("--no-figures", action="store_true", help="tables only")
     p.add_argument("--no-delay-sweep", action="store_true",
                    help="skip the delay sweep (the paper's step at 0, 20, 60 ms sensor-to-fin delay)")
-    p.add_argument("--duration", type=_duration, default=None,
+    # 11 s at least: the metrics need more than their 10 s tail.
+    p.add_argument("--duration", type=number_in(11.0, 3600.0, "s"), default=None,
                    help="simulated seconds per run (default: the scenario's, 60 s as in the paper)")
     p.add_argument("--via-sitl", action="store_true",
                    help="run every case through the real taipan-sitl and taipan-autopilot processes "
                    "(lockstep, MAVLink over UDP) instead of in process; same table and figures")
-    p.add_argument("--rate", type=_rate, default=DEFAULT_RATE_HZ,
-                   help="control rate in Hz (default %(default)g; 10 to 500)")
-    p.add_argument("--jobs", type=_jobs, default=1,
+    p.add_argument("--rate", type=rate_hz, default=DEFAULT_RATE_HZ,
+                   help=f"control rate in Hz (default %(default)g; {RATE_RANGE_HZ[0]:g} to {RATE_RANGE_HZ[1]:g})")
+    p.add_argument("--jobs", type=int_in(1, 1024), default=1,
                    help="worker processes for the runs (default 1; results do not depend on it)")
     p.set_defaults(func=main)
-
-
-def _duration(text: str) -> float:
-    value = float(text)
-    if not 11.0 <= value <= 3600.0:  # the metrics need more than their 10 s tail
-        raise argparse.ArgumentTypeError(f"duration must be within [11, 3600] s, got {text}")
-    return value
-
-
-def _rate(text: str) -> float:
-    value = float(text)
-    if not 10.0 <= value <= 500.0:
-        raise argparse.ArgumentTypeError(f"rate must be within [10, 500] Hz, got {text}")
-    return value
-
-
-def _jobs(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"jobs must be >= 1, got {text}")
-    return value
 
 
 def main(args: argparse.Namespace) -> int:

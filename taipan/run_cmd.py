@@ -6,20 +6,21 @@
 from __future__ import annotations
 
 import json
-import math
 import signal
 import sys
 import time
 
-from autopilot.params import CONTROLLER_NAMES
+from autopilot.params import CONTROLLER_NAMES, make_param_table
 from taipan.metrics import metrics_table, step_metrics
 from taipan.param_args import parse_params
 from taipan.processes import LaunchError
 from taipan.progress import Progress
 from taipan.run_logs import estimation_table
 from taipan.runs import LogDirError, RecordingFailed, RunConfig, run_sitl, start_processes
-from taipan_sitl.vehicle import DEFAULT_VEHICLE
-from taipan_sitl.world import DEFAULT_WORLD
+from taipan_link.cli_args import (RATE_RANGE_HZ, depth_m, int_in, number_in, positive_seconds, rate_hz,
+                                  signing_key_file, udp_port, writable_dir)
+from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
+from taipan_sitl.world import DEFAULT_WORLD, MAX_DELAY_MS, WorldError, load_world
 
 
 def _config_from_args(args) -> RunConfig:
@@ -34,16 +35,37 @@ def _config_from_args(args) -> RunConfig:
                      world=args.world, seed=args.seed, delay_ms=args.delay_ms)
 
 
+def check_setup(args, params: dict[str, float]) -> None:
+    """What the parser cannot judge one flag at a time (each flag's own range it checked: taipan_link.cli_args),
+    before any process starts: ValueError naming the user's flag. The parameters as the autopilot's table
+    takes them, the depth against their DEPTH_MAX, the vehicle and world files as the SITL loads them."""
+    table = make_param_table()
+    try:
+        table.set_many(params)
+    except ValueError as exc:
+        raise ValueError(f"--param: {exc}") from None
+    if args.depth > table.get("DEPTH_MAX"):
+        raise ValueError(f"--depth {args.depth:g}: deeper than DEPTH_MAX {table.get('DEPTH_MAX'):g} m"
+                         + (" (--param DEPTH_MAX=M)" if "param" in args else ""))
+    try:
+        load_vehicle(args.vehicle or DEFAULT_VEHICLE)
+    except VehicleError as exc:
+        raise ValueError(f"--vehicle: {exc}") from None
+    try:
+        load_world(args.world)
+    except WorldError as exc:
+        raise ValueError(f"--world: {exc}") from None
+
+
 def run_command(args) -> int:
     try:
+        params = parse_params(args.param)
+        check_setup(args, params)
+    except ValueError as exc:
+        print(f"taipan run: {exc}", file=sys.stderr)
+        return 2
+    try:
         cfg = _config_from_args(args)
-        # Refused before any process starts; ranges the processes own (rate, vehicle) they check.
-        for name, value, ok in (("--duration", cfg.duration_s, cfg.duration_s > 0),
-                                ("--depth", cfg.depth_m, cfg.depth_m >= 0),
-                                ("--timeout", cfg.timeout_s, cfg.timeout_s is None or cfg.timeout_s > 0)):
-            if value is not None and not (math.isfinite(value) and ok):
-                raise LaunchError(f"{name} {value}: must be a finite number"
-                                  + (" >= 0" if name == "--depth" else " > 0"))
         with Progress(cfg.duration_s, enabled=None if not args.json else False) as progress:
             cfg.echo_stderr = progress.note  # the children's messages go above the progress line
             result = run_sitl(cfg, progress)
@@ -96,6 +118,11 @@ def _raise_terminate(signum, frame):
 
 def up_command(args) -> int:
     """Keep both processes running for an interactive ground station until interrupted."""
+    try:
+        check_setup(args, {})
+    except ValueError as exc:
+        print(f"taipan up: {exc}", file=sys.stderr)
+        return 2
     cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
                     world=args.world, seed=args.seed, delay_ms=args.delay_ms, estimator=args.estimator,
                     signing_key=args.signing_key)
@@ -139,13 +166,13 @@ def register(subparsers) -> None:
                                 "simulated seconds, and print the metrics of `taipan compare`.")
     run.add_argument("--controller", choices=CONTROLLER_NAMES, default="smc",
                      help="depth controller, the autopilot's CTRL_TYPE (default smc)")
-    run.add_argument("--depth", type=float, default=2.0, help="depth setpoint, m (default 2)")
-    run.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
+    run.add_argument("--depth", type=depth_m, default=2.0, help="depth setpoint, m (default 2)")
+    run.add_argument("--duration", type=positive_seconds, default=60.0, help="simulated seconds (default 60)")
     _common_options(run)
     run.add_argument("--paper", action="store_true", help="paper mode: ideal, unbounded fins")
     run.add_argument("--param", action="append", metavar="NAME=VALUE",
                      help="set an autopilot parameter over MAVLink before the start (repeatable)")
-    run.add_argument("--timeout", type=float, default=None, metavar="S",
+    run.add_argument("--timeout", type=positive_seconds, default=None, metavar="S",
                      help="wall-clock limit for the whole run (default: 30 s + 2 x duration)")
     run.add_argument("--json", action="store_true", help="print a JSON report instead of the table")
     run.set_defaults(func=run_command)
@@ -154,11 +181,11 @@ def register(subparsers) -> None:
                                description="Start both processes and keep them running until interrupted; "
                                "the autopilot sends telemetry to UDP --gcs-port, where MAVProxy "
                                "(--master=udp:127.0.0.1:14550) and QGroundControl listen.")
-    up.add_argument("--gcs-port", type=int, default=14550, help="UDP port of the ground station (14550)")
-    up.add_argument("--depth", type=float, default=0.0,
+    up.add_argument("--gcs-port", type=udp_port, default=14550, help="UDP port of the ground station (14550)")
+    up.add_argument("--depth", type=depth_m, default=0.0,
                     help="initial depth setpoint, m (default 0): MAVProxy and QGroundControl have no "
                     "absolute-depth command, so ALT_HOLD holds this until a setpoint message arrives")
-    up.add_argument("--signing-key", metavar="FILE", default=None,
+    up.add_argument("--signing-key", type=signing_key_file, metavar="FILE", default=None,
                     help="MAVLink 2 signing on the GCS link with this key file (taipan-gcs keygen FILE): "
                     "only signed frames may command the vehicle")
     _common_options(up)
@@ -170,13 +197,14 @@ def _common_options(parser) -> None:
     parser.add_argument("--estimator", choices=("sensors", "truth"), default="sensors",
                         help="the autopilot's --estimator (default sensors; truth = the paper's observation, "
                         "and the only one with a geodetic position for a GCS map)")
-    parser.add_argument("--rate", type=float, default=50.0, help="control rate, Hz (default 50)")
+    parser.add_argument("--rate", type=rate_hz, default=50.0,
+                        help=f"control rate, Hz (default 50; {RATE_RANGE_HZ[0]:g} to {RATE_RANGE_HZ[1]:g})")
     parser.add_argument("--vehicle", default=None,
                         help=f"vehicle file name or path (default: {DEFAULT_VEHICLE}, the paper-calibrated one)")
-    parser.add_argument("--log-dir", default="logs", help="where the MCAP logs go (default logs/)")
+    parser.add_argument("--log-dir", type=writable_dir, default="logs", help="where the MCAP logs go (default logs/)")
     parser.add_argument("--world", default=DEFAULT_WORLD,
                         help="the simulator's world: ideal (the paper's), realistic or a .toml path "
                         "(default %(default)s; docs/mavlink.md \"Worlds\")")
-    parser.add_argument("--seed", type=int, default=0, help="the simulator's random seed (default 0)")
-    parser.add_argument("--delay-ms", type=float, default=None, metavar="MS",
+    parser.add_argument("--seed", type=int_in(0, 2**63 - 1), default=0, help="the simulator's random seed (default 0)")
+    parser.add_argument("--delay-ms", type=number_in(0.0, MAX_DELAY_MS, "ms"), default=None, metavar="MS",
                         help="sensor-to-actuator delay, whole frames (default: the world's)")

@@ -207,9 +207,10 @@ def test_a_dead_autopilot_fails_the_run_and_leaves_no_process(tmp_path):
     assert seen and not alive(seen["sitl"]) and not alive(seen["autopilot"])
 
 
-@pytest.mark.process
-def test_a_refused_configuration_fails_the_run(tmp_path, capsys):
-    """The `taipan` command's own code, in this process (its processes are real): exit 1 and the reason."""
+def test_a_refused_configuration_is_a_usage_error_before_any_process(tmp_path, capsys):
+    """The `taipan` command's own code, in this process: a parameter or vehicle the run would refuse is
+    exit 2 and one line naming it, before any process starts (unmarked: a process would fail the test;
+    every flag's own range: tests/test_cli_errors.py)."""
     from taipan.cli import main
 
     def run(*args):
@@ -217,14 +218,12 @@ def test_a_refused_configuration_fails_the_run(tmp_path, capsys):
         return code, capsys.readouterr()
 
     code, out = run("--duration", "5", "--param", "NO_SUCH_PARAM=1")
-    assert code == 1 and "configuring the autopilot" in out.err and "NO_SUCH_PARAM" in out.err
+    assert code == 2 and "--param" in out.err and "NO_SUCH_PARAM" in out.err
     code, out = run("--duration", "5", "--param", "SMC_ETA=abc")
-    assert code == 1 and "NAME=NUMBER" in out.err
-    for bad in (["--duration", "0"], ["--depth", "-1"], ["--depth", "nan"], ["--timeout", "0"]):
-        code, out = run(*bad)
-        assert code == 1 and bad[0] in out.err and out.out == ""
+    assert code == 2 and "NAME=NUMBER" in out.err
     code, out = run("--duration", "5", "--vehicle", "no-such-vehicle")
-    assert code == 1 and "no-such-vehicle" in out.err
+    assert code == 2 and "--vehicle" in out.err and "no-such-vehicle" in out.err and out.out == ""
+    assert not list(tmp_path.iterdir())
 
 
 @pytest.mark.process
