@@ -181,13 +181,14 @@ def stats(process: AutopilotProcess) -> dict:
 
 
 def gcs_stats(process: AutopilotProcess) -> dict:
-    """What the GCS link refused: signing (unsigned, bad signature, replayed), a foreign system id, and
-    PARAM_REQUEST_LISTs dropped by the pacing."""
+    """What the GCS link refused: signing (unsigned, bad signature, replayed), a foreign system id,
+    PARAM_REQUEST_LISTs dropped by the pacing, and refusal texts held back by their rate limit."""
     link = process.links["gcs"].stats
     return {"signing": process.links["gcs"].signing, "unsigned": link.rx_unsigned,
             "bad_signature": link.rx_bad_signature, "replayed": link.rx_replayed,
             "foreign_sysid": process.core.gcs.refused, "param_lists_dropped": process.param_lists_dropped,
-            "datagrams": link.rx_datagrams, "budget_exhausted_ticks": process.gcs_budget_exhausted}
+            "datagrams": link.rx_datagrams, "budget_exhausted_ticks": process.gcs_budget_exhausted,
+            "refusal_texts_suppressed": process.core.gcs.refusal_texts.suppressed}
 
 
 def set_realtime_priority(priority: int) -> None:

@@ -214,3 +214,33 @@ def test_the_limiter_refills_at_its_rate():
     # Over 10 s of a steady flood of distinct texts: BURST + 10 x RATE_PER_S said, within one.
     said = sum(limiter.allow(f"x{k}", one_token_us + k * 10_000) for k in range(1000))
     assert abs(said - 10 * RefusalTexts.RATE_PER_S) <= 1
+
+
+@pytest.mark.process
+def test_a_real_autopilot_acks_a_flood_of_unsupported_commands_and_says_few(tmp_path):
+    """Over UDP, on the process's wall clock: every command acked, the texts bounded, the rest counted."""
+    import time
+
+    from test_gcs_security import Client, start_autopilot, stop_and_stats
+
+    ap, port = start_autopilot(tmp_path)
+    owner = Client(port)
+    try:
+        started = time.monotonic()
+        for k in range(300):   # in bursts of 25 the sockets' buffers hold (a kernel drop is not the test)
+            owner.link.send(mavlink.MAVLink_command_long_message(1, 1, 30000 + k, 0, 0, 0, 0, 0, 0, 0, 0))
+            if k % 25 == 24:
+                owner.collect(0.002)
+        deadline = time.monotonic() + 10.0
+        while sum(m.get_type() == "COMMAND_ACK" for m in owner.pending) < 300 and time.monotonic() < deadline:
+            owner.collect(0.05)
+        received = owner.collect(0.2)
+        elapsed = time.monotonic() - started
+    finally:
+        owner.close()
+    acks = [m for m in received if m.get_type() == "COMMAND_ACK"]
+    said = [m.text for m in received if m.get_type() == "STATUSTEXT"]
+    assert len(acks) == 300 and all(m.result == mavlink.MAV_RESULT_UNSUPPORTED for m in acks)
+    assert said and all(t.endswith("unsupported") for t in said)
+    assert len(said) <= RefusalTexts.BURST + RefusalTexts.RATE_PER_S * elapsed + 1
+    assert stop_and_stats(ap)["gcs"]["refusal_texts_suppressed"] == 300 - len(said)
