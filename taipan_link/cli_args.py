@@ -17,9 +17,9 @@ from pathlib import Path
 from taipan_link.udp import load_signing_key
 
 EXIT_USAGE = 2
-# The supported control and frame rates: the range the processes are tested over (docs/mavlink.md; the
-# processes themselves accept 1..1000 Hz). 10 Hz is the slowest rate at which the paper's laws settle
-# without a limit cycle of their own; 500 Hz is the fastest at which lockstep keeps its frame order.
+# The supported control and frame rates: the range docs/mavlink.md documents and the processes are tested
+# at both ends of (tests/test_autopilot_process.py runs 10 and 500 Hz); the processes themselves accept
+# 1..1000 Hz, untested beyond this range.
 RATE_RANGE_HZ = (10.0, 500.0)
 
 
