@@ -29,9 +29,9 @@ FTP_OPEN_OPCODES = (3, 4, 6, 11)  # ListDirectory, OpenFileRO, CreateFile, OpenF
 # integer parameter goes out as MAV_PARAM_TYPE_INT32 with its value C-cast into the float param_value
 # (3 -> 3.0): ArduPilot's encoding, which the HEARTBEAT's MAV_AUTOPILOT_ARDUPILOTMEGA makes MAVSDK (its
 # parameter client, mavlink_parameter_client.cpp, reads Cast for ArduPilot, Bitwise otherwise) and MAVProxy
-# (bytewise only from a PX4) expect, and which AUTOPILOT_VERSION says (MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_C_CAST). A PARAM_SET of an integer
-# type is taken in either encoding: a finite whole number is a C-cast; anything else (a denormal, NaN)
-# is the integer's bytes in the float's low bytes, PX4's bytewise encoding. Every integer in the ranges
+# (bytewise only from a PX4) expect, and which AUTOPILOT_VERSION says (PARAM_ENCODE_C_CAST). A PARAM_SET
+# of an integer type is taken in either encoding: a finite whole number is a C-cast; anything else (a
+# denormal, NaN) is the integer's bytes in the float's low bytes, PX4's bytewise encoding. Every integer in the ranges
 # of the table is a denormal bytewise, so the two never meet there; the first integer whose bytes read as
 # a whole float is 0x3F800000 (1.0), far beyond every integer parameter's range.
 INT_PARAM_FORMATS = {mavlink.MAV_PARAM_TYPE_UINT8: "<B", mavlink.MAV_PARAM_TYPE_INT8: "<b",

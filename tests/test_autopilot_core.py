@@ -392,7 +392,8 @@ def heartbeat(core):
 def test_heartbeat_is_a_submarine_with_ardusub_mode_numbers_and_armed_flag():
     core = AutopilotCore()
     hb = heartbeat(core)
-    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 19)
+    assert (hb.type, hb.autopilot, hb.custom_mode) == (mavlink.MAV_TYPE_SUBMARINE,
+                                                       mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 19)
     assert hb.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
     assert not hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     core = armed_core()
