@@ -9,6 +9,7 @@ it accepts, so the line says how to put it right.
 from __future__ import annotations
 
 import argparse
+import errno
 import math
 import os
 import tempfile
@@ -120,9 +121,9 @@ def writable_dir(text: str) -> str:
         if probe.is_symlink():   # a dangling link: the folder could not be made
             raise argparse.ArgumentTypeError(f"{text}: {probe} is a broken symbolic link")
         probe = probe.parent
-    if not probe.is_dir():
-        raise argparse.ArgumentTypeError(f"{text} is a file, not a folder" if probe == path
-                                         else f"{text}: {probe} is not a folder")
+    if not probe.is_dir():   # the OS's words for it, as the processes say it (ENOTDIR)
+        raise argparse.ArgumentTypeError(f"{text} is a file: {os.strerror(errno.ENOTDIR)}" if probe == path
+                                         else f"{text}: {probe} is a file: {os.strerror(errno.ENOTDIR)}")
     try:
         os.rmdir(tempfile.mkdtemp(prefix=".taipan-write-check-", dir=probe))
     except OSError as exc:

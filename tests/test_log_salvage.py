@@ -167,7 +167,7 @@ def test_recover_keeps_every_other_chunk_and_only_genuine_messages_when_400_byte
         recovered = [r.data["_raw"] for r in iter_records(out)]
         assert all(raw in original for raw in recovered)
         info = summarize(damaged)
-        assert not info.ok and info.message_count == len(recovered) and "1 of 5 chunks damaged" in info.lost
+        assert not info.ok and info.message_count == len(recovered) and f"1 of {len(summary.chunk_indexes)} chunks damaged" in info.lost
         lost = int(info.lost.split(", ")[1].split()[0])
         assert lost == total - len(recovered)      # the loss said is the loss there is
         # At most one chunk is lost: a chunk holds under (its uncompressed bytes / 300) messages, a

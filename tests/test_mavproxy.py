@@ -110,7 +110,7 @@ def test_mavproxy_lists_and_sets_parameters_arms_switches_to_alt_hold_and_sees_t
         # `param show` reads MAVProxy's copy, updated when the vehicle's PARAM_VALUE answer arrives.
         assert console.poll("param show SMC_ETA", r"SMC_ETA\s+(\S+)", lambda v: float(v) == 1.5)
         console.type("param set ctrl_type 2")   # an INT32 parameter, named in lower case as users type it
-        assert console.poll("param show CTRL_TYPE", r"CTRL_TYPE\s+(\S+)", lambda v: float(v) == 2)
+        assert console.poll("param show CTRL_TYPE", r"CTRL_TYPE\s+([-+.\d]+)", lambda v: float(v) == 2)
         console.type("mode ALT_HOLD")
         console.expect(r"DO_SET_MODE: ACCEPTED")
         console.expect(r"Mode ALT_HOLD")
