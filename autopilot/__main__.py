@@ -22,6 +22,9 @@ from taipan_link.udp import LinkError, MavlinkUdpLink, load_signing_key
 
 EXIT_USAGE = 2
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10-500 Hz is the supported, tested range (docs/mavlink.md)
+# The real-time pacing factor's range: taipan-sitl's (taipan_sitl.process.SPEEDUP_MIN/MAX, where the
+# bounds are explained; the autopilot may not import the simulator, and both must accept the same N).
+SPEEDUP_MIN, SPEEDUP_MAX = 0.1, 100.0
 
 
 def host_port(text: str) -> tuple[str, int] | None:
@@ -46,7 +49,14 @@ def parse_args(argv):
                    help="where telemetry goes until the owner GCS (SYSID_MYGCS) talks to us (default "
                    "127.0.0.1:14550; none = only answer)")
     p.add_argument("--rate", type=float, default=50.0, help="control rate in Hz (default %(default)s)")
-    p.add_argument("--realtime", action="store_true", help="wall-clock deadline scheduler (default: lockstep)")
+    pacing = p.add_mutually_exclusive_group()
+    pacing.add_argument("--realtime", action="store_true",
+                        help="wall-clock deadline scheduler, --speedup 1 (default: lockstep)")
+    pacing.add_argument("--speedup", type=float, default=None, metavar="N",
+                        help="wall-clock deadline scheduler at N control periods per wall period: N "
+                        "simulated seconds per wall second (default: lockstep)")
+    p.add_argument("--sysid", type=int, default=SYSTEM_ID, metavar="ID",
+                   help="MAVLink system id on the GCS link, 1..254 (default %(default)s; the sim link keeps 1)")
     p.add_argument("--controller", choices=CONTROLLER_NAMES, default=None, help="initial CTRL_TYPE")
     p.add_argument("--estimator", choices=estimators.NAMES, default=estimators.DEFAULT,
                    help="what the control law observes: 'sensors' = estimated from HIL_SENSOR and the DVL "
@@ -68,6 +78,14 @@ def parse_args(argv):
     args = p.parse_args(argv)
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
         p.error(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz")
+    if args.speedup is not None:
+        if not (math.isfinite(args.speedup) and SPEEDUP_MIN <= args.speedup <= SPEEDUP_MAX):
+            p.error(f"--speedup must be within [{SPEEDUP_MIN:g}, {SPEEDUP_MAX:g}]")
+        args.realtime = True
+    elif args.realtime:
+        args.speedup = 1.0
+    if not 1 <= args.sysid <= 254:
+        p.error("--sysid must be 1..254 (255 is the ground stations')")
     if not 0 <= args.rt_priority <= 99:
         p.error("--rt-priority must be 0..99")
     for port in (args.sim_port, args.sim_local_port, args.gcs_port):
@@ -96,7 +114,7 @@ def build_core(p: argparse.ArgumentParser, args) -> AutopilotCore:
         table.set_many(changes)
         return AutopilotCore(rate_hz=args.rate, lockstep=not args.realtime, depth_setpoint=args.depth,
                              start_when_armed=args.start_when_armed, table=table,
-                             estimator=estimators.build(args.estimator, table.values()))
+                             estimator=estimators.build(args.estimator, table.values()), system_id=args.sysid)
     except ValueError as exc:
         p.error(str(exc))
 
@@ -116,7 +134,8 @@ def main(argv: list[str] | None = None) -> int:
                                     depth_setpoint=core.depth_ref, start_when_armed=args.start_when_armed,
                                     controller=CONTROLLER_NAMES[int(core.params.get("CTRL_TYPE"))],
                                     params=core.params.values(), estimator=args.estimator,
-                                    estimator_params=estimators.params_of(core.estimator))
+                                    estimator_params=estimators.params_of(core.estimator),
+                                    speedup=args.speedup or 1.0, system_id=args.sysid)
         metadata = {**record.to_metadata(), "taipan.software": software_metadata()}
         try:
             recorder = open_process_log("autopilot", args.log_dir, metadata)
@@ -130,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
         links.append(MavlinkUdpLink("sim", bind=("127.0.0.1", args.sim_local_port), remote=sitl, peer=sitl,
                                     source_system=SYSTEM_ID, source_component=COMPONENT_ID, recorder=recorder))
         links.append(MavlinkUdpLink("gcs", bind=("127.0.0.1", args.gcs_port), remote=args.gcs_target,
-                                    source_system=SYSTEM_ID, source_component=COMPONENT_ID, recorder=recorder,
+                                    source_system=args.sysid, source_component=COMPONENT_ID, recorder=recorder,
                                     reply_to_sender=False, signing_key=args.key, allow_unsigned=UNSIGNED_IDS))
     except LinkError as exc:
         print(f"taipan-autopilot: {exc}", file=sys.stderr)
@@ -140,7 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             recorder.close()
         return EXIT_USAGE
     sim_link, gcs_link = links
-    process = AutopilotProcess(core, sim_link, gcs_link, recorder)
+    process = AutopilotProcess(core, sim_link, gcs_link, recorder, speedup=args.speedup or 1.0)
 
     def stop(signum, frame):
         process.stopping = True

@@ -57,9 +57,12 @@ MAX_JUMP_US = 10 * USEC
 class AutopilotCore:
     def __init__(self, rate_hz: float = 50.0, lockstep: bool = True, depth_setpoint: float = 0.0,
                  start_when_armed: bool = False, table: paramdefs.ParamTable | None = None,
-                 estimator=None):
+                 estimator=None, system_id: int = SYSTEM_ID):
         if not 1.0 <= rate_hz <= 1000.0:
             raise ValueError(f"control rate must be within [1, 1000] Hz, got {rate_hz}")
+        if isinstance(system_id, bool) or not isinstance(system_id, int) or not 1 <= system_id <= 254:
+            raise ValueError(f"system id must be 1..254 (255 is the ground stations'), got {system_id!r}")
+        self.system_id = system_id   # the GCS link's: commands for another system are not ours
         self.rate_hz = float(rate_hz)
         self.lockstep = lockstep
         self.start_when_armed = start_when_armed
@@ -308,7 +311,7 @@ class AutopilotCore:
                        rpm=x / 1000 * self.params.get("RPM_MAX"))
 
     def on_manual_control(self, msg):
-        if msg.target not in (0, SYSTEM_ID):
+        if msg.target not in (0, self.system_id):
             return []
         # INT16_MAX marks an axis the sender does not provide (MAVLink): neutral for it.
         x = 0 if msg.x == AXIS_UNUSED else msg.x
@@ -393,8 +396,10 @@ class AutopilotCore:
             if arm:
                 self.heading_ref = obs.yaw if obs is not None else None
             out = self.text(mavlink.MAV_SEVERITY_INFO, "armed" if arm else "disarmed")
-            if arm and self.start_when_armed and not self.sim_started:
-                out.append((SIM, self._heartbeat()))  # the SITL starts on hearing us
+            if arm and (self.start_when_armed and not self.sim_started or self.lockstep and self.sim_started):
+                # The SITL starts on hearing us, or resumes (taipan-sitl --pause-disarmed holds a
+                # lockstep simulation while the answers say disarmed).
+                out.append((SIM, self._heartbeat()))
         return mavlink.MAV_RESULT_ACCEPTED, out
 
     # ------------------------------------------------------------------ setpoints

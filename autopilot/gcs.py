@@ -88,7 +88,7 @@ class GcsProtocol:
 
     def handle(self, msg) -> list:
         """One message from the GCS link; messages for another system or component are ignored."""
-        if getattr(msg, "target_system", 0) not in (0, SYSTEM_ID) \
+        if getattr(msg, "target_system", 0) not in (0, self.core.system_id) \
                 or getattr(msg, "target_component", 0) not in (0, COMPONENT_ID):
             return []
         handler = self.handlers.get(msg.get_type())

@@ -1,7 +1,8 @@
 """The autopilot process: two UDP links around ``AutopilotCore`` and the loop that drives it.
 
 Lockstep: the loop only moves messages; the core steps when a HIL_SENSOR arrives, on simulation time.
-Real time: a deadline scheduler calls ``core.tick`` at start + k / rate (wall clock, monotonic). Deadlines
+Real time: a deadline scheduler calls ``core.tick`` at start + k / (rate x speedup) (wall clock, monotonic;
+the tick's own clock is k / rate, simulated time, `speedup` times faster than the wall). Deadlines
 are computed from k, never from the previous wake-up, so sleep error does not accumulate into drift; a
 tick that starts after the next deadline has passed skips the ticks it missed (counted) instead of
 bursting to catch up. Lateness and period statistics are printed at exit and on SIGUSR1.
@@ -17,6 +18,7 @@ starves the control tick.
 from __future__ import annotations
 
 import math
+import select
 import sys
 import time
 from array import array
@@ -30,6 +32,11 @@ MAV_SEVERITY_ERROR = 3   # MAVLink MAV_SEVERITY_ERROR (common.xml)
 IDLE_HEARTBEAT_S = 1.0   # wall-clock heartbeat while no frames flow (docs/mavlink.md)
 FRAME_SILENCE_S = 1.0    # frames this far apart mean the SITL is not running
 LOCKSTEP_POLL_S = 0.005  # how long the loop waits on the sim link before looking at the GCS link
+# Lockstep, no frame for this long (a paused or stopped SITL): the loop sleeps on both sockets at once
+# until a datagram or the next idle heartbeat, instead of waking every LOCKSTEP_POLL_S. Frames come
+# every few milliseconds while the simulation runs, so this never delays one.
+LOCKSTEP_IDLE_AFTER_S = 0.1
+IDLE_WAIT_MAX_S = 0.25   # one such sleep at most: a stop signal is seen this late
 # PARAM_REQUEST_LIST pacing: 10 per pass is 500 PARAM_VALUE/s at the 50 Hz default, a whole table in 0.1 s;
 # the hold-off is MAVProxy's and QGroundControl's retry interval, so a GCS that retries is not starved.
 PARAM_VALUES_PER_PASS = 10
@@ -90,8 +97,12 @@ class SchedulerStats:
 class AutopilotProcess:
     """Moves messages between the links and the core. Never lets one bad message stop the loop."""
 
-    def __init__(self, core: AutopilotCore, sim_link, gcs_link, recorder=None, stderr=sys.stderr):
+    def __init__(self, core: AutopilotCore, sim_link, gcs_link, recorder=None, stderr=sys.stderr,
+                 speedup: float = 1.0):
+        if not (math.isfinite(speedup) and speedup > 0.0):
+            raise ValueError(f"speedup must be a finite number > 0, got {speedup!r}")
         self.core = core
+        self.speedup = float(speedup)   # real time: simulated seconds per wall second
         self.links = {SIM: sim_link, GCS: gcs_link}
         self.recorder = recorder
         self.stderr = stderr
@@ -99,7 +110,7 @@ class AutopilotProcess:
         self.internal_errors = 0
         self.recording_reported = False
         self.last_sim_send = -math.inf
-        self.scheduler = SchedulerStats(1.0 / core.rate_hz)
+        self.scheduler = SchedulerStats(1.0 / (core.rate_hz * self.speedup))   # wall periods
         self._started = time.monotonic()
         self.param_lists: dict[tuple, tuple[float, deque]] = {}  # address -> (started, PARAM_VALUEs to send)
         self.param_lists_dropped = 0   # PARAM_REQUEST_LISTs dropped by the pacing
@@ -203,14 +214,28 @@ class AutopilotProcess:
                 self._pace_param_lists()
             now = time.monotonic()
             if self.core.sim_started and now - last_frame > FRAME_SILENCE_S:
-                self._send(self.core.frames_stopped())   # says so once per silence
+                # says so once per silence; disarmed, a lockstep SITL may be holding on purpose
+                self._send(self.core.frames_stopped() if self.core.armed else
+                           self.core.frames_stopped("no frames from the SITL while disarmed (paused)"))
             if now - last_frame > FRAME_SILENCE_S and now >= next_idle:
                 # One hello a second at most, however it was triggered (arming sends one at once).
                 self._send(self.core.idle(sim_hello=now - self.last_sim_send >= IDLE_HEARTBEAT_S))
                 next_idle = now + IDLE_HEARTBEAT_S
+            if now - last_frame > LOCKSTEP_IDLE_AFTER_S and not self.param_lists:
+                self._wait_any(max(0.0, next_idle - now) if now - last_frame > FRAME_SILENCE_S
+                               else last_frame + FRAME_SILENCE_S - now)
+
+    def _wait_any(self, timeout_s: float) -> None:
+        """Sleep until a datagram waits on either link or `timeout_s` has passed."""
+        timeout_s = min(timeout_s, IDLE_WAIT_MAX_S)
+        try:
+            select.select(list(self.links.values()), (), (), timeout_s)
+        except (OSError, ValueError, TypeError):   # closed under us, or a link with no socket
+            time.sleep(min(timeout_s, LOCKSTEP_POLL_S))
 
     def _run_realtime(self) -> None:
-        period = 1.0 / self.core.rate_hz
+        sim_period = 1.0 / self.core.rate_hz          # the tick's clock: simulated time
+        period = sim_period / self.speedup            # the deadlines: wall time
         start = time.monotonic()
         k = 0
         previous_tick = None
@@ -236,7 +261,7 @@ class AutopilotProcess:
             previous_tick = woke
             self._stamp_wall()
             try:
-                outgoing = self.core.tick(round(k * period * USEC))
+                outgoing = self.core.tick(round(k * sim_period * USEC))
             except Exception as exc:  # noqa: BLE001 - a control-law bug must not stop the loop
                 self._internal_error(f"tick {k} failed: {type(exc).__name__}: {exc}")
                 outgoing = []

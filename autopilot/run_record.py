@@ -30,6 +30,8 @@ class AutopilotRunRecord:
     # autopilot.estimators: its name and what rebuilds it exactly; a log without them ran "truth".
     estimator: str = estimators.LEGACY
     estimator_params: dict = field(default_factory=dict)
+    speedup: float = 1.0           # real time: simulated seconds per wall second (written when not 1)
+    system_id: int = 1             # on the GCS link (written when not 1; a log without it ran 1)
 
     @property
     def mode(self) -> str:
@@ -43,6 +45,10 @@ class AutopilotRunRecord:
                    seed_note=SEED_NOTE, estimator=self.estimator)
         if self.estimator_params:
             run["estimator_params"] = dict(self.estimator_params)
+        if self.speedup != 1.0:
+            run["speedup"] = self.speedup
+        if self.system_id != 1:
+            run["system_id"] = self.system_id
         return {RUN: run, PARAMS: dict(self.params)}
 
     @classmethod
@@ -60,7 +66,9 @@ class AutopilotRunRecord:
                    start_when_armed=_json(run, "start_when_armed", bool),
                    controller=run.get("controller"),
                    params={name: _number(logged, name, PARAMS) for name in logged},
-                   estimator=estimator, estimator_params=estimator_params)
+                   estimator=estimator, estimator_params=estimator_params,
+                   speedup=_number(run, "speedup") if "speedup" in run else 1.0,
+                   system_id=_json(run, "system_id", int) if "system_id" in run else 1)
 
 
 def _json(section: Mapping[str, str], key: str, kind, where: str = RUN):

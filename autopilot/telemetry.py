@@ -157,12 +157,15 @@ def local_position_ned(clock_us: int, o) -> list:
 
 
 def global_position_int(clock_us: int, o) -> list:
-    if o is None or o.lat_e7 is None:
+    """Without a geodetic position (the sensor estimator has no fix under water) lat = lon = 0, as
+    ArduPilot sends its AHRS location before it has an origin: depth, velocity and heading still hold."""
+    if o is None:
         return []
     alt_mm = _int_clip(-o.depth * 1000.0, -2**31, 2**31 - 1)
     vel = [_int_clip(v * 100.0, -32768, 32767) for v in o.vel_ned]
+    lat, lon = (0, 0) if o.lat_e7 is None else (o.lat_e7, o.lon_e7)
     return [mavlink.MAVLink_global_position_int_message(
-        _boot_ms(clock_us), o.lat_e7, o.lon_e7, alt_mm, alt_mm, *vel, _heading_cdeg(o.yaw))]
+        _boot_ms(clock_us), lat, lon, alt_mm, alt_mm, *vel, _heading_cdeg(o.yaw))]
 
 
 def scaled_pressure(clock_us: int, sensor) -> list:

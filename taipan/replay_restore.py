@@ -66,7 +66,8 @@ def restore_autopilot(record: AutopilotRunRecord, param_overrides: Mapping[str, 
     try:
         return AutopilotCore(rate_hz=float(record.rate_hz), lockstep=record.lockstep,
                              depth_setpoint=float(record.depth_setpoint),
-                             start_when_armed=record.start_when_armed, table=table, estimator=estimator)
+                             start_when_armed=record.start_when_armed, table=table, estimator=estimator,
+                             system_id=record.system_id)
     except (TypeError, ValueError) as exc:
         raise ReplayError(f"recorded configuration refused: {exc}") from None
 

@@ -1,10 +1,14 @@
 """`taipan run` and `taipan up`: the command lines of a run through the two processes (taipan.runs).
 
 `run` is one experiment, `taipan.runs.run_sitl`, reported as `taipan compare`'s metrics table (or JSON).
-`up` starts both processes and keeps them running for MAVProxy, QGroundControl or MAVSDK on UDP 14550.
+`up` starts both processes and keeps them running for MAVProxy, QGroundControl or MAVSDK on UDP 14550:
+in real time by default (`--speedup N` for N times faster), or `--lockstep`, flat out while armed and
+paused while disarmed. `--instance I` runs vehicle I beside others: telemetry to UDP --gcs-port + 10 I
+(14550, 14560, ...), system id 1 + I; the other ports are picked free, so they never collide.
 """
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import signal
@@ -18,6 +22,7 @@ from taipan.processes import LaunchError
 from taipan.progress import Progress
 from taipan.run_logs import estimation_table
 from taipan.runs import LogDirError, RecordingFailed, RunConfig, run_sitl, start_processes
+from taipan_sitl.process import SPEEDUP_MAX, SPEEDUP_MIN
 from taipan_sitl.vehicle import DEFAULT_VEHICLE
 from taipan_sitl.world import DEFAULT_WORLD
 
@@ -28,7 +33,8 @@ def _config_from_args(args) -> RunConfig:
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
     return RunConfig(controller=args.controller, depth_m=args.depth, duration_s=args.duration,
-                     realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
+                     realtime=args.speedup is not None, speedup=args.speedup or 1.0, rate_hz=args.rate,
+                     vehicle=args.vehicle, log_dir=args.log_dir,
                      paper=args.paper, params=params, timeout_s=args.timeout, estimator=args.estimator,
                      scenario="paper" if args.depth == 2.0 else f"step to {args.depth:g} m",
                      world=args.world, seed=args.seed, delay_ms=args.delay_ms)
@@ -65,7 +71,7 @@ def run_command(args) -> int:
         "wall_time_s": result.wall_time_s, "processes": result.pids, "logs": result.logs,
         "reports": result.reports, "recording_ok": result.recording_ok,
         "recording_problems": result.recording_problems,
-        "realtime": cfg.realtime, "rate_hz": cfg.rate_hz, "depth_setpoint": cfg.depth_m,
+        "realtime": cfg.realtime, "speedup": cfg.speedup if cfg.realtime else None, "rate_hz": cfg.rate_hz, "depth_setpoint": cfg.depth_m,
         "estimator": cfg.estimator, "estimation_error": result.trajectory.meta["estimation_error"],
     }
     if args.json:
@@ -96,25 +102,38 @@ def _raise_terminate(signum, frame):
 
 def up_command(args) -> int:
     """Keep both processes running for an interactive ground station until interrupted."""
-    cfg = RunConfig(realtime=args.realtime, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
+    lockstep = args.speedup is None
+    system_id = 1 + args.instance if args.sysid is None else args.sysid
+    if not 1 <= system_id <= 254:
+        print(f"taipan up: --instance {args.instance}: its system id 1 + {args.instance} is past 254; "
+              "give --sysid", file=sys.stderr)
+        return 2
+    cfg = RunConfig(realtime=not lockstep, speedup=args.speedup or 1.0, pause_disarmed=lockstep,
+                    system_id=system_id, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,
                     world=args.world, seed=args.seed, delay_ms=args.delay_ms, estimator=args.estimator,
                     signing_key=args.signing_key)
-    target = f"127.0.0.1:{args.gcs_port}"
+    gcs_port = args.gcs_port + INSTANCE_PORT_STEP * args.instance
+    if not 0 < gcs_port <= 65535:
+        print(f"taipan up: --gcs-port {args.gcs_port} + {INSTANCE_PORT_STEP} x --instance {args.instance} = "
+              f"{gcs_port}: must be 1..65535", file=sys.stderr)
+        return 2
+    target = f"127.0.0.1:{gcs_port}"
     # Both signals explicitly: a shell starts background jobs with SIGINT ignored, and Python then never
     # raises KeyboardInterrupt, so `kill -INT` would not stop us.
     previous = {sig: signal.signal(sig, _raise_terminate) for sig in (signal.SIGINT, signal.SIGTERM)}
     try:
-        # Lockstep runs as fast as the machine allows, so it waits for the arm command before simulating;
-        # real time starts at once, so a ground station sees live telemetry straight away.
-        with start_processes(cfg, gcs_target=target, start_when_armed=not args.realtime, duration=False,
-                       initial_depth=args.depth) as procs:
+        # Both start at once, so a ground station hears the vehicle straight away. Lockstep runs as fast
+        # as the machine allows while armed; disarmed, the SITL holds the simulation (--pause-disarmed).
+        with start_processes(cfg, gcs_target=target, start_when_armed=False, duration=False,
+                             initial_depth=args.depth) as procs:
             print(f"taipan-sitl pid {procs.sitl.pid} (sim port {procs.sim_port}), taipan-autopilot pid "
-                  f"{procs.autopilot.pid}: telemetry to udp {target}, commands on udp "
-                  f"127.0.0.1:{procs.gcs_port}", flush=True)
+                  f"{procs.autopilot.pid} (system id {system_id}): telemetry to udp {target}, commands on "
+                  f"udp 127.0.0.1:{procs.gcs_port}", flush=True)
             key = f" --key {args.signing_key}" if args.signing_key else ""
+            pace = ("lockstep: flat out while armed, paused while disarmed" if lockstep else
+                    "real time" if cfg.speedup == 1.0 else f"{cfg.speedup:g} x real time")
             print(f"connect: mavproxy.py --master=udp:{target}   or   taipan-gcs --connect udp:{target}{key} "
-                  f"watch   ({'real time' if args.realtime else 'lockstep: starts when armed'}); "
-                  "Ctrl-C stops", flush=True)
+                  f"watch   ({pace}); Ctrl-C stops", flush=True)
             for name, path in procs.logs.items():
                 print(f"log {name}: {path}", flush=True)
             while (dead := procs.dead()) is None:
@@ -141,6 +160,7 @@ def register(subparsers) -> None:
                      help="depth controller, the autopilot's CTRL_TYPE (default smc)")
     run.add_argument("--depth", type=float, default=2.0, help="depth setpoint, m (default 2)")
     run.add_argument("--duration", type=float, default=60.0, help="simulated seconds (default 60)")
+    _pacing_options(run, lockstep_default=True)
     _common_options(run)
     run.add_argument("--paper", action="store_true", help="paper mode: ideal, unbounded fins")
     run.add_argument("--param", action="append", metavar="NAME=VALUE",
@@ -154,19 +174,64 @@ def register(subparsers) -> None:
                                description="Start both processes and keep them running until interrupted; "
                                "the autopilot sends telemetry to UDP --gcs-port, where MAVProxy "
                                "(--master=udp:127.0.0.1:14550) and QGroundControl listen.")
-    up.add_argument("--gcs-port", type=int, default=14550, help="UDP port of the ground station (14550)")
+    up.add_argument("--gcs-port", type=int, default=GCS_PORT_BASE, metavar="PORT",
+                    help=f"UDP port of the ground station, of instance 0 (default %(default)s); instance I "
+                    f"sends to PORT + {INSTANCE_PORT_STEP} I")
+    up.add_argument("--instance", type=_instance, default=0, metavar="I",
+                    help=f"vehicle I of several side by side, as ArduPilot's -I: telemetry to UDP "
+                    f"--gcs-port + {INSTANCE_PORT_STEP} I, system id 1 + I (default 0)")
+    up.add_argument("--sysid", type=int, default=None, metavar="ID",
+                    help="the autopilot's MAVLink system id, 1..254 (default 1 + --instance)")
     up.add_argument("--depth", type=float, default=0.0,
                     help="initial depth setpoint, m (default 0): MAVProxy and QGroundControl have no "
                     "absolute-depth command, so ALT_HOLD holds this until a setpoint message arrives")
     up.add_argument("--signing-key", metavar="FILE", default=None,
                     help="MAVLink 2 signing on the GCS link with this key file (taipan-gcs keygen FILE): "
                     "only signed frames may command the vehicle")
+    _pacing_options(up, lockstep_default=False)
     _common_options(up)
     up.set_defaults(func=up_command)
 
 
+GCS_PORT_BASE = 14550      # where MAVProxy and QGroundControl listen by default (instance 0)
+INSTANCE_PORT_STEP = 10    # ArduPilot's SITL moves every port by 10 per instance (-I)
+MAX_INSTANCE = 253         # system id 1 + I must stay within 1..254
+
+
+def _speedup(text: str) -> float:
+    """--speedup's value: a finite number within the processes' range (argparse names the flag)."""
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and SPEEDUP_MIN <= value <= SPEEDUP_MAX):
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number within [{SPEEDUP_MIN:g}, {SPEEDUP_MAX:g}] "
+                                         "(simulated seconds per wall second; --lockstep for flat out)")
+    return value
+
+
+def _instance(text: str) -> int:
+    if not text.isdigit() or int(text) > MAX_INSTANCE:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a whole number within [0, {MAX_INSTANCE}]")
+    return int(text)
+
+
+def _pacing_options(parser, lockstep_default: bool) -> None:
+    """--lockstep | --realtime | --speedup N; `args.speedup` is None for lockstep, else the factor."""
+    pacing = parser.add_mutually_exclusive_group()
+    default = "(the default) " if lockstep_default else ""
+    pacing.add_argument("--lockstep", dest="speedup", action="store_const", const=None,
+                        help=f"{default}each frame waits for the autopilot's answer: as fast as the machine "
+                        "allows, deterministic" + ("" if lockstep_default else "; paused while disarmed"))
+    pacing.add_argument("--speedup", type=_speedup, metavar="N",
+                        help=f"paced by the wall clock, N simulated seconds per wall second "
+                        f"({SPEEDUP_MIN:g}..{SPEEDUP_MAX:g}" + ("" if lockstep_default else "; default 1") + ")")
+    pacing.add_argument("--realtime", dest="speedup", action="store_const", const=1.0,
+                        help="the same as --speedup 1")
+    parser.set_defaults(speedup=None if lockstep_default else 1.0)
+
+
 def _common_options(parser) -> None:
-    parser.add_argument("--realtime", action="store_true", help="wall-clock paced instead of lockstep")
     parser.add_argument("--estimator", choices=("sensors", "truth"), default="sensors",
                         help="the autopilot's --estimator (default sensors; truth = the paper's observation, "
                         "and the only one with a geodetic position for a GCS map)")

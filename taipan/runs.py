@@ -45,6 +45,9 @@ class RunConfig:
     depth_m: float = 2.0
     duration_s: float = 60.0
     realtime: bool = False
+    speedup: float = 1.0                    # real time: simulated seconds per wall second (--speedup)
+    pause_disarmed: bool = False            # lockstep: the SITL sends no frames while disarmed (`up`)
+    system_id: int = 1                      # the autopilot's MAVLink system id on the GCS link (--sysid)
     rate_hz: float = 50.0
     vehicle: str | None = None
     log_dir: str = "logs"
@@ -68,7 +71,7 @@ class RunConfig:
             return self.timeout_s
         # Real time takes the duration itself; lockstep is normally much faster than real time, but a
         # loaded 2-core machine may slow it: allow half real-time speed, plus the process start-up.
-        return 30.0 + (1.0 if self.realtime else 2.0) * self.duration_s
+        return 30.0 + (1.0 / self.speedup if self.realtime else 2.0) * self.duration_s
 
 
 @dataclass
@@ -117,8 +120,9 @@ def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True, peer_por
         argv += ["--duration", f"{cfg.duration_s:g}"]
     if cfg.vehicle:
         argv += ["--vehicle", cfg.vehicle]
-    if cfg.realtime:
-        argv.append("--realtime")
+    argv += pacing_flags(cfg)
+    if cfg.pause_disarmed and not cfg.realtime:
+        argv.append("--pause-disarmed")
     if cfg.paper:
         argv.append("--paper")
     argv += ["--world", cfg.world, "--seed", str(cfg.seed)]
@@ -131,6 +135,13 @@ def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True, peer_por
     for name, value in (cfg.environment or {}).items():
         argv += environment_flag(name, value)
     return argv
+
+
+def pacing_flags(cfg: RunConfig) -> list[str]:
+    """Both processes' pacing: nothing (lockstep), --realtime, or --speedup N (floats as repr: exact)."""
+    if not cfg.realtime:
+        return []
+    return ["--realtime"] if cfg.speedup == 1.0 else ["--speedup", repr(float(cfg.speedup))]
 
 
 # RunConfig.environment's keys (taipan_sitl.environment.Environment fields) and taipan-sitl's flags.
@@ -163,8 +174,9 @@ def autopilot_argv(cfg: RunConfig, sim_port: int, gcs_target: str = "none", star
         argv += ["--param", f"{name}={value!r}"]
     if initial_depth is not None:
         argv += ["--depth", f"{initial_depth:g}"]
-    if cfg.realtime:
-        argv.append("--realtime")
+    argv += pacing_flags(cfg)
+    if cfg.system_id != 1:
+        argv += ["--sysid", str(cfg.system_id)]
     if start_when_armed:
         argv.append("--start-when-armed")
     if cfg.signing_key is not None:

@@ -248,6 +248,10 @@ class MavlinkUdpLink:
                 messages[first:] = [(m, sender, signed) for m, signed in messages[first:]]
         return messages
 
+    def fileno(self) -> int:
+        """The socket's descriptor, so a caller can wait on several links at once (`select`)."""
+        return self._sock.fileno()
+
     def lock_peer(self) -> None:
         """From now on hear only the address this link answers (the first that talked to it), and
         answer it whoever else talks."""

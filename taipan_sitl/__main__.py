@@ -13,7 +13,7 @@ import sys
 from taipan_link.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_log, software_metadata
 from taipan_link.udp import LinkError, MavlinkUdpLink
 from taipan_sitl.model import TaipanModel
-from taipan_sitl.process import COMPONENT_ID, EXIT_USAGE, SYSTEM_ID, Sitl
+from taipan_sitl.process import COMPONENT_ID, EXIT_USAGE, SPEEDUP_MAX, SPEEDUP_MIN, SYSTEM_ID, Sitl, check_speedup
 from taipan_sitl.run_record import SitlRunRecord, WorldRecord
 from taipan_sitl.sensors import SensorError, SensorSuite, load_sensors
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, Vehicle, VehicleError, load_vehicle, scale_hydrodynamics
@@ -52,7 +52,15 @@ def parse_args(argv):
                    help="the autopilot's sim-link port on 127.0.0.1: serve only that address (the launcher "
                    "gives it); without it, the first address that talks is served (a warning)")
     p.add_argument("--rate", type=float, default=50.0, help="frame rate in Hz (default %(default)s)")
-    p.add_argument("--realtime", action="store_true", help="pace frames by the wall clock (default: lockstep)")
+    pacing = p.add_mutually_exclusive_group()
+    pacing.add_argument("--realtime", action="store_true",
+                        help="pace frames by the wall clock, --speedup 1 (default: lockstep)")
+    pacing.add_argument("--speedup", type=float, default=None, metavar="N",
+                        help=f"pace frames by the wall clock, N simulated seconds per wall second "
+                        f"({SPEEDUP_MIN:g}..{SPEEDUP_MAX:g}; default: lockstep)")
+    p.add_argument("--pause-disarmed", action="store_true",
+                   help="lockstep: send no frames while the autopilot's answers say disarmed (default: "
+                   "simulate whatever the autopilot says)")
     p.add_argument("--duration", type=float, default=None, help="stop at this simulation time (s)")
     p.add_argument("--timeout", type=float, default=5.0,
                    help="wall seconds without an answer before the autopilot counts as lost (default %(default)s)")
@@ -78,6 +86,16 @@ def parse_args(argv):
     p.add_argument("--log-dir", default=DEFAULT_LOG_DIR, help="MCAP log directory (default %(default)s)")
     p.add_argument("--no-log", action="store_true", help="do not record")
     args = p.parse_args(argv)
+    if args.speedup is not None:
+        try:
+            check_speedup(args.speedup)
+        except ValueError as exc:
+            p.error(f"--speedup {exc}")
+        args.realtime = True
+    elif args.realtime:
+        args.speedup = 1.0
+    if args.pause_disarmed and args.realtime:
+        p.error("--pause-disarmed is for lockstep: real time runs on the wall clock whatever the arming")
     if not MIN_RATE_HZ <= args.rate <= MAX_RATE_HZ:
         p.error(f"--rate must be within [{MIN_RATE_HZ:g}, {MAX_RATE_HZ:g}] Hz")
     if not 0 <= args.sim_port <= 65535:
@@ -137,7 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     if not args.no_log:
         record = SitlRunRecord(rate_hz=args.rate, lockstep=not args.realtime, paper=args.paper,
                                duration_s=args.duration, timeout_s=args.timeout, initial_depth=args.depth,
-                               vehicle=vehicle, world=world, seed=args.seed)
+                               vehicle=vehicle, world=world, seed=args.seed, speedup=args.speedup or 1.0)
         metadata = {**record.to_metadata(), "taipan.software": software_metadata()}
         try:
             recorder = open_process_log("sitl", args.log_dir, metadata)
@@ -160,7 +178,8 @@ def main(argv: list[str] | None = None) -> int:
     sitl = Sitl(model, link, rate_hz=args.rate, realtime=args.realtime, duration_s=args.duration,
                 timeout_s=args.timeout, initial_depth=args.depth, recorder=recorder,
                 sensors=SensorSuite(world.sensors, args.seed, world.environment.surface), dvl=world.dvl,
-                delay_frames=world.delay_frames)
+                delay_frames=world.delay_frames, speedup=args.speedup or 1.0,
+                pause_disarmed=args.pause_disarmed)
 
     def stop(signum, frame):
         sitl.stopping = True

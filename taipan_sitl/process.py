@@ -4,8 +4,10 @@ Per frame at simulation time t it sends HIL_STATE_QUATERNION, the truth ODOMETRY
 when it sampled (if the world has one) and HIL_SENSOR (the sensor suite's measurements: the tick the
 autopilot steps on), plus a HEARTBEAT once per simulated second, and applies the HIL_ACTUATOR_CONTROLS
 that answers it, delay_frames frames later (the world's latency). Lockstep (default): wait for the
-answer echoing t, then integrate one period: as fast as the two processes allow, and deterministic. Real time: frames on a wall-clock deadline, the latest good
-command applied. docs/mavlink.md "Sim link" is the specification; this module knows nothing of the
+answer echoing t, then integrate one period: as fast as the two processes allow, and deterministic;
+with `pause_disarmed`, an answer that says disarmed holds the simulation (no frames, blocked on the
+socket) until the autopilot says it is armed. Real time: frames on a wall-clock deadline, `speedup`
+simulated seconds per wall second, the latest good command applied. docs/mavlink.md "Sim link" is the specification; this module knows nothing of the
 autopilot beyond those messages.
 """
 from __future__ import annotations
@@ -53,6 +55,22 @@ PAPER_FIN_BOUND = 100.0
 STATE_BOUND = 1e9
 
 EXIT_OK, EXIT_USAGE, EXIT_PEER_LOST, EXIT_DIVERGED = 0, 2, 3, 4
+
+# Real-time pacing factor (simulated seconds per wall second). Below a tenth a frame at the lowest rate
+# (1 Hz) would take longer than the autopilot-lost timeout's default (5 s) to come. Above 100 the
+# deadlines ask, at the default 50 Hz, for 5000 frames and control ticks a wall second, past what the
+# two processes exchange flat out (benchmarks/bench_lockstep.py): frames would only be late; lockstep
+# is the way to go as fast as the machine allows.
+SPEEDUP_MIN, SPEEDUP_MAX = 0.1, 100.0
+PAUSE_POLL_S = 0.25   # paused: how long one wait on the socket lasts (a stop signal is seen this late)
+
+
+def check_speedup(speedup: float) -> float:
+    """The pacing factor, or ValueError saying its range."""
+    if isinstance(speedup, bool) or not isinstance(speedup, (int, float)) or not math.isfinite(speedup) \
+            or not SPEEDUP_MIN <= speedup <= SPEEDUP_MAX:
+        raise ValueError(f"{speedup!r} is not a number within [{SPEEDUP_MIN:g}, {SPEEDUP_MAX:g}]")
+    return float(speedup)
 
 
 def pressure_hpa(depth: float) -> float:
@@ -179,11 +197,14 @@ class Sitl:
     sensors: SensorSuite | None = None   # None: the perfect suite (the paper's exact measurements)
     dvl: bool = False                    # send the DVL's ODOMETRY when it samples
     delay_frames: int = 0                # the answer to frame k drives the integration from frame k + this
+    speedup: float = 1.0                 # real time: simulated seconds per wall second
+    pause_disarmed: bool = False         # lockstep: no frames while the autopilot is disarmed
     stats: SitlStats = field(default_factory=SitlStats)
 
     def __post_init__(self):
         if isinstance(self.delay_frames, bool) or not isinstance(self.delay_frames, int) or self.delay_frames < 0:
             raise ValueError(f"delay_frames must be a whole number of frames >= 0, got {self.delay_frames!r}")
+        check_speedup(self.speedup)
         if self.sensors is None:
             self.sensors = SensorSuite(load_sensors("perfect"), 0, self.model.environment.surface)
         self.sim = Simulation(self.model, self.rate_hz, state=self.model.trim_state(depth=self.initial_depth))
@@ -194,6 +215,7 @@ class Sitl:
         self._pipe = deque([self.command] * self.delay_frames)
         self.paper = self.model.ideal_fins
         self.stopping = False          # set by a signal handler: finish the frame, then stop
+        self._answer_armed = True      # the last answer's armed flag (lockstep, pause_disarmed)
         self._next_heartbeat_us = 0
         self._set_clock()  # sim time exists from the start: what arrives before frame 0 is at t = 0
 
@@ -295,6 +317,8 @@ class Sitl:
                 return EXIT_OK if self.stopping else EXIT_PEER_LOST
             if self._finished():
                 return EXIT_OK
+            if self.pause_disarmed and not self._answer_armed and not self._wait_armed():
+                return EXIT_OK if self.stopping else EXIT_PEER_LOST
             if not self._advance():
                 return EXIT_DIVERGED
 
@@ -315,14 +339,36 @@ class Sitl:
                     self.stats.stale_answers += 1
                     continue
                 self._accept(msg)
+                self._answer_armed = bool(msg.mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
                 answered = True
             if answered:
                 return True
 
+    def _wait_armed(self) -> bool:
+        """Lockstep, the last answer disarmed: no frame until the autopilot says it is armed (a HEARTBEAT
+        or an answer with the armed flag), blocked on the socket meanwhile, so a paused simulation costs
+        nothing and records only what the autopilot sends (its 1 Hz heartbeat). The autopilot counts as
+        lost after `timeout_s` of silence, as in the exchange. False if stopped or lost."""
+        heard = time.monotonic()
+        while not self.stopping:
+            messages = self.link.poll(PAUSE_POLL_S)
+            now = time.monotonic()
+            for msg in messages:
+                heard = now
+                kind = msg.get_type()
+                flags = msg.base_mode if kind == "HEARTBEAT" else msg.mode if kind == "HIL_ACTUATOR_CONTROLS" else 0
+                if flags & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+                    self._answer_armed = True
+                    return True
+            if now - heard > self.timeout_s:
+                self._peer_lost(now - heard)
+                return False
+        return False
+
     def _run_realtime(self) -> int:
         """Frame k at start + k / rate on the wall clock (computed from k: no drift), the latest good
         command applied; frames up to and including the duration, like lockstep."""
-        period = 1.0 / self.rate_hz
+        period = 1.0 / (self.rate_hz * self.speedup)   # wall seconds per frame
         start = time.monotonic()
         last_answer = start
         lost = False

@@ -115,6 +115,7 @@ class SitlRunRecord:
     vehicle: Vehicle                  # as simulated (after any hydrodynamic scale)
     world: WorldRecord | None = None  # None: a log from before worlds (the ideal world, not written)
     seed: int = 0
+    speedup: float = 1.0              # real time: simulated seconds per wall second (written when not 1)
 
     @property
     def resolved_world(self) -> WorldRecord:
@@ -130,7 +131,8 @@ class SitlRunRecord:
             RUN: {"process": PROCESS, "rate_hz": self.rate_hz, "mode": self.mode, "paper": self.paper,
                   "duration_s": self.duration_s, "timeout_s": self.timeout_s,
                   "initial_depth": self.initial_depth, "seed": self.seed,
-                  "seed_note": SEED_NOTE if self.world is None else SEED_USE},
+                  "seed_note": SEED_NOTE if self.world is None else SEED_USE,
+                  **({} if self.speedup == 1.0 else {"speedup": self.speedup})},
             VEHICLE: {"name": v.name, "path": recorded_path(v.path), "sha256": v.sha256, "params": v.params},
         }
         if self.world is not None:
@@ -149,7 +151,8 @@ class SitlRunRecord:
         return cls(rate_hz=_number(run, "rate_hz"), lockstep=lockstep, paper=_json(run, "paper", bool),
                    duration_s=None if duration is None else _number(run, "duration_s"),
                    timeout_s=_number(run, "timeout_s"), initial_depth=_number(run, "initial_depth"),
-                   vehicle=recorded_vehicle(metadata), world=world, seed=seed)
+                   vehicle=recorded_vehicle(metadata), world=world, seed=seed,
+                   speedup=_number(run, "speedup") if "speedup" in run else 1.0)
 
 
 def recorded_path(path: Path) -> str:
