@@ -16,6 +16,7 @@ import numpy as np
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
+from autopilot.params import CONTROLLER_NAMES
 from groundstation.client import GroundStation
 from taipan import cli
 from taipan.processes import free_udp_port
@@ -148,36 +149,62 @@ def taipan_up(tmp_path, *flags):
         assert proc.returncode == 0, err
 
 
-def _boot_ms_rate(link, span_s: float, timeout_s: float = 30.0):
-    """(wall seconds from the first HEARTBEAT to the first GLOBAL_POSITION_INT, time_boot_ms advance per
-    wall second over `span_s`), as a listening GCS receives them."""
+def _boot_ms_rates(gcss, span_s: float, timeout_s: float = 30.0) -> list[tuple[float, float]]:
+    """Per ground station: (wall seconds from its first HEARTBEAT to its first GLOBAL_POSITION_INT, the
+    vehicle's time_boot_ms advance per wall second over `span_s`), as a listening GCS receives them."""
+    first_heartbeat = []
+    for gcs in gcss:   # (one after the other: a later one's heartbeat is read late, never early)
+        gcs.wait_heartbeat(30.0)
+        first_heartbeat.append(time.monotonic())
+    samples: list[list] = [[] for _ in gcss]
     deadline = time.monotonic() + timeout_s
-    first_heartbeat = None
-    samples = []
-    while time.monotonic() < deadline and not (samples and samples[-1][0] - samples[0][0] >= span_s):
-        for msg in link.poll(0.05):
-            now = time.monotonic()
-            if msg.get_type() == "HEARTBEAT" and first_heartbeat is None:
-                first_heartbeat = now
-            elif msg.get_type() == "GLOBAL_POSITION_INT" and first_heartbeat is not None:
-                samples.append((now, msg.time_boot_ms))
-    assert samples, "no GLOBAL_POSITION_INT"
-    (w0, b0), (w1, b1) = samples[0], samples[-1]
-    return samples[0][0] - first_heartbeat, (b1 - b0) / 1000.0 / (w1 - w0)
+    while time.monotonic() < deadline and not all(s and s[-1][0] - s[0][0] >= span_s for s in samples):
+        for i, gcs in enumerate(gcss):
+            for msg in gcs.pump(0.02):
+                if msg.get_type() == "GLOBAL_POSITION_INT":
+                    samples[i].append((time.monotonic(), msg.time_boot_ms))
+    assert all(samples), "no GLOBAL_POSITION_INT"
+    # The slope of a least-squares line: one message delayed in a loaded machine's queues moves it less
+    # than it would move the ratio of the end points.
+    return [(s[0][0] - beat, np.polyfit([w for w, _ in s], [ms / 1000.0 for _, ms in s], 1)[0])
+            for s, beat in zip(samples, first_heartbeat)]
 
 
 @pytest.mark.process
-@pytest.mark.parametrize("flags, rate", [((), 1.0), (("--speedup", "4"), 4.0)])
-def test_up_is_real_time_by_default_with_position_from_the_first_second_and_speedup_paces_it(
-        tmp_path, flags, rate):
-    """No flags: GLOBAL_POSITION_INT (the sensor estimator's, lat = lon = 0: no fix under water) within
-    2 s of the first heartbeat, disarmed, and the vehicle's clock advancing 1.00 +- 0.05 s per wall
-    second; --speedup 4 the same at 4 x (+- 5 %)."""
-    with MavlinkUdpLink("gcs", bind=("127.0.0.1", 0), reply_to_sender=True) as link, \
-            taipan_up(tmp_path, "--gcs-port", str(link.port), *flags):
-        latency, measured = _boot_ms_rate(link, 3.0 if rate == 1.0 else 2.0)
-    assert latency < 2.0
-    assert measured == pytest.approx(rate, rel=0.05)
+def test_up_is_real_time_by_default_and_two_instances_fly_side_by_side(tmp_path):
+    """`up` with no pacing flag (instance 0) and `up --speedup 4 --instance 1`, at once: telemetry to
+    --gcs-port and --gcs-port + 10, system ids 1 and 2. Each gives GLOBAL_POSITION_INT (the sensor
+    estimator's, lat = lon = 0: no fix under water) within 2 s of its first heartbeat, before arming;
+    the vehicle's clock advances 1.00 +- 0.05 s per wall second, and 4 x that (+- 5 %) at --speedup 4.
+    Then each, armed, dives to its own setpoint."""
+    base = _free_port_pair()
+    with contextlib.ExitStack() as stack:
+        for i, flags in enumerate(((), ("--speedup", "4"))):
+            stack.enter_context(taipan_up(tmp_path / f"i{i}", "--gcs-port", str(base), "--instance", str(i),
+                                          *flags))
+        gcss = [stack.enter_context(GroundStation.connect(f"udp:127.0.0.1:{base + 10 * i}")) for i in (0, 1)]
+        (latency0, rate0), (latency1, rate1) = _boot_ms_rates(gcss, 3.0)
+        assert latency0 < 2.0 and latency1 < 2.0
+        assert rate0 == pytest.approx(1.0, abs=0.05) and rate1 == pytest.approx(4.0, rel=0.05)
+        assert [gcs.target_system for gcs in gcss] == [1, 2] and not any(g.telemetry.armed for g in gcss)
+        fly_to_setpoints(gcss)
+
+
+def fly_to_setpoints(gcss) -> None:
+    """Super-Twisting with integral action (the default SMC holds a light vehicle short of its setpoint,
+    README "Realistic"), ALT_HOLD, instance i to 0.3 + 0.1 i m, armed: each reaches its own (within 5 cm)."""
+    for i, gcs in enumerate(gcss):
+        gcs.set_param("CTRL_TYPE", CONTROLLER_NAMES.index("supertwisting_i"))
+        gcs.set_mode("ALT_HOLD")
+        gcs.set_depth(0.3 + 0.1 * i)
+        gcs.arm()
+    reached = [False] * len(gcss)
+    deadline = time.monotonic() + 30.0
+    while not all(reached) and time.monotonic() < deadline:   # all pumped: each GCS keeps its heartbeat
+        for i, gcs in enumerate(gcss):
+            reached[i] |= any(m.get_type() == "LOCAL_POSITION_NED" and abs(m.z - (0.3 + 0.1 * i)) < 0.05
+                              for m in gcs.pump(0.02))
+    assert all(reached), f"at the setpoint: {reached}"
 
 
 def listen(gcss, seconds: float) -> None:
@@ -199,35 +226,23 @@ def _free_port_pair() -> int:
 
 
 @pytest.mark.process
-def test_two_lockstep_instances_pause_while_disarmed_and_each_flies_to_its_setpoint(tmp_path):
-    """Instances 0 and 1 of `up --lockstep`: telemetry to --gcs-port and --gcs-port + 10, system ids 1
-    and 2. Disarmed, the two pairs and their recorders use under 10 % of one core and their logs grow
-    by under 1 MB a minute (pro rata); armed, each dives to its own setpoint."""
-    base = _free_port_pair()
-    with contextlib.ExitStack() as stack:
-        ups = [stack.enter_context(taipan_up(tmp_path / f"i{i}", "--lockstep", "--gcs-port", str(base),
-                                             "--instance", str(i))) for i in (0, 1)]
-        gcss = [stack.enter_context(GroundStation.connect(f"udp:127.0.0.1:{base + 10 * i}")) for i in (0, 1)]
-        for i, gcs in enumerate(gcss):
-            beat = gcs.wait_heartbeat(30.0)
-            assert beat.get_srcSystem() == 1 + i
-        logs = [tmp_path / f"i{i}" for i in (0, 1)]
+def test_lockstep_up_pauses_while_disarmed_and_resumes_when_armed(tmp_path):
+    """`up --lockstep`, disarmed: the pair and its recorders use under 10 % of one core and the logs grow
+    by under 1 MB a minute (pro rata); armed, the simulation runs again and dives to the setpoint."""
+    port = free_udp_port()
+    with taipan_up(tmp_path, "--lockstep", "--gcs-port", str(port)) as up, \
+            GroundStation.connect(f"udp:127.0.0.1:{port}") as gcs:
+        gcs.wait_heartbeat(30.0)
+        listen([gcs], 0.5)   # up, disarmed: the first frame exchanged, the pause begun
+        pids = _tree(up.pid)
 
         def size() -> int:
-            return sum(f.stat().st_size for d in logs for f in d.glob("*.mcap"))
+            return sum(f.stat().st_size for f in tmp_path.glob("*.mcap"))
 
-        listen(gcss, 1.5)   # up, disarmed: past the first frame and the autopilot's 1 s silence notice
-        pids = [pid for up in ups for pid in _tree(up.pid)]
         cpu0, size0, wall0 = _cpu_s(pids), size(), time.monotonic()
-        listen(gcss, 3.0)   # three seconds as a GCS spends them: heartbeats, listening
+        listen([gcs], 2.5)   # as a GCS spends them: heartbeats, listening
         wall = time.monotonic() - wall0
         cpu, grown = _cpu_s(pids) - cpu0, size() - size0
         assert cpu / wall < 0.10, f"{cpu:.2f} s CPU in {wall:.1f} s paused"
         assert grown < 1e6 * wall / 60.0, f"logs grew {grown} bytes in {wall:.1f} s paused"
-        for i, gcs in enumerate(gcss):
-            gcs.set_mode("ALT_HOLD")
-            gcs.set_depth(0.3 + 0.2 * i)
-            gcs.arm()
-        for i, gcs in enumerate(gcss):
-            gcs.wait_for(lambda m: m.get_type() == "LOCAL_POSITION_NED" and abs(m.z - (0.3 + 0.2 * i)) < 0.05,
-                         30.0, f"instance {i} at its setpoint")
+        fly_to_setpoints([gcs])
