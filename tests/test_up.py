@@ -4,7 +4,9 @@ and `--instance I` for several vehicles side by side (docs/usage.md "taipan up")
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
+import json
 import os
 import signal
 import subprocess
@@ -17,9 +19,12 @@ import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.params import CONTROLLER_NAMES
+from autopilot.run_record import AutopilotRunRecord
 from groundstation.client import GroundStation
 from taipan import cli
 from taipan.processes import free_udp_port
+from taipan.replay_autopilot import replay_autopilot
+from taipan.replay_sitl import replay_sitl
 from taipan_link.udp import MavlinkUdpLink
 from taipan_sitl.model import TaipanModel
 from taipan_sitl.process import SPEEDUP_MAX, SPEEDUP_MIN, Sitl, check_speedup
@@ -88,6 +93,20 @@ def test_a_pausing_sitl_counts_a_silent_autopilot_as_lost():
     assert sitl.run() == 3 and "stopped answering" in said.getvalue()
 
 
+def test_the_run_records_keep_a_speedup_and_a_system_id_and_write_neither_when_1():
+    record = AutopilotRunRecord(rate_hz=50.0, lockstep=False, depth_setpoint=0.0, start_when_armed=False,
+                                controller="smc", params={"CTRL_TYPE": 1.0}, speedup=4.0, system_id=2)
+    assert AutopilotRunRecord.from_metadata(stringified(record.to_metadata())) == record
+    plain = dataclasses.replace(record, speedup=1.0, system_id=1).to_metadata()["taipan.run"]
+    assert "speedup" not in plain and "system_id" not in plain   # the logs of before read the same
+
+
+def stringified(metadata: dict) -> dict:
+    """As a recording stores metadata: strings as they are, anything else as JSON."""
+    return {name: {k: v if isinstance(v, str) else json.dumps(v) for k, v in section.items()}
+            for name, section in metadata.items()}
+
+
 def test_speedup_is_a_finite_factor_within_its_stated_range():
     assert check_speedup(1) == 1.0 and check_speedup(SPEEDUP_MAX) == SPEEDUP_MAX
     for bad in (0, -1, SPEEDUP_MIN / 2, SPEEDUP_MAX * 2, float("nan"), float("inf"), True, "2"):
@@ -149,9 +168,14 @@ def taipan_up(tmp_path, *flags):
         assert proc.returncode == 0, err
 
 
-def _boot_ms_rates(gcss, span_s: float, timeout_s: float = 30.0) -> list[tuple[float, float]]:
+def _boot_ms_rates(gcss, expected, span_s: float, timeout_s: float = 30.0) -> list[tuple[float, float]]:
     """Per ground station: (wall seconds from its first HEARTBEAT to its first GLOBAL_POSITION_INT, the
-    vehicle's time_boot_ms advance per wall second over `span_s`), as a listening GCS receives them."""
+    vehicle's time_boot_ms advance per wall second over `span_s`), as a listening GCS receives them.
+
+    A message can only arrive late (queued while the test looked at the other socket, or descheduled on a
+    loaded machine), never early: the rate is taken between the least delayed message of the first second
+    and that of the last, each the one whose arrival is earliest against the `expected` rate (within a
+    second, a rate error of a few per cent does not change which that is)."""
     first_heartbeat = []
     for gcs in gcss:   # (one after the other: a later one's heartbeat is read late, never early)
         gcs.wait_heartbeat(30.0)
@@ -160,14 +184,18 @@ def _boot_ms_rates(gcss, span_s: float, timeout_s: float = 30.0) -> list[tuple[f
     deadline = time.monotonic() + timeout_s
     while time.monotonic() < deadline and not all(s and s[-1][0] - s[0][0] >= span_s for s in samples):
         for i, gcs in enumerate(gcss):
-            for msg in gcs.pump(0.02):
+            for msg in gcs.pump(0.01):
                 if msg.get_type() == "GLOBAL_POSITION_INT":
-                    samples[i].append((time.monotonic(), msg.time_boot_ms))
+                    samples[i].append((time.monotonic(), msg.time_boot_ms / 1000.0))
     assert all(samples), "no GLOBAL_POSITION_INT"
-    # The slope of a least-squares line: one message delayed in a loaded machine's queues moves it less
-    # than it would move the ratio of the end points.
-    return [(s[0][0] - beat, np.polyfit([w for w, _ in s], [ms / 1000.0 for _, ms in s], 1)[0])
-            for s, beat in zip(samples, first_heartbeat)]
+    out = []
+    for s, beat, rate in zip(samples, first_heartbeat, expected):
+        def least_delayed(window):
+            return min(window, key=lambda sample: sample[0] - sample[1] / rate)
+        (w0, b0) = least_delayed([x for x in s if x[0] <= s[0][0] + 1.0])
+        (w1, b1) = least_delayed([x for x in s if x[0] >= s[-1][0] - 1.0])
+        out.append((s[0][0] - beat, (b1 - b0) / (w1 - w0)))
+    return out
 
 
 @pytest.mark.process
@@ -183,11 +211,14 @@ def test_up_is_real_time_by_default_and_two_instances_fly_side_by_side(tmp_path)
             stack.enter_context(taipan_up(tmp_path / f"i{i}", "--gcs-port", str(base), "--instance", str(i),
                                           *flags))
         gcss = [stack.enter_context(GroundStation.connect(f"udp:127.0.0.1:{base + 10 * i}")) for i in (0, 1)]
-        (latency0, rate0), (latency1, rate1) = _boot_ms_rates(gcss, 3.0)
+        (latency0, rate0), (latency1, rate1) = _boot_ms_rates(gcss, (1.0, 4.0), 3.0)
         assert latency0 < 2.0 and latency1 < 2.0
         assert rate0 == pytest.approx(1.0, abs=0.05) and rate1 == pytest.approx(4.0, rel=0.05)
         assert [gcs.target_system for gcs in gcss] == [1, 2] and not any(g.telemetry.armed for g in gcss)
         fly_to_setpoints(gcss)
+    # Instance 1's log replays: its record says system id 2, whose commands it obeyed.
+    report = replay_autopilot(next((tmp_path / "i1").glob("*-autopilot-*.mcap")))
+    assert report.ok, report.summary()
 
 
 def fly_to_setpoints(gcss) -> None:
@@ -246,3 +277,7 @@ def test_lockstep_up_pauses_while_disarmed_and_resumes_when_armed(tmp_path):
         assert cpu / wall < 0.10, f"{cpu:.2f} s CPU in {wall:.1f} s paused"
         assert grown < 1e6 * wall / 60.0, f"logs grew {grown} bytes in {wall:.1f} s paused"
         fly_to_setpoints([gcs])
+    # The pause is invisible to the simulation: both logs replay bit for bit, paused stretch and all.
+    for replay, name in ((replay_autopilot, "autopilot"), (replay_sitl, "sitl")):
+        report = replay(next(tmp_path.glob(f"*-{name}-*.mcap")))
+        assert report.ok and report.compared > 50, report.summary()
