@@ -71,7 +71,8 @@ def run_command(args) -> int:
         "wall_time_s": result.wall_time_s, "processes": result.pids, "logs": result.logs,
         "reports": result.reports, "recording_ok": result.recording_ok,
         "recording_problems": result.recording_problems,
-        "realtime": cfg.realtime, "speedup": cfg.speedup if cfg.realtime else None, "rate_hz": cfg.rate_hz, "depth_setpoint": cfg.depth_m,
+        "realtime": cfg.realtime, "speedup": cfg.speedup if cfg.realtime else None, "rate_hz": cfg.rate_hz,
+        "depth_setpoint": cfg.depth_m,
         "estimator": cfg.estimator, "estimation_error": result.trajectory.meta["estimation_error"],
     }
     if args.json:

@@ -7,8 +7,8 @@ that answers it, delay_frames frames later (the world's latency). Lockstep (defa
 answer echoing t, then integrate one period: as fast as the two processes allow, and deterministic;
 with `pause_disarmed`, an answer that says disarmed holds the simulation (no frames, blocked on the
 socket) until the autopilot says it is armed. Real time: frames on a wall-clock deadline, `speedup`
-simulated seconds per wall second, the latest good command applied. docs/mavlink.md "Sim link" is the specification; this module knows nothing of the
-autopilot beyond those messages.
+simulated seconds per wall second, the latest good command applied. docs/mavlink.md "Sim link" is the
+specification; this module knows nothing of the autopilot beyond those messages.
 """
 from __future__ import annotations
 
@@ -356,8 +356,8 @@ class Sitl:
             for msg in messages:
                 heard = now
                 kind = msg.get_type()
-                flags = msg.base_mode if kind == "HEARTBEAT" else msg.mode if kind == "HIL_ACTUATOR_CONTROLS" else 0
-                if flags & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
+                flags = {"HEARTBEAT": "base_mode", "HIL_ACTUATOR_CONTROLS": "mode"}.get(kind)
+                if flags is not None and getattr(msg, flags) & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
                     self._answer_armed = True
                     return True
             if now - heard > self.timeout_s:

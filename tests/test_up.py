@@ -25,6 +25,7 @@ from taipan import cli
 from taipan.processes import free_udp_port
 from taipan.replay_autopilot import replay_autopilot
 from taipan.replay_sitl import replay_sitl
+from taipan.runs import RunConfig, autopilot_argv, sitl_argv
 from taipan_link.udp import MavlinkUdpLink
 from taipan_sitl.model import TaipanModel
 from taipan_sitl.process import SPEEDUP_MAX, SPEEDUP_MIN, Sitl, check_speedup
@@ -105,6 +106,19 @@ def stringified(metadata: dict) -> dict:
     """As a recording stores metadata: strings as they are, anything else as JSON."""
     return {name: {k: v if isinstance(v, str) else json.dumps(v) for k, v in section.items()}
             for name, section in metadata.items()}
+
+
+def test_the_launcher_gives_both_processes_the_same_pacing_and_the_sitl_the_pause():
+    paced = RunConfig(realtime=True, speedup=5.0, system_id=3)
+    for argv in (sitl_argv(paced), autopilot_argv(paced, 4560)):
+        assert argv[argv.index("--speedup") + 1] == "5.0" and "--realtime" not in argv
+    assert autopilot_argv(paced, 4560)[autopilot_argv(paced, 4560).index("--sysid") + 1] == "3"
+    real_time = sitl_argv(RunConfig(realtime=True))
+    assert "--realtime" in real_time and "--speedup" not in real_time   # --speedup 1 is --realtime
+    lockstep = RunConfig(pause_disarmed=True)
+    assert "--pause-disarmed" in sitl_argv(lockstep) and "--pause-disarmed" not in autopilot_argv(lockstep, 4560)
+    assert not {"--speedup", "--realtime", "--sysid"} & set(sitl_argv(lockstep) + autopilot_argv(lockstep, 4560))
+    assert RunConfig(realtime=True, speedup=4.0, duration_s=60.0).wall_timeout_s() == 30.0 + 15.0
 
 
 def test_speedup_is_a_finite_factor_within_its_stated_range():
