@@ -130,14 +130,21 @@ class Processes:
     """The SITL and the autopilot of one run; `stop` them in any case (a context manager)."""
 
     def __init__(self, sitl_argv: list[str], autopilot_argv: Callable[[int], list[str]],
-                 echo_stderr: bool | Callable[[str], None] = True):
-        """`autopilot_argv(sim_port)`: the autopilot's command line, once the SITL has said its port."""
+                 echo_stderr: bool | Callable[[str], None] = True, sim_port: int | None = None):
+        """`autopilot_argv(sim_port)`: the autopilot's command line, once the SITL has said its port; or,
+        given the port the SITL was told to bind (`sim_port`), at once, so the two start side by side
+        (both still announced before this returns: the SITL's port must be the one given)."""
         self.sitl = ManagedProcess("taipan-sitl", sitl_argv, echo_stderr)
         self.autopilot: ManagedProcess | None = None
         try:
+            if sim_port is not None:
+                self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv(sim_port), echo_stderr)
             self.sim_port = self.sitl.read_port("SIM_PORT")
+            if sim_port is not None and self.sim_port != sim_port:
+                raise LaunchError(f"taipan-sitl bound port {self.sim_port}, not the {sim_port} it was given")
             self.logs = {"sitl": self.sitl.read_tag("LOG")}
-            self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv(self.sim_port), echo_stderr)
+            if self.autopilot is None:
+                self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv(self.sim_port), echo_stderr)
             self.gcs_port = self.autopilot.read_port("GCS_PORT")
             self.logs["autopilot"] = self.autopilot.read_tag("LOG")
         except BaseException:

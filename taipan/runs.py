@@ -213,10 +213,14 @@ def start_processes(cfg: RunConfig, gcs_target: str = "none", start_when_armed: 
     the SITL starts, since the SITL needs it at start."""
     check_log_dir(cfg.log_dir)
     peer_port = free_udp_port()
-    return Processes(sitl_argv(cfg, duration=duration, peer_port=peer_port),
-                     lambda sim_port: autopilot_argv(cfg, sim_port, gcs_target, start_when_armed, initial_depth,
-                                                     sim_local_port=peer_port),
-                     cfg.echo_stderr)
+    # The SITL's port is chosen here too, so both start at once (their imports take most of a second
+    # each). The autopilot's first words to it may come before it has bound: in lockstep a start when
+    # armed comes after both have announced; otherwise its 1 Hz hello (or real time's next tick) repeats.
+    sim_port = free_udp_port()
+    return Processes(sitl_argv(cfg, sim_port=sim_port, duration=duration, peer_port=peer_port),
+                     lambda port: autopilot_argv(cfg, port, gcs_target, start_when_armed, initial_depth,
+                                                 sim_local_port=peer_port),
+                     cfg.echo_stderr, sim_port=sim_port)
 
 
 class LogDirError(LaunchError):
