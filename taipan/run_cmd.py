@@ -104,10 +104,9 @@ def _raise_terminate(signum, frame):
 def up_command(args) -> int:
     """Keep both processes running for an interactive ground station until interrupted."""
     lockstep = args.speedup is None
-    system_id = 1 + args.instance if args.sysid is None else args.sysid
+    system_id = 1 + args.instance if args.sysid is None else args.sysid   # --instance is at most 253
     if not 1 <= system_id <= 254:
-        print(f"taipan up: --instance {args.instance}: its system id 1 + {args.instance} is past 254; "
-              "give --sysid", file=sys.stderr)
+        print(f"taipan up: --sysid {system_id}: must be 1..254 (255 is the ground stations')", file=sys.stderr)
         return 2
     cfg = RunConfig(realtime=not lockstep, speedup=args.speedup or 1.0, pause_disarmed=lockstep,
                     system_id=system_id, rate_hz=args.rate, vehicle=args.vehicle, log_dir=args.log_dir,

@@ -140,6 +140,14 @@ def test_bad_pacing_or_instance_is_refused_naming_the_flag(argv, flag, capsys):
     assert flag in capsys.readouterr().err.strip().splitlines()[-1]
 
 
+@pytest.mark.parametrize("argv, flag", [(["--sysid", "255"], "--sysid"), (["--sysid", "0"], "--sysid"),
+                                        (["--gcs-port", "65530", "--instance", "1"], "--gcs-port")])
+def test_bad_system_id_or_port_is_one_line_before_any_process_starts(argv, flag, capsys):
+    assert cli.main(["up", *argv]) == 2   # (a process started here would fail: this test is not marked)
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and flag in err
+
+
 # ---------------------------------------------------------------------------------- real processes
 def _tree(root: int) -> list[int]:
     """`root` and every process below it (the recorders fork writer processes)."""
