@@ -100,6 +100,7 @@ class AutopilotCore:
         self.home: tuple | None = None
         self.pilot: tuple | None = None  # MANUAL: last MANUAL_CONTROL (x, z, r, clock_us)
         self._frames_lost = False    # reported that the SITL went quiet, not yet back
+        self._frames_paused = False  # ... and it went quiet disarmed, in lockstep: a pause, armable
         self.failsafes = failsafe.Failsafes()
         self.wall_us: int | None = None              # set by the process: monotonic wall clock (us)
         self.last_gcs_heartbeat_us: int | None = None  # wall_us of the last GCS HEARTBEAT
@@ -149,13 +150,14 @@ class AutopilotCore:
             out.append((SIM, self._actuator_message(self.sensor_time_us or 0)))
         return out + self._due_telemetry()
 
-    def frames_stopped(self, why: str = "no frames from the SITL for 1 s") -> list[tuple[str, object]]:
+    def frames_stopped(self, why: str = "no frames from the SITL for 1 s",
+                       paused: bool = False) -> list[tuple[str, object]]:
         """The frames stopped coming (lockstep: the process saw a wall second without one; real time:
         FS_SIM_TIMEOUT of ticks, and the commands go neutral until they come back): tell the GCS, once
         until they come back."""
         if self._frames_lost:
             return []
-        self._frames_lost = True
+        self._frames_lost, self._frames_paused = True, paused
         return self.text(mavlink.MAV_SEVERITY_WARNING, why)
 
     def idle(self, sim_hello: bool = True) -> list[tuple[str, object]]:
@@ -416,7 +418,8 @@ class AutopilotCore:
         """The pre-arm check (SYS_STATUS's MAV_SYS_STATUS_PREARM_CHECK): the SITL's frames flow, or,
         with --start-when-armed before the first one, the simulation starts on arming."""
         if self.sim_started:
-            return not self._frames_lost
+            # A paused lockstep SITL (taipan-sitl --pause-disarmed) resumes on arming: armable.
+            return not self._frames_lost or self._frames_paused
         return self.start_when_armed
 
     # ------------------------------------------------------------------ setpoints

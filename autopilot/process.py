@@ -216,7 +216,7 @@ class AutopilotProcess:
             if self.core.sim_started and now - last_frame > FRAME_SILENCE_S:
                 # says so once per silence; disarmed, a lockstep SITL may be holding on purpose
                 self._send(self.core.frames_stopped() if self.core.armed else
-                           self.core.frames_stopped("no frames from the SITL while disarmed (paused)"))
+                           self.core.frames_stopped("no frames from the SITL while disarmed (paused)", paused=True))
             if now - last_frame > FRAME_SILENCE_S and now >= next_idle:
                 # One hello a second at most, however it was triggered (arming sends one at once).
                 self._send(self.core.idle(sim_hello=now - self.last_sim_send >= IDLE_HEARTBEAT_S))

@@ -150,6 +150,13 @@ def test_the_prearm_bit_is_healthy_once_frames_flow_and_while_armed():
     send(realtime, mavlink.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
     assert realtime.armed and prearm(realtime)   # MAVLink: always healthy when armed
     assert prearm(AutopilotCore(start_when_armed=True))   # its simulation starts on arming
+    paused = AutopilotCore()
+    frame(paused, 0)
+    paused.frames_stopped("paused", paused=True)   # a lockstep SITL holding while disarmed resumes on arming
+    assert prearm(paused)
+    frame(paused, 1)
+    paused.frames_stopped()                        # a later silence that is no pause is not armable
+    assert not prearm(paused)
 
 
 # ------------------------------------------------------------------ refusals say why
