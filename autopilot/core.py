@@ -26,13 +26,14 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot import failsafe, params as paramdefs, telemetry, wire
 from autopilot.depth_hold import DepthHoldOutput as Command, Setpoint
 from autopilot import estimators
+from autopilot.mission_protocol import MissionProtocol
 # COMPONENT_ID and USEC too: the process and replay take the autopilot's identity and clock unit from here.
 from autopilot.gcs import COMPONENT_ID, GCS, SIM, SYSTEM_ID, GcsProtocol, StatusText  # noqa: F401
 from autopilot.telemetry import USEC
 
 # ArduSub's custom_mode numbers (ArduSub/mode.h) so MAVProxy and QGroundControl name them.
-MANUAL, STABILIZE, ALT_HOLD, GUIDED, SURFACE = 19, 0, 2, 4, 9
-MODE_NAMES = {MANUAL: "MANUAL", STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", GUIDED: "GUIDED",
+MANUAL, STABILIZE, ALT_HOLD, AUTO, GUIDED, SURFACE = 19, 0, 2, 3, 4, 9
+MODE_NAMES = {MANUAL: "MANUAL", STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
               SURFACE: "SURFACE"}
 DEPTH_MODES = (ALT_HOLD, GUIDED, SURFACE)
 
@@ -99,6 +100,7 @@ class AutopilotCore:
         # False: no GCS telemetry streams (a replay, which compares only the sim link: building them
         # only reads the state, and their schedule touches nothing else).
         self.gcs_telemetry = True
+        self.mission = MissionProtocol(self)
         self.gcs = GcsProtocol(self)
         self._builders = telemetry.builders(self)
 
@@ -255,7 +257,11 @@ class AutopilotCore:
             if self.heading_ref is None:
                 self.heading_ref = obs.yaw
             try:
-                if self.mode in DEPTH_MODES:
+                if self.mode == AUTO:
+                    setpoint, said = self._auto_setpoint(obs)
+                    out += said
+                    command = self._hold.step(obs, setpoint)
+                elif self.mode in DEPTH_MODES:
                     depth = 0.0 if self.mode == SURFACE else self.depth_ref
                     command = self._hold.step(obs, Setpoint(depth, self.heading_ref))
                 else:  # STABILIZE: stern planes neutral, heading and speed held
@@ -271,6 +277,32 @@ class AutopilotCore:
         self.command = command
         self.controls = self._normalise(command)
         return out
+
+    def _auto_setpoint(self, obs) -> tuple[Setpoint, list]:
+        """AUTO: the mission's target this step (autopilot.mission), and what it says: items reached,
+        the item now flown, the end of the mission (ALT_HOLD at the last depth, as ArduSub falls back to
+        when it cannot loiter: a torpedo cannot hover)."""
+        nav = self.mission.navigator
+        if nav.target is None:
+            nav.start(nav.current, self.depth_ref, self.heading_ref)
+        progress = nav.step(self.clock_us, obs.north, obs.east, obs.depth, self.home)
+        target = nav.target
+        self.depth_ref, self.heading_ref = target.depth, target.heading
+        out = [(GCS, self.mission.reached_message(seq)) for seq in progress.reached]
+        for note in progress.notes:
+            out += self.text(mavlink.MAV_SEVERITY_INFO, note)
+        if progress.current_changed:
+            out.append((GCS, self.mission.current_message()))
+        if progress.finished:
+            # Not _set_mode: the same law goes on to the same depth, so its state (integrators, the
+            # reference model) is kept and the hand-over makes no transient.
+            nav.target, self.mode = None, ALT_HOLD
+            out += self.text(mavlink.MAV_SEVERITY_INFO, f"mode {MODE_NAMES[ALT_HOLD]}")
+        return Setpoint(target.depth, target.heading, target.speed), out
+
+    @property
+    def in_auto(self) -> bool:
+        return self.mode == AUTO
 
     def _failsafe_step(self, obs) -> list:
         """Run the failsafes (autopilot.failsafe) on this step's estimate and apply what they decide."""
@@ -363,18 +395,28 @@ class AutopilotCore:
     def on_set_mode(self, msg):
         if not msg.base_mode & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED or msg.custom_mode not in MODE_NAMES:
             return self.text(mavlink.MAV_SEVERITY_WARNING, f"mode {msg.custom_mode} refused")
+        if msg.custom_mode == AUTO and not self.mission.flyable:
+            return self._no_mission()
         return self._set_mode(msg.custom_mode)
+
+    def _no_mission(self) -> list:
+        # ArduSub's ModeAuto::init refuses a mission of home alone.
+        return self.text(mavlink.MAV_SEVERITY_WARNING, "mode AUTO refused: no mission")
 
     def command_set_mode(self, p):
         """MAV_CMD_DO_SET_MODE: p = (base mode, custom mode, ...)."""
         if not math.isfinite(p[0]) or not int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED \
                 or p[1] not in MODE_NAMES:
             return mavlink.MAV_RESULT_DENIED, []
+        if p[1] == AUTO and not self.mission.flyable:
+            return mavlink.MAV_RESULT_DENIED, self._no_mission()
         return mavlink.MAV_RESULT_ACCEPTED, self._set_mode(int(p[1]))
 
     def _set_mode(self, mode: int) -> list:
         if mode == self.mode:
             return []
+        if self.mode == AUTO:
+            self.mission.navigator.target = None   # left AUTO: entered again, it starts from the current item
         self.mode = mode
         self._hold.reset()  # a mode entry must not reuse a switching term integrated for another law
         return self.text(mavlink.MAV_SEVERITY_INFO, f"mode {MODE_NAMES[mode]}")

@@ -51,6 +51,7 @@ REF_KEYS = ("ref_z", "ref_w", "ref_set")
 class Setpoint(NamedTuple):
     depth: float
     heading: float = 0.0
+    speed: float | None = None   # m/s; None: the cruise speed (AUTO's DO_CHANGE_SPEED sets another)
 
 
 class DepthHoldOutput(NamedTuple):
@@ -157,16 +158,24 @@ class DepthHold:
         psi, r, heading = _as_floats(("psi", "r", "heading"), (psi, r, heading))
         return self._params["HDG_KP"] * wrap_pi(psi - heading) + self._params["HDG_KD"] * r
 
-    def propeller(self, u: float) -> float:
-        """Speed hold on the cruise speed: cruise-rpm feed-forward plus a small P on the speed error."""
-        error = (self.cruise_speed - _as_float("u", u)) / self.cruise_speed
-        return self.cruise_rpm * (1.0 + self._params["SPD_KP"] * error)
+    def propeller(self, u: float, speed: float | None = None) -> float:
+        """Speed hold on the cruise speed (or ``speed``): rpm feed-forward plus a small P on the speed
+        error. Steady speed is proportional to rpm (thrust ~ n^2, drag ~ u^2), so the feed-forward of
+        another speed is the cruise rpm scaled by speed / cruise speed."""
+        if speed is None:
+            error = (self.cruise_speed - _as_float("u", u)) / self.cruise_speed
+            return self.cruise_rpm * (1.0 + self._params["SPD_KP"] * error)
+        speed = _as_float("speed", speed)
+        if speed <= 0.0:
+            raise ValueError(f"speed {speed} must be > 0")
+        error = (speed - _as_float("u", u)) / speed
+        return self.cruise_rpm * speed / self.cruise_speed * (1.0 + self._params["SPD_KP"] * error)
 
     def step(self, obs: Observation, setpoint: Setpoint) -> DepthHoldOutput:
         # Rudder and propeller first: they validate their inputs, so a bad observation raises before the
         # depth controller's integrators move.
         delta_r = self.rudder(obs.yaw, obs.r, setpoint.heading)
-        rpm = self.propeller(obs.u)
+        rpm = self.propeller(obs.u, setpoint.speed)
         depth = setpoint.depth
         if self.reference_on:
             # Checked before the reference moves, so a bad observation changes no state.

@@ -26,7 +26,8 @@ FTP_OPEN_OPCODES = (3, 4, 6, 11)  # ListDirectory, OpenFileRO, CreateFile, OpenF
 
 # Who may command (docs/mavlink.md "Who may command"). Reading is open to any GCS, as on ArduPilot: these
 # messages change nothing, and with signing on they are the only ids the link accepts unsigned.
-READ_ONLY_MESSAGES = ("HEARTBEAT", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PING", "FILE_TRANSFER_PROTOCOL")
+READ_ONLY_MESSAGES = ("HEARTBEAT", "PARAM_REQUEST_READ", "PARAM_REQUEST_LIST", "PING", "FILE_TRANSFER_PROTOCOL",
+                      "MISSION_REQUEST_LIST", "MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK")
 UNSIGNED_IDS = frozenset(getattr(mavlink, f"MAVLINK_MSG_ID_{n}") for n in READ_ONLY_MESSAGES)
 READ_ONLY_COMMANDS = (mavlink.MAV_CMD_GET_MESSAGE_INTERVAL, mavlink.MAV_CMD_REQUEST_MESSAGE,
                       mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, mavlink.MAV_CMD_GET_HOME_POSITION)
@@ -70,6 +71,7 @@ class GcsProtocol:
             "MANUAL_CONTROL": core.on_manual_control,
             "SET_POSITION_TARGET_LOCAL_NED": core.on_set_position_target_local_ned,
             "SET_POSITION_TARGET_GLOBAL_INT": core.on_set_position_target_global_int,
+            **core.mission.handlers,   # MISSION_* (autopilot.mission_protocol)
         }
         # command id -> handler(params 1-4) -> (MAV_RESULT, [(link, message)])
         self.commands = {
@@ -80,6 +82,7 @@ class GcsProtocol:
             mavlink.MAV_CMD_REQUEST_MESSAGE: self.request_message,
             mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: self.capabilities,
             mavlink.MAV_CMD_GET_HOME_POSITION: self.home,
+            mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: core.mission.command_set_current,
         }
 
     @property

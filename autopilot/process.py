@@ -145,6 +145,12 @@ class AutopilotProcess:
             return
         self._send(outgoing, sender if link == GCS else None)
 
+    def _mission_service(self) -> None:
+        """A mission upload's resend and timeout, on the wall clock (autopilot.mission_protocol)."""
+        if self.core.mission.upload is not None:
+            self._stamp_wall()
+            self._send(self.core.mission.service())
+
     def _param_list_allowed(self, sender) -> bool:
         running = self.param_lists.get(sender)
         if running is not None and (running[1] or time.monotonic() - running[0] < PARAM_LIST_HOLDOFF_S):
@@ -197,6 +203,7 @@ class AutopilotProcess:
         next_idle = time.monotonic()
         while not self.stopping:
             self._service(GCS, 0.0)
+            self._mission_service()
             if self._service(SIM, LOCKSTEP_POLL_S):
                 last_frame = time.monotonic()
             if self.param_lists:
@@ -241,6 +248,7 @@ class AutopilotProcess:
                 self._internal_error(f"tick {k} failed: {type(exc).__name__}: {exc}")
                 outgoing = []
             self._send(outgoing)
+            self._mission_service()
             if self.param_lists:
                 self._pace_param_lists()
             done = time.monotonic()

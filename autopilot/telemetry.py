@@ -22,6 +22,8 @@ MIN_INTERVAL_US = 20_000
 STREAMS = {
     "HEARTBEAT": (USEC, None),
     "SYS_STATUS": (USEC, mavlink.MAV_DATA_STREAM_EXTENDED_STATUS),
+    # ArduPilot sends it with SYS_STATUS, in the extended-status group.
+    "MISSION_CURRENT": (USEC, mavlink.MAV_DATA_STREAM_EXTENDED_STATUS),
     "ATTITUDE": (USEC // 10, mavlink.MAV_DATA_STREAM_EXTRA1),
     "LOCAL_POSITION_NED": (USEC // 5, mavlink.MAV_DATA_STREAM_POSITION),
     "GLOBAL_POSITION_INT": (USEC // 5, mavlink.MAV_DATA_STREAM_POSITION),
@@ -99,6 +101,7 @@ def builders(core) -> dict[str, Callable[[], list]]:
         "HEARTBEAT": lambda: [heartbeat(core.armed, core.mode)],
         "SYS_STATUS": lambda: sys_status(core.sensor is not None, core.loop_load_permille, core.link_errors,
                                          core.law_errors),
+        "MISSION_CURRENT": lambda: [core.mission.current_message()],
         "ATTITUDE": lambda: attitude(core.clock_us, core.estimator.observation),
         "LOCAL_POSITION_NED": lambda: local_position_ned(core.clock_us, core.estimator.observation),
         "GLOBAL_POSITION_INT": lambda: global_position_int(core.clock_us, core.estimator.observation),

@@ -87,6 +87,20 @@ def gcs_baselines():
             0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0FF8 & ~1024, 0, 0, 3.0, 0, 0, 0, 0, 0, 0, 0.5, 0),
         "SET_POSITION_TARGET_GLOBAL_INT": mavlink.MAVLink_set_position_target_global_int_message(
             0, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 0x0FF8, 0, 0, -3.0, 0, 0, 0, 0, 0, 0, 0, 0),
+        # The flying core has an upload in progress that expects item 1 (flying_core).
+        "MISSION_COUNT": mavlink.MAVLink_mission_count_message(1, 1, 3),
+        "MISSION_ITEM_INT": mavlink.MAVLink_mission_item_int_message(
+            1, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 1.0, 2.0, 0, 0,
+            435201000, 39301000, -1.0),
+        "MISSION_ITEM": mavlink.MAVLink_mission_item_message(
+            1, 1, 1, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 1.0, 2.0, 0, 0,
+            43.5201, 3.9301, -1.0),
+        "MISSION_REQUEST_LIST": mavlink.MAVLink_mission_request_list_message(1, 1),
+        "MISSION_REQUEST_INT": mavlink.MAVLink_mission_request_int_message(1, 1, 1),
+        "MISSION_REQUEST": mavlink.MAVLink_mission_request_message(1, 1, 1),
+        "MISSION_CLEAR_ALL": mavlink.MAVLink_mission_clear_all_message(1, 1),
+        "MISSION_SET_CURRENT": mavlink.MAVLink_mission_set_current_message(1, 1, 1),
+        "MISSION_ACK": mavlink.MAVLink_mission_ack_message(1, 1, 0),
     }
     # Each command of the table, in both carriers, with parameters it accepts.
     command_params = {
@@ -97,6 +111,7 @@ def gcs_baselines():
         mavlink.MAV_CMD_REQUEST_MESSAGE: (float(mavlink.MAVLINK_MSG_ID_AUTOPILOT_VERSION),),
         mavlink.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: (1.0,),
         mavlink.MAV_CMD_GET_HOME_POSITION: (),
+        mavlink.MAV_CMD_DO_SET_MISSION_CURRENT: (1.0,),
     }
     for cmd, p in command_params.items():
         p = list(p) + [0.0] * (7 - len(p))
@@ -140,6 +155,17 @@ def flying_core(estimator="truth"):
                 mavlink.MAVLink_set_position_target_local_ned_message(0, 1, 1, mavlink.MAV_FRAME_LOCAL_NED, 0x0FF8,
                                                                       0, 0, 2.0, 0, 0, 0, 0, 0, 0, 0, 0)):
         core.handle_message(GCS, owner(msg))
+    # A stored mission, and the upload of another begun (item 0 in, item 1 expected).
+    for msg in (mavlink.MAVLink_mission_count_message(1, 1, 2),
+                mavlink.MAVLink_mission_item_int_message(1, 1, 0, 0, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                                         0, 0, 0.0),
+                mavlink.MAVLink_mission_item_int_message(1, 1, 1, 0, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                                         0, 0, -1.0),
+                mavlink.MAVLink_mission_count_message(1, 1, 3),
+                mavlink.MAVLink_mission_item_int_message(1, 1, 0, 0, mavlink.MAV_CMD_NAV_WAYPOINT, 0, 1, 0, 0, 0, 0,
+                                                         0, 0, 0.0)):
+        core.handle_message(GCS, owner(msg))
+    assert core.mission.upload.next_seq == 1 and len(core.mission.items) == 2
     for k in range(3):
         frame(core, k * FRAME_US, z=1.9)
     assert core.armed and core.mode == ALT_HOLD and core.depth_ref == 2.0
