@@ -285,7 +285,7 @@ class AutopilotCore:
         nav = self.mission.navigator
         if nav.target is None:
             nav.start(nav.current, self.depth_ref, self.heading_ref)
-        progress = nav.step(self.clock_us, obs.north, obs.east, obs.depth, self.home)
+        progress = nav.step(self.clock_us, obs.north, obs.east, obs.depth, obs.vel_ned[2], self.home)
         target = nav.target
         self.depth_ref, self.heading_ref = target.depth, target.heading
         out = [(GCS, self.mission.reached_message(seq)) for seq in progress.reached]

@@ -21,11 +21,15 @@ USEC = 1_000_000
 # ArduSub's WPNAV_RADIUS default (200 cm): the horizontal acceptance radius of a waypoint whose own
 # acceptance radius (NAV_WAYPOINT param2) is 0.
 DEFAULT_RADIUS_M = 2.0
-# A waypoint's depth is reached within this band. A choice: 5 % of the paper's 2 m step, wider than the
+# A waypoint's depth is reached within this band, at a vertical speed under SETTLED_SPEED: at the depth,
+# not passing through it on the way. The band is a choice: 5 % of the paper's 2 m step, wider than the
 # 2 % band settling is measured in (docs/controllers.md), so a law that settles reaches it before it has
 # settled; a law that holds a depth short by more (the paper's laws in the realistic world) has not
-# reached it, and the mission waits, as it should.
+# reached it, and the mission waits, as it should. The speed is a fifth of REF_W_MAX (0.1 m/s, the
+# dive rate the depth reference model allows): on the reference's critically damped approach it falls
+# below that within about 5 cm of the depth.
 DEPTH_BAND_M = 0.1
+SETTLED_SPEED = 0.02
 # The flat-earth conversion the simulator uses for its geodetic position (WGS-84 equatorial radius), so
 # a waypoint's lat/lon lands where GLOBAL_POSITION_INT says the vehicle is.
 EARTH_RADIUS_M = 6378137.0
@@ -136,8 +140,10 @@ class Navigator:
     def _begin_leg(self) -> None:
         self._leg_start, self._passed, self._hold_until = None, False, None
 
-    def step(self, now_us: int, north: float, east: float, depth: float, home: tuple | None) -> Progress:
-        """One control step at the vehicle's estimate: the target in ``self.target``, and what changed."""
+    def step(self, now_us: int, north: float, east: float, depth: float, down_speed: float,
+             home: tuple | None) -> Progress:
+        """One control step at the vehicle's estimate (position, depth, its rate, m/s down): the target
+        in ``self.target``, and what changed."""
         reached: list[int] = []
         notes: list[str] = []
         changed = False
@@ -151,7 +157,7 @@ class Navigator:
                 self._leg_start = (now_us, north, east)
             done = True
             if isinstance(leg, Waypoint):
-                done = self._fly_waypoint(leg, now_us, north, east, depth, home, reached, notes)
+                done = self._fly_waypoint(leg, now_us, north, east, (depth, down_speed), home, reached, notes)
             elif isinstance(leg, Delay):
                 if self._hold_until is None:
                     self._hold_until = now_us + round(leg.seconds * USEC)
@@ -165,7 +171,7 @@ class Navigator:
             self._begin_leg()
         return Progress(tuple(reached), changed, self.finished, tuple(notes))
 
-    def _fly_waypoint(self, wp: Waypoint, now_us, north, east, depth, home, reached, notes) -> bool:
+    def _fly_waypoint(self, wp: Waypoint, now_us, north, east, vertical, home, reached, notes) -> bool:
         heading = self.target.heading
         if self._hold_until is None:   # going there
             if wp.lat_e7 is None or self._passed:
@@ -184,7 +190,8 @@ class Navigator:
                     heading = math.atan2(de, dn)
                 self._passed = horizontal
             self.target = Target(wp.depth, heading, self.target.speed)
-            if not (horizontal and abs(depth - wp.depth) <= DEPTH_BAND_M):
+            depth, down_speed = vertical
+            if not (horizontal and abs(depth - wp.depth) <= DEPTH_BAND_M and abs(down_speed) < SETTLED_SPEED):
                 return False
             reached.append(self.current)
             self._hold_until = now_us + round(wp.hold_s * USEC)

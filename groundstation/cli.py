@@ -7,6 +7,9 @@
       mode ALT_HOLD                           an ArduSub mode name
       watch [--duration S] [--period S]       live depth, pitch, fins, mode, link health
       profile FILE.csv [--clock vehicle|wall] (time s, depth m) rows, sent at their times
+      mission upload FILE                     a QGC .plan or a QGC WPL 110 waypoint file (MAVProxy's)
+      mission download [FILE]                 print the vehicle's mission (WPL), or write FILE (.plan or WPL)
+      mission clear                           remove the vehicle's mission
       keygen FILE [--force] [--passphrase W]  a new MAVLink 2 signing key (32 random bytes, mode 0600)
 
 `--key FILE` signs every frame with that key (the autopilot's --signing-key) and hears only signed ones.
@@ -29,6 +32,7 @@ from groundstation.client import (
     ARDUSUB_MODES, BadInput, CommandDenied, GcsError, GroundStation, LinkTimeout, MAX_DEPTH_M, Telemetry,
     UnknownParameter, Unsupported,
 )
+from groundstation.mission_files import plan_text, read_mission, wpl_text
 
 EXIT_OK, EXIT_FAILURE, EXIT_BAD_INPUT, EXIT_TIMEOUT, EXIT_DENIED, EXIT_UNSUPPORTED = 0, 1, 2, 3, 4, 5
 EXIT_INTERRUPTED = 130
@@ -90,7 +94,24 @@ def build_parser() -> argparse.ArgumentParser:
                          help="time base of the CSV: the vehicle's reported time (simulation time under "
                          "SITL, the default) or the wall clock")
     profile.add_argument("--frame", choices=("local", "global"), default="local")
+
+    mission = commands.add_parser("mission", help="upload, download or clear the vehicle's mission")
+    steps = mission.add_subparsers(dest="action", metavar="ACTION", required=True)
+    steps.add_parser("upload", help="send a QGC .plan or WPL 110 file").add_argument("file")
+    down = steps.add_parser("download", help="read the mission: printed as WPL 110, or written to FILE")
+    down.add_argument("file", nargs="?", default=None,
+                      help="where to write it: a .plan file, or else a WPL 110 file")
+    steps.add_parser("clear", help="remove every mission item")
     return parser
+
+
+def write_mission(path: str, items) -> None:
+    text = plan_text(items) if path.endswith(".plan") else wpl_text(items)
+    try:
+        with open(path, "w", encoding="utf-8") as handle:
+            handle.write(text)
+    except OSError as exc:
+        raise BadInput(f"cannot write {path}: {exc.strerror}") from None
 
 
 def read_profile(path: str) -> list[tuple[float, float]]:
@@ -230,6 +251,20 @@ def execute(args, gcs: GroundStation) -> None:
         run_watch(gcs, args.duration, args.period)
     elif args.command == "profile":
         run_profile(gcs, read_profile(args.file), args.clock, args.frame, stall_s=args.timeout)
+    elif args.command == "mission" and args.action == "upload":
+        items = read_mission(args.file)
+        gcs.upload_mission(items)
+        print(f"mission: {len(items)} items uploaded (home and {len(items) - 1} more)")
+    elif args.command == "mission" and args.action == "download":
+        items = gcs.download_mission()
+        if args.file is None:
+            sys.stdout.write(wpl_text(items))
+        else:
+            write_mission(args.file, items)
+            print(f"mission: {len(items)} items written to {args.file}")
+    elif args.command == "mission":
+        gcs.clear_mission()
+        print("mission cleared")
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -240,6 +275,8 @@ def main(argv: list[str] | None = None) -> int:
             return EXIT_OK
         if args.command == "profile":
             read_profile(args.file)  # bad input fails before any connection is made
+        if args.command == "mission" and args.action == "upload":
+            read_mission(args.file)
         key = None
         if args.key is not None:
             try:

@@ -194,10 +194,10 @@ class Flight:
         assert ack(command(self.core, mavlink.MAV_CMD_DO_SET_MODE, 1, AUTO), mavlink.MAV_CMD_DO_SET_MODE) == 0
         assert ack(command(self.core, mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1), 400) == 0
 
-    def fly(self, seconds, z):
+    def fly(self, seconds, z, w=0.0):
         for _ in range(round(seconds * 50)):
             self.t += 20_000
-            self.out = frame(self.core, self.t, z=z)
+            self.out = frame(self.core, self.t, z=z, w=w)
             self.reached += [(m.seq, self.t / 1e6) for m in of_type(self.out, "MISSION_ITEM_REACHED")]
 
 
@@ -205,19 +205,24 @@ def test_auto_flies_depth_waypoints_in_order_with_the_band_and_the_hold_time():
     f = Flight(depth_items(0.5, 1.0, hold=2.0))
     f.fly(0.5, 0.0)
     assert f.core.depth_ref == 0.5 and f.reached == []
-    f.fly(1.0, 0.45)                       # within 0.1 m: reached at the first frame, then held 2 s
-    assert f.reached == [(1, 0.52)]
+    f.fly(0.5, 0.45, w=0.05)               # within the band but diving through it: not reached
+    assert f.reached == []
+    f.fly(1.0, 0.45)                       # at rest within 0.1 m: reached at once, then held 2 s
+    assert f.reached == [(1, 1.02)]
     f.fly(0.9, 0.45)
-    assert f.core.depth_ref == 0.5        # still holding item 1 at t = 2.4 s
+    assert f.core.depth_ref == 0.5        # still holding item 1 at t = 2.9 s
     f.fly(0.2, 0.45)
     assert f.core.depth_ref == 1.0 and f.core.mission.navigator.current == 2
+    said = []
     f.fly(1.0, 0.85)                       # 0.15 m short: not reached
     assert [s for s, _ in f.reached] == [1]
-    f.fly(2.5, 0.95)
+    for _ in range(125):
+        f.fly(0.02, 0.95)
+        said += texts(f.out)
     assert [s for s, _ in f.reached] == [1, 2]
     # End: ALT_HOLD at the last depth (ArduSub's exit_mission when it cannot loiter).
     assert f.core.mode == ALT_HOLD and f.core.depth_ref == 1.0
-    assert any(t.startswith("mission complete") for t in texts(f.out)) or f.core.mission.navigator.finished
+    assert "mission complete: holding 1 m" in said and "mode ALT_HOLD" in said
 
 
 def test_auto_delay_and_change_speed():
