@@ -102,6 +102,7 @@ def test_import_direction(package):
 
 
 @pytest.mark.parametrize("module", ["autopilot.controllers", "autopilot.paper_laws", "autopilot.integral_laws",
+                                    "autopilot.mission",
                                     "autopilot.attitude",
                                     "autopilot.design", "taipan_sitl.vehicle", "taipan_sitl.model",
                                     "taipan_sitl.forces", "taipan_sitl.hull", "taipan_sitl.batch_step",
