@@ -287,8 +287,18 @@ class AutopilotCore:
             nav.start(nav.current, self.depth_ref, self.heading_ref)
         progress = nav.step(self.clock_us, obs.north, obs.east, obs.depth, obs.vel_ned[2], self.home)
         target = nav.target
-        self.depth_ref, self.heading_ref = target.depth, target.heading
         out = [(GCS, self.mission.reached_message(seq)) for seq in progress.reached]
+        depth_max = self.params.get("DEPTH_MAX")
+        if target.depth > depth_max:
+            # DEPTH_MAX lowered after the upload checked the item: the envelope wins, AUTO ends.
+            self.depth_ref = min(self.depth_ref, depth_max)
+            nav.target, self.mode = None, ALT_HOLD
+            self._speed_prior(None)
+            out += self.text(mavlink.MAV_SEVERITY_WARNING, f"AUTO: item {nav.current} depth {target.depth:g} m > "
+                             f"DEPTH_MAX: ALT_HOLD")
+            return Setpoint(self.depth_ref, self.heading_ref), out
+        self.depth_ref, self.heading_ref = target.depth, target.heading
+        self._speed_prior(target.speed)
         for note in progress.notes:
             out += self.text(mavlink.MAV_SEVERITY_INFO, note)
         if progress.current_changed:
@@ -297,8 +307,15 @@ class AutopilotCore:
             # Not _set_mode: the same law goes on to the same depth, so its state (integrators, the
             # reference model) is kept and the hand-over makes no transient.
             nav.target, self.mode = None, ALT_HOLD
+            self._speed_prior(None)
             out += self.text(mavlink.MAV_SEVERITY_INFO, f"mode {MODE_NAMES[ALT_HOLD]}")
         return Setpoint(target.depth, target.heading, target.speed), out
+
+    def _speed_prior(self, speed: float | None) -> None:
+        """The sensor estimator's forward-speed prior (used without a DVL) follows the speed held: AUTO's
+        DO_CHANGE_SPEED, else SPD_CRUISE."""
+        if hasattr(self.estimator, "cruise_speed"):
+            self.estimator.cruise_speed = float(self.params.get("SPD_CRUISE") if speed is None else speed)
 
     @property
     def in_auto(self) -> bool:
@@ -417,6 +434,7 @@ class AutopilotCore:
             return []
         if self.mode == AUTO:
             self.mission.navigator.target = None   # left AUTO: entered again, it starts from the current item
+            self._speed_prior(None)
         self.mode = mode
         self._hold.reset()  # a mode entry must not reuse a switching term integrated for another law
         return self.text(mavlink.MAV_SEVERITY_INFO, f"mode {MODE_NAMES[mode]}")

@@ -264,3 +264,56 @@ def test_clear_is_refused_while_the_mission_runs():
     f.fly(0.1, 0.0)
     out = feed(f.core, GCS, gcs(mavlink.MAVLink_mission_clear_all_message(1, 1)))
     assert acks(out) == [mavlink.MAV_MISSION_ERROR] and len(download(f.core)) == 2
+
+
+def test_lowering_depth_max_under_a_running_mission_ends_auto_in_the_envelope():
+    f = Flight(depth_items(5.0))
+    f.fly(0.1, 0.0)
+    assert f.core.depth_ref == 5.0
+    f.core.params.set("DEPTH_MAX", 3.0)
+    f.t += 20_000
+    out = frame(f.core, f.t)
+    assert f.core.mode == ALT_HOLD and f.core.depth_ref == 3.0
+    assert "AUTO: item 1 depth 5 m > DEPTH_MAX: ALT_HOLD" in texts(out)
+
+
+# ------------------------------------------------------------------ the navigator alone (no MAVLink)
+HOME_GEO = (435200000, 39300000, 0.0, 0.0)
+
+
+def east_of_home(metres):
+    return round(39300000 + math.degrees(metres / (mission.EARTH_RADIUS_M * math.cos(math.radians(43.52)))) * 1e7)
+
+
+def navigator(*legs):
+    nav = mission.Navigator([None, *legs])
+    nav.start(1, 0.5, 0.0)
+    return nav
+
+
+def test_navigator_heads_for_a_waypoint_and_reaches_it_within_its_radius():
+    nav = navigator(mission.Waypoint(0.5, 435200000, east_of_home(50.0), radius_m=3.0))
+    p = nav.step(0, 0.0, 0.0, 0.5, 0.0, HOME_GEO)
+    assert nav.target.heading == pytest.approx(math.pi / 2, abs=1e-6) and p.reached == ()
+    p = nav.step(1, 10.0, 20.0, 0.5, 0.0, HOME_GEO)     # north of the track: steer back south-east
+    assert nav.target.heading == pytest.approx(math.atan2(30.0, -10.0), abs=1e-4) and p.reached == ()
+    p = nav.step(2, 2.0, 48.0, 0.5, 0.0, HOME_GEO)      # 2.8 m away: inside the 3 m radius
+    assert p.reached == (1,) and p.finished
+
+
+def test_navigator_passes_a_waypoint_it_missed_by_its_finish_line_and_then_holds_the_bearing():
+    nav = navigator(mission.Waypoint(1.0, 435200000, east_of_home(50.0)), mission.Delay(5.0))
+    nav.step(0, 0.0, 0.0, 0.5, 0.0, HOME_GEO)
+    p = nav.step(1, 8.0, 50.5, 0.5, 0.0, HOME_GEO)      # 8 m off, just past the line: not yet at depth
+    assert p.reached == () and nav.current == 1
+    heading = nav.target.heading
+    p = nav.step(2, 8.0, 60.0, 0.95, 0.0, HOME_GEO)     # at depth further on: reached, no turn back
+    assert p.reached == (1,) and nav.current == 2 and nav.target.heading == heading
+
+
+def test_navigator_without_a_geodetic_position_flies_the_depth_only_and_says_so():
+    nav = navigator(mission.Waypoint(1.0, 435200000, east_of_home(50.0)))
+    p = nav.step(0, 0.0, 0.0, 0.5, 0.0, None)
+    assert p.notes == ("item 1: no geodetic position, depth only",) and nav.target.depth == 1.0
+    assert nav.target.heading == 0.0
+    assert nav.step(1, 0.0, 0.0, 0.95, 0.0, None).reached == (1,)
