@@ -33,6 +33,10 @@ def vehicle(tmp_path_factory):
     port = free_udp_port()
     cfg = RunConfig(log_dir=str(folder))
     with start_processes(cfg, gcs_target=f"127.0.0.1:{port}", start_when_armed=True, duration=False) as procs:
+        # smc_i: it holds the depth in the realistic world's light trim (the paper's laws stay short of it).
+        # Listening where MAVProxy will: telemetry goes to the last owner's address, which stays this one.
+        with GroundStation.connect(f"udp:127.0.0.1:{port}") as station:
+            station.set_param("CTRL_TYPE", 6)
         yield SimpleNamespace(port=port, procs=procs, folder=folder, log=procs.logs["autopilot"])
 
 
@@ -57,8 +61,7 @@ def test_mavproxy_wp_load_auto_and_arm_reach_each_depth_in_order(vehicle):
                                 stderr=subprocess.STDOUT, text=True)
     console = Console(mavproxy)
     try:
-        console.expect(r"Received \d+ parameters", 60.0)
-        console.type("param set CTRL_TYPE 6")        # smc_i: holds depth in the realistic world's light trim
+        console.expect(r"online system 1", 60.0)
         console.type("mode AUTO")                     # no mission yet: refused, with the reason
         console.expect(r"AP: mode AUTO refused: no mission")
         console.type(f"wp load {plan}")
