@@ -231,6 +231,7 @@ class AutopilotCore:
         self._sim_heartbeat_due = 0
         self.home = None
         self._hold.reset()
+        self.mission.navigator.target = None   # AUTO: the current item starts again on the new run's clock
         # A new run's vehicle: the sensor estimator starts again (the truth estimator has no memory to
         # reset, and its observation is already the new run's: ODOMETRY comes before HIL_SENSOR).
         if hasattr(self.estimator, "reset"):

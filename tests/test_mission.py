@@ -317,3 +317,16 @@ def test_navigator_without_a_geodetic_position_flies_the_depth_only_and_says_so(
     assert p.notes == ("item 1: no geodetic position, depth only",) and nav.target.depth == 1.0
     assert nav.target.heading == 0.0
     assert nav.step(1, 0.0, 0.0, 0.95, 0.0, None).reached == (1,)
+
+
+def test_a_restarted_simulation_starts_the_current_item_again_on_its_clock():
+    f = Flight(depth_items(0.5, hold=5.0))
+    f.fly(1.0, 0.5)                        # reached at once, held until t = 5.02 s
+    assert [s for s, _ in f.reached] == [1]
+    out = frame(f.core, 0, z=0.5)          # a new SITL run at t = 0: item 1 again, on the new clock
+    assert [m.seq for m in of_type(out, "MISSION_ITEM_REACHED")] == [1]
+    f.t = 0
+    f.fly(4.9, 0.5)
+    assert f.core.mission.navigator.current == 1   # held 5 s from t = 0 of the new run
+    f.fly(0.2, 0.5)
+    assert f.core.mode == ALT_HOLD and f.core.mission.navigator.finished
