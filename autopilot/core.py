@@ -26,13 +26,14 @@ from pymavlink.dialects.v20 import common as mavlink
 from autopilot import failsafe, params as paramdefs, telemetry, wire
 from autopilot.depth_hold import DepthHoldOutput as Command, Setpoint
 from autopilot import estimators
+from autopilot.mission_protocol import MissionProtocol
 # COMPONENT_ID and USEC too: the process and replay take the autopilot's identity and clock unit from here.
 from autopilot.gcs import COMPONENT_ID, GCS, SIM, SYSTEM_ID, GcsProtocol, StatusText  # noqa: F401
 from autopilot.telemetry import USEC
 
 # ArduSub's custom_mode numbers (ArduSub/mode.h) so MAVProxy and QGroundControl name them.
-MANUAL, STABILIZE, ALT_HOLD, GUIDED, SURFACE = 19, 0, 2, 4, 9
-MODE_NAMES = {MANUAL: "MANUAL", STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", GUIDED: "GUIDED",
+MANUAL, STABILIZE, ALT_HOLD, AUTO, GUIDED, SURFACE = 19, 0, 2, 3, 4, 9
+MODE_NAMES = {MANUAL: "MANUAL", STABILIZE: "STABILIZE", ALT_HOLD: "ALT_HOLD", AUTO: "AUTO", GUIDED: "GUIDED",
               SURFACE: "SURFACE"}
 DEPTH_MODES = (ALT_HOLD, GUIDED, SURFACE)
 
@@ -112,6 +113,7 @@ class AutopilotCore:
         # False: no GCS telemetry streams (a replay, which compares only the sim link: building them
         # only reads the state, and their schedule touches nothing else).
         self.gcs_telemetry = True
+        self.mission = MissionProtocol(self)
         self.gcs = GcsProtocol(self)
         self._builders = telemetry.builders(self)
 
@@ -243,6 +245,7 @@ class AutopilotCore:
         self._sim_heartbeat_due = 0
         self.home = None
         self._hold.reset()
+        self.mission.navigator.target = None   # AUTO: the current item starts again on the new run's clock
         # A new run's vehicle: the sensor estimator starts again (the truth estimator has no memory to
         # reset, and its observation is already the new run's: ODOMETRY comes before HIL_SENSOR).
         if hasattr(self.estimator, "reset"):
@@ -269,7 +272,11 @@ class AutopilotCore:
             if self.heading_ref is None:
                 self.heading_ref = obs.yaw
             try:
-                if self.mode in DEPTH_MODES:
+                if self.mode == AUTO:
+                    setpoint, said = self._auto_setpoint(obs)
+                    out += said
+                    command = self._hold.step(obs, setpoint)
+                elif self.mode in DEPTH_MODES:
                     depth = 0.0 if self.mode == SURFACE else self.depth_ref
                     command = self._hold.step(obs, Setpoint(depth, self.heading_ref))
                 else:  # STABILIZE: stern planes neutral, heading and speed held
@@ -285,6 +292,49 @@ class AutopilotCore:
         self.command = command
         self.controls = self._normalise(command)
         return out
+
+    def _auto_setpoint(self, obs) -> tuple[Setpoint, list]:
+        """AUTO: the mission's target this step (autopilot.mission), and what it says: items reached,
+        the item now flown, the end of the mission (ALT_HOLD at the last depth, as ArduSub falls back to
+        when it cannot loiter: a torpedo cannot hover)."""
+        nav = self.mission.navigator
+        if nav.target is None:
+            nav.start(nav.current, self.depth_ref, self.heading_ref)
+        progress = nav.step(self.clock_us, obs.north, obs.east, obs.depth, obs.vel_ned[2], self.home)
+        target = nav.target
+        out = [(GCS, self.mission.reached_message(seq)) for seq in progress.reached]
+        depth_max = self.params.get("DEPTH_MAX")
+        if target.depth > depth_max:
+            # DEPTH_MAX lowered after the upload checked the item: the envelope wins, AUTO ends.
+            self.depth_ref = min(self.depth_ref, depth_max)
+            nav.target, self.mode = None, ALT_HOLD
+            self._speed_prior(None)
+            out += self.text(mavlink.MAV_SEVERITY_WARNING, f"AUTO: item {nav.current} depth {target.depth:g} m > "
+                             f"DEPTH_MAX: ALT_HOLD")
+            return Setpoint(self.depth_ref, self.heading_ref), out
+        self.depth_ref, self.heading_ref = target.depth, target.heading
+        self._speed_prior(target.speed)
+        for note in progress.notes:
+            out += self.text(mavlink.MAV_SEVERITY_INFO, note)
+        if progress.current_changed:
+            out.append((GCS, self.mission.current_message()))
+        if progress.finished:
+            # Not _set_mode: the same law goes on to the same depth, so its state (integrators, the
+            # reference model) is kept and the hand-over makes no transient.
+            nav.target, self.mode = None, ALT_HOLD
+            self._speed_prior(None)
+            out += self.text(mavlink.MAV_SEVERITY_INFO, f"mode {MODE_NAMES[ALT_HOLD]}")
+        return Setpoint(target.depth, target.heading, target.speed), out
+
+    def _speed_prior(self, speed: float | None) -> None:
+        """The sensor estimator's forward-speed prior (used without a DVL) follows the speed held: AUTO's
+        DO_CHANGE_SPEED, else SPD_CRUISE."""
+        if hasattr(self.estimator, "cruise_speed"):
+            self.estimator.cruise_speed = float(self.params.get("SPD_CRUISE") if speed is None else speed)
+
+    @property
+    def in_auto(self) -> bool:
+        return self.mode == AUTO
 
     def _failsafe_step(self, obs) -> list:
         """Run the failsafes (autopilot.failsafe) on this step's estimate and apply what they decide."""
@@ -378,18 +428,29 @@ class AutopilotCore:
         why = _mode_refusal(msg.base_mode, msg.custom_mode)
         if why:
             return self.refusal(why)
+        if msg.custom_mode == AUTO and not self.mission.flyable:
+            return self._no_mission()
         return self._set_mode(msg.custom_mode)
+
+    def _no_mission(self) -> list:
+        # ArduSub's ModeAuto::init refuses a mission of home alone.
+        return self.refusal("mode AUTO refused: no mission")
 
     def command_set_mode(self, p):
         """MAV_CMD_DO_SET_MODE: p = (base mode, custom mode, ...)."""
         why = _mode_refusal(p[0], p[1])
         if why:
             return mavlink.MAV_RESULT_DENIED, self.refusal(why)
+        if p[1] == AUTO and not self.mission.flyable:
+            return mavlink.MAV_RESULT_DENIED, self._no_mission()
         return mavlink.MAV_RESULT_ACCEPTED, self._set_mode(int(p[1]))
 
     def _set_mode(self, mode: int) -> list:
         if mode == self.mode:
             return []
+        if self.mode == AUTO:
+            self.mission.navigator.target = None   # left AUTO: entered again, it starts from the current item
+            self._speed_prior(None)
         self.mode = mode
         self._hold.reset()  # a mode entry must not reuse a switching term integrated for another law
         return self.text(mavlink.MAV_SEVERITY_INFO, f"mode {MODE_NAMES[mode]}")
