@@ -134,7 +134,7 @@ class Telemetry:
     named: dict[str, float] = field(default_factory=dict)  # NAMED_VALUE_FLOAT (sigma, u, ...)
     last_heartbeat: float | None = None  # local monotonic time
     received: int = 0                    # messages from the vehicle
-    lost: int = 0                        # gaps in the vehicle's sequence numbers
+    lost: int = 0                        # messages missing from the vehicle's sequence numbers, per component
     statustext: str | None = None
 
     def heartbeat_age_s(self, now: float | None = None) -> float | None:
@@ -192,25 +192,33 @@ class GroundStation:
 
     def ignore(self, *messages: str | int) -> None:
         """Drop these message types unread from now on (by name or id; none: hear everything again):
-        for a stream the vehicle must send, e.g. for its own log, that this station does not need."""
+        for a stream the vehicle must send, e.g. for its own log, that this station does not need.
+        Their sequence numbers go unseen too, so `telemetry.lost` then counts them as lost."""
         self.link.skip_ids = frozenset(self._message_id(m) for m in messages)
 
     def pump(self, timeout_s: float = 0.0) -> list:
         """Receive what has arrived (waiting up to ``timeout_s``), update `telemetry`, return the messages."""
         self._heartbeat_if_due()
-        messages = [m for m in self.link.poll(timeout_s) if self._from_vehicle(m)]
-        for msg in messages:
+        messages = []
+        for msg in self.link.poll(timeout_s):
+            if not self._from_vehicle(msg):
+                continue
+            messages.append(msg)
             self._update(msg)
             for callback in self._listeners:
                 callback(msg)
         return messages
 
     def _from_vehicle(self, msg) -> bool:
+        """Whether ``msg`` is the vehicle's; the first vehicle HEARTBEAT locks onto its system at once, so
+        the messages after it in the same batch are heard (and their sequence numbers counted) too."""
         if msg.get_type() == "BAD_DATA":
             return False
         if self.target_system is None:  # lock onto the first vehicle, never onto another ground station
-            return (msg.get_type() == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS
-                    and msg.get_srcSystem() != GCS_SYSTEM_ID)
+            if not (msg.get_type() == "HEARTBEAT" and msg.type != mavlink.MAV_TYPE_GCS
+                    and msg.get_srcSystem() != GCS_SYSTEM_ID):
+                return False
+            self.target_system, self.target_component = msg.get_srcSystem(), msg.get_srcComponent()
         return msg.get_srcSystem() == self.target_system
 
     def _update(self, msg) -> None:

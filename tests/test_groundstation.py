@@ -11,6 +11,7 @@ import struct
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
@@ -224,6 +225,92 @@ def test_requests_survive_a_lossy_link(idle_vehicle):
         relay.close()
 
 
+class BurstRelay:
+    """A relay that holds the vehicle's datagrams and hands them on in bursts (so the vehicle's first
+    HEARTBEAT reaches the station amid others, as after any pause), dropping every `drop_every`-th one
+    from `drop_after` on; it notes each frame's sequence number, so the test knows what was lost."""
+
+    def __init__(self, vehicle_port, drop_every=0, drop_after=0, burst_s=0.1):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", 0))
+        self.sock.settimeout(0.01)
+        self.port = self.sock.getsockname()[1]
+        self.vehicle = ("127.0.0.1", vehicle_port)
+        self.drop_every, self.drop_after, self.burst_s = drop_every, drop_after, burst_s
+        self.client = None
+        self.down = []          # (seq, msgid, forwarded) of every datagram from the vehicle, in order
+        self.forwarding = True
+        self.running = True
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self):
+        held, last_flush = [], time.monotonic()
+        while self.running:
+            try:
+                data, sender = self.sock.recvfrom(65535)
+            except socket.timeout:
+                data = None
+            if data is not None and sender != self.vehicle:
+                self.client = sender
+                self.sock.sendto(data, self.vehicle)
+            elif data is not None and self.forwarding and data[0] == 0xFD:   # MAVLink 2: seq, msgid
+                n = len(self.down)
+                keep = not (self.drop_every and n >= self.drop_after and n % self.drop_every == 0)
+                self.down.append((data[4], data[7] | data[8] << 8 | data[9] << 16, keep))
+                if keep:
+                    held.append(data)
+            if held and self.client is not None and time.monotonic() - last_flush >= self.burst_s:
+                for frame in held:
+                    self.sock.sendto(frame, self.client)
+                held, last_flush = [], time.monotonic()
+
+    def expected_lost(self, first_heartbeat_seq_index):
+        """Dropped frames between the first forwarded HEARTBEAT and the last forwarded frame."""
+        kept = [i for i, (_, _, keep) in enumerate(self.down) if keep]
+        return sum(1 for i in range(first_heartbeat_seq_index, kept[-1]) if not self.down[i][2])
+
+    def close(self):
+        self.running = False
+        self.thread.join()
+        self.sock.close()
+
+
+def _heard(station, quiet_s=0.3):
+    """Pump until nothing has come for quiet_s (the relay has stopped forwarding)."""
+    last = time.monotonic()
+    while time.monotonic() - last < quiet_s:
+        if station.pump(0.05):
+            last = time.monotonic()
+
+
+@pytest.mark.process
+@pytest.mark.parametrize("drop_every", [0, 7])
+def test_lost_count_is_the_vehicles_missing_sequence_numbers(live_vehicle, drop_every):
+    """A HEARTBEAT amid a burst no longer makes the frames after it "lost" (they were dropped unread
+    before the lock): 0 lost when nothing is, exactly the dropped frames when the relay drops some."""
+    relay = BurstRelay(live_vehicle.gcs_port, drop_every=drop_every, drop_after=20)
+    try:
+        with GroundStation.connect(f"udpout:127.0.0.1:{relay.port}") as station:
+            station.wait_heartbeat(5.0)
+            station.set_message_interval("ATTITUDE", 50)
+            end = time.monotonic() + 1.0
+            while time.monotonic() < end:
+                station.pump(0.05)
+            relay.forwarding = False
+            _heard(station)
+            first_hb = next(i for i, (_, msgid, keep) in enumerate(relay.down) if keep and msgid == 0)
+            expected = relay.expected_lost(first_hb)
+            assert station.telemetry.lost == expected
+            assert station.telemetry.received == sum(keep for _, _, keep in relay.down[first_hb:])
+            if drop_every:
+                assert expected > 10
+            else:
+                assert expected == 0
+    finally:
+        relay.close()
+
+
 # --- library and CLI against the live (real-time) vehicle ------------------------------------------
 
 @pytest.mark.process
@@ -249,6 +336,7 @@ def test_watch_listens_where_the_vehicle_sends_and_shows_a_readable_view(tmp_pat
     assert "stern  +0.0 rudder  +0.0 deg" in last  # disarmed: fins neutral, shown in degrees
     assert re.search(r"depth +-?0\.\d\d m", last)  # the vehicle floats at the surface, telemetry is live
     assert "\x1b" not in result.stdout
+    assert all(line.endswith(" 0 lost") for line in lines), lines   # loopback loses nothing
 
 
 @pytest.mark.process
