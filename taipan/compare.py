@@ -19,6 +19,7 @@ from taipan import figures
 from autopilot.controllers import INTEGRAL_OF, PDController
 from taipan.inprocess import DEFAULT_RATE_HZ, make_plant, run_in_process, run_one
 from taipan.metrics import FOUR, TIE_MARGIN, cell, metrics_table, paper_claims, step_metrics
+from taipan.progress import Progress
 from taipan.scenarios import PAPER_CONTROLLERS, SCENARIOS, get_scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, load_vehicle
@@ -216,15 +217,25 @@ def write_outputs(report: dict, trajectories: list[Trajectory], out_dir: Path,
     return written
 
 
-def printed_pd_runs(vehicle, scenario, modes, rate_hz: float, via_sitl: bool = False) -> list[Trajectory]:
+def printed_pd_runs(vehicle, scenario, modes, rate_hz: float, via_sitl: bool = False,
+                    progress=None) -> list[Trajectory]:
     """PD with its gains in the printed order, one run per mode, from the same runner as the rest."""
-    if not via_sitl:
-        return [run_one(make_plant(vehicle, scenario, m), scenario, "pd", m, rate_hz, params=PRINTED_PD)
-                for m in modes]
-    from taipan.via_sitl import run_config, run_via_config
+    if via_sitl:
+        from taipan.via_sitl import run_config, run_via_config
 
-    return [run_via_config(run_config(vehicle, scenario, "pd", m, rate_hz, params=dict(PRINTED_PD)))
-            for m in modes]
+        return [run_via_config(run_config(vehicle, scenario, "pd", m, rate_hz, params=dict(PRINTED_PD)),
+                               progress) for m in modes]
+    runs = []
+    for m in modes:
+        runs.append(run_one(make_plant(vehicle, scenario, m), scenario, "pd", m, rate_hz, params=PRINTED_PD))
+        if progress is not None:
+            progress.advance(detail=f"pd (printed gains)/{m}/{scenario.name}")
+    return runs
+
+
+def count_runs(scenarios) -> int:
+    """How many runs a runner makes of these scenarios (each its own modes x controllers)."""
+    return sum(len(s.modes) * len(s.controllers) for s in scenarios)
 
 
 # --- command line ------------------------------------------------------------------------------------
@@ -248,6 +259,9 @@ def register(subparsers) -> None:
                    help="control rate in Hz (default %(default)g; 10 to 500)")
     p.add_argument("--jobs", type=_jobs, default=1,
                    help="worker processes for the runs (default 1; results do not depend on it)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress on stderr (runs done / total, rate, time left: one line updated in "
+                   "place on a terminal, a line per 10 %% or 5 s otherwise)")
     p.set_defaults(func=main)
 
 
@@ -285,21 +299,32 @@ def main(args: argparse.Namespace) -> int:
         scenarios = [dataclasses.replace(s, duration_s=args.duration) for s in scenarios]
     runner = run_in_process
     if args.via_sitl:  # the same records from the real processes, lockstep (taipan.via_sitl)
-        from taipan.via_sitl import run_via_sitl as runner
+        from taipan.via_sitl import run_config, run_via_sitl as runner
+        try:   # a scenario the processes cannot play is refused before anything starts or is shown
+            for s in scenarios:
+                run_config(vehicle, s, s.controllers[0], s.modes[0], args.rate)
+        except RuntimeError as exc:
+            print(f"taipan compare: {exc}", file=sys.stderr)
+            return 1
+    paper = next((s for s in scenarios if s.name == "paper"), None)
     sweep = None
+    if not args.no_delay_sweep:
+        base = SCENARIOS["paper"]
+        if args.duration is not None:
+            base = dataclasses.replace(base, duration_s=args.duration)
+        sweep = sweep_scenarios(base)
+    total = count_runs(scenarios) + (len(paper.modes) if paper else 0) + (count_runs(sweep) if sweep else 0)
+    progress = Progress(total, "compare" + (" via SITL" if args.via_sitl else ""), unit="runs",
+                        quiet=args.quiet)
     try:
-        # Each scenario's own controllers and modes (the paper's five on `paper`, with the integral
-        # variants elsewhere).
-        trajectories = runner(vehicle, scenarios, rate_hz=args.rate, jobs=args.jobs)
-        if "paper" in names:  # the paper's claims, judged for PD's printed gain order too
-            paper = next(s for s in scenarios if s.name == "paper")
-            trajectories += printed_pd_runs(vehicle, paper, paper.modes, args.rate, args.via_sitl)
-        if not args.no_delay_sweep:
-            base = SCENARIOS["paper"]
-            if args.duration is not None:
-                base = dataclasses.replace(base, duration_s=args.duration)
-            sweep = sweep_scenarios(base)
-            sweep_runs = runner(vehicle, sweep, rate_hz=args.rate, jobs=args.jobs)
+        with progress:
+            # Each scenario's own controllers and modes (the paper's five on `paper`, with the integral
+            # variants elsewhere).
+            trajectories = runner(vehicle, scenarios, rate_hz=args.rate, jobs=args.jobs, progress=progress)
+            if paper is not None:  # the paper's claims, judged for PD's printed gain order too
+                trajectories += printed_pd_runs(vehicle, paper, paper.modes, args.rate, args.via_sitl, progress)
+            if sweep is not None:
+                sweep_runs = runner(vehicle, sweep, rate_hz=args.rate, jobs=args.jobs, progress=progress)
     except RuntimeError as exc:  # taipan.processes.LaunchError: a process failed, or an in-process-only scenario
         print(f"taipan compare: {exc}", file=sys.stderr)
         return 1

@@ -151,24 +151,35 @@ def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
 
 
 def run_case(vehicle: Vehicle, scenario: Scenario, mode: str, controllers,
-             rate_hz: float = DEFAULT_RATE_HZ) -> list[Trajectory]:
-    """Every controller on one (scenario, mode): one plant, built once."""
+             rate_hz: float = DEFAULT_RATE_HZ, progress=None) -> list[Trajectory]:
+    """Every controller on one (scenario, mode): one plant, built once; ``progress.advance()`` after each."""
     plant = make_plant(vehicle, scenario, mode)
-    return [run_one(plant, scenario, c, mode, rate_hz) for c in controllers]
+    runs = []
+    for c in controllers:
+        runs.append(run_one(plant, scenario, c, mode, rate_hz))
+        if progress is not None:
+            progress.advance(detail=f"{c}/{mode}/{scenario.name}")
+    return runs
 
 
 def run_in_process(vehicle: Vehicle, scenarios, controllers=None, modes=None,
-                   rate_hz: float = DEFAULT_RATE_HZ, jobs: int = 1) -> list[Trajectory]:
+                   rate_hz: float = DEFAULT_RATE_HZ, jobs: int = 1, progress=None) -> list[Trajectory]:
     """Every controller in every mode on every scenario (None: each scenario's own): the runner
-    `taipan compare` uses by default.
+    `taipan compare` uses by default. ``progress`` (a `taipan.progress.Progress`) advances by one per run.
 
-    With jobs > 1 the (scenario, mode) cases run in worker processes; each case is deterministic and the
-    results come back in the order asked, so the output does not depend on jobs."""
+    With jobs > 1 the (scenario, mode) cases run in worker processes (``progress`` advancing by a case's
+    runs when it is back); each case is deterministic and the results come back in the order asked, so
+    the output does not depend on jobs."""
     cases = [(vehicle, s, m, tuple(s.controllers if controllers is None else controllers), rate_hz)
              for s in scenarios for m in (s.modes if modes is None else modes)]
     if jobs <= 1 or len(cases) == 1:
-        results = [run_case(*c) for c in cases]
+        results = [run_case(*c, progress=progress) for c in cases]
     else:
         with ProcessPoolExecutor(max_workers=min(jobs, len(cases))) as pool:
-            results = list(pool.map(run_case, *zip(*cases)))
+            futures = [pool.submit(run_case, *c) for c in cases]
+            if progress is not None:
+                for future, (_, s, m, names, _) in zip(futures, cases):
+                    future.add_done_callback(
+                        lambda _, n=len(names), d=f"{m}/{s.name}": progress.advance(n, detail=d))
+            results = [future.result() for future in futures]
     return [tr for case in results for tr in case]

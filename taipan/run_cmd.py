@@ -44,7 +44,8 @@ def run_command(args) -> int:
             if value is not None and not (math.isfinite(value) and ok):
                 raise LaunchError(f"{name} {value}: must be a finite number"
                                   + (" >= 0" if name == "--depth" else " > 0"))
-        with Progress(cfg.duration_s, enabled=None if not args.json else False) as progress:
+        with Progress(cfg.duration_s, "run", unit="s sim", quiet=args.quiet,
+                      rate_text=lambda rate: f"{rate:.1f}x real time") as progress:
             cfg.echo_stderr = progress.note  # the children's messages go above the progress line
             result = run_sitl(cfg, progress)
     except RecordingFailed as exc:
@@ -148,6 +149,9 @@ def register(subparsers) -> None:
     run.add_argument("--timeout", type=float, default=None, metavar="S",
                      help="wall-clock limit for the whole run (default: 30 s + 2 x duration)")
     run.add_argument("--json", action="store_true", help="print a JSON report instead of the table")
+    run.add_argument("--quiet", action="store_true",
+                     help="no progress line on stderr (a terminal gets one line updated in place, "
+                     "anything else a line per 10 %% or 5 s)")
     run.set_defaults(func=run_command)
 
     up = subparsers.add_parser("up", help="start SITL and autopilot for MAVProxy / QGroundControl / MAVSDK",

@@ -248,7 +248,8 @@ def configure(gcs: GroundStation, cfg: RunConfig) -> None:
 def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
     """One lockstep (or real-time) run through the two processes; raises `LaunchError` on any failure.
 
-    ``progress`` (a `taipan.progress.Progress`) is updated from GCS telemetry; ``on_tick(gcs, procs)`` is
+    ``progress`` (a `taipan.progress.Progress` over the duration in simulated seconds) is updated from GCS
+    telemetry; ``on_tick(gcs, procs)`` is
     called about every 50 ms while the simulation runs (tests use it to change a parameter mid-run).
     """
     started = time.monotonic()
@@ -263,6 +264,8 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
         except GcsError as exc:
             raise LaunchError(f"configuring the autopilot: {type(exc).__name__}: {exc}") from exc
         deadline = started + cfg.wall_timeout_s()
+        if progress is not None:
+            progress.begin()   # armed: the simulation starts now
         statustexts: list[str] = []
         gcs.ignore("NAMED_VALUE_FLOAT")
         while procs.sitl.poll() is None:
@@ -276,7 +279,9 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
                 # A long STATUSTEXT arrives in chunks: keep the whole text, not each prefix of it.
                 statustexts[:] = [t for t in statustexts if not text.startswith(t)] + [text]
             if progress is not None:
-                progress.update(gcs.telemetry.vehicle_time_s or 0.0, gcs.telemetry.depth_m)
+                depth = gcs.telemetry.depth_m
+                progress.update(min(gcs.telemetry.vehicle_time_s or 0.0, cfg.duration_s),
+                                detail="depth   --   m" if depth is None else f"depth {depth:6.2f} m")
             if on_tick is not None:
                 on_tick(gcs, procs)
             if procs.autopilot.poll() is not None:

@@ -9,7 +9,6 @@ hydrodynamic scale, sensor file, seed, delay, estimator), so the world's default
 from __future__ import annotations
 
 import dataclasses
-import sys
 from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
@@ -40,11 +39,13 @@ def run_config(vehicle, scenario, controller: str, mode: str, rate_hz: float = 5
                      environment=environment, hydro_scale=scenario.hydro_scale, estimator=scenario.estimator)
 
 
-def run_via_config(cfg: RunConfig) -> Trajectory:
-    """One lockstep run; its record with the estimation error when the autopilot ran on its sensors."""
+def run_via_config(cfg: RunConfig, progress=None) -> Trajectory:
+    """One lockstep run; its record with the estimation error when the autopilot ran on its sensors.
+    ``progress`` (a `taipan.progress.Progress`) advances by one when the run is done."""
     result = run_sitl(cfg)
-    print(f"via SITL: {cfg.controller}/{'paper' if cfg.paper else 'saturated'}/{cfg.scenario}: "
-          f"{result.sim_time_s:g} s simulated in {result.wall_time_s:.1f} s", file=sys.stderr, flush=True)
+    if progress is not None:
+        progress.advance(detail=f"{cfg.controller}/{'paper' if cfg.paper else 'saturated'}/{cfg.scenario} "
+                         f"{result.sim_time_s:g} s in {result.wall_time_s:.1f} s")
     tr = without_final_frame(result.trajectory)
     if cfg.estimator == "sensors":
         tr = dataclasses.replace(tr, estimation_error=estimation_rows(result.logs["autopilot"], tr))
@@ -52,9 +53,9 @@ def run_via_config(cfg: RunConfig) -> Trajectory:
 
 
 def run_via_sitl(vehicle, scenarios, controllers=None, modes=None, rate_hz: float = 50.0,
-                 jobs: int = 1, log_dir: str = "logs") -> list[Trajectory]:
+                 jobs: int = 1, log_dir: str = "logs", progress=None) -> list[Trajectory]:
     """`taipan compare --via-sitl`: every (scenario, mode, controller) as a lockstep `taipan run`
-    (None: each scenario's own controllers and modes).
+    (None: each scenario's own controllers and modes); ``progress`` advances by one per run.
 
     Returns the records in `taipan.inprocess.run_in_process`'s order, so the report and figures are the
     same code and the same layout. Every configuration is built (and refused, naming the scenario)
@@ -64,7 +65,7 @@ def run_via_sitl(vehicle, scenarios, controllers=None, modes=None, rate_hz: floa
              for c in (s.controllers if controllers is None else controllers)]
     # Each run is two processes in lockstep, mostly waiting on each other: a few at once use the cores.
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
-        return list(pool.map(run_via_config, cases))
+        return list(pool.map(lambda cfg: run_via_config(cfg, progress), cases))
 
 
 def estimation_rows(autopilot_log, tr: Trajectory) -> dict:

@@ -27,7 +27,7 @@ from groundstation.client import GroundStation
 from taipan.inprocess import make_plant, run_one
 from taipan.metrics import SETTLE_BAND
 from taipan.processes import LaunchError
-from taipan.progress import Progress, format_progress
+from taipan.progress import Progress
 from taipan.run_logs import LogError, read_autopilot_log, replay_fins, trajectory_from_logs
 from taipan.runs import KEPT_STREAMS, QUIET_STREAMS, RunConfig, run_sitl
 from taipan.scenarios import get_scenario
@@ -251,40 +251,8 @@ def test_progress_shows_on_a_terminal_and_the_table_follows(tmp_path):
     os.close(master)
     assert proc.wait(10) == 0
     text = output.decode(errors="replace")
-    assert "\r[" in text and "s sim  depth" in text
+    assert "\rrun  [" in text and "s sim  " in text and "x real time" in text and "  depth " in text
     assert "| smc |" in text and "log autopilot:" in text
-
-
-def test_progress_line_format_and_silence_off_a_terminal():
-    assert format_progress(30.0, 60.0, 1.5) == f"[{'#' * 12}{'.' * 12}]    30.0/60.0 s sim  depth   1.50 m"
-    assert "depth   --   m" in format_progress(0.0, 60.0, None)
-
-    class Pipe:
-        def __init__(self):
-            self.text = ""
-
-        def write(self, text):
-            self.text += text
-
-        def flush(self):
-            pass
-
-        def isatty(self):
-            return False
-
-    pipe = Pipe()
-    with Progress(60.0, stream=pipe) as progress:
-        progress.update(1.0, 0.1, force=True)
-    assert pipe.text == ""
-
-    terminal = io.StringIO()  # drawn as on a terminal: a note wipes the line, the next update redraws
-    with Progress(60.0, stream=terminal, enabled=True) as progress:
-        progress.update(1.0, 0.1, force=True)
-        progress.note("[taipan-sitl] a warning")
-        progress.update(2.0, 0.2, force=True)
-    drawn = terminal.getvalue().split("\r")
-    assert drawn[1].startswith("[") and drawn[2].strip() == "" and drawn[3] == "[taipan-sitl] a warning\n"
-    assert drawn[4].startswith("[") and "2.0/60.0" in drawn[4] and drawn[4].endswith("\n")
 
 
 @pytest.mark.process
@@ -331,7 +299,14 @@ def test_compare_via_sitl_gives_the_in_process_metrics(tmp_path):
     vehicle = load_vehicle(DEFAULT_VEHICLE)
     scenario = dataclasses.replace(get_scenario("paper"), duration_s=15.0)
     controllers, modes = ("smc", "supertwisting"), ("saturated",)
-    via_sitl = run_via_sitl(vehicle, [scenario], controllers, modes, jobs=2, log_dir=str(tmp_path))
+    log = io.StringIO()   # not a terminal: plain lines, the first at once, the last at 2/2
+    with Progress(2, "compare via SITL", log, unit="runs") as progress:
+        via_sitl = run_via_sitl(vehicle, [scenario], controllers, modes, jobs=2, log_dir=str(tmp_path),
+                                progress=progress)
+    lines = log.getvalue().splitlines()
+    assert lines[0].startswith("compare via SITL  0/2 runs (0%)") and "\r" not in log.getvalue()
+    assert lines[-1].startswith("compare via SITL  2/2 runs (100%)") and " 0:00 left  " in lines[-1]
+    assert re.search(r"(smc|supertwisting)/saturated/paper 15 s in [\d.]+ s$", lines[-1])
     in_process = run_in_process(vehicle, [scenario], controllers, modes)
     assert [tr.source for tr in via_sitl] == ["sitl", "sitl"]
     assert [len(tr.t) for tr in via_sitl] == [len(tr.t) for tr in in_process] == [750, 750]
