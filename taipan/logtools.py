@@ -42,7 +42,9 @@ def register(subparsers) -> None:
     plot.add_argument("-o", "--output", type=Path, required=True, help="PNG file to write")
     plot.set_defaults(func=run_plot)
 
-    export = verbs.add_parser("export", help="one CSV per topic, flat columns (controls_0, ...)")
+    export = verbs.add_parser("export", help="one CSV per topic: t_s (simulation seconds, or wall seconds "
+                              "since the first message without a simulation clock), then flat columns "
+                              "(controls_0, ...)")
     export.add_argument("file", type=Path)
     export.add_argument("--csv", action="store_true", required=True, help="write CSV (the one format)")
     export.add_argument("-o", "--output", type=Path, help="directory (default: FILE's name + _csv)")
@@ -147,6 +149,21 @@ def _estimation(summary):
 
 # -- plot ------------------------------------------------------------------------------------------
 
+def time_axis(summary):
+    """(axis label, record -> seconds) of a file: its simulation time when it has one (t = 0 at the
+    simulation's start; a frame recorded before the simulation clock started carries the wall clock
+    and is put at t = 0), else the wall clock since its first message. `plot` draws against it and
+    `export` writes it as the `t_s` column."""
+    if summary.sim_time:
+        def seconds(record):
+            return 0.0 if record.publish_time == record.log_time else record.publish_time / 1e9
+        return "simulation time [s]", seconds
+
+    def seconds(record):
+        return (record.log_time - summary.first_log_time) / 1e9
+    return "wall time since first message [s]", seconds
+
+
 def _pitch_from_quaternion(q) -> float:
     """theta (rad, > 0 nose up) from MAVLink's [w, x, y, z] body-to-NED quaternion (ZYX Euler)."""
     w, x, y, z = q
@@ -167,15 +184,7 @@ def plot_series(path: Path | str) -> tuple[dict[str, tuple[list[float], list[flo
     chosen = {name: _choose_topics(summary.topics, name) for name in PREFERRED_DIRECTION}
     wanted = {topic for topics in chosen.values() for topic in topics}
     state_topic = (chosen["ODOMETRY"] or chosen["HIL_STATE_QUATERNION"])[:1]
-    if summary.sim_time:
-        label = "simulation time [s]"
-        def seconds(record):
-            # A frame recorded before the simulation clock started carries the wall clock: put it at t = 0.
-            return 0.0 if record.publish_time == record.log_time else record.publish_time / 1e9
-    else:
-        label = "wall time since first message [s]"
-        def seconds(record):
-            return (record.log_time - summary.first_log_time) / 1e9
+    label, seconds = time_axis(summary)
     series: dict[str, tuple[list[float], list[float]]] = {}
 
     def add(name, t, value):
@@ -291,10 +300,12 @@ def run_export(args) -> int:
 def _export(args) -> int:
     out_dir = args.output or args.file.with_name(args.file.stem + "_csv")
     out_dir.mkdir(parents=True, exist_ok=True)
+    _, seconds = time_axis(summarize(args.file))
     files, writers, counts = {}, {}, {}
     try:
         for record in iter_records(args.file):
-            row = {"log_time_ns": record.log_time, "publish_time_ns": record.publish_time, **flat_row(record.data)}
+            row = {"t_s": f"{seconds(record):.6f}", "log_time_ns": record.log_time,
+                   "publish_time_ns": record.publish_time, **flat_row(record.data)}
             writer = writers.get(record.topic)
             if writer is None:
                 name = record.topic.strip("/").replace("/", "_") + ".csv"

@@ -127,6 +127,9 @@ def test_export_writes_one_flat_csv_per_topic(autopilot_log, tmp_path):
     assert len(rows) == STEPS
     assert rows[0]["controls_0"] == "-0.5" and rows[0]["controls_2"] == "0.800000012"
     assert "controls_15" in rows[0] and "_raw" in rows[0] and rows[5]["publish_time_ns"] == str(5 * 20_000_000)
+    # t_s first: the simulation time in seconds (the clock the recorder was set to, 20 ms a step)
+    assert list(rows[0])[:3] == ["t_s", "log_time_ns", "publish_time_ns"]
+    assert [float(r["t_s"]) for r in rows[:3]] == [0.0, 0.02, 0.04] and float(rows[-1]["t_s"]) == 1.98
     with open(out / "sim_in_ODOMETRY.csv", newline="") as stream:
         odometry = list(csv.DictReader(stream))
     assert odometry[0]["pose_covariance_0"] == ""                 # NaN: an empty cell
