@@ -7,24 +7,15 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import sys
 from dataclasses import asdict
 from datetime import datetime, timezone
 from pathlib import Path
 
+from taipan.log_plot import draw, read_plot_data, time_axis
 from taipan.run_logs import LogError, estimation_error, estimation_table
 from taipan_link.log_recover import recover
 from taipan_link.reader import NotARecording, iter_records, summarize
-
-# Which end a standard message is read from when a file has both (e.g. one process recording both
-# links): the autopilot's view, state and setpoints received, commands and internals sent.
-PREFERRED_DIRECTION = {
-    "ODOMETRY": "in", "HIL_STATE_QUATERNION": "in", "SET_POSITION_TARGET_LOCAL_NED": "in",
-    "SET_POSITION_TARGET_GLOBAL_INT": "in", "HIL_ACTUATOR_CONTROLS": "out", "NAMED_VALUE_FLOAT": "out",
-}
-POSITION_TARGET_IGNORE_Z = 4   # MAVLink POSITION_TARGET_TYPEMASK_Z_IGNORE (bit 2)
-FIN_CHANNELS = (("controls[0] stern plane", 0), ("controls[1] rudder", 1), ("controls[2] propeller", 2))
 
 
 def register(subparsers) -> None:
@@ -37,7 +28,8 @@ def register(subparsers) -> None:
     info.add_argument("--json", action="store_true", help="print one JSON object")
     info.set_defaults(func=run_info)
 
-    plot = verbs.add_parser("plot", help="depth, setpoint, pitch, fins, sigma and u against time")
+    plot = verbs.add_parser("plot", help="depth and the setpoint held, pitch, fins, sigma and u against time, "
+                           "armed and mode spans shaded")
     plot.add_argument("file", type=Path)
     plot.add_argument("-o", "--output", type=Path, required=True, help="PNG file to write")
     plot.set_defaults(func=run_plot)
@@ -149,78 +141,11 @@ def _estimation(summary):
 
 # -- plot ------------------------------------------------------------------------------------------
 
-def time_axis(summary):
-    """(axis label, record -> seconds) of a file: its simulation time when it has one (t = 0 at the
-    simulation's start; a frame recorded before the simulation clock started carries the wall clock
-    and is put at t = 0), else the wall clock since its first message. `plot` draws against it and
-    `export` writes it as the `t_s` column."""
-    if summary.sim_time:
-        def seconds(record):
-            return 0.0 if record.publish_time == record.log_time else record.publish_time / 1e9
-        return "simulation time [s]", seconds
-
-    def seconds(record):
-        return (record.log_time - summary.first_log_time) / 1e9
-    return "wall time since first message [s]", seconds
-
-
-def _pitch_from_quaternion(q) -> float:
-    """theta (rad, > 0 nose up) from MAVLink's [w, x, y, z] body-to-NED quaternion (ZYX Euler)."""
-    w, x, y, z = q
-    return math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
-
-
-def _choose_topics(topics, name):
-    """The topic to read `name` from: the preferred direction if recorded, else any other."""
-    candidates = sorted(t for t in topics if t.split("/")[-1] == name)
-    preferred = [t for t in candidates if t.split("/")[2] == PREFERRED_DIRECTION[name]]
-    return (preferred or candidates)[:1]
-
-
 def plot_series(path: Path | str) -> tuple[dict[str, tuple[list[float], list[float]]], dict[str, str], str]:
-    """(series name -> (t [s], values), absent quantity -> why, time axis label) from the standard
-    messages."""
-    summary = summarize(path)
-    chosen = {name: _choose_topics(summary.topics, name) for name in PREFERRED_DIRECTION}
-    wanted = {topic for topics in chosen.values() for topic in topics}
-    state_topic = (chosen["ODOMETRY"] or chosen["HIL_STATE_QUATERNION"])[:1]
-    label, seconds = time_axis(summary)
-    series: dict[str, tuple[list[float], list[float]]] = {}
-
-    def add(name, t, value):
-        ts, vs = series.setdefault(name, ([], []))
-        ts.append(t)
-        vs.append(math.nan if value is None else value)
-
-    for record in iter_records(path, wanted):
-        t, data, name = seconds(record), record.data, record.msg_name
-        if record.topic in state_topic:
-            if name == "ODOMETRY":
-                add("depth", t, data["z"])
-                add("pitch_deg", t, math.degrees(_pitch_from_quaternion(data["q"])))
-            else:
-                add("depth", t, -data["alt"] / 1000.0)   # alt: mm, up
-                add("pitch_deg", t, math.degrees(_pitch_from_quaternion(data["attitude_quaternion"])))
-        elif name == "SET_POSITION_TARGET_LOCAL_NED" and not data["type_mask"] & POSITION_TARGET_IGNORE_Z:
-            add("setpoint", t, data["z"])
-        elif name == "SET_POSITION_TARGET_GLOBAL_INT" and not data["type_mask"] & POSITION_TARGET_IGNORE_Z:
-            add("setpoint", t, -data["alt"])              # ArduSub: alt = -depth
-        elif name == "HIL_ACTUATOR_CONTROLS":
-            for label_, index in FIN_CHANNELS:
-                add(label_, t, data["controls"][index])
-        elif name == "NAMED_VALUE_FLOAT" and data["name"] in ("sigma", "u"):
-            add(data["name"], t, data["value"])
-    absent = {}
-    if "depth" not in series:
-        absent["depth"] = absent["pitch_deg"] = "no ODOMETRY or HIL_STATE_QUATERNION"
-    if "setpoint" not in series:
-        absent["setpoint"] = "no SET_POSITION_TARGET_LOCAL_NED / _GLOBAL_INT with z"
-    if FIN_CHANNELS[0][0] not in series:
-        absent["fins"] = "no HIL_ACTUATOR_CONTROLS"
-    for name in ("sigma", "u"):
-        if name not in series:
-            absent[name] = f"no NAMED_VALUE_FLOAT named {name!r}"
-    return series, absent, label
+    """(series name -> (t [s], values), absent quantity -> why, time axis label) of a recording
+    (`taipan.log_plot.read_plot_data`, which also has the armed and mode spans)."""
+    data = read_plot_data(path)
+    return data.series, data.absent, data.time_label
 
 
 def run_plot(args) -> int:
@@ -228,50 +153,13 @@ def run_plot(args) -> int:
 
 
 def _plot(args) -> int:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    series, absent, label = plot_series(args.file)
-    if not series:
+    data = read_plot_data(args.file)
+    if not data.series:
         return _fail("plot", f"{args.file}: none of the standard messages ("
-                     + "; ".join(f"{k}: {v}" for k, v in absent.items()) + ")")
-    t_end = max(ts[-1] for ts, _ in series.values())
-    fig, axes = plt.subplots(4, 1, sharex=True, figsize=(10, 10))
-    fins = [name for name, _ in FIN_CHANNELS]
-    panels = [  # (axes, quantities shown, series of each, y label)
-        (axes[0], {"depth": ["depth"], "setpoint": ["setpoint"]}, "depth [m]"),
-        (axes[1], {"pitch_deg": ["pitch_deg"]}, "pitch [deg]"),
-        (axes[2], {"fins": fins}, "command / fin limit [-]"),
-        (axes[3], {"sigma": ["sigma"], "u": ["u"]}, "sigma, u [-]"),
-    ]
-    for ax, quantities, ylabel in panels:
-        for names in quantities.values():
-            for name in names:
-                if name not in series:
-                    continue
-                ts, vs = series[name]
-                if name == "setpoint":   # a setpoint holds until the next one: a step to the end
-                    ax.step(ts + [t_end], vs + vs[-1:], where="post", linestyle="--", label=name)
-                else:
-                    ax.plot(ts, vs, label=name, linewidth=1)
-        missing = [f"{q}: {absent[q]}" for q in quantities if q in absent]
-        if missing:
-            ax.text(0.5, 0.5, "absent\n" + "\n".join(missing), transform=ax.transAxes,
-                    ha="center", va="center", color="gray")
-        ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
-        if ax.get_legend_handles_labels()[0]:
-            ax.legend(loc="best", fontsize="small")
-    axes[0].invert_yaxis()   # depth grows downwards
-    axes[-1].set_xlabel(label)
-    fig.suptitle(Path(args.file).name)
-    fig.tight_layout()
-    args.output.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(args.output, dpi=100)
-    plt.close(fig)
+                     + "; ".join(f"{k}: {v}" for k, v in data.absent.items()) + ")")
+    draw(data, args.output, Path(args.file).name)
     print(f"wrote {args.output}")
-    for quantity, why in absent.items():
+    for quantity, why in data.absent.items():
         print(f"absent: {quantity} ({why})")
     return 0
 

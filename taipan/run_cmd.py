@@ -10,9 +10,13 @@ import math
 import signal
 import sys
 import time
+from pathlib import Path
+
+import numpy as np
 
 from autopilot.params import CONTROLLER_NAMES
 from taipan.metrics import metrics_table, step_metrics
+from taipan.log_plot import ACTUAL_FIN, draw, read_plot_data
 from taipan.param_args import parse_params
 from taipan.processes import LaunchError
 from taipan.progress import Progress
@@ -79,10 +83,22 @@ def run_command(args) -> int:
         print(estimation_table(report["estimation_error"]))
         for name, path in result.logs.items():
             print(f"log {name}: {path}")
+    if args.plot is not None:
+        print(f"plot: {write_run_plot(result, args.plot)}", file=sys.stderr if args.json else sys.stdout)
     if not result.recording_ok:   # the run went on, but its logs miss what the recorders could not write
         print(f"taipan run: recording failed: {result.recording_problems[0]}", file=sys.stderr)
         return 1
     return 0
+
+
+def write_run_plot(result, output) -> str:
+    """`taipan log plot`'s figure of the run's autopilot log, with the stern plane's actual angle."""
+    data = read_plot_data(result.logs["autopilot"])
+    tr, cfg = result.trajectory, result.config
+    data.series[ACTUAL_FIN] = (list(tr.t), list(np.degrees(tr.delta_s)))
+    title = (f"taipan run: {cfg.controller}, {cfg.depth_m:g} m, {cfg.world} world, "
+             f"{'real time' if cfg.realtime else 'lockstep'} ({Path(result.logs['autopilot']).name})")
+    return str(draw(data, output, title))
 
 
 class _Terminate(Exception):
@@ -149,6 +165,9 @@ def register(subparsers) -> None:
     run.add_argument("--timeout", type=float, default=None, metavar="S",
                      help="wall-clock limit for the whole run (default: 30 s + 2 x duration)")
     run.add_argument("--json", action="store_true", help="print a JSON report instead of the table")
+    run.add_argument("--plot", metavar="FILE", default=None,
+                     help="after the run, write the figure of `taipan log plot` (with the stern plane's "
+                     "actual angle) to this PNG")
     run.add_argument("--quiet", action="store_true",
                      help="no progress line on stderr (a terminal gets one line updated in place, "
                      "anything else a line per 10 %% or 5 s)")

@@ -82,18 +82,21 @@ def test_info_says_when_a_file_is_incomplete(autopilot_log, tmp_path, capsys):
 def test_plot_draws_every_quantity(autopilot_log, tmp_path, capsys):
     from taipan.logtools import plot_series
     series, absent, label = plot_series(autopilot_log)
-    assert absent == {} and label == "simulation time [s]"
+    # This made-up log has a request but no autopilot telemetry of what was held, and no HEARTBEAT.
+    assert set(absent) == {"setpoint", "armed and mode"} and label == "simulation time [s]"
+    assert "requests drawn instead" in absent["setpoint"]
     ts, depth = series["depth"]
     assert len(depth) == STEPS and depth[-1] == pytest.approx(depth_at(STEPS - 1), abs=1e-6)  # float32
-    assert series["setpoint"] == ([0.0], [2.0])                  # alt = -depth
+    assert series["requested setpoint"] == ([0.0], [2.0])        # alt = -depth
     assert series["pitch_deg"][1][0] == pytest.approx(math.degrees(0.2), rel=1e-6)
-    assert series["controls[2] propeller"][1][0] == pytest.approx(0.8, rel=1e-6)
+    assert series["propeller"][1][0] == pytest.approx(0.8, rel=1e-6)
     # A received frame carries the sim time before the process applied it: step i-1 for odometry i.
     assert ts[-1] == pytest.approx((STEPS - 2) / RATE_HZ)
     png = tmp_path / "plot.png"
     assert main(["log", "plot", str(autopilot_log), "-o", str(png)]) == 0
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
-    assert "absent" not in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "absent: setpoint" in out and "absent: fins" not in out and "absent: depth" not in out
 
 
 @pytest.mark.process

@@ -1,0 +1,62 @@
+"""The figure of a run (`taipan log plot`, `taipan run --plot`) from a real lockstep run in which the
+ground station asks for a depth the autopilot refuses and switches modes: the plot draws the setpoint
+the autopilot held, marks the refused request, and spans the armed state and the modes."""
+import pytest
+from PIL import Image
+
+from groundstation.client import CommandDenied
+from taipan.cli import build_parser
+from taipan.log_plot import ACTUAL_FIN, read_plot_data
+from taipan.run_cmd import write_run_plot
+from taipan.runs import RunConfig, run_sitl
+
+EVENTS = ((2.0, "depth", 25.0), (3.0, "depth", 1.0), (4.0, "mode", "MANUAL"), (5.0, "mode", "ALT_HOLD"))
+
+
+@pytest.fixture(scope="module")
+def eventful_run(tmp_path_factory):
+    sent = {}
+
+    def act(gcs, procs):
+        t = gcs.telemetry.vehicle_time_s or 0.0
+        for at, kind, value in EVENTS:
+            if t >= at and (kind, value) not in sent:
+                sent[kind, value] = t
+                try:
+                    gcs.set_depth(value) if kind == "depth" else gcs.set_mode(value)
+                except CommandDenied:   # 25 m > DEPTH_MAX: refused, as it should be
+                    pass
+    cfg = RunConfig(duration_s=7.0, log_dir=str(tmp_path_factory.mktemp("logs")), echo_stderr=False,
+                    world="ideal", estimator="truth")
+    result = run_sitl(cfg, on_tick=act)
+    assert len(sent) == len(EVENTS), "the run ended before every event was sent"
+    return result, sent
+
+
+@pytest.mark.process
+def test_the_plot_draws_the_held_setpoint_and_marks_the_refused_request(eventful_run):
+    result, sent = eventful_run
+    data = read_plot_data(result.logs["autopilot"])
+    ts, held = data.series["setpoint"]
+    assert set(held) == {2.0, 1.0}                       # 25 m was never held
+    assert ts[held.index(1.0)] == pytest.approx(sent["depth", 1.0], abs=0.3)
+    refused_t, refused = data.series["refused request"]
+    assert set(refused) == {25.0} and refused_t[0] == pytest.approx(sent["depth", 25.0], abs=0.3)
+    assert {25.0, 1.0} <= set(data.series["requested setpoint"][1])
+    # Armed before the first frame (t = 0) to the end; the modes in order, each change when it was made.
+    assert [a for _, _, a in data.armed] == [True] and data.armed[0][:2] == (0.0, data.t_end)
+    assert [m for _, _, m in data.modes] == ["ALT_HOLD", "MANUAL", "ALT_HOLD"]
+    assert data.modes[1][0] == pytest.approx(sent["mode", "MANUAL"], abs=0.3)
+    assert data.modes[2][0] == pytest.approx(sent["mode", "ALT_HOLD"], abs=0.3)
+    assert data.fin_max_deg == 20.0 and "armed and mode" not in data.absent
+
+
+@pytest.mark.process
+def test_run_plot_writes_the_figure_with_the_actual_fin(eventful_run, tmp_path):
+    result, _ = eventful_run
+    png = write_run_plot(result, tmp_path / "run.png")
+    with Image.open(png) as image:
+        assert image.format == "PNG" and image.size == (1100, 1100)
+    assert build_parser().parse_args(["run", "--plot", "x.png"]).plot == "x.png"
+    data = read_plot_data(result.logs["autopilot"])
+    assert ACTUAL_FIN not in data.series     # on no message: only `taipan run` knows it
