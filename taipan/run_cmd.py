@@ -72,6 +72,8 @@ def run_command(args) -> int:
         "recording_problems": result.recording_problems,
         "realtime": cfg.realtime, "rate_hz": cfg.rate_hz, "depth_setpoint": cfg.depth_m,
         "estimator": cfg.estimator, "estimation_error": result.trajectory.meta["estimation_error"],
+        # What the fin metrics (max δs, fin travel, chattering, limit cycle) are computed from.
+        "delta_s_source": result.trajectory.meta["delta_s_source"],
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -81,6 +83,8 @@ def run_command(args) -> int:
               f"in {result.wall_time_s:.2f} s wall; pids sitl {result.pids['sitl']} autopilot "
               f"{result.pids['autopilot']}")
         print(estimation_table(report["estimation_error"]))
+        if report["delta_s_source"].startswith("commanded"):   # not the fin's angle: say so, by the table
+            print(f"fin metrics: from the {report['delta_s_source']}")
         for name, path in result.logs.items():
             print(f"log {name}: {path}")
     if args.plot is not None:

@@ -12,10 +12,12 @@ stamped with simulation time), holding what the autopilot saw and did:
   (a lower rate is held between samples, as the autopilot holds its command).
 
 The fin angle the stern planes actually had is the simulator's internal state and is on no MAVLink
-message, so in lockstep it is recovered by replaying the simulator (`taipan_sitl.simulation`, on the
-vehicle as recorded in the SITL's log) on the commands it received; the replay must reproduce the recorded
-depth to float32 precision, or the log is refused. In real time the frames and the commands are not in
-lockstep, so no replay is possible: delta_s is then the commanded angle (meta["delta_s_source"] says so).
+message, so it is recovered by replaying the simulator (`taipan_sitl.simulation`, on the vehicle as
+recorded in the SITL's log) on the commands it received: in lockstep the answer to each frame; in real
+time the commands in the order the SITL's own log has them, the last good one before the next frame
+being the one it integrated. The replay must reproduce the recorded depth to float32 precision, or the
+lockstep log is refused; in real time delta_s then falls back to the commanded angle, and
+meta["delta_s_source"] says which it is (`taipan run` prints it when it is not the fin's).
 
 What the control law observed is the estimate of the estimator the autopilot's run record names:
 `estimation_error` replays the autopilot (`taipan.replay_autopilot`, so the estimator is the recorded
@@ -47,6 +49,7 @@ from taipan_sitl.simulation import Simulation
 # The replayed simulator must give the recorded depths to this: ODOMETRY carries float32, whose spacing
 # near 2 m is 2.4e-7 m; 1e-5 m leaves room for that and nothing else (a wrong vehicle is off by cm).
 REPLAY_TOLERANCE_M = 1e-5
+MAV_FRAME_LOCAL_NED = 1   # the truth ODOMETRY's frame_id (the DVL's is MAV_FRAME_BODY_FRD)
 SIM_TOPICS = ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_CONTROLS",
               "/gcs/out/NAMED_VALUE_FLOAT", "/gcs/out/PARAM_VALUE")
 
@@ -215,6 +218,58 @@ def replay_fins(sitl_log: str | Path, run: SitlRunRecord, controls_by_frame: np.
     return fins, error
 
 
+SITL_REALTIME_TOPICS = ("/sim/in/HIL_ACTUATOR_CONTROLS", "/sim/out/HEARTBEAT", "/sim/out/HIL_STATE_QUATERNION",
+                        "/sim/out/ODOMETRY", "/sim/out/HIL_SENSOR", "/sim/out/STATUSTEXT")
+PEER_LOST_TEXT = "autopilot stopped answering"   # taipan_sitl.process: the fins go neutral at once
+
+
+def replay_fins_realtime(sitl_log: str | Path, run: SitlRunRecord) -> tuple[dict[int, float], float]:
+    """The stern-plane angle at each frame of a real-time run ({frame time_usec: rad}), by replaying the
+    simulator on the commands in the order its own log has them, as its real-time loop applied them:
+    after sending frame k it takes every command that arrives until frame k + 1 is due and integrates
+    on the last good one (through the delay's FIFO; a "stopped answering" warning sets the fins neutral
+    at once). Also the largest difference between the replayed and the recorded depth; more than
+    REPLAY_TOLERANCE_M is a LogError (the log does not say what the simulator applied)."""
+    world = run.resolved_world
+    model = mdl.TaipanModel(run.vehicle, ideal_fins=run.paper, environment=world.environment)
+    sim = Simulation(model, float(run.rate_hz), state=model.trim_state(depth=float(run.initial_depth)))
+    latest = model.trim_command()
+    pipe = deque([latest] * world.delay_frames)
+    fins: dict[int, float] = {}
+    error, sent_frame = 0.0, False   # sent_frame: frame k is out, its period is running
+    for record in iter_records(sitl_log, SITL_REALTIME_TOPICS):
+        data, name = record.data, record.msg_name
+        if name == "HIL_ACTUATOR_CONTROLS":
+            controls = [0.0 if c is None else c for c in data["controls"]]   # NaN: refused, as the SITL does
+            if None in data["controls"]:
+                continue
+            try:
+                latest = command_from_controls(controls, model.fin_max_rad, model.rpm_max, run.paper)
+            except ValueError:
+                pass
+            continue
+        if name == "STATUSTEXT":
+            if (data["text"] or "").startswith(PEER_LOST_TEXT):
+                latest = np.zeros(3)
+                pipe = deque([latest] * world.delay_frames)
+            continue
+        if sent_frame:   # the first message of the next frame: the period ended, integrate it
+            pipe.append(latest)
+            sim.advance(pipe.popleft())
+            sent_frame = False
+        if name == "ODOMETRY" and data["frame_id"] == MAV_FRAME_LOCAL_NED:
+            error = max(error, abs(float(sim.state[mdl.POS_D]) - data["z"]))
+        elif name == "HIL_SENSOR":
+            fins[int(data["time_usec"])] = float(sim.state[mdl.FIN_S])
+            sent_frame = True
+    if not fins:
+        raise LogError(f"{sitl_log}: no frames to replay")
+    if not error <= REPLAY_TOLERANCE_M:
+        raise LogError(f"{sitl_log}: replaying the simulator on its received commands misses the recorded "
+                       f"depth by {error:.3g} m (> {REPLAY_TOLERANCE_M:g} m)")
+    return fins, error
+
+
 def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, controller: str,
                          scenario: str) -> Trajectory:
     """The Trajectory of one run from its two logs (the SITL's gives the vehicle, mode and clock)."""
@@ -231,8 +286,17 @@ def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, contro
             "fin_max_deg": None if paper else params["FIN_MAX_DEG"],
             "logs": {"autopilot": str(autopilot_log), "sitl": str(sitl_log)}}
     if not sitl_run.lockstep:
-        cols["delta_s"] = cols["delta_s_cmd"].copy()
-        meta["delta_s_source"] = "commanded angle (real time: frames and commands not in lockstep)"
+        try:
+            fins, meta["replay_max_depth_error_m"] = replay_fins_realtime(sitl_log, sitl_run)
+            missing = [t for t in cols["t"] if int(round(t * 1e6)) not in fins]
+            if missing:
+                raise LogError(f"{sitl_log}: no frame at {missing[0]:g} s, which the autopilot answered")
+            cols["delta_s"] = np.array([fins[int(round(t * 1e6))] for t in cols["t"]])
+            meta["delta_s_source"] = ("simulator replay on the commands as its log received them "
+                                      "(real time)")
+        except LogError as exc:   # the actual angle cannot be had: say so, wherever the metrics go
+            cols["delta_s"] = cols["delta_s_cmd"].copy()
+            meta["delta_s_source"] = f"commanded angle, not the fin's (the real-time replay failed: {exc})"
     else:
         cols["delta_s"], meta["replay_max_depth_error_m"] = replay_fins(
             sitl_log, sitl_run, controls, cols["z"])

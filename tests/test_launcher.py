@@ -28,7 +28,8 @@ from taipan.inprocess import make_plant, run_one
 from taipan.metrics import SETTLE_BAND
 from taipan.processes import LaunchError
 from taipan.progress import Progress
-from taipan.run_logs import LogError, read_autopilot_log, replay_fins, trajectory_from_logs
+from taipan.run_logs import (LogError, read_autopilot_log, replay_fins, replay_fins_realtime,
+                             trajectory_from_logs)
 from taipan.runs import KEPT_STREAMS, QUIET_STREAMS, RunConfig, run_sitl
 from taipan.scenarios import get_scenario
 from taipan_link import iter_records, read_metadata
@@ -345,6 +346,19 @@ def test_realtime_run_is_paced_by_the_wall_clock(tmp_path):
     assert report["wall_time_s"] >= 3.0  # 3 simulated seconds cannot take less in real time
     assert "ticks at 50 Hz" in report["reports"]["autopilot"]  # the deadline scheduler's statistics
     tr = trajectory_from_logs(report["logs"]["autopilot"], report["logs"]["sitl"], "smc", "paper")
-    assert tr.meta["delta_s_source"].startswith("commanded angle")  # no lockstep, no replay
     assert tr.t[-1] == 3.0 and np.all(np.diff(tr.t) > 0)
     assert tr.z[-1] > 0.05  # diving towards 2 m
+    # The fin metrics come from the fin's angle, replayed from the SITL's log as in lockstep (same
+    # units, degrees): it moves at most 60 deg/s (the servo's limit, docs/model.md), where the command
+    # jumps; the replay gives the recorded depths to float32 precision.
+    assert report["delta_s_source"] == tr.meta["delta_s_source"]
+    assert tr.meta["delta_s_source"].startswith("simulator replay") and tr.meta["replay_max_depth_error_m"] < 1e-5
+    rate = np.abs(np.diff(np.degrees(tr.delta_s))) / np.diff(tr.t)
+    assert rate.max() <= 60.0 * (1 + 1e-6)
+    fin, command = np.degrees(tr.delta_s), np.degrees(tr.delta_s_cmd)
+    assert command[0] == pytest.approx(20.0) and fin[0] < 1.0   # commanded at once, the fin still at trim
+    assert tr.t[np.argmax(fin > 19.9)] >= (19.9 - fin[0]) / 60.0 - 0.02
+    assert report["metrics"]["fin_travel_deg"] == pytest.approx(np.abs(np.diff(np.degrees(tr.delta_s))).sum())
+    sitl_run = SitlRunRecord.from_metadata(read_metadata(report["logs"]["sitl"]))
+    with pytest.raises(LogError, match="misses the recorded depth"):   # not this run's start: refused
+        replay_fins_realtime(report["logs"]["sitl"], dataclasses.replace(sitl_run, initial_depth=0.5))
