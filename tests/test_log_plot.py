@@ -21,16 +21,24 @@ def eventful_run(tmp_path_factory):
         t = gcs.telemetry.vehicle_time_s or 0.0
         for at, kind, value in EVENTS:
             if t >= at and (kind, value) not in sent:
-                sent[kind, value] = t
                 try:
                     gcs.set_depth(value) if kind == "depth" else gcs.set_mode(value)
                 except CommandDenied:   # 25 m > DEPTH_MAX: refused, as it should be
                     pass
+                # Lockstep goes on while the answer is awaited: the change is made between the two.
+                sent[kind, value] = (t, gcs.telemetry.vehicle_time_s)
+                t = gcs.telemetry.vehicle_time_s
     cfg = RunConfig(duration_s=7.0, log_dir=str(tmp_path_factory.mktemp("logs")), echo_stderr=False,
                     world="ideal", estimator="truth")
     result = run_sitl(cfg, on_tick=act)
     assert len(sent) == len(EVENTS), "the run ended before every event was sent"
     return result, sent
+
+
+def within(t, span, after=0.0):
+    """t inside (sent, answered) as the station knew the vehicle's clock: from LOCAL_POSITION_NED, 5 Hz
+    of simulated time, so up to 0.2 s behind, plus one 20 ms frame."""
+    return span[0] - 0.02 <= t <= span[1] + 0.22 + after
 
 
 @pytest.mark.process
@@ -39,15 +47,15 @@ def test_the_plot_draws_the_held_setpoint_and_marks_the_refused_request(eventful
     data = read_plot_data(result.logs["autopilot"])
     ts, held = data.series["setpoint"]
     assert set(held) == {2.0, 1.0}                       # 25 m was never held
-    assert ts[held.index(1.0)] == pytest.approx(sent["depth", 1.0], abs=0.3)
+    assert within(ts[held.index(1.0)], sent["depth", 1.0], after=0.1)   # z_ref: at the next 50 Hz tick
     refused_t, refused = data.series["refused request"]
-    assert set(refused) == {25.0} and refused_t[0] == pytest.approx(sent["depth", 25.0], abs=0.3)
+    assert set(refused) == {25.0} and within(refused_t[0], sent["depth", 25.0])
     assert {25.0, 1.0} <= set(data.series["requested setpoint"][1])
     # Armed before the first frame (t = 0) to the end; the modes in order, each change when it was made.
     assert [a for _, _, a in data.armed] == [True] and data.armed[0][:2] == (0.0, data.t_end)
     assert [m for _, _, m in data.modes] == ["ALT_HOLD", "MANUAL", "ALT_HOLD"]
-    assert data.modes[1][0] == pytest.approx(sent["mode", "MANUAL"], abs=0.3)
-    assert data.modes[2][0] == pytest.approx(sent["mode", "ALT_HOLD"], abs=0.3)
+    assert within(data.modes[1][0], sent["mode", "MANUAL"])
+    assert within(data.modes[2][0], sent["mode", "ALT_HOLD"])
     assert data.fin_max_deg == 20.0 and "armed and mode" not in data.absent
 
 
