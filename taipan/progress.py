@@ -9,7 +9,8 @@
 
     progress.update(done, detail="depth 1.84 m")   # or the amount done so far, with a note after it
     progress.note("a message")                     # a line of its own, above the progress line
-    progress.begin()                               # the rate's clock starts now (after a start-up)
+    progress.begin()                               # the rate's clock starts now (after a start-up;
+                                                   # with Progress(..., started=False), the first line too)
 
 What the stream gets depends on what it is:
 - a terminal: one line rewritten in place with a carriage return, at most ``max_hz`` times a second (so
@@ -80,7 +81,8 @@ class Progress:
     def __init__(self, total: float, label: str = "", stream: TextIO | None = None, *, unit: str = "",
                  quiet: bool = False, tty: bool | None = None, max_hz: float = 10.0,
                  plain_every: float = PLAIN_EVERY, plain_every_s: float = PLAIN_EVERY_S,
-                 rate_text: Callable[[float], str] | None = None, clock: Callable[[], float] = time.monotonic):
+                 rate_text: Callable[[float], str] | None = None, clock: Callable[[], float] = time.monotonic,
+                 started: bool = True):
         if not (isinstance(total, (int, float)) and math.isfinite(total) and total >= 0):
             raise ValueError(f"progress total must be a finite number >= 0, got {total!r}")
         self.total = total
@@ -101,7 +103,8 @@ class Progress:
         self._width = 0
         self._closed = False
         self._lock = threading.RLock()  # advance/note may come from worker or stderr-reader threads
-        if not quiet:   # at once: the total and that work has begun, before the first unit is done
+        self._started = started
+        if started and not quiet:   # at once: the total, and that work has begun
             self._set(0, "", force=True)
 
     # -- what the caller reports ---------------------------------------------------------------------
@@ -117,9 +120,14 @@ class Progress:
 
     def begin(self) -> None:
         """The work itself starts now: the rate is measured from here (after a start-up that is not
-        part of it, e.g. `taipan run` starting and configuring its processes)."""
+        part of it, e.g. `taipan run` starting and configuring its processes); made with
+        ``started=False``, nothing is shown before this (so a start-up that fails prints only its error)."""
         with self._lock:
             self._start = self._clock()
+            if not self._started:
+                self._started = True
+                if not self.quiet:
+                    self._set(self.done, self.detail, force=True)
 
     def note(self, text: str) -> None:
         """A message line, shown whatever the stream (quiet too: it is not progress), that does not tangle
@@ -160,7 +168,7 @@ class Progress:
 
     def _set(self, done: float, detail: str, force: bool) -> None:
         self.done, self.detail = done, detail
-        if self.quiet or self._closed:
+        if self.quiet or self._closed or not self._started:
             return
         now = self._clock()
         if self.tty:

@@ -48,8 +48,8 @@ def run_command(args) -> int:
             if value is not None and not (math.isfinite(value) and ok):
                 raise LaunchError(f"{name} {value}: must be a finite number"
                                   + (" >= 0" if name == "--depth" else " > 0"))
-        with Progress(cfg.duration_s, "run", unit="s sim", quiet=args.quiet,
-                      rate_text=lambda rate: f"{rate:.1f}x real time") as progress:
+        with Progress(cfg.duration_s, "run", unit="s sim", quiet=args.quiet, started=False,
+                      rate_text=lambda rate: f"{rate:.1f}x real time") as progress:   # shown once armed
             cfg.echo_stderr = progress.note  # the children's messages go above the progress line
             result = run_sitl(cfg, progress)
     except RecordingFailed as exc:

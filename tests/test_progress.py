@@ -77,6 +77,20 @@ def test_a_log_gets_a_plain_line_per_tenth_or_five_seconds():
                                                                          "12/1000"]
 
 
+def test_nothing_before_begin_when_not_started():
+    clock, out = Clock(), io.StringIO()
+    progress = Progress(10.0, "run", out, unit="s sim", tty=False, started=False, clock=clock)
+    progress.update(0.0, detail="depth --")
+    clock.now += 3.0            # the start-up: neither shown nor counted in the rate
+    assert out.getvalue() == ""
+    progress.begin()
+    clock.now += 1.0
+    progress.update(5.0)
+    progress.close()
+    assert out.getvalue().splitlines() == ["run  0.0/10.0 s sim (0%)  --  -- left  depth --",
+                                           "run  5.0/10.0 s sim (50%)  5 s sim/s  0:01 left  depth --"]
+
+
 def test_quiet_writes_nothing_but_notes():
     out = io.StringIO()
     with Progress(3, "x", out, quiet=True, tty=True) as progress:
