@@ -11,8 +11,8 @@ Read from the standard messages of a log (docs/recording.md "Tools"), the autopi
   mode) and its STATUSTEXT announcing a change ("armed", "disarmed", "mode ALT_HOLD"), so a change
   shows when it was made, not at the next 1 Hz HEARTBEAT; armed time shaded on every panel, both
   labelled in a strip at the top;
-- fins: HIL_ACTUATOR_CONTROLS controls[0] (stern plane) and [1] (rudder) in degrees when the log's
-  parameters give FIN_MAX_DEG (else as the fraction of the limit they are sent as), the propeller
+- fins: HIL_ACTUATOR_CONTROLS controls[0] (stern plane) and [1] (rudder) in degrees when the log gives
+  the fin limit (the autopilot's FIN_MAX_DEG, the simulator's vehicle) (else as the fraction of the limit they are sent as), the propeller
   controls[2] (fraction of RPM_MAX) on the right axis;
 - sigma and u: NAMED_VALUE_FLOAT.
 """
@@ -25,13 +25,14 @@ from pathlib import Path
 
 from groundstation.client import ARDUSUB_MODES as MODE_NUMBERS, MODE_NAMES
 from taipan_link.reader import iter_records, summarize
+from taipan_sitl.run_record import SitlRunRecord
 
 # Which end a standard message is read from when a file has both (e.g. one process recording both
 # links): the autopilot's view, state and setpoints received, commands, telemetry and internals sent.
 PREFERRED_DIRECTION = {
     "ODOMETRY": "in", "HIL_STATE_QUATERNION": "in", "SET_POSITION_TARGET_LOCAL_NED": "in",
     "SET_POSITION_TARGET_GLOBAL_INT": "in", "HIL_ACTUATOR_CONTROLS": "out", "NAMED_VALUE_FLOAT": "out",
-    "POSITION_TARGET_LOCAL_NED": "out", "STATUSTEXT": "out", "HEARTBEAT": "out",
+    "POSITION_TARGET_LOCAL_NED": "out", "STATUSTEXT": "out",
 }
 POSITION_TARGET_IGNORE_Z = 4   # MAVLink POSITION_TARGET_TYPEMASK_Z_IGNORE (bit 2)
 MAV_FRAME_LOCAL_NED = 1        # the truth ODOMETRY's frame_id (the DVL's is MAV_FRAME_BODY_FRD)
@@ -103,10 +104,15 @@ def _spans(samples: list[tuple[float, object]], t_end: float) -> list[tuple[floa
 
 
 def _fin_max_deg(summary) -> float | None:
+    """The fin limit the controls are normalised to: the autopilot's FIN_MAX_DEG, or in the simulator's
+    log its vehicle's max_deg (the same number: taipan.runs.vehicle_params)."""
     try:
         value = float(summary.metadata.get("taipan.params", {}).get("FIN_MAX_DEG", ""))
     except ValueError:
-        return None
+        try:
+            value = float(SitlRunRecord.from_metadata(summary.metadata).vehicle.params["max_deg"])
+        except (ValueError, KeyError, TypeError):
+            return None
     return value if math.isfinite(value) and value > 0 else None
 
 
@@ -114,6 +120,9 @@ def read_plot_data(path: Path | str) -> PlotData:
     """Everything the figure draws, from one recording."""
     summary = summarize(path)
     chosen = {name: _choose_topics(summary.topics, name) for name in PREFERRED_DIRECTION}
+    # The autopilot's HEARTBEAT from whichever link has it (in the SITL's log: the sim link's, received);
+    # the simulator's own and a ground station's are told apart by their fields below.
+    chosen["HEARTBEAT"] = sorted(t for t in summary.topics if t.split("/")[-1] == "HEARTBEAT")
     wanted = {topic for topics in chosen.values() for topic in topics}
     state_topic = (chosen["ODOMETRY"] or chosen["HIL_STATE_QUATERNION"])[:1]
     label, seconds = time_axis(summary)
@@ -274,10 +283,12 @@ def draw(data: PlotData, output: Path | str, title: str) -> Path:
 
     for ax, quantities in ((depth_ax, ("depth", "setpoint")), (pitch_ax, ("pitch_deg",)),
                            (fin_ax, ("fins",)), (sigma_ax, ("sigma", "u"))):
-        missing = [f"{q}: {absent[q]}" for q in quantities if q in absent]
-        if missing:
-            ax.text(0.5, 0.5, "absent\n" + "\n".join(missing), transform=ax.transAxes,
-                    ha="center", va="center", color="gray", fontsize="small")
+        missing = [q for q in quantities if q in absent]
+        if missing and not ax.lines:   # an empty panel: why, in its middle
+            ax.text(0.5, 0.5, "absent\n" + "\n".join(f"{q}: {absent[q]}" for q in missing),
+                    transform=ax.transAxes, ha="center", va="center", color="gray", fontsize="small")
+        elif missing:                  # beside data: named above the panel's left corner, off the data
+            ax.set_title("absent: " + ", ".join(missing), loc="left", fontsize="small", color="gray")
         ax.grid(True, alpha=0.3)
         if ax is not fin_ax and ax.get_legend_handles_labels()[0]:
             _legend_above(ax, *ax.get_legend_handles_labels())
