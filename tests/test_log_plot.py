@@ -10,7 +10,7 @@ from taipan.log_plot import ACTUAL_FIN, read_plot_data
 from taipan.run_cmd import write_run_plot
 from taipan.runs import RunConfig, run_sitl
 
-EVENTS = ((2.0, "depth", 25.0), (3.0, "depth", 1.0), (4.0, "mode", "MANUAL"), (5.0, "mode", "ALT_HOLD"))
+EVENTS = ((2.0, "depth", 25.0), (3.0, "depth", 1.0), (4.0, "mode", "MANUAL"), (5.6, "mode", "ALT_HOLD"))
 
 
 @pytest.fixture(scope="module")
@@ -28,7 +28,7 @@ def eventful_run(tmp_path_factory):
                 # Lockstep goes on while the answer is awaited: the change is made between the two.
                 sent[kind, value] = (t, gcs.telemetry.vehicle_time_s)
                 t = gcs.telemetry.vehicle_time_s
-    cfg = RunConfig(duration_s=7.0, log_dir=str(tmp_path_factory.mktemp("logs")), echo_stderr=False,
+    cfg = RunConfig(duration_s=7.5, log_dir=str(tmp_path_factory.mktemp("logs")), echo_stderr=False,
                     world="ideal", estimator="truth")
     result = run_sitl(cfg, on_tick=act)
     assert len(sent) == len(EVENTS), "the run ended before every event was sent"
@@ -68,3 +68,13 @@ def test_run_plot_writes_the_figure_with_the_actual_fin(eventful_run, tmp_path):
     assert build_parser().parse_args(["run", "--plot", "x.png"]).plot == "x.png"
     data = read_plot_data(result.logs["autopilot"])
     assert ACTUAL_FIN not in data.series     # on no message: only `taipan run` knows it
+
+
+@pytest.mark.process
+def test_the_simulators_log_gives_the_spans_and_fins_in_degrees_too(eventful_run):
+    """The SITL hears the autopilot's HEARTBEAT on the sim link; its vehicle gives the fin limit."""
+    result, _ = eventful_run
+    data = read_plot_data(result.logs["sitl"])
+    assert [a for _, _, a in data.armed] == [True] and data.fin_max_deg == 20.0
+    assert [m for _, _, m in data.modes] == ["ALT_HOLD", "MANUAL", "ALT_HOLD"]   # 1 Hz HEARTBEATs only: MANUAL spans one (4-5.6 s)
+    assert "setpoint" in data.absent and "requested setpoint" not in data.series
