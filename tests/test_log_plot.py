@@ -76,5 +76,5 @@ def test_the_simulators_log_gives_the_spans_and_fins_in_degrees_too(eventful_run
     result, _ = eventful_run
     data = read_plot_data(result.logs["sitl"])
     assert [a for _, _, a in data.armed] == [True] and data.fin_max_deg == 20.0
-    assert [m for _, _, m in data.modes] == ["ALT_HOLD", "MANUAL", "ALT_HOLD"]   # 1 Hz HEARTBEATs only: MANUAL spans one (4-5.6 s)
+    assert [m for _, _, m in data.modes] == ["ALT_HOLD", "MANUAL", "ALT_HOLD"]   # 1 Hz beats: one in MANUAL
     assert "setpoint" in data.absent and "requested setpoint" not in data.series
