@@ -12,8 +12,8 @@ Read from the standard messages of a log (docs/recording.md "Tools"), the autopi
   shows when it was made, not at the next 1 Hz HEARTBEAT; armed time shaded on every panel, both
   labelled in a strip at the top;
 - fins: HIL_ACTUATOR_CONTROLS controls[0] (stern plane) and [1] (rudder) in degrees when the log gives
-  the fin limit (the autopilot's FIN_MAX_DEG, the simulator's vehicle) (else as the fraction of the limit they are sent as), the propeller
-  controls[2] (fraction of RPM_MAX) on the right axis;
+  the fin limit (the autopilot's FIN_MAX_DEG, the simulator's vehicle), else as the fraction of the
+  limit they are sent as; the propeller controls[2] (fraction of RPM_MAX) on the right axis;
 - sigma and u: NAMED_VALUE_FLOAT.
 """
 from __future__ import annotations
@@ -311,9 +311,10 @@ def _legend_above(ax, handles, labels) -> None:
 
 def _draw_state_strip(ax, data: PlotData) -> None:
     """Two rows: armed / disarmed, and the flight mode, each span labelled."""
+    names = sorted({m for _, _, m in data.modes})   # one colour per mode, the same in every span
     rows = (("armed", 1, [(s, e, "ARMED" if a else "disarmed", ARMED_COLOUR if a else "#d9d9d9")
                           for s, e, a in data.armed]),
-            ("mode", 0, [(s, e, m, MODE_COLOURS[sorted({x[2] for x in data.modes}).index(m) % len(MODE_COLOURS)])
+            ("mode", 0, [(s, e, m, MODE_COLOURS[names.index(m) % len(MODE_COLOURS)])
                          for s, e, m in data.modes]))
     for _, y, spans in rows:
         for start, end, text, colour in spans:

@@ -21,9 +21,9 @@ What the stream gets depends on what it is:
 - ``quiet=True``: nothing (for `--quiet`; `--json` output goes to stdout, so stderr's lines never mix
   with it).
 
-The rate is the mean since the start (done / wall time since creation or `begin`), the time left what remains at that rate;
-``rate_text`` formats the rate differently (`taipan run`: simulated seconds per second as "12.3x real
-time"). A Progress is a context manager: leaving it calls `close`.
+The rate is the mean since the start (done / wall time since creation or `begin`), the time left what
+remains at that rate; ``rate_text`` formats the rate differently (`taipan run`: simulated seconds per
+second as "12.3x real time"). A Progress is a context manager: leaving it calls `close`.
 """
 from __future__ import annotations
 
@@ -54,7 +54,8 @@ def format_progress(done: float, total: float, elapsed_s: float, label: str = ""
                     rate_text: Callable[[float], str] | None = None) -> str:
     """One progress line, e.g. ``compare [######..................] 12/52 runs  0.85 runs/s  0:47 left``.
 
-    An int total (and count) is shown as whole numbers, a float one with a decimal; the rate and time left are "--" until something is done."""
+    An int total (and count) is shown as whole numbers, a float one with a decimal; the rate and the
+    time left are "--" until something is done."""
     fraction = 0.0 if total <= 0 else min(max(done / total, 0.0), 1.0)
     integral = isinstance(total, int) and isinstance(done, int)
     parts = [label] if label else []

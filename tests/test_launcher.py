@@ -352,7 +352,8 @@ def test_realtime_run_is_paced_by_the_wall_clock(tmp_path):
     # units, degrees): it moves at most 60 deg/s (the servo's limit, docs/model.md), where the command
     # jumps; the replay gives the recorded depths to float32 precision.
     assert report["delta_s_source"] == tr.meta["delta_s_source"]
-    assert tr.meta["delta_s_source"].startswith("simulator replay") and tr.meta["replay_max_depth_error_m"] < 1e-5
+    assert tr.meta["delta_s_source"].startswith("simulator replay")
+    assert tr.meta["replay_max_depth_error_m"] < 1e-5
     rate = np.abs(np.diff(np.degrees(tr.delta_s))) / np.diff(tr.t)
     assert rate.max() <= 60.0 * (1 + 1e-6)
     fin, command = np.degrees(tr.delta_s), np.degrees(tr.delta_s_cmd)
