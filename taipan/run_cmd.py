@@ -12,9 +12,13 @@ import json
 import signal
 import sys
 import time
+from pathlib import Path
+
+import numpy as np
 
 from autopilot.params import CONTROLLER_NAMES, make_param_table
 from taipan.metrics import metrics_table, step_metrics
+from taipan.log_plot import ACTUAL_FIN, draw, read_plot_data
 from taipan.param_args import parse_params
 from taipan.processes import LaunchError
 from taipan.progress import Progress
@@ -71,7 +75,8 @@ def run_command(args) -> int:
         return 2
     try:
         cfg = _config_from_args(args)
-        with Progress(cfg.duration_s, enabled=None if not args.json else False) as progress:
+        with Progress(cfg.duration_s, "run", unit="s sim", quiet=args.quiet, started=False,
+                      rate_text=lambda rate: f"{rate:.1f}x real time") as progress:   # shown once armed
             cfg.echo_stderr = progress.note  # the children's messages go above the progress line
             result = run_sitl(cfg, progress)
     except RecordingFailed as exc:
@@ -95,6 +100,8 @@ def run_command(args) -> int:
         "realtime": cfg.realtime, "speedup": cfg.speedup if cfg.realtime else None, "rate_hz": cfg.rate_hz,
         "depth_setpoint": cfg.depth_m,
         "estimator": cfg.estimator, "estimation_error": result.trajectory.meta["estimation_error"],
+        # What the fin metrics (max δs, fin travel, chattering, limit cycle) are computed from.
+        "delta_s_source": result.trajectory.meta["delta_s_source"],
     }
     if args.json:
         print(json.dumps(report, indent=2))
@@ -104,12 +111,26 @@ def run_command(args) -> int:
               f"in {result.wall_time_s:.2f} s wall; pids sitl {result.pids['sitl']} autopilot "
               f"{result.pids['autopilot']}")
         print(estimation_table(report["estimation_error"]))
+        if report["delta_s_source"].startswith("commanded"):   # not the fin's angle: say so, by the table
+            print(f"fin metrics: from the {report['delta_s_source']}")
         for name, path in result.logs.items():
             print(f"log {name}: {path}")
+    if args.plot is not None:
+        print(f"plot: {write_run_plot(result, args.plot)}", file=sys.stderr if args.json else sys.stdout)
     if not result.recording_ok:   # the run went on, but its logs miss what the recorders could not write
         print(f"taipan run: recording failed: {result.recording_problems[0]}", file=sys.stderr)
         return 1
     return 0
+
+
+def write_run_plot(result, output) -> str:
+    """`taipan log plot`'s figure of the run's autopilot log, with the stern plane's actual angle."""
+    data = read_plot_data(result.logs["autopilot"])
+    tr, cfg = result.trajectory, result.config
+    data.series[ACTUAL_FIN] = (list(tr.t), list(np.degrees(tr.delta_s)))
+    title = (f"taipan run: {cfg.controller}, {cfg.depth_m:g} m, {cfg.world} world, "
+             f"{'real time' if cfg.realtime else 'lockstep'} ({Path(result.logs['autopilot']).name})")
+    return str(draw(data, output, title))
 
 
 class _Terminate(Exception):
@@ -191,6 +212,12 @@ def register(subparsers) -> None:
     run.add_argument("--timeout", type=positive_seconds, default=None, metavar="S",
                      help="wall-clock limit for the whole run (default: 30 s + 2 x duration)")
     run.add_argument("--json", action="store_true", help="print a JSON report instead of the table")
+    run.add_argument("--plot", metavar="FILE", default=None,
+                     help="after the run, write the figure of `taipan log plot` (with the stern plane's "
+                     "actual angle) to this PNG")
+    run.add_argument("--quiet", action="store_true",
+                     help="no progress line on stderr (a terminal gets one line updated in place, "
+                     "anything else a line per 10 %% or 5 s)")
     run.set_defaults(func=run_command)
 
     up = subparsers.add_parser("up", help="start SITL and autopilot for MAVProxy / QGroundControl / MAVSDK",
