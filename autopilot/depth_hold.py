@@ -67,6 +67,17 @@ def wrap_pi(angle: float) -> float:
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
 
 
+def heading_command(p: Mapping[str, float], psi, r, heading):
+    """The rudder of the heading hold, floats or arrays over runs (autopilot.batch_laws)."""
+    return p["HDG_KP"] * wrap_pi(psi - heading) + p["HDG_KD"] * r
+
+
+def speed_command(p: Mapping[str, float], cruise_rpm: float, cruise_speed: float, u):
+    """The propeller of the speed hold, floats or arrays over runs."""
+    error = (cruise_speed - u) / cruise_speed
+    return cruise_rpm * (1.0 + p["SPD_KP"] * error)
+
+
 class DepthHold:
     """Depth controller + heading hold + speed hold at one control rate.
 
@@ -155,12 +166,11 @@ class DepthHold:
     def rudder(self, psi: float, r: float, heading: float) -> float:
         """Heading hold: PD on the wrapped heading error (positive rudder turns to port)."""
         psi, r, heading = _as_floats(("psi", "r", "heading"), (psi, r, heading))
-        return self._params["HDG_KP"] * wrap_pi(psi - heading) + self._params["HDG_KD"] * r
+        return heading_command(self._params, psi, r, heading)
 
     def propeller(self, u: float) -> float:
         """Speed hold on the cruise speed: cruise-rpm feed-forward plus a small P on the speed error."""
-        error = (self.cruise_speed - _as_float("u", u)) / self.cruise_speed
-        return self.cruise_rpm * (1.0 + self._params["SPD_KP"] * error)
+        return speed_command(self._params, self.cruise_rpm, self.cruise_speed, _as_float("u", u))
 
     def step(self, obs: Observation, setpoint: Setpoint) -> DepthHoldOutput:
         # Rudder and propeller first: they validate their inputs, so a bad observation raises before the

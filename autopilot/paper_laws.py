@@ -61,6 +61,52 @@ def sgn(v: float) -> float:
     return (v > 0.0) - (v < 0.0)
 
 
+class FloatOps:
+    """The operations the laws' arithmetic needs that differ between one float and an array over runs.
+    The switching functions below take an ``ops``: this one (the default) for one vehicle on floats,
+    autopilot.batch_laws.ARRAY for numpy arrays, so both paths run the same equations from one source."""
+    sgn = staticmethod(sgn)
+    tanh = staticmethod(math.tanh)
+    abs = staticmethod(abs)
+    minimum = staticmethod(min)
+
+    @staticmethod
+    def where(condition, if_true, if_false):
+        return if_true if condition else if_false
+
+    @staticmethod
+    def power(base, exponent):
+        return base ** exponent
+
+
+FLOAT = FloatOps()
+
+
+def surface_sigma(p: Mapping[str, float], w, q, theta, z_err):
+    """sigma = S^T [w, q, theta, z - z_d] (paper eq. 4.2), floats or arrays."""
+    return p["SMC_S1"] * w + p["SMC_S2"] * q + p["SMC_S3"] * theta + p["SMC_S4"] * z_err
+
+
+def surface_nominal(p: Mapping[str, float], w, q, theta, z_err):
+    """-K x (paper eq. 4.1), floats or arrays."""
+    return -(p["SMC_K1"] * w + p["SMC_K2"] * q + p["SMC_K3"] * theta + p["SMC_K4"] * z_err)
+
+
+def pd_command(g1: float, k_theta: float, k_q: float, q, theta, z_err):
+    """-G1 (z - z_d) + k_theta theta + k_q q (paper eq. 3.4), floats or arrays."""
+    return -g1 * z_err + k_theta * theta + k_q * q
+
+
+def smc_tanh_switching(sigma, eta: float, phi: float, ops=FLOAT):
+    """-eta tanh(sigma / phi) (paper eq. 4.5, sign corrected)."""
+    return -eta * ops.tanh(sigma / phi)
+
+
+def sigma_trend(sigma, prev, ops=FLOAT):
+    """sgn(sigma_dot) from successive samples; ``prev`` None (no previous sample yet) counts as 0."""
+    return 0.0 if prev is None else ops.sgn(sigma - prev)
+
+
 class DepthController:
     """Shared machinery: validated parameters, explicit state, input checks. Subclasses add the law."""
 
@@ -182,7 +228,7 @@ class PDController(DepthController):
 
     def _law(self, w, q, theta, z_err):
         k_theta, k_q = self.pitch_gains()
-        return ControlOutput(-self._params["PD_G1"] * z_err + k_theta * theta + k_q * q, 0.0, 0.0)
+        return ControlOutput(pd_command(self._params["PD_G1"], k_theta, k_q, q, theta, z_err), 0.0, 0.0)
 
 
 # ----------------------------------------------------------------------------------------------------
@@ -204,12 +250,10 @@ class SlidingController(DepthController):
     """
 
     def sigma(self, w: float, q: float, theta: float, z_err: float) -> float:
-        p = self._params
-        return p["SMC_S1"] * w + p["SMC_S2"] * q + p["SMC_S3"] * theta + p["SMC_S4"] * z_err
+        return surface_sigma(self._params, w, q, theta, z_err)
 
     def nominal(self, w: float, q: float, theta: float, z_err: float) -> float:
-        p = self._params
-        return -(p["SMC_K1"] * w + p["SMC_K2"] * q + p["SMC_K3"] * theta + p["SMC_K4"] * z_err)
+        return surface_nominal(self._params, w, q, theta, z_err)
 
     def _law(self, w, q, theta, z_err):
         sigma = self.sigma(w, q, theta, z_err)
@@ -230,7 +274,7 @@ class SMCTanh(SlidingController):
     )
 
     def _switching(self, sigma):
-        return -self._params["SMC_ETA"] * math.tanh(sigma / self._params["SMC_PHI"])
+        return smc_tanh_switching(sigma, self._params["SMC_ETA"], self._params["SMC_PHI"])
 
 
 class SMCSign(SlidingController):
@@ -244,18 +288,21 @@ class SMCSign(SlidingController):
 
 
 def twisting_rate(u: float, sigma: float, sigma_trend: float, v_m: float, v_big: float,
-                  u_limit: float = U_LIMIT) -> float:
+                  u_limit: float = U_LIMIT, ops=FLOAT) -> float:
     """Levant's twisting u_dot (paper eq. 5.2 with the VM its extracted third line lost).
 
     sigma_trend is sgn(sigma_dot). Moving away from the surface (sigma * sigma_dot > 0) pushes back with
     the large VM, approaching with the small Vm: each half-turn of the (sigma, sigma_dot) spiral shrinks.
     u_limit is the band of the |u| > 1 branch (the paper's 1 rad; the fin limit in the integral variants).
     """
-    if abs(u) > u_limit:
-        return -u
-    if sigma * sigma_trend <= 0.0:
-        return -v_m * sgn(sigma)
-    return -v_big * sgn(sigma)
+    if ops is FLOAT:   # one vehicle: branches, so only the taken one is computed
+        if abs(u) > u_limit:
+            return -u
+        if sigma * sigma_trend <= 0.0:
+            return -v_m * sgn(sigma)
+        return -v_big * sgn(sigma)
+    s = ops.sgn(sigma)
+    return ops.where(ops.abs(u) > u_limit, -u, ops.where(sigma * sigma_trend <= 0.0, -v_m * s, -v_big * s))
 
 
 class Twisting(SlidingController):
@@ -274,8 +321,7 @@ class Twisting(SlidingController):
                              "(Levant's convergence condition VM > Vm)")
 
     def _switching(self, sigma):
-        prev = self._state["prev_sigma"]
-        trend = 0.0 if prev is None else sgn(sigma - prev)  # first sample: no slope yet, treated as 0
+        trend = sigma_trend(sigma, self._state["prev_sigma"])  # first sample: no slope yet, treated as 0
         u = self._state["u"]
         u += self.dt * twisting_rate(u, sigma, trend, self._params["TW_VM"], self._params["TW_VMAX"])
         self._state = {"u": u, "prev_sigma": sigma}
@@ -283,12 +329,13 @@ class Twisting(SlidingController):
 
 
 def super_twisting_terms(u1: float, sigma: float, w: float, lam: float, rho: float, sigma0: float,
-                         u_limit: float = U_LIMIT):
+                         u_limit: float = U_LIMIT, ops=FLOAT):
     """(u1_dot, u2) of Levant's super-twisting (paper eq. 5.3, sigma0 saturating the root term); u_limit
     as in twisting_rate."""
-    u2 = -lam * min(abs(sigma), sigma0) ** rho * sgn(sigma)
+    s = ops.sgn(sigma)
+    u2 = -lam * ops.power(ops.minimum(ops.abs(sigma), sigma0), rho) * s
     u = u1 + u2
-    u1_dot = -u if abs(u) > u_limit else -w * sgn(sigma)
+    u1_dot = ops.where(ops.abs(u) > u_limit, -u, -w * s)
     return u1_dot, u2
 
 

@@ -1,0 +1,99 @@
+"""The ALT_HOLD law over N runs at once: numpy arrays in, arrays out, for Monte Carlo campaigns.
+
+`BatchDepthHold` is built from a scalar `DepthHold` (whose parameters are validated as usual) and steps N
+independent copies of it, one per run: the depth controller's state becomes arrays. Every equation is
+the scalar law's own function (autopilot.paper_laws, autopilot.depth_hold) called with ARRAY instead of
+the float operations, so there is one source for each law's arithmetic; tests/test_batch_laws.py checks
+that N scalar laws and one batched law give the same numbers bit for bit. No sockets, no numba.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from autopilot.depth_hold import DepthHold, heading_command, speed_command
+from autopilot.paper_laws import (U_LIMIT, PDController, SMCSign, SMCTanh, SuperTwisting, Twisting,
+                                  pd_command, sigma_trend, smc_tanh_switching, super_twisting_terms,
+                                  surface_nominal, surface_sigma, twisting_rate)
+
+
+def _tanh(x: np.ndarray) -> np.ndarray:
+    # libm's tanh element by element: numpy's SIMD tanh differs from math.tanh by an ulp on about a
+    # quarter of the values, and a batched run must be the scalar run, bit for bit.
+    return np.fromiter(map(math.tanh, x.tolist()), dtype=float, count=x.size)
+
+
+def _power(base: np.ndarray, exponent: float) -> np.ndarray:
+    # An array exponent: with a scalar 0.5 numpy takes sqrt, which differs from libm's pow (Python's **)
+    # in the last bit now and then.
+    return np.power(base, np.full(base.shape, exponent))
+
+
+class ArrayOps:
+    """The float operations of autopilot.paper_laws.FloatOps, element by element over runs."""
+    sgn = staticmethod(np.sign)          # sgn(0) = 0, as paper_laws.sgn
+    tanh = staticmethod(_tanh)
+    abs = staticmethod(np.abs)
+    minimum = staticmethod(np.minimum)
+    where = staticmethod(np.where)
+    power = staticmethod(_power)
+
+
+ARRAY = ArrayOps()
+
+BATCHED = ("pd", "smc", "smc_sign", "twisting", "supertwisting")
+
+
+class BatchDepthHold:
+    """N copies of ``hold`` (its controller's parameters, its heading and speed holds), each from its
+    reset state. ``step`` takes arrays of shape (N,) and returns (delta_s, delta_r, rpm, sigma, u)."""
+
+    def __init__(self, hold: DepthHold, n: int):
+        if hold.controller.NAME not in BATCHED:
+            raise ValueError(f"no batched form of controller {hold.controller.NAME!r}; batched: {', '.join(BATCHED)}")
+        if hold.reference_on:
+            raise ValueError("the batched depth hold has no depth reference model: set REF_MODE = 0 "
+                             "(the default 2 leaves it off for the paper's laws)")
+        self.hold, self.n = hold, int(n)
+        self.controller = hold.controller
+        self.p = hold.params
+        self.dt = self.controller.dt
+        self.reset()
+
+    def reset(self) -> None:
+        zeros = np.zeros(self.n)
+        self.u = zeros.copy()          # twisting's u, super-twisting's u1
+        self.prev_sigma = None         # twisting: no previous sample after a reset (all runs step together)
+
+    def step(self, w, q, theta, z, psi, r, u, depth, heading=0.0):
+        delta_r = heading_command(self.p, psi, r, heading)
+        rpm = speed_command(self.p, self.hold.cruise_rpm, self.hold.cruise_speed, u)
+        delta_s, sigma, switch = self._law(w, q, theta, z - depth)
+        return delta_s, delta_r, rpm, sigma, switch
+
+    def _law(self, w, q, theta, z_err):
+        c, p = self.controller, self.p
+        if isinstance(c, PDController):
+            k_theta, k_q = c.pitch_gains()
+            zero = np.zeros(self.n)
+            return pd_command(p["PD_G1"], k_theta, k_q, q, theta, z_err), zero, zero
+        sigma = surface_sigma(p, w, q, theta, z_err)
+        if isinstance(c, SMCTanh):
+            u = smc_tanh_switching(sigma, p["SMC_ETA"], p["SMC_PHI"], ARRAY)
+        elif isinstance(c, SMCSign):
+            u = -p["SMC_ETA"] * ARRAY.sgn(sigma)
+        elif isinstance(c, Twisting):
+            trend = sigma_trend(sigma, self.prev_sigma, ARRAY)
+            self.u = self.u + self.dt * twisting_rate(self.u, sigma, trend, p["TW_VM"], p["TW_VMAX"], U_LIMIT,
+                                                      ARRAY)
+            self.prev_sigma = sigma
+            u = self.u
+        elif isinstance(c, SuperTwisting):
+            u1_dot, u2 = super_twisting_terms(self.u, sigma, p["ST_W"], p["ST_LAMBDA"], p["ST_RHO"],
+                                              p["ST_SIGMA0"], U_LIMIT, ARRAY)
+            self.u = self.u + self.dt * u1_dot
+            u = self.u + u2
+        else:   # pragma: no cover - BATCHED lists the classes above
+            raise AssertionError(c.NAME)
+        return surface_nominal(p, w, q, theta, z_err) + u, sigma, u
