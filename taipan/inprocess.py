@@ -101,18 +101,22 @@ class _Sensing:
 
 def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
             rate_hz: float = DEFAULT_RATE_HZ, params: dict | None = None,
-            delay_ms: float | None = None) -> Trajectory:
+            delay_ms: float | None = None, *, initial_state=None, noise=None, z_ref=None) -> Trajectory:
     """One closed-loop run of the scenario's depth step (``delay_ms``: the scenario's unless given).
+
+    A campaign member (taipan.campaign_sim) also gives its own start (``initial_state``, else the trim
+    at the step's first depth), its measurement noise on (w, q, theta, z) per frame (``noise``, (n, 4),
+    else the scenario's draws) and its setpoint per frame (``z_ref``, else the step's final depth).
 
     Per frame k: the truth, what the autopilot observes of it (the exact state, or the sensors through
     SensorEstimator), the command, and the plant integrating one period. With a delay of d periods the
     command computed at frame k acts from frame k + d (a FIFO; before that the trim command), as the
     simulator applies an answer d frames late."""
-    z0, z_ref = scenario.depth_step
+    z0, z_final = scenario.depth_step
     hold = DepthHold(make_controller(controller, rate_hz, **(params or {})), plant.cruise_rpm,
                      plant.cruise_speed)
     model = plant.model
-    sim = Simulation(model, rate_hz, state=model.trim_state(depth=z0))
+    sim = Simulation(model, rate_hz, state=model.trim_state(depth=z0) if initial_state is None else initial_state)
     rng = np.random.default_rng(scenario.seed)
     sensing = _Sensing(model, scenario) if scenario.estimator == "sensors" else None
     delay = delay_periods(scenario.delay_ms if delay_ms is None else delay_ms, rate_hz)
@@ -121,15 +125,18 @@ def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
     n = int(round(scenario.duration_s * rate_hz))
     rec = {k: np.empty(n) for k in ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch")}
     err = {k: np.empty(n) for k in ESTIMATION_SERIES} if sensing else None
-    setpoint = Setpoint(depth=z_ref, heading=0.0)
+    z_ref = np.full(n, z_final) if z_ref is None else np.asarray(z_ref, dtype=float)
+    setpoint = Setpoint(depth=z_final, heading=0.0)
     for k in range(n):
         state = sim.state
         time_usec = round(k * 1e6 / rate_hz)
         obs = observe(model, state, time_usec)
         seen = obs if sensing is None else sensing.observe(state, applied, time_usec)
-        if scenario.noise_std:  # measurement noise on (w, q, theta, z), the paper's x
-            nw, nq, ntheta, nz = rng.normal(0.0, scenario.noise_std)
+        if scenario.noise_std or noise is not None:  # measurement noise on (w, q, theta, z), the paper's x
+            nw, nq, ntheta, nz = rng.normal(0.0, scenario.noise_std) if noise is None else noise[k].tolist()
             seen = seen._replace(w=seen.w + nw, q=seen.q + nq, pitch=seen.pitch + ntheta, depth=seen.depth + nz)
+        if z_ref[k] != setpoint.depth:
+            setpoint = Setpoint(depth=float(z_ref[k]), heading=0.0)
         out = hold.step(seen, setpoint)
         rec["w"][k], rec["q"][k], rec["theta"][k], rec["z"][k] = obs.w, obs.q, obs.pitch, obs.depth
         rec["u"][k] = obs.u
@@ -147,7 +154,7 @@ def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
             "estimator": scenario.estimator, "sensors": scenario.sensors, "seed": scenario.seed,
             "delay_periods": delay, "delay_ms": delay * 1000.0 / rate_hz}
     return Trajectory(controller=controller, mode=mode, scenario=scenario.name,
-                      t=np.arange(n) / rate_hz, z_ref=np.full(n, z_ref), meta=meta, estimation_error=err, **rec)
+                      t=np.arange(n) / rate_hz, z_ref=z_ref, meta=meta, estimation_error=err, **rec)
 
 
 def run_case(vehicle: Vehicle, scenario: Scenario, mode: str, controllers,

@@ -1,0 +1,182 @@
+"""A campaign's runs, batched: N members at once per controller, and one member alone.
+
+`run_chunk(campaign, indices)` draws each member (taipan.campaign_file.draw), steps all of them together
+(the batched law autopilot.batch_laws over numpy arrays, the vehicles through `_step_chunk`) and returns
+each member's metrics, computed by taipan.metrics.step_metrics from its Trajectory exactly as `taipan
+compare` computes them. `run_member` is the scalar path of one member: taipan.inprocess.run_one with the
+member's plant, start, noise and delay; the batched member equals it bit for bit (tests/test_campaign.py).
+
+The closed loop per control period k, for every member i at once, is taipan.inprocess.run_one's: the
+truth; what the law observes (the exact state, w over the ground, plus the member's white Gaussian
+measurement noise on (w, q, theta, z) at frame k, when the campaign has noise); the command; the
+command that acts (computed d_i periods earlier, the trim command before that: the SITL's delay FIFO,
+on the command); the plant integrating one period in RK4 substeps with it held.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from autopilot.batch_laws import BatchDepthHold
+from autopilot.controllers import make_controller
+from autopilot.depth_hold import DepthHold
+from autopilot.params import OWN_PARAMS
+from taipan.campaign_file import Campaign, Draw, draw
+from taipan.inprocess import Plant, run_one
+from taipan.metrics import step_metrics
+from taipan.scenarios import Scenario
+from taipan.trajectory import Trajectory
+from taipan_sitl import model as mdl
+from taipan_sitl.forces import rotation
+from taipan_sitl.model import TaipanModel, euler_angles, quaternion_from_euler
+from taipan_sitl.simulation import DEFAULT_PHYSICS_DT, substeps_per_period
+from taipan_sitl.vehicle import cruise_rpm
+
+# The autopilot's deepest accepted setpoint: a run that goes deeper has failed whatever it settles on.
+DEPTH_MAX = next(p.default for p in OWN_PARAMS if p.name == "DEPTH_MAX")
+# What a campaign reports per run: taipan.metrics' definitions (docs/controllers.md "Metrics").
+METRICS = ("settling_time_s", "overshoot_pct", "steady_state_error_m", "peak_delta_s_deg", "fin_travel_deg",
+           "chattering_deg_s", "rise_time_s", "peak_theta_deg")
+
+
+def initial_state(campaign: Campaign, d: Draw) -> np.ndarray:
+    """The trim of the member's vehicle (level at u0, its own cruise rpm) at the start depth, plus the
+    drawn offsets of depth, pitch, heave and pitch rate."""
+    s = np.zeros(mdl.N_STATES)
+    s[mdl.POS_D] = campaign.depth_start + d.initial["depth"]
+    s[mdl.QUAT] = quaternion_from_euler(0.0, d.initial["pitch"], 0.0)
+    s[mdl.VEL_U] = d.vehicle.params["u0"]
+    s[mdl.VEL_W] = d.initial["w"]
+    s[mdl.RATE_Q] = d.initial["q"]
+    s[mdl.PROP_RPM] = cruise_rpm(d.vehicle.params)
+    return s
+
+
+def nominal_hold(campaign: Campaign, controller: str) -> DepthHold:
+    """The law as the autopilot runs it: the campaign's overrides, the NOMINAL vehicle's cruise rpm and
+    speed (the autopilot does not know the perturbed plant), as taipan.inprocess.make_plant has them."""
+    p = campaign.vehicle.params
+    return DepthHold(make_controller(controller, campaign.rate_hz, **campaign.controllers[controller]),
+                     cruise_rpm(p), p["u0"])
+
+
+class _Plants:
+    """The vehicles of one chunk. One TaipanModel when the physics is the same for every member (its
+    compiled batch step), else one per member stepped on floats."""
+
+    def __init__(self, campaign: Campaign, draws: list[Draw]):
+        ideal = campaign.mode == "paper"
+        self.shared = None if campaign.physics_varies else TaipanModel(campaign.vehicle, ideal, campaign.environment)
+        self.models = None if self.shared else [TaipanModel(d.vehicle, ideal, d.environment) for d in draws]
+        self.dt = 1.0 / campaign.rate_hz / substeps_per_period(campaign.rate_hz, DEFAULT_PHYSICS_DT)
+        self.substeps = substeps_per_period(campaign.rate_hz, DEFAULT_PHYSICS_DT)
+        currents = [d.environment.current_ned for d in draws]
+        self.current = np.array(currents).T            # (3, N) NED, m/s (no shear in a campaign world)
+        self.has_current = np.array([c != (0.0, 0.0, 0.0) for c in currents])
+        for d in draws:
+            if d.environment.current_shear_ned != (0.0, 0.0, 0.0):
+                raise ValueError("campaign worlds have no current shear")
+
+    def advance(self, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        for _ in range(self.substeps):
+            states = self._step_chunk(states, commands)
+        return states
+
+    def _step_chunk(self, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        if self.shared is not None:
+            return self.shared.rk4_step(states, commands, self.dt)
+        return np.array([m._rk4_single(s, c, self.dt) for m, s, c in zip(self.models, states.tolist(),
+                                                                         commands.tolist())])
+
+    def w_over_ground(self, states: np.ndarray) -> np.ndarray:
+        """TaipanModel.velocity_over_ground's heave, per member: w + (R^T v_c)_z, the same operations."""
+        w = states[:, mdl.VEL_W]
+        r = rotation(*(states[:, i] for i in range(mdl.QUAT_W, mdl.QUAT_Z + 1)))
+        cn, ce, cd = self.current
+        return np.where(self.has_current, w + (r[2] * cn + r[5] * ce + r[8] * cd), w)
+
+
+def run_chunk(campaign: Campaign, indices) -> dict[str, list[dict]]:
+    """{controller: [metrics of each member, in the order of indices]} for the members ``indices``."""
+    indices = list(indices)
+    draws = [draw(campaign, i) for i in indices]
+    plants = _Plants(campaign, draws)
+    start = np.array([initial_state(campaign, d) for d in draws])
+    trim = np.array([[0.0, 0.0, s[mdl.PROP_RPM]] for s in start])
+    delays = np.array([d.delay_periods for d in draws])
+    noise = None
+    if campaign.noise_std is not None:
+        noise = np.stack([d.noise for d in draws], axis=1)   # (steps, N, 4)
+    z_ref = campaign.setpoint_series()
+    out = {}
+    for controller in campaign.controllers:
+        series = simulate(campaign, controller, plants, start, trim, delays, noise, z_ref)
+        out[controller] = [member_metrics(campaign, controller, {k: v[:, i] for k, v in series.items()}, z_ref)
+                           for i in range(len(indices))]
+    return out
+
+
+def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) -> dict[str, np.ndarray]:
+    """The recorded series (steps, N) of every member under one controller."""
+    n, steps = start.shape[0], campaign.steps
+    batch = BatchDepthHold(nominal_hold(campaign, controller), n)
+    rec = {k: np.empty((steps, n)) for k in ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma",
+                                              "u_switch")}
+    commands = np.empty((steps, n, 3))
+    members = np.arange(n)
+    states = start.copy()
+    for k in range(steps):
+        _, theta, psi = euler_angles(states)
+        w, q, z, u = plants.w_over_ground(states), states[:, mdl.RATE_Q], states[:, mdl.POS_D], states[:, mdl.VEL_U]
+        seen = (w, q, theta, z)
+        if noise is not None:
+            nk = noise[k]
+            seen = (w + nk[:, 0], q + nk[:, 1], theta + nk[:, 2], z + nk[:, 3])
+        delta_s, delta_r, rpm, sigma, switch = batch.step(*seen, psi, states[:, mdl.RATE_R], u, z_ref[k], 0.0)
+        rec["z"][k], rec["theta"][k], rec["q"][k], rec["w"][k], rec["u"][k] = z, theta, q, w, u
+        rec["delta_s"][k] = states[:, mdl.FIN_S]
+        rec["delta_s_cmd"][k], rec["sigma"][k], rec["u_switch"][k] = delta_s, sigma, switch
+        commands[k, :, 0], commands[k, :, 1], commands[k, :, 2] = delta_s, delta_r, rpm
+        past = k - delays
+        applied = np.where((past >= 0)[:, None], commands[np.maximum(past, 0), members], trim)
+        states = plants.advance(states, applied)
+    return rec
+
+
+def trajectory(campaign: Campaign, controller: str, series: dict, z_ref: np.ndarray) -> Trajectory:
+    return Trajectory(controller=controller, mode=campaign.mode, scenario=campaign.name,
+                      t=np.arange(campaign.steps) / campaign.rate_hz, z_ref=z_ref, **series)
+
+
+def member_metrics(campaign: Campaign, controller: str, series: dict, z_ref: np.ndarray) -> dict:
+    """taipan.metrics.step_metrics' METRICS of one member, its deepest depth and whether it succeeded:
+    settled within the 2 % band and never deeper than DEPTH_MAX."""
+    if not np.all(np.isfinite(series["z"])):
+        return {**dict.fromkeys(METRICS), "max_depth_m": None, "settled": False, "success": False,
+                "diverged": True}
+    m = step_metrics(trajectory(campaign, controller, series, z_ref))
+    max_depth = float(np.max(series["z"]))
+    out = {k: m[k] for k in METRICS}
+    out.update(max_depth_m=max_depth, settled=m["settled"], success=bool(m["settled"] and max_depth <= DEPTH_MAX),
+               diverged=False)
+    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+
+
+def member_scenario(campaign: Campaign, d: Draw) -> Scenario:
+    """The member as a taipan.scenarios Scenario: its world, delay and step (noise and start come apart)."""
+    return Scenario(name=campaign.name, description=f"{campaign.name} run {d.index}", environment=d.environment,
+                    delay_ms=d.delay_periods * 1000.0 / campaign.rate_hz, controllers=tuple(campaign.controllers),
+                    modes=(campaign.mode,), depth_step=(campaign.depth_start, campaign.setpoints[-1][1]),
+                    duration_s=campaign.duration_s)
+
+
+def run_member(campaign: Campaign, index: int, controller: str) -> Trajectory:
+    """One member alone, on the scalar path (taipan.inprocess.run_one, the scalar laws)."""
+    d = draw(campaign, index)
+    nominal = campaign.vehicle.params
+    plant = Plant(TaipanModel(d.vehicle, campaign.mode == "paper", d.environment), cruise_rpm(nominal),
+                  nominal["u0"])
+    return run_one(plant, member_scenario(campaign, d), controller, campaign.mode, campaign.rate_hz,
+                   params=campaign.controllers[controller], initial_state=initial_state(campaign, d),
+                   noise=d.noise, z_ref=campaign.setpoint_series())
