@@ -2,7 +2,7 @@
 
 `run_chunk(campaign, indices)` draws each member (taipan.campaign_file.draw), steps all of them together
 (the batched law autopilot.batch_laws over numpy arrays, the vehicles through `_step_chunk`) and returns
-each member's metrics, computed by taipan.metrics.step_metrics from its Trajectory exactly as `taipan
+each member's metrics, computed by taipan.metrics.response_metrics from its Trajectory exactly as `taipan
 compare` computes them. `run_member` is the scalar path of one member: taipan.inprocess.run_one with the
 member's plant, start, noise and delay; the batched member equals it bit for bit (tests/test_campaign.py).
 
@@ -24,7 +24,7 @@ from autopilot.depth_hold import DepthHold
 from autopilot.params import OWN_PARAMS
 from taipan.campaign_file import Campaign, Draw, draw
 from taipan.inprocess import Plant, run_one
-from taipan.metrics import step_metrics
+from taipan.metrics import response_metrics
 from taipan.scenarios import Scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl import model as mdl
@@ -38,6 +38,7 @@ DEPTH_MAX = next(p.default for p in OWN_PARAMS if p.name == "DEPTH_MAX")
 # What a campaign reports per run: taipan.metrics' definitions (docs/controllers.md "Metrics").
 METRICS = ("settling_time_s", "overshoot_pct", "steady_state_error_m", "peak_delta_s_deg", "fin_travel_deg",
            "chattering_deg_s", "rise_time_s", "peak_theta_deg")
+SERIES = ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch")   # recorded per member
 
 
 def initial_state(campaign: Campaign, d: Draw) -> np.ndarray:
@@ -121,8 +122,7 @@ def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) ->
     """The recorded series (steps, N) of every member under one controller."""
     n, steps = start.shape[0], campaign.steps
     batch = BatchDepthHold(nominal_hold(campaign, controller), n)
-    rec = {k: np.empty((steps, n)) for k in ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma",
-                                              "u_switch")}
+    rec = {k: np.empty((steps, n)) for k in SERIES}
     commands = np.empty((steps, n, 3))
     members = np.arange(n)
     states = start.copy()
@@ -150,12 +150,12 @@ def trajectory(campaign: Campaign, controller: str, series: dict, z_ref: np.ndar
 
 
 def member_metrics(campaign: Campaign, controller: str, series: dict, z_ref: np.ndarray) -> dict:
-    """taipan.metrics.step_metrics' METRICS of one member, its deepest depth and whether it succeeded:
+    """taipan.metrics.response_metrics' METRICS of one member, its deepest depth and whether it succeeded:
     settled within the 2 % band and never deeper than DEPTH_MAX."""
     if not np.all(np.isfinite(series["z"])):
         return {**dict.fromkeys(METRICS), "max_depth_m": None, "settled": False, "success": False,
                 "diverged": True}
-    m = step_metrics(trajectory(campaign, controller, series, z_ref))
+    m = response_metrics(trajectory(campaign, controller, series, z_ref))
     max_depth = float(np.max(series["z"]))
     out = {k: m[k] for k in METRICS}
     out.update(max_depth_m=max_depth, settled=m["settled"], success=bool(m["settled"] and max_depth <= DEPTH_MAX),

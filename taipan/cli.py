@@ -15,6 +15,7 @@ import sys
 SUBCOMMANDS = {
     "design": "taipan.design_cmd",
     "compare": "taipan.compare",
+    "campaign": "taipan.campaign",
     "run": "taipan.run_cmd",
     "up": "taipan.run_cmd",
     "replay": "taipan.replay_cmd",

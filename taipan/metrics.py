@@ -43,6 +43,24 @@ def time_inside(t: np.ndarray, error: np.ndarray, band: float) -> float | None:
 
 
 def step_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
+    theta_deg, q_deg = np.degrees(tr.theta), np.degrees(tr.q)
+    tail = tr.t >= tr.t[-1] - TAIL_S
+    theta_swings = swings(theta_deg, float(np.mean(theta_deg[tail])), THETA_BAND_DEG, THETA_NATURAL_SWINGS)
+    q_swings = swings(q_deg, float(np.mean(q_deg[tail])), Q_BAND_DEG_S, Q_NATURAL_SWINGS)
+    return {
+        **response_metrics(tr),
+        **limit_cycle(tr.t, np.degrees(tr.delta_s)),
+        **estimation_rms(tr),
+        "theta_swings": theta_swings[0],
+        "theta_counter_swing_deg": theta_swings[1],
+        "q_swings": q_swings[0],
+        "q_counter_swing_deg_s": q_swings[1],
+    }
+
+
+def response_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
+    """The step response's metrics (the first part of step_metrics, without the oscillation counts, the
+    limit cycle and the estimation error): what a Monte Carlo campaign computes for each of its runs."""
     t, z = tr.t, tr.z
     z0, zd = float(z[0]), float(tr.z_ref[-1])
     step = zd - z0
@@ -57,9 +75,6 @@ def step_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
     tail_travel = np.abs(np.diff(delta_deg[tail])).sum()
     tail_span = t[tail][-1] - t[tail][0]
     sliding = tr.controller in SLIDING_CONTROLLERS
-    theta_deg, q_deg = np.degrees(tr.theta), np.degrees(tr.q)
-    theta_swings = swings(theta_deg, float(np.mean(theta_deg[tail])), THETA_BAND_DEG, THETA_NATURAL_SWINGS)
-    q_swings = swings(q_deg, float(np.mean(q_deg[tail])), Q_BAND_DEG_S, Q_NATURAL_SWINGS)
     return {
         "rise_time_s": None if t10 is None or t90 is None else t90 - t10,
         "settling_time_s": settle,
@@ -78,12 +93,6 @@ def step_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
         "sigma_reach_time_s": time_inside(t, tr.sigma, SIGMA_BAND) if sliding else None,
         "tail_max_abs_sigma": float(np.max(np.abs(tr.sigma[tail]))) if sliding else None,
         "fin_rms_deg": float(np.sqrt(np.mean(delta_deg ** 2))),
-        **limit_cycle(t, delta_deg),
-        **estimation_rms(tr),
-        "theta_swings": theta_swings[0],
-        "theta_counter_swing_deg": theta_swings[1],
-        "q_swings": q_swings[0],
-        "q_counter_swing_deg_s": q_swings[1],
     }
 
 

@@ -1,0 +1,238 @@
+"""`taipan campaign FILE.toml`: a Monte Carlo campaign, thousands of uncertain runs per controller.
+
+The runs go in chunks (taipan.campaign_sim.run_chunk: every controller on a block of members, batched)
+over local worker processes (`--workers`, default the core count) or, with `--scheduler tcp://HOST:PORT`,
+over a Dask cluster (dask.distributed, imported only then). Every member's draw depends on (seed, index)
+alone and the report is assembled in index order, so the JSON is the same whatever the chunking, the
+workers or the cluster. `--only INDEX` re-runs one member alone on the scalar path; `--via-sitl` runs it
+through taipan-sitl and taipan-autopilot with recording. File format and examples: docs/campaigns.md.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+from taipan.progress import Progress
+
+CHUNK_MAX = 250   # members per chunk: its records are 9 series x steps x members floats per controller
+
+
+class RunsProgress(Progress):
+    """taipan.progress's line, counting runs: done / total, the rate and the time left."""
+
+    def __init__(self, total_runs: int, **kwargs):
+        super().__init__(total_runs, **kwargs)
+        self.started = time.monotonic()
+
+    def runs_done(self, done: int, force: bool = False) -> None:
+        elapsed = time.monotonic() - self.started
+        rate = done / elapsed if elapsed > 0 else 0.0
+        left = (self.total_s - done) / rate if rate > 0 else math.nan
+        fraction = done / self.total_s if self.total_s else 1.0
+        filled = int(round(fraction * 24))
+        line = (f"[{'#' * filled}{'.' * (24 - filled)}] {done}/{int(self.total_s)} runs  {rate:.0f} runs/s  "
+                + (f"{left:.0f} s left" if math.isfinite(left) else "-- s left"))
+        if not self.enabled:
+            return
+        now = self._clock()
+        if not force and now - self._last_draw < self._min_interval_s:
+            return
+        self._last_draw = now
+        with self._lock:
+            self.stream.write("\r" + line.ljust(self._width))
+            self.stream.flush()
+            self._width = len(line)
+
+
+def chunks(runs: int, workers: int, size: int | None = None) -> list[range]:
+    """Blocks of member indices: a few per worker (to balance), at most CHUNK_MAX members each."""
+    size = size or max(1, min(CHUNK_MAX, math.ceil(runs / (4 * max(1, workers)))))
+    return [range(a, min(runs, a + size)) for a in range(0, runs, size)]
+
+
+def execute(campaign, workers: int, scheduler: str | None = None, chunk_size: int | None = None,
+            progress: RunsProgress | None = None) -> dict[str, list[dict]]:
+    """{controller: [metrics of member 0, 1, ...]}: every chunk, in index order whatever ran it."""
+    from taipan.campaign_sim import run_chunk
+
+    blocks = chunks(campaign.runs, workers, chunk_size)
+    per_run = len(campaign.controllers)
+    results: list = [None] * len(blocks)
+    done = 0
+
+    def collect(position, value):
+        nonlocal done
+        results[position] = value
+        done += len(blocks[position]) * per_run
+        if progress is not None:
+            progress.runs_done(done)
+
+    if scheduler is not None:   # a Dask cluster: the same chunk function, submitted to its scheduler
+        from dask.distributed import Client, as_completed
+
+        with Client(scheduler) as client:
+            futures = {client.submit(run_chunk, campaign, list(b), pure=False): i for i, b in enumerate(blocks)}
+            for future in as_completed(futures):
+                collect(futures[future], future.result())
+    elif workers <= 1 or len(blocks) == 1:
+        for i, b in enumerate(blocks):
+            collect(i, run_chunk(campaign, b))
+    else:
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        with ProcessPoolExecutor(max_workers=min(workers, len(blocks))) as pool:
+            futures = {pool.submit(run_chunk, campaign, b): i for i, b in enumerate(blocks)}
+            for future in as_completed(futures):
+                collect(futures[future], future.result())
+    if progress is not None:
+        progress.runs_done(done, force=True)
+    return {c: [m for r in results for m in r[c]] for c in campaign.controllers}
+
+
+def draw_values(campaign) -> dict[str, list[float]]:
+    """Each uncertain input's value in every member, in index order."""
+    from taipan.campaign_file import draw
+
+    values = {i.name: [] for i in campaign.inputs}
+    for index in range(campaign.runs):
+        for k, v in draw(campaign, index).values.items():
+            values[k].append(v)
+    return values
+
+
+# --- command line ------------------------------------------------------------------------------------
+def register(subparsers) -> None:
+    p = subparsers.add_parser("campaign", help="Monte Carlo campaign: many uncertain runs per controller",
+                              description=__doc__.split("\n\n")[0])
+    p.add_argument("file", help="campaign TOML (a name in campaigns/ or a path)")
+    p.add_argument("--runs", type=_positive_int, default=None, help="members per controller (default: the file's)")
+    p.add_argument("--seed", type=_seed, default=None, help="seed of the draws (default: the file's)")
+    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
+                   help="local worker processes (default: the core count, %(default)s)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="a dask.distributed scheduler, e.g. tcp://HOST:8786: run the chunks on its cluster")
+    p.add_argument("--chunk", type=_positive_int, default=None, help=f"members per chunk (default: a few "
+                   f"per worker, at most {CHUNK_MAX}); the results do not depend on it")
+    p.add_argument("--out", type=Path, default=None, help="write campaign.json and the figures (PNG) there")
+    p.add_argument("--json", action="store_true", help="print the JSON report on stdout")
+    p.add_argument("--only", type=_index, default=None, metavar="INDEX",
+                   help="re-run member INDEX alone, in process on the scalar path, and print its metrics")
+    p.add_argument("--controller", default=None, help="with --only: this controller only (default: all)")
+    p.add_argument("--via-sitl", action="store_true",
+                   help="with --only: through taipan-sitl and taipan-autopilot, recorded (logs, the draw's "
+                   "vehicle and world files in --log-dir)")
+    p.add_argument("--log-dir", type=Path, default=Path("logs"), help="with --via-sitl (default %(default)s)")
+    p.set_defaults(func=main)
+
+
+def _positive_int(text: str) -> int:
+    value = int(text)
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
+    return value
+
+
+def _index(text: str) -> int:
+    value = int(text)
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
+    return value
+
+
+def _seed(text: str) -> int:
+    value = int(text)
+    if not 0 <= value < 2 ** 63:
+        raise argparse.ArgumentTypeError(f"must be within [0, 2^63), got {text}")
+    return value
+
+
+def main(args: argparse.Namespace) -> int:
+    from taipan.campaign_file import CampaignError, load_campaign
+
+    try:
+        campaign = load_campaign(args.file)
+    except CampaignError as exc:
+        print(f"taipan campaign: {exc}", file=sys.stderr)
+        return 2
+    campaign = dataclasses.replace(campaign, runs=args.runs or campaign.runs,
+                                   seed=campaign.seed if args.seed is None else args.seed)
+    if args.via_sitl and args.only is None:
+        print("taipan campaign: --via-sitl needs --only INDEX", file=sys.stderr)
+        return 2
+    if args.controller is not None and args.controller not in campaign.controllers:
+        print(f"taipan campaign: --controller {args.controller}: not in the campaign "
+              f"({', '.join(campaign.controllers)})", file=sys.stderr)
+        return 2
+    if args.only is not None:
+        return only(campaign, args)
+    started = time.perf_counter()
+    from taipan.campaign_report import build_report, figures, text_summary
+
+    with RunsProgress(campaign.runs * len(campaign.controllers)) as progress:
+        results = execute(campaign, args.workers, args.scheduler, args.chunk, progress)
+    report = build_report(campaign, results, draw_values(campaign))
+    if args.out is not None:
+        args.out.mkdir(parents=True, exist_ok=True)
+        (args.out / "campaign.json").write_text(json.dumps(report, indent=1, allow_nan=False), encoding="utf-8")
+        figures(report, args.out)
+    if args.json:
+        print(json.dumps(report, indent=1, allow_nan=False))
+    else:
+        print(text_summary(report))
+    print(f"taipan campaign: {campaign.runs} runs x {len(campaign.controllers)} controllers in "
+          f"{time.perf_counter() - started:.1f} s" + (f"; wrote {args.out}" if args.out else ""), file=sys.stderr)
+    return 0
+
+
+def only(campaign, args) -> int:
+    """One member alone: the scalar path's metrics (and, with --via-sitl, the processes')."""
+    from taipan.campaign_file import draw
+    from taipan.campaign_sim import SERIES, member_metrics, run_member
+
+    if args.only >= campaign.runs:
+        print(f"taipan campaign: --only {args.only}: the campaign has runs 0..{campaign.runs - 1}", file=sys.stderr)
+        return 2
+    d = draw(campaign, args.only)
+    out = {"index": args.only, "draw": d.values, "controllers": {}}
+    z_ref = campaign.setpoint_series()
+    for controller in [args.controller] if args.controller else list(campaign.controllers):
+        tr = run_member(campaign, args.only, controller)
+        entry = {"metrics": member_metrics(campaign, controller, {k: getattr(tr, k) for k in SERIES}, z_ref)}
+        if args.via_sitl:
+            from taipan.campaign_member import dropped, run_member_via_sitl
+            from taipan.processes import LaunchError
+
+            try:
+                left_out = dropped(campaign, d)
+                if left_out:
+                    print(f"taipan campaign: through the processes without {'; '.join(left_out)}", file=sys.stderr)
+                via, files = run_member_via_sitl(campaign, d, controller, args.log_dir)
+            except (ValueError, LaunchError) as exc:
+                print(f"taipan campaign: {exc}", file=sys.stderr)
+                return 1
+            entry["via_sitl"] = {"metrics": member_metrics(campaign, controller, {k: getattr(via, k) for k in SERIES},
+                                                           via.z_ref),
+                                 "left_out": left_out, **files}
+        out["controllers"][controller] = entry
+    if args.json:
+        print(json.dumps(out, indent=1, allow_nan=False))
+    else:
+        print(f"member {args.only}: " + ", ".join(f"{k} {v:+.4g}" for k, v in d.values.items()))
+        for controller, entry in out["controllers"].items():
+            for source in ("metrics", "via_sitl"):
+                m = entry["metrics"] if source == "metrics" else entry.get("via_sitl", {}).get("metrics")
+                if m is None:
+                    continue
+                label = controller + (" (via SITL)" if source == "via_sitl" else "")
+                print(f"{label:28s} " + "  ".join(f"{k} {'—' if v is None else format(v, '.4g')}"
+                                                   for k, v in m.items() if k != "diverged"))
+            if "via_sitl" in entry:
+                print(f"  logs: {', '.join(entry['via_sitl']['logs'].values())}; vehicle {entry['via_sitl']['vehicle']}, "
+                      f"world {entry['via_sitl']['world']}")
+    return 0
