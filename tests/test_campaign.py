@@ -1,0 +1,186 @@
+"""`taipan campaign`: the file's checks, draws from (seed, index) alone, the same JSON whatever runs the
+chunks, batched members equal to members run alone, zero uncertainty equal to `taipan compare`, and one
+member through the real processes."""
+import dataclasses
+import json
+import subprocess
+import sys
+import textwrap
+
+import numpy as np
+import pytest
+
+from taipan.campaign import execute
+from taipan.campaign_file import CampaignError, draw, load_campaign, parse_campaign
+from taipan.campaign_sim import METRICS, SERIES, member_metrics, run_chunk, run_member
+from taipan.cli import main as taipan
+from taipan.inprocess import make_plant, run_one
+from taipan.metrics import step_metrics
+from taipan.scenarios import SCENARIOS
+
+# Every kind of input, small and short: the acceptance campaign of the tests.
+SMALL = """
+name = "small"
+description = "every kind of uncertain input, short"
+[vehicle]
+name = "taipan2003"
+[controllers]
+pd = {}
+smc = { SMC_ETA = 2.0 }
+twisting = {}
+supertwisting = {}
+[scenario]
+mode = "saturated"
+duration_s = 12.0
+setpoints = [[0.0, 1.5], [4.0, 2.0]]
+[runs]
+count = 20
+seed = 7
+[sensors]
+noise_std = { w = 0.02, q = 0.00873, theta = 0.00524, z = 0.01 }
+[uncertain.hydro]
+each = { relative = 0.3 }
+Mq = { relative = 0.1, distribution = "normal" }
+[uncertain.trim]
+buoyancy = { absolute = 0.005 }
+[uncertain.current]
+north = { absolute = 0.05, distribution = "normal" }
+[uncertain.moment]
+y = { absolute = 0.5 }
+[uncertain.initial]
+pitch = { absolute = 0.05 }
+[uncertain.sensors]
+delay_periods = { choice = [0, 1, 2] }
+[[correlation]]
+inputs = ["hydro.Zw", "hydro.Mw"]
+rho = 0.8
+"""
+
+
+@pytest.fixture(scope="module")
+def small_file(tmp_path_factory):
+    path = tmp_path_factory.mktemp("campaign") / "small.toml"
+    path.write_text(SMALL, encoding="utf-8")
+    return path
+
+
+def _report(capsys, *argv) -> dict:
+    assert taipan(["campaign", *map(str, argv), "--json"]) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+@pytest.mark.parametrize("edit, message", [
+    (("duration_s = 12.0", "duration_s = 5.0"), r"'scenario.duration_s' must be within \[11, 3600\]"),
+    (("pd = {}", "pid = {}"), r"'controllers.pid' has no batched form"),
+    (("SMC_ETA = 2.0", "SMC_ETA = -1.0"), r"'controllers.smc' refused: .*SMC_ETA = -1.0 refused"),
+    (("each = { relative = 0.3 }", "each = { relative = 1.2 }"), r"'uncertain.hydro.each' lets Xudot reach"),
+    (("Mq = {", "Mwdot = {"), r"'uncertain.hydro.Mwdot' is not an input of hydro \(it follows hydro.Zqdot"),
+    (("buoyancy = { absolute = 0.005 }", "buoyancy = { relative = 0.005 }"),
+     r"'uncertain.trim.buoyancy.relative' means nothing for trim"),
+    (("choice = [0, 1, 2]", "choice = [0, 1.5]"), r"'uncertain.sensors.delay_periods' choice must be"),
+    (("rho = 0.8", "rho = 1.5"), r"'correlation\[0\].rho' must be within \[-1, 1\]"),
+    (('inputs = ["hydro.Zw", "hydro.Mw"]', 'inputs = ["hydro.Zw", "current.east"]'),
+     r"'correlation\[0\].inputs' must name two different uncertain inputs"),
+    (("[uncertain.moment]", "[uncertain.torque]"), r"'uncertain.torque' is not an uncertain group"),
+])
+def test_a_bad_file_is_refused_with_the_key_and_the_reason(tmp_path, capsys, edit, message):
+    path = tmp_path / "bad.toml"
+    assert edit[0] in SMALL
+    path.write_text(SMALL.replace(*edit), encoding="utf-8")
+    assert taipan(["campaign", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("taipan campaign: ")
+    import re
+    assert re.search(message, err), err
+
+
+def test_a_draw_depends_on_seed_and_index_alone(small_file):
+    c = load_campaign(small_file)
+    bigger = dataclasses.replace(c, runs=1000)
+    a, b = draw(c, 13), draw(bigger, 13)
+    assert a.values == b.values and a.vehicle.params == b.vehicle.params and np.array_equal(a.noise, b.noise)
+    assert draw(c, 12).values != a.values
+    assert draw(dataclasses.replace(c, seed=8), 13).values != a.values
+    # the copula's correlation shows in the draws: Zw and Mw move together
+    values = [draw(bigger, i).values for i in range(200)]
+    rho = np.corrcoef([v["hydro.Zw"] for v in values], [v["hydro.Mw"] for v in values])[0, 1]
+    assert 0.7 < rho < 0.9
+    delays = {v["sensors.delay_periods"] for v in values}
+    assert delays == {0.0, 1.0, 2.0}
+
+
+def test_batched_members_equal_members_run_alone_bit_for_bit(small_file):
+    c = load_campaign(small_file)
+    indices = [3, 4, 11]
+    batched = run_chunk(c, indices)
+    z_ref = c.setpoint_series()
+    for controller in c.controllers:
+        for position, index in enumerate(indices):
+            tr = run_member(c, index, controller)
+            alone = member_metrics(c, controller, {k: getattr(tr, k) for k in SERIES}, z_ref)
+            assert batched[controller][position] == alone, (controller, index)   # every float equal
+
+
+def test_zero_uncertainty_reproduces_compare_nominal_metrics():
+    nominal = load_campaign("nominal")
+    assert not nominal.inputs and nominal.noise_std is None
+    nominal = dataclasses.replace(nominal, runs=2, duration_s=20.0)   # short: the same code at any length
+    scenario = dataclasses.replace(SCENARIOS["paper"], duration_s=20.0)
+    got = run_chunk(nominal, range(2))
+    plant = make_plant(nominal.vehicle, scenario, "saturated")
+    for controller in nominal.controllers:
+        compare = step_metrics(run_one(plant, scenario, controller, "saturated", nominal.rate_hz))
+        for member in got[controller]:
+            # compare's own numbers, exactly: the same equations on the same floats
+            assert {k: member[k] for k in METRICS} == {k: compare[k] for k in METRICS}, controller
+
+
+@pytest.mark.process
+def test_the_json_is_the_same_with_one_worker_two_workers_and_a_dask_cluster(small_file, capsys):
+    from dask.distributed import LocalCluster
+
+    one = _report(capsys, small_file, "--workers", "1")
+    two = _report(capsys, small_file, "--workers", "2", "--chunk", "7")
+    with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, protocol="tcp",
+                      dashboard_address=None) as cluster:
+        assert cluster.scheduler_address.startswith("tcp://")
+        dask = _report(capsys, small_file, "--scheduler", cluster.scheduler_address, "--chunk", "6")
+    assert one == two == dask
+    c = one["controllers"]
+    assert set(c) == {"pd", "smc", "twisting", "supertwisting"}
+    for law in c.values():
+        assert 0.0 <= law["success_rate"] <= 1.0 and len(law["worst_runs"]) == 5
+        assert {"hydro.Zw", "sensors.delay_periods"} <= set(law["worst_runs"][0]["draw"])
+        sens = law["sensitivity"]["steady_state_error_m"]
+        assert all(abs(a["rho"]) >= abs(b["rho"]) for a, b in zip(sens, sens[1:]))
+    assert len(one["runs"]["smc"]["settling_time_s"]) == 20 == len(one["draws"]["hydro.Zw"])
+
+
+@pytest.mark.process
+def test_without_a_scheduler_nothing_of_dask_is_imported(small_file):
+    code = textwrap.dedent(f"""
+        import sys
+        from taipan.cli import main
+        assert main(["campaign", {str(small_file)!r}, "--runs", "2", "--workers", "1"]) == 0
+        assert not any(m == "dask" or m.startswith(("dask.", "distributed")) for m in sys.modules), "dask imported"
+    """)
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+
+
+def test_outputs_json_and_figures(small_file, tmp_path, capsys):
+    out = tmp_path / "out"
+    assert taipan(["campaign", str(small_file), "--runs", "3", "--workers", "1", "--out", str(out)]) == 0
+    assert "success" in capsys.readouterr().out
+    report = json.loads((out / "campaign.json").read_text())
+    assert report["campaign"]["runs"] == 3
+    for name in ("metrics_box.png", "metrics_hist.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_parse_refuses_a_file_without_controllers(small_file):
+    import tomllib
+    data = tomllib.loads(SMALL)
+    data["controllers"] = {}
+    with pytest.raises(CampaignError, match="'controllers' must be a table of at least one controller"):
+        parse_campaign(data, small_file)
