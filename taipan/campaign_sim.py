@@ -90,12 +90,14 @@ class _Plants:
         return np.array([m._rk4_single(s, c, self.dt) for m, s, c in zip(self.models, states.tolist(),
                                                                          commands.tolist())])
 
-    def w_over_ground(self, states: np.ndarray) -> np.ndarray:
-        """TaipanModel.velocity_over_ground's heave, per member: w + (R^T v_c)_z, the same operations."""
-        w = states[:, mdl.VEL_W]
+    def over_ground(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """TaipanModel.velocity_over_ground's surge and heave, per member: (u, w) + R^T v_c, the same
+        operations (what the simulator's truth ODOMETRY sends and the autopilot holds speed on)."""
+        u, w = states[:, mdl.VEL_U], states[:, mdl.VEL_W]
         r = rotation(*(states[:, i] for i in range(mdl.QUAT_W, mdl.QUAT_Z + 1)))
         cn, ce, cd = self.current
-        return np.where(self.has_current, w + (r[2] * cn + r[5] * ce + r[8] * cd), w)
+        return (np.where(self.has_current, u + (r[0] * cn + r[3] * ce + r[6] * cd), u),
+                np.where(self.has_current, w + (r[2] * cn + r[5] * ce + r[8] * cd), w))
 
 
 def run_chunk(campaign: Campaign, indices) -> dict[str, list[dict]]:
@@ -128,7 +130,7 @@ def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) ->
     states = start.copy()
     for k in range(steps):
         _, theta, psi = euler_angles(states)
-        w, q, z, u = plants.w_over_ground(states), states[:, mdl.RATE_Q], states[:, mdl.POS_D], states[:, mdl.VEL_U]
+        (u, w), q, z = plants.over_ground(states), states[:, mdl.RATE_Q], states[:, mdl.POS_D]
         seen = (w, q, theta, z)
         if noise is not None:
             nk = noise[k]

@@ -51,12 +51,12 @@ def make_plant(vehicle: Vehicle, scenario: Scenario, mode: str) -> Plant:
 
 
 def observe(model: TaipanModel, state: np.ndarray, time_usec: int = 0) -> Observation:
-    """Ground truth as the autopilot would get it, with w over the ground (the model's heave through the
-    water plus the body-z component of the current)."""
+    """Ground truth as the autopilot would get it, the velocities over the ground (the model's through the
+    water plus the current in body axes), as the simulator's truth ODOMETRY sends them."""
     phi, theta, psi = euler_angles(state)
-    w_ground = model.velocity_over_ground(state)[2]
+    u_ground, v_ground, w_ground = model.velocity_over_ground(state).tolist()
     return Observation(time_usec, state[mdl.POS_N], state[mdl.POS_E], state[mdl.POS_D], phi, theta, psi,
-                       state[mdl.VEL_U], state[mdl.VEL_V], w_ground, state[mdl.RATE_P], state[mdl.RATE_Q],
+                       u_ground, v_ground, w_ground, state[mdl.RATE_P], state[mdl.RATE_Q],
                        state[mdl.RATE_R], tuple(state[mdl.QUAT].tolist()))
 
 

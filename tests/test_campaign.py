@@ -184,3 +184,56 @@ def test_parse_refuses_a_file_without_controllers(small_file):
     data["controllers"] = {}
     with pytest.raises(CampaignError, match="'controllers' must be a table of at least one controller"):
         parse_campaign(data, small_file)
+
+
+VIA = """
+name = "via"
+description = "a member through the processes"
+[vehicle]
+name = "taipan2003"
+[controllers]
+smc = {}
+[scenario]
+duration_s = 24.0
+[runs]
+count = 4
+seed = 3
+[uncertain.hydro]
+each = { relative = 0.3 }
+[uncertain.trim]
+buoyancy = { absolute = 0.005 }
+[uncertain.current]
+north = { absolute = 0.05 }
+[uncertain.moment]
+y = { absolute = 0.5 }
+[uncertain.sensors]
+delay_periods = { choice = [1, 2] }
+"""
+
+
+@pytest.mark.process
+def test_only_via_sitl_agrees_with_the_batched_member_to_float32(tmp_path, capsys):
+    from taipan_sitl.vehicle import load_vehicle
+    from taipan_sitl.world import load_world
+
+    path = tmp_path / "via.toml"
+    path.write_text(VIA, encoding="utf-8")
+    c = load_campaign(path)
+    batched = run_chunk(c, [2])["smc"][0]
+    out = _report(capsys, path, "--only", "2", "--via-sitl", "--log-dir", tmp_path / "logs")
+    entry = out["controllers"]["smc"]
+    assert entry["metrics"] == batched                    # the scalar member alone is the batched one
+    via = entry["via_sitl"]
+    assert via["left_out"] == []                          # no noise, no initial offsets in this campaign
+    for key in METRICS + ("max_depth_m",):
+        # The sim link carries the state as float32 (relative 6e-8) and the record is read back from it:
+        # through the closed loop the metrics moved by at most 2e-7 of themselves when this was written,
+        # and a metric of the recorded depth by its float32 quantum (2.4e-7 m at 2 m: 1.2e-5 % of the step).
+        assert batched[key] is not None, key
+        assert via["metrics"][key] == pytest.approx(batched[key], rel=2e-6, abs=2e-5), key
+    assert via["metrics"]["settled"] == batched["settled"]
+    d = draw(c, 2)
+    assert load_vehicle(via["vehicle"]).params == d.vehicle.params
+    world = load_world(via["world"])
+    assert world.environment == d.environment and world.delay_ms == d.delay_periods * 20.0
+    assert all(p.endswith(".mcap") for p in via["logs"].values())
