@@ -190,6 +190,10 @@ def main(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cell(v) -> str:
+    return "—" if v is None else ("yes" if v else "no") if isinstance(v, bool) else format(v, ".4g")
+
+
 def only(campaign, args) -> int:
     """One member alone: the scalar path's metrics (and, with --via-sitl, the processes')."""
     from taipan.campaign_file import draw
@@ -230,8 +234,7 @@ def only(campaign, args) -> int:
                 if m is None:
                     continue
                 label = controller + (" (via SITL)" if source == "via_sitl" else "")
-                print(f"{label:28s} " + "  ".join(f"{k} {'—' if v is None else format(v, '.4g')}"
-                                                   for k, v in m.items() if k != "diverged"))
+                print(f"{label:28s} " + "  ".join(f"{k} {_cell(v)}" for k, v in m.items() if k != "diverged"))
             if "via_sitl" in entry:
                 print(f"  logs: {', '.join(entry['via_sitl']['logs'].values())}; vehicle {entry['via_sitl']['vehicle']}, "
                       f"world {entry['via_sitl']['world']}")

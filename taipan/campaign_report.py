@@ -147,7 +147,9 @@ def figures(report: dict, out_dir: Path) -> list[Path]:
             else:
                 finite = np.concatenate([d for d in data if len(d)]) if any(len(d) for d in data) else np.zeros(1)
                 lo, hi = float(finite.min()), float(finite.max())
-                bins = np.linspace(lo, hi if hi > lo else lo + 1.0, 31)
+                if hi - lo <= 1e-9 * max(1.0, abs(hi)):   # every run the same: one bin around it
+                    lo, hi = lo - 0.5, hi + 0.5
+                bins = np.linspace(lo, hi, 31)
                 for c, d in zip(names, data):
                     ax.hist(d, bins=bins, histtype="step", lw=1.4, label=c)
                 ax.set_ylabel("runs")

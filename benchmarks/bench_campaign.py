@@ -1,0 +1,83 @@
+"""Campaign benchmark: vehicle-steps per second of the batched closed loop (the laws batched, the vehicles
+through the batch step), and the wall time of a campaign of RUNS members x 4 controllers x 60 s.
+
+    python benchmarks/bench_campaign.py [--members 1000] [--runs 10000] [--fraction 1.0] [--workers 2]
+
+Part 1 runs one chunk of --members members of campaigns/robustness.toml (every input uncertain) under
+one controller for 10 s and counts member control steps and vehicle RK4 steps per wall second (median of
+3). Part 2 runs `taipan campaign campaigns/robustness.toml --runs R` with R = fraction x RUNS members
+(its chunking, its workers) and reports the wall time, extrapolated to RUNS when the fraction is < 1 (the
+time is linear in the members: each chunk is independent). The machine is shared: say how loaded it was.
+"""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT))
+
+from taipan.campaign import execute  # noqa: E402
+from taipan.campaign_file import draw, load_campaign  # noqa: E402
+from taipan.campaign_sim import _Plants, initial_state, simulate  # noqa: E402
+from taipan_sitl import model as mdl  # noqa: E402
+
+
+def loop_rate(campaign, members: int, repeats: int = 3) -> tuple[float, float]:
+    """(member control steps / s, vehicle RK4 steps / s) of `simulate` over one chunk, median of repeats."""
+    campaign = dataclasses.replace(campaign, duration_s=10.0, controllers={"supertwisting": {}})
+    draws = [draw(campaign, i) for i in range(members)]
+    plants = _Plants(campaign, draws)
+    start = np.array([initial_state(campaign, d) for d in draws])
+    trim = np.array([[0.0, 0.0, s[mdl.PROP_RPM]] for s in start])
+    delays = np.array([d.delay_periods for d in draws])
+    noise = None if campaign.noise_std is None else np.stack([d.noise for d in draws], axis=1)
+    z_ref = campaign.setpoint_series()
+    args = (campaign, "supertwisting", plants, start, trim, delays, noise, z_ref)
+    simulate(*args)    # warm up: numba compiles (or loads its cache) here
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        simulate(*args)
+        times.append(time.perf_counter() - t0)
+    wall = statistics.median(times)
+    control_steps = members * campaign.steps
+    return control_steps / wall, control_steps * plants.substeps / wall
+
+
+def main() -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--members", type=int, default=1000, help="members in the loop-rate chunk (part 1)")
+    p.add_argument("--runs", type=int, default=10_000, help="members per controller of the campaign (part 2)")
+    p.add_argument("--fraction", type=float, default=1.0, help="run this fraction of --runs and extrapolate")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1)
+    p.add_argument("--skip-loop", action="store_true", help="part 2 only")
+    args = p.parse_args()
+    campaign = load_campaign("robustness")
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the start")
+    if not args.skip_loop:
+        control, vehicle = loop_rate(campaign, args.members)
+        print(f"part 1: {args.members} members, laws batched: {control:.3g} member control steps/s, "
+              f"{vehicle:.3g} vehicle-steps/s")
+    runs = max(1, int(round(args.runs * args.fraction)))
+    campaign = dataclasses.replace(campaign, runs=runs)
+    t0 = time.perf_counter()
+    execute(campaign, args.workers)
+    wall = time.perf_counter() - t0
+    total = wall * args.runs / runs
+    print(f"part 2: {runs} members x {len(campaign.controllers)} controllers x {campaign.duration_s:g} s on "
+          f"{args.workers} workers: {wall:.1f} s" + (f"; extrapolated to {args.runs} members: {total:.0f} s "
+                                                   f"({total / 60:.1f} min)" if runs != args.runs else ""))
+    print(f"machine: load average {os.getloadavg()[0]:.1f} at the end")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
