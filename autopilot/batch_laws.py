@@ -1,10 +1,11 @@
 """The ALT_HOLD law over N runs at once: numpy arrays in, arrays out, for Monte Carlo campaigns.
 
 `BatchDepthHold` is built from a scalar `DepthHold` (whose parameters are validated as usual) and steps N
-independent copies of it, one per run: the depth controller's state becomes arrays. Every equation is
-the scalar law's own function (autopilot.paper_laws, autopilot.depth_hold) called with ARRAY instead of
-the float operations, so there is one source for each law's arithmetic; tests/test_batch_laws.py checks
-that N scalar laws and one batched law give the same numbers bit for bit. No sockets, no numba.
+independent copies of it, one per run, each from its reset state: the depth controller's state and the
+depth reference model's become arrays. Every equation is the scalar law's own function
+(autopilot.paper_laws, autopilot.integral_laws, autopilot.depth_hold) called with ARRAY instead of the
+float operations, so there is one source for each law's arithmetic; tests/test_batch_laws.py checks that
+N scalar laws and one batched law give the same numbers bit for bit. No sockets, no numba.
 """
 from __future__ import annotations
 
@@ -12,7 +13,10 @@ import math
 
 import numpy as np
 
-from autopilot.depth_hold import DepthHold, heading_command, speed_command
+from autopilot.depth_hold import DepthHold, heading_command, reference_step, speed_command
+from autopilot.integral_laws import (PID_XI_SIGN, IntegralAction, IntegralSliding, PIDController,
+                                     conditional_integral, feed_forward_inputs, integral_nominal, integral_sigma,
+                                     integral_xi_sign, pid_command)
 from autopilot.paper_laws import (U_LIMIT, PDController, SMCSign, SMCTanh, SuperTwisting, Twisting,
                                   pd_command, sigma_trend, smc_tanh_switching, super_twisting_terms,
                                   surface_nominal, surface_sigma, twisting_rate)
@@ -36,25 +40,24 @@ class ArrayOps:
     tanh = staticmethod(_tanh)
     abs = staticmethod(np.abs)
     minimum = staticmethod(np.minimum)
+    maximum = staticmethod(np.maximum)
     where = staticmethod(np.where)
     power = staticmethod(_power)
 
 
 ARRAY = ArrayOps()
 
-BATCHED = ("pd", "smc", "smc_sign", "twisting", "supertwisting")
+BATCHED = ("pd", "smc", "smc_sign", "twisting", "supertwisting", "pid", "smc_i", "twisting_i", "supertwisting_i")
 
 
 class BatchDepthHold:
-    """N copies of ``hold`` (its controller's parameters, its heading and speed holds), each from its
-    reset state. ``step`` takes arrays of shape (N,) and returns (delta_s, delta_r, rpm, sigma, u)."""
+    """N copies of ``hold`` (its controller's parameters, its heading and speed holds, its depth reference
+    model when on), each from its reset state. ``step`` takes arrays of shape (N,) and returns
+    (delta_s, delta_r, rpm, sigma, u)."""
 
     def __init__(self, hold: DepthHold, n: int):
         if hold.controller.NAME not in BATCHED:
             raise ValueError(f"no batched form of controller {hold.controller.NAME!r}; batched: {', '.join(BATCHED)}")
-        if hold.reference_on:
-            raise ValueError("the batched depth hold has no depth reference model: set REF_MODE = 0 "
-                             "(the default 2 leaves it off for the paper's laws)")
         self.hold, self.n = hold, int(n)
         self.controller = hold.controller
         self.p = hold.params
@@ -65,35 +68,62 @@ class BatchDepthHold:
         zeros = np.zeros(self.n)
         self.u = zeros.copy()          # twisting's u, super-twisting's u1
         self.prev_sigma = None         # twisting: no previous sample after a reset (all runs step together)
+        self.xi, self.cmd = zeros.copy(), zeros.copy()   # the integral variants' xi and previous command
+        self.ref = None                # the depth reference model's (z_r, w_r), set on the first step
 
     def step(self, w, q, theta, z, psi, r, u, depth, heading=0.0):
         delta_r = heading_command(self.p, psi, r, heading)
         rpm = speed_command(self.p, self.hold.cruise_rpm, self.hold.cruise_speed, u)
-        delta_s, sigma, switch = self._law(w, q, theta, z - depth)
+        if not self.hold.reference_on:
+            delta_s, sigma, switch = self._law(w, q, theta, z - depth)
+        else:
+            if self.ref is None:       # DepthHold.reference: starts at the vehicle's depth, at rest
+                self.ref = (np.array(z, dtype=float), np.zeros(self.n))
+            self.ref = reference_step(self.p, self.dt, *self.ref, depth, ARRAY)
+            z_r, rate = self.ref
+            if isinstance(self.controller, IntegralAction):
+                w, theta, fin = feed_forward_inputs(self.p, w, theta, rate)
+                delta_s, sigma, switch = self._law(w, q, theta, z - z_r, fin)
+            else:
+                delta_s, sigma, switch = self._law(w, q, theta, z - z_r)
         return delta_s, delta_r, rpm, sigma, switch
 
-    def _law(self, w, q, theta, z_err):
+    def _law(self, w, q, theta, z_err, feed_forward=0.0):
         c, p = self.controller, self.p
+        fin_max = math.radians(p["FIN_MAX_DEG"]) if isinstance(c, IntegralAction) else None
         if isinstance(c, PDController):
             k_theta, k_q = c.pitch_gains()
             zero = np.zeros(self.n)
+            if isinstance(c, PIDController):
+                self.xi = conditional_integral(self.xi, self.cmd, z_err, PID_XI_SIGN, fin_max, self.dt, ARRAY)
+                self.cmd = pid_command(p, k_theta, k_q, q, theta, z_err, self.xi, feed_forward)
+                return self.cmd, zero, zero
             return pd_command(p["PD_G1"], k_theta, k_q, q, theta, z_err), zero, zero
-        sigma = surface_sigma(p, w, q, theta, z_err)
+        if isinstance(c, IntegralSliding):
+            self.xi = conditional_integral(self.xi, self.cmd, z_err, integral_xi_sign(p), fin_max, self.dt, ARRAY)
+            sigma = integral_sigma(p, w, q, theta, z_err, self.xi)
+            nominal = integral_nominal(p, w, q, theta, z_err, self.xi)
+        else:
+            sigma = surface_sigma(p, w, q, theta, z_err)
+            nominal = surface_nominal(p, w, q, theta, z_err)
+        limit = U_LIMIT if fin_max is None else fin_max   # Levant's band: the fin limit in the variants
         if isinstance(c, SMCTanh):
             u = smc_tanh_switching(sigma, p["SMC_ETA"], p["SMC_PHI"], ARRAY)
         elif isinstance(c, SMCSign):
             u = -p["SMC_ETA"] * ARRAY.sgn(sigma)
         elif isinstance(c, Twisting):
             trend = sigma_trend(sigma, self.prev_sigma, ARRAY)
-            self.u = self.u + self.dt * twisting_rate(self.u, sigma, trend, p["TW_VM"], p["TW_VMAX"], U_LIMIT,
-                                                      ARRAY)
+            self.u = self.u + self.dt * twisting_rate(self.u, sigma, trend, p["TW_VM"], p["TW_VMAX"], limit, ARRAY)
             self.prev_sigma = sigma
             u = self.u
         elif isinstance(c, SuperTwisting):
             u1_dot, u2 = super_twisting_terms(self.u, sigma, p["ST_W"], p["ST_LAMBDA"], p["ST_RHO"],
-                                              p["ST_SIGMA0"], U_LIMIT, ARRAY)
+                                              p["ST_SIGMA0"], limit, ARRAY)
             self.u = self.u + self.dt * u1_dot
             u = self.u + u2
         else:   # pragma: no cover - BATCHED lists the classes above
             raise AssertionError(c.NAME)
-        return surface_nominal(p, w, q, theta, z_err) + u, sigma, u
+        if isinstance(c, IntegralSliding):
+            self.cmd = feed_forward + nominal + u
+            return self.cmd, sigma, u
+        return nominal + u, sigma, u

@@ -12,7 +12,7 @@ import math
 from typing import Mapping, NamedTuple
 
 from autopilot.integral_laws import IntegralAction
-from autopilot.paper_laws import ControlOutput, DepthController, Param, _as_float, _as_floats
+from autopilot.paper_laws import FLOAT, ControlOutput, DepthController, Param, _as_float, _as_floats
 from autopilot.observation import Observation
 
 PARAMS = (
@@ -65,6 +65,15 @@ class DepthHoldOutput(NamedTuple):
 def wrap_pi(angle: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def reference_step(p: Mapping[str, float], dt: float, z_r, w_r, depth, ops=FLOAT):
+    """One forward-Euler step of the depth reference model towards ``depth``: the new (z_r, w_r), floats
+    or arrays over runs (autopilot.batch_laws)."""
+    wn, a_max, w_max = p["REF_WN"], p["REF_A_MAX"], p["REF_W_MAX"]
+    accel = ops.maximum(-a_max, ops.minimum(a_max, wn * wn * (depth - z_r) - 2.0 * wn * w_r))
+    w_r = ops.maximum(-w_max, ops.minimum(w_max, w_r + dt * accel))
+    return z_r + dt * w_r, w_r
 
 
 def heading_command(p: Mapping[str, float], psi, r, heading):
@@ -156,11 +165,7 @@ class DepthHold:
         vehicle's depth z, at rest, on the first step after a reset."""
         if not self._ref_set:
             self._ref_z, self._ref_w, self._ref_set = z, 0.0, True
-        p, dt = self._params, self.controller.dt
-        wn, a_max, w_max = p["REF_WN"], p["REF_A_MAX"], p["REF_W_MAX"]
-        accel = max(-a_max, min(a_max, wn * wn * (depth - self._ref_z) - 2.0 * wn * self._ref_w))
-        self._ref_w = max(-w_max, min(w_max, self._ref_w + dt * accel))
-        self._ref_z += dt * self._ref_w
+        self._ref_z, self._ref_w = reference_step(self._params, self.controller.dt, self._ref_z, self._ref_w, depth)
         return self._ref_z, self._ref_w
 
     def rudder(self, psi: float, r: float, heading: float) -> float:
@@ -183,7 +188,10 @@ class DepthHold:
             *_, z, depth = _as_floats(("w", "q", "pitch", "depth", "setpoint"),
                                       (obs.w, obs.q, obs.pitch, obs.depth, depth))
             depth, rate = self.reference(z, depth)
-            out: ControlOutput = self.controller.step((obs.w, obs.q, obs.pitch, obs.depth), depth, rate)
+            if isinstance(self.controller, IntegralAction):
+                out: ControlOutput = self.controller.step((obs.w, obs.q, obs.pitch, obs.depth), depth, rate)
+            else:   # REF_MODE 1 on a paper law: the reference's depth only (the paper's laws take no rate)
+                out = self.controller.step((obs.w, obs.q, obs.pitch, obs.depth), depth)
         else:
             out = self.controller.step((obs.w, obs.q, obs.pitch, obs.depth), depth)
         return DepthHoldOutput(out.delta_s, delta_r, rpm, out.sigma, out.u)

@@ -5,11 +5,11 @@ integration against the fin limit and a feed-forward of the reference's dive rat
 from __future__ import annotations
 
 import math
-from typing import Sequence
+from typing import Mapping, Sequence
 
-from autopilot.paper_laws import (_STEP_INPUTS, SURFACE_PARAMS, ControlOutput, Param, PDController,
+from autopilot.paper_laws import (_STEP_INPUTS, FLOAT, SURFACE_PARAMS, ControlOutput, Param, PDController,
                                   SlidingController, SMCTanh, SuperTwisting, Twisting, _any, _as_floats,
-                                  _nonneg, sgn, super_twisting_terms, twisting_rate)
+                                  _nonneg, sigma_trend, super_twisting_terms, twisting_rate)
 
 # autopilot.design.smc_integral_design on taipan2003's depth-plane linearisation (taipan_sitl.linearize,
 # ideal fins): poles [0, -0.4, -0.5, -0.6, -0.7] of the model augmented with xi, S scaled to the paper
@@ -24,6 +24,8 @@ PID_G1_DEFAULT, PID_KI_DEFAULT = 11.2257, 3.2807
 # autopilot.design.steady_dive on the same linearisation: w, theta and delta_s per m/s of steady dive.
 DIVE_PER_RATE = (-0.29437, -1.29437, 2.47237)
 
+PID_XI_SIGN = -1.0   # PID_KI >= 0: more xi, less delta
+
 FIN_MAX_PARAM = Param("FIN_MAX_DEG", 20.0, lambda v: 1.0 <= v <= 60.0, "in [1, 60]",
                       "taipan2003 fins.max_deg (MSS remus100.m +-20 deg, an assumption)")
 
@@ -32,6 +34,44 @@ FEED_FORWARD_PARAMS = tuple(
     Param(name, DIVE_PER_RATE[i], _any, "finite", "autopilot.design.steady_dive, docs/controllers.md")
     for i, name in enumerate(("FF_W", "FF_THETA", "FF_FIN"))
 )
+
+
+def conditional_integral(xi, prev_cmd, z_err, xi_sign: float, fin_max: float, dt: float, ops=FLOAT):
+    """xi + dt (z - z_d) unless the previous command was at or beyond +-fin_max and integrating would push
+    it further out; floats or arrays over runs (autopilot.batch_laws)."""
+    if ops is FLOAT:
+        if not (abs(prev_cmd) >= fin_max and xi_sign * z_err * prev_cmd > 0.0):
+            xi += dt * z_err
+        return xi
+    held = (ops.abs(prev_cmd) >= fin_max) & (xi_sign * z_err * prev_cmd > 0.0)
+    return ops.where(held, xi, xi + dt * z_err)
+
+
+def feed_forward_inputs(p: Mapping[str, float], w, theta, rate):
+    """(w, theta, fin) of the steady dive at the reference's rate: w and theta references subtracted from
+    the state, the fin added to the command (DIVE_PER_RATE); floats or arrays."""
+    return w - p["FF_W"] * rate, theta - p["FF_THETA"] * rate, p["FF_FIN"] * rate
+
+
+def pid_command(p: Mapping[str, float], k_theta: float, k_q: float, q, theta, z_err, xi, feed_forward):
+    return feed_forward - p["PID_G1"] * z_err - p["PID_KI"] * xi + k_theta * theta + k_q * q
+
+
+def integral_sigma(p: Mapping[str, float], w, q, theta, z_err, xi):
+    """sigma = S^T [w, q, theta, z - z_d, xi] of the integral surface; floats or arrays."""
+    return (p["SMCI_S1"] * w + p["SMCI_S2"] * q + p["SMCI_S3"] * theta + p["SMCI_S4"] * z_err
+            + p["SMCI_S5"] * xi)
+
+
+def integral_nominal(p: Mapping[str, float], w, q, theta, z_err, xi):
+    """-K [w, q, theta, z - z_d, xi]; floats or arrays."""
+    return -(p["SMCI_K1"] * w + p["SMCI_K2"] * q + p["SMCI_K3"] * theta + p["SMCI_K4"] * z_err
+             + p["SMCI_K5"] * xi)
+
+
+def integral_xi_sign(p: Mapping[str, float]) -> float:
+    """d delta / d xi's sign on the integral surface: -sgn(S5) (xi acts through sigma)."""
+    return -1.0 if p["SMCI_S5"] >= 0.0 else 1.0
 
 
 class IntegralAction:
@@ -47,18 +87,14 @@ class IntegralAction:
         if len(x) != 4:
             raise ValueError(f"x must be [w, q, theta, z], got {len(x)} values")
         w, q, theta, z, z_ref, rate = _as_floats(_STEP_INPUTS + ("z_rate_ref",), (*x, z_ref, z_rate_ref))
-        p = self._params
-        out = self._law(w - p["FF_W"] * rate, q, theta - p["FF_THETA"] * rate, z - z_ref, p["FF_FIN"] * rate)
-        return out
+        w, theta, fin = feed_forward_inputs(self._params, w, theta, rate)
+        return self._law(w, q, theta, z - z_ref, fin)
 
     def fin_max(self) -> float:
         return math.radians(self._params["FIN_MAX_DEG"])
 
     def _integrate(self, z_err: float, xi_sign: float) -> float:
-        xi, prev = self._state["xi"], self._state["cmd"]
-        if not (abs(prev) >= self.fin_max() and xi_sign * z_err * prev > 0.0):
-            xi += self.dt * z_err
-        return xi
+        return conditional_integral(self._state["xi"], self._state["cmd"], z_err, xi_sign, self.fin_max(), self.dt)
 
 
 class PIDController(IntegralAction, PDController):
@@ -76,9 +112,9 @@ class PIDController(IntegralAction, PDController):
     ) + FEED_FORWARD_PARAMS
 
     def _law(self, w, q, theta, z_err, feed_forward=0.0):
-        xi = self._integrate(z_err, -1.0)   # PID_KI >= 0: more xi, less delta
+        xi = self._integrate(z_err, PID_XI_SIGN)
         k_theta, k_q = self.pitch_gains()
-        delta = feed_forward - self._params["PID_G1"] * z_err - self._params["PID_KI"] * xi + k_theta * theta + k_q * q
+        delta = pid_command(self._params, k_theta, k_q, q, theta, z_err, xi, feed_forward)
         self._state = {"xi": xi, "cmd": delta}
         return ControlOutput(delta, 0.0, 0.0)
 
@@ -102,11 +138,9 @@ class IntegralSliding(IntegralAction, SlidingController):
 
     def _law(self, w, q, theta, z_err, feed_forward=0.0):
         p = self._params
-        xi = self._integrate(z_err, -1.0 if p["SMCI_S5"] >= 0.0 else 1.0)
-        sigma = (p["SMCI_S1"] * w + p["SMCI_S2"] * q + p["SMCI_S3"] * theta + p["SMCI_S4"] * z_err
-                 + p["SMCI_S5"] * xi)
-        nominal = -(p["SMCI_K1"] * w + p["SMCI_K2"] * q + p["SMCI_K3"] * theta + p["SMCI_K4"] * z_err
-                    + p["SMCI_K5"] * xi)
+        xi = self._integrate(z_err, integral_xi_sign(p))
+        sigma = integral_sigma(p, w, q, theta, z_err, xi)
+        nominal = integral_nominal(p, w, q, theta, z_err, xi)
         u = self._switching(sigma)
         delta = feed_forward + nominal + u
         self._state = {**self._state, "xi": xi, "cmd": delta}
@@ -131,8 +165,7 @@ class TwistingIntegral(IntegralSliding, Twisting):
               + FEED_FORWARD_PARAMS)
 
     def _switching(self, sigma):
-        prev = self._state["prev_sigma"]
-        trend = 0.0 if prev is None else sgn(sigma - prev)
+        trend = sigma_trend(sigma, self._state["prev_sigma"])
         u = self._state["u"]
         u += self.dt * twisting_rate(u, sigma, trend, self._params["TW_VM"], self._params["TW_VMAX"],
                                      self.fin_max())

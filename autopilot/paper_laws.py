@@ -69,6 +69,7 @@ class FloatOps:
     tanh = staticmethod(math.tanh)
     abs = staticmethod(abs)
     minimum = staticmethod(min)
+    maximum = staticmethod(max)
 
     @staticmethod
     def where(condition, if_true, if_false):

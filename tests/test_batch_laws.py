@@ -19,25 +19,30 @@ def _inputs(rng):
     return x
 
 
-@pytest.mark.parametrize("name", BATCHED)
-def test_batched_law_equals_scalar_laws_bit_for_bit(name):
-    rng = np.random.default_rng(sum(map(ord, name)))
-    params = {"SMC_PHI": 0.05} if name == "smc" else {}   # a narrow boundary layer: tanh off its linear part
-    scalars = [DepthHold(make_controller(name, 50.0, **params), 1200.0, 1.0) for _ in range(N)]
-    batch = BatchDepthHold(DepthHold(make_controller(name, 50.0, **params), 1200.0, 1.0), N)
+CASES = [(name, {}) for name in BATCHED] + [
+    ("smc", {"SMC_PHI": 0.05}),                 # a narrow boundary layer: tanh off its linear part
+    ("supertwisting", {"REF_MODE": 1.0}),       # the reference model on a paper law (depth only)
+    ("smc_i", {"REF_MODE": 0.0}),               # an integral variant on the raw setpoint
+    ("twisting_i", {"FIN_MAX_DEG": 5.0}),       # the conditional integration and Levant's band often active
+]
+
+
+@pytest.mark.parametrize("name, params", CASES, ids=[f"{n}-{'-'.join(p) or 'default'}" for n, p in CASES])
+def test_batched_law_equals_scalar_laws_bit_for_bit(name, params):
+    rng = np.random.default_rng(sum(map(ord, name)) + len(params))
+    hold_params = {k: v for k, v in params.items() if k.startswith("REF_")}
+    law_params = {k: v for k, v in params.items() if k not in hold_params}
+
+    def hold():
+        return DepthHold(make_controller(name, 50.0, **law_params), 1200.0, 1.0, **hold_params)
+    scalars = [hold() for _ in range(N)]
+    batch = BatchDepthHold(hold(), N)
     for k in range(STEPS):
         x = _inputs(rng) if k % 7 != 1 else x   # every 7th step repeats the state: sigma_dot = 0
         depth = 2.0 if k < STEPS // 2 else 0.5
         got = batch.step(x["w"], x["q"], x["theta"], x["z"], x["psi"], x["r"], x["u"], depth, 0.0)
-        for i, hold in enumerate(scalars):
+        for i, h in enumerate(scalars):
             obs = Observation(0, 0.0, 0.0, x["z"][i], 0.0, x["theta"][i], x["psi"][i], x["u"][i], 0.0,
                               x["w"][i], 0.0, x["q"][i], x["r"][i], (1.0, 0.0, 0.0, 0.0))
-            want = hold.step(obs, Setpoint(depth, 0.0))
+            want = h.step(obs, Setpoint(depth, 0.0))
             assert [float(g[i]) for g in got] == list(want), (name, k, i)
-
-
-def test_batched_depth_hold_refuses_what_it_has_no_form_for():
-    with pytest.raises(ValueError, match="no batched form of controller 'pid'"):
-        BatchDepthHold(DepthHold(make_controller("pid"), 1200.0, 1.0), 3)
-    with pytest.raises(ValueError, match="REF_MODE"):
-        BatchDepthHold(DepthHold(make_controller("smc"), 1200.0, 1.0, REF_MODE=1.0), 3)
