@@ -160,7 +160,7 @@ def parse_campaign(data: dict, path: Path = Path("<memory>")) -> Campaign:
     controllers = {}
     for cname, overrides in ctrl.items():
         if cname not in BATCHED:
-            fail(f"controllers.{cname}", f"has no batched form; campaigns run {', '.join(BATCHED)}")
+            fail(f"controllers.{cname}", f"is not a batched controller; campaigns run {', '.join(BATCHED)}")
         if not isinstance(overrides, dict):
             fail(f"controllers.{cname}", "must be a table of parameter overrides, e.g. { SMC_ETA = 2.0 }")
         for k, v in overrides.items():
