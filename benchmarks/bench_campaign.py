@@ -5,8 +5,8 @@ through the batch step), and the wall time of a campaign of RUNS members x 4 con
 
 Part 1 runs one chunk of --members members of campaigns/robustness.toml (every input uncertain) under
 one controller for 10 s and counts member control steps and vehicle RK4 steps per wall second (median of
-3). Part 2 runs `taipan campaign campaigns/robustness.toml --runs R` with R = fraction x RUNS members
-(its chunking, its workers) and reports the wall time, extrapolated to RUNS when the fraction is < 1 (the
+3). Part 2 runs campaigns/robustness.toml's inputs on the paper's four laws with R = fraction x RUNS members
+(`taipan campaign`'s chunking and workers) and reports the wall time, extrapolated to RUNS when the fraction is < 1 (the
 time is linear in the members: each chunk is independent). The machine is shared: say how loaded it was.
 """
 from __future__ import annotations
@@ -67,7 +67,8 @@ def main() -> int:
         print(f"part 1: {args.members} members, laws batched: {control:.3g} member control steps/s, "
               f"{vehicle:.3g} vehicle-steps/s")
     runs = max(1, int(round(args.runs * args.fraction)))
-    campaign = dataclasses.replace(campaign, runs=runs)
+    paper_four = {c: campaign.controllers[c] for c in ("pd", "smc", "twisting", "supertwisting")}
+    campaign = dataclasses.replace(campaign, runs=runs, controllers=paper_four)
     t0 = time.perf_counter()
     execute(campaign, args.workers)
     wall = time.perf_counter() - t0
