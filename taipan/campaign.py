@@ -20,7 +20,7 @@ from pathlib import Path
 
 from taipan.progress import Progress
 
-CHUNK_MAX = 250   # members per chunk: its records are 9 series x steps x members floats per controller
+CHUNK_MAX = 1000  # members per chunk: its records are 9 series x steps x members floats (216 MB at 60 s, 50 Hz)
 
 
 class RunsProgress(Progress):

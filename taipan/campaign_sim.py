@@ -75,6 +75,7 @@ class _Plants:
         currents = [d.environment.current_ned for d in draws]
         self.current = np.array(currents).T            # (3, N) NED, m/s (no shear in a campaign world)
         self.has_current = np.array([c != (0.0, 0.0, 0.0) for c in currents])
+        self.any_current = bool(self.has_current.any())
         for d in draws:
             if d.environment.current_shear_ned != (0.0, 0.0, 0.0):
                 raise ValueError("campaign worlds have no current shear")
@@ -94,6 +95,8 @@ class _Plants:
         """TaipanModel.velocity_over_ground's surge and heave, per member: (u, w) + R^T v_c, the same
         operations (what the simulator's truth ODOMETRY sends and the autopilot holds speed on)."""
         u, w = states[:, mdl.VEL_U], states[:, mdl.VEL_W]
+        if not self.any_current:
+            return u, w
         r = rotation(*(states[:, i] for i in range(mdl.QUAT_W, mdl.QUAT_Z + 1)))
         cn, ce, cd = self.current
         return (np.where(self.has_current, u + (r[0] * cn + r[3] * ce + r[6] * cd), u),

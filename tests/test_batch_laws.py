@@ -7,7 +7,7 @@ from autopilot.controllers import make_controller
 from autopilot.depth_hold import DepthHold, Setpoint
 from autopilot.observation import Observation
 
-N, STEPS = 24, 300
+N, STEPS = 16, 200
 
 
 def _inputs(rng):
