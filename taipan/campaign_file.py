@@ -96,11 +96,6 @@ class Campaign:
             z[t >= start] = depth
         return z
 
-    @property
-    def physics_varies(self) -> bool:
-        """Whether the plant differs between runs (else one model serves them all)."""
-        return any(not i.name.startswith(("initial.", "sensors.")) for i in self.inputs)
-
 
 @dataclass(frozen=True)
 class Draw:

@@ -29,6 +29,7 @@ from taipan.scenarios import Scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl import model as mdl
 from taipan_sitl.forces import rotation
+from taipan_sitl.batch_params import BatchStepper, param_vector
 from taipan_sitl.model import TaipanModel, euler_angles, quaternion_from_euler
 from taipan_sitl.simulation import DEFAULT_PHYSICS_DT, substeps_per_period
 from taipan_sitl.vehicle import cruise_rpm
@@ -63,15 +64,16 @@ def nominal_hold(campaign: Campaign, controller: str) -> DepthHold:
 
 
 class _Plants:
-    """The vehicles of one chunk. One TaipanModel when the physics is the same for every member (its
-    compiled batch step), else one per member stepped on floats."""
+    """The vehicles of one chunk: one parameter row per member (taipan_sitl.batch_params), stepped together
+    by the compiled batch step, which compiles once per process whatever the rows."""
 
     def __init__(self, campaign: Campaign, draws: list[Draw]):
-        ideal = campaign.mode == "paper"
-        self.shared = None if campaign.physics_varies else TaipanModel(campaign.vehicle, ideal, campaign.environment)
-        self.models = None if self.shared else [TaipanModel(d.vehicle, ideal, d.environment) for d in draws]
-        self.dt = 1.0 / campaign.rate_hz / substeps_per_period(campaign.rate_hz, DEFAULT_PHYSICS_DT)
+        self.stepper = BatchStepper(ideal_fins=campaign.mode == "paper")
+        nominal = param_vector(campaign.vehicle, campaign.environment)
+        self.params = np.array([nominal if d.vehicle is campaign.vehicle and d.environment is campaign.environment
+                                else param_vector(d.vehicle, d.environment) for d in draws])
         self.substeps = substeps_per_period(campaign.rate_hz, DEFAULT_PHYSICS_DT)
+        self.dt = 1.0 / campaign.rate_hz / self.substeps      # as taipan_sitl.simulation.Simulation has it
         currents = [d.environment.current_ned for d in draws]
         self.current = np.array(currents).T            # (3, N) NED, m/s (no shear in a campaign world)
         self.has_current = np.array([c != (0.0, 0.0, 0.0) for c in currents])
@@ -81,15 +83,10 @@ class _Plants:
                 raise ValueError("campaign worlds have no current shear")
 
     def advance(self, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        """One control period: the RK4 substeps with the commands held."""
         for _ in range(self.substeps):
-            states = self._step_chunk(states, commands)
+            states = self.stepper.step(states, commands, self.params, self.dt)
         return states
-
-    def _step_chunk(self, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
-        if self.shared is not None:
-            return self.shared.rk4_step(states, commands, self.dt)
-        return np.array([m._rk4_single(s, c, self.dt) for m, s, c in zip(self.models, states.tolist(),
-                                                                         commands.tolist())])
 
     def over_ground(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """TaipanModel.velocity_over_ground's surge and heave, per member: (u, w) + R^T v_c, the same
