@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import os
+import resource
 import statistics
 import sys
 import time
@@ -42,14 +43,21 @@ def loop_rate(campaign, members: int, repeats: int = 3) -> tuple[float, float]:
     z_ref = campaign.setpoint_series()
     args = (campaign, "supertwisting", plants, start, trim, delays, noise, z_ref)
     simulate(*args)    # warm up: numba compiles (or loads its cache) here
-    times = []
+    times, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         simulate(*args)
         times.append(time.perf_counter() - t0)
-    wall = statistics.median(times)
+        cpu.append(time.process_time() - c0)
+    wall, cpu = statistics.median(times), statistics.median(cpu)
     control_steps = members * campaign.steps
-    return control_steps / wall, control_steps * plants.substeps / wall
+    return control_steps / wall, control_steps * plants.substeps / wall, control_steps * plants.substeps / cpu
+
+
+def _cpu() -> float:
+    """CPU seconds of this process and of its reaped children (the worker processes)."""
+    own, children = resource.getrusage(resource.RUSAGE_SELF), resource.getrusage(resource.RUSAGE_CHILDREN)
+    return own.ru_utime + own.ru_stime + children.ru_utime + children.ru_stime
 
 
 def main() -> int:
@@ -63,19 +71,24 @@ def main() -> int:
     campaign = load_campaign("robustness")
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at the start")
     if not args.skip_loop:
-        control, vehicle = loop_rate(campaign, args.members)
+        control, vehicle, per_cpu = loop_rate(campaign, args.members)
         print(f"part 1: {args.members} members, laws batched: {control:.3g} member control steps/s, "
-              f"{vehicle:.3g} vehicle-steps/s")
+              f"{vehicle:.3g} vehicle-steps/s ({per_cpu:.3g} per CPU second)")
     runs = max(1, int(round(args.runs * args.fraction)))
     paper_four = {c: campaign.controllers[c] for c in ("pd", "smc", "twisting", "supertwisting")}
     campaign = dataclasses.replace(campaign, runs=runs, controllers=paper_four)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), _cpu()
     execute(campaign, args.workers)
-    wall = time.perf_counter() - t0
-    total = wall * args.runs / runs
+    wall, cpu = time.perf_counter() - t0, _cpu() - c0
+    scale = args.runs / runs
     print(f"part 2: {runs} members x {len(campaign.controllers)} controllers x {campaign.duration_s:g} s on "
-          f"{args.workers} workers: {wall:.1f} s" + (f"; extrapolated to {args.runs} members: {total:.0f} s "
-                                                   f"({total / 60:.1f} min)" if runs != args.runs else ""))
+          f"{args.workers} workers: {wall:.1f} s wall, {cpu:.1f} s CPU (all processes)"
+          + (f"; extrapolated to {args.runs} members: {wall * scale:.0f} s wall ({wall * scale / 60:.1f} min)"
+             if runs != args.runs else ""))
+    # On a loaded machine the wall time measures the other jobs too; the CPU time over the cores is what
+    # the campaign itself needs of an otherwise idle machine (an estimate: it ignores contention costs).
+    print(f"        CPU over {args.workers} cores: {cpu * scale / args.workers:.0f} s "
+          f"({cpu * scale / args.workers / 60:.1f} min) for {args.runs} members")
     print(f"machine: load average {os.getloadavg()[0]:.1f} at the end")
     return 0
 

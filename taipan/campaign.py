@@ -57,8 +57,9 @@ def chunks(runs: int, workers: int, size: int | None = None) -> list[range]:
 
 
 def execute(campaign, workers: int, scheduler: str | None = None, chunk_size: int | None = None,
-            progress: RunsProgress | None = None) -> dict[str, list[dict]]:
-    """{controller: [metrics of member 0, 1, ...]}: every chunk, in index order whatever ran it."""
+            progress: RunsProgress | None = None) -> tuple[dict[str, list[dict]], dict[str, list[float]]]:
+    """({controller: [metrics of member 0, 1, ...]}, {input: [its value in member 0, 1, ...]}): every
+    chunk, in index order whatever ran it."""
     from taipan.campaign_sim import run_chunk
 
     blocks = chunks(campaign.runs, workers, chunk_size)
@@ -92,18 +93,9 @@ def execute(campaign, workers: int, scheduler: str | None = None, chunk_size: in
                 collect(futures[future], future.result())
     if progress is not None:
         progress.runs_done(done, force=True)
-    return {c: [m for r in results for m in r[c]] for c in campaign.controllers}
-
-
-def draw_values(campaign) -> dict[str, list[float]]:
-    """Each uncertain input's value in every member, in index order."""
-    from taipan.campaign_file import draw
-
-    values = {i.name: [] for i in campaign.inputs}
-    for index in range(campaign.runs):
-        for k, v in draw(campaign, index).values.items():
-            values[k].append(v)
-    return values
+    metrics = {c: [m for r in results for m in r["metrics"][c]] for c in campaign.controllers}
+    draws = {i.name: [d[i.name] for r in results for d in r["draws"]] for i in campaign.inputs}
+    return metrics, draws
 
 
 # --- command line ------------------------------------------------------------------------------------
@@ -175,8 +167,8 @@ def main(args: argparse.Namespace) -> int:
     from taipan.campaign_report import build_report, figures, text_summary
 
     with RunsProgress(campaign.runs * len(campaign.controllers)) as progress:
-        results = execute(campaign, args.workers, args.scheduler, args.chunk, progress)
-    report = build_report(campaign, results, draw_values(campaign))
+        results, draws = execute(campaign, args.workers, args.scheduler, args.chunk, progress)
+    report = build_report(campaign, results, draws)
     if args.out is not None:
         args.out.mkdir(parents=True, exist_ok=True)
         (args.out / "campaign.json").write_text(json.dumps(report, indent=1, allow_nan=False), encoding="utf-8")

@@ -100,8 +100,9 @@ class _Plants:
                 np.where(self.has_current, w + (r[2] * cn + r[5] * ce + r[8] * cd), w))
 
 
-def run_chunk(campaign: Campaign, indices) -> dict[str, list[dict]]:
-    """{controller: [metrics of each member, in the order of indices]} for the members ``indices``."""
+def run_chunk(campaign: Campaign, indices) -> dict:
+    """{"metrics": {controller: [metrics of each member]}, "draws": [each member's input values]} for the
+    members ``indices``, in their order."""
     indices = list(indices)
     draws = [draw(campaign, i) for i in indices]
     plants = _Plants(campaign, draws)
@@ -117,7 +118,7 @@ def run_chunk(campaign: Campaign, indices) -> dict[str, list[dict]]:
         series = simulate(campaign, controller, plants, start, trim, delays, noise, z_ref)
         out[controller] = [member_metrics(campaign, controller, {k: v[:, i] for k, v in series.items()}, z_ref)
                            for i in range(len(indices))]
-    return out
+    return {"metrics": out, "draws": [d.values for d in draws]}
 
 
 def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) -> dict[str, np.ndarray]:

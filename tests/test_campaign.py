@@ -10,7 +10,6 @@ import textwrap
 import numpy as np
 import pytest
 
-from taipan.campaign import execute
 from taipan.campaign_file import CampaignError, draw, load_campaign, parse_campaign
 from taipan.campaign_sim import METRICS, SERIES, member_metrics, run_chunk, run_member
 from taipan.cli import main as taipan
@@ -112,7 +111,7 @@ def test_a_draw_depends_on_seed_and_index_alone(small_file):
 def test_batched_members_equal_members_run_alone_bit_for_bit(small_file):
     c = load_campaign(small_file)
     indices = [4, 11]
-    batched = run_chunk(c, indices)
+    batched = run_chunk(c, indices)["metrics"]
     z_ref = c.setpoint_series()
     for controller in c.controllers:
         for position, index in enumerate(indices):
@@ -126,7 +125,7 @@ def test_zero_uncertainty_reproduces_compare_nominal_metrics():
     assert not nominal.inputs and nominal.noise_std is None
     nominal = dataclasses.replace(nominal, runs=2, duration_s=20.0)   # short: the same code at any length
     scenario = dataclasses.replace(SCENARIOS["paper"], duration_s=20.0)
-    got = run_chunk(nominal, range(2))
+    got = run_chunk(nominal, range(2))["metrics"]
     plant = make_plant(nominal.vehicle, scenario, "saturated")
     for controller in nominal.controllers:
         compare = step_metrics(run_one(plant, scenario, controller, "saturated", nominal.rate_hz))
@@ -213,7 +212,7 @@ def test_only_via_sitl_agrees_with_the_batched_member_to_float32(tmp_path, capsy
     path = tmp_path / "via.toml"
     path.write_text(VIA, encoding="utf-8")
     c = load_campaign(path)
-    batched = run_chunk(c, [2])["smc"][0]
+    batched = run_chunk(c, [2])["metrics"]["smc"][0]
     out = _report(capsys, path, "--only", "2", "--via-sitl", "--log-dir", tmp_path / "logs")
     entry = out["controllers"]["smc"]
     assert entry["metrics"] == batched                    # the scalar member alone is the batched one
