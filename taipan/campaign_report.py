@@ -138,12 +138,12 @@ def figures(report: dict, out_dir: Path) -> list[Path]:
     written = []
     title = f"campaign {report['campaign']['name']}: {report['campaign']['runs']} runs per controller"
     for kind in ("box", "hist"):
-        fig, axes = plt.subplots(2, 3, figsize=(13, 7.5), constrained_layout=True)
+        fig, axes = plt.subplots(2, 3, figsize=(max(13.0, 2.0 * len(names)), 8.0), constrained_layout=True)
         for ax, key in zip(axes.flat, SHOWN):
             data = [np.array([v for v in report["runs"][c][key] if v is not None], dtype=float) for c in names]
             if kind == "box":
                 ax.boxplot([d if len(d) else [np.nan] for d in data], whis=(5, 95), showfliers=True)
-                ax.set_xticks(range(1, len(names) + 1), names, rotation=20)
+                ax.set_xticks(range(1, len(names) + 1), names, rotation=35, ha="right", fontsize=9)
             else:
                 finite = np.concatenate([d for d in data if len(d)]) if any(len(d) for d in data) else np.zeros(1)
                 lo, hi = float(finite.min()), float(finite.max())
@@ -152,15 +152,17 @@ def figures(report: dict, out_dir: Path) -> list[Path]:
                 bins = np.linspace(lo, hi, 31)
                 for c, d in zip(names, data):
                     ax.hist(d, bins=bins, histtype="step", lw=1.4, label=c)
-                ax.set_ylabel("runs")
-                ax.legend(fontsize=8)
+                ax.set_yscale("log")      # the tails (a few runs far off) next to the bulk
+                ax.set_ylabel("runs (log scale)")
             never = [sum(v is None for v in report["runs"][c][key]) for c in names]
             note = " (settled runs)" if key == "settling_time_s" and any(never) else ""
             ax.set_title(LABELS[key] + note, fontsize=10)
             ax.grid(alpha=0.3)
+        if kind == "hist":   # one legend for the six panels, beside them, hiding no data
+            fig.legend(*axes.flat[0].get_legend_handles_labels(), loc="outside right upper", fontsize=9)
         success = ", ".join(f"{c} {report['controllers'][c]['success_rate']:.0%}" for c in names)
-        fig.suptitle(f"{title}; success (settled, never beyond DEPTH_MAX): {success}"
-                     + ("; whiskers 5-95 %" if kind == "box" else ""), fontsize=11)
+        fig.suptitle(f"{title}" + ("; whiskers 5-95 %" if kind == "box" else "")
+                     + f"\nsuccess (settled, never beyond DEPTH_MAX): {success}", fontsize=11)
         path = out_dir / f"metrics_{kind}.png"
         fig.savefig(path, dpi=90)
         plt.close(fig)
