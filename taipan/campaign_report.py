@@ -152,7 +152,8 @@ def figures(report: dict, out_dir: Path) -> list[Path]:
                 bins = np.linspace(lo, hi, 31)
                 for c, d in zip(names, data):
                     ax.hist(d, bins=bins, histtype="step", lw=1.4, label=c)
-                ax.set_yscale("log")      # the tails (a few runs far off) next to the bulk
+                if any(len(d) for d in data):
+                    ax.set_yscale("log")      # the tails (a few runs far off) next to the bulk
                 ax.set_ylabel("runs (log scale)")
             never = [sum(v is None for v in report["runs"][c][key]) for c in names]
             note = " (settled runs)" if key == "settling_time_s" and any(never) else ""

@@ -138,6 +138,10 @@ def test_zero_uncertainty_reproduces_compare_nominal_metrics():
 def test_the_json_is_the_same_with_one_worker_two_workers_and_a_dask_cluster(small_file, capsys):
     from dask.distributed import LocalCluster
 
+    # Two of the four laws (every law's batched member is checked above): the same chunks, half the time.
+    small_file = small_file.with_name("two.toml")
+    small_file.write_text(SMALL.replace("pd = {}\n", "").replace("supertwisting = {}\n", ""), encoding="utf-8")
+
     out = small_file.parent / "out"
     one = _report(capsys, small_file, "--workers", "1", "--out", out)
     assert json.loads((out / "campaign.json").read_text()) == one
@@ -150,7 +154,7 @@ def test_the_json_is_the_same_with_one_worker_two_workers_and_a_dask_cluster(sma
         dask = _report(capsys, small_file, "--scheduler", cluster.scheduler_address, "--chunk", "6")
     assert one == two == dask
     c = one["controllers"]
-    assert set(c) == {"pd", "smc", "twisting", "supertwisting"}
+    assert set(c) == {"smc", "twisting"}
     for law in c.values():
         assert 0.0 <= law["success_rate"] <= 1.0 and len(law["worst_runs"]) == 5
         assert {"hydro.Zw", "sensors.delay_periods"} <= set(law["worst_runs"][0]["draw"])
