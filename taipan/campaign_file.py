@@ -181,6 +181,8 @@ def parse_campaign(data: dict, path: Path = Path("<memory>")) -> Campaign:
         fail("environment", f"refused: {exc}")
     if environment.surface:
         fail("environment.surface", "must be false: the batched model has no free surface")
+    if environment.current_shear_ned != (0.0, 0.0, 0.0):
+        fail("environment.current_shear_ned", "must be zero: a campaign's currents are uniform")
     # sensors
     sensors = data.get("sensors", {})
     if not isinstance(sensors, dict) or set(sensors) - {"noise_std", "delay_periods"}:

@@ -81,6 +81,8 @@ def _report(capsys, *argv) -> dict:
     (('inputs = ["hydro.Zw", "hydro.Mw"]', 'inputs = ["hydro.Zw", "current.east"]'),
      r"'correlation\[0\].inputs' must name two different uncertain inputs"),
     (("[uncertain.moment]", "[uncertain.torque]"), r"'uncertain.torque' is not an uncertain group"),
+    (("[uncertain.moment]", "[environment]\nsurface = true\n[uncertain.moment]"),
+     r"'environment.surface' must be false: the batched model has no free surface"),
 ])
 def test_a_bad_file_is_refused_with_the_key_and_the_reason(tmp_path, capsys, edit, message):
     path = tmp_path / "bad.toml"
