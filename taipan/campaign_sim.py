@@ -143,6 +143,9 @@ def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) ->
         commands[k, :, 0], commands[k, :, 1], commands[k, :, 2] = delta_s, delta_r, rpm
         past = k - delays
         applied = np.where((past >= 0)[:, None], commands[np.maximum(past, 0), members], trim)
+        # A member whose state blew up (not seen in the shipped campaigns) gives non-finite commands: it
+        # goes on with the trim command, its record non-finite, and is reported diverged; the others run on.
+        applied = np.where(np.isfinite(applied), applied, trim)
         states = plants.advance(states, applied)
     return rec
 

@@ -236,3 +236,20 @@ def test_only_via_sitl_agrees_with_the_batched_member_to_float32(tmp_path, capsy
     world = load_world(via["world"])
     assert world.environment == d.environment and world.delay_ms == d.delay_periods * 20.0
     assert all(p.endswith(".mcap") for p in via["logs"].values())
+
+
+def test_a_member_that_blows_up_is_reported_diverged_and_the_others_run_on(small_file, monkeypatch):
+    import taipan.campaign_sim as sim
+
+    c = dataclasses.replace(load_campaign(small_file), controllers={"smc": {"SMC_ETA": 2.0}}, duration_s=11.0)
+    fine = sim.run_chunk(c, [0, 2])["metrics"]["smc"]
+    start = sim.initial_state
+
+    def broken(campaign, d):   # member 1 starts with a non-finite heave: its state is NaN from there on
+        s = start(campaign, d)
+        s[9] = np.nan if d.index == 1 else s[9]
+        return s
+    monkeypatch.setattr(sim, "initial_state", broken)
+    got = sim.run_chunk(c, [0, 1, 2])["metrics"]["smc"]
+    assert [m["diverged"] for m in got] == [False, True, False] and not got[1]["success"]
+    assert [got[0], got[2]] == fine
