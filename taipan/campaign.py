@@ -228,6 +228,6 @@ def only(campaign, args) -> int:
                 label = controller + (" (via SITL)" if source == "via_sitl" else "")
                 print(f"{label:28s} " + "  ".join(f"{k} {_cell(v)}" for k, v in m.items() if k != "diverged"))
             if "via_sitl" in entry:
-                print(f"  logs: {', '.join(entry['via_sitl']['logs'].values())}; vehicle {entry['via_sitl']['vehicle']}, "
-                      f"world {entry['via_sitl']['world']}")
+                via = entry["via_sitl"]
+                print(f"  logs: {', '.join(via['logs'].values())}; vehicle {via['vehicle']}, world {via['world']}")
     return 0

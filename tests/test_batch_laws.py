@@ -38,7 +38,8 @@ def test_batched_law_equals_scalar_laws_bit_for_bit(name, params):
     scalars = [hold() for _ in range(N)]
     batch = BatchDepthHold(hold(), N)
     for k in range(STEPS):
-        x = _inputs(rng) if k % 7 != 1 else x   # every 7th step repeats the state: sigma_dot = 0
+        if k % 7 != 1:   # every 7th step repeats the previous state: sigma_dot = 0
+            x = _inputs(rng)
         depth = 2.0 if k < STEPS // 2 else 0.5
         got = batch.step(x["w"], x["q"], x["theta"], x["z"], x["psi"], x["r"], x["u"], depth, 0.0)
         for i, h in enumerate(scalars):
