@@ -12,7 +12,7 @@ import math
 from typing import Mapping, NamedTuple
 
 from autopilot.integral_laws import IntegralAction
-from autopilot.paper_laws import ControlOutput, DepthController, Param, _as_float, _as_floats
+from autopilot.paper_laws import FLOAT, ControlOutput, DepthController, Param, _as_float, _as_floats
 from autopilot.observation import Observation
 
 PARAMS = (
@@ -66,6 +66,32 @@ class DepthHoldOutput(NamedTuple):
 def wrap_pi(angle: float) -> float:
     """Angle wrapped to [-pi, pi)."""
     return (angle + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def reference_step(p: Mapping[str, float], dt: float, z_r, w_r, depth, ops=FLOAT):
+    """One forward-Euler step of the depth reference model towards ``depth``: the new (z_r, w_r), floats
+    or arrays over runs (autopilot.batch_laws)."""
+    wn, a_max, w_max = p["REF_WN"], p["REF_A_MAX"], p["REF_W_MAX"]
+    accel = ops.maximum(-a_max, ops.minimum(a_max, wn * wn * (depth - z_r) - 2.0 * wn * w_r))
+    w_r = ops.maximum(-w_max, ops.minimum(w_max, w_r + dt * accel))
+    return z_r + dt * w_r, w_r
+
+
+def heading_command(p: Mapping[str, float], psi, r, heading):
+    """The rudder of the heading hold, floats or arrays over runs (autopilot.batch_laws)."""
+    return p["HDG_KP"] * wrap_pi(psi - heading) + p["HDG_KD"] * r
+
+
+def speed_command(p: Mapping[str, float], cruise_rpm: float, cruise_speed: float, u, speed=None):
+    """The propeller of the speed hold on the cruise speed (or ``speed``, a float > 0), floats or arrays
+    over runs: rpm feed-forward plus a small P on the speed error. Steady speed is proportional to rpm
+    (thrust ~ n^2, drag ~ u^2), so the feed-forward of another speed is the cruise rpm scaled by
+    speed / cruise speed."""
+    if speed is None:
+        error = (cruise_speed - u) / cruise_speed
+        return cruise_rpm * (1.0 + p["SPD_KP"] * error)
+    error = (speed - u) / speed
+    return cruise_rpm * speed / cruise_speed * (1.0 + p["SPD_KP"] * error)
 
 
 class DepthHold:
@@ -146,30 +172,21 @@ class DepthHold:
         vehicle's depth z, at rest, on the first step after a reset."""
         if not self._ref_set:
             self._ref_z, self._ref_w, self._ref_set = z, 0.0, True
-        p, dt = self._params, self.controller.dt
-        wn, a_max, w_max = p["REF_WN"], p["REF_A_MAX"], p["REF_W_MAX"]
-        accel = max(-a_max, min(a_max, wn * wn * (depth - self._ref_z) - 2.0 * wn * self._ref_w))
-        self._ref_w = max(-w_max, min(w_max, self._ref_w + dt * accel))
-        self._ref_z += dt * self._ref_w
+        self._ref_z, self._ref_w = reference_step(self._params, self.controller.dt, self._ref_z, self._ref_w, depth)
         return self._ref_z, self._ref_w
 
     def rudder(self, psi: float, r: float, heading: float) -> float:
         """Heading hold: PD on the wrapped heading error (positive rudder turns to port)."""
         psi, r, heading = _as_floats(("psi", "r", "heading"), (psi, r, heading))
-        return self._params["HDG_KP"] * wrap_pi(psi - heading) + self._params["HDG_KD"] * r
+        return heading_command(self._params, psi, r, heading)
 
     def propeller(self, u: float, speed: float | None = None) -> float:
-        """Speed hold on the cruise speed (or ``speed``): rpm feed-forward plus a small P on the speed
-        error. Steady speed is proportional to rpm (thrust ~ n^2, drag ~ u^2), so the feed-forward of
-        another speed is the cruise rpm scaled by speed / cruise speed."""
-        if speed is None:
-            error = (self.cruise_speed - _as_float("u", u)) / self.cruise_speed
-            return self.cruise_rpm * (1.0 + self._params["SPD_KP"] * error)
-        speed = _as_float("speed", speed)
-        if speed <= 0.0:
-            raise ValueError(f"speed {speed} must be > 0")
-        error = (speed - _as_float("u", u)) / speed
-        return self.cruise_rpm * speed / self.cruise_speed * (1.0 + self._params["SPD_KP"] * error)
+        """Speed hold on the cruise speed (or ``speed``, m/s > 0): speed_command."""
+        if speed is not None:
+            speed = _as_float("speed", speed)
+            if speed <= 0.0:
+                raise ValueError(f"speed {speed} must be > 0")
+        return speed_command(self._params, self.cruise_rpm, self.cruise_speed, _as_float("u", u), speed)
 
     def step(self, obs: Observation, setpoint: Setpoint) -> DepthHoldOutput:
         # Rudder and propeller first: they validate their inputs, so a bad observation raises before the
@@ -182,7 +199,10 @@ class DepthHold:
             *_, z, depth = _as_floats(("w", "q", "pitch", "depth", "setpoint"),
                                       (obs.w, obs.q, obs.pitch, obs.depth, depth))
             depth, rate = self.reference(z, depth)
-            out: ControlOutput = self.controller.step((obs.w, obs.q, obs.pitch, obs.depth), depth, rate)
+            if isinstance(self.controller, IntegralAction):
+                out: ControlOutput = self.controller.step((obs.w, obs.q, obs.pitch, obs.depth), depth, rate)
+            else:   # REF_MODE 1 on a paper law: the reference's depth only (the paper's laws take no rate)
+                out = self.controller.step((obs.w, obs.q, obs.pitch, obs.depth), depth)
         else:
             out = self.controller.step((obs.w, obs.q, obs.pitch, obs.depth), depth)
         return DepthHoldOutput(out.delta_s, delta_r, rpm, out.sigma, out.u)

@@ -17,6 +17,7 @@ from taipan_link.cli_args import OneLineParser
 SUBCOMMANDS = {
     "design": "taipan.design_cmd",
     "compare": "taipan.compare",
+    "campaign": "taipan.campaign",
     "run": "taipan.run_cmd",
     "up": "taipan.run_cmd",
     "replay": "taipan.replay_cmd",
