@@ -3,7 +3,9 @@ model steps N vehicles at once (state (N, N_STATES)); and what the batch path's 
 
     python benchmarks/bench_physics.py [--vehicles 1000] [--repeats 7] [--skip-first-call]
 
-Targets: one vehicle <= 50 us per RK4 step; >= 1e6 vehicle-steps/s at N = 1000.
+Targets: one vehicle <= 50 us per RK4 step; >= 1e6 vehicle-steps/s at N = 1000. The per-run-parameters
+case steps N vehicles that differ (BatchStepper, rows of 50 distinct perturbed vehicles and environments),
+at N and 10 N, and times param_vector (a campaign converts every draw with it).
 Each figure is the median over repeats of a timed block (the machine is shared: the median resists
 another process stealing a core for a moment). The batch path is the one-vehicle step compiled by numba
 on first use; its first-call cost is measured in fresh processes with an empty and then a filled numba
@@ -20,8 +22,11 @@ import time
 
 import numpy as np
 
+from taipan_sitl.batch_params import BatchStepper, param_vector
+from taipan_sitl.environment import Environment
 from taipan_sitl.model import CMD_STERN, TaipanModel, quaternion_from_euler, QUAT, VEL_W
 from taipan_sitl.simulation import DEFAULT_PHYSICS_DT, Simulation
+from taipan_sitl.vehicle import scale_hydrodynamics
 
 
 def median_seconds(block, repeats: int) -> float:
@@ -95,6 +100,25 @@ def main(argv=None) -> int:
     states[:, VEL_W] += rng.normal(0.0, 0.05, n)
     t_batch = per_step(states, np.tile(command, (n, 1)), 200)
 
+    draws = [(scale_hydrodynamics(model.vehicle, 0.7 + 0.6 * i / 49),
+              Environment(buoyancy_trim=0.001 * (i - 25), current_ned=(0.01 * i, 0.0, 0.0),
+                          external_moment_body=(0.0, 0.01 * i, 0.0))) for i in range(50)]
+    t_param = median_seconds(lambda: [param_vector(v, e) for v, e in draws], args.repeats) / len(draws)
+    rows = np.stack([param_vector(v, e) for v, e in draws])
+    stepper = BatchStepper()
+    t_runs = {}
+    for size in (n, 10 * n):
+        params = np.ascontiguousarray(rows[np.arange(size) % len(rows)])
+        per_run_states = np.tile(state, (size, 1))
+        per_run_states[:, VEL_W] += rng.normal(0.0, 0.05, size)
+        commands = np.tile(command, (size, 1))
+
+        def run_batch(s0=per_run_states, c=commands, p=params, steps=max(20, 200000 // size)):
+            s = s0
+            for _ in range(steps):
+                s = stepper.step(s, c, p, dt)
+        t_runs[size] = median_seconds(run_batch, args.repeats) / max(20, 200000 // size)
+
     print(f"physics step dt = {dt * 1e3:g} ms, vehicle {model.vehicle.name}, median of {args.repeats}")
     print(f"one vehicle:   {t_single * 1e6:8.1f} us per RK4 step   ({1 / t_single:,.0f} steps/s; "
           f"target <= 50 us: {'met' if t_single <= 50e-6 else 'MISSED'})")
@@ -102,6 +126,10 @@ def main(argv=None) -> int:
           f"Simulation.advance)")
     print(f"N = {n:5d}:    {t_batch * 1e6:8.1f} us per RK4 step   ({n / t_batch:,.0f} vehicle-steps/s; "
           f"target >= 1e6 at N = 1000: {'met' if n / t_batch >= 1e6 else 'MISSED'}; numba)")
+    for size, t in t_runs.items():
+        print(f"N = {size:5d}, per-run params: {t * 1e6:8.1f} us per RK4 step   ({size / t:,.0f} "
+              f"vehicle-steps/s; BatchStepper, 50 distinct vehicles)")
+    print(f"param_vector: {t_param * 1e6:.0f} us per vehicle and environment")
     if not args.skip_first_call:
         with tempfile.TemporaryDirectory() as cache_dir:
             numba_import, cold = first_batch_call(cache_dir)
