@@ -5,7 +5,7 @@ everything the machine code depends on (docs/model.md §7). Importing this modul
 Why a key of our own: numba's index key is the kernel's signature, the CPU (name and features), the
 bytecode of the kernel alone and the pickled values of its closure variables, and its freshness stamp is
 the content of the one file that defines the kernel. The functions the kernel calls (registered with
-register_jitable, in forces.py, hull.py, model.py, batch_step.py) are compiled into the same machine code
+register_jitable, in forces.py, hull.py, equations.py, batch_step.py) are compiled into the same machine code
 but are in neither, so an edit to any of them left numba loading the machine code of the old source. Here
 the cache folder and the stamp are a hash of the source files of every function compiled into the kernel,
 of every constant global they read, and of the Python, numba, llvmlite and numpy versions; numba's own key
@@ -33,11 +33,10 @@ except ImportError as error:
     raise ImportError("stepping a batch of vehicles (state (N, 16)) needs numba: "
                       "pip install 'numba>=0.60'") from error
 
-from taipan_sitl.batch_params import BOUNDS
 from taipan_sitl.batch_step import _as_tuple, rk4_slope, stage
 from taipan_sitl.forces import clip, forces, rotation
 from taipan_sitl.hull import accelerations, blend9, emerged, solve3, surface_forces
-from taipan_sitl.model import clipped_targets, rates, step
+from taipan_sitl.equations import clipped_targets, rates, step
 
 # Every Python function the kernel runs. register_jitable leaves them as they are for the one-vehicle path
 # and lets numba compile them where compiled code calls them; a function missing here fails to compile,
@@ -47,18 +46,17 @@ COMPILED = (rotation, clip, _as_tuple, stage, rk4_slope, blend9, solve3, forces,
 for _function in COMPILED:
     numba.extending.register_jitable(_function)
 
-(_R0, _R1), (_F0, _F1), (_H0, _H1), (_D0, _D1), (_W0, _W1), (_G0, _G1) = BOUNDS
-
-
-def _step_all(states, commands, params, h, ideal_fins):
+def _step_all(states, commands, params, bounds, h, ideal_fins):
     """One RK4 step of each row: its parameters cut into views shaped like TaipanModel.constants (nested
     tuples of floats in Python, the same nesting of array views here: the compiled functions are not
     inlined, and a view passes a pointer where a tuple would pass every number on the stack at each
-    call), its command clipped as the one-vehicle path clips it."""
+    call), its command clipped as the one-vehicle path clips it. bounds: the blocks' (start, stop) in a
+    row, flattened (equations.FLAT_BOUNDS)."""
+    r0, r1, f0, f1, h0, h1, d0, d1, w0, w1, g0, g1 = bounds
     out = np.empty_like(states)
     for i in range(states.shape[0]):
         row = params[i]
-        k = (row[_R0:_R1], row[_F0:_F1], (row[_H0:_H1], row[_D0:_D1], row[_W0:_W1], row[_G0:_G1]))
+        k = (row[r0:r1], row[f0:f1], (row[h0:h1], row[d0:d1], row[w0:w1], row[g0:g1]))
         targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
         new = step(_as_tuple(states[i]), targets, h, k, ideal_fins)
         for j in range(out.shape[1]):
@@ -151,7 +149,8 @@ class _SourceKeyedCache(FunctionCache):
 
 @functools.cache
 def kernel():
-    """The compiled batch step, one per process: (states, commands, params, h, ideal_fins) -> states.
+    """The compiled batch step, one per process: (states, commands, params, bounds, h, ideal_fins) ->
+    states.
     Its machine code is loaded from the source-keyed cache when there (no fastmath: each row's step is
     bit for bit the one-vehicle path's)."""
     dispatcher = numba.njit(_step_all)

@@ -15,25 +15,9 @@ import math
 import numpy as np
 
 from taipan_sitl.environment import Environment
-from taipan_sitl.forces import FORCE_NAMES
-from taipan_sitl.hull import HULL_NAMES, SURFACE_PARTS
-from taipan_sitl.model import N_COMMANDS, N_STATES, RATES_NAMES, TaipanModel
+from taipan_sitl.equations import FLAT_BOUNDS, N_PARAMS, PARAM_NAMES, flatten_constants
+from taipan_sitl.model import N_COMMANDS, N_STATES, TaipanModel
 from taipan_sitl.vehicle import Vehicle
-
-# The blocks of a row, in the order of TaipanModel.constants: (rates, forces, (hull, dry, wet, fin)).
-BLOCKS = (("rates", RATES_NAMES), ("forces", FORCE_NAMES), ("hull", HULL_NAMES),
-          *((part, FORCE_NAMES) for part in SURFACE_PARTS))
-PARAM_NAMES: tuple[str, ...] = tuple(f"{block}.{name}" for block, names in BLOCKS for name in names)
-N_PARAMS = len(PARAM_NAMES)
-# (start, stop) of each block in a row; the compiled step cuts its rows with them.
-BOUNDS = tuple((sum(len(n) for _, n in BLOCKS[:i]), sum(len(n) for _, n in BLOCKS[:i + 1]))
-               for i in range(len(BLOCKS)))
-
-
-def flatten_constants(constants: tuple) -> np.ndarray:
-    """TaipanModel.constants as one row (N_PARAMS,) of float64, in PARAM_NAMES order."""
-    rates_k, force_k, (hull_k, *parts) = constants
-    return np.array([*rates_k, *force_k, *hull_k, *(x for part in parts for x in part)], dtype=np.float64)
 
 
 def param_vector(vehicle: Vehicle, environment: Environment | None = None) -> np.ndarray:
@@ -67,7 +51,7 @@ class BatchStepper:
             raise ValueError("commands must be finite")
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0.0 < dt < math.inf:
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
-        return self._kernel(states, commands, params, float(dt), self.ideal_fins)
+        return self._kernel(states, commands, params, FLAT_BOUNDS, float(dt), self.ideal_fins)
 
 
 def _checked(name: str, array, width: int, rows: int | None = None) -> np.ndarray:

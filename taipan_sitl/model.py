@@ -15,9 +15,10 @@ Equations, every coefficient's source and the calibration are in docs/model.md. 
 
 State (leading batch dimension allowed): NED position, unit quaternion (scalar first), body velocities
 u v w p q r, actuator states (stern-plane and rudder angles, propeller rpm). The derivative is written
-in component form without trig, so the SAME function bodies run on Python floats (one vehicle, fast), on
-numpy columns (derivatives and forces of N vehicles at once) and, compiled by numba, in the batch RK4
-loop (N vehicles stepped at once; docs/model.md §7).
+in component form without trig, so the SAME function bodies (taipan_sitl.equations, taking their
+constants as an argument) run on Python floats (one vehicle, fast), on numpy columns (derivatives and
+forces of N vehicles at once) and, compiled by numba, in the batch RK4 loop (N vehicles, each with its own
+parameters, stepped at once; taipan_sitl.batch_params, docs/model.md §7).
 
 Signs: delta_s > 0 pitches the nose down (dives); delta_r > 0 pushes the stern to starboard and turns
 the nose to port (r < 0), Prestero's and MSS remus100's convention, the mirror image of delta_s.
@@ -28,10 +29,11 @@ import math
 
 import numpy as np
 
-from taipan_sitl.batch_step import rk4_slope, stage
-from taipan_sitl.environment import SURFACE_SLICES, Environment
-from taipan_sitl.forces import clip, force_constants, forces, hydro_coefficients, rotation, shear_term
-from taipan_sitl.hull import accelerations, emerged, surface_constants, surface_forces
+from taipan_sitl.environment import Environment
+from taipan_sitl.equations import (FLAT_BOUNDS, clipped_targets, equation_constants, flatten_constants,
+                                   rates, step)
+from taipan_sitl.forces import forces, rotation
+from taipan_sitl.hull import emerged, surface_forces
 from taipan_sitl.vehicle import Vehicle, cruise_rpm, load_vehicle, mass_matrix
 
 # State indices.
@@ -76,7 +78,7 @@ class TaipanModel:
         self.lift = self._calibrate_lift()
         self.constants = equation_constants(p, self.mass_matrix, self.lift, self.environment,
                                             vehicle.geometry)
-        self._batch = None            # (stepper, params of N rows): numba's import and JIT cost seconds
+        self._batch = None            # (compiled step, params of N rows): numba's import and JIT cost seconds
 
     # -- states ------------------------------------------------------------------------------------------
     def trim_state(self, depth: float = 0.0, heading: float = 0.0) -> np.ndarray:
@@ -198,11 +200,10 @@ class TaipanModel:
         self._batch_targets(command, n)                     # the same checks as the one-vehicle path
         commands = np.ascontiguousarray(np.broadcast_to(np.asarray(command, dtype=float), (n, N_COMMANDS)))
         if self._batch is None or self._batch[1].shape[0] != n:
-            from taipan_sitl.batch_params import BatchStepper, flatten_constants
-            stepper = self._batch[0] if self._batch else BatchStepper(self.ideal_fins)
-            self._batch = stepper, np.tile(flatten_constants(self.constants), (n, 1))
-        stepper, params = self._batch
-        return stepper.step(state, commands, params, float(dt))
+            from taipan_sitl.batch_kernel import kernel       # imports numba: only the batch path pays it
+            self._batch = kernel(), np.tile(flatten_constants(self.constants), (n, 1))
+        compiled, params = self._batch       # the per-run batch step (batch_params) with N copies of a row
+        return compiled(np.ascontiguousarray(state), commands, params, FLAT_BOUNDS, float(dt), self.ideal_fins)
 
     def _rk4_single(self, s, command, dt: float) -> tuple:
         """The one-vehicle path on Python floats: a numpy call's fixed cost exceeds the physics it would do
@@ -240,105 +241,6 @@ class TaipanModel:
 
 def central_difference(f, x0: float, h: float) -> float:
     return (f(x0 + h) - f(x0 - h)) / (2.0 * h)
-
-
-# The constants `rates` and `step` read, in the order they unpack them: the inverses of M's two blocks,
-# the actuators' lags and limits, the current and its shear, and the flags of the current and the surface.
-RATES_NAMES = (*(f"lon_inv{i}" for i in range(9)), *(f"lat_inv{i}" for i in range(9)), "inv_servo",
-               "inv_motor", "rate_max", "fin_max", "rpm_max", "has_current", "current_n", "current_e",
-               "current_d", "shear_n", "shear_e", "shear_d", "surface")
-FIN_MAX, RPM_MAX = RATES_NAMES.index("fin_max"), RATES_NAMES.index("rpm_max")
-
-
-def equation_constants(p: dict[str, float], mm: np.ndarray, lift: dict[str, float],
-                       environment: Environment | None = None, geometry: dict[str, float] | None = None,
-                       slices: int = SURFACE_SLICES) -> tuple:
-    """(rates, forces, surface): every number the equations read, as nested tuples of plain floats
-    (RATES_NAMES; forces.FORCE_NAMES; hull.surface_constants). The equations take them as an argument, so
-    one compiled batch step serves every vehicle (taipan_sitl.batch_params flattens them to one row per
-    run). Plain floats: numpy scalars would make every single-vehicle operation ~5x slower. An
-    environment feature that is off is a zero flag its branch tests, so the ideal world runs today's
-    operations, float for float."""
-    env = Environment() if environment is None else environment
-    # M is block diagonal in (u, w, q) and (v, p, r); each block is inverted once here.
-    lon = np.linalg.inv(mm[np.ix_([0, 2, 4], [0, 2, 4])]).ravel().tolist()
-    lat = np.linalg.inv(mm[np.ix_([1, 3, 5], [1, 3, 5])]).ravel().tolist()
-    buoyancy = p["buoyancy"] + env.buoyancy_trim * p["weight"]
-    hydro = hydro_coefficients(p, lift)
-    force_k = force_constants(mm.tolist(), hydro, p["weight"] - buoyancy, p["weight"] * p["zg"],
-                              env.external_force_body + env.external_moment_body, shear_term(p, env))
-    rates_k = tuple(float(x) for x in (
-        *lon, *lat, 1.0 / p["servo_tau"], 1.0 / p["motor_tau"], math.radians(p["rate_max_deg_s"]),
-        math.radians(p["max_deg"]), p["rpm_max"], env.has_current, *env.current_ned, *env.current_shear_ned,
-        env.surface))
-    return rates_k, force_k, surface_constants(p, hydro, buoyancy, env, geometry, slices)
-
-
-def clipped_targets(ds, dr, rpm, rates_k, ideal_fins):
-    """What the actuators move towards: the command clipped to the limits (fins only when not ideal);
-    floats or arrays."""
-    if not ideal_fins:
-        ds, dr = clip(ds, rates_k[FIN_MAX]), clip(dr, rates_k[FIN_MAX])
-    return ds, dr, clip(rpm, rates_k[RPM_MAX])
-
-
-def rates(s, targets, k, ideal_fins):
-    """The state's derivative for actuator targets (clipped_targets) and constants k
-    (equation_constants); floats, numpy columns or compiled."""
-    _, _, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = s
-    ts, tr, trpm = targets
-    rates_k, force_k, surface_k = k
-    l00, l01, l02, l10, l11, l12, l20, l21, l22, t00, t01, t02, t10, t11, t12, t20, t21, t22, \
-        inv_servo, inv_motor, rate_max, _, _, has_current, cn, ce, cd, sn, se, sd, surface = rates_k
-    r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation(e0, e1, e2, e3)
-    if ideal_fins:
-        fin_s, fin_r = ts, tr
-        dfs = dfr = 0.0 * fs        # fins follow the command instantly (set after each step)
-    else:
-        fin_s, fin_r = fs, fr
-        dfs = clip((ts - fs) * inv_servo, rate_max)
-        dfr = clip((tr - fr) * inv_servo, rate_max)
-    if surface and emerged(d, r31, r32, r33, surface_k):
-        au, av, aw, ap, aq, ar = accelerations(surface_forces(s, fin_s, fin_r, r31, r32, r33, surface_k),
-                                               surface_k)
-    else:
-        fx, fy, fz, mx, my, mz = forces(s, fin_s, fin_r, r31, r32, r33, force_k)
-        au, aw, aq = l00 * fx + l01 * fz + l02 * my, l10 * fx + l11 * fz + l12 * my, \
-            l20 * fx + l21 * fz + l22 * my
-        av, ap, ar = t00 * fy + t01 * mx + t02 * mz, t10 * fy + t11 * mx + t12 * mz, \
-            t20 * fy + t21 * mx + t22 * mz
-    # eta_dot = J(eta) nu_r + v_c(z): the velocities are the water's, the current carries the vehicle.
-    dn, de, dd = r11 * u + r12 * v + r13 * w, r21 * u + r22 * v + r23 * w, r31 * u + r32 * v + r33 * w
-    if has_current:
-        dn, de, dd = dn + (cn + d * sn), de + (ce + d * se), dd + (cd + d * sd)
-    # Quaternion kinematics: q_dot = 1/2 q * (0, omega).
-    hp, hq, hr = 0.5 * pr, 0.5 * q, 0.5 * r
-    return (dn, de, dd,
-            -e1 * hp - e2 * hq - e3 * hr,
-            e0 * hp + e2 * hr - e3 * hq,
-            e0 * hq + e3 * hp - e1 * hr,
-            e0 * hr + e1 * hq - e2 * hp,
-            au, av, aw, ap, aq, ar,
-            dfs, dfr, (trpm - rpm) * inv_motor)
-
-
-def step(s, targets, h, k, ideal_fins):
-    """One classical RK4 step of one vehicle (16 floats in a sequence; returns a tuple): quaternion
-    renormalised (a projection, which keeps the step fourth-order), fin angles held inside their end
-    stops, or in paper mode where they were commanded."""
-    h2 = 0.5 * h
-    k1 = rates(s, targets, k, ideal_fins)
-    k2 = rates(stage(s, h2, k1), targets, k, ideal_fins)
-    k3 = rates(stage(s, h2, k2), targets, k, ideal_fins)
-    k4 = rates(stage(s, h, k3), targets, k, ideal_fins)
-    n, e, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = stage(s, h / 6.0, rk4_slope(k1, k2, k3, k4))
-    scale = 1.0 / math.sqrt(e0 * e0 + e1 * e1 + e2 * e2 + e3 * e3)
-    if ideal_fins:
-        fs, fr = targets[0], targets[1]
-    else:
-        fin_max = k[0][FIN_MAX]
-        fs, fr = clip(fs, fin_max), clip(fr, fin_max)
-    return (n, e, d, e0 * scale, e1 * scale, e2 * scale, e3 * scale, u, v, w, pr, q, r, fs, fr, rpm)
 
 
 def _checked_state(state) -> np.ndarray:

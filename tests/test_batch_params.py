@@ -122,7 +122,7 @@ def test_the_cache_key_covers_everything_the_kernel_compiles():
     from taipan_sitl import batch_kernel
     compiled = (*batch_kernel.COMPILED, batch_kernel._step_all)
     assert {p.name for p in batch_kernel.compiled_sources()} == {
-        "forces.py", "hull.py", "model.py", "batch_step.py", "batch_kernel.py"}
+        "forces.py", "hull.py", "equations.py", "batch_step.py", "batch_kernel.py"}
     for f in compiled:
         for name in set(batch_kernel._code_names(f.__code__)):
             if name not in f.__globals__:
