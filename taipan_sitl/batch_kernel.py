@@ -1,15 +1,16 @@
-"""The compiled batch step: the one-vehicle `step` of taipan_sitl.model, compiled by numba and called for
+"""The compiled batch step: the one-vehicle `step` of taipan_sitl.equations, compiled by numba and called for
 every row of a batch with that row's parameters (taipan_sitl.batch_params), and its on-disk cache, keyed on
 everything the machine code depends on (docs/model.md §7). Importing this module imports numba.
 
 Why a key of our own: numba's index key is the kernel's signature, the CPU (name and features), the
 bytecode of the kernel alone and the pickled values of its closure variables, and its freshness stamp is
 the content of the one file that defines the kernel. The functions the kernel calls (registered with
-register_jitable, in forces.py, hull.py, equations.py, batch_step.py) are compiled into the same machine code
-but are in neither, so an edit to any of them left numba loading the machine code of the old source. Here
-the cache folder and the stamp are a hash of the source files of every function compiled into the kernel,
-of every constant global they read, and of the Python, numba, llvmlite and numpy versions; numba's own key
-still adds the signature and the CPU. Nothing else reaches the machine code: the vehicle's numbers are
+register_jitable, in forces.py, hull.py, equations.py, batch_step.py) are compiled into the same
+machine code but are in neither, so an edit to any of them left numba loading the machine code of the old
+source. Here the cache folder and the stamp are a hash of the source files of every function compiled
+into the kernel and of the code objects this process compiles (so a file edited after its import cannot
+pair new text with old code), of every constant global they read, and of the Python, numba, llvmlite and
+numpy versions; numba's own key still adds the signature and the CPU. Nothing else reaches the machine code: the vehicle's numbers are
 arguments, not compile-time constants.
 """
 from __future__ import annotations
@@ -17,6 +18,7 @@ from __future__ import annotations
 import functools
 import hashlib
 import inspect
+import marshal
 import os
 import sys
 import types
@@ -92,8 +94,9 @@ def compiled_constants() -> list[str]:
 @functools.cache
 def source_digest() -> str:
     """sha256 of what the kernel's machine code depends on besides its signature and the CPU (which
-    numba's index key holds): the source files of the kernel and of every function compiled into it, the
-    value of every constant global they read, and the versions of Python, numba, llvmlite and numpy."""
+    numba's index key holds): the source files of the kernel and of every function compiled into it, their
+    code objects as imported (bytecode, constants, names; marshal), the value of every constant global they
+    read, and the versions of Python, numba, llvmlite and numpy."""
     digest = hashlib.sha256()
 
     def add(text) -> None:
@@ -105,6 +108,8 @@ def source_digest() -> str:
     for path in compiled_sources():
         add(path.name)
         add(path.read_bytes())
+    for f in (*COMPILED, _step_all):
+        add(marshal.dumps(f.__code__.replace(co_filename=f.__module__)))
     for constant in compiled_constants():
         add(constant)
     return digest.hexdigest()
