@@ -296,7 +296,9 @@ def test_one_vehicle_never_imports_numba_and_the_batch_without_it_says_so():
         "from taipan_sitl.simulation import Simulation\n"
         "m = TaipanModel()\n"
         "Simulation(m, 50.0).advance(m.trim_command())\n"
-        "m.rk4_step(m.trim_state(), m.trim_command(), 0.01)\n")
+        "m.rk4_step(m.trim_state(), m.trim_command(), 0.01)\n"
+        "from taipan_sitl.batch_params import param_vector\n"     # a campaign's draws, converted
+        "param_vector(m.vehicle)\n")
     done = run_python(one_vehicle + "assert 'numba' not in sys.modules, 'numba imported'\n")
     assert done.returncode == 0, done.stderr
     no_numba = run_python(
