@@ -25,6 +25,16 @@ RATES_NAMES = (*(f"lon_inv{i}" for i in range(9)), *(f"lat_inv{i}" for i in rang
 FIN_MAX, RPM_MAX = RATES_NAMES.index("fin_max"), RATES_NAMES.index("rpm_max")
 
 
+def body_constants(p: dict[str, float], mm: np.ndarray, lift: dict[str, float], env: Environment):
+    """(buoyancy with the trim, hydrodynamic coefficients, the submerged force body's constants): the
+    forces part of equation_constants, alone for the lift calibration."""
+    buoyancy = p["buoyancy"] + env.buoyancy_trim * p["weight"]
+    hydro = hydro_coefficients(p, lift)
+    return buoyancy, hydro, force_constants(mm.tolist(), hydro, p["weight"] - buoyancy, p["weight"] * p["zg"],
+                                            env.external_force_body + env.external_moment_body,
+                                            shear_term(p, env))
+
+
 def equation_constants(p: dict[str, float], mm: np.ndarray, lift: dict[str, float],
                        environment: Environment | None = None, geometry: dict[str, float] | None = None,
                        slices: int = SURFACE_SLICES) -> tuple:
@@ -38,10 +48,7 @@ def equation_constants(p: dict[str, float], mm: np.ndarray, lift: dict[str, floa
     # M is block diagonal in (u, w, q) and (v, p, r); each block is inverted once here.
     lon = np.linalg.inv(mm[np.ix_([0, 2, 4], [0, 2, 4])]).ravel().tolist()
     lat = np.linalg.inv(mm[np.ix_([1, 3, 5], [1, 3, 5])]).ravel().tolist()
-    buoyancy = p["buoyancy"] + env.buoyancy_trim * p["weight"]
-    hydro = hydro_coefficients(p, lift)
-    force_k = force_constants(mm.tolist(), hydro, p["weight"] - buoyancy, p["weight"] * p["zg"],
-                              env.external_force_body + env.external_moment_body, shear_term(p, env))
+    buoyancy, hydro, force_k = body_constants(p, mm, lift, env)
     rates_k = tuple(float(x) for x in (
         *lon, *lat, 1.0 / p["servo_tau"], 1.0 / p["motor_tau"], math.radians(p["rate_max_deg_s"]),
         math.radians(p["max_deg"]), p["rpm_max"], env.has_current, *env.current_ned, *env.current_shear_ned,

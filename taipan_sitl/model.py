@@ -30,8 +30,8 @@ import math
 import numpy as np
 
 from taipan_sitl.environment import Environment
-from taipan_sitl.equations import (FLAT_BOUNDS, clipped_targets, equation_constants, flatten_constants,
-                                   rates, step)
+from taipan_sitl.equations import (FLAT_BOUNDS, body_constants, clipped_targets, equation_constants,
+                                   flatten_constants, rates, step)
 from taipan_sitl.forces import forces, rotation
 from taipan_sitl.hull import emerged, surface_forces
 from taipan_sitl.vehicle import Vehicle, cruise_rpm, load_vehicle, mass_matrix
@@ -218,7 +218,7 @@ class TaipanModel:
         lateral mirror -m u0 r) is the paper's separate term, so it is added to the Zq target."""
         p = self.vehicle.params
         zero = dict.fromkeys(("zuw", "zuq", "muw", "muq", "yuv", "yur", "nuv", "nur"), 0.0)
-        force_k = equation_constants(p, self.mass_matrix, zero)[1]
+        force_k = body_constants(p, self.mass_matrix, zero, Environment())[2]
         trim = self.trim_state().tolist()
 
         def total(force_index: int, state_index: int) -> float:
