@@ -36,17 +36,18 @@ except ImportError as error:
                       "pip install 'numba>=0.60'") from error
 
 from taipan_sitl.batch_step import _as_tuple, rk4_slope, stage
+from taipan_sitl.equations import clipped_targets, rates, step
 from taipan_sitl.forces import clip, forces, rotation
 from taipan_sitl.hull import accelerations, blend9, emerged, solve3, surface_forces
-from taipan_sitl.equations import clipped_targets, rates, step
 
 # Every Python function the kernel runs. register_jitable leaves them as they are for the one-vehicle path
 # and lets numba compile them where compiled code calls them; a function missing here fails to compile,
-# so this list is complete, and the cache key below hashes their files.
+# so this list is complete, and the cache key below hashes their files and code.
 COMPILED = (rotation, clip, _as_tuple, stage, rk4_slope, blend9, solve3, forces, emerged, surface_forces,
             accelerations, clipped_targets, rates, step)
 for _function in COMPILED:
     numba.extending.register_jitable(_function)
+
 
 def _step_all(states, commands, params, bounds, h, ideal_fins):
     """One RK4 step of each row: its parameters cut into views shaped like TaipanModel.constants (nested
