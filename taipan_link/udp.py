@@ -21,6 +21,7 @@ from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from taipan_link.pack import checksum, pack_frame
 from taipan_link.schema import (HEADER_LEN_V1, HEADER_LEN_V2, INCOMPAT_FLAG_SIGNED, MAGIC_V1, MAGIC_V2, FrameError,
                                 decode_frame, frame_length)
 
@@ -64,9 +65,7 @@ def _decode_checked(frame: bytes):
     if cls is None:
         return _Unknown
     crc_at = (HEADER_LEN_V2 if v2 else HEADER_LEN_V1) + frame[1]
-    crc = mavlink.x25crc(frame[1:crc_at])
-    crc.accumulate(bytes((cls.crc_extra,)))
-    if crc.crc != frame[crc_at] | frame[crc_at + 1] << 8:
+    if checksum(frame[1:crc_at], bytes((cls.crc_extra,))) != frame[crc_at] | frame[crc_at + 1] << 8:
         raise FrameError("bad CRC")
     return decode_frame(frame)
 
@@ -195,10 +194,12 @@ class MavlinkUdpLink:
             self.stats.tx_no_remote += 1
             return False
         mav = self.mav
-        if self.signing:  # timestamps follow the wall clock (pymavlink adds one per frame between)
-            mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
         try:
-            frame = msg.pack(mav)
+            if self.signing:  # timestamps follow the wall clock (pymavlink adds one per frame between)
+                mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
+                frame = msg.pack(mav)
+            else:
+                frame = pack_frame(msg, mav.seq, mav.srcSystem, mav.srcComponent)
         except Exception as exc:   # struct.error, TypeError, IndexError from the field values
             raise ValueError(f"cannot encode {msg.get_type()} on link {self.name}: {exc}") from exc
         try:

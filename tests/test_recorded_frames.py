@@ -48,8 +48,8 @@ def test_answer_identity_without_packing_equals_the_packed_frames():
     for msg in messages:
         assert message_identity(msg, SYSTEM_ID, COMPONENT_ID) == frame_identity(bytes(msg.pack(mav)))
     assert len(frame_identity(bytes(messages[-1].pack(mav)))) == 10   # header without seq + 1 payload byte
-    with pytest.raises(ValueError, match="text fields"):
-        message_identity(mavlink.MAVLink_statustext_message(6, b"hello", 0, 0), SYSTEM_ID, COMPONENT_ID)
+    text = mavlink.MAVLink_statustext_message(6, b"hello", 0, 0)   # packed from the raw bytes kept
+    assert message_identity(text, SYSTEM_ID, COMPONENT_ID) == frame_identity(bytes(text.pack(mav)))
 
 
 def test_fast_decode_equals_pymavlink_decode():
