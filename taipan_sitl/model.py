@@ -157,6 +157,11 @@ class TaipanModel:
             return np.array([self._rates(row, tuple(t)) for row, t in zip(state.tolist(), targets)])
         return np.array(self._rates(list(state.T), self._batch_targets(command, state.shape[0]))).T
 
+    def body_accelerations(self, s: list, command) -> tuple:
+        """(u_dot, v_dot, w_dot) of one vehicle, its state a list of floats: `derivatives`' values
+        without its arrays (the simulator's accelerometer, once per frame)."""
+        return self._rates(s, self.actuator_targets(command))[VEL_U:VEL_W + 1]
+
     def submerged_fraction(self, state) -> float:
         """The fraction of the hull's volume under water (1.0 without the surface or fully submerged)."""
         s = _checked_state(state)

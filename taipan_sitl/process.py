@@ -60,12 +60,15 @@ def pressure_hpa(depth: float) -> float:
     return (ATMOSPHERE_PA + SEAWATER_DENSITY * GRAVITY * depth) / 100.0
 
 
+def rotation_rows(qw: float, qx: float, qy: float, qz: float) -> tuple:
+    """R (body -> NED) of a unit quaternion, its nine entries row by row, as floats."""
+    return (1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy),
+            2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx),
+            2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy))
+
+
 def rotation_body_to_ned(qw: float, qx: float, qy: float, qz: float) -> np.ndarray:
-    return np.array([
-        [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qw * qz), 2 * (qx * qz + qw * qy)],
-        [2 * (qx * qy + qw * qz), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qw * qx)],
-        [2 * (qx * qz - qw * qy), 2 * (qy * qz + qw * qx), 1 - 2 * (qx * qx + qy * qy)],
-    ])
+    return np.array(rotation_rows(qw, qx, qy, qz)).reshape(3, 3)
 
 
 def local_to_global(north: float, east: float) -> tuple[int, int]:
@@ -89,26 +92,25 @@ def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray,
     frame, time non-decreasing); None: the perfect suite, freshly built (every sensor samples)."""
     if sensors is None:
         sensors = SensorSuite(load_sensors("perfect"), 0, model.environment.surface)
-    s = state
-    quat = s[m.QUAT].tolist()
-    rot = rotation_body_to_ned(*quat)
-    vel_body = s[m.NU][:3]      # through the water (the model's nu_r)
-    rates = s[m.NU][3:]
-    rates_f = rates.tolist()
+    # On Python floats: numpy's fixed cost per call is more than these few operations.
+    s = state.tolist()
+    quat = s[m.QUAT]
+    r11, r12, r13, r21, r22, r23, r31, r32, r33 = rotation_rows(*quat)
+    u, v, w, p, q, r = s[m.NU]   # velocity through the water (the model's nu_r), body rates
+    rates_f = [p, q, r]
     # Over the ground: what a GPS, a DVL or a motion-capture system sees; through the water without current.
-    vel_ground = model.velocity_over_ground(s) if model.environment.has_current else vel_body
-    vel_ground_f = vel_ground.tolist()
-    vel_ned = rot @ vel_ground
+    vel_ground_f = model.velocity_over_ground(state).tolist() if model.environment.has_current else [u, v, w]
+    gu, gv, gw = vel_ground_f
+    # Summed left to right (numpy's matrix product may differ in the last bit): only the cm/s integers
+    # of HIL_STATE_QUATERNION come from it.
+    vel_ned = (r11 * gu + r12 * gv + r13 * gw, r21 * gu + r22 * gv + r23 * gw, r31 * gu + r32 * gv + r33 * gw)
     # Accelerometer: specific force in body axes, f = v_dot + omega x v - R^T g (-g on z at rest, level),
     # with v through the water: exact for a uniform current (its body-axes rate is -omega x R^T v_c, which
-    # cancels the difference of the omega x v terms).
-    # On floats, operation for operation what numpy's elementwise cross, + and - do (so bit for bit).
-    ud, vd, wd = model.derivatives(s, command)[m.VEL_U:m.VEL_W + 1].tolist()
-    p, q, r = rates_f
-    u, v, w = vel_body.tolist()
-    gx, gy, gz = (rot.T @ np.array([0.0, 0.0, GRAVITY])).tolist()
+    # cancels the difference of the omega x v terms). R^T g is the third row of R times g.
+    ud, vd, wd = model.body_accelerations(s, command)
+    gx, gy, gz = r31 * GRAVITY, r32 * GRAVITY, r33 * GRAVITY
     accel = ((ud + (q * w - r * v)) - gx, (vd + (r * u - p * w)) - gy, (wd + (p * v - q * u)) - gz)
-    depth, north, east = float(s[m.POS_D]), float(s[m.POS_N]), float(s[m.POS_E])
+    depth, north, east = s[m.POS_D], s[m.POS_N], s[m.POS_E]
     sample = sensors.sample(time_usec, quat, rates_f, accel, depth, vel_ground_f)
     lat, lon = local_to_global(north, east)
     mg = [_clip_int(a / GRAVITY * 1000.0, -32768, 32767) for a in accel]
