@@ -7,7 +7,6 @@ frame), so a stream that is due says nothing rather than something made up.
 from __future__ import annotations
 
 import math
-from importlib import metadata
 from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -115,6 +114,7 @@ def builders(core) -> dict[str, Callable[[], list]]:
 
 def firmware_version() -> int:
     """AUTOPILOT_VERSION.flight_sw_version: major << 24 | minor << 16 | patch << 8 | type (dev = 0)."""
+    from importlib import metadata   # here: a GCS asks once, and the launcher imports this module for STREAMS
     try:
         parts = (metadata.version("taipan-sitl").split(".") + ["0", "0"])[:3]
         major, minor, patch = (int("".join(c for c in p if c.isdigit()) or 0) for p in parts)

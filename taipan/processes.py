@@ -129,15 +129,23 @@ class ManagedProcess:
 class Processes:
     """The SITL and the autopilot of one run; `stop` them in any case (a context manager)."""
 
-    def __init__(self, sitl_argv: list[str], autopilot_argv: Callable[[int], list[str]],
-                 echo_stderr: bool | Callable[[str], None] = True):
-        """`autopilot_argv(sim_port)`: the autopilot's command line, once the SITL has said its port."""
+    def __init__(self, sitl_argv: list[str], autopilot_argv: list[str], sim_port: int,
+                 echo_stderr: bool | Callable[[str], None] = True, at_once: bool = False):
+        """The SITL's command line binds it to `sim_port`, the autopilot's talks to it. `at_once`: the
+        autopilot starts with the SITL (each spends a few tenths of a second importing and setting up,
+        side by side then), not once the SITL has bound its port; only for an autopilot that says
+        nothing on the sim link before it is armed (its first hello would be lost, the next a second later)."""
         self.sitl = ManagedProcess("taipan-sitl", sitl_argv, echo_stderr)
         self.autopilot: ManagedProcess | None = None
         try:
+            if at_once:
+                self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv, echo_stderr)
             self.sim_port = self.sitl.read_port("SIM_PORT")
+            if self.sim_port != sim_port:
+                raise LaunchError(f"taipan-sitl: bound sim port {self.sim_port}, not {sim_port}")
             self.logs = {"sitl": self.sitl.read_tag("LOG")}
-            self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv(self.sim_port), echo_stderr)
+            if not at_once:
+                self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv, echo_stderr)
             self.gcs_port = self.autopilot.read_port("GCS_PORT")
             self.logs["autopilot"] = self.autopilot.read_tag("LOG")
         except BaseException:

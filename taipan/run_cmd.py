@@ -12,11 +12,9 @@ import sys
 import time
 
 from autopilot.params import CONTROLLER_NAMES
-from taipan.metrics import metrics_table, step_metrics
 from taipan.param_args import parse_params
 from taipan.processes import LaunchError
 from taipan.progress import Progress
-from taipan.run_logs import estimation_table
 from taipan.runs import LogDirError, RecordingFailed, RunConfig, run_sitl, start_processes
 from taipan_sitl.vehicle import DEFAULT_VEHICLE
 from taipan_sitl.world import DEFAULT_WORLD
@@ -58,6 +56,8 @@ def run_command(args) -> int:
     except LaunchError as exc:
         print(f"taipan run: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, LogDirError) else 1
+    from taipan.metrics import metrics_table, step_metrics   # after the run: numpy is not needed before
+    from taipan.run_logs import estimation_table
     metrics = step_metrics(result.trajectory)
     report = {
         "controller": cfg.controller, "metrics": metrics,

@@ -17,16 +17,17 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from autopilot.params import CONTROLLER_NAMES
 from autopilot.telemetry import STREAMS
 from groundstation.client import GcsError, GroundStation
 from taipan.processes import LaunchError, Processes, free_udp_port
-from taipan.run_logs import LogError, trajectory_from_logs
-from taipan.trajectory import Trajectory
 from taipan_link.udp import load_signing_key
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, cruise_rpm, load_vehicle
+
+if TYPE_CHECKING:
+    from taipan.trajectory import Trajectory
 
 GCS_TIMEOUT_S = 10.0      # first heartbeat from the autopilot
 # What the launcher needs of the GCS link during a run: the autopilot's HEARTBEAT (it is alive) and
@@ -198,13 +199,17 @@ def start_processes(cfg: RunConfig, gcs_target: str = "none", start_when_armed: 
 
     Each is told the other's sim-link port, so the SITL serves only this autopilot and the autopilot
     believes only this SITL (docs/mavlink.md "Sim link"). The autopilot's port is chosen here, before
-    the SITL starts, since the SITL needs it at start."""
+    the SITL starts, since the SITL needs it at start; the SITL's too, so that an autopilot that waits
+    for its arming can start with the SITL."""
     check_log_dir(cfg.log_dir)
     peer_port = free_udp_port()
-    return Processes(sitl_argv(cfg, duration=duration, peer_port=peer_port),
-                     lambda sim_port: autopilot_argv(cfg, sim_port, gcs_target, start_when_armed, initial_depth,
-                                                     sim_local_port=peer_port),
-                     cfg.echo_stderr)
+    sim_port = free_udp_port()
+    while sim_port == peer_port:
+        sim_port = free_udp_port()
+    return Processes(sitl_argv(cfg, sim_port, duration=duration, peer_port=peer_port),
+                     autopilot_argv(cfg, sim_port, gcs_target, start_when_armed, initial_depth,
+                                    sim_local_port=peer_port),
+                     sim_port, cfg.echo_stderr, at_once=start_when_armed)
 
 
 class LogDirError(LaunchError):
@@ -292,6 +297,9 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
     reports = {name: (p.stderr_tail[-1] if p.stderr_tail else "")
                for name, p in (("sitl", procs.sitl), ("autopilot", procs.autopilot))}
     problems = _recording_problems(procs, statustexts)
+    # Imported once the run is over: the log reader and its numpy are not needed before, and the run's
+    # first step comes that much sooner.
+    from taipan.run_logs import LogError, trajectory_from_logs
     try:
         trajectory = trajectory_from_logs(procs.logs["autopilot"], procs.logs["sitl"], cfg.controller,
                                           cfg.scenario)
