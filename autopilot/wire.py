@@ -12,6 +12,8 @@ from __future__ import annotations
 import math
 import struct
 
+from taipan_link.udp import FROM_DATAGRAM
+
 INT_RANGES = {f"{sign}int{bits}_t": ((0, 2 ** bits - 1) if sign == "u" else (-2 ** (bits - 1), 2 ** (bits - 1) - 1))
               for sign in ("u", "") for bits in (8, 16, 32, 64)}
 INT_RANGES["uint8_t_mavlink_version"] = INT_RANGES["uint8_t"]
@@ -97,6 +99,9 @@ def _check_for(cls):
 
 
 def misfit(msg) -> str | None:
-    """The first field of `msg` that does not fit its MAVLink type, with why; None if every one does."""
+    """The first field of `msg` that does not fit its MAVLink type, with why; None if every one does
+    (at once for one a link decoded from a datagram: taipan_link.udp.FROM_DATAGRAM)."""
+    if msg.__dict__.get(FROM_DATAGRAM):
+        return None
     check = _checks.get(type(msg)) or _check_for(type(msg))
     return check(msg)

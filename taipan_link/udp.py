@@ -25,6 +25,10 @@ from taipan_link.pack import checksum, pack_frame
 from taipan_link.schema import (HEADER_LEN_V1, HEADER_LEN_V2, INCOMPAT_FLAG_SIGNED, MAGIC_V1, MAGIC_V2, FrameError,
                                 decode_frame, frame_length)
 
+# Set on every message a link decodes from a datagram: its fields were unpacked from their C types, so
+# each fits its type by construction (a receiver that checks that of messages built in-process or forged
+# by a caller, autopilot.wire, may skip these).
+FROM_DATAGRAM = "_from_datagram"
 MAX_DATAGRAM = 65535
 MAX_DATAGRAMS_PER_POLL = 1024   # bounds one poll() under a flood; the rest waits in the socket buffer
 SIGNING_KEY_LEN = 32             # MAVLink 2 signing: a 32-byte secret key
@@ -300,6 +304,7 @@ class MavlinkUdpLink:
             if msg is _Unknown or isinstance(msg, mavlink.MAVLink_unknown):
                 stats.rx_unknown_id += 1
                 continue
+            msg.__dict__[FROM_DATAGRAM] = True
             out.append((msg, signed))
             found = True
             stats.rx_messages += 1

@@ -6,7 +6,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan_link.udp import LinkError, MavlinkUdpLink
+from taipan_link.udp import FROM_DATAGRAM, LinkError, MavlinkUdpLink
 from loopback import wait_for
 
 LOOPBACK = ("127.0.0.1", 0)
@@ -305,7 +305,8 @@ def test_a_received_message_is_pymavlinks_decode_attribute_for_attribute(pair, r
     reference = mavlink.MAVLink(None)
     for raw, msg in zip(frames, got):
         expected = reference.decode(bytearray(raw))
-        mine, theirs = vars(msg), vars(expected)
+        mine, theirs = dict(vars(msg)), vars(expected)
+        assert mine.pop(FROM_DATAGRAM) is True   # the one attribute the link adds: decoded, so every field fits
         assert mine.keys() == theirs.keys(), msg.get_type()
         for key in theirs:
             if key == "_header":
