@@ -249,7 +249,7 @@ class Sitl:
         else:
             self.command = self.latest
         state = self.sim.advance(self.command)
-        if np.all(np.abs(state) < STATE_BOUND):  # False for NaN too
+        if (np.abs(state) < STATE_BOUND).all():  # False for NaN too
             return True
         self._warn("simulation diverged (state out of bounds); stopping", mavlink.MAV_SEVERITY_EMERGENCY)
         return False

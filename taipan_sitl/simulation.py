@@ -44,14 +44,16 @@ class Simulation:
     def advance(self, command) -> np.ndarray:
         """Integrate one control period with `command` held; returns the new state."""
         command = np.asarray(command, dtype=float)
-        if not np.all(np.isfinite(command)):
+        if not np.isfinite(command).all():
             raise ValueError(f"command must be finite, got {command}")
         state = self.state
         if state.ndim == 1:
-            # Stay on Python floats across the substeps (the fast single-vehicle path).
+            # Stay on Python floats across the substeps (the fast single-vehicle path); the command is
+            # held, so its actuator targets are the same for every substep.
             values = state.tolist()
+            targets = self.model.actuator_targets(command)
             for _ in range(self.substeps):
-                values = self.model._rk4_single(values, command, self.dt)
+                values = self.model._step(values, targets, self.dt)
             state = np.array(values)
         else:
             for _ in range(self.substeps):
