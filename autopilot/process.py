@@ -110,13 +110,24 @@ class AutopilotProcess:
         """Send; GCS messages go to `gcs_to` (the asker of what they answer) or else to the owner GCS."""
         if self.recorder is not None:
             self.recorder.set_sim_time_ns(self.core.clock_us * 1000)
+        batches: list[tuple[str, list]] = []   # each link's run of messages in one datagram (send_all)
         for link, msg in outgoing:
+            if batches and batches[-1][0] == link:
+                batches[-1][1].append(msg)
+            else:
+                batches.append((link, [msg]))
+        for link, messages in batches:
             if link == SIM:
                 self.last_sim_send = time.monotonic()
+            to = gcs_to if link == GCS else None
             try:
-                self.links[link].send(msg, gcs_to if link == GCS else None)
-            except ValueError as exc:  # a message we built cannot be encoded: our bug, not fatal
-                self._internal_error(f"not sent: {exc}")
+                self.links[link].send_all(messages, to)
+            except ValueError:   # one cannot be encoded (our bug, not fatal): the others still go
+                for msg in messages:
+                    try:
+                        self.links[link].send(msg, to)
+                    except ValueError as exc:
+                        self._internal_error(f"not sent: {exc}")
         if self.recorder is not None and not self.recording_reported and not self.recorder.ok:
             # Once, when the recording goes bad (disk full, I/O error): the GCS hears it, the loop goes on.
             self.recording_reported = True

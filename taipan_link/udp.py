@@ -30,6 +30,9 @@ from taipan_link.schema import (HEADER_LEN_V1, HEADER_LEN_V2, INCOMPAT_FLAG_SIGN
 # by a caller, autopilot.wire, may skip these).
 FROM_DATAGRAM = "_from_datagram"
 MAX_DATAGRAM = 65535
+# What send_all puts in one datagram at most: an Ethernet MTU (1500) less the IPv4 and UDP headers, so
+# that a real network never fragments it.
+MAX_SEND_BYTES = 1472
 MAX_DATAGRAMS_PER_POLL = 1024   # bounds one poll() under a flood; the rest waits in the socket buffer
 SIGNING_KEY_LEN = 32             # MAVLink 2 signing: a 32-byte secret key
 SIGNING_EPOCH_S = 1420070400     # signing timestamps count 10 us units since 2015-01-01 00:00 UTC
@@ -218,6 +221,54 @@ class MavlinkUdpLink:
         if self.recorder is not None:
             self.recorder.record("out", self.name, frame)
         return True
+
+    def send_all(self, messages: list, to: tuple[str, int] | None = None) -> bool:
+        """`send` for each message in turn, in as few datagrams as hold them (MAX_SEND_BYTES each): one
+        system call, and one wake-up of the receiver, for what a step sends (MAVLink over UDP allows
+        several whole frames in a datagram; receivers parse them in order). Numbered, counted and
+        recorded as `send` does; a message that cannot be encoded is a ValueError and nothing is sent.
+        False if a datagram could not be sent (it and those after it are not sent, counted as errors)."""
+        remote = self.remote if to is None else to
+        if remote is None:
+            self.stats.tx_no_remote += len(messages)
+            return False
+        mav = self.mav
+        base = mav.seq
+        try:
+            frames = [self._encode(msg, (base + i) % 256) for i, msg in enumerate(messages)]
+        finally:
+            mav.seq = base
+        stats = self.stats
+        start = 0
+        while start < len(frames):
+            end, size = start + 1, len(frames[start])
+            while end < len(frames) and size + len(frames[end]) <= MAX_SEND_BYTES:
+                size += len(frames[end])
+                end += 1
+            try:
+                self._sock.sendto(b"".join(frames[start:end]) if end - start > 1 else frames[start], remote)
+            except OSError:
+                stats.tx_errors += len(frames) - start
+                return False
+            mav.seq = (mav.seq + end - start) % 256
+            stats.tx_messages += end - start
+            stats.tx_bytes += size
+            if self.recorder is not None:
+                for frame in frames[start:end]:
+                    self.recorder.record("out", self.name, frame)
+            start = end
+        return True
+
+    def _encode(self, msg, seq: int) -> bytes:
+        mav = self.mav
+        try:
+            if self.signing:  # pymavlink numbers the frame from mav.seq
+                mav.seq = seq
+                mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
+                return msg.pack(mav)
+            return pack_frame(msg, seq, mav.srcSystem, mav.srcComponent)
+        except Exception as exc:   # struct.error, TypeError, IndexError from the field values
+            raise ValueError(f"cannot encode {msg.get_type()} on link {self.name}: {exc}") from exc
 
     def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
         """Every valid message waiting now; if none, wait up to `timeout_s` for the first datagram."""

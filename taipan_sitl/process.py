@@ -215,12 +215,18 @@ class Sitl:
         """The heartbeat (when due) first and HIL_SENSOR last: the autopilot acts on HIL_SENSOR, so
         nothing of frame t arrives after it and both sides record the same order on every run."""
         t = self.time_usec
+        messages = []
         if t >= self._next_heartbeat_us:
-            self.link.send(mavlink.MAVLink_heartbeat_message(
+            messages.append(mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
             self._next_heartbeat_us = t + USEC
-        for msg in frame_messages(self.model, self.sim.state, self.command, t, self.sensors, self.dvl):
-            self.link.send(msg)
+        messages += frame_messages(self.model, self.sim.state, self.command, t, self.sensors, self.dvl)
+        send_all = getattr(self.link, "send_all", None)   # one datagram a frame where the link can
+        if send_all is not None:
+            send_all(messages)
+        else:
+            for msg in messages:
+                self.link.send(msg)
         self.stats.frames += 1
 
     def _accept(self, msg) -> bool:

@@ -6,7 +6,7 @@ import time
 import pytest
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan_link.udp import FROM_DATAGRAM, LinkError, MavlinkUdpLink
+from taipan_link.udp import FROM_DATAGRAM, MAX_SEND_BYTES, LinkError, MavlinkUdpLink
 from loopback import wait_for
 
 LOOPBACK = ("127.0.0.1", 0)
@@ -59,6 +59,30 @@ def test_round_trip_keeps_fields_ids_and_sequence(pair):
     assert (got[3].name, got[3].value) == ("sigma", 0.125)
     assert vehicle.stats.rx_messages == 4 and client.stats.tx_messages == 4
     assert vehicle.stats.rx_bytes == client.stats.tx_bytes
+
+
+def test_send_all_puts_the_frames_send_would_give_in_few_datagrams(raw_socket):
+    """The frames `send` would have sent one by one (numbered on), in datagrams of at most
+    MAX_SEND_BYTES, and a message that cannot be encoded sends nothing."""
+    link = MavlinkUdpLink("ap", remote=raw_socket.getsockname(), source_system=2, source_component=3)
+    try:
+        link.mav.seq = 250   # numbering wraps inside the batch
+        messages = [actuator(i) for i in range(3)] + [
+            mavlink.MAVLink_named_value_float_message(i, b"sigma", 0.5 * i) for i in range(80)]
+        assert link.send_all(messages)
+        expected = [bytes(frame(m, 2, 3, (250 + i) % 256)) for i, m in enumerate(messages)]
+        datagrams = []
+        while sum(map(len, datagrams)) < sum(map(len, expected)):
+            datagrams.append(raw_socket.recv(65535))
+        assert b"".join(datagrams) == b"".join(expected)
+        assert 1 < len(datagrams) and all(len(d) <= MAX_SEND_BYTES for d in datagrams)
+        assert link.mav.seq == (250 + len(messages)) % 256 and link.stats.tx_messages == len(messages)
+        bad = mavlink.MAVLink_hil_actuator_controls_message(-1, [0.0] * 16, 0, 0)
+        with pytest.raises(ValueError, match="HIL_ACTUATOR_CONTROLS"):
+            link.send_all([actuator(0), bad])
+        assert link.mav.seq == (250 + len(messages)) % 256 and link.stats.tx_messages == len(messages)
+    finally:
+        link.close()
 
 
 def test_garbage_is_counted_and_dropped_while_good_datagrams_still_arrive(pair, raw_socket):
