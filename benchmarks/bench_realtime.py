@@ -8,13 +8,15 @@ simulated = wall seconds, stops both and prints the autopilot's own scheduler st
 line): how late each tick started after its deadline (median, p99, max), how far each interval between
 tick starts was from the period (|error| median, p99, max), deadlines missed (a tick that started after
 the next deadline had passed: the skipped deadlines) and overruns (a tick whose work ran past the next
-deadline). The numbers depend on the machine and on what else runs on it; run it on an idle machine to
+deadline), and from the autopilot's log the latency from each HIL_SENSOR's receipt to the sending of the
+HIL_ACTUATOR_CONTROLS that echoes it. The numbers depend on the machine and on what else runs on it; run it on an idle machine to
 measure the software rather than the neighbours.
 """
 from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import sys
 import tempfile
 import time
@@ -22,6 +24,24 @@ import time
 from groundstation.client import GroundStation
 from taipan.processes import ManagedProcess
 from taipan.runs import RunConfig, autopilot_argv, configure, sitl_argv
+from taipan_link.reader import iter_records
+
+
+def answer_latency(autopilot_log: str) -> dict:
+    """From the autopilot's log: each HIL_SENSOR's receipt to the sending of the HIL_ACTUATOR_CONTROLS
+    that echoes its time_usec (both log_time, the autopilot's wall clock), in ms."""
+    received, latency = {}, []
+    for record in iter_records(autopilot_log, ["/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_CONTROLS"]):
+        t = record.data["time_usec"]
+        if record.topic.endswith("HIL_SENSOR"):
+            received[t] = record.log_time
+        elif t in received:
+            latency.append((record.log_time - received.pop(t)) / 1e6)
+    latency.sort()
+    if not latency:
+        return {"answers": 0}
+    return {"answers": len(latency), "median_ms": statistics.median(latency),
+            "p99_ms": latency[min(len(latency) - 1, int(0.99 * len(latency)))], "max_ms": latency[-1]}
 
 
 def measure(rate_hz: float, duration_s: float, controller: str, rt_priority: int = 0) -> dict:
@@ -33,7 +53,9 @@ def measure(rate_hz: float, duration_s: float, controller: str, rt_priority: int
         try:
             ap_argv = autopilot_argv(cfg, sitl.read_port("SIM_PORT")) + ["--rt-priority", str(rt_priority)]
             autopilot = ManagedProcess("taipan-autopilot", ap_argv, echo_stderr=False)
-            with GroundStation.connect(f"udpout:127.0.0.1:{autopilot.read_port('GCS_PORT')}") as gcs:
+            gcs_port = autopilot.read_port("GCS_PORT")
+            log = autopilot.read_tag("LOG")
+            with GroundStation.connect(f"udpout:127.0.0.1:{gcs_port}") as gcs:
                 configure(gcs, cfg)
                 started = time.monotonic()
                 if sitl.proc.wait(duration_s + 30) != 0:
@@ -42,6 +64,7 @@ def measure(rate_hz: float, duration_s: float, controller: str, rt_priority: int
             if autopilot.stop() != 0:
                 raise RuntimeError(autopilot.describe_exit())
             stats = json.loads(autopilot.read_tag("STATS", timeout_s=5.0))
+            stats["answer_latency"] = answer_latency(log)
         finally:
             sitl.stop()
             if autopilot is not None:
@@ -73,6 +96,10 @@ def main(argv=None) -> int:
     print(f"  |period error|   median {s['period_error_median_us']:8.0f} us   p99 {s['period_error_p99_us']:8.0f} us"
           f"   max {s['period_error_max_us']:8.0f} us   (period {1e6 / args.rate:.0f} us)")
     print(f"  missed deadlines {s['missed_deadlines']}   overruns {s['overruns']}")
+    lat = stats["answer_latency"]
+    if lat["answers"]:
+        print(f"  HIL_SENSOR -> answer  median {lat['median_ms']:.3f} ms   p99 {lat['p99_ms']:.3f} ms   "
+              f"max {lat['max_ms']:.3f} ms   ({lat['answers']} answers)")
     return 0
 
 
