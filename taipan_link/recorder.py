@@ -225,6 +225,34 @@ class McapRecorder:
             return
         self._send(record)
 
+    def record_many(self, direction: str, link: str, frames: list) -> None:
+        """`record` of each frame in turn (the frames of one datagram), handed over in one write: the
+        same records, one system call and one wake-up of the writer. Never raises, never blocks."""
+        if len(frames) == 1:
+            self.record(direction, link, frames[0])
+            return
+        if self._closed or self._failure_here is not None:
+            self._dropped_here += len(frames)
+            return
+        name = self._names.get(link) if isinstance(link, str) else None
+        if name is None or direction not in KIND_OF_DIRECTION:
+            if not self._valid_call(direction, link):
+                self._dropped_here += len(frames) - 1   # _valid_call counted one
+                return
+            name = self._names[link] = link.encode()
+        log_time = time.time_ns()
+        sim_time = self._sim_time_ns
+        kind, publish_time, pack = KIND_OF_DIRECTION[direction], log_time if sim_time is None else sim_time, \
+            PIPE_RECORD.pack
+        try:
+            records = b"".join([pack(kind, len(name), len(raw), log_time, publish_time) + name + raw
+                                for raw in frames])
+        except TypeError:   # one is not bytes: one by one, so the others are recorded and it is counted
+            for raw in frames:
+                self.record(direction, link, raw)
+            return
+        self._send(records, len(frames))
+
     def _valid_call(self, direction, link) -> bool:
         if (direction in KIND_OF_DIRECTION and layout.is_link_name(link)
                 and len(link.encode()) <= MAX_NAME_BYTES):
@@ -236,8 +264,9 @@ class McapRecorder:
                          f"name without '/', not {direction!r}, {link!r} (further ones are counted silently)")
         return False
 
-    def _send(self, record: bytes, frame: bool = True) -> None:
-        """Into the pipe if it has room, else behind what is already waiting; frames counted in `_sent`."""
+    def _send(self, record: bytes, frame: int = 1) -> None:
+        """Into the pipe if it has room, else behind what is already waiting; `frame` frames (0 for
+        metadata) counted in `_sent`."""
         if len(self._unsent) + len(record) > MAX_UNSENT_BYTES:
             self._dropped_here += frame
             if not self._reported_full:

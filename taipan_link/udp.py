@@ -254,8 +254,7 @@ class MavlinkUdpLink:
             stats.tx_messages += end - start
             stats.tx_bytes += size
             if self.recorder is not None:
-                for frame in frames[start:end]:
-                    self.recorder.record("out", self.name, frame)
+                self.recorder.record_many("out", self.name, frames[start:end])
             start = end
         return True
 
@@ -318,6 +317,7 @@ class MavlinkUdpLink:
         stats.rx_bytes += len(data)
         skip = self.skip_ids
         found = False
+        received = []   # the frames to record, handed to the recorder together
         start, end = 0, len(data)
         while start < end:
             try:
@@ -328,10 +328,10 @@ class MavlinkUdpLink:
                     stats.rx_truncated += 1
                 else:
                     stats.rx_malformed += 1
-                return found   # no way to find the next frame boundary in this datagram
+                break   # no way to find the next frame boundary in this datagram
             if start + length > end:
                 stats.rx_truncated += 1
-                return found
+                break
             if data[start] == MAGIC_V2 and data[start + 2] & ~INCOMPAT_FLAG_SIGNED:
                 stats.rx_malformed += 1   # unknown incompat flags: MAVLink 2 says drop the frame
                 start += length
@@ -359,8 +359,9 @@ class MavlinkUdpLink:
             out.append((msg, signed))
             found = True
             stats.rx_messages += 1
-            if self.recorder is not None:
-                self.recorder.record("in", self.name, msg._msgbuf)
+            received.append(msg._msgbuf)
+        if received and self.recorder is not None:
+            self.recorder.record_many("in", self.name, received)
         return found
 
     def _decode_signed(self, frame: bytearray):

@@ -260,6 +260,25 @@ def test_disk_full_after_start_is_reported_counted_and_never_raises(tmp_path, ca
 
 
 @pytest.mark.process
+def test_record_many_records_what_record_would_one_by_one(tmp_path):
+    """A datagram's frames handed over together: the same records in order, stamped with the clock,
+    and what record() refuses (a bad link, a frame that is not bytes) counted the same way."""
+    mav = mavlink.MAVLink(None)
+    frames = [bytes(m.pack(mav)) for m in sample_messages(1)[:3]]
+    with McapRecorder(tmp_path / "many.mcap") as recorder:
+        recorder.set_sim_time_ns(40_000_000)
+        recorder.record_many("out", "sim", frames)
+        recorder.record_many("in", "sim", frames[:1])
+        recorder.record_many("in", "bad/link", frames)        # refused whole: three dropped
+        recorder.record_many("out", "sim", [frames[0], "not bytes", frames[1]])
+    records = list(iter_records(tmp_path / "many.mcap"))
+    assert [bytes(r.data["_raw"]) for r in records] == frames + frames[:1] + [frames[0], frames[1]]
+    assert [r.topic.split("/")[2] for r in records] == ["out"] * 3 + ["in"] + ["out"] * 2
+    assert {r.publish_time for r in records} == {40_000_000}
+    assert recorder.recorded == 6 and recorder.dropped == 4
+
+
+@pytest.mark.process
 def test_record_after_close_is_counted(tmp_path):
     recorder = McapRecorder(tmp_path / "x.mcap")
     recorder.close()
