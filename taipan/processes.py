@@ -129,22 +129,25 @@ class ManagedProcess:
 class Processes:
     """The SITL and the autopilot of one run; `stop` them in any case (a context manager)."""
 
-    def __init__(self, sitl_argv: list[str], autopilot_argv: Callable[[int], list[str]],
-                 echo_stderr: bool | Callable[[str], None] = True, sim_port: int | None = None):
-        """`autopilot_argv(sim_port)`: the autopilot's command line, once the SITL has said its port; or,
-        given the port the SITL was told to bind (`sim_port`), at once, so the two start side by side
-        (both still announced before this returns: the SITL's port must be the one given)."""
+    def __init__(self, sitl_argv: list[str], autopilot_argv: list[str], sim_port: int,
+                 echo_stderr: bool | Callable[[str], None] = True, at_once: bool = False):
+        """The SITL's command line binds it to `sim_port`, the autopilot's talks to it. `at_once`: the
+        autopilot starts with the SITL (each spends a few tenths of a second importing and setting up,
+        side by side then), not once the SITL has bound its port; only for an autopilot whose first
+        words to the SITL may be lost at no cost: one that says nothing on the sim link before it is armed,
+        or a real-time one, whose next tick repeats them a period later (a lockstep hello lost would be
+        repeated only a second later)."""
         self.sitl = ManagedProcess("taipan-sitl", sitl_argv, echo_stderr)
         self.autopilot: ManagedProcess | None = None
         try:
-            if sim_port is not None:
-                self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv(sim_port), echo_stderr)
+            if at_once:
+                self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv, echo_stderr)
             self.sim_port = self.sitl.read_port("SIM_PORT")
-            if sim_port is not None and self.sim_port != sim_port:
-                raise LaunchError(f"taipan-sitl bound port {self.sim_port}, not the {sim_port} it was given")
+            if self.sim_port != sim_port:
+                raise LaunchError(f"taipan-sitl: bound sim port {self.sim_port}, not {sim_port}")
             self.logs = {"sitl": self.sitl.read_tag("LOG")}
-            if self.autopilot is None:
-                self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv(self.sim_port), echo_stderr)
+            if not at_once:
+                self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv, echo_stderr)
             self.gcs_port = self.autopilot.read_port("GCS_PORT")
             self.logs["autopilot"] = self.autopilot.read_tag("LOG")
         except BaseException:

@@ -14,15 +14,10 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 from autopilot.params import CONTROLLER_NAMES, make_param_table
-from taipan.metrics import metrics_table, step_metrics
-from taipan.log_plot import ACTUAL_FIN, draw, read_plot_data
 from taipan.param_args import parse_params
 from taipan.processes import LaunchError
 from taipan.progress import Progress
-from taipan.run_logs import estimation_table
 from taipan.runs import LogDirError, RecordingFailed, RunConfig, run_sitl, start_processes
 from taipan_link.cli_args import (RATE_RANGE_HZ, depth_m, int_in, number_in, positive_seconds, rate_hz,
                                   signing_key_file, udp_port, writable_dir)
@@ -90,6 +85,8 @@ def run_command(args) -> int:
     except LaunchError as exc:
         print(f"taipan run: {exc}", file=sys.stderr)
         return 2 if isinstance(exc, LogDirError) else 1
+    from taipan.metrics import metrics_table, step_metrics   # after the run: numpy is not needed before
+    from taipan.run_logs import estimation_table
     metrics = step_metrics(result.trajectory)
     report = {
         "controller": cfg.controller, "metrics": metrics,
@@ -125,6 +122,9 @@ def run_command(args) -> int:
 
 def write_run_plot(result, output) -> str:
     """`taipan log plot`'s figure of the run's autopilot log, with the stern plane's actual angle."""
+    import numpy as np   # after the run, as the metrics: matplotlib and numpy are not needed before it
+    from taipan.log_plot import ACTUAL_FIN, draw, read_plot_data
+
     data = read_plot_data(result.logs["autopilot"])
     tr, cfg = result.trajectory, result.config
     data.series[ACTUAL_FIN] = (list(tr.t), list(np.degrees(tr.delta_s)))

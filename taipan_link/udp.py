@@ -21,10 +21,18 @@ from dataclasses import dataclass, fields
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from taipan_link.pack import checksum, pack_frame
 from taipan_link.schema import (HEADER_LEN_V1, HEADER_LEN_V2, INCOMPAT_FLAG_SIGNED, MAGIC_V1, MAGIC_V2, FrameError,
                                 decode_frame, frame_length)
 
+# Set on every message a link decodes from a datagram: its fields were unpacked from their C types, so
+# each fits its type by construction (a receiver that checks that of messages built in-process or forged
+# by a caller, autopilot.wire, may skip these).
+FROM_DATAGRAM = "_from_datagram"
 MAX_DATAGRAM = 65535
+# What send_all puts in one datagram at most: an Ethernet MTU (1500) less the IPv4 and UDP headers, so
+# that a real network never fragments it.
+MAX_SEND_BYTES = 1472
 MAX_DATAGRAMS_PER_POLL = 1024   # bounds one poll() under a flood; the rest waits in the socket buffer
 SIGNING_KEY_LEN = 32             # MAVLink 2 signing: a 32-byte secret key
 SIGNING_EPOCH_S = 1420070400     # signing timestamps count 10 us units since 2015-01-01 00:00 UTC
@@ -64,9 +72,7 @@ def _decode_checked(frame: bytes):
     if cls is None:
         return _Unknown
     crc_at = (HEADER_LEN_V2 if v2 else HEADER_LEN_V1) + frame[1]
-    crc = mavlink.x25crc(frame[1:crc_at])
-    crc.accumulate(bytes((cls.crc_extra,)))
-    if crc.crc != frame[crc_at] | frame[crc_at + 1] << 8:
+    if checksum(frame[1:crc_at], bytes((cls.crc_extra,))) != frame[crc_at] | frame[crc_at + 1] << 8:
         raise FrameError("bad CRC")
     return decode_frame(frame)
 
@@ -195,10 +201,12 @@ class MavlinkUdpLink:
             self.stats.tx_no_remote += 1
             return False
         mav = self.mav
-        if self.signing:  # timestamps follow the wall clock (pymavlink adds one per frame between)
-            mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
         try:
-            frame = msg.pack(mav)
+            if self.signing:  # timestamps follow the wall clock (pymavlink adds one per frame between)
+                mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
+                frame = msg.pack(mav)
+            else:
+                frame = pack_frame(msg, mav.seq, mav.srcSystem, mav.srcComponent)
         except Exception as exc:   # struct.error, TypeError, IndexError from the field values
             raise ValueError(f"cannot encode {msg.get_type()} on link {self.name}: {exc}") from exc
         try:
@@ -213,6 +221,53 @@ class MavlinkUdpLink:
         if self.recorder is not None:
             self.recorder.record("out", self.name, frame)
         return True
+
+    def send_all(self, messages: list, to: tuple[str, int] | None = None) -> bool:
+        """`send` for each message in turn, in as few datagrams as hold them (MAX_SEND_BYTES each): one
+        system call, and one wake-up of the receiver, for what a step sends (MAVLink over UDP allows
+        several whole frames in a datagram; receivers parse them in order). Numbered, counted and
+        recorded as `send` does; a message that cannot be encoded is a ValueError and nothing is sent.
+        False if a datagram could not be sent (it and those after it are not sent, counted as errors)."""
+        remote = self.remote if to is None else to
+        if remote is None:
+            self.stats.tx_no_remote += len(messages)
+            return False
+        mav = self.mav
+        base = mav.seq
+        try:
+            frames = [self._encode(msg, (base + i) % 256) for i, msg in enumerate(messages)]
+        finally:
+            mav.seq = base
+        stats = self.stats
+        start = 0
+        while start < len(frames):
+            end, size = start + 1, len(frames[start])
+            while end < len(frames) and size + len(frames[end]) <= MAX_SEND_BYTES:
+                size += len(frames[end])
+                end += 1
+            try:
+                self._sock.sendto(b"".join(frames[start:end]) if end - start > 1 else frames[start], remote)
+            except OSError:
+                stats.tx_errors += len(frames) - start
+                return False
+            mav.seq = (mav.seq + end - start) % 256
+            stats.tx_messages += end - start
+            stats.tx_bytes += size
+            if self.recorder is not None:
+                self.recorder.record_many("out", self.name, frames[start:end])
+            start = end
+        return True
+
+    def _encode(self, msg, seq: int) -> bytes:
+        mav = self.mav
+        try:
+            if self.signing:  # pymavlink numbers the frame from mav.seq
+                mav.seq = seq
+                mav.signing.timestamp = max(mav.signing.timestamp, signing_timestamp())
+                return msg.pack(mav)
+            return pack_frame(msg, seq, mav.srcSystem, mav.srcComponent)
+        except Exception as exc:   # struct.error, TypeError, IndexError from the field values
+            raise ValueError(f"cannot encode {msg.get_type()} on link {self.name}: {exc}") from exc
 
     def poll(self, timeout_s: float = 0.0) -> list[mavlink.MAVLink_message]:
         """Every valid message waiting now; if none, wait up to `timeout_s` for the first datagram."""
@@ -266,6 +321,7 @@ class MavlinkUdpLink:
         stats.rx_bytes += len(data)
         skip = self.skip_ids
         found = False
+        received = []   # the frames to record, handed to the recorder together
         start, end = 0, len(data)
         while start < end:
             try:
@@ -276,10 +332,10 @@ class MavlinkUdpLink:
                     stats.rx_truncated += 1
                 else:
                     stats.rx_malformed += 1
-                return found   # no way to find the next frame boundary in this datagram
+                break   # no way to find the next frame boundary in this datagram
             if start + length > end:
                 stats.rx_truncated += 1
-                return found
+                break
             if data[start] == MAGIC_V2 and data[start + 2] & ~INCOMPAT_FLAG_SIGNED:
                 stats.rx_malformed += 1   # unknown incompat flags: MAVLink 2 says drop the frame
                 start += length
@@ -303,11 +359,13 @@ class MavlinkUdpLink:
             if msg is _Unknown or isinstance(msg, mavlink.MAVLink_unknown):
                 stats.rx_unknown_id += 1
                 continue
+            msg.__dict__[FROM_DATAGRAM] = True
             out.append((msg, signed))
             found = True
             stats.rx_messages += 1
-            if self.recorder is not None:
-                self.recorder.record("in", self.name, msg._msgbuf)
+            received.append(msg._msgbuf)
+        if received and self.recorder is not None:
+            self.recorder.record_many("in", self.name, received)
         return found
 
     def _decode_signed(self, frame: bytearray):
