@@ -158,7 +158,7 @@ class TaipanModel:
     def body_accelerations(self, s: list, command) -> tuple:
         """(u_dot, v_dot, w_dot) of one vehicle, its state a list of floats: `derivatives`' values
         without its arrays (the simulator's accelerometer, once per frame)."""
-        return self._rates(s, self.actuator_targets(command))[VEL_U:VEL_W + 1]
+        return rates(s, self.actuator_targets(command), self.constants, self.ideal_fins)[VEL_U:VEL_W + 1]
 
     def submerged_fraction(self, state) -> float:
         """The fraction of the hull's volume under water (1.0 without the surface or fully submerged)."""
@@ -213,7 +213,12 @@ class TaipanModel:
     def _rk4_single(self, s, command, dt: float) -> tuple:
         """The one-vehicle path on Python floats: a numpy call's fixed cost exceeds the physics it would do
         (benchmarks/README.md "Physics")."""
-        return step(s, self.actuator_targets(command), dt, self.constants, self.ideal_fins)
+        return self.step_floats(s, self.actuator_targets(command), dt)
+
+    def step_floats(self, s, targets: tuple, dt: float) -> tuple:
+        """One RK4 step of one vehicle on Python floats, from the actuator targets of a command
+        (`actuator_targets`), unchecked: for a loop that holds one command over several substeps."""
+        return step(s, targets, dt, self.constants, self.ideal_fins)
 
     # -- calibration -------------------------------------------------------------------------------------
     def _calibrate_lift(self) -> dict[str, float]:

@@ -53,7 +53,7 @@ class Simulation:
             values = state.tolist()
             targets = self.model.actuator_targets(command)
             for _ in range(self.substeps):
-                values = self.model._step(values, targets, self.dt)
+                values = self.model.step_floats(values, targets, self.dt)
             state = np.array(values)
         else:
             for _ in range(self.substeps):
