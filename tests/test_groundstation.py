@@ -238,7 +238,8 @@ class BurstRelay:
         self.vehicle = ("127.0.0.1", vehicle_port)
         self.drop_every, self.drop_after, self.burst_s = drop_every, drop_after, burst_s
         self.client = None
-        self.down = []          # (seq, msgid, forwarded) of every datagram from the vehicle, in order
+        self.down = []          # (seq, msgid, forwarded) of every frame from the vehicle, in order
+        self.datagrams = 0      # datagrams from the vehicle so far (drop_every counts these)
         self.forwarding = True
         self.running = True
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -255,9 +256,13 @@ class BurstRelay:
                 self.client = sender
                 self.sock.sendto(data, self.vehicle)
             elif data is not None and self.forwarding and data[0] == 0xFD:   # MAVLink 2: seq, msgid
-                n = len(self.down)
+                # A datagram may hold several frames (the autopilot sends a step's messages in one):
+                # it is dropped or kept whole, each of its frames noted.
+                n = self.datagrams
+                self.datagrams += 1
                 keep = not (self.drop_every and n >= self.drop_after and n % self.drop_every == 0)
-                self.down.append((data[4], data[7] | data[8] << 8 | data[9] << 16, keep))
+                for frame in _frames(data):
+                    self.down.append((frame[4], frame[7] | frame[8] << 8 | frame[9] << 16, keep))
                 if keep:
                     held.append(data)
             if held and self.client is not None and time.monotonic() - last_flush >= self.burst_s:
@@ -274,6 +279,15 @@ class BurstRelay:
         self.running = False
         self.thread.join()
         self.sock.close()
+
+
+def _frames(data: bytes):
+    """The MAVLink 2 frames of one datagram: header 10 bytes, payload, CRC 2, signature 13 if flagged."""
+    start = 0
+    while start + 10 <= len(data) and data[start] == 0xFD:
+        end = start + 10 + data[start + 1] + 2 + (13 if data[start + 2] & 0x01 else 0)
+        yield data[start:end]
+        start = end
 
 
 def _heard(station, quiet_s=0.3):
@@ -304,7 +318,7 @@ def test_lost_count_is_the_vehicles_missing_sequence_numbers(live_vehicle, drop_
             assert station.telemetry.lost == expected
             assert station.telemetry.received == sum(keep for _, _, keep in relay.down[first_hb:])
             if drop_every:
-                assert expected > 10
+                assert expected > 5           # the relay did drop frames (whole datagrams of them)
             else:
                 assert expected == 0
     finally:

@@ -11,6 +11,7 @@ from taipan.run_cmd import write_run_plot
 from taipan.runs import RunConfig, run_sitl
 
 EVENTS = ((2.0, "depth", 25.0), (3.0, "depth", 1.0), (4.0, "mode", "MANUAL"), (5.6, "mode", "ALT_HOLD"))
+EVENT_GAP_S = 1.2
 
 
 @pytest.fixture(scope="module")
@@ -19,8 +20,12 @@ def eventful_run(tmp_path_factory):
 
     def act(gcs, procs):
         t = gcs.telemetry.vehicle_time_s or 0.0
+        answered = [a for _, a in sent.values()]
         for at, kind, value in EVENTS:
-            if t >= at and (kind, value) not in sent:
+            # An event waits EVENT_GAP_S of vehicle time past the last answer too: lockstep runs on while
+            # an answer is awaited (tens of simulated seconds per wall second), and the SITL's log must
+            # hear a 1 Hz heartbeat in every mode.
+            if t >= at and t >= max(answered, default=0.0) + EVENT_GAP_S and (kind, value) not in sent:
                 try:
                     gcs.set_depth(value) if kind == "depth" else gcs.set_mode(value)
                 except CommandDenied:   # 25 m > DEPTH_MAX: refused, as it should be
@@ -28,7 +33,8 @@ def eventful_run(tmp_path_factory):
                 # Lockstep goes on while the answer is awaited: the change is made between the two.
                 sent[kind, value] = (t, gcs.telemetry.vehicle_time_s)
                 t = gcs.telemetry.vehicle_time_s
-    cfg = RunConfig(duration_s=7.5, log_dir=str(tmp_path_factory.mktemp("logs")), echo_stderr=False,
+                answered.append(t)
+    cfg = RunConfig(duration_s=14.0, log_dir=str(tmp_path_factory.mktemp("logs")), echo_stderr=False,
                     world="ideal", estimator="truth")
     result = run_sitl(cfg, on_tick=act)
     assert len(sent) == len(EVENTS), "the run ended before every event was sent"
