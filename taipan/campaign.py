@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 from taipan.progress import Progress
+from taipan_link.cli_args import int_in, writable_dir
 
 CHUNK_MAX = 1000  # members per chunk: its records are 9 series x steps x members floats (216 MB at 60 s, 50 Hz)
 
@@ -76,45 +77,29 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("campaign", help="Monte Carlo campaign: many uncertain runs per controller",
                               description=__doc__.split("\n\n")[0])
     p.add_argument("file", help="campaign TOML (a name in campaigns/ or a path)")
-    p.add_argument("--runs", type=_positive_int, default=None, help="members per controller (default: the file's)")
-    p.add_argument("--seed", type=_seed, default=None, help="seed of the draws (default: the file's)")
-    p.add_argument("--workers", type=_positive_int, default=os.cpu_count() or 1,
+    p.add_argument("--runs", type=int_in(1, 10**9), default=None, help="members per controller (default: the file's)")
+    p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=None, help="seed of the draws (default: the file's)")
+    p.add_argument("--workers", type=int_in(1, 1024), default=os.cpu_count() or 1,
                    help="local worker processes (default: the core count, %(default)s)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
                    help="a dask.distributed scheduler, e.g. tcp://HOST:8786: run the chunks on its cluster")
-    p.add_argument("--chunk", type=_positive_int, default=None, help=f"members per chunk (default: a few "
+    p.add_argument("--chunk", type=int_in(1, 10**9), default=None, help=f"members per chunk (default: a few "
                    f"per worker, at most {CHUNK_MAX}); the results do not depend on it")
-    p.add_argument("--out", type=Path, default=None, help="write campaign.json and the figures (PNG) there")
+    p.add_argument("--out", type=_folder, default=None, help="write campaign.json and the figures (PNG) there")
     p.add_argument("--json", action="store_true", help="print the JSON report on stdout")
-    p.add_argument("--only", type=_index, default=None, metavar="INDEX",
+    p.add_argument("--only", type=int_in(0, 10**9), default=None, metavar="INDEX",
                    help="re-run member INDEX alone, in process on the scalar path, and print its metrics")
     p.add_argument("--controller", default=None, help="with --only: this controller only (default: all)")
     p.add_argument("--via-sitl", action="store_true",
                    help="with --only: through taipan-sitl and taipan-autopilot, recorded (logs, the draw's "
                    "vehicle and world files in --log-dir)")
-    p.add_argument("--log-dir", type=Path, default=Path("logs"), help="with --via-sitl (default %(default)s)")
+    p.add_argument("--log-dir", type=_folder, default=Path("logs"), help="with --via-sitl (default %(default)s)")
     p.set_defaults(func=main)
 
 
-def _positive_int(text: str) -> int:
-    value = int(text)
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, got {text}")
-    return value
-
-
-def _index(text: str) -> int:
-    value = int(text)
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text}")
-    return value
-
-
-def _seed(text: str) -> int:
-    value = int(text)
-    if not 0 <= value < 2 ** 63:
-        raise argparse.ArgumentTypeError(f"must be within [0, 2^63), got {text}")
-    return value
+def _folder(text: str) -> Path:
+    """A folder to write into (refused in one line before anything runs: taipan_link.cli_args)."""
+    return Path(writable_dir(text))
 
 
 def main(args: argparse.Namespace) -> int:

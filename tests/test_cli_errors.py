@@ -49,6 +49,13 @@ TAIPAN_CASES = [   # (argv, the flag the line must name)
     (["compare", "--jobs", "0"], "--jobs"),
     (["compare", "--duration", "5"], "--duration"),
     (["run", "--controller", "nope"], "--controller"),
+    (["campaign", "nominal", "--out", "/proc/x"], "--out"),
+    (["campaign", "nominal", "--out", FILE], "--out"),
+    (["campaign", "nominal", "--runs", "0"], "--runs"),
+    (["campaign", "nominal", "--workers", "0"], "--workers"),
+    (["campaign", "nominal", "--seed", "-1"], "--seed"),
+    (["campaign", "nominal", "--only", "-1"], "--only"),
+    (["campaign", "nominal", "--only", "0", "--via-sitl", "--log-dir", "/proc/x"], "--log-dir"),
 ]
 
 GCS_CASES = [
