@@ -136,8 +136,10 @@ class AutopilotCore:
             self.last_gcs_heartbeat_us = self.wall_us   # the GCS failsafe's clock starts at the first one
         return self.gcs.handle(msg)
 
-    def tick(self, now_us: int) -> list[tuple[str, object]]:
-        """Real time: one scheduler deadline. Runs the control step on the latest observation."""
+    def tick(self, now_us: int, telemetry: bool = True) -> list[tuple[str, object]]:
+        """Real time: one scheduler deadline. Runs the control step on the latest observation.
+        ``telemetry=False``: without the GCS streams due, which `due_telemetry` then gives (the process
+        sends the answer to the SITL first, before building them)."""
         self.clock_us = int(now_us)
         out = []
         if self.sim_started and not self._frames_lost:
@@ -150,7 +152,7 @@ class AutopilotCore:
             out += self._control_step()
             out += self._sim_heartbeat()
             out.append((SIM, self._actuator_message(self.sensor_time_us or 0)))
-        return out + self._due_telemetry()
+        return out + self._due_telemetry() if telemetry else out
 
     def frames_stopped(self, why: str = "no frames from the SITL for 1 s",
                        paused: bool = False) -> list[tuple[str, object]]:
@@ -537,6 +539,10 @@ class AutopilotCore:
 
     def _heartbeat(self):
         return telemetry.heartbeat(self.armed, self.mode)
+
+    def due_telemetry(self) -> list:
+        """The GCS streams due at the clock's time (real time: after `tick(..., telemetry=False)`)."""
+        return self._due_telemetry()
 
     def _due_telemetry(self) -> list:
         if not self.gcs_telemetry:

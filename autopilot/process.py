@@ -1,11 +1,14 @@
 """The autopilot process: two UDP links around ``AutopilotCore`` and the loop that drives it.
 
 Lockstep: the loop only moves messages; the core steps when a HIL_SENSOR arrives, on simulation time.
-Real time: a deadline scheduler calls ``core.tick`` at start + k / (rate x speedup) (wall clock, monotonic;
-the tick's own clock is k / rate, simulated time, `speedup` times faster than the wall). Deadlines
-are computed from k, never from the previous wake-up, so sleep error does not accumulate into drift; a
-tick that starts after the next deadline has passed skips the ticks it missed (counted) instead of
-bursting to catch up. Lateness and period statistics are printed at exit and on SIGUSR1.
+Real time: ``core.tick`` runs when a new HIL_SENSOR arrives, as ArduPilot's main loop runs on the arrival
+of its IMU samples, so the answer leaves within the tick's own work of its frame; the SITL paces the
+frames on the wall clock (rate x speedup). Without frames (before the first, a late one, a quiet SITL) a
+deadline scheduler ticks on its own at its last deadline + k / (rate x speedup) (wall clock, monotonic),
+its deadlines computed from k, never from the previous wake-up, so sleep error does not drift. The tick's
+own clock is k / rate, simulated time. A tick that ends after its next deadline skips the ticks it missed
+(counted) instead of bursting to catch up. Lateness (from the frame, or from the own deadline) and period
+statistics are printed at exit and on SIGUSR1.
 
 The GCS link (docs/mavlink.md "Who may command"): telemetry goes to the GCS that owns the vehicle, the
 address of the last valid frame from system SYSID_MYGCS (signed, when signing is on); the answers to a
@@ -50,6 +53,12 @@ MAX_PARAM_LISTS = 4
 # GCS_BATCH, the budget checked between them, so one batch (about 1-2 ms) bounds the overrun.
 GCS_SHARE = 0.25
 GCS_BATCH = 16
+# Real time, frames flowing: a new HIL_SENSOR starts the tick at once (the latency from a frame to its
+# answer is the tick's work, not the phase between two clocks), but never sooner than FRAME_TICK_MIN of a
+# period after the last tick, so frames sent too fast cannot make the law run faster than twice its rate;
+# the own clock takes over FRAME_SLACK of a period after a frame was due (a late frame, a quiet SITL).
+FRAME_TICK_MIN = 0.5
+FRAME_SLACK = 0.5
 
 
 def percentile(sorted_values, fraction: float) -> float:
@@ -254,14 +263,14 @@ class AutopilotProcess:
     def _run_realtime(self) -> None:
         sim_period = 1.0 / self.core.rate_hz          # the tick's clock: simulated time
         period = sim_period / self.speedup            # the deadlines: wall time
-        start = time.monotonic()
+        next_deadline = time.monotonic()
         k = 0
         previous_tick = None
         gcs_budget = GCS_SHARE * period
         while not self.stopping:
-            deadline = start + k * period
+            deadline, frame_at, framed = next_deadline, None, False
             gcs_spent = 0.0
-            while True:  # service both links until the deadline, the GCS link within its share
+            while True:  # service both links until the deadline or a new frame, the GCS within its share
                 if gcs_spent < gcs_budget:
                     began = time.monotonic()
                     self._service(GCS, 0.0, GCS_BATCH)
@@ -271,29 +280,48 @@ class AutopilotProcess:
                 remaining = deadline - time.monotonic()
                 if remaining <= 0.0 or self.stopping:
                     break
+                before = self.core.sensor_time_us
                 self._service(SIM, min(remaining, 0.002))
+                if self.core.sensor_time_us != before:   # a new frame: act on it now, as ArduPilot's
+                    framed = True                        # loop runs on its IMU's samples
+                    arrived = time.monotonic()
+                    earliest = arrived if previous_tick is None else previous_tick + FRAME_TICK_MIN * period
+                    if arrived >= earliest:
+                        frame_at = arrived
+                        break
+                    # Too soon after the last tick (which the own clock made, just before the frame came):
+                    # act on it at the earliest allowed moment, and the next frames then start ticks.
+                    deadline = min(deadline, earliest)
             if self.stopping:
                 break
             woke = time.monotonic()
-            self.scheduler.add(woke - deadline, None if previous_tick is None else woke - previous_tick)
+            self.scheduler.add(woke - (deadline if frame_at is None else frame_at),
+                               None if previous_tick is None else woke - previous_tick)
             previous_tick = woke
             self._stamp_wall()
             try:
-                outgoing = self.core.tick(round(k * sim_period * USEC))
+                outgoing = self.core.tick(round(k * sim_period * USEC), telemetry=False)
             except Exception as exc:  # noqa: BLE001 - a control-law bug must not stop the loop
                 self._internal_error(f"tick {k} failed: {type(exc).__name__}: {exc}")
                 outgoing = []
-            self._send(outgoing)
+            self._send(outgoing)   # the answer first: the streams are built after it has gone
+            try:
+                self._send(self.core.due_telemetry())
+            except Exception as exc:  # noqa: BLE001 - as the tick's
+                self._internal_error(f"telemetry of tick {k} failed: {type(exc).__name__}: {exc}")
             self._mission_service()
             if self.param_lists:
                 self._pace_param_lists()
             done = time.monotonic()
             self.core.loop_load_permille = int(1000 * (done - woke) / period)  # SYS_STATUS.load
-            next_k = k + 1
-            if done > start + next_k * period:
+            # Frames flowing: the next is due a period after this one, and the own clock waits
+            # FRAME_SLACK longer, so it fires only when a frame is late or the SITL has gone quiet.
+            # Otherwise the own clock's deadlines, k periods from its last one (no drift).
+            next_deadline = woke + period * (1.0 + FRAME_SLACK) if framed else deadline + period
+            if done > next_deadline:
                 self.scheduler.overruns += 1
-            behind = math.floor((woke - start) / period) - k  # deadlines already past when this tick started
-            if behind > 0:
+            behind = math.floor((done - next_deadline) / period) + 1 if done > next_deadline else 0
+            if behind > 0:   # deadlines already past when this tick ended: skipped, not burst through
                 self.scheduler.missed += behind
-                next_k += behind
-            k = next_k
+                next_deadline += behind * period
+            k += 1 + behind

@@ -307,6 +307,14 @@ def test_realtime_run_keeps_its_period_and_reports_scheduler_statistics(pair):
     answers = [r.data for r in reader.iter_records(log, ["/sim/out/HIL_ACTUATOR_CONTROLS"])]
     assert {a["flags"] for a in answers} == {0}                # not lockstep
     assert any(a["controls"][0] > 0.0 for a in answers)        # stern planes down: diving
+    # A new frame starts the tick (as ArduPilot's loop runs on its IMU's samples), so an answer follows
+    # its frame by the tick's work, not by the phase between two clocks (anywhere in 0-20 ms on the
+    # autopilot's own clock): most within a quarter period. The figures: bench_realtime.py's latency.
+    order = [(r.topic, r.data["time_usec"], r.log_time) for r in reader.iter_records(
+        log, ["/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_CONTROLS"])]
+    latency = sorted(b[2] - a[2] for a, b in zip(order, order[1:])
+                     if a[0] == "/sim/in/HIL_SENSOR" and b[0] == "/sim/out/HIL_ACTUATOR_CONTROLS" and a[1] == b[1])
+    assert len(latency) >= 140 and latency[len(latency) // 2] < 5_000_000   # ns: a quarter of 20 ms
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
