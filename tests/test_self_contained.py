@@ -1,5 +1,5 @@
-"""The repository stands alone: no tracked text file points at a file a clone does not have (a
-`../shared` folder, a DESIGN.md that is not in the repository) or at a folder of one machine."""
+"""The repository stands alone: no tracked text file points at a file a clone does not have (the team's
+folder beside the checkout, a DESIGN.md that is not in the repository) or at a folder of one machine."""
 import re
 import struct
 from pathlib import Path
@@ -82,8 +82,12 @@ def test_no_tracked_file_points_outside_the_repository():
     assert not hits, "references to files outside the repository:\n" + "\n".join(hits)
 
 
+TEAM = ".." + "/" + "shared"   # spelt in pieces, so this file does not cite the folder it looks for
+
+
 @pytest.mark.parametrize("line, found", [
-    ("see ../shared/DESIGN.md", True), ("see ..//shared/notes", True), ("DESIGN.md section 4", True),
+    (f"see {TEAM}/DESIGN.md", True), (f"see ..//{TEAM[3:]}/notes", True),
+    ("DESIGN.md section 4", True),
     ("file = /work/main/x.toml", True), ("(/home/user/x)", True), ("/Users/me/x", True),
     ("C:\\Users\\me\\x", True), ("https://example.org/home/page", False), ("~/work/x", False),
     ("taipan_sitl/shared.py", False), ("docs/design.md", False), ("a/work/b", False),
