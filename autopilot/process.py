@@ -53,12 +53,22 @@ MAX_PARAM_LISTS = 4
 # GCS_BATCH, the budget checked between them, so one batch (about 1-2 ms) bounds the overrun.
 GCS_SHARE = 0.25
 GCS_BATCH = 16
-# Real time, frames flowing: a new HIL_SENSOR starts the tick at once (the latency from a frame to its
+# Real time, frames flowing at the control rate: a new HIL_SENSOR starts the tick at once (the latency from a frame to its
 # answer is the tick's work, not the phase between two clocks), but never sooner than FRAME_TICK_MIN of a
 # period after the last tick, so frames sent too fast cannot make the law run faster than twice its rate;
 # the own clock takes over FRAME_SLACK of a period after a frame was due (a late frame, a quiet SITL).
 FRAME_TICK_MIN = 0.5
 FRAME_SLACK = 0.5
+FRAME_STEP_TOLERANCE = 0.01   # of a period: frames' times are whole microseconds of k / rate
+
+
+def frame_starts_tick(before_us: int | None, now_us: int | None, sim_period: float) -> bool:
+    """Real time: a new frame came, one control period of simulated time after the one before, so the
+    SITL runs at our rate and its frames may start the ticks. Frames at another rate (a SITL started with
+    another --rate), a first one or one after a gap leave the ticks to the own clock, which keeps the rate."""
+    if now_us is None or before_us is None or now_us == before_us:
+        return False
+    return abs((now_us - before_us) - sim_period * USEC) <= FRAME_STEP_TOLERANCE * sim_period * USEC
 
 
 def percentile(sorted_values, fraction: float) -> float:
@@ -282,8 +292,8 @@ class AutopilotProcess:
                     break
                 before = self.core.sensor_time_us
                 self._service(SIM, min(remaining, 0.002))
-                if self.core.sensor_time_us != before:   # a new frame: act on it now, as ArduPilot's
-                    framed = True                        # loop runs on its IMU's samples
+                if frame_starts_tick(before, self.core.sensor_time_us, sim_period):   # act on it now, as
+                    framed = True                                 # ArduPilot's loop on its IMU's samples
                     arrived = time.monotonic()
                     earliest = arrived if previous_tick is None else previous_tick + FRAME_TICK_MIN * period
                     if arrived >= earliest:

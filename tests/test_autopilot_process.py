@@ -15,6 +15,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.controllers import make_controller
 from autopilot.depth_hold import DepthHold, Setpoint
+from autopilot.process import frame_starts_tick
 from loopback import wait_until
 from observations import observation
 from taipan.processes import ManagedProcess
@@ -402,3 +403,15 @@ def test_absurd_frame_times_are_refused_and_counted_and_the_autopilot_keeps_answ
     stamps = [r.publish_time for r in reader.iter_records(log, ["/sim/in/HIL_SENSOR"])]
     if not realtime:   # the recorder's clock (sim time in lockstep) followed the accepted frames only
         assert len(stamps) == 3 + len(absurd) and max(stamps) <= 40_000 * 1000
+
+
+def test_only_frames_one_period_apart_start_real_time_ticks():
+    """A SITL at the autopilot's rate sets the ticks; at another rate, or at the first frame or after a
+    gap, the own clock keeps the control rate fixed."""
+    period = 1 / 50
+    assert frame_starts_tick(0, 20_000, period) and frame_starts_tick(1_000_000, 1_020_000, period)
+    assert not frame_starts_tick(None, 0, period)                # the first frame
+    assert not frame_starts_tick(20_000, 20_000, period)         # no new frame
+    assert not frame_starts_tick(0, 10_000, period)              # a SITL at 100 Hz
+    assert not frame_starts_tick(0, 40_000, period)              # one lost, or a SITL at 25 Hz
+    assert frame_starts_tick(0, 2_000, 1 / 500) and not frame_starts_tick(0, 4_000, 1 / 500)
