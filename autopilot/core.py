@@ -152,7 +152,7 @@ class AutopilotCore:
             out += self._control_step()
             out += self._sim_heartbeat()
             out.append((SIM, self._actuator_message(self.sensor_time_us or 0)))
-        return out + self._due_telemetry() if telemetry else out
+        return out + self.due_telemetry() if telemetry else out
 
     def frames_stopped(self, why: str = "no frames from the SITL for 1 s",
                        paused: bool = False) -> list[tuple[str, object]]:
@@ -223,7 +223,7 @@ class AutopilotCore:
         # both processes record the sim link in the same order on every run.
         out += self._sim_heartbeat()
         out.append((SIM, self._actuator_message(t)))
-        return out + self._due_telemetry()
+        return out + self.due_telemetry()
 
     def _time_acceptable(self, t: int) -> bool:
         if not 0 <= t < MAX_TIME_US:
@@ -542,9 +542,6 @@ class AutopilotCore:
 
     def due_telemetry(self) -> list:
         """The GCS streams due at the clock's time (real time: after `tick(..., telemetry=False)`)."""
-        return self._due_telemetry()
-
-    def _due_telemetry(self) -> list:
         if not self.gcs_telemetry:
             return []
         return [(GCS, m) for name in self.schedule.due(self.clock_us) for m in self._builders[name]()]
