@@ -116,10 +116,13 @@ class AutopilotCore:
         self.mission = MissionProtocol(self)
         self.gcs = GcsProtocol(self)
         self._builders = telemetry.builders(self)
+        self._telemetry_pending = False   # lockstep: a frame answered, its GCS streams not built yet
 
     # ------------------------------------------------------------------ public entry points
-    def handle_message(self, link: str, msg) -> list[tuple[str, object]]:
-        """Feed one received message; return what to send."""
+    def handle_message(self, link: str, msg, telemetry: bool = True) -> list[tuple[str, object]]:
+        """Feed one received message; return what to send. ``telemetry=False``: a lockstep frame's GCS
+        streams are left for `pending_telemetry` (the process sends the answer to the SITL first, which
+        then steps while the streams are built)."""
         kind = msg.get_type()
         if kind == "BAD_DATA":
             return []
@@ -130,7 +133,10 @@ class AutopilotCore:
                 return self.text(mavlink.MAV_SEVERITY_WARNING, f"{kind} refused: {why}")
             return []
         if link == SIM:
-            return self._handle_sim(msg, kind)
+            out = self._handle_sim(msg, kind)
+            if self._telemetry_pending and telemetry:
+                out += self.pending_telemetry()
+            return out
         if (kind == "HEARTBEAT" and msg.type == mavlink.MAV_TYPE_GCS and self.wall_us is not None
                 and self.gcs.may_command(msg)):   # only the owning GCS (SYSID_MYGCS) keeps the vehicle
             self.last_gcs_heartbeat_us = self.wall_us   # the GCS failsafe's clock starts at the first one
@@ -223,7 +229,8 @@ class AutopilotCore:
         # both processes record the sim link in the same order on every run.
         out += self._sim_heartbeat()
         out.append((SIM, self._actuator_message(t)))
-        return out + self.due_telemetry()
+        self._telemetry_pending = True
+        return out
 
     def _time_acceptable(self, t: int) -> bool:
         if not 0 <= t < MAX_TIME_US:
@@ -539,6 +546,14 @@ class AutopilotCore:
 
     def _heartbeat(self):
         return telemetry.heartbeat(self.armed, self.mode)
+
+    def pending_telemetry(self) -> list:
+        """The GCS streams due at the lockstep frame just answered (`handle_message(..., telemetry=False)`),
+        once; nothing if no frame was answered since."""
+        if not self._telemetry_pending:
+            return []
+        self._telemetry_pending = False
+        return self.due_telemetry()
 
     def due_telemetry(self) -> list:
         """The GCS streams due at the clock's time (real time: after `tick(..., telemetry=False)`)."""

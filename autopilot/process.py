@@ -177,7 +177,8 @@ class AutopilotProcess:
                 self.param_lists_dropped += 1
                 return
         try:
-            outgoing = self.core.handle_message(link, msg)
+            # The sim link's answer goes before the GCS streams are built: the SITL steps meanwhile.
+            outgoing = self.core.handle_message(link, msg, telemetry=link != SIM)
         except Exception as exc:  # noqa: BLE001 - network input must never stop the vehicle
             self._internal_error(f"{msg.get_type()} on {link} dropped: {type(exc).__name__}: {exc}")
             return
@@ -185,6 +186,8 @@ class AutopilotProcess:
             self.param_lists[sender] = (time.monotonic(), deque(outgoing))
             return
         self._send(outgoing, sender if link == GCS else None)
+        if link == SIM:
+            self._send(self.core.pending_telemetry())
 
     def _mission_service(self) -> None:
         """A mission upload's resend and timeout, on the wall clock (autopilot.mission_protocol)."""
