@@ -20,7 +20,7 @@ from typing import BinaryIO
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, MessageIndex, Metadata,
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Metadata,
                           MetadataIndex, Schema, Statistics, SummaryOffset)
 from mcap.writer import MCAP0_MAGIC
 
@@ -28,6 +28,13 @@ CHUNK_SIZE = 1024 * 1024   # mcap's default: a chunk ends once its records pass 
 # opcode, record length, channel id, sequence, log time, publish time; then the data
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_FIELDS_SIZE = _MESSAGE.size - 9   # the record length counts what follows opcode and length
+
+
+def _message_index(channel_id: int, entries: list[int]) -> bytes:
+    """A MessageIndex record, the bytes mcap's `MessageIndex.write` gives, in one pack (mcap writes two
+    integers a message with a call each). `entries`: log_time, offset, log_time, offset, ..."""
+    return struct.pack(f"<BQHI{len(entries)}Q", Opcode.MESSAGE_INDEX, 2 + 4 + 8 * len(entries), channel_id,
+                       8 * len(entries), *entries)
 
 
 def _serialized(record) -> bytes:
@@ -49,12 +56,15 @@ class McapWriter:
         self._message_counts: dict[int, int] = {}
         self._message_count = 0
         self._first_log_time = self._last_log_time = 0
+        # One compressor for every chunk (a context set up once; `zstandard.compress` makes one a call),
+        # at zstandard's default level, as mcap's Writer.
+        self._compressor = zstandard.ZstdCompressor()
         self._new_chunk()
 
     def _new_chunk(self) -> None:
         self._records: list[bytes] = []
         self._size = 0
-        self._indexes: dict[int, list[tuple[int, int]]] = {}   # channel -> [(log_time, offset in chunk)]
+        self._indexes: dict[int, list[int]] = {}   # channel -> [log_time, offset in chunk, log_time, ...]
         self._chunk_messages = 0
         self._chunk_start = self._chunk_end = 0
 
@@ -80,7 +90,7 @@ class McapWriter:
         index = self._indexes.get(channel_id)
         if index is None:
             index = self._indexes[channel_id] = []
-        index.append((log_time, self._size))
+        index += (log_time, self._size)
         if self._chunk_messages:
             if log_time < self._chunk_start:
                 self._chunk_start = log_time
@@ -111,7 +121,7 @@ class McapWriter:
         if not self._chunk_messages:
             return
         records = b"".join(self._records)
-        compressed = zstandard.compress(records)
+        compressed = self._compressor.compress(records)
         chunk = Chunk(message_start_time=self._chunk_start, message_end_time=self._chunk_end,
                       uncompressed_size=len(records), uncompressed_crc=zlib.crc32(records),
                       compression="zstd", data=compressed)
@@ -121,7 +131,7 @@ class McapWriter:
         offsets, indexes, at = {}, [], index_start
         for channel_id, entries in self._indexes.items():
             offsets[channel_id] = at
-            indexes.append(_serialized(MessageIndex(channel_id=channel_id, records=entries)))
+            indexes.append(_message_index(channel_id, entries))
             at += len(indexes[-1])
         index_bytes = b"".join(indexes)
         self._stream.write(chunk_record + index_bytes)

@@ -137,7 +137,11 @@ class MessageCodec:
             if ctype == "char":
                 self._char_slots.append(len(slots))
             if ctype in _FLOAT_TYPES and length >= CACHED_ARRAY_MIN:
-                self._cached_arrays.append((len(slots), byte_offsets[name], (start, start + length), array_text))
+                # One template per count of values before the trailing zeros (those are constant text).
+                zero = fmt % 0.0
+                templates = ["[" + ", ".join([fmt] * used + [zero] * (length - used)) + "]"
+                             for used in range(length + 1)]
+                self._cached_arrays.append((len(slots), byte_offsets[name], start, struct.calcsize("<" + _STRUCT_CODES[ctype]), templates))
                 pieces.append(f'"{name}": %s')
                 slots.append(start)          # a placeholder, replaced by the array's text
                 formats.append("%s")
@@ -188,11 +192,13 @@ class MessageCodec:
         for i in self._char_slots:
             # The same text pymavlink's message classes give (cut at the first NUL, ASCII).
             slot_values[i] = json.dumps(slot_values[i].split(b"\x00", 1)[0].decode("ascii", errors="replace"))
-        for k, (slot, (first, last), (start, stop), array_format) in enumerate(self._cached_arrays):
+        for k, (slot, (first, last), start, item_size, templates) in enumerate(self._cached_arrays):
             content = payload[first:last]
             cached_content, text = self._array_cache[k]
             if content != cached_content:
-                text = _nulls_for_non_finite(array_format % values[start:stop])
+                # Only the values up to the last one that is not +0.0 (all of its bytes zero) are formatted.
+                used = -(-len(content.rstrip(b"\x00")) // item_size)
+                text = _nulls_for_non_finite(templates[used] % values[start:start + used])
                 self._array_cache[k] = (content, text)   # one assignment: threads see a consistent pair
             slot_values[slot] = text
         text = self._template % tuple(slot_values)
