@@ -11,6 +11,8 @@ from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from taipan_link.law_telemetry import LAW_ARRAY_NAME, LAW_VALUES
+
 
 USEC = 1_000_000
 # Fastest stream: 50 Hz, ArduPilot's cap on its stream rates (SRn_* parameters, 0-50 Hz) and the default
@@ -30,6 +32,8 @@ STREAMS = {
     "VFR_HUD": (USEC // 4, mavlink.MAV_DATA_STREAM_EXTRA2),
     "SERVO_OUTPUT_RAW": (USEC // 5, mavlink.MAV_DATA_STREAM_RC_CHANNELS),
     "NAMED_VALUE_FLOAT": (USEC // 10, mavlink.MAV_DATA_STREAM_EXTRA3),
+    # The same four values in one message (taipan_link.law_telemetry): what a log asks for every tick.
+    "DEBUG_FLOAT_ARRAY": (USEC // 10, mavlink.MAV_DATA_STREAM_EXTRA3),
     "POSITION_TARGET_LOCAL_NED": (None, mavlink.MAV_DATA_STREAM_POSITION),
 }
 STREAM_IDS = {getattr(mavlink, f"MAVLINK_MSG_ID_{n}"): n for n in STREAMS}
@@ -114,6 +118,7 @@ def builders(core) -> dict[str, Callable[[], list]]:
         "VFR_HUD": lambda: vfr_hud(core.estimator.observation, core.controls),
         "SERVO_OUTPUT_RAW": lambda: servo_output_raw(core.clock_us, core.controls),
         "NAMED_VALUE_FLOAT": lambda: named_value_float(core.clock_us, core.command, core.depth_ref),
+        "DEBUG_FLOAT_ARRAY": lambda: law_array(core.clock_us, core.command, core.depth_ref),
         "POSITION_TARGET_LOCAL_NED": lambda: position_target_local_ned(core.clock_us, core.depth_ref,
                                                                        core.heading_ref),
         "AUTOPILOT_VERSION": autopilot_version,
@@ -210,12 +215,26 @@ def servo_output_raw(clock_us: int, controls) -> list:
     return [mavlink.MAVLink_servo_output_raw_message(clock_us & 0xFFFFFFFF, 0, *pwm, 0, 0, 0, 0, 0)]
 
 
+def law_values(command, depth_ref: float) -> tuple:
+    """LAW_VALUES of the last DepthHoldOutput ``command`` and the depth setpoint it was given."""
+    return command.sigma, command.u, depth_ref, command.delta_s
+
+
 def named_value_float(clock_us: int, command, depth_ref: float) -> list:
-    """The depth law's internals and what it was given: ``command`` is the last DepthHoldOutput."""
+    """The depth law's internals and what it was given, one NAMED_VALUE_FLOAT each (LAW_VALUES)."""
     boot_ms = _boot_ms(clock_us)
     return [mavlink.MAVLink_named_value_float_message(boot_ms, name.encode(), value)
-            for name, value in (("sigma", command.sigma), ("u", command.u),
-                                ("z_ref", depth_ref), ("ds_cmd", command.delta_s))]
+            for name, value in zip(LAW_VALUES, law_values(command, depth_ref))]
+
+
+_ARRAY_ZEROS = [0.0] * 58   # DEBUG_FLOAT_ARRAY.data holds 58 floats; MAVLink 2 trims the zeros off the wire
+
+
+def law_array(clock_us: int, command, depth_ref: float) -> list:
+    """The same values as `named_value_float`, in one DEBUG_FLOAT_ARRAY (data[i] is LAW_VALUES[i])."""
+    values = law_values(command, depth_ref)
+    return [mavlink.MAVLink_debug_float_array_message(clock_us, LAW_ARRAY_NAME.encode(), 0,
+                                                      [*values, *_ARRAY_ZEROS[len(values):]])]
 
 
 def position_target_local_ned(clock_us: int, depth_ref: float, heading_ref: float | None) -> list:

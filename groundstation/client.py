@@ -25,6 +25,7 @@ from typing import Callable, Iterator
 from pymavlink.dialects.v20 import common as mavlink
 
 from taipan_link import MavlinkUdpLink
+from taipan_link.law_telemetry import law_array_values
 
 # ArduSub's flight-mode numbers (ArduSub/mode.h), the `custom_mode` of HEARTBEAT and MAV_CMD_DO_SET_MODE,
 # so MAVProxy and QGroundControl show the same names (docs/mavlink.md, "Modes").
@@ -131,7 +132,7 @@ class Telemetry:
     yaw_rad: float | None = None
     vehicle_time_s: float | None = None  # the vehicle's time_boot_ms: simulation time under SITL
     servo_raw: tuple[int, ...] = ()      # SERVO_OUTPUT_RAW servo1..8 (fins, propeller) in microseconds
-    named: dict[str, float] = field(default_factory=dict)  # NAMED_VALUE_FLOAT (sigma, u, ...)
+    named: dict[str, float] = field(default_factory=dict)  # the law's values (sigma, u, ...), either message
     last_heartbeat: float | None = None  # local monotonic time
     received: int = 0                    # messages from the vehicle
     lost: int = 0                        # messages missing from the vehicle's sequence numbers, per component
@@ -265,6 +266,8 @@ class GroundStation:
             t.servo_raw = tuple(getattr(msg, f"servo{i}_raw") for i in range(1, 9))
         elif kind == "NAMED_VALUE_FLOAT":
             t.named[msg.name] = msg.value
+        elif kind == "DEBUG_FLOAT_ARRAY":
+            t.named.update(law_array_values(msg.name, msg.data))
         elif kind == "STATUSTEXT":
             # MAVLink 2 splits a long text into 50-character chunks sharing a non-zero id.
             if msg.id == 0 or msg.chunk_seq == 0 or msg.id != self._text_id:

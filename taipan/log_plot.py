@@ -3,8 +3,8 @@
 Read from the standard messages of a log (docs/recording.md "Tools"), the autopilot's view first:
 - depth and pitch: the truth ODOMETRY (frame_id MAV_FRAME_LOCAL_NED; the DVL's ODOMETRY, in the body
   frame with NaN position, is not a state) or else HIL_STATE_QUATERNION;
-- the setpoint the autopilot held: its POSITION_TARGET_LOCAL_NED echo and its NAMED_VALUE_FLOAT
-  ``z_ref``. A request it refused (SET_POSITION_TARGET_* answered by a "setpoint rejected" STATUSTEXT)
+- the setpoint the autopilot held: its POSITION_TARGET_LOCAL_NED echo and its law telemetry's
+  ``z_ref`` (below). A request it refused (SET_POSITION_TARGET_* answered by a "setpoint rejected" STATUSTEXT)
   is a red cross, never a step of the setpoint; a log without the held setpoint (no autopilot
   telemetry in it) draws the requests, labelled as such;
 - armed and flight mode: the autopilot's HEARTBEAT (base_mode's armed flag, custom_mode as ArduSub's
@@ -14,7 +14,8 @@ Read from the standard messages of a log (docs/recording.md "Tools"), the autopi
 - fins: HIL_ACTUATOR_CONTROLS controls[0] (stern plane) and [1] (rudder) in degrees when the log gives
   the fin limit (the autopilot's FIN_MAX_DEG, the simulator's vehicle), else as the fraction of the
   limit they are sent as; the propeller controls[2] (fraction of RPM_MAX) on the right axis;
-- sigma and u: NAMED_VALUE_FLOAT.
+- sigma and u: the law telemetry (taipan_link.law_telemetry): the DEBUG_FLOAT_ARRAY when the log has
+  it (every tick in `taipan run`'s logs), else the NAMED_VALUE_FLOAT of the same values.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from groundstation.client import ARDUSUB_MODES as MODE_NUMBERS, MODE_NAMES
+from taipan_link.law_telemetry import LAW_ARRAY_NAME, law_array_values
 from taipan_link.reader import iter_records, summarize
 from taipan_sitl.run_record import SitlRunRecord
 
@@ -32,6 +34,7 @@ from taipan_sitl.run_record import SitlRunRecord
 PREFERRED_DIRECTION = {
     "ODOMETRY": "in", "HIL_STATE_QUATERNION": "in", "SET_POSITION_TARGET_LOCAL_NED": "in",
     "SET_POSITION_TARGET_GLOBAL_INT": "in", "HIL_ACTUATOR_CONTROLS": "out", "NAMED_VALUE_FLOAT": "out",
+    "DEBUG_FLOAT_ARRAY": "out",
     "POSITION_TARGET_LOCAL_NED": "out", "STATUSTEXT": "out",
 }
 POSITION_TARGET_IGNORE_Z = 4   # MAVLink POSITION_TARGET_TYPEMASK_Z_IGNORE (bit 2)
@@ -123,6 +126,8 @@ def read_plot_data(path: Path | str) -> PlotData:
     # The autopilot's HEARTBEAT from whichever link has it (in the SITL's log: the sim link's, received);
     # the simulator's own and a ground station's are told apart by their fields below.
     chosen["HEARTBEAT"] = sorted(t for t in summary.topics if t.split("/")[-1] == "HEARTBEAT")
+    if chosen["DEBUG_FLOAT_ARRAY"]:   # the law's values, every one the named values have (or more often)
+        chosen["NAMED_VALUE_FLOAT"] = []
     wanted = {topic for topics in chosen.values() for topic in topics}
     state_topic = (chosen["ODOMETRY"] or chosen["HIL_STATE_QUATERNION"])[:1]
     label, seconds = time_axis(summary)
@@ -178,10 +183,14 @@ def read_plot_data(path: Path | str) -> PlotData:
         elif name == "HIL_ACTUATOR_CONTROLS":
             for label_, index in FIN_CHANNELS:
                 add(label_, t, msg["controls"][index])
-        elif name == "NAMED_VALUE_FLOAT" and msg["name"] in ("sigma", "u"):
-            add(msg["name"], t, msg["value"])
-        elif name == "NAMED_VALUE_FLOAT" and msg["name"] == "z_ref":
-            add("setpoint", t, msg["value"])
+        elif name in ("NAMED_VALUE_FLOAT", "DEBUG_FLOAT_ARRAY"):
+            values = ({msg["name"]: msg["value"]} if name == "NAMED_VALUE_FLOAT"
+                      else law_array_values(msg["name"], msg["data"]))
+            for key, value in values.items():
+                if key in ("sigma", "u"):
+                    add(key, t, value)
+                elif key == "z_ref":
+                    add("setpoint", t, value)
         elif name == "HEARTBEAT" and msg["type"] != MAV_TYPE_GCS and msg["autopilot"] != MAV_AUTOPILOT_INVALID:
             armed_at.append((t, bool(msg["base_mode"] & ARMED_FLAG)))
             modes_at.append((t, MODE_NAMES.get(msg["custom_mode"], f"mode {msg['custom_mode']}")))
@@ -198,13 +207,13 @@ def read_plot_data(path: Path | str) -> PlotData:
     if "depth" not in series:
         absent["depth"] = absent["pitch_deg"] = "no truth ODOMETRY or HIL_STATE_QUATERNION"
     if "setpoint" not in series:
-        absent["setpoint"] = ("no POSITION_TARGET_LOCAL_NED or NAMED_VALUE_FLOAT z_ref (the setpoint held)"
+        absent["setpoint"] = ("no POSITION_TARGET_LOCAL_NED or law telemetry z_ref (the setpoint held)"
                               + ("; requests drawn instead" if "requested setpoint" in series else ""))
     if FIN_CHANNELS[0][0] not in series:
         absent["fins"] = "no HIL_ACTUATOR_CONTROLS"
     for name in ("sigma", "u"):
         if name not in series:
-            absent[name] = f"no NAMED_VALUE_FLOAT named {name!r}"
+            absent[name] = f"no DEBUG_FLOAT_ARRAY {LAW_ARRAY_NAME!r} or NAMED_VALUE_FLOAT named {name!r}"
     if not armed_at:
         absent["armed and mode"] = "no HEARTBEAT of the vehicle's autopilot"
     return data

@@ -8,8 +8,10 @@ stamped with simulation time), holding what the autopilot saw and did:
   values (with `--estimator truth` exactly what the control law observed);
 - the command it answered with: HIL_ACTUATOR_CONTROLS `controls[0]` x FIN_MAX_DEG (as sent, so clipped
   at the fin limit when FIN_LIMIT is on, where the in-process record keeps the law's unclipped value);
-- sigma, u and z_ref: its NAMED_VALUE_FLOAT telemetry, which the launcher requests at every control tick
-  (a lower rate is held between samples, as the autopilot holds its command).
+- sigma, u and z_ref: its DEBUG_FLOAT_ARRAY telemetry (taipan_link.law_telemetry), which the launcher
+  requests at every control tick, or the same values as NAMED_VALUE_FLOAT (a log from before the array,
+  or one a ground station asked for them); a lower rate is held between samples, as the autopilot holds
+  its command.
 
 The fin angle the stern planes actually had is the simulator's internal state and is on no MAVLink
 message, so it is recovered by replaying the simulator (`taipan_sitl.simulation`, on the vehicle as
@@ -40,6 +42,7 @@ from taipan.replay_report import ReplayError
 from taipan.replay_restore import restore_autopilot
 from taipan.trajectory import Trajectory
 from taipan_link import iter_records, read_metadata
+from taipan_link.law_telemetry import law_array_values
 from taipan_link.schema import decode_frame
 from taipan_sitl import model as mdl
 from taipan_sitl.process import command_from_controls
@@ -51,7 +54,7 @@ from taipan_sitl.simulation import Simulation
 REPLAY_TOLERANCE_M = 1e-5
 MAV_FRAME_LOCAL_NED = 1   # the truth ODOMETRY's frame_id (the DVL's is MAV_FRAME_BODY_FRD)
 SIM_TOPICS = ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_CONTROLS",
-              "/gcs/out/NAMED_VALUE_FLOAT", "/gcs/out/PARAM_VALUE")
+              "/gcs/out/DEBUG_FLOAT_ARRAY", "/gcs/out/NAMED_VALUE_FLOAT", "/gcs/out/PARAM_VALUE")
 
 
 class LogError(ValueError):
@@ -99,6 +102,8 @@ def read_autopilot_log(path: str | Path) -> dict:
         elif record.msg_name == "HIL_ACTUATOR_CONTROLS":
             latest.update(controls=data["controls"][:3], answered=data["time_usec"],
                           fin_max_deg=params["FIN_MAX_DEG"])
+        elif record.msg_name == "DEBUG_FLOAT_ARRAY":
+            latest.update(law_array_values(data["name"], data["data"]))
         elif record.msg_name == "NAMED_VALUE_FLOAT":
             latest[data["name"]] = data["value"]
         elif record.msg_name == "PARAM_VALUE":

@@ -32,10 +32,11 @@ if TYPE_CHECKING:
 GCS_TIMEOUT_S = 10.0      # first heartbeat from the autopilot
 # What the launcher needs of the GCS link during a run: the autopilot's HEARTBEAT (it is alive) and
 # LOCAL_POSITION_NED (vehicle time and depth, for the progress line and `on_tick`), at their default rates;
-# NAMED_VALUE_FLOAT is sent for the autopilot's log (the trajectory's sigma, u, z_ref) but read from the
-# log, not here; ATTITUDE likewise, for the pitch the Foxglove layout plots (foxglove/taipan-depth.json).
-# Every other stream is turned off (MAV_CMD_SET_MESSAGE_INTERVAL, interval -1).
-KEPT_STREAMS = ("HEARTBEAT", "LOCAL_POSITION_NED", "NAMED_VALUE_FLOAT", "ATTITUDE")
+# DEBUG_FLOAT_ARRAY (the law's internals, autopilot.telemetry.LAW_VALUES) is sent at every tick for the
+# autopilot's log (the trajectory's sigma, u, z_ref) but read from the log, not here; ATTITUDE likewise,
+# for the pitch the Foxglove layout plots (foxglove/taipan-depth.json). Every other stream is turned off
+# (MAV_CMD_SET_MESSAGE_INTERVAL, interval -1), NAMED_VALUE_FLOAT too: the array holds its four values.
+KEPT_STREAMS = ("HEARTBEAT", "LOCAL_POSITION_NED", "DEBUG_FLOAT_ARRAY", "ATTITUDE")
 QUIET_STREAMS = tuple(name for name, (interval, _) in STREAMS.items()
                       if interval is not None and name not in KEPT_STREAMS)
 PUMP_PERIOD_S = 0.05      # the launcher looks at the processes and the GCS link this often during a run
@@ -252,7 +253,7 @@ def configure(gcs: GroundStation, cfg: RunConfig) -> None:
     # sigma, u, z_ref at every control tick, so the log holds the controller internals at full rate;
     # asking for twice the rate makes that robust to rounding ("faster than the control rate is sent
     # once per control tick", docs/mavlink.md).
-    gcs.set_message_interval("NAMED_VALUE_FLOAT", 2 * cfg.rate_hz)
+    gcs.set_message_interval("DEBUG_FLOAT_ARRAY", 2 * cfg.rate_hz)
     # Lockstep streams run on simulation time, tens of times faster than the wall clock: whatever the run
     # does not need would cost the autopilot, its recorder and this process for nothing. Set before
     # arming, so the autopilot's log is the same on every run.
@@ -285,7 +286,7 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
         if progress is not None:
             progress.begin()   # armed: the simulation starts now
         statustexts: list[str] = []
-        gcs.ignore("NAMED_VALUE_FLOAT")
+        gcs.ignore("DEBUG_FLOAT_ARRAY")
         while procs.sitl.poll() is None:
             # Sleep, then take what has come: waiting on the socket would wake for every datagram. What
             # overflows the socket's buffer meanwhile is dropped by the kernel (the heartbeat and the

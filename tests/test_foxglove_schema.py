@@ -104,7 +104,7 @@ def test_every_golden_log_loads_in_foxglove(path):
 @pytest.mark.process
 def test_a_fresh_run_log_loads_in_foxglove(fresh_logs):
     autopilot, sitl = foxglove_datatypes(fresh_logs["autopilot"]), foxglove_datatypes(fresh_logs["sitl"])
-    assert {"/sim/in/ODOMETRY", "/sim/out/HIL_ACTUATOR_CONTROLS", "/gcs/out/NAMED_VALUE_FLOAT"} <= set(autopilot)
+    assert {"/sim/in/ODOMETRY", "/sim/out/HIL_ACTUATOR_CONTROLS", "/gcs/out/DEBUG_FLOAT_ARRAY"} <= set(autopilot)
     assert {"/sim/out/ODOMETRY", "/sim/out/HIL_SENSOR", "/sim/in/HIL_ACTUATOR_CONTROLS"} <= set(sitl)
 
 
@@ -157,7 +157,7 @@ def test_the_layout_plots_paths_that_the_log_has(fresh_log, fresh_messages):
             values = [v for message in fresh_messages[topic] for v in path_values(parts, message)]
             assert sum(map(is_plottable, values)) >= 10, f"{series['value']}: {len(values)} values"
             plotted.add(series["value"])
-    assert {"/gcs/out/NAMED_VALUE_FLOAT{name==\"sigma\"}.value", "/gcs/out/ATTITUDE.pitch",
+    assert {"/gcs/out/DEBUG_FLOAT_ARRAY{name==\"depth_law\"}.data[0]", "/gcs/out/ATTITUDE.pitch",
             "/sim/out/HIL_ACTUATOR_CONTROLS.controls[0]"} <= plotted
 
 

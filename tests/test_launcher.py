@@ -142,13 +142,18 @@ def test_two_lockstep_runs_are_identical(baseline, tmp_path):
 
 @pytest.mark.process
 def test_the_run_keeps_only_the_telemetry_it_needs(baseline):
-    """Every stream but KEPT_STREAMS is off before the first frame, and NAMED_VALUE_FLOAT still comes at
-    every control tick (601 frames of 12 s at 50 Hz, four values each): the trajectory's sigma, u, z_ref."""
+    """Every stream but KEPT_STREAMS is off before the first frame (NAMED_VALUE_FLOAT too), and the law's
+    DEBUG_FLOAT_ARRAY still comes at every control tick (601 frames of 12 s at 50 Hz), one a tick, stamped
+    with the tick's time, holding the trajectory's sigma, u, z_ref and the law's stern-plane command."""
     log = baseline.logs["autopilot"]
-    assert "VFR_HUD" in QUIET_STREAMS and "NAMED_VALUE_FLOAT" in KEPT_STREAMS and "ATTITUDE" in KEPT_STREAMS
+    assert "VFR_HUD" in QUIET_STREAMS and "NAMED_VALUE_FLOAT" in QUIET_STREAMS and "ATTITUDE" in KEPT_STREAMS
     assert not list(iter_records(log, [f"/gcs/out/{name}" for name in QUIET_STREAMS]))
-    named = [r.data["name"] for r in iter_records(log, ["/gcs/out/NAMED_VALUE_FLOAT"])]
-    assert len(named) == 4 * 601 and named.count("sigma") == 601
+    arrays = [r.data for r in iter_records(log, ["/gcs/out/DEBUG_FLOAT_ARRAY"])]
+    ticks = [r.data["time_usec"] for r in iter_records(log, ["/sim/out/HIL_ACTUATOR_CONTROLS"])]
+    assert len(arrays) == 601 and [a["time_usec"] for a in arrays] == ticks
+    assert {a["name"] for a in arrays} == {"depth_law"} and {a["array_id"] for a in arrays} == {0}
+    assert all(a["data"][2] == 2.0 for a in arrays) and not any(any(a["data"][4:]) for a in arrays)
+    assert np.array_equal(baseline.trajectory.sigma, [a["data"][0] for a in arrays])   # the run's own sigma
     assert list(iter_records(log, ["/gcs/out/LOCAL_POSITION_NED"])) and list(iter_records(log, ["/gcs/out/ATTITUDE"]))
 
 

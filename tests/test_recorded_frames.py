@@ -73,7 +73,7 @@ def test_fast_decode_equals_pymavlink_decode():
         assert fast.get_crc() == reference.get_crc() and bytes(fast.get_msgbuf()) == bytes(raw)
         count += 1
     assert count > 5000
-    assert {"NAMED_VALUE_FLOAT", "PARAM_SET", "STATUSTEXT", "ODOMETRY", "HIL_SENSOR"} <= types  # text and not
+    assert {"DEBUG_FLOAT_ARRAY", "PARAM_SET", "STATUSTEXT", "ODOMETRY", "HIL_SENSOR"} <= types  # text (and an extension array) and not
 
 
 @pytest.mark.parametrize("force_mavlink1", [True, False])

@@ -1,0 +1,20 @@
+"""The depth law's internals on the wire, a convention of this project's telemetry shared by the autopilot
+that sends them and the ground station and log readers that read them (docs/mavlink.md "Telemetry").
+
+NAMED_VALUE_FLOAT carries them one name a message (`LAW_VALUES` are the names); DEBUG_FLOAT_ARRAY
+carries all of them in one message, named `LAW_ARRAY_NAME`, array_id 0, data[i] being LAW_VALUES[i].
+A log of every control tick (the launcher's) asks for the array: one frame a tick where the named values
+take four, for the autopilot, its recorder and the wire alike.
+"""
+from __future__ import annotations
+
+LAW_VALUES = ("sigma", "u", "z_ref", "ds_cmd")
+LAW_ARRAY_NAME = "depth_law"
+
+
+def law_array_values(name: str, data) -> dict[str, float]:
+    """{value name: value} of a DEBUG_FLOAT_ARRAY (its `name` and `data`, from a message or its recorded
+    document); {} if it is some other array."""
+    if name != LAW_ARRAY_NAME:
+        return {}
+    return dict(zip(LAW_VALUES, data))
