@@ -31,7 +31,13 @@ from taipan_link.schema import FrameError, frame_to_json
 
 FLUSH_INTERVAL_S = 0.5       # target: at most about 1 s of messages lost if the writer is killed too
 PIPE_SIZE = 1024 * 1024      # asked for (Linux): ~0.3 s of a lockstep run's frames before the memory
-WRITER_BATCH_S = 0.002       # the writer waits this long for more after a small read (fewer wake-ups)
+# After a read that did not fill half the pipe the writer sleeps this long before it looks again: what is
+# written meanwhile waits in the pipe, and a write to a pipe nobody waits on wakes nobody, so the
+# recording process hands frames over without waking the writer (which would take a core from the
+# simulation's lockstep exchange) and the writer takes them in batches. One 50 Hz control period:
+# in real time a frame's records are read before the next frame's; in lockstep a read is ~40 frames.
+WRITER_BATCH_S = 0.02
+BATCH_READ_LIMIT = PIPE_SIZE // 2   # a read this big: the writer is behind, reads again at once
 
 KIND_OF_DIRECTION = {direction: kind for kind, direction in enumerate(layout.DIRECTIONS)}   # in 0, out 1
 KIND_METADATA = len(layout.DIRECTIONS)
@@ -129,7 +135,7 @@ class _FileWriter:
                 self._guarded(self._flush)
                 self._publish_status()
                 next_flush = time.monotonic() + flush_interval_s
-            if data and len(data) < 16384:
+            if data and len(data) < BATCH_READ_LIMIT:
                 time.sleep(WRITER_BATCH_S)
         if pending:
             _write_stderr(f"recording to {self.path}: the last record was cut off (the recording process "
