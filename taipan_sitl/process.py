@@ -17,6 +17,7 @@ import sys
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -174,6 +175,14 @@ def frame_time_usec(frame: int, rate_hz: float) -> int:
     return round(frame * USEC / rate_hz)
 
 
+class _Ahead(NamedTuple):
+    """The next period integrated before the answer came (`Sitl._next_frame`): the command it used, the
+    state, and the next frame's messages (None if the state left the bounds)."""
+    command: np.ndarray
+    state: np.ndarray
+    messages: list | None
+
+
 @dataclass
 class SitlStats:
     frames: int = 0
@@ -233,16 +242,18 @@ class Sitl:
         if self.recorder is not None:
             self.recorder.set_sim_time_ns(self.time_usec * 1000)
 
-    def _send_frame(self) -> None:
+    def _send_frame(self, built: list | None = None) -> None:
         """The heartbeat (when due) first and HIL_SENSOR last: the autopilot acts on HIL_SENSOR, so
-        nothing of frame t arrives after it and both sides record the same order on every run."""
+        nothing of frame t arrives after it and both sides record the same order on every run.
+        `built`: the frame's messages, computed ahead (`_next_frame`)."""
         t = self.time_usec
         messages = []
         if t >= self._next_heartbeat_us:
             messages.append(mavlink.MAVLink_heartbeat_message(
                 mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
             self._next_heartbeat_us = t + USEC
-        messages += frame_messages(self.model, self.sim.state, self.command, t, self.sensors, self.dvl)
+        messages += built if built is not None else \
+            frame_messages(self.model, self.sim.state, self.command, t, self.sensors, self.dvl)
         send_all = getattr(self.link, "send_all", None)   # one datagram a frame where the link can
         if send_all is not None:
             send_all(messages)
@@ -267,16 +278,34 @@ class Sitl:
         print(f"taipan-sitl: t={self.time_usec / USEC:.3f} s: {text}", file=self.stderr, flush=True)
         self.link.send(mavlink.MAVLink_statustext_message(severity, text.encode("ascii", "replace")[:50], 0, 0))
 
-    def _advance(self) -> bool:
-        """Integrate one period on the command delay_frames old; False (reported) if the model left the
-        finite numbers."""
+    def _next_frame(self) -> _Ahead | None:
+        """Lockstep with a delayed command: the next period's command is already in the pipe, so the
+        period and the next frame's messages are computed while the autopilot works on this frame (the
+        two processes then run side by side). The same operations in the same order as after the
+        answer, the sensors' draws included: the log is the same. None when there is nothing to gain
+        (no delay: the next period needs the answer) or no next frame."""
+        if not self._pipe or self._finished():
+            return None
+        command = self._pipe[0]
+        state = self.sim.integrate(command)
+        if not (np.abs(state) < STATE_BOUND).all():   # diverged: said where the period is taken (_advance)
+            return _Ahead(command, state, None)
+        t = frame_time_usec(self.sim.periods + 1, self.rate_hz)
+        return _Ahead(command, state, frame_messages(self.model, state, command, t, self.sensors, self.dvl))
+
+    def _advance(self, ahead: _Ahead | None = None) -> bool:
+        """Integrate one period on the command delay_frames old (or take `ahead`'s, integrated on that
+        same command); False (reported) if the model left the finite numbers."""
         pipe = self._pipe
         if pipe:
             pipe.append(self.latest)
             self.command = pipe.popleft()
         else:
             self.command = self.latest
-        state = self.sim.advance(self.command)
+        if ahead is not None and ahead.command is self.command:
+            state = self.sim.step_to(ahead.state)
+        else:
+            state = self.sim.advance(self.command)
         if (np.abs(state) < STATE_BOUND).all():  # False for NaN too
             return True
         self._warn("simulation diverged (state out of bounds); stopping", mavlink.MAV_SEVERITY_EMERGENCY)
@@ -318,17 +347,20 @@ class Sitl:
     def _run_lockstep(self) -> int:
         """Frames for t = 0, 1/rate, ... up to and including the duration (so the autopilot sees the
         final state), integrating one period after each answer."""
+        built = None
         while True:
             self._set_clock()
-            self._send_frame()
+            self._send_frame(built)
+            ahead = self._next_frame()
             if not self._await_answer(self.time_usec):
                 return EXIT_OK if self.stopping else EXIT_PEER_LOST
             if self._finished():
                 return EXIT_OK
             if self.pause_disarmed and not self._answer_armed and not self._wait_armed():
                 return EXIT_OK if self.stopping else EXIT_PEER_LOST
-            if not self._advance():
+            if not self._advance(ahead):
                 return EXIT_DIVERGED
+            built = ahead.messages if ahead is not None and ahead.command is self.command else None
 
     def _await_answer(self, t: int) -> bool:
         """Wait for the HIL_ACTUATOR_CONTROLS echoing t. A rejected answer still counts as the answer."""

@@ -43,6 +43,17 @@ class Simulation:
 
     def advance(self, command) -> np.ndarray:
         """Integrate one control period with `command` held; returns the new state."""
+        return self.step_to(self.integrate(command))
+
+    def step_to(self, state: np.ndarray) -> np.ndarray:
+        """Move to the state `integrate` gave, one period on."""
+        self.state = state
+        self.periods += 1
+        return state
+
+    def integrate(self, command) -> np.ndarray:
+        """The state one control period from now with `command` held, without moving there (`step_to`):
+        a lockstep simulator whose command is delayed computes the next frame while its answer is out."""
         command = np.asarray(command, dtype=float)
         if not np.isfinite(command).all():
             raise ValueError(f"command must be finite, got {command}")
@@ -58,6 +69,4 @@ class Simulation:
         else:
             for _ in range(self.substeps):
                 state = self.model.rk4_step(state, command, self.dt)
-        self.state = state
-        self.periods += 1
         return state
