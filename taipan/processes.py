@@ -6,6 +6,7 @@ It knows nothing of what the processes are configured to do: the caller gives th
 from __future__ import annotations
 
 import ctypes
+import os
 import queue
 import signal
 import socket
@@ -18,6 +19,25 @@ from typing import Callable
 
 STARTUP_TIMEOUT_S = 30.0  # a process prints its ports after importing numpy/scipy: slow on a loaded machine
 STOP_GRACE_S = 5.0        # SIGINT -> SIGTERM -> SIGKILL, each after this long
+
+
+def pin_pair(sitl_pid: int, autopilot_pid: int) -> bool:
+    """Each of a lockstep pair on a CPU of its own (the first two this process may use); False if fewer
+    than two or no affinity (not Linux). Without it, Linux wakes the autopilot on the SITL's CPU (the
+    waker's, for its cache) and the two take turns there while the SITL could already be computing
+    the next frame (taipan_sitl.process `_next_frame`): measured, the step takes twice as long. Their
+    recording writers, forked before this, keep every CPU."""
+    if not hasattr(os, "sched_setaffinity"):
+        return False
+    cpus = sorted(os.sched_getaffinity(0))
+    if len(cpus) < 2:
+        return False
+    try:
+        os.sched_setaffinity(sitl_pid, {cpus[0]})
+        os.sched_setaffinity(autopilot_pid, {cpus[1]})
+    except OSError:   # gone already, or a CPU set that refuses it: unpinned is still correct
+        return False
+    return True
 
 
 class LaunchError(RuntimeError):

@@ -158,6 +158,26 @@ def test_the_run_keeps_only_the_telemetry_it_needs(baseline):
 
 
 @pytest.mark.process
+@pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
+                    reason="pinning needs two CPUs")
+def test_a_lockstep_run_puts_the_sitl_and_the_autopilot_on_a_cpu_each(tmp_path):
+    """taipan.processes.pin_pair: the two on different CPUs of the launcher's, their writers on all."""
+    seen = {}
+
+    def look(gcs, procs):
+        if not seen:
+            seen.update(sitl=os.sched_getaffinity(procs.sitl.pid), autopilot=os.sched_getaffinity(procs.autopilot.pid),
+                        writers=[os.sched_getaffinity(int(c)) for p in (procs.sitl, procs.autopilot)
+                                 for c in open(f"/proc/{p.pid}/task/{p.pid}/children").read().split()])
+
+    _run(tmp_path, duration=2.0, on_tick=look)
+    mine = os.sched_getaffinity(0)
+    assert len(seen["sitl"]) == len(seen["autopilot"]) == 1 and seen["sitl"] != seen["autopilot"]
+    assert seen["sitl"] | seen["autopilot"] <= mine
+    assert len(seen["writers"]) == 2 and all(w == mine for w in seen["writers"])
+
+
+@pytest.mark.process
 def test_parameter_changed_mid_run_changes_the_control(baseline, tmp_path):
     """Switch CTRL_TYPE from smc to pd over MAVLink once 5 s have been simulated."""
     sent = []
