@@ -138,6 +138,8 @@ class AutopilotProcess:
     # ------------------------------------------------------------------ plumbing
     def _send(self, outgoing, gcs_to=None) -> None:
         """Send; GCS messages go to `gcs_to` (the asker of what they answer) or else to the owner GCS."""
+        if not outgoing:   # most messages ask for no answer: nothing to send, nothing to check
+            return
         if self.recorder is not None:
             self.recorder.set_sim_time_ns(self.core.clock_us * 1000)
         batches: list[tuple[str, list]] = []   # each link's run of messages in one datagram (send_all)

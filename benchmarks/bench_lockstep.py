@@ -13,9 +13,11 @@ with the machine), the run's real-time factor, and the CPU microseconds per simu
 process of the run.
 
 The run is timed from the first call of run_sitl's `on_tick` (the autopilot is armed: the simulation is
-running) to the last one before the SITL exits; the launcher calls it every 50 ms, so the phase is
-short by at most 50 ms, which is why D should be long (a 600 s run at 50 Hz is 30000 steps, about 20 s
-of wall time). CPU per process is utime + stime from /proc/<pid>/stat (the launcher's own, the SITL's,
+running) to the exit of both processes (run_sitl's wall_time_s, before it reads the logs back), which
+they do once their recording writers have written the last frame and closed the logs ("to the logs closed": the figure the ratio and
+the real-time factor use, so a writer that falls behind is counted), and, for the CPU shares, to the last
+`on_tick` before the SITL exits ("while it ran"). The launcher calls `on_tick` every 50 ms, which is why
+D should be long (a 600 s run at 50 Hz is 30000 steps, about 10 s of wall time). CPU per process is utime + stime from /proc/<pid>/stat (the launcher's own, the SITL's,
 the autopilot's and each one's writer child from /proc/<pid>/task/<pid>/children), sampled at each
 `on_tick`: the difference between the first and the last sample, so the start-up and the closing
 flush of the logs are not counted, divided by the steps run between them.
@@ -66,9 +68,10 @@ class Sampler:
     def __init__(self):
         self.first: tuple[float, dict] | None = None
         self.last: tuple[float, dict] | None = None
+        self.first_sim_s: float | None = None   # the simulation time the launcher had heard at the first
 
     def __call__(self, gcs, procs) -> None:
-        now = time.perf_counter()
+        now = time.monotonic()
         sample = {"launcher": cpu_s("self")}
         for name, proc in (("sitl", procs.sitl), ("autopilot", procs.autopilot)):
             sample[name] = cpu_s(proc.pid)
@@ -78,18 +81,25 @@ class Sampler:
             return   # a process is closing (the SITL's writer first): the previous sample is the last whole one
         if self.first is None:
             self.first = (now, sample)
+            self.first_sim_s = gcs.telemetry.vehicle_time_s
         self.last = (now, sample)
 
 
 def run_once(cfg: RunConfig) -> dict:
     sampler = Sampler()
+    called = time.monotonic()
     result = run_sitl(cfg, on_tick=sampler)
+    closed = called + result.wall_time_s   # run_sitl's clock, from its start to both processes' exit
     (t0, first), (t1, last) = sampler.first, sampler.last
     steps = round(cfg.duration_s * cfg.rate_hz) + 1
     # Steps between the samples, from the pace of the whole phase (the last sample is < 50 ms from the end).
     wall_per_step = (t1 - t0) / steps
     cpu = {name: (last[name] - first[name]) / (t1 - t0) * wall_per_step * 1e6 for name in first}
-    return {"us_per_step": wall_per_step * 1e6, "cpu_us_per_step": cpu, "sim_time_s": result.sim_time_s}
+    # Until the logs are closed: the processes exit once their writers have written the last frame, so a
+    # writer that fell behind during the run is counted here, not hidden.
+    steps_after_first = (cfg.duration_s - (sampler.first_sim_s or 0.0)) * cfg.rate_hz + 1
+    return {"us_per_step": wall_per_step * 1e6, "closed_us_per_step": (closed - t0) / steps_after_first * 1e6,
+            "cpu_us_per_step": cpu, "sim_time_s": result.sim_time_s}
 
 
 def main(argv=None) -> int:
@@ -115,14 +125,16 @@ def main(argv=None) -> int:
         ex = samples[rate]["exchange"]
         runs = samples[rate]["runs"]
         run_us = [r["us_per_step"] for r in runs]
-        ratios = [e / r for e, r in zip(ex, run_us)]
+        closed_us = [r["closed_us_per_step"] for r in runs]
+        ratios = [e / r for e, r in zip(ex, closed_us)]
         names = sorted({n for r in runs for n in r["cpu_us_per_step"]})
         cpu = {n: statistics.median(r["cpu_us_per_step"].get(n, 0.0) for r in runs) for n in names}
         report["rates"][f"{rate:g}"] = {
             "exchange_us_per_step": ex, "run_us_per_step": run_us,
             "exchange_median_us": statistics.median(ex), "run_median_us": statistics.median(run_us),
+            "closed_us_per_step": closed_us, "closed_median_us": statistics.median(closed_us),
             "ratio_median": statistics.median(ratios),
-            "run_realtime_factor": 1e6 / statistics.median(run_us) / rate,
+            "run_realtime_factor": 1e6 / statistics.median(closed_us) / rate,
             "exchange_realtime_factor": 1e6 / statistics.median(ex) / rate,
             "cpu_us_per_step": cpu, "target_ratio": TARGET_RATIO.get(rate)}
     if args.json:
@@ -133,8 +145,9 @@ def main(argv=None) -> int:
     for rate, r in report["rates"].items():
         target = r["target_ratio"]
         print(f"  {rate:>4} Hz: exchange {r['exchange_median_us']:.0f} us/step "
-              f"({r['exchange_realtime_factor']:.0f}x real time), run {r['run_median_us']:.0f} us/step "
-              f"({r['run_realtime_factor']:.1f}x real time), ratio {r['ratio_median']:.2f}"
+              f"({r['exchange_realtime_factor']:.0f}x real time), run {r['closed_median_us']:.0f} us/step "
+              f"to the logs closed ({r['run_realtime_factor']:.1f}x real time; "
+              f"{r['run_median_us']:.0f} while it ran), ratio {r['ratio_median']:.2f}"
               + (f" (target >= {target:g})" if target else "")
               + (f", real-time target >= {TARGET_REALTIME_50HZ:g}x" if rate == "50" else ""))
         print("        CPU us per simulated step: "

@@ -21,12 +21,18 @@ STARTUP_TIMEOUT_S = 30.0  # a process prints its ports after importing numpy/sci
 STOP_GRACE_S = 5.0        # SIGINT -> SIGTERM -> SIGKILL, each after this long
 
 
-def pin_pair(sitl_pid: int, autopilot_pid: int) -> bool:
-    """Each of a lockstep pair on a CPU of its own (the first two this process may use); False if fewer
-    than two or no affinity (not Linux). Without it, Linux wakes the autopilot on the SITL's CPU (the
-    waker's, for its cache) and the two take turns there while the SITL could already be computing
-    the next frame (taipan_sitl.process `_next_frame`): measured, the step takes twice as long. Their
-    recording writers, forked before this, keep every CPU."""
+# The recording writers' niceness during a lockstep run: they are buffered (the pipe, then the recording
+# process's memory) and the exchange is not, so they take the CPU the pair leaves and catch up when the
+# run ends, instead of stopping the pair while they encode a batch (measured in benchmarks/README.md).
+WRITER_NICENESS = 19
+
+
+def place_lockstep_pair(sitl_pid: int, autopilot_pid: int) -> bool:
+    """Each of a lockstep pair on a CPU of its own (the first two this process may use), their recording
+    writers (forked before this, so they keep every CPU) at WRITER_NICENESS; False if fewer than two
+    CPUs or no affinity (not Linux). Without it, Linux wakes the autopilot on the SITL's CPU (the
+    waker's, for its cache) and the two take turns there while the SITL could already be computing the
+    next frame (taipan_sitl.process `_next_frame`): measured, the step takes twice as long."""
     if not hasattr(os, "sched_setaffinity"):
         return False
     cpus = sorted(os.sched_getaffinity(0))
@@ -35,7 +41,11 @@ def pin_pair(sitl_pid: int, autopilot_pid: int) -> bool:
     try:
         os.sched_setaffinity(sitl_pid, {cpus[0]})
         os.sched_setaffinity(autopilot_pid, {cpus[1]})
-    except OSError:   # gone already, or a CPU set that refuses it: unpinned is still correct
+        for pid in (sitl_pid, autopilot_pid):
+            with open(f"/proc/{pid}/task/{pid}/children") as f:
+                for child in f.read().split():
+                    os.setpriority(os.PRIO_PROCESS, int(child), WRITER_NICENESS)
+    except OSError:   # gone already, or a CPU set that refuses it: unplaced is still correct
         return False
     return True
 

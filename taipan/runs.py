@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Callable
 from autopilot.params import CONTROLLER_NAMES
 from autopilot.telemetry import STREAMS
 from groundstation.client import GcsError, GroundStation
-from taipan.processes import LaunchError, Processes, free_udp_port, pin_pair
+from taipan.processes import LaunchError, Processes, free_udp_port, place_lockstep_pair
 from taipan_link.udp import load_signing_key
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, cruise_rpm, load_vehicle
 
@@ -68,7 +68,7 @@ class RunConfig:
     hydro_scale: float = 1.0                # every hydrodynamic derivative of the plant times this
     signing_key: str | None = None          # autopilot --signing-key FILE (MAVLink 2 signing on the GCS link)
     estimator: str = "sensors"              # autopilot: "truth" (GroundTruthEstimator) or "sensors"
-    pin_cpus: bool = True                   # lockstep: SITL and autopilot on a CPU each (processes.pin_pair)
+    place_lockstep: bool = True             # SITL, autopilot on a CPU each, writers niced (place_lockstep_pair)
 
     def wall_timeout_s(self) -> float:
         if self.timeout_s is not None:
@@ -279,8 +279,8 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
         raise LaunchError(str(exc)) from None
     with start_processes(cfg) as procs, \
             GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}", signing_key=key) as gcs:
-        if cfg.pin_cpus and not cfg.realtime:
-            pin_pair(procs.sitl.pid, procs.autopilot.pid)
+        if cfg.place_lockstep and not cfg.realtime:
+            place_lockstep_pair(procs.sitl.pid, procs.autopilot.pid)
         try:
             configure(gcs, cfg)
         except GcsError as exc:

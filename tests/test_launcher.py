@@ -26,7 +26,7 @@ from autopilot.params import CONTROLLER_NAMES
 from groundstation.client import GroundStation
 from taipan.inprocess import make_plant, run_one
 from taipan.metrics import SETTLE_BAND
-from taipan.processes import LaunchError
+from taipan.processes import WRITER_NICENESS, LaunchError
 from taipan.progress import Progress
 from taipan.run_logs import (LogError, read_autopilot_log, replay_fins, replay_fins_realtime,
                              trajectory_from_logs)
@@ -161,20 +161,24 @@ def test_the_run_keeps_only_the_telemetry_it_needs(baseline):
 @pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
                     reason="pinning needs two CPUs")
 def test_a_lockstep_run_puts_the_sitl_and_the_autopilot_on_a_cpu_each(tmp_path):
-    """taipan.processes.pin_pair: the two on different CPUs of the launcher's, their writers on all."""
+    """taipan.processes.place_lockstep_pair: the two on different CPUs of the launcher's, their writers on
+    all of them and niced (WRITER_NICENESS), the pair not."""
     seen = {}
 
     def look(gcs, procs):
         if not seen:
             seen.update(sitl=os.sched_getaffinity(procs.sitl.pid), autopilot=os.sched_getaffinity(procs.autopilot.pid),
-                        writers=[os.sched_getaffinity(int(c)) for p in (procs.sitl, procs.autopilot)
-                                 for c in open(f"/proc/{p.pid}/task/{p.pid}/children").read().split()])
+                        writers=[(os.sched_getaffinity(int(c)), os.getpriority(os.PRIO_PROCESS, int(c)))
+                                 for p in (procs.sitl, procs.autopilot)
+                                 for c in open(f"/proc/{p.pid}/task/{p.pid}/children").read().split()],
+                        nice=[os.getpriority(os.PRIO_PROCESS, p.pid) for p in (procs.sitl, procs.autopilot)])
 
     _run(tmp_path, duration=2.0, on_tick=look)
     mine = os.sched_getaffinity(0)
     assert len(seen["sitl"]) == len(seen["autopilot"]) == 1 and seen["sitl"] != seen["autopilot"]
     assert seen["sitl"] | seen["autopilot"] <= mine
-    assert len(seen["writers"]) == 2 and all(w == mine for w in seen["writers"])
+    assert seen["writers"] == [(mine, WRITER_NICENESS)] * 2
+    assert seen["nice"] == [os.getpriority(os.PRIO_PROCESS, 0)] * 2
 
 
 @pytest.mark.process
