@@ -232,13 +232,10 @@ class MavlinkUdpLink:
         if remote is None:
             self.stats.tx_no_remote += len(messages)
             return False
-        mav = self.mav
-        base = mav.seq
-        try:
-            frames = [self._encode(msg, (base + i) % 256) for i, msg in enumerate(messages)]
-        finally:
-            mav.seq = base
-        stats = self.stats
+        return self._send_frames(self.encode_ahead(messages), remote)
+
+    def _send_frames(self, frames: list[bytes], remote) -> bool:
+        mav, stats = self.mav, self.stats
         start = 0
         while start < len(frames):
             end, size = start + 1, len(frames[start])
@@ -257,6 +254,28 @@ class MavlinkUdpLink:
                 self.recorder.record_many("out", self.name, frames[start:end])
             start = end
         return True
+
+    def encode_ahead(self, messages: list) -> list[bytes]:
+        """The frames `send_all(messages)` would send now, numbered from the next sequence number, without
+        sending them: a caller that sends nothing else meanwhile can hand them to `send_encoded` later
+        (a lockstep simulator encodes its next frame while it waits for the answer). ValueError as
+        `send_all`'s."""
+        mav = self.mav
+        base = mav.seq
+        try:
+            return [self._encode(msg, (base + i) % 256) for i, msg in enumerate(messages)]
+        finally:
+            mav.seq = base
+
+    def send_encoded(self, messages: list, frames: list[bytes]) -> bool:
+        """`send_all(messages)` with the frames `encode_ahead(messages)` gave, if they still carry the next
+        sequence numbers and no signature (whose timestamp is the sending time's); else encoded again."""
+        if self.signing or not frames or frames[0][4 if frames[0][0] == MAGIC_V2 else 2] != self.mav.seq:
+            return self.send_all(messages)
+        if self.remote is None:
+            self.stats.tx_no_remote += len(frames)
+            return False
+        return self._send_frames(frames, self.remote)
 
     def _encode(self, msg, seq: int) -> bytes:
         mav = self.mav

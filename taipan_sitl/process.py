@@ -177,10 +177,12 @@ def frame_time_usec(frame: int, rate_hz: float) -> int:
 
 class _Ahead(NamedTuple):
     """The next period integrated before the answer came (`Sitl._next_frame`): the command it used, the
-    state, and the next frame's messages (None if the state left the bounds)."""
+    state, the next frame's messages (None if the state left the bounds) and their frames (None if the
+    link does not encode ahead)."""
     command: np.ndarray
     state: np.ndarray
     messages: list | None
+    encoded: list | None
 
 
 @dataclass
@@ -242,21 +244,29 @@ class Sitl:
         if self.recorder is not None:
             self.recorder.set_sim_time_ns(self.time_usec * 1000)
 
-    def _send_frame(self, built: list | None = None) -> None:
-        """The heartbeat (when due) first and HIL_SENSOR last: the autopilot acts on HIL_SENSOR, so
-        nothing of frame t arrives after it and both sides record the same order on every run.
-        `built`: the frame's messages, computed ahead (`_next_frame`)."""
+    def _datagram(self, t: int, frame: list) -> list:
+        """What frame t sends: the heartbeat (when due at t) first and HIL_SENSOR last. The autopilot acts
+        on HIL_SENSOR, so nothing of frame t arrives after it and both sides record the same order on
+        every run."""
+        if t < self._next_heartbeat_us:
+            return frame
+        return [mavlink.MAVLink_heartbeat_message(mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_INVALID, 0, 0,
+                                                  mavlink.MAV_STATE_ACTIVE, 3), *frame]
+
+    def _send_frame(self, ahead: _Ahead | None = None) -> None:
+        """Frame t, built now or computed ahead (`_next_frame`: its messages, and its frames encoded)."""
         t = self.time_usec
-        messages = []
+        if ahead is None:
+            messages = self._datagram(t, frame_messages(self.model, self.sim.state, self.command, t,
+                                                        self.sensors, self.dvl))
+        else:
+            messages = ahead.messages
         if t >= self._next_heartbeat_us:
-            messages.append(mavlink.MAVLink_heartbeat_message(
-                mavlink.MAV_TYPE_SUBMARINE, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, mavlink.MAV_STATE_ACTIVE, 3))
             self._next_heartbeat_us = t + USEC
-        messages += built if built is not None else \
-            frame_messages(self.model, self.sim.state, self.command, t, self.sensors, self.dvl)
-        send_all = getattr(self.link, "send_all", None)   # one datagram a frame where the link can
-        if send_all is not None:
-            send_all(messages)
+        if ahead is not None and ahead.encoded is not None:
+            self.link.send_encoded(messages, ahead.encoded)
+        elif hasattr(self.link, "send_all"):   # one datagram a frame where the link can
+            self.link.send_all(messages)
         else:
             for msg in messages:
                 self.link.send(msg)
@@ -280,18 +290,20 @@ class Sitl:
 
     def _next_frame(self) -> _Ahead | None:
         """Lockstep with a delayed command: the next period's command is already in the pipe, so the
-        period and the next frame's messages are computed while the autopilot works on this frame (the
-        two processes then run side by side). The same operations in the same order as after the
-        answer, the sensors' draws included: the log is the same. None when there is nothing to gain
-        (no delay: the next period needs the answer) or no next frame."""
+        period and the next frame are computed (and encoded, where the link can) while the autopilot works
+        on this frame: the two processes then run side by side. The same operations in the same order
+        as after the answer, the sensors' draws included: the log is the same. None when there is nothing
+        to gain (no delay: the next period needs the answer) or no next frame."""
         if not self._pipe or self._finished():
             return None
         command = self._pipe[0]
         state = self.sim.integrate(command)
         if not (np.abs(state) < STATE_BOUND).all():   # diverged: said where the period is taken (_advance)
-            return _Ahead(command, state, None)
+            return _Ahead(command, state, None, None)
         t = frame_time_usec(self.sim.periods + 1, self.rate_hz)
-        return _Ahead(command, state, frame_messages(self.model, state, command, t, self.sensors, self.dvl))
+        messages = self._datagram(t, frame_messages(self.model, state, command, t, self.sensors, self.dvl))
+        encode = getattr(self.link, "encode_ahead", None)
+        return _Ahead(command, state, messages, None if encode is None else encode(messages))
 
     def _advance(self, ahead: _Ahead | None = None) -> bool:
         """Integrate one period on the command delay_frames old (or take `ahead`'s, integrated on that
@@ -347,10 +359,10 @@ class Sitl:
     def _run_lockstep(self) -> int:
         """Frames for t = 0, 1/rate, ... up to and including the duration (so the autopilot sees the
         final state), integrating one period after each answer."""
-        built = None
+        ready = None   # this frame, computed ahead while the last answer was out
         while True:
             self._set_clock()
-            self._send_frame(built)
+            self._send_frame(ready)
             ahead = self._next_frame()
             if not self._await_answer(self.time_usec):
                 return EXIT_OK if self.stopping else EXIT_PEER_LOST
@@ -360,7 +372,7 @@ class Sitl:
                 return EXIT_OK if self.stopping else EXIT_PEER_LOST
             if not self._advance(ahead):
                 return EXIT_DIVERGED
-            built = ahead.messages if ahead is not None and ahead.command is self.command else None
+            ready = ahead if ahead is not None and ahead.command is self.command else None
 
     def _await_answer(self, t: int) -> bool:
         """Wait for the HIL_ACTUATOR_CONTROLS echoing t. A rejected answer still counts as the answer."""
