@@ -248,9 +248,11 @@ class AutopilotProcess:
         last_frame = -math.inf
         next_idle = time.monotonic()
         while not self.stopping:
-            self._service(GCS, 0.0)
+            gcs_waiting, sim_waiting = self._readable(LOCKSTEP_POLL_S)
+            if gcs_waiting:
+                self._service(GCS, 0.0)
             self._mission_service()
-            if self._service(SIM, LOCKSTEP_POLL_S):
+            if sim_waiting and self._service(SIM, 0.0):
                 last_frame = time.monotonic()
             if self.param_lists:
                 self._pace_param_lists()
@@ -266,6 +268,15 @@ class AutopilotProcess:
             if now - last_frame > LOCKSTEP_IDLE_AFTER_S and not self.param_lists:
                 self._wait_any(max(0.0, next_idle - now) if now - last_frame > FRAME_SILENCE_S
                                else last_frame + FRAME_SILENCE_S - now)
+
+    def _readable(self, timeout_s: float) -> tuple[bool, bool]:
+        """(GCS, sim link): which have a datagram waiting, after waiting up to `timeout_s` for one. One
+        system call where reading each link in turn would take two that fail and raise."""
+        try:
+            ready = select.select(list(self.links.values()), (), (), timeout_s)[0]
+        except (OSError, ValueError, TypeError):   # closed under us, or a link with no socket: read both
+            return True, True
+        return self.links[GCS] in ready, self.links[SIM] in ready
 
     def _wait_any(self, timeout_s: float) -> None:
         """Sleep until a datagram waits on either link or `timeout_s` has passed."""

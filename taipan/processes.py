@@ -22,9 +22,11 @@ STOP_GRACE_S = 5.0        # SIGINT -> SIGTERM -> SIGKILL, each after this long
 
 
 # The recording writers' niceness during a lockstep run: they are buffered (the pipe, then the recording
-# process's memory) and the exchange is not, so they take the CPU the pair leaves and catch up when the
-# run ends, instead of stopping the pair while they encode a batch (measured in benchmarks/README.md).
-WRITER_NICENESS = 19
+# process's memory) and the exchange is not, so they mostly take the CPU the pair leaves instead of
+# stopping the pair while they encode a batch. 10 (about a tenth of a core against a busy process)
+# keeps them nearly up with a 600 s run; at 19 they fell ~half behind and the run's end waited over a
+# second for them (benchmarks/README.md).
+WRITER_NICENESS = 10
 
 
 def place_lockstep_pair(sitl_pid: int, autopilot_pid: int) -> bool:

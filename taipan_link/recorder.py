@@ -317,24 +317,29 @@ class McapRecorder:
         """Frames written to the file so far (the writer's count)."""
         return read_status(self._status)[0]
 
+    def _state(self) -> tuple[str | None, int]:
+        """(failure, dropped) from one read of the writer's shared status."""
+        recorded, dropped_by_writer, failure = read_status(self._status)
+        if self._failure_here is not None:
+            failure = self._failure_here
+        if self._finished:   # whatever the writer did not record is missing, even if it was killed
+            return failure, self._dropped_here + self._sent - recorded
+        return failure, self._dropped_here + dropped_by_writer
+
     @property
     def failure(self) -> str | None:
         """The first write failure, if any."""
-        if self._failure_here is not None:
-            return self._failure_here
-        return read_status(self._status)[2]
+        return self._state()[0]
 
     @property
     def dropped(self) -> int:
         """Frames handed to `record()` that may be missing from the file."""
-        recorded, dropped_by_writer, _ = read_status(self._status)
-        if self._finished:   # whatever the writer did not record is missing, even if it was killed
-            return self._dropped_here + self._sent - recorded
-        return self._dropped_here + dropped_by_writer
+        return self._state()[1]
 
     @property
     def ok(self) -> bool:
-        return self.failure is None and self.dropped == 0
+        failure, dropped = self._state()
+        return failure is None and dropped == 0
 
     @property
     def health(self) -> str:

@@ -108,8 +108,9 @@ def _stranger_config(tmp_path, name):
 
 
 def test_a_strangers_actuator_commands_and_frames_do_not_move_the_vehicle(tmp_path):
-    """Both ends of the sim link, flooded for the whole lockstep run (its wall time) with in-range
-    commands and forged frames echoing the times in flight: the depth matches an undisturbed run."""
+    """Both ends of the sim link, flooded for the lockstep run (its wall time, but its last 2.5 simulated
+    seconds) with in-range commands and forged frames echoing the times in flight: the depth matches an
+    undisturbed run."""
     quiet = run_sitl(_stranger_config(tmp_path, "quiet"))
     stranger = MavlinkUdpLink("stranger", bind=("127.0.0.1", 0), source_system=1, source_component=1)
     sent = {"sitl": 0, "autopilot": 0}
@@ -118,6 +119,8 @@ def test_a_strangers_actuator_commands_and_frames_do_not_move_the_vehicle(tmp_pa
     def inject(gcs, procs):
         argv = procs.autopilot.argv
         ap_sim = ("127.0.0.1", int(argv[argv.index("--sim-local-port") + 1]))
+        if (gcs.telemetry.vehicle_time_s or 0.0) > 17.5:
+            return   # the last 2.5 s simulated (~50 ms wall): what is sent then may land after the loops ended
         k0 = round((gcs.telemetry.vehicle_time_s or 0.0) * 50)
         for k in range(k0, k0 + 20):
             t = k * 20_000
@@ -142,7 +145,7 @@ def test_a_strangers_actuator_commands_and_frames_do_not_move_the_vehicle(tmp_pa
     print(f"stranger: {sent} messages sent; max |dz| against the undisturbed run {dz:g} m; "
           f"SITL: {attacked.reports['sitl']!r}; autopilot: {attacked.reports['autopilot']!r}")
     assert dz < 1e-3
-    # Counted in both closing lines: all but the last batches, which may land after a process exited.
+    # Counted in both closing lines (all but a batch that lands after a loop ended, if any).
     for name in ("sitl", "autopilot"):
         counted = int(re.search(r"(\d+) foreign datagrams", attacked.reports[name]).group(1))
         assert 0.8 * sent[name] <= counted <= sent[name], (name, counted, sent)

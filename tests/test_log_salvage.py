@@ -215,9 +215,10 @@ def _file_size_limit(limit: int):
 def test_a_recording_that_fails_mid_run_is_reported_and_the_run_goes_on(tmp_path):
     """Both processes' files stop growing at 60 kB: the run still reaches its duration, the autopilot's
     STATUSTEXT (recorder.health) reaches the ground station, and `taipan run --json` says recording_ok
-    false, with what each process reported."""
+    false, with what each process reported. 60 s simulated: over a second of wall time, so the writers'
+    first chunk (FLUSH_INTERVAL_S, half a wall second) fails while the run is still going."""
     env = {**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parent.parent)}
-    done = subprocess.run([sys.executable, "-m", "taipan", "run", "--duration", "20", "--json",
+    done = subprocess.run([sys.executable, "-m", "taipan", "run", "--duration", "60", "--json",
                            "--log-dir", str(tmp_path)], capture_output=True, text=True, env=env, timeout=120,
                           preexec_fn=_file_size_limit(60_000))
     assert "Traceback" not in done.stderr
@@ -225,7 +226,7 @@ def test_a_recording_that_fails_mid_run_is_reported_and_the_run_goes_on(tmp_path
     assert done.returncode == 1 and report["recording_ok"] is False
     problems = " | ".join(report["recording_problems"])
     assert "autopilot STATUSTEXT: recording failed" in problems and "File too large" in problems
-    assert "t=20.000 s" in report["reports"]["autopilot"] and "t=20.000 s" in report["reports"]["sitl"]
+    assert "t=60.000 s" in report["reports"]["autopilot"] and "t=60.000 s" in report["reports"]["sitl"]
 
 
 @pytest.mark.process
