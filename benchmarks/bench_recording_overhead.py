@@ -24,7 +24,7 @@ import tempfile
 import time
 
 from groundstation.client import GroundStation
-from taipan.processes import ManagedProcess, place_lockstep_pair
+from taipan.processes import ManagedProcess, place_pair
 from taipan.runs import RunConfig, autopilot_argv, configure, sitl_argv
 
 TARGET_OVERHEAD = 0.25
@@ -45,7 +45,7 @@ def lockstep_run_s(cfg: RunConfig, record: bool) -> tuple[float, float]:
         port = sitl.read_port("SIM_PORT")
         autopilot = ManagedProcess("taipan-autopilot", autopilot_argv(cfg, port) + no_log, echo_stderr=False)
         gcs_port = autopilot.read_port("GCS_PORT")
-        place_lockstep_pair(sitl.pid, autopilot.pid)   # as taipan.runs.run_sitl does for a lockstep run
+        place_pair(sitl.pid, autopilot.pid)   # as taipan.runs.start_processes does
         with GroundStation.connect(f"udpout:127.0.0.1:{gcs_port}") as gcs:
             configure(gcs, cfg)
             started = time.perf_counter()

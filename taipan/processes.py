@@ -21,7 +21,7 @@ STARTUP_TIMEOUT_S = 30.0  # a process prints its ports after importing numpy/sci
 STOP_GRACE_S = 5.0        # SIGINT -> SIGTERM -> SIGKILL, each after this long
 
 
-# The recording writers' niceness during a lockstep run: they are buffered (the pipe, then the recording
+# The recording writers' niceness beside a placed pair: they are buffered (the pipe, then the recording
 # process's memory) and the exchange is not, so they mostly take the CPU the pair leaves instead of
 # stopping the pair while they encode a batch. 10 (about a tenth of a core against a busy process)
 # keeps them nearly up with a 600 s run; at 19 they fell ~half behind and the run's end waited over a
@@ -29,12 +29,13 @@ STOP_GRACE_S = 5.0        # SIGINT -> SIGTERM -> SIGKILL, each after this long
 WRITER_NICENESS = 10
 
 
-def place_lockstep_pair(sitl_pid: int, autopilot_pid: int) -> bool:
-    """Each of a lockstep pair on a CPU of its own (the first two this process may use), their recording
-    writers (forked before this, so they keep every CPU) at WRITER_NICENESS; False if fewer than two
-    CPUs or no affinity (not Linux). Without it, Linux wakes the autopilot on the SITL's CPU (the
-    waker's, for its cache) and the two take turns there while the SITL could already be computing the
-    next frame (taipan_sitl.process `_next_frame`): measured, the step takes twice as long."""
+def place_pair(sitl_pid: int, autopilot_pid: int) -> bool:
+    """The SITL and the autopilot each on a CPU of its own (the first two this process may use), their
+    recording writers (forked before this, so they keep every CPU) at WRITER_NICENESS; False if fewer
+    than two CPUs or no affinity (not Linux). Without it, Linux wakes the autopilot on the SITL's CPU
+    (the waker's, for its cache): in lockstep the two then take turns there while the SITL could
+    already be computing the next frame (taipan_sitl.process `_next_frame`), and the step takes twice
+    as long."""
     if not hasattr(os, "sched_setaffinity"):
         return False
     cpus = sorted(os.sched_getaffinity(0))

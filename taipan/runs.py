@@ -22,7 +22,7 @@ from typing import TYPE_CHECKING, Callable
 from autopilot.params import CONTROLLER_NAMES
 from autopilot.telemetry import STREAMS
 from groundstation.client import GcsError, GroundStation
-from taipan.processes import LaunchError, Processes, free_udp_port, place_lockstep_pair
+from taipan.processes import LaunchError, Processes, free_udp_port, place_pair
 from taipan_link.udp import load_signing_key
 from taipan_sitl.vehicle import DEFAULT_VEHICLE, VehicleError, cruise_rpm, load_vehicle
 
@@ -68,7 +68,7 @@ class RunConfig:
     hydro_scale: float = 1.0                # every hydrodynamic derivative of the plant times this
     signing_key: str | None = None          # autopilot --signing-key FILE (MAVLink 2 signing on the GCS link)
     estimator: str = "sensors"              # autopilot: "truth" (GroundTruthEstimator) or "sensors"
-    place_lockstep: bool = True             # SITL, autopilot on a CPU each, writers niced (place_lockstep_pair)
+    place_pair: bool = True                 # lockstep: SITL, autopilot on a CPU each, writers niced (place_pair)
 
     def wall_timeout_s(self) -> float:
         if self.timeout_s is not None:
@@ -215,16 +215,21 @@ def start_processes(cfg: RunConfig, gcs_target: str = "none", start_when_armed: 
     Each is told the other's sim-link port, so the SITL serves only this autopilot and the autopilot
     believes only this SITL (docs/mavlink.md "Sim link"). The autopilot's port is chosen here, before
     the SITL starts, since the SITL needs it at start; the SITL's too, so that an autopilot that waits
-    for its arming can start with the SITL."""
+    for its arming can start with the SITL. A lockstep pair is placed on a CPU each (`cfg.place_pair`)."""
     check_log_dir(cfg.log_dir)
     peer_port = free_udp_port()
     sim_port = free_udp_port()
     while sim_port == peer_port:
         sim_port = free_udp_port()
-    return Processes(sitl_argv(cfg, sim_port, duration=duration, peer_port=peer_port),
-                     autopilot_argv(cfg, sim_port, gcs_target, start_when_armed, initial_depth,
-                                    sim_local_port=peer_port),
-                     sim_port, cfg.echo_stderr, at_once=start_when_armed or cfg.realtime)
+    procs = Processes(sitl_argv(cfg, sim_port, duration=duration, peer_port=peer_port),
+                      autopilot_argv(cfg, sim_port, gcs_target, start_when_armed, initial_depth,
+                                     sim_local_port=peer_port),
+                      sim_port, cfg.echo_stderr, at_once=start_when_armed or cfg.realtime)
+    if cfg.place_pair and not cfg.realtime:
+        # Not in real time: a pinned SITL cannot move off a busy CPU when its frame is due (measured:
+        # the answer comes sooner, but the frames' period error at p99 doubled, benchmarks/README.md).
+        place_pair(procs.sitl.pid, procs.autopilot.pid)
+    return procs
 
 
 class LogDirError(LaunchError):
@@ -279,8 +284,6 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None) -> RunResult:
         raise LaunchError(str(exc)) from None
     with start_processes(cfg) as procs, \
             GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}", signing_key=key) as gcs:
-        if cfg.place_lockstep and not cfg.realtime:
-            place_lockstep_pair(procs.sitl.pid, procs.autopilot.pid)
         try:
             configure(gcs, cfg)
         except GcsError as exc:

@@ -66,7 +66,7 @@ def run_via_sitl(vehicle, scenarios, controllers=None, modes=None, rate_hz: floa
     # Each run is two processes in lockstep, mostly waiting on each other: a few at once use the cores.
     # Then the scheduler places them; pinning each pair to the same two CPUs would crowd them there.
     if jobs > 1:
-        cases = [dataclasses.replace(cfg, place_lockstep=False) for cfg in cases]
+        cases = [dataclasses.replace(cfg, place_pair=False) for cfg in cases]
     with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
         return list(pool.map(lambda cfg: run_via_config(cfg, progress), cases))
 

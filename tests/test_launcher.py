@@ -161,7 +161,7 @@ def test_the_run_keeps_only_the_telemetry_it_needs(baseline):
 @pytest.mark.skipif(not hasattr(os, "sched_getaffinity") or len(os.sched_getaffinity(0)) < 2,
                     reason="pinning needs two CPUs")
 def test_a_lockstep_run_puts_the_sitl_and_the_autopilot_on_a_cpu_each(tmp_path):
-    """taipan.processes.place_lockstep_pair: the two on different CPUs of the launcher's, their writers on
+    """taipan.processes.place_pair: the two on different CPUs of the launcher's, their writers on
     all of them and niced (WRITER_NICENESS), the pair not."""
     seen = {}
 
