@@ -358,7 +358,8 @@ class Sitl:
 
     def _run_lockstep(self) -> int:
         """Frames for t = 0, 1/rate, ... up to and including the duration (so the autopilot sees the
-        final state), integrating one period after each answer."""
+        final state), integrating one period after each answer, or while it is awaited when the
+        command is delayed (`_next_frame`)."""
         ready = None   # this frame, computed ahead while the last answer was out
         while True:
             self._set_clock()
