@@ -85,6 +85,29 @@ def test_send_all_puts_the_frames_send_would_give_in_few_datagrams(raw_socket):
         link.close()
 
 
+def test_frames_encoded_ahead_are_sent_as_they_are_or_again_if_the_numbering_moved_on(raw_socket):
+    """encode_ahead numbers from the next sequence number and sends nothing; send_encoded sends those very
+    frames while they are still next, and encodes the messages again (numbered on) once something else
+    was sent in between."""
+    link = MavlinkUdpLink("sim", remote=raw_socket.getsockname(), source_system=1, source_component=200)
+    try:
+        link.mav.seq = 255
+        messages = [actuator(1), actuator(2)]
+        ahead = link.encode_ahead(messages)
+        assert ahead == [bytes(frame(m, 1, 200, seq)) for m, seq in zip(messages, (255, 0))]
+        assert link.mav.seq == 255 and link.stats.tx_messages == 0
+        assert link.send_encoded(messages, ahead)
+        assert raw_socket.recv(65535) == b"".join(ahead) and link.mav.seq == 1
+        stale = link.encode_ahead(messages)                 # numbered 1, 2 ...
+        assert link.send(actuator(9))                       # ... but 1 goes to this one
+        assert raw_socket.recv(65535) == bytes(frame(actuator(9), 1, 200, 1))
+        assert link.send_encoded(messages, stale)
+        assert raw_socket.recv(65535) == b"".join(bytes(frame(m, 1, 200, seq)) for m, seq in zip(messages, (2, 3)))
+        assert link.mav.seq == 4 and link.stats.tx_messages == 5
+    finally:
+        link.close()
+
+
 def test_garbage_is_counted_and_dropped_while_good_datagrams_still_arrive(pair, raw_socket):
     vehicle, _ = pair
     good = frame(actuator(1))
