@@ -274,17 +274,14 @@ class AutopilotProcess:
         system call where reading each link in turn would take two that fail and raise."""
         try:
             ready = select.select(list(self.links.values()), (), (), timeout_s)[0]
-        except (OSError, ValueError, TypeError):   # closed under us, or a link with no socket: read both
+        except (OSError, ValueError, TypeError):   # closed under us, or a link with no socket:
+            time.sleep(min(timeout_s, LOCKSTEP_POLL_S))   # no busy loop; then read both
             return True, True
         return self.links[GCS] in ready, self.links[SIM] in ready
 
     def _wait_any(self, timeout_s: float) -> None:
-        """Sleep until a datagram waits on either link or `timeout_s` has passed."""
-        timeout_s = min(timeout_s, IDLE_WAIT_MAX_S)
-        try:
-            select.select(list(self.links.values()), (), (), timeout_s)
-        except (OSError, ValueError, TypeError):   # closed under us, or a link with no socket
-            time.sleep(min(timeout_s, LOCKSTEP_POLL_S))
+        """Sleep until a datagram waits on either link or `timeout_s` (at most IDLE_WAIT_MAX_S) has passed."""
+        self._readable(min(timeout_s, IDLE_WAIT_MAX_S))
 
     def _run_realtime(self) -> None:
         sim_period = 1.0 / self.core.rate_hz          # the tick's clock: simulated time

@@ -270,11 +270,9 @@ class MavlinkUdpLink:
     def send_encoded(self, messages: list, frames: list[bytes]) -> bool:
         """`send_all(messages)` with the frames `encode_ahead(messages)` gave, if they still carry the next
         sequence numbers and no signature (whose timestamp is the sending time's); else encoded again."""
-        if self.signing or not frames or frames[0][4 if frames[0][0] == MAGIC_V2 else 2] != self.mav.seq:
-            return self.send_all(messages)
-        if self.remote is None:
-            self.stats.tx_no_remote += len(frames)
-            return False
+        if (self.signing or self.remote is None or not frames
+                or frames[0][4 if frames[0][0] == MAGIC_V2 else 2] != self.mav.seq):
+            return self.send_all(messages)   # which also counts a send with nowhere to go
         return self._send_frames(frames, self.remote)
 
     def _encode(self, msg, seq: int) -> bytes:
