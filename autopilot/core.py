@@ -269,6 +269,10 @@ class AutopilotCore(Flight, VehicleCommands):
         self.tick_count += 1
         self._apply_params()
         obs = self.estimator.observation
+        if obs is not None and obs.u_water is None:
+            # Nothing measures the speed through the water (no water track, or at the surface): the
+            # propeller model's (autopilot.surface_launch), as at the surface.
+            obs = obs._replace(u_water=self._launch.model_speed(self.params))
         out = [(SIM, m) for m in self._fault_relay.messages(self.params)]
         out += self._failsafe_step(obs) + self._sensor_failsafe()
         command = NEUTRAL
@@ -289,7 +293,7 @@ class AutopilotCore(Flight, VehicleCommands):
                     command = self._hold.step(obs, Setpoint(depth, self.heading_ref))
                 else:  # STABILIZE: stern planes neutral, heading and speed held
                     command = Command(0.0, self._hold.rudder(obs.yaw, obs.r, self.heading_ref),
-                                      self._hold.propeller(obs.u))
+                                      self._hold.propeller(obs.u if obs.u_water is None else obs.u_water))
             except ValueError as exc:
                 self.law_errors += 1
                 command = NEUTRAL

@@ -18,7 +18,8 @@ The speed is not measured at the surface (the DVL has no bottom lock above its m
 last value is stale), so it is a propeller model: the steady speed is proportional to rpm (thrust ~ n^2,
 drag ~ u^2: SPD_CRUISE at RPM_CRUISE) and the speed follows it with the surge time constant TAU_S,
 from SPD_CRUISE at the first frame (the simulator starts trimmed at cruise speed; a start from rest
-is seen after TAU_S of propeller off). A dive at speed, as every run's start, is not changed.
+is seen after TAU_S of propeller off). A dive at speed, as every run's start, is not changed. The same
+model is the speed hold's speed through the water wherever no water track measures it (autopilot.core).
 """
 from __future__ import annotations
 
@@ -41,6 +42,10 @@ class SurfaceLaunch:
         self._t: int | None = None
         self._since: int | None = None    # launching since
         self._said: int | None = None
+
+    def model_speed(self, params) -> float:
+        """The propeller model's speed through the water now (SPD_CRUISE before the first step)."""
+        return params.get("SPD_CRUISE") if self.speed is None else self.speed
 
     def step(self, t_us: int, command, depth: float | None, depth_ref: float, diving: bool, params):
         """(command, texts): the command with the propeller at RPM_MAX while launching, and what to say;

@@ -12,7 +12,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from taipan_sitl.dynamics import model as m
-from taipan_sitl.sensing.sensor_messages import dvl_message, gps_message, hil_sensor_message
+from taipan_sitl.sensing.sensor_messages import dvl_message, gps_message, hil_sensor_message, water_track_message
 from taipan_sitl.sensing.sensors import SensorSuite, load_sensors
 
 USEC = 1_000_000
@@ -90,9 +90,9 @@ def _clip_int(value: float, lo: int, hi: int) -> int:
 def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray, time_usec: int,
                    sensors: SensorSuite | None = None, dvl: bool = False, origin: tuple = ORIGIN) -> list:
     """HIL_STATE_QUATERNION, truth ODOMETRY, ACTUATOR_OUTPUT_STATUS, the DVL's ODOMETRY (when `dvl` and
-    it sampled), HIL_GPS (when the GNSS sampled) and HIL_SENSOR (last: the tick) for the state at
-    time_usec. `sensors` measures the truth (called once per frame, time non-decreasing); None: the
-    perfect suite, freshly built (every sensor samples)."""
+    it sampled; its water track's after it, in a suite with one), HIL_GPS (when the GNSS sampled) and
+    HIL_SENSOR (last: the tick) for the state at time_usec. `sensors` measures the truth (called once per
+    frame, time non-decreasing); None: the perfect suite, freshly built (every sensor samples)."""
     if sensors is None:
         sensors = SensorSuite(load_sensors("perfect"), 0, model.environment.surface)
     # On Python floats: numpy's fixed cost per call is more than these few operations.
@@ -117,7 +117,8 @@ def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray,
     accel = ((ud + (q * w - r * v)) - gx, (vd + (r * u - p * w)) - gy, (wd + (p * v - q * u)) - gz)
     depth, north, east = s[m.POS_D], s[m.POS_N], s[m.POS_E]
     sample = sensors.sample(time_usec, quat, rates_f, accel, depth, vel_ground_f,
-                            water=None if model.water is None else (model.water, north, east))
+                            water=None if model.water is None else (model.water, north, east),
+                            water_velocity=[u, v, w])
     lat, lon = local_to_global(north, east, origin)
     mg = [_clip_int(a / GRAVITY * 1000.0, -32768, 32767) for a in accel]
     cms = [_clip_int(v * 100.0, -32768, 32767) for v in vel_ned]
@@ -137,6 +138,8 @@ def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray,
     ]
     if dvl and sample.dvl_updated:
         messages.append(dvl_message(sample))
+        if sensors.water_track:
+            messages.append(water_track_message(sample))
     fix = None if sensors.gnss is None else sensors.gnss.sample(time_usec, north, east, depth, quat)
     if fix is not None:
         messages.append(gps_message(fix, local_to_global(fix.north, fix.east, origin) if fix.fix else (0, 0),

@@ -22,7 +22,7 @@ from typing import Mapping
 
 from taipan_sitl.dynamics.environment import Environment
 from taipan_sitl.sensing.faults import FaultError, parse_schedule
-from taipan_sitl.sensing.sensor_files import SCHEMA as SENSOR_SCHEMA
+from taipan_sitl.sensing.sensor_files import OPTIONAL as OPTIONAL_SENSORS, SCHEMA as SENSOR_SCHEMA
 from taipan_sitl.sensing.sensors import SensorConfig, SensorError, load_sensors, parse_sensors
 from taipan_sitl.files.vehicle import GEOMETRY, OPTIONAL, SCHEMA, VEHICLE_DIR, Vehicle
 from taipan_sitl.files.world import environment_mapping
@@ -70,7 +70,7 @@ class WorldRecord:
         name = section.get("sensors", "")
         document = {"name": name or "?", "description": config.get("description") or "restored from a log"}
         for sec, table in params.items():
-            if (sec not in SENSOR_SCHEMA and sec != "gnss") or not isinstance(table, dict):   # gnss: optional
+            if (sec not in SENSOR_SCHEMA and sec not in OPTIONAL_SENSORS) or not isinstance(table, dict):
                 raise ValueError(f"{WORLD} 'sensors_config': unknown sensor section {sec!r}")
             document[sec] = {k: {"value": _from_json_safe(v), "unit": "-", "source": "the log"}
                              for k, v in table.items()}

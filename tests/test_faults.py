@@ -5,6 +5,7 @@ link, every message packed and parsed by pymavlink on the way, in the realistic 
 clock."""
 from __future__ import annotations
 
+import dataclasses
 import io
 import math
 
@@ -35,10 +36,14 @@ class Pair:
     the mode, SYS_STATUS's pressure health, and every STATUSTEXT to the GCS with its frame time."""
 
     def __init__(self, world="realistic", faults=(), seed=0, controller="smc_i", depth=2.0, duration=60.0,
-                 fit="default", start_depth=None):
+                 fit="default", start_depth=None, environment=None, params=None):
         w = load_world(world)
+        if environment:   # the world's water with these Environment fields changed (trim, current ...)
+            w = dataclasses.replace(w, environment=dataclasses.replace(w.environment, **environment))
         table = make_param_table()
         table.set("CTRL_TYPE", CONTROLLER_NAMES.index(controller))
+        for name, value in (params or {}).items():
+            table.set(name, value)
         self.core = AutopilotCore(depth_setpoint=depth, table=table, start_when_armed=True,
                                   estimator=estimators.build("sensors", table.values(), fit=fit,
                                                              start_depth=start_depth))

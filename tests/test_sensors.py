@@ -41,7 +41,9 @@ def run(suite, frames, quat=LEVEL, rates=ZERO3, force=AT_REST, depth=2.0, veloci
 
 def test_both_files_load_with_a_source_for_every_value():
     from taipan_sitl.sensing.gnss import GNSS_SCHEMA
-    for name, schema in (("default", {**sn.SCHEMA, "gnss": GNSS_SCHEMA}), ("perfect", sn.SCHEMA)):
+    from taipan_sitl.sensing.sensor_files import WATER_TRACK_SCHEMA
+    default = {**sn.SCHEMA, "gnss": GNSS_SCHEMA, "water_track": WATER_TRACK_SCHEMA}
+    for name, schema in (("default", default), ("perfect", sn.SCHEMA)):
         cfg = sn.load_sensors(name)   # the perfect suite has no GNSS receiver: the ideal world's link is unchanged
         assert set(cfg.params) == set(schema)
         assert all(src.strip() for src in cfg.sources.values())

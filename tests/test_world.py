@@ -138,10 +138,19 @@ def test_ideal_world_sends_no_dvl_and_realistic_sends_it_before_the_tick():
                                                  "HIL_SENSOR"]
     assert all(m.frame_id == mavlink.MAV_FRAME_LOCAL_NED for m in ideal if m.get_type() == "ODOMETRY")
     real = kinds("realistic")
-    dvl = [i for i, m in enumerate(real) if m.get_type() == "ODOMETRY" and m.frame_id == mavlink.MAV_FRAME_BODY_FRD]
+    dvl = [i for i, m in enumerate(real) if m.get_type() == "ODOMETRY" and m.frame_id == mavlink.MAV_FRAME_BODY_FRD
+           and m.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN]
     assert len(dvl) == 3                                     # 5 Hz over 0.4 s + the frame at t = 0
-    assert all(real[i + 1].get_type() == "HIL_SENSOR" and real[i - 1].get_type() == "ACTUATOR_OUTPUT_STATUS"
+    # The bottom track, then the same ping's water track (estimator_type NAIVE), then the tick.
+    assert all(real[i + 2].get_type() == "HIL_SENSOR" and real[i - 1].get_type() == "ACTUATOR_OUTPUT_STATUS"
                and real[i - 2].frame_id == mavlink.MAV_FRAME_LOCAL_NED for i in dvl)
+    water = [real[i + 1] for i in dvl]
+    assert all(m.get_type() == "ODOMETRY" and m.frame_id == m.child_frame_id == mavlink.MAV_FRAME_BODY_FRD
+               and m.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_NAIVE and m.quality == 100 for m in water)
+    # Over the ground the 3.5 cm/s of current along the track is in the bottom track; through the water
+    # (the water track) it is not: 1 m/s, within 4 sigma of the ping's 1.4 cm/s noise.
+    assert np.mean([real[i].vx for i in dvl]) == pytest.approx(1.0354, abs=0.03)
+    assert all(abs(m.vx - 1.0) < 0.056 and abs(m.vy) < 0.056 for m in water)
     truth = [m for m in real if m.get_type() == "ODOMETRY" and m.frame_id == mavlink.MAV_FRAME_LOCAL_NED]
     assert all(t.estimator_type == mavlink.MAV_ESTIMATOR_TYPE_MOCAP and t.quality == 100 for t in truth)
     # Truth velocity over the ground: the 5 cm/s current is in it (the state's u is through the water).
@@ -198,7 +207,8 @@ def test_a_realistic_run_replays_bit_for_bit(realistic):
     assert realistic.trajectory.meta["replay_max_depth_error_m"] < 1e-5
     kinds = [mavlink.MAVLink_odometry_message if frame_header(r)[0] == mavlink.MAVLINK_MSG_ID_ODOMETRY else None
              for d, r in sitl_stream(sitl_log) if d == "out"]
-    assert kinds.count(mavlink.MAVLink_odometry_message) == 101 + 11    # truth every frame, DVL at 5 Hz
+    # truth every frame, the DVL's bottom track and its water track at 5 Hz
+    assert kinds.count(mavlink.MAVLink_odometry_message) == 101 + 11 + 11
 
 
 @pytest.mark.process

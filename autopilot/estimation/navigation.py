@@ -41,7 +41,8 @@ from autopilot.estimation.sensor_fit import (ACCEL_BIAS_SIGMA, ACCEL_NOISE_DENSI
                                   SEAWATER_DENSITY, ZERO_S)
 from autopilot.estimation.gnss_fix import GAIN as GNSS_GAIN, GnssBlend
 from autopilot.estimation.observation import USEC
-from autopilot.estimation.sim_samples import DvlSample, GnssSample, ImuSample
+from autopilot.estimation.sim_samples import DvlSample, GnssSample, ImuSample, WaterTrackSample
+from autopilot.estimation.water_speed import WaterSpeed
 from autopilot.estimation.wave_filter import WaveFilter, enabled_by_default as wave_filter_default
 
 
@@ -121,6 +122,7 @@ class SensorEstimator(PressureZeroing):
         # why)
         self.wave_filter = wave_filter_default() if wave_filter is None else bool(wave_filter)
         self.waves = WaveFilter(self.wave_filter)   # when enabled, acts only while it sees waves
+        self.water = WaterSpeed()                   # the water track: the speed through the water
         self.reset()
 
     _PARAM_NAMES = ("lever_arm", "density", "atmosphere_pa", "gravity", "cruise_speed", "declination", "kp_acc",
@@ -162,6 +164,7 @@ class SensorEstimator(PressureZeroing):
         self._gated_us: int | None = None   # the first of the pressure readings the gate refuses in a row
         self.health.reset()
         self.waves.reset()
+        self.water.reset()
 
     _STATE_KEYS = ("observation", "rejected", "_t", "_t0", "_gap_t", "_quat", "_bias", "_gyro", "_acc", "_kf", "_P",
                    "_dvl", "_dvl_pending", "_ne", "_zeroing", "_p_ref", "_gated_us")
@@ -172,6 +175,7 @@ class SensorEstimator(PressureZeroing):
         state["_kf"] = None if self._kf is None else list(self._kf)
         state["health"] = self.health.get_state()
         state["waves"] = self.waves.get_state()
+        state["water"] = self.water.get_state()
         return state
 
     def set_state(self, state: Mapping) -> None:
@@ -185,6 +189,7 @@ class SensorEstimator(PressureZeroing):
             self.health.set_state(state["health"])
         if "waves" in state:
             self.waves.set_state(state["waves"])
+        self.water.set_state(state.get("water"))
         self._gnss.set_state(state.get("_gnss", (None, None, 0)))
 
     # ------------------------------------------------------------------ input
@@ -195,6 +200,8 @@ class SensorEstimator(PressureZeroing):
             return self._on_sensor(sample)
         if isinstance(sample, DvlSample):
             self._on_dvl(sample)
+        elif isinstance(sample, WaterTrackSample) and not self.water.update(sample):
+            self.rejected += 1
         elif isinstance(sample, GnssSample) and not self._gnss.on_gps(sample, *self._ne):
             self.rejected += 1
         return False  # the simulator's truth and everything else: not ours
@@ -378,5 +385,6 @@ class SensorEstimator(PressureZeroing):
         # The depth laws' inputs without the waves' frequencies while waves are seen, else as they are.
         depth, w, pitch, q_rate = self.waves.step(t, (self._kf[0], w, pitch, gy - by))
         self.observation = Observation(t, self._ne[0], self._ne[1], depth, roll, pitch, yaw,
-                                       u, v, w, gx - bx, q_rate, gz - bz, q, *self._gnss.geodetic(*self._ne))
+                                       u, v, w, gx - bx, q_rate, gz - bz, q, *self._gnss.geodetic(*self._ne),
+                                       self.water.speed(t))
         return True

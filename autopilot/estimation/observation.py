@@ -26,6 +26,7 @@ class Observation(NamedTuple):
     quaternion: tuple[float, float, float, float]  # w, x, y, z (body FRD -> NED)
     lat_e7: int | None = None              # geodetic position, degE7, when the source gives one
     lon_e7: int | None = None
+    u_water: float | None = None           # surge through the water, m/s (the speed hold's); None: unmeasured
 
     @property
     def vel_ned(self) -> tuple[float, float, float]:

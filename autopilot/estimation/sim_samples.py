@@ -3,9 +3,10 @@ MAVLink boundary on the estimator's side (the estimators know no MAVLink message
 
 docs/mavlink.md "Sim link" is the source of each: HIL_SENSOR -> `ImuSample` (the fields its
 fields_updated bits mark, None for the others), the DVL's ODOMETRY (frame MAV_FRAME_BODY_FRD) ->
-`DvlSample`, HIL_GPS -> `GnssSample`, the simulator's truth (ODOMETRY in MAV_FRAME_LOCAL_NED) ->
-`TruthSample` and HIL_STATE_QUATERNION -> `OriginSample` (the local origin's place on Earth). Values
-are passed as received: range checks are the estimators' (they count what they refuse).
+`DvlSample` (its water track, `estimator_type` NAIVE, -> `WaterTrackSample`), HIL_GPS -> `GnssSample`,
+the simulator's truth (ODOMETRY in MAV_FRAME_LOCAL_NED) -> `TruthSample` and HIL_STATE_QUATERNION ->
+`OriginSample` (the local origin's place on Earth). Values are passed as received: range checks are the
+estimators' (they count what they refuse).
 """
 from __future__ import annotations
 
@@ -16,6 +17,7 @@ Vector = tuple[float, float, float]
 # HIL_SENSOR fields_updated bits (docs/mavlink.md "Sim link").
 ACCEL_BITS, GYRO_BITS, MAG_BITS, PRESSURE_BIT = 0x007, 0x038, 0x1C0, 0x200
 FRAME_LOCAL_NED, FRAME_BODY_FRD = 1, 12   # MAV_FRAME_LOCAL_NED, MAV_FRAME_BODY_FRD
+ESTIMATOR_NAIVE = 1                       # MAV_ESTIMATOR_TYPE_NAIVE: the DVL's water track, not its bottom track
 
 
 class ImuSample(NamedTuple):
@@ -33,6 +35,15 @@ class DvlSample(NamedTuple):
     quality: int                  # 0-100; < 1: no bottom lock
     variance: float               # of each axis, m^2/s^2 (NaN: not given)
     body_frame: bool              # the velocity is in the body frame (any other is refused)
+
+
+class WaterTrackSample(NamedTuple):
+    """The DVL's water track: the bottom track's form, velocity relative to the water around the vehicle."""
+    time_usec: int
+    velocity: Vector              # m/s through the water, body FRD
+    quality: int                  # 0-100; < 1: no echo from the water
+    variance: float
+    body_frame: bool
 
 
 class GnssSample(NamedTuple):
@@ -56,7 +67,7 @@ class OriginSample(NamedTuple):
     lon: int
 
 
-Sample = ImuSample | DvlSample | GnssSample | TruthSample | OriginSample
+Sample = ImuSample | DvlSample | WaterTrackSample | GnssSample | TruthSample | OriginSample
 
 
 def _vector(msg, x: str, y: str, z: str) -> Vector:
@@ -77,8 +88,9 @@ def _odometry(msg):
         return TruthSample(int(msg.time_usec), _vector(msg, "x", "y", "z"), _vector(msg, "vx", "vy", "vz"),
                            _vector(msg, "rollspeed", "pitchspeed", "yawspeed"), tuple(msg.q))
     if msg.frame_id == FRAME_BODY_FRD:
-        return DvlSample(int(msg.time_usec), _vector(msg, "vx", "vy", "vz"), int(msg.quality),
-                         float(msg.velocity_covariance[0]), msg.child_frame_id == FRAME_BODY_FRD)
+        kind = WaterTrackSample if msg.estimator_type == ESTIMATOR_NAIVE else DvlSample
+        return kind(int(msg.time_usec), _vector(msg, "vx", "vy", "vz"), int(msg.quality),
+                    float(msg.velocity_covariance[0]), msg.child_frame_id == FRAME_BODY_FRD)
     return None
 
 

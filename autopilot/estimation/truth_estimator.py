@@ -77,6 +77,8 @@ class GroundTruthEstimator:
         quat = (qw / norm, qx / norm, qy / norm, qz / norm)
         roll, pitch, yaw = euler_from_quaternion(*quat)
         latlon = self._latlon or (None, None)
+        # The truth ODOMETRY's velocity is over the ground; the speed hold takes it as the speed through
+        # the water, which it is without current (the paper's world; docs/estimator.md "Speed through the water").
         self.observation = Observation(sample.time_usec, x, y, z, roll, pitch, yaw, vx, vy, vz, p, q, r, quat,
-                                       *latlon)
+                                       *latlon, vx)
         return True

@@ -195,7 +195,9 @@ class DepthHold:
         # Rudder and propeller first: they validate their inputs, so a bad observation raises before the
         # depth controller's integrators move.
         delta_r = self.rudder(obs.yaw, obs.r, setpoint.heading)
-        rpm = self.propeller(obs.u, setpoint.speed)
+        # The speed through the water (docs/estimator.md "Speed through the water"): the fins' lift and the
+        # hull's drag go with it; an observation without one holds its u.
+        rpm = self.propeller(obs.u if obs.u_water is None else obs.u_water, setpoint.speed)
         depth = setpoint.depth
         if self.reference_on:
             # Checked before the reference moves, so a bad observation changes no state.

@@ -43,6 +43,10 @@ SCHEMA: dict[str, dict[str, str]] = {
         "max_altitude": "limit", "min_depth": "limit", "dropout_probability": "prob",
     },
 }
+# [water_track] is optional: the DVL's velocity relative to the water around the vehicle, pinged with the
+# bottom track (its rate, its minimum depth); a suite without it has a bottom-tracking DVL only.
+WATER_TRACK_SCHEMA = {"noise_abs": "0+", "noise_prop": "0+", "dropout_probability": "prob"}
+OPTIONAL = {"gnss": GNSS_SCHEMA, "water_track": WATER_TRACK_SCHEMA}
 
 
 class SensorError(ValueError):
@@ -78,12 +82,14 @@ def load_sensors(name_or_path: str | Path = DEFAULT_SENSORS) -> SensorConfig:
 
 def parse_sensors(data: dict, path: Path = Path("<memory>")) -> SensorConfig:
     """Validate a parsed sensor document completely, then build the SensorConfig."""
-    check_layout(data, path, SCHEMA, SensorError, optional=("gnss",))
-    # [gnss] is optional: a suite without it has no receiver (and files written before it load as they were).
-    sections = {**SCHEMA, "gnss": GNSS_SCHEMA} if "gnss" in data else SCHEMA
-    if "gnss" in data:
-        check_layout({"name": "-", "description": "-", "gnss": data["gnss"]}, path, {"gnss": GNSS_SCHEMA},
-                     SensorError)
+    check_layout(data, path, SCHEMA, SensorError, optional=tuple(OPTIONAL))
+    # [gnss] and [water_track] are optional: a suite without one has no receiver, or a DVL without a water
+    # track (and files written before them load as they were).
+    sections = dict(SCHEMA)
+    for name, schema in OPTIONAL.items():
+        if name in data:
+            check_layout({"name": "-", "description": "-", name: data[name]}, path, {name: schema}, SensorError)
+            sections[name] = schema
     params, units, sources = {}, {}, {}
     for section, keys in sections.items():
         table = data[section]

@@ -1,6 +1,6 @@
 """The MAVLink form of one frame's sensor sample (taipan_sitl.sensing.sensors.SensorSample): HIL_SENSOR and
-the DVL's ODOMETRY. One place for it, so the simulator process and the in-process comparison put the same
-numbers in the same fields. docs/mavlink.md "Sim link" is the specification.
+the DVL's ODOMETRY (bottom track, and water track). One place for it, so the simulator process and the
+in-process comparison put the same numbers in the same fields. docs/mavlink.md "Sim link" is the specification.
 """
 from __future__ import annotations
 
@@ -16,6 +16,9 @@ _RATE_DIAGONAL = (15, 18, 20)
 _UNKNOWN_POSE = [NAN] * 21                   # MAVLink: NaN first element = unknown
 _UNKNOWN_QUATERNION = [NAN, NAN, NAN, NAN]   # MAVLink: NaN first element = unknown attitude
 DVL_QUALITY_LOCKED, DVL_QUALITY_LOST = 100, -1   # ODOMETRY.quality: -1 = "odometry has failed"
+# MAVLink has no water-referenced frame or estimator type; the water track takes NAIVE (1) where the
+# bottom track keeps UNKNOWN (0): as the vehicle's velocity it is naive, blind to the current.
+WATER_TRACK_ESTIMATOR = mavlink.MAV_ESTIMATOR_TYPE_NAIVE
 
 
 def hil_sensor_message(sample) -> mavlink.MAVLink_hil_sensor_message:
@@ -36,9 +39,14 @@ def dvl_message(sample) -> mavlink.MAVLink_odometry_message | None:
     without bottom lock, so a dropout is on the wire and in the log, not a silent gap."""
     if not sample.dvl_updated:
         return None
-    if sample.dvl_valid:
-        vx, vy, vz = sample.dvl_velocity
-        variance = sample.dvl_sigma * sample.dvl_sigma
+    return _body_velocity(sample.time_usec, sample.dvl_valid, sample.dvl_velocity, sample.dvl_sigma,
+                          mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN)
+
+
+def _body_velocity(time_usec: int, valid: bool, velocity, sigma: float, estimator_type: int):
+    if valid:
+        vx, vy, vz = velocity
+        variance = sigma * sigma
         quality = DVL_QUALITY_LOCKED
     else:
         vx = vy = vz = NAN
@@ -50,14 +58,26 @@ def dvl_message(sample) -> mavlink.MAVLink_odometry_message | None:
     for i in _RATE_DIAGONAL:
         covariance[i] = NAN
     return mavlink.MAVLink_odometry_message(
-        sample.time_usec, mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_BODY_FRD, NAN, NAN, NAN,
-        _UNKNOWN_QUATERNION, vx, vy, vz, NAN, NAN, NAN, _UNKNOWN_POSE, covariance, 0,
-        mavlink.MAV_ESTIMATOR_TYPE_UNKNOWN, quality)
+        time_usec, mavlink.MAV_FRAME_BODY_FRD, mavlink.MAV_FRAME_BODY_FRD, NAN, NAN, NAN,
+        _UNKNOWN_QUATERNION, vx, vy, vz, NAN, NAN, NAN, _UNKNOWN_POSE, covariance, 0, estimator_type, quality)
+
+
+def water_track_message(sample) -> mavlink.MAVLink_odometry_message:
+    """The DVL's water track of the same ping (a suite with one): the bottom track's form, told from it by
+    `estimator_type` MAV_ESTIMATOR_TYPE_NAIVE (docs/mavlink.md "Sim link", 3a); velocity through the
+    water in body axes, quality 100, or -1 with NaN velocity when it had no echo."""
+    return _body_velocity(sample.time_usec, sample.wt_valid, sample.wt_velocity, sample.wt_sigma,
+                          WATER_TRACK_ESTIMATOR)
 
 
 def is_dvl(msg) -> bool:
-    """An ODOMETRY from the DVL (body-frame pose), as opposed to the simulator's truth (LOCAL_NED)."""
+    """An ODOMETRY from the DVL (body-frame pose), as opposed to the simulator's truth (LOCAL_NED): its
+    bottom track or its water track."""
     return msg.get_type() == "ODOMETRY" and msg.frame_id == mavlink.MAV_FRAME_BODY_FRD
+
+
+def is_water_track(msg) -> bool:
+    return is_dvl(msg) and msg.estimator_type == WATER_TRACK_ESTIMATOR
 
 
 def gps_message(fix, lat_lon: tuple[int, int], vel_ned, horizontal_std: float):

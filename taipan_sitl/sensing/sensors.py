@@ -38,7 +38,7 @@ PRESSURE_BITS = 0x200 | 0x800   # abs_pressure and pressure_alt: one sensor, one
 TEMPERATURE_BITS = 0x1000
 
 # The order streams are spawned in: fixed forever, so adding a sensor at the end changes no other stream.
-STREAMS = ("pressure", "gyro", "accel", "mag", "temperature", "dvl_noise", "dvl_dropout", "gnss")
+STREAMS = ("pressure", "gyro", "accel", "mag", "temperature", "dvl_noise", "dvl_dropout", "gnss", "water_track")
 BLOCK_SAMPLES = 1024        # samples of noise drawn at once per stream
 
 __all__ = ["DEFAULT_SENSORS", "SCHEMA", "SENSOR_DIR", "SensorConfig", "SensorError", "list_sensor_files",
@@ -51,7 +51,8 @@ class SensorSample(NamedTuple):
 
     `updated` has the HIL_SENSOR fields_updated bits of the sensors that sampled at this frame; the
     others repeat their last sample. The DVL is not in HIL_SENSOR: `dvl_updated` says it sampled,
-    `dvl_valid` that it had bottom lock (else its velocity is NaN)."""
+    `dvl_valid` that it had bottom lock (else its velocity is NaN); with a water track (`wt_*`, only in
+    a suite with one) the same ping measured the velocity relative to the water, valid or NaN."""
     time_usec: int
     updated: int
     accel: tuple            # specific force, m/s^2
@@ -64,6 +65,9 @@ class SensorSample(NamedTuple):
     dvl_valid: bool
     dvl_velocity: tuple     # velocity over the ground, body axes, m/s; NaN without lock
     dvl_sigma: float        # per-axis standard deviation of this sample's noise, m/s
+    wt_valid: bool = False  # the water track had an echo from the water (depth, no dropout)
+    wt_velocity: tuple = (math.nan, math.nan, math.nan)   # velocity through the water, body axes, m/s
+    wt_sigma: float = math.nan
 
 
 def _draws(seed: np.random.SeedSequence, per_sample: int, uniform: bool = False):
@@ -172,6 +176,14 @@ class SensorSuite:
         self._d_dropout = d["dropout_probability"]
         self._d_draws = _draws(st["dvl_noise"], 3)
         self._d_drop_draws = _draws(st["dvl_dropout"], 1, uniform=True)
+        # The water track (an optional [water_track]): its own streams, 3 normal noise draws and a uniform
+        # dropout draw per ping, so the bottom track's numbers are those of a DVL without one.
+        self.water_track = "water_track" in p
+        if self.water_track:
+            wt = p["water_track"]
+            self._w_abs, self._w_prop, self._w_dropout = wt["noise_abs"], wt["noise_prop"], wt["dropout_probability"]
+            w_noise, w_drop = st["water_track"].spawn(2)
+            self._w_draws, self._w_drop_draws = _draws(w_noise, 3), _draws(w_drop, 1, uniform=True)
 
         # The GNSS receiver (taipan_sitl.sensing.gnss), if the suite has one; sampled by the process, on the
         # truth.
@@ -182,6 +194,7 @@ class SensorSuite:
         self._accel = self._gyro = self._mag = self._dvl_v = nan3
         self._pressure = self._pressure_depth = self._temp = math.nan
         self._dvl_valid, self._dvl_sigma = False, math.nan
+        self._wt: tuple = (False, nan3, math.nan)
 
     @property
     def biases(self) -> dict:
@@ -189,14 +202,15 @@ class SensorSuite:
         return {"pressure": self._p_bias, "gyro": tuple(self._g_bias), "accel": self._a_bias}
 
     def sample(self, time_usec: int, quat, rates, specific_force, depth: float, velocity,
-               altitude: float | None = None, water=None) -> SensorSample:
+               altitude: float | None = None, water=None, water_velocity=None) -> SensorSample:
         """The sensors at frame time `time_usec` (integer us, non-decreasing).
 
         quat: (w, x, y, z) body -> NED; rates: (p, q, r) rad/s; specific_force: body m/s^2 (level at
         rest (0, 0, -g)); depth: depth of the body origin the lever arms start from (m, down);
         velocity: body velocity over the ground (m/s); altitude above the seabed (m), or None for
         environment.seabed_depth - depth; water: None in still water, else (taipan_sitl.dynamics.waves.Water,
-        north, east of the origin), whose waves add their dynamic pressure at the port. Pass tuples or
+        north, east of the origin), whose waves add their dynamic pressure at the port; water_velocity: the
+        body velocity through the water (m/s; the water track's truth; None: velocity). Pass tuples or
         lists of floats: numpy scalars are slower."""
         updated = 0
         for c in self._clocks:
@@ -301,8 +315,21 @@ class SensorSuite:
                 self._dvl_v = (math.nan, math.nan, math.nan)
                 self._dvl_sigma = math.nan
             self._dvl_valid = lock
+            if self.water_track:
+                self._wt = self._water_track(depth, velocity if water_velocity is None else water_velocity)
 
         return SensorSample(time_usec, updated, self._accel, self._gyro, self._mag, self._pressure,
                             self._pressure_depth, self._temp if self._t_enabled else math.nan,
-                            dvl_updated, self._dvl_valid, self._dvl_v, self._dvl_sigma)
+                            dvl_updated, self._dvl_valid, self._dvl_v, self._dvl_sigma, *self._wt)
+
+    def _water_track(self, depth: float, velocity) -> tuple:
+        """(valid, velocity, sigma) of one water-track ping: relative to the water around the vehicle
+        (docs/sensors.md "DVL water track"); no bottom needed, only water under the surface's bubbles."""
+        n0, n1, n2 = next(self._w_draws)
+        (u,) = next(self._w_drop_draws)
+        if depth < self._d_min_depth or u < self._w_dropout:
+            return False, (math.nan, math.nan, math.nan), math.nan
+        vx, vy, vz = velocity
+        sd = math.hypot(self._w_abs, self._w_prop * math.sqrt(vx * vx + vy * vy + vz * vz))
+        return True, ((vx + sd * n0, vy + sd * n1, vz + sd * n2) if sd else (vx, vy, vz)), sd
 
