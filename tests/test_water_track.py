@@ -141,12 +141,44 @@ def test_without_a_water_track_the_speed_hold_takes_the_propeller_model():
     """The sensor estimator in the ideal world (no DVL): nothing measures the speed through the water, so
     the core gives the speed hold the propeller model's (autopilot.surface_launch), which at cruise rpm
     is the cruise speed: the propeller stays at RPM_CRUISE exactly."""
-    import sys
-    from pathlib import Path
-    sys.path.insert(0, str(Path(__file__).parent))
     from test_faults import Pair
 
     pair = Pair(world="ideal", duration=4.0)
     pair.run()
     assert pair.core.estimator.observation.u_water is None
     assert pair.core.command.rpm == pair.core.params.get("RPM_CRUISE")
+
+
+def light_dive(current, duration, seed=0):
+    """1 % light (3.9 N) at SPD_CRUISE 1 m/s in the realistic world, smc_i to 2 m: the truth depth."""
+    from test_faults import Pair
+
+    pair = Pair(seed=seed, duration=duration, environment={"buoyancy_trim": 0.01, "current_ned": current})
+    rows, _, _ = pair.run()
+    return rows[:, 0], rows[:, 1], pair
+
+
+@pytest.mark.slow     # 300 simulated seconds
+def test_one_percent_light_at_1_m_s_reaches_2_m_on_the_water_track_but_not_within_150_s():
+    """docs/estimator.md "Speed through the water": the speed hold on the water track holds 0.94 m/s
+    through the water (its P law's steady error against the pitched hull's drag), the fin sits at
+    18.9 of its 20 deg, and the vehicle creeps down: 2 m reached and held within 1 cm from 266-271 s on
+    seeds 0-3 (271.0 s on seed 0), 1.41-1.43 m at 150 s. On the bottom track it saturated at 1.21-1.24 m."""
+    t, z, pair = light_dive((0.03536, 0.03536, 0.0), 300.0)
+    z150 = z[np.searchsorted(t, 150.0)]
+    assert 1.3 < z150 < 1.55
+    off = np.nonzero(np.abs(z - 2.0) >= 0.01)[0]
+    held_from = t[off[-1] + 1]
+    assert 250.0 < held_from < 290.0 and abs(z[-1] - 2.0) < 0.01
+    assert pair.core.estimator.observation.u_water == pytest.approx(0.943, abs=0.01)
+
+
+@pytest.mark.slow     # 2 x 60 simulated seconds
+def test_on_the_water_track_the_dive_does_not_depend_on_the_current_along_the_track():
+    """The speed through the water is what the hold holds: with 0.1 m/s of current along the track
+    (ten times the world's 3.5 cm/s component) the 1 % light dive is where it is in the world's current
+    (measured: 1 mm apart at 60 s; on the bottom track the vehicle did not leave the surface)."""
+    t, world, _ = light_dive((0.03536, 0.03536, 0.0), 60.0)
+    _, along, pair = light_dive((0.1, 0.0, 0.0), 60.0)
+    assert world[-1] > 0.5 and abs(along[-1] - world[-1]) < 0.02
+    assert pair.core.estimator.observation.u_water == pytest.approx(0.932, abs=0.01)   # descending: 0.93 m/s

@@ -80,5 +80,5 @@ class GroundTruthEstimator:
         # The truth ODOMETRY's velocity is over the ground; the speed hold takes it as the speed through
         # the water, which it is without current (the paper's world; docs/estimator.md "Speed through the water").
         self.observation = Observation(sample.time_usec, x, y, z, roll, pitch, yaw, vx, vy, vz, p, q, r, quat,
-                                       *latlon, vx)
+                                       latlon[0], latlon[1], vx)
         return True
