@@ -170,25 +170,23 @@ def test_the_waves_world_and_its_record():
 @pytest.mark.process
 def test_the_waves_scenario_through_the_processes_agrees_with_the_in_process_run(tmp_path):
     """The dive from the moving surface, smc_i, the lockstep SITL and autopilot against the in-process
-    loop: the depth to the third digit over the first 5 s. Not longer: the wire carries float32 (sensor
-    fields, the fin command), and in these waves the saturated laws amplify a 1e-7 difference to the wave
-    response's own size within about 30 s (measured: 3e-3 m at 5 s, 0.1 m at 30 s), so two runs of one
-    seed are then two realisations; their statistics over seeds are compared in the report of issue 24."""
+    loop: the depth to the third digit over the first 20 s (the float32 of the wire is all that differs).
+    Measured on the whole 300 s of seed 0 (issue 24's report): 0.64 mm at most, the table's figures equal
+    to the third digit (fin rms 16.107 deg both, truth z rms after 30 s 0.0916 m both)."""
     from taipan.comparison.inprocess import run_in_process
     from taipan.comparison.scenarios import get_scenario
     from taipan.comparison.via_sitl import run_via_sitl
     from taipan_sitl.files.vehicle import load_vehicle
 
     vehicle = load_vehicle()
-    scenario = dataclasses.replace(get_scenario("waves"), duration_s=5.0)
+    scenario = dataclasses.replace(get_scenario("waves"), duration_s=20.0)
     (via,) = run_via_sitl(vehicle, [scenario], ("smc_i",), ("saturated",), log_dir=str(tmp_path))
     (own,) = run_in_process(vehicle, [scenario], ("smc_i",), ("saturated",))
-    assert len(via.t) == len(own.t) == 250
+    assert len(via.t) == len(own.t) == 1000
     assert own.z[-1] > 0.9                                   # under way down, through the waves
-    assert np.max(np.abs(via.z - own.z)) < 5e-3
-    # The same run's fin, as far as a switch a frame apart lets it be (the fin's rms, ~20 deg, to 2 %).
+    assert np.max(np.abs(via.z - own.z)) < 1e-3
     rms = [float(np.sqrt(np.mean(tr.delta_s ** 2))) for tr in (via, own)]
-    assert rms[0] == pytest.approx(rms[1], rel=0.02)
+    assert rms[0] == pytest.approx(rms[1], rel=1e-3)
 
 
 def test_a_density_profile_sets_the_pressure_head_and_the_buoyancy():
