@@ -2,6 +2,7 @@
 
     python benchmarks/bench_lockstep.py [--duration 600] [--rates 50,200] [--repeats 3]
                                         [--exchange-steps 10000] [--controller smc] [--json]
+                                        [--world realistic] [--compiled auto[,off,on]]
 
 Each repeat runs, at each rate, half of the bare two-process pymavlink exchange's steps
 (benchmarks/bench_exchange.py: the sim link's messages, nothing else), the full stack of
@@ -21,13 +22,18 @@ the real-time factor use, so a writer that falls behind is counted), and, for th
 D should be long (a 600 s run at 50 Hz is 30000 steps, about 10 s of wall time). CPU per process is utime + stime from /proc/<pid>/stat (the launcher's own, the SITL's,
 the autopilot's and each one's writer child from /proc/<pid>/task/<pid>/children), sampled at each
 `on_tick`: the difference between the first and the last sample, so the start-up and the closing
-flush of the logs are not counted, divided by the steps run between them.
+flush of the logs are not counted, divided by the steps run between them; and the whole run's CPU
+(getrusage of the children: both processes and their writers, start-up and closing included, and a compiling
+child if any) over its steps. `--compiled off,on`: each repeat runs the SITL with each setting in turn
+(taipan-sitl --compiled), each with its own exchange around it, so the two are compared in the same minutes.
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
+import resource
 import statistics
 import sys
 import tempfile
@@ -86,10 +92,18 @@ class Sampler:
         self.last = (now, sample)
 
 
+def children_cpu_s() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
 def run_once(cfg: RunConfig) -> dict:
     sampler = Sampler()
     called = time.monotonic()
-    result = run_sitl(cfg, on_tick=sampler)
+    cpu_before = children_cpu_s()
+    said: list[str] = []
+    result = run_sitl(dataclasses.replace(cfg, echo_stderr=said.append), on_tick=sampler)
+    total_cpu_s = children_cpu_s() - cpu_before
     closed = called + result.wall_time_s   # run_sitl's clock, from its start to both processes' exit
     (t0, first), (t1, last) = sampler.first, sampler.last
     steps = round(cfg.duration_s * cfg.rate_hz) + 1
@@ -100,7 +114,13 @@ def run_once(cfg: RunConfig) -> dict:
     # writer that fell behind during the run is counted here, not hidden.
     steps_after_first = (cfg.duration_s - (sampler.first_sim_s or 0.0)) * cfg.rate_hz + 1
     return {"us_per_step": wall_per_step * 1e6, "closed_us_per_step": (closed - t0) / steps_after_first * 1e6,
-            "cpu_us_per_step": cpu, "sim_time_s": result.sim_time_s}
+            "cpu_us_per_step": cpu, "sim_time_s": result.sim_time_s, "whole_wall_s": result.wall_time_s,
+            "whole_cpu_us_per_step": total_cpu_s / steps * 1e6,
+            "compiled": next((line.split(": ", 1)[1] for line in said if "compiled step" in line), "")}
+
+
+def spread(values) -> str:
+    return f"{min(values):.0f}-{max(values):.0f}"
 
 
 def main(argv=None) -> int:
@@ -110,54 +130,70 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--exchange-steps", type=int, default=10000)
     parser.add_argument("--controller", default="smc")
+    parser.add_argument("--world", default="realistic")
+    parser.add_argument("--compiled", default="auto",
+                        help="comma-separated taipan-sitl --compiled settings, run in turn (e.g. off,on)")
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
     rates = [float(r) for r in args.rates.split(",")]
-    report = {"duration_s": args.duration, "repeats": args.repeats, "cpus": os.cpu_count(), "rates": {}}
+    modes = args.compiled.split(",")
+    report = {"duration_s": args.duration, "repeats": args.repeats, "cpus": os.cpu_count(), "world": args.world,
+              "load_before": os.getloadavg(), "rates": {}}
     with tempfile.TemporaryDirectory() as log_dir:
-        samples = {rate: {"exchange": [], "runs": []} for rate in rates}
+        samples = {(rate, mode): {"exchange": [], "runs": []} for rate in rates for mode in modes}
         half = max(1, args.exchange_steps // 2)
         for _ in range(args.repeats):
             for rate in rates:
-                # The exchange's steps half before the run and half after it, within the same minute: the
-                # ratio compares the run with the machine as it was around it.
-                before = exchange(half, rate) / half * 1e6
-                cfg = RunConfig(controller=args.controller, duration_s=args.duration, rate_hz=rate,
-                                log_dir=log_dir, echo_stderr=False)
-                samples[rate]["runs"].append(run_once(cfg))
-                samples[rate]["exchange"].append((before + exchange(half, rate) / half * 1e6) / 2)
-    for rate in rates:
-        ex = samples[rate]["exchange"]
-        runs = samples[rate]["runs"]
+                for mode in modes:
+                    # The exchange's steps half before the run and half after it, within the same minute: the
+                    # ratio compares the run with the machine as it was around it.
+                    before = exchange(half, rate) / half * 1e6
+                    cfg = RunConfig(controller=args.controller, duration_s=args.duration, rate_hz=rate,
+                                    log_dir=log_dir, echo_stderr=False, world=args.world, compiled=mode)
+                    samples[rate, mode]["runs"].append(run_once(cfg))
+                    samples[rate, mode]["exchange"].append((before + exchange(half, rate) / half * 1e6) / 2)
+    report["load_after"] = os.getloadavg()
+    for (rate, mode), sample in samples.items():
+        ex = sample["exchange"]
+        runs = sample["runs"]
         run_us = [r["us_per_step"] for r in runs]
         closed_us = [r["closed_us_per_step"] for r in runs]
         ratios = [e / r for e, r in zip(ex, closed_us)]
         names = sorted({n for r in runs for n in r["cpu_us_per_step"]})
         cpu = {n: statistics.median(r["cpu_us_per_step"].get(n, 0.0) for r in runs) for n in names}
-        report["rates"][f"{rate:g}"] = {
+        report["rates"][f"{rate:g}" + ("" if len(modes) == 1 else f" compiled {mode}")] = {
             "exchange_us_per_step": ex, "run_us_per_step": run_us,
             "exchange_median_us": statistics.median(ex), "run_median_us": statistics.median(run_us),
             "closed_us_per_step": closed_us, "closed_median_us": statistics.median(closed_us),
-            "ratio_median": statistics.median(ratios),
+            "ratios": ratios, "ratio_median": statistics.median(ratios),
             "run_realtime_factor": 1e6 / statistics.median(closed_us) / rate,
             "exchange_realtime_factor": 1e6 / statistics.median(ex) / rate,
-            "cpu_us_per_step": cpu, "target_ratio": TARGET_RATIO.get(rate)}
+            "cpu_us_per_step": cpu, "target_ratio": TARGET_RATIO.get(rate),
+            "whole_wall_s": [r["whole_wall_s"] for r in runs],
+            "whole_cpu_us_per_step": [r["whole_cpu_us_per_step"] for r in runs],
+            "compiled": [r["compiled"] for r in runs]}
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
-    print(f"lockstep run ({args.controller}, {args.duration:g} s simulated, recording on) vs the bare exchange, "
-          f"{args.repeats} repeats, {os.cpu_count()} CPUs")
+    print(f"lockstep run ({args.controller}, {args.world} world, {args.duration:g} s simulated, recording on) vs "
+          f"the bare exchange, {args.repeats} repeats, {os.cpu_count()} CPUs, load "
+          f"{report['load_before'][0]:.1f} -> {report['load_after'][0]:.1f}")
     for rate, r in report["rates"].items():
         target = r["target_ratio"]
         print(f"  {rate:>4} Hz: exchange {r['exchange_median_us']:.0f} us/step "
               f"({r['exchange_realtime_factor']:.0f}x real time), run {r['closed_median_us']:.0f} us/step "
+              f"({spread(r['closed_us_per_step'])}) "
               f"to the logs closed ({r['run_realtime_factor']:.1f}x real time; "
-              f"{r['run_median_us']:.0f} while it ran), ratio {r['ratio_median']:.2f}"
-              + (f" (target >= {target:g})" if target else "")
-              + (f", real-time target >= {TARGET_REALTIME_50HZ:g}x" if rate == "50" else ""))
+              f"{r['run_median_us']:.0f} while it ran), ratio {r['ratio_median']:.2f} "
+              f"({min(r['ratios']):.2f}-{max(r['ratios']):.2f})"
+              + (f" (target >= {target:g})" if target else ""))
         print("        CPU us per simulated step: "
               + ", ".join(f"{n} {v:.0f}" for n, v in r["cpu_us_per_step"].items())
-              + f"; total {sum(r['cpu_us_per_step'].values()):.0f}")
+              + f"; total {sum(r['cpu_us_per_step'].values()):.0f}; whole run, start-up included: "
+              + f"{statistics.median(r['whole_cpu_us_per_step']):.0f} ({spread(r['whole_cpu_us_per_step'])}), "
+              + f"wall {statistics.median(r['whole_wall_s']):.1f} s")
+        if any(r["compiled"]):
+            print(f"        {r['compiled'][0]}")
     return 0
 
 

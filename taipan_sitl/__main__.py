@@ -22,6 +22,10 @@ from taipan_sitl.sensing.sensors import SensorError, SensorSuite, load_sensors
 from taipan_sitl.files.vehicle import DEFAULT_VEHICLE, Vehicle, VehicleError, load_vehicle, scale_hydrodynamics
 from taipan_sitl.files.world import DEFAULT_WORLD, WorldError, check_delay_ms, delay_frames, load_world
 
+# --compiled auto: the compiled step for lockstep runs of at least this many periods, when the cache holds it.
+# Its load costs ~0.9 s of CPU (numba's import, the machine code read), which a period saves back at about
+# 80 us: see benchmarks/README.md "The compiled step in the SITL".
+COMPILED_AUTO_MIN_PERIODS = 15000
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10-500 Hz is the supported, tested range (docs/mavlink.md)
 # The flags that override one Environment field of the world each.
 ENVIRONMENT_FLAGS = {"trim": "buoyancy_trim", "current": "current_ned", "shear": "current_shear_ned",
@@ -120,6 +124,11 @@ def parse_args(argv):
                    "(repeatable; names and units: docs/faults.md), e.g. baro_freeze@50, fin_stuck=1@30+10")
     w.add_argument("--hydro-scale", type=float, default=1.0, metavar="S",
                    help="every hydrodynamic derivative of the plant times S (default %(default)s)")
+    p.add_argument("--compiled", choices=("auto", "on", "off"), default="auto",
+                   help="step the vehicle with numba's compiled form of the same step, the same bits "
+                   "(docs/model.md §7): on (compiling it in the background the first time, switched in "
+                   "when ready), off, or auto (the default): on for lockstep runs of --duration x --rate >= "
+                   f"{COMPILED_AUTO_MIN_PERIODS} periods once the cache holds it")
     p.add_argument("--log-dir", default=DEFAULT_LOG_DIR, help="MCAP log directory (default %(default)s)")
     p.add_argument("--no-log", action="store_true", help="do not record")
     args = p.parse_args(argv)
@@ -187,6 +196,33 @@ def resolve_world(args, vehicle: Vehicle) -> tuple[WorldRecord, Vehicle]:
     return record, vehicle
 
 
+def compiled_wanted(args) -> str | None:
+    """What --compiled asks of this run: None (the Python step), "cached" (the compiled step if the cache
+    holds it) or "compile" (compiled in the background if the cache does not hold it)."""
+    if args.compiled == "on":
+        return "compile"
+    if args.compiled == "auto" and not args.realtime and args.duration is not None \
+            and args.duration * args.rate >= COMPILED_AUTO_MIN_PERIODS:
+        return "cached"
+    return None
+
+
+def start_compiled(args, model: TaipanModel) -> None:
+    """Start loading the compiled step (in a thread: the process goes on at once) when --compiled asks."""
+    wanted = compiled_wanted(args)
+    if wanted is not None and model.water is None:
+        model.use_compiled(compile_missing=wanted == "compile")
+
+
+def compiled_report(model: TaipanModel, periods: int) -> str | None:
+    step = model.compiled
+    if step is None:
+        return None
+    if step.periods:
+        return f"taipan-sitl: compiled step: {step.periods} periods integrated with it, {periods} simulated"
+    return f"taipan-sitl: compiled step not used: {step.error or 'not loaded before the end'}"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
@@ -195,6 +231,7 @@ def main(argv: list[str] | None = None) -> int:
     except (VehicleError, WorldError, SensorError, OSError, ValueError) as exc:
         print(f"taipan-sitl: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    start_compiled(args, model)   # first: numba's import overlaps the wait for the autopilot
     recorder = None
     if not args.no_log:
         record = SitlRunRecord(rate_hz=args.rate, lockstep=not args.realtime, paper=args.paper,
@@ -243,6 +280,9 @@ def main(argv: list[str] | None = None) -> int:
         if recorder:
             recorder.close()
     s = sitl.stats
+    line = compiled_report(model, sitl.sim.periods)
+    if line:
+        print(line, file=sys.stderr, flush=True)
     print(f"taipan-sitl: t={sitl.time_usec / 1e6:.3f} s, {s.frames} frames, {s.rejected_commands} commands "
           f"rejected, {s.stale_answers} stale answers, {s.late_frames} late frames, "
           f"{link.stats.bad_datagrams} bad datagrams, {link.stats.rx_foreign} foreign datagrams",

@@ -42,6 +42,10 @@ EXIT_OK, EXIT_USAGE, EXIT_PEER_LOST, EXIT_DIVERGED = 0, 2, 3, 4
 # is the way to go as fast as the machine allows.
 SPEEDUP_MIN, SPEEDUP_MAX = 0.1, 100.0
 PAUSE_POLL_S = 0.25   # paused: how long one wait on the socket lasts (a stop signal is seen this late)
+# The compiled step (taipan_sitl.batch.compiled_step), loading since the process started: frame 0 waits for
+# it at most this long when the cache holds it (loaded in ~1 s, mostly while the autopilot starts), so a
+# run is compiled from its first period; a compilation to do is never waited for (it switches in mid-run).
+COMPILED_WAIT_S = 5.0
 
 
 def check_speedup(speedup: float) -> float:
@@ -191,6 +195,8 @@ class Sitl:
     def run(self) -> int:
         if not self.wait_for_autopilot():
             return EXIT_OK
+        if self.model.compiled is not None:
+            self.model.compiled.wait_if_warm(COMPILED_WAIT_S)
         return self._run_realtime() if self.realtime else self._run_lockstep()
 
     def _run_lockstep(self) -> int:

@@ -9,6 +9,7 @@ import time
 from pathlib import Path
 
 from taipan.launch.laws import law_name
+from taipan.launch.run_options import compiled_option
 from taipan.comparison.inprocess import DEFAULT_RATE_HZ, run_in_process
 from autopilot.parameters.param_file import read_parm
 from autopilot.parameters.params import make_param_table
@@ -51,6 +52,7 @@ def register(subparsers) -> None:
     p.add_argument("--via-sitl", action="store_true",
                    help="run every case through the real taipan-sitl and taipan-autopilot processes "
                    "(lockstep, MAVLink over UDP) instead of in process; same table and figures")
+    compiled_option(p)   # --via-sitl: the SITL's --compiled
     p.add_argument("--rate", type=rate_hz, default=DEFAULT_RATE_HZ,
                    help=f"control rate in Hz (default %(default)g; {RATE_RANGE_HZ[0]:g} to {RATE_RANGE_HZ[1]:g})")
     p.add_argument("--seed", type=int_in(0, 2**63 - 1), default=None,
@@ -102,7 +104,7 @@ def main(args: argparse.Namespace) -> int:
 
         def runner(vehicle, cases, progress):
             return run_via_sitl(vehicle, cases, rate_hz=args.rate, jobs=args.jobs, progress=progress,
-                                param_file=args.param_file)
+                                param_file=args.param_file, compiled=args.compiled)
         try:   # a scenario the processes cannot play is refused before anything starts or is shown
             for s in scenarios:
                 run_config(vehicles[0], s, s.controllers[0], s.modes[0], args.rate)

@@ -22,7 +22,7 @@ from taipan_sitl.files.world import environment_mapping
 
 
 def run_config(vehicle, scenario, controller: str, mode: str, rate_hz: float = 50.0, log_dir: str = "logs",
-               params: dict | None = None, param_file: str | None = None) -> RunConfig:
+               params: dict | None = None, param_file: str | None = None, compiled: str = "auto") -> RunConfig:
     """The RunConfig of one (scenario, controller, mode); `LaunchError` for what the processes cannot do.
     ``param_file``: the autopilot's gains (None: the vehicle's, taipan.launch.vehicle_setup.designed_param_file)."""
     if scenario.noise_std:
@@ -39,7 +39,7 @@ def run_config(vehicle, scenario, controller: str, mode: str, rate_hz: float = 5
                      params=dict(params or {}), scenario=scenario.name, echo_stderr=False, world=world,
                      sensors=scenario.sensors, seed=scenario.seed, delay_ms=scenario.delay_ms,
                      environment=environment, hydro_scale=scenario.hydro_scale, estimator=scenario.estimator,
-                     param_file=param_file)
+                     param_file=param_file, compiled=compiled)
 
 
 def run_via_config(cfg: RunConfig, progress=None) -> Trajectory:
@@ -57,14 +57,14 @@ def run_via_config(cfg: RunConfig, progress=None) -> Trajectory:
 
 def run_via_sitl(vehicle, scenarios, controllers=None, modes=None, rate_hz: float = 50.0,
                  jobs: int = 1, log_dir: str = "logs", progress=None,
-                 param_file: str | None = None) -> list[Trajectory]:
+                 param_file: str | None = None, compiled: str = "auto") -> list[Trajectory]:
     """`taipan compare --via-sitl`: every (scenario, mode, controller) as a lockstep `taipan run`
     (None: each scenario's own controllers and modes); ``progress`` advances by one per run.
 
     Returns the records in `taipan.comparison.inprocess.run_in_process`'s order, so the report and figures are
     the same code and the same layout. Every configuration is built (and refused, naming the scenario)
     before any process starts."""
-    cases = [run_config(vehicle, s, c, m, rate_hz, log_dir, param_file=param_file)
+    cases = [run_config(vehicle, s, c, m, rate_hz, log_dir, param_file=param_file, compiled=compiled)
              for s in scenarios for m in (s.modes if modes is None else modes)
              for c in (s.controllers if controllers is None else controllers)]
     # Each run is two processes in lockstep, mostly waiting on each other: a few at once use the cores.

@@ -42,7 +42,7 @@ def _config_from_args(args) -> RunConfig:
                      paper=args.paper, params=params, timeout_s=args.timeout, estimator=args.estimator,
                      scenario="paper" if args.depth == 2.0 else f"step to {args.depth:g} m",
                      world=args.world, seed=args.seed, delay_ms=args.delay_ms, faults=tuple(args.fault),
-                     start_depth=args.start_depth, param_file=args.param_file)
+                     start_depth=args.start_depth, param_file=args.param_file, compiled=args.compiled)
 
 
 def check_setup(args, params: dict[str, float]) -> None:
@@ -187,7 +187,7 @@ def up_command(args) -> int:
                     world=args.world, seed=args.seed, delay_ms=args.delay_ms, estimator=args.estimator,
                     signing_key=args.signing_key, faults=tuple(args.fault), controller=args.controller,
                     start_params=params, param_store=args.param_store, param_file=args.param_file,
-                    home=args.home)
+                    home=args.home, compiled=args.compiled)
     gcs_port = args.gcs_port + INSTANCE_PORT_STEP * args.instance
     if not 0 < gcs_port <= 65535:
         print(f"taipan up: --gcs-port {args.gcs_port} + {INSTANCE_PORT_STEP} x --instance {args.instance} = "

@@ -35,7 +35,16 @@ def pacing_options(parser, lockstep_default: bool) -> None:
     parser.set_defaults(speedup=None if lockstep_default else 1.0)
 
 
+def compiled_option(parser) -> None:
+    """taipan-sitl's --compiled, passed through (the same frames whichever is chosen)."""
+    parser.add_argument("--compiled", choices=("auto", "on", "off"), default="auto",
+                        help="the SITL steps the vehicle with numba's compiled step, the same bits: on, off, "
+                        "or auto (the default: on for lockstep runs of 300 s at 50 Hz or more once compiled "
+                        "once; docs/model.md §7)")
+
+
 def common_options(parser) -> None:
+    compiled_option(parser)
     parser.add_argument("--estimator", choices=("sensors", "truth"), default="sensors",
                         help="the autopilot's --estimator (default sensors; truth = the paper's observation, "
                         "and the only one with a geodetic position for a GCS map)")

@@ -80,6 +80,7 @@ class RunConfig:
     param_store: str | None = None          # `up`: the autopilot's --param-store FILE
     gcs_outs: tuple = ()                    # autopilot --out HOST:PORT each: telemetry there too (`up --out`)
     home: str | None = None                 # SITL --home LAT,LON[,HEADING]; None: its default
+    compiled: str = "auto"                  # SITL --compiled auto|on|off: its compiled step (same frames)
 
     def wall_timeout_s(self) -> float:
         if self.timeout_s is not None:
@@ -155,6 +156,8 @@ def sitl_argv(cfg: RunConfig, sim_port: int = 0, duration: bool = True, peer_por
         argv += ["--fault", fault]
     if cfg.start_depth:
         argv += ["--depth", repr(float(cfg.start_depth))]
+    if cfg.compiled != "auto":
+        argv += ["--compiled", cfg.compiled]
     return argv
 
 

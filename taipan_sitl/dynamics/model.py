@@ -89,15 +89,16 @@ class TaipanModel:
         self.water = water_of(self.environment)
         self.compiled = None          # a CompiledStep once use_compiled() is called
 
-    def use_compiled(self, wait: bool = False, compile_here: bool = False):
+    def use_compiled(self, wait: bool = False, compile_here: bool = False, compile_missing: bool = True):
         """Step one vehicle (Simulation.integrate) and compute the accelerometer's derivative
         (body_accelerations) through numba's compiled form of the same functions once it is loaded, in a
         background thread (taipan_sitl.batch.compiled_step); the Python path meanwhile, the same results
         either way. `wait`: block until it is loaded; `compile_here`: compile in this process, not in a child,
-        if the cache has nothing. Returns the CompiledStep; no effect in moving water."""
+        if the cache has nothing; `compile_missing` False: give up if the cache has nothing. Returns the
+        CompiledStep; no effect in moving water."""
         if self.compiled is None:
             from taipan_sitl.batch.compiled_step import CompiledStep
-            self.compiled = CompiledStep(self, wait, compile_here)
+            self.compiled = CompiledStep(self, wait, compile_here, compile_missing)
         elif wait:
             self.compiled.wait()
         return self.compiled
