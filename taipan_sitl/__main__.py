@@ -12,6 +12,7 @@ import sys
 
 from taipan_link.recording.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_log, software_metadata
 from taipan_link.endpoint.udp import LinkError, MavlinkUdpLink
+from taipan_sitl.batch.compiled_step import AUTO_MIN_PERIODS as COMPILED_AUTO_MIN_PERIODS
 from taipan_sitl.sensing.faults import FaultError, Faults, parse_schedule
 from taipan_sitl.dynamics.model import TaipanModel
 from taipan_link.cli_args import home_position
@@ -22,10 +23,6 @@ from taipan_sitl.sensing.sensors import SensorError, SensorSuite, load_sensors
 from taipan_sitl.files.vehicle import DEFAULT_VEHICLE, Vehicle, VehicleError, load_vehicle, scale_hydrodynamics
 from taipan_sitl.files.world import DEFAULT_WORLD, WorldError, check_delay_ms, delay_frames, load_world
 
-# --compiled auto: the compiled step for lockstep runs of at least this many periods, when the cache holds it.
-# Its load costs ~0.9 s of CPU (numba's import, the machine code read), which a period saves back at about
-# 80 us: see benchmarks/README.md "The compiled step in the SITL".
-COMPILED_AUTO_MIN_PERIODS = 15000
 MIN_RATE_HZ, MAX_RATE_HZ = 1.0, 1000.0  # 10-500 Hz is the supported, tested range (docs/mavlink.md)
 # The flags that override one Environment field of the world each.
 ENVIRONMENT_FLAGS = {"trim": "buoyancy_trim", "current": "current_ned", "shear": "current_shear_ned",

@@ -61,3 +61,39 @@ def test_a_compiled_lockstep_run_sends_the_golden_frames(warm_cache, tmp_path, c
     assert any(f"compiled step: {n} periods" in line for line in said for n in (periods, periods + 1)), said
     golden = golden_logs(controller, world=world)["sitl"]
     assert sitl_stream(result.logs["sitl"]) == sitl_stream(golden)
+
+
+@pytest.mark.process
+@pytest.mark.bitexact
+def test_the_in_process_loop_on_the_compiled_step_gives_the_same_records(warm_cache, monkeypatch):
+    """taipan compare in process: a comparison of AUTO_MIN_PERIODS or more steps its plants compiled (once
+    loaded; the Python path until then), and its records are the Python path's bit for bit."""
+    import dataclasses
+
+    import numpy as np
+
+    from taipan.comparison import inprocess
+    from taipan.comparison.scenarios import get_scenario
+    from taipan.trajectory import SERIES
+    from taipan_sitl.files.vehicle import load_vehicle
+
+    scenario = dataclasses.replace(get_scenario("realistic"), duration_s=12.0)
+    models = []
+    make_plant = inprocess.make_plant
+
+    def loaded_plant(*args, **kwargs):  # the compiled pass loaded before its first period, whatever the load
+        models.append(make_plant(*args, **kwargs))
+        if inprocess.AUTO_MIN_PERIODS == 1:
+            models[-1].model.use_compiled(wait=True)
+        return models[-1]
+
+    monkeypatch.setattr(inprocess, "make_plant", loaded_plant)
+    runs = {}
+    for threshold in (10**9, 1):       # the Python path, then compiled (every comparison long enough)
+        monkeypatch.setattr(inprocess, "AUTO_MIN_PERIODS", threshold)
+        runs[threshold] = inprocess.run_in_process(load_vehicle(), [scenario], controllers=("smc_i",),
+                                                   modes=("saturated",))
+    assert models[0].model.compiled is None and models[1].model.compiled.periods == 600
+    for a, b in zip(runs[10**9], runs[1]):
+        for name in SERIES:
+            assert np.asarray(getattr(a, name)).tobytes() == np.asarray(getattr(b, name)).tobytes(), name

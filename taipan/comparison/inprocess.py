@@ -24,6 +24,7 @@ from taipan.closed_loop import autopilot, lockstep
 from taipan.comparison.scenarios import MODES, Scenario
 from taipan.trajectory import ESTIMATION_SERIES, Trajectory
 from taipan_sitl.dynamics import model as mdl
+from taipan_sitl.batch.compiled_step import AUTO_MIN_PERIODS
 from taipan_sitl.dynamics.model import TaipanModel
 from taipan_sitl.core import SitlCore
 from taipan_sitl.sensing.sensors import SensorSuite, load_sensors
@@ -157,10 +158,14 @@ def surface_clearance(z, z_final: float, clearance) -> float | None:
 
 
 def run_case(vehicle: Vehicle, scenario: Scenario, mode: str, controllers,
-             rate_hz: float = DEFAULT_RATE_HZ, progress=None, gains: dict | None = None) -> list[Trajectory]:
+             rate_hz: float = DEFAULT_RATE_HZ, progress=None, gains: dict | None = None,
+             compiled: bool = False) -> list[Trajectory]:
     """Every controller on one (scenario, mode): one plant, built once; ``progress.advance()`` after each.
-    ``gains`` as make_plant's."""
+    ``gains`` as make_plant's. ``compiled``: the plant steps through the compiled step once loaded, if the
+    cache holds it (the same bits: taipan_sitl.batch.compiled_step)."""
     plant = make_plant(vehicle, scenario, mode, gains)
+    if compiled:
+        plant.model.use_compiled(compile_missing=False)
     runs = []
     for c in controllers:
         runs.append(run_one(plant, scenario, c, mode, rate_hz))
@@ -186,13 +191,17 @@ def run_in_process(vehicle: Vehicle, scenarios, controllers=None, modes=None,
     the output does not depend on jobs."""
     cases = [(vehicle, s, m, tuple(s.controllers if controllers is None else controllers), rate_hz)
              for s in scenarios for m in (s.modes if modes is None else modes)]
+    # The physics is the biggest cost of a period here (the SITL's frame and step, more than the autopilot's
+    # core): compiled when this process runs enough periods to pay its load back (AUTO_MIN_PERIODS).
+    periods = sum(s.duration_s * r * len(names) for _, s, _, names, r in cases) / max(1, min(jobs, len(cases)))
+    compiled = periods >= AUTO_MIN_PERIODS
     if jobs <= 1 or len(cases) == 1:
-        results = [run_case(*c, progress=progress, gains=gains) for c in cases]
+        results = [run_case(*c, progress=progress, gains=gains, compiled=compiled) for c in cases]
     else:
         laws = tuple(user_laws.info(n).source for n in user_laws.user_names())
         # The user's laws loaded in each worker too, whatever the start method (a fork has them already).
         with ProcessPoolExecutor(max_workers=min(jobs, len(cases)), initializer=load_laws, initargs=(laws,)) as pool:
-            futures = [pool.submit(run_case, *c, gains=gains) for c in cases]
+            futures = [pool.submit(run_case, *c, gains=gains, compiled=compiled) for c in cases]
             if progress is not None:
                 for future, (_, s, m, names, _) in zip(futures, cases):
                     n, d = len(names), f"{m}/{s.name}"

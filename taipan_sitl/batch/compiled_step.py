@@ -24,6 +24,12 @@ import numpy as np
 
 from taipan_sitl.dynamics.equations import flatten_constants
 
+# Where the compiled step pays, unasked (taipan-sitl --compiled auto, the in-process `taipan compare`): from
+# this many periods in one process, and only when the cache holds it. Its load costs ~0.9 s of CPU (numba's
+# import, the machine code read), which the periods save back at tens of microseconds each
+# (benchmarks/README.md, "The compiled step in the SITL").
+AUTO_MIN_PERIODS = 15000
+
 
 class CompiledStep:
     """The compiled one-vehicle period and derivative of one model, loaded in the background."""
