@@ -171,7 +171,8 @@ def main(argv=None) -> int:
             "cpu_us_per_step": cpu, "target_ratio": TARGET_RATIO.get(rate),
             "whole_wall_s": [r["whole_wall_s"] for r in runs],
             "whole_cpu_us_per_step": [r["whole_cpu_us_per_step"] for r in runs],
-            "compiled": [r["compiled"] for r in runs]}
+            "compiled": [r["compiled"] for r in runs],
+            "cpu_us_per_step_runs": [r["cpu_us_per_step"] for r in runs]}
     if args.json:
         print(json.dumps(report, indent=2))
         return 0
