@@ -1,4 +1,6 @@
 """An autopilot Observation from the few fields a test sets; the others: at the origin, level, at rest."""
+from functools import lru_cache
+
 from autopilot.estimation.observation import Observation
 
 AT_REST = Observation(time_usec=0, north=0.0, east=0.0, depth=0.0, roll=0.0, pitch=0.0, yaw=0.0, u=0.0,
@@ -9,14 +11,23 @@ def observation(**fields) -> Observation:
     return AT_REST._replace(**fields)
 
 
+@lru_cache(maxsize=1)
+def _perfect():
+    """The perfect suite's file, read once: parsing its TOML was 63 % of a closed-loop test's CPU when
+    read every frame (the suite itself is still made anew each frame, so every call samples afresh)."""
+    from taipan_sitl.sensing.sensors import load_sensors
+
+    return load_sensors("perfect")
+
+
 def _frame(model, state, command, time_usec: int) -> list:
     """The simulator's frame for `state` (taipan_sitl.frames, the perfect suite: exact measurements)."""
     import numpy as np
 
     from taipan_sitl.frames import frame_messages
-    from taipan_sitl.sensing.sensors import SensorSuite, load_sensors
+    from taipan_sitl.sensing.sensors import SensorSuite
 
-    suite = SensorSuite(load_sensors("perfect"), 0, model.environment.surface)
+    suite = SensorSuite(_perfect(), 0, model.environment.surface)
     return frame_messages(model, np.asarray(state, dtype=float), np.asarray(command, dtype=float), time_usec, suite)
 
 
