@@ -20,15 +20,22 @@ def _perfect():
     return load_sensors("perfect")
 
 
+def perfect_suite(model):
+    """A fresh perfect suite for `model`'s world: what taipan_sitl.frames.frame_messages builds when given
+    none, without reading its file again."""
+    from taipan_sitl.sensing.sensors import SensorSuite
+
+    return SensorSuite(_perfect(), 0, model.environment.surface)
+
+
 def _frame(model, state, command, time_usec: int) -> list:
     """The simulator's frame for `state` (taipan_sitl.frames, the perfect suite: exact measurements)."""
     import numpy as np
 
     from taipan_sitl.frames import frame_messages
-    from taipan_sitl.sensing.sensors import SensorSuite
 
-    suite = SensorSuite(_perfect(), 0, model.environment.surface)
-    return frame_messages(model, np.asarray(state, dtype=float), np.asarray(command, dtype=float), time_usec, suite)
+    return frame_messages(model, np.asarray(state, dtype=float), np.asarray(command, dtype=float), time_usec,
+                          perfect_suite(model))
 
 
 def truth(model, state, time_usec: int = 0) -> Observation:

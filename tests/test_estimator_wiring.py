@@ -29,6 +29,7 @@ from taipan_sitl.dynamics import model as mdl
 from taipan_sitl.process import command_from_controls, frame_messages, rotation_body_to_ned
 from taipan_sitl.sensing.sensors import SensorSuite, load_sensors
 from taipan_sitl.dynamics.simulation import Simulation
+from observations import perfect_suite
 from test_autopilot_core import gcs, sitl
 
 RATE_HZ = 50.0
@@ -45,7 +46,8 @@ class SensorFrames:
         self.suite = SensorSuite(load_sensors("default"), seed)
 
     def __call__(self, state, command, t_us):
-        truth = frame_messages(self.model, state, command, t_us)[:2]   # HIL_STATE_QUATERNION, ODOMETRY
+        # HIL_STATE_QUATERNION, ODOMETRY
+        truth = frame_messages(self.model, state, command, t_us, perfect_suite(self.model))[:2]
         quat = [float(c) for c in state[mdl.QUAT]]
         vel, rates = state[mdl.NU][:3], state[mdl.NU][3:]
         nu_dot = self.model.derivatives(state, command)[mdl.NU]
