@@ -126,6 +126,7 @@ def test_bad_input_changes_no_state():
 
 
 # --- acceptance on the nonlinear model ---------------------------------------------------------------
+@pytest.mark.slow   # 8 runs of 90 s (4500 frames each, ~7 s of CPU): the acceptance figure, not shortened
 @pytest.mark.parametrize("name", INTEGRAL)
 @pytest.mark.parametrize("case", [dict(fraction=0.005), dict(current=0.05)], ids=["light0.5%", "current"])
 def test_integral_variants_hold_two_metres_against_trim_and_current(name, case):

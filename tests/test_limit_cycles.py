@@ -28,6 +28,7 @@ def test_rate_limit_and_play_lower_the_gain_and_add_lag():
     assert abs(g_play) < abs(linear) and math.atan2(g_play.imag, g_play.real) < math.atan2(linear.imag, linear.real)
 
 
+@pytest.mark.slow   # 4 closed-loop runs of 90 s: the acceptance's figure, on the cycle of the last 30 s
 @pytest.mark.parametrize("law, with_play, delay_ms", [("twisting_i", True, 20.0), ("supertwisting_i", True, 20.0),
                                                       ("twisting_i", False, 40.0), ("supertwisting_i", False, 40.0)])
 def test_predicted_limit_cycle_matches_the_simulated_one(law, with_play, delay_ms):
