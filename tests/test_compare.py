@@ -436,6 +436,7 @@ def _heading_run(vehicle, rudder_sign, duration=20.0):
     return np.degrees(psi_log)
 
 
+@pytest.mark.slow   # 2 runs of 20 s on the nonlinear model: the error after 15 s is the figure
 def test_heading_hold_turns_towards_the_setpoint_on_the_model(vehicle):
     psi = _heading_run(vehicle, +1.0)
     # Designed heading poles -0.89 and -2.0 (docs/controllers.md); the sway coupling slows them a little:

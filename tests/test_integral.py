@@ -146,6 +146,7 @@ def test_integral_variants_hold_two_metres_one_percent_light_at_1_2_m_s(name):
     assert abs(z[-1] - 2.0) < 0.01
 
 
+@pytest.mark.slow   # 2 runs of 40 s (2000 frames each): the pinned time is the whole dive's
 @pytest.mark.parametrize("name", ["smc", "smc_i"])
 def test_reference_model_shortens_the_pinned_fin_on_the_paper_step(name):
     t, z, fin = run(name, 40.0)
