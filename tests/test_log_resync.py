@@ -32,26 +32,27 @@ def chunk_messages(index) -> int:
 
 
 @pytest.mark.slow
+@pytest.mark.parametrize("field", HEADER_FIELDS)   # a case a field: the workers share the 21 cases
 @pytest.mark.parametrize("golden", GOLDENS)
-def test_zeroed_chunk_header_bytes_lose_that_chunk_only(golden, tmp_path):
+def test_zeroed_chunk_header_bytes_lose_that_chunk_only(golden, field, tmp_path):
     path = GOLDEN_DIR / golden
     data = path.read_bytes()
     summary = read_summary(path)
     total = summary.statistics.message_count
     worst = 1.0
+    offset, size = HEADER_FIELDS[field]
     for k, index in enumerate(summary.chunk_indexes):
         intact = total - chunk_messages(index)
-        for field, (offset, size) in HEADER_FIELDS.items():
-            at = index.chunk_start_offset + offset
-            if data[at:at + size] == bytes(size):
-                continue   # already zero (a lockstep file's first chunk starts at simulation time 0): no damage
-            damaged = tmp_path / f"chunk{k}-{field.replace(' ', '_')}.mcap"
-            damaged.write_bytes(data[:at] + bytes(size) + data[at + size:])
-            info = summarize(damaged)
-            assert not info.ok or field == "crc", (k, field)   # a CRC of 0 is "not written" (MCAP)
-            worst = min(worst, info.message_count / intact)
-            assert info.message_count >= 0.99 * intact, (golden, k, field, info.message_count, intact, info.lost)
-    print(f"{golden}: at worst {100 * worst:.2f} % of the intact chunks' messages read")
+        at = index.chunk_start_offset + offset
+        if data[at:at + size] == bytes(size):
+            continue   # already zero (a lockstep file's first chunk starts at simulation time 0): no damage
+        damaged = tmp_path / f"chunk{k}-{field.replace(' ', '_')}.mcap"
+        damaged.write_bytes(data[:at] + bytes(size) + data[at + size:])
+        info = summarize(damaged)
+        assert not info.ok or field == "crc", (k, field)   # a CRC of 0 is "not written" (MCAP)
+        worst = min(worst, info.message_count / intact)
+        assert info.message_count >= 0.99 * intact, (golden, k, field, info.message_count, intact, info.lost)
+    print(f"{golden}, {field}: at worst {100 * worst:.2f} % of the intact chunks' messages read")
 
 
 def crafted(tmp_path: Path) -> dict[str, Path]:
