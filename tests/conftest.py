@@ -14,6 +14,7 @@ import subprocess
 import pytest
 
 MARKER = "process"
+pytest_plugins = ["cpu_times"]   # `--cpu-times=N`: the N tests that cost the most CPU (tests/cpu_times.py)
 
 
 class ProcessWithoutMarker(RuntimeError):
