@@ -28,6 +28,7 @@ def physical_plant():
     return make_plant(load_vehicle("taipan-physical"), SCENARIOS["paper"], "saturated")
 
 
+@pytest.mark.slow   # 9 closed-loop runs of 40 s: the dive and its last 5 s are the figure
 @pytest.mark.parametrize("law", LAWS)
 def test_each_law_dives_taipan_physical_to_two_metres_with_its_designed_gains(physical_plant, law):
     """40 simulated seconds of the paper's step, saturated fins: every law within 4 cm (the 2 % band) over

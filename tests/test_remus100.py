@@ -109,6 +109,7 @@ def test_manoeuvres_match_prestero_s_equations(table, manoeuvre, tolerance_pct):
         assert abs(r["prestero_diff_pct"]) < tolerance_pct, r
 
 
+@pytest.mark.slow   # reads the manoeuvre table (seconds of simulation), made once for the slow tier
 def test_manoeuvres_say_what_the_vehicle_does(table):
     """Signs and sizes a reader can check: +delta_s dives nose down, +delta_r turns to port with the
     propeller torque rolling it to port, the pitch oscillates back through level."""
@@ -121,6 +122,7 @@ def test_manoeuvres_say_what_the_vehicle_does(table):
         table[("pitch decay at rest", "pitch_deg_1s")]["model"]
 
 
+@pytest.mark.slow
 def test_sea_trial_speed_at_1500_rpm_and_4_deg_turn(table):
     speed = table[("straight run 1500 rpm", "speed_m_s")]
     assert speed["sea_trial"] == 1.54 and abs(speed["sea_trial_diff_pct"]) < 2.0
@@ -128,6 +130,7 @@ def test_sea_trial_speed_at_1500_rpm_and_4_deg_turn(table):
     assert turn["sea_trial"] == 10.0 and abs(turn["sea_trial_diff_pct"]) < 20.0
 
 
+@pytest.mark.slow
 def test_without_the_lateral_terms_the_15_deg_turn_misses_prestero(remus, table):
     """The mirrored lateral plane (the format before these terms) cannot reproduce his turn: the
     lateral cross-flow he tuned to his trials is what the turn needs."""
@@ -138,6 +141,7 @@ def test_without_the_lateral_terms_the_15_deg_turn_misses_prestero(remus, table)
     assert abs(turn["diameter_m"] / reference - 1.0) > 0.05
 
 
+@pytest.mark.slow
 def test_the_propeller_torque_sets_the_roll_in_a_turn(remus, table):
     without = dataclasses.replace(remus, params=dict(remus.params, torque_coeff=0.0))
     roll = mv.turning_circle(mv.ModelPlant(without), 15.0)["roll_deg"]
