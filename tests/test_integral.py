@@ -126,6 +126,7 @@ def test_bad_input_changes_no_state():
 
 
 # --- acceptance on the nonlinear model ---------------------------------------------------------------
+@pytest.mark.slow   # 8 runs of 90 s (4500 frames each, ~7 s of CPU): the acceptance figure, not shortened
 @pytest.mark.parametrize("name", INTEGRAL)
 @pytest.mark.parametrize("case", [dict(fraction=0.005), dict(current=0.05)], ids=["light0.5%", "current"])
 def test_integral_variants_hold_two_metres_against_trim_and_current(name, case):
@@ -145,6 +146,7 @@ def test_integral_variants_hold_two_metres_one_percent_light_at_1_2_m_s(name):
     assert abs(z[-1] - 2.0) < 0.01
 
 
+@pytest.mark.slow   # 2 runs of 40 s (2000 frames each): the pinned time is the whole dive's
 @pytest.mark.parametrize("name", ["smc", "smc_i"])
 def test_reference_model_shortens_the_pinned_fin_on_the_paper_step(name):
     t, z, fin = run(name, 40.0)
