@@ -118,7 +118,7 @@ class SitlCore:
         here is the one echoing its time."""
         t = self.time_usec
         ready, self._ready = self._ready, None
-        if ready is None:
+        if ready is None or ready.messages is None:     # (None only for a state out of bounds: never ready)
             messages = self._datagram(t, frame_messages(self.model, self.sim.state, self.command, t,
                                                         self.sensors, self.dvl, self.origin))
         else:

@@ -7,13 +7,14 @@ sensor measures.
 from __future__ import annotations
 
 import math
+from typing import Protocol
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
 from taipan_sitl.dynamics import model as m
 from taipan_sitl.sensing.sensor_messages import dvl_message, gps_message, hil_sensor_message
-from taipan_sitl.sensing.sensors import SensorSuite, load_sensors
+from taipan_sitl.sensing.sensors import Gnss, SensorSample, SensorSuite, load_sensors
 
 USEC = 1_000_000
 SYSTEM_ID, COMPONENT_ID = 1, mavlink.MAV_COMP_ID_IMU   # the simulator plays the vehicle's sensors
@@ -87,8 +88,16 @@ def _clip_int(value: float, lo: int, hi: int) -> int:
     return int(max(lo, min(hi, round(value))))
 
 
+class Sensors(Protocol):
+    """What a frame reads of its sensors: a SensorSuite, or one behind the faults in force (FaultySensors)."""
+    gnss: Gnss | None
+
+    def sample(self, time_usec: int, quat, rates, specific_force, depth: float, velocity,
+               altitude: float | None = None, water=None) -> SensorSample: ...
+
+
 def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray, time_usec: int,
-                   sensors: SensorSuite | None = None, dvl: bool = False, origin: tuple = ORIGIN) -> list:
+                   sensors: Sensors | None = None, dvl: bool = False, origin: tuple = ORIGIN) -> list:
     """HIL_STATE_QUATERNION, truth ODOMETRY, ACTUATOR_OUTPUT_STATUS, the DVL's ODOMETRY (when `dvl` and
     it sampled), HIL_GPS (when the GNSS sampled) and HIL_SENSOR (last: the tick) for the state at
     time_usec. `sensors` measures the truth (called once per frame, time non-decreasing); None: the
@@ -137,10 +146,10 @@ def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray,
     ]
     if dvl and sample.dvl_updated:
         messages.append(dvl_message(sample))
-    fix = None if sensors.gnss is None else sensors.gnss.sample(time_usec, north, east, depth, quat)
-    if fix is not None:
+    gnss = sensors.gnss
+    if gnss is not None and (fix := gnss.sample(time_usec, north, east, depth, quat)) is not None:
         messages.append(gps_message(fix, local_to_global(fix.north, fix.east, origin) if fix.fix else (0, 0),
-                                    vel_ned, sensors.gnss.sigma))
+                                    vel_ned, gnss.sigma))
     messages.append(hil_sensor_message(sample))
     return messages
 

@@ -18,6 +18,7 @@ import math
 import sys
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Protocol, TextIO
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -32,6 +33,15 @@ from taipan_sitl.frames import (ATMOSPHERE_PA, COMPONENT_ID, CONTROL_CHANNELS, E
                                 frame_messages, frame_time_usec, local_to_global, pressure_hpa,
                                 rotation_body_to_ned, rotation_rows)
 from taipan_sitl.sensing.sensors import SensorSuite
+
+if TYPE_CHECKING:
+    from taipan_link.endpoint.links import Link
+
+
+class SimClock(Protocol):
+    """What the loop needs of its recorder (a taipan_link McapRecorder): the simulation's clock."""
+
+    def set_sim_time_ns(self, t: int | None) -> None: ...
 
 EXIT_OK, EXIT_USAGE, EXIT_PEER_LOST, EXIT_DIVERGED = 0, 2, 3, 4
 
@@ -63,17 +73,18 @@ def home_args(home: tuple | None) -> dict:
 
 @dataclass
 class Sitl:
-    """The simulation loop around a sim link (anything with send(msg) and poll(timeout_s) -> list)."""
+    """The simulation loop around a sim link (taipan_link.endpoint.links.Link: a MavlinkUdpLink, or a
+    MemoryLink in process)."""
 
     model: m.TaipanModel
-    link: object
+    link: Link
     rate_hz: float = 50.0
     realtime: bool = False
     duration_s: float | None = None
     timeout_s: float = 5.0
     initial_depth: float = 0.0
-    stderr: object = sys.stderr
-    recorder: object = None
+    stderr: TextIO = sys.stderr
+    recorder: SimClock | None = None
     sensors: SensorSuite | None = None   # None: the perfect suite (the paper's exact measurements)
     dvl: bool = False                    # send the DVL's ODOMETRY when it samples
     delay_frames: int = 0                # the answer to frame k drives the integration from frame k + this
@@ -91,7 +102,6 @@ class Sitl:
                              dvl=self.dvl, delay_frames=self.delay_frames, faults=self.faults,
                              origin=self.origin, stats=self.stats,
                              log=lambda line: print(line, file=self.stderr, flush=True))
-        self.sensors = self.core.sensors
         self.stopping = False          # set by a signal handler: finish the frame, then stop
         self._set_clock()  # sim time exists from the start: what arrives before frame 0 is at t = 0
 
@@ -132,19 +142,15 @@ class Sitl:
         self._flush()   # what building the frame said goes before it
         if encoded is not None and encoded[0] is messages:
             self.link.send_encoded(messages, encoded[1])
-        elif hasattr(self.link, "send_all"):
-            self.link.send_all(messages)
         else:
-            for msg in messages:
-                self.link.send(msg)
+            self.link.send_all(messages)
 
     def _next_frame(self) -> tuple | None:
         """The next frame computed while the autopilot works on this one (`SitlCore.next_frame`), and
         encoded where the link can."""
         messages = None if self.stopping else self.core.next_frame()
         self._flush()
-        encode = getattr(self.link, "encode_ahead", None)
-        return None if messages is None or encode is None else (messages, encode(messages))
+        return None if messages is None else (messages, self.link.encode_ahead(messages))
 
     def _advance(self) -> bool:
         ok = self.core.advance()
@@ -179,12 +185,8 @@ class Sitl:
         to the first address that talked: frames keep going to it, and nobody else's messages are read."""
         while not self.stopping:
             if self.link.poll(0.1):
-                lock = getattr(self.link, "lock_peer", None)
-                if lock is not None:
-                    lock()
-                    getattr(self.link, "watch_peer", lambda on_gone: None)(self._peer_exited)
-                else:
-                    self.link.reply_to_sender = False
+                self.link.lock_peer()
+                self.link.watch_peer(self._peer_exited)
                 return True
         return False
 

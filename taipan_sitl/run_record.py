@@ -137,7 +137,7 @@ class SitlRunRecord:
 
     def to_metadata(self) -> dict[str, dict]:
         v = self.vehicle
-        metadata = {
+        metadata: dict[str, dict] = {
             RUN: {"process": PROCESS, "rate_hz": self.rate_hz, "mode": self.mode, "paper": self.paper,
                   "duration_s": self.duration_s, "timeout_s": self.timeout_s,
                   "initial_depth": self.initial_depth, "seed": self.seed,

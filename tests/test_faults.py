@@ -21,6 +21,7 @@ from taipan_sitl.process import COMPONENT_ID, SYSTEM_ID, Sitl
 from taipan_sitl.sensing.sensors import SensorSuite, load_sensors
 from taipan_sitl.files.vehicle import load_vehicle
 from taipan_sitl.files.world import delay_frames, load_world
+from taipan_link.endpoint.links import MemoryLink
 
 PRESSURE_BIT = mavlink.MAV_SYS_STATUS_SENSOR_ABSOLUTE_PRESSURE
 
@@ -31,8 +32,9 @@ def _roundtrip(msg, mav):
 
 
 class Pair:
-    """Sitl's link with an AutopilotCore behind it. Records per frame: the truth depth, the estimate,
-    the mode, SYS_STATUS's pressure health, and every STATUSTEXT to the GCS with its frame time."""
+    """An AutopilotCore behind Sitl's link (a MemoryLink: `send` gets each message the SITL sent, what the
+    core answers waits in `inbox` for the SITL's next poll). Records per frame: the truth depth, the
+    estimate, the mode, SYS_STATUS's pressure health, and every STATUSTEXT to the GCS with its frame time."""
 
     def __init__(self, world="realistic", faults=(), seed=0, controller="smc_i", depth=2.0, duration=60.0,
                  fit="default", start_depth=None):
@@ -51,7 +53,8 @@ class Pair:
                                                       1, 0, 0, 0, 0, 0, 0))
         self.gcs(mavlink.MAVLink_set_mode_message(1, mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ALT_HOLD))
         model = TaipanModel(load_vehicle("taipan2003"), environment=w.environment)
-        self.sitl = Sitl(model, self, duration_s=duration, stderr=io.StringIO(), initial_depth=start_depth or 0.0,
+        self.link = MemoryLink(lambda msg: (self.send(msg), self._drain())[1], self._idle, SYSTEM_ID, COMPONENT_ID)
+        self.sitl = Sitl(model, self.link, duration_s=duration, stderr=io.StringIO(), initial_depth=start_depth or 0.0,
                          sensors=SensorSuite(load_sensors(w.sensors), seed, w.environment.surface), dvl=w.dvl,
                          delay_frames=delay_frames(w.delay_ms, 50.0), faults=Faults(parse_schedule(faults)))
 
@@ -79,9 +82,12 @@ class Pair:
             self.rows.append((self.t, self._truth, obs.depth if obs else math.nan, self.core.mode,
                               bool(status.onboard_control_sensors_health & PRESSURE_BIT)))
 
-    def poll(self, timeout_s=0.0):
+    def _drain(self):
         out, self.inbox = self.inbox, []
-        return out or [_roundtrip(m, self._to_sitl) for link, m in self.core.idle() if link == SIM]
+        return out
+
+    def _idle(self, timeout_s):
+        return self._drain() or [_roundtrip(m, self._to_sitl) for link, m in self.core.idle() if link == SIM]
 
     def run(self):
         assert self.sitl.run() == 0
@@ -155,7 +161,6 @@ def test_runtime_set_is_deterministic():
                 pair.gcs(mavlink.MAVLink_param_set_message(1, 1, b"SIM_FIN_STUCK", 1.0,
                                                            mavlink.MAV_PARAM_TYPE_INT32))
         pair.send = send
-        pair.sitl.link = pair
         return pair.run()[0], pair
 
     a, pair = run_with_set(20.0)
@@ -258,7 +263,7 @@ def test_a_start_under_water_zeroes_on_a_known_depth_or_says_what_it_keeps(seed)
     assert np.max(np.abs(est[t > 5.0] - truth[t > 5.0])) < 0.01
     assert any(x.startswith("depth zeroed on the start depth 2 m") for _, x in known.texts)
     blind = Pair(seed=seed, duration=20.0)
-    blind.sitl = Sitl(blind.sitl.model, blind, duration_s=20.0, stderr=io.StringIO(), initial_depth=2.0,
+    blind.sitl = Sitl(blind.sitl.model, blind.link, duration_s=20.0, stderr=io.StringIO(), initial_depth=2.0,
                       sensors=SensorSuite(load_sensors("default"), seed), dvl=True, delay_frames=1)
     rows, _, _ = blind.run()
     t, truth, est = rows.T

@@ -24,6 +24,7 @@ import os
 import sys
 import types
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 
@@ -40,6 +41,9 @@ from taipan_sitl.batch.batch_step import _as_tuple, rk4_slope, stage
 from taipan_sitl.dynamics.equations import FLAT_BOUNDS, clipped_targets, finish_step, rates, step
 from taipan_sitl.dynamics.forces import clip, forces, rotation
 from taipan_sitl.dynamics.hull import accelerations, blend9, emerged, solve3, surface_forces
+
+# numba.config makes its names at import from the environment (globals().update), which mypy cannot see.
+_NUMBA_CONFIG: Any = numba.config
 
 
 def _views(row, bounds):
@@ -116,7 +120,8 @@ def _code_names(code: types.CodeType):
 
 def compiled_sources() -> list[Path]:
     """The source files of the kernel and of every function compiled into it."""
-    return sorted({Path(inspect.getsourcefile(f)) for f in (*COMPILED, *KERNELS)})
+    # cast: every one is a Python function of this package, read from its .py file (never None here).
+    return sorted({Path(cast(str, inspect.getsourcefile(f))) for f in (*COMPILED, *KERNELS)})
 
 
 def compiled_constants() -> list[str]:
@@ -162,7 +167,7 @@ class _SourceKeyedLocator(_CacheLocator):
     def __init__(self, py_func, py_file):
         self._lineno = py_func.__code__.co_firstlineno
         self._digest = source_digest()
-        base = numba.config.CACHE_DIR or os.path.join(os.path.dirname(py_file), "__pycache__")
+        base = _NUMBA_CONFIG.CACHE_DIR or os.path.join(os.path.dirname(py_file), "__pycache__")
         self._cache_path = os.path.join(base, f"taipan-batch-{self._digest[:20]}")
 
     def get_cache_path(self):
@@ -198,7 +203,7 @@ def compiled(py_func):
     source-keyed cache when there (no fastmath: bit for bit the one-vehicle path's operations)."""
     dispatcher = numba.njit(py_func)
     # NUMBA_CACHE_LOCATOR_CLASSES would replace our locator inside numba; then compile in memory only.
-    if not numba.config.CACHE_LOCATOR_CLASSES:
+    if not _NUMBA_CONFIG.CACHE_LOCATOR_CLASSES:
         try:
             dispatcher._cache = _SourceKeyedCache(dispatcher.py_func)
         except RuntimeError:     # no writable cache folder

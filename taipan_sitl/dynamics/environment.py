@@ -140,4 +140,5 @@ def _number(name: str, value) -> float:
 def _vector(name: str, value) -> Vector:
     if isinstance(value, (str, bytes, dict)) or not hasattr(value, "__len__") or len(value) != 3:
         raise ValueError(f"{name} must be 3 numbers, got {value!r}")
-    return tuple(_number(f"{name}[{i}]", x) for i, x in enumerate(value))
+    x, y, z = (_number(f"{name}[{i}]", c) for i, c in enumerate(value))
+    return x, y, z

@@ -4,6 +4,8 @@ without trig so the same function runs on floats, on numpy columns and compiled 
 float helpers every equation shares (the rotation matrix from the quaternion, a symmetric clip)."""
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from taipan_sitl.dynamics.environment import Environment
@@ -62,7 +64,7 @@ def force_constants(mm, c: dict[str, float], net_weight: float, w_zg: float, loa
             mm[4][0], mm[4][2], mm[4][4], mm[5][1], mm[5][5])
     has_shear = shear is not None
     return tuple(float(x) for x in (*mass, *(c[k] for k in HYDRO_NAMES), net_weight, w_zg, *load,
-                                    any(load), *(shear if has_shear else (0.0,) * 6), has_shear))
+                                    any(load), *(shear if shear is not None else (0.0,) * 6), has_shear))
 
 
 def forces(s, fin_s, fin_r, gx, gy, gz, k):
@@ -111,9 +113,10 @@ def forces(s, fin_s, fin_r, gx, gy, gz, k):
     return fx, fy, fz, mx, my, mz
 
 
-def rotation(e0, e1, e2, e3):
+def rotation(e0, e1, e2, e3) -> tuple[Any, Any, Any, Any, Any, Any, Any, Any, Any]:
     """R(q), body -> NED, row by row, from a unit quaternion (floats or arrays). Its third row is the
-    down direction in body axes, which the restoring forces use."""
+    down direction in body axes, which the restoring forces use. (Nine items, typed so: a `*` of its
+    last three fills three parameters.)"""
     x2, y2, z2 = e1 + e1, e2 + e2, e3 + e3
     wx, wy, wz = e0 * x2, e0 * y2, e0 * z2
     xx, xy, xz = e1 * x2, e1 * y2, e1 * z2

@@ -27,6 +27,7 @@ the nose to port (r < 0), Prestero's and MSS remus100's convention, the mirror i
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -38,6 +39,9 @@ from taipan_sitl.dynamics.hull import emerged, surface_forces
 from taipan_sitl.dynamics.sea import ground_terms, sea_rates, sea_step
 from taipan_sitl.files.vehicle import Vehicle, cruise_rpm, load_vehicle, mass_matrix
 from taipan_sitl.dynamics.waves import water_of
+
+if TYPE_CHECKING:
+    from taipan_sitl.batch.compiled_step import CompiledStep
 
 # State indices.
 POS_N, POS_E, POS_D = 0, 1, 2
@@ -83,11 +87,11 @@ class TaipanModel:
         self.lift = self._calibrate_lift()
         self.constants = equation_constants(p, self.mass_matrix, self.lift, self.environment,
                                             vehicle.geometry)
-        self._batch = None            # (compiled step, params of N rows): numba's import and JIT cost seconds
+        self._batch: tuple | None = None  # (compiled step, params of N rows): numba's import and JIT cost seconds
         # Waves or a Gauss-Markov current (taipan_sitl.dynamics.sea): the methods that take a time t use it;
         # None leaves every operation as it was (the time is then ignored).
         self.water = water_of(self.environment)
-        self.compiled = None          # a CompiledStep once use_compiled() is called
+        self.compiled: CompiledStep | None = None  # a CompiledStep once use_compiled() is called
 
     def use_compiled(self, wait: bool = False, compile_here: bool = False):
         """Step one vehicle (Simulation.integrate) and compute the accelerometer's derivative
@@ -191,13 +195,16 @@ class TaipanModel:
         if self.water is None:
             targets = self.actuator_targets(command)
             if self.compiled is not None and self.compiled.ready:
-                return tuple(self.compiled.rates(np.array(s), targets).tolist()[VEL_U:VEL_W + 1])
+                fast = self.compiled.rates(np.array(s), targets)
+                if fast is not None:        # ready: never None (None is for a step still loading)
+                    return tuple(fast.tolist()[VEL_U:VEL_W + 1])
             return rates(s, targets, self.constants, self.ideal_fins)[VEL_U:VEL_W + 1]
         du, dv, dw = self._sea_rates(s, self.actuator_targets(command), t)[VEL_U:VEL_W + 1]
         ax, ay, az = ground_terms(s, t, self.constants, self.water)[1]
         return du + ax, dv + ay, dw + az
 
     def _sea_rates(self, s, targets, t: float) -> tuple:
+        assert self.water is not None       # called in moving water only
         return sea_rates(s, targets, self.constants, self.ideal_fins, t, self.water, self.environment.surface)
 
     def submerged_fraction(self, state, t: float = 0.0) -> float:
@@ -242,6 +249,7 @@ class TaipanModel:
         return velocity
 
     def _ground_in_sea(self, s: list, t: float) -> list:
+        assert self.water is not None       # called in moving water only
         uf = ground_terms(s, t, self.constants, self.water)[0]
         cn, ce, cd = self.environment.current_ned        # no shear with a sea (Environment refuses it)
         r = rotation(*s[QUAT_W:QUAT_Z + 1])

@@ -46,7 +46,7 @@ class Simulation:
             if self.state.ndim != 1:
                 raise ValueError("the fins' play runs one vehicle at a time (state (16,))")
             self.play_memory = ((float(self.state[FIN_S]),) * 2, (float(self.state[FIN_R]),) * 2)
-            self._pending = None
+            self._pending: tuple | None = None
 
     def use_compiled(self, wait: bool = False):
         """One vehicle's periods through the compiled step once loaded (TaipanModel.use_compiled)."""
@@ -90,16 +90,16 @@ class Simulation:
         elif state.ndim == 1:
             # Stay on Python floats across the substeps (the fast single-vehicle path); the command is
             # held, so its actuator targets are the same for every substep.
-            values = state.tolist()
+            floats: list | tuple = state.tolist()
             targets = self.model.actuator_targets(command)
             if self.model.water is None:
                 for _ in range(self.substeps):
-                    values = self.model.step_floats(values, targets, self.dt)
+                    floats = self.model.step_floats(floats, targets, self.dt)
             else:             # moving water: each substep at its own time (as the integer periods give it)
                 start = self.time_s
                 for i in range(self.substeps):
-                    values = self.model.step_floats(values, targets, self.dt, start + i * self.dt)
-            state = np.array(values)
+                    floats = self.model.step_floats(floats, targets, self.dt, start + i * self.dt)
+            state = np.array(floats)
         else:
             for _ in range(self.substeps):
                 state = self.model.rk4_step(state, command, self.dt)

@@ -150,7 +150,7 @@ class FaultySensors:
             self._held = None
             return s
         v = f.values
-        changes = {}
+        changes: dict[str, object] = {}
         pa, pd = s.pressure_pa, s.pressure_depth
         if v["SIM_BARO_FREEZE"]:
             if self._held is None:

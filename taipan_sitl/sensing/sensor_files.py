@@ -84,7 +84,8 @@ def parse_sensors(data: dict, path: Path = Path("<memory>")) -> SensorConfig:
     if "gnss" in data:
         check_layout({"name": "-", "description": "-", "gnss": data["gnss"]}, path, {"gnss": GNSS_SCHEMA},
                      SensorError)
-    params, units, sources = {}, {}, {}
+    params: dict[str, dict] = {}
+    units, sources = {}, {}
     for section, keys in sections.items():
         table = data[section]
         params[section] = {}
@@ -121,6 +122,7 @@ def _parse_entry(table: dict, section: str, key: str, kind: str, path: Path):
     if "value" not in entry:
         raise SensorError(f"{where}: 'value' is missing")
     raw = entry["value"]
+    value: bool | float | tuple[float, ...]
     if kind == "bool":
         if not isinstance(raw, bool):
             raise SensorError(f"{where}: value must be true or false, got {type(raw).__name__}")

@@ -213,7 +213,8 @@ class SensorSuite:
                 self._accel = tuple(specific_force)
             else:
                 n0, n1, n2 = next(self._a_draws)
-                s, b, fx, fy, fz = self._a_sigma, self._a_bias, *specific_force
+                s, b = self._a_sigma, self._a_bias
+                fx, fy, fz = specific_force
                 self._accel = (fx + b[0] + s * n0, fy + b[1] + s * n1, fz + b[2] + s * n2)
             updated |= ACCEL_BITS
 
@@ -228,7 +229,8 @@ class SensorSuite:
                 bias[0] += walk * w0
                 bias[1] += walk * w1
                 bias[2] += walk * w2
-                s, p, q, r = self._g_sigma, *rates
+                s = self._g_sigma
+                p, q, r = rates
                 self._gyro = (p + bias[0] + s * n0, q + bias[1] + s * n1, r + bias[2] + s * n2)
             updated |= GYRO_BITS
 
