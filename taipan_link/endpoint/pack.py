@@ -51,7 +51,7 @@ def _plan(cls) -> _Plan:
 
 
 def _payload(plan: _Plan, msg) -> bytes:
-    values = plan.getter(msg)
+    values: tuple | list = plan.getter(msg)
     if plan.lengths is not None:
         spread = []
         for value, n in zip(values, plan.lengths):

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import select
 import socket
+from typing import TYPE_CHECKING
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -27,6 +28,9 @@ from taipan_link.endpoint.link_stats import LinkStats
 from taipan_link.endpoint.signing_state import SIGNING_KEY_LEN, load_signing_key, signing_timestamp  # noqa: F401
 from taipan_link.recording.schema import (HEADER_LEN_V1, HEADER_LEN_V2, INCOMPAT_FLAG_SIGNED, MAGIC_V1,
                                           MAGIC_V2, FrameError, decode_frame, frame_length)
+
+if TYPE_CHECKING:
+    from taipan_link.endpoint.peer_watch import PeerWatch
 
 # Set on every message a link decodes from a datagram: its fields were unpacked from their C types, so
 # each fits its type by construction (a receiver that checks that of messages built in-process or forged
@@ -110,7 +114,7 @@ class MavlinkUdpLink:
         self.skip_ids: frozenset[int] = frozenset()
         # a taipan_link.endpoint.rx_budget.RxBudget: frames and bytes decoded per period
         self.rx_budget: RxBudget | None = None
-        self._peer_watch = None   # a taipan_link.endpoint.peer_watch.PeerWatch (`watch_peer`)
+        self._peer_watch: PeerWatch | None = None   # `watch_peer`
         self.peer_gone = False    # the peer's process has exited: nothing more is read from its port
         self.mav = mavlink.MAVLink(None, srcSystem=source_system, srcComponent=source_component)
         self.signing = signing_key is not None
@@ -123,7 +127,7 @@ class MavlinkUdpLink:
             signing.sign_outgoing = True
             signing.timestamp = signing_timestamp()
             signing.allow_unsigned_callback = lambda mav, msg_id: msg_id in allowed
-        if bind is None:
+        if bind is None and self.remote is not None:     # (one of the two is given: checked above)
             # Bind now, on the interface that reaches the remote, so `port` is known before any send.
             loopback = self.remote[0] in ("localhost", "::1") or self.remote[0].startswith("127.")
             bind = ("127.0.0.1" if loopback else "0.0.0.0", 0)
@@ -275,7 +279,7 @@ class MavlinkUdpLink:
             if self.peer is not None and (sender != self.peer or self.peer_gone):
                 self.stats.rx_foreign += 1
                 continue
-            if self._peer_watch is not None and not self._peer_still_there():
+            if (watch := self._peer_watch) is not None and not self._peer_still_there(watch):
                 self.stats.rx_foreign += 1
                 continue
             first = len(messages)
@@ -298,8 +302,7 @@ class MavlinkUdpLink:
         if self.peer is not None:
             self._peer_watch, self._on_peer_gone = PeerWatch(*self.peer), on_gone
 
-    def _peer_still_there(self) -> bool:
-        watch = self._peer_watch
+    def _peer_still_there(self, watch: PeerWatch) -> bool:
         if not watch.started:
             watch.start()   # the peer has just talked: the process holding its port is the peer
             return True

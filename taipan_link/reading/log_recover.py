@@ -54,8 +54,8 @@ def recover(path: Path | str, output: Path | str) -> RecoveryReport:
             stream.seek(0)
             writer = Writer(out, compression=CompressionType.ZSTD, chunk_size=CHUNK_SIZE)
             writer.start(profile="", library="taipan-sitl recover")
-            schemas: dict[int, Schema] = dict(summary.schemas) if complete else {}
-            channels: dict[int, Channel] = dict(summary.channels) if complete else {}
+            schemas: dict[int, Schema] = dict(summary.schemas) if summary is not None else {}
+            channels: dict[int, Channel] = dict(summary.channels) if summary is not None else {}
             schema_ids: dict[int, int] = {}
             channel_ids: dict[int, int] = {}
 

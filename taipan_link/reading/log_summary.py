@@ -58,9 +58,10 @@ class LogSummary:
     @property
     def duration_s(self) -> float:
         """The wall-clock time the recording took."""
-        if self.first_wall_time is None:
+        first, last = self.first_wall_time, self.last_wall_time
+        if first is None or last is None:       # (both None or neither: set together)
             return 0.0
-        return (self.last_wall_time - self.first_wall_time) / 1e9
+        return (last - first) / 1e9
 
     @property
     def ok(self) -> bool:

@@ -25,7 +25,8 @@ from taipan_link.recording import layout
 from taipan_link.reading.mcap_scan import (MAGIC, MAX_CHUNK_BYTES, MESSAGE_HEADER, RECORD_HEADER, RECORD_HEADER_SIZE,
                                    TORN_TAIL_ERRORS, _Chunk, _read_chunk)
 
-_RECORDS = {int(Opcode.SCHEMA): Schema, int(Opcode.CHANNEL): Channel, int(Opcode.METADATA): Metadata}
+_RECORDS: dict[int, type[Schema] | type[Channel] | type[Metadata]] = {
+    int(Opcode.SCHEMA): Schema, int(Opcode.CHANNEL): Channel, int(Opcode.METADATA): Metadata}
 _MESSAGE, _CHUNK, _DATA_END = int(Opcode.MESSAGE), int(Opcode.CHUNK), int(Opcode.DATA_END)
 
 

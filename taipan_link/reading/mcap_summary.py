@@ -46,7 +46,8 @@ def footer_problem(stream) -> str | None:
 
 
 
-_CLASSES = {int(Opcode.CHANNEL): Channel, int(Opcode.METADATA_INDEX): MetadataIndex}
+_CLASSES: dict[int, type[Channel] | type[MetadataIndex]] = {
+    int(Opcode.CHANNEL): Channel, int(Opcode.METADATA_INDEX): MetadataIndex}
 
 
 def summary_records(stream) -> dict[int, list] | None:

@@ -214,7 +214,7 @@ def _chunk_messages(records: Records, channels: dict[int, str | None], wanted: s
     between the two per message (benchmarks/README.md); a chunk is at most about a second of recording.
     Records salvaged from a damaged chunk (`records.trusted` False) keep only messages that check."""
     data, trusted = records
-    out = []
+    out: list = []
     append = out.append
     unpack_record, unpack_message = RECORD_HEADER.unpack_from, MESSAGE_AFTER_CHANNEL.unpack_from
     a2b_base64, new_frame = binascii.a2b_base64, partial(tuple.__new__, Frame)
@@ -325,7 +325,8 @@ def read_head(path: Path | str):
     return read_summary(path), read_metadata(path)
 
 
-_RECORD_CLASSES = {int(Opcode.SCHEMA): Schema, int(Opcode.CHANNEL): Channel, int(Opcode.METADATA): Metadata}
+_RECORD_CLASSES: dict[int, type[Schema] | type[Channel] | type[Metadata]] = {
+    int(Opcode.SCHEMA): Schema, int(Opcode.CHANNEL): Channel, int(Opcode.METADATA): Metadata}
 
 
 def _walk(stream, scan: LinearScan, summary=None) -> Iterator:

@@ -176,9 +176,10 @@ class McapWriter:
         self._stream.write(_serialized(DataEnd(data_section_crc=0)))
         summary_start = self._stream.tell()
         summary, offsets = b"", []
-        groups = [(Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, list(self._channels.values())),
-                  (Opcode.STATISTICS, [self._statistics()]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
-                  (Opcode.ATTACHMENT_INDEX, []), (Opcode.METADATA_INDEX, self._metadata_indexes)]
+        groups: list[tuple[Opcode, list]] = [
+            (Opcode.SCHEMA, list(self._schemas.values())), (Opcode.CHANNEL, list(self._channels.values())),
+            (Opcode.STATISTICS, [self._statistics()]), (Opcode.CHUNK_INDEX, self._chunk_indexes),
+            (Opcode.ATTACHMENT_INDEX, []), (Opcode.METADATA_INDEX, self._metadata_indexes)]
         for opcode, records in groups:
             group = b"".join(_serialized(record) for record in records)
             offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + len(summary),

@@ -81,7 +81,7 @@ def _field_schema(ctype: str, array_length: int, units: str, enum: str, display:
         return {"type": "string", "description": description}
     if ctype in _FLOAT_TYPES:
         # One type string, as Foxglove requires; a non-finite value is written null (module docstring).
-        item = {"type": "number"}
+        item: dict[str, object] = {"type": "number"}
         description += ", null for NaN or infinity"
     else:
         low, high = _INTEGER_RANGES[ctype]
@@ -125,7 +125,7 @@ class MessageCodec:
             byte_offsets[name] = (offset, offset + size)
             offset += size
         assert offset == self._unpacker.size, f"{self.name}: payload layout"
-        slots = []       # index into the unpacked tuple, in JSON order (one per %-slot of the template)
+        slots: list[int] = []       # index into the unpacked tuple, in JSON order (one per %-slot of the template)
         formats = []     # %-format of each slot
         pieces = []      # the JSON text around the slots
         self._char_slots = []
@@ -155,7 +155,8 @@ class MessageCodec:
             properties[name] = _field_schema(
                 ctype, array_length[name], msg_class.fieldunits_by_name.get(name, ""),
                 msg_class.fieldenums_by_name.get(name, ""), msg_class.fielddisplays_by_name.get(name, ""))
-        self._array_cache = [(None, "")] * len(self._cached_arrays)   # (payload bytes, text) of the last
+        # (payload bytes, text) of the last
+        self._array_cache: list[tuple[bytes | None, str]] = [(None, "")] * len(self._cached_arrays)
         self._pick = operator.itemgetter(*slots) if len(slots) > 1 else (lambda values: (values[slots[0]],))
         self._float_slots = [i for i, fmt in enumerate(formats) if fmt != "%d" and fmt != "%s"]
         self._formats = formats
@@ -209,8 +210,7 @@ class MessageCodec:
                 slot_values[slot] = text
             text = self._template % tuple(slot_values)
         else:   # most messages: the template filled straight from the unpacked values
-            slot_values = self._pick(values)
-            text = self._template % slot_values
+            text = self._template % self._pick(values)
         if self._float_slots and ("nan" in text or "inf" in text):
             # Without strings in the text only numbers can spell nan/inf; with strings, value by value.
             if self._char_slots:
