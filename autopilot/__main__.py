@@ -275,7 +275,7 @@ def gcs_stats(process: AutopilotProcess) -> dict:
     """What the GCS link refused: signing (unsigned, bad signature, replayed), a foreign system id,
     PARAM_REQUEST_LISTs dropped by the pacing, and refusal texts held back by their rate limit."""
     link = process.links["gcs"].stats
-    return {"signing": process.links["gcs"].signing, "unsigned": link.rx_unsigned,
+    return {"signing": process.gcs_link.signing, "unsigned": link.rx_unsigned,
             "bad_signature": link.rx_bad_signature, "replayed": link.rx_replayed,
             "foreign_sysid": process.core.gcs.refused, "param_lists_dropped": process.param_lists_dropped,
             "datagrams": link.rx_datagrams, "budget_exhausted_ticks": process.gcs_budget_exhausted,

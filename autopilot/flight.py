@@ -7,6 +7,7 @@ the core).
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -16,20 +17,47 @@ from autopilot.laws.depth_hold import DepthHoldOutput as Command, Setpoint
 from autopilot.protocol.gcs import GCS
 from autopilot.estimation.observation import USEC
 
+if TYPE_CHECKING:
+    from autopilot.estimation.estimators import Estimator
+    from autopilot.parameters.params import ParamTable
+    from autopilot.protocol.mission_protocol import MissionProtocol
+
 NEUTRAL = Command()   # fins centred, propeller stopped
 PILOT_TIMEOUT_US = USEC  # real time: pilot input older than this is no input (ArduSub's failsafe: 1-3 s)
 
 
 class Flight:
+    # The core's members this part reads and sets (autopilot.core.AutopilotCore makes them): declared, not
+    # made, so that they are typed here.
+    mission: MissionProtocol
+    params: ParamTable
+    estimator: Estimator
+    failsafes: failsafe.Failsafes
+    mode: int
+    armed: bool
+    depth_ref: float
+    heading_ref: float | None
+    clock_us: int
+    wall_us: int | None
+    last_gcs_heartbeat_us: int | None
+    home: tuple | None
+    pilot: tuple | None
+    lockstep: bool
+    text: Callable[[int, str], list]
+    command_arm: Callable[..., list]
+    _set_mode: Callable[[int], list]
+
     def _auto_setpoint(self, obs) -> tuple[Setpoint, list]:
         """AUTO: the mission's target this step (autopilot.mission), and what it says: items reached,
         the item now flown, the end of the mission (ALT_HOLD at the last depth, as ArduSub falls back to
         when it cannot loiter: a torpedo cannot hover)."""
         nav = self.mission.navigator
+        heading = obs.yaw if self.heading_ref is None else self.heading_ref   # (the step has set it: the yaw)
         if nav.target is None:
-            nav.start(nav.current, self.depth_ref, self.heading_ref)
+            nav.start(nav.current, self.depth_ref, heading)
         progress = nav.step(self.clock_us, obs.north, obs.east, obs.depth, obs.vel_ned[2], self.home)
         target = nav.target
+        assert target is not None       # step keeps the target that start gave
         out = [(GCS, self.mission.reached_message(seq)) for seq in progress.reached]
         depth_max = self.params.get("DEPTH_MAX")
         if target.depth > depth_max:
@@ -39,7 +67,7 @@ class Flight:
             self._speed_prior(None)
             out += self.text(mavlink.MAV_SEVERITY_WARNING, f"AUTO: item {nav.current} depth {target.depth:g} m > "
                              f"DEPTH_MAX: ALT_HOLD")
-            return Setpoint(self.depth_ref, self.heading_ref), out
+            return Setpoint(self.depth_ref, heading), out
         self.depth_ref, self.heading_ref = target.depth, target.heading
         self._speed_prior(target.speed)
         for note in progress.notes:

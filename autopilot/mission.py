@@ -153,6 +153,8 @@ class Navigator:
         reached: list[int] = []
         notes: list[str] = []
         changed = False
+        if self.target is None:
+            raise RuntimeError("Navigator.step before Navigator.start")
         while not self.finished:
             if self.current >= len(self.legs):
                 self.finished = True
@@ -178,16 +180,18 @@ class Navigator:
         return Progress(tuple(reached), changed, self.finished, tuple(notes))
 
     def _fly_waypoint(self, wp: Waypoint, now_us, north, east, vertical, home, reached, notes) -> bool:
-        heading = self.target.heading
+        target, leg_start = self.target, self._leg_start
+        assert target is not None and leg_start is not None     # step: started, the leg begun
+        heading = target.heading
         if self._hold_until is None:   # going there
-            if wp.lat_e7 is None or self._passed:
+            if wp.lat_e7 is None or wp.lon_e7 is None or self._passed:
                 horizontal = True
             elif home is None:
                 notes.append(f"item {self.current}: no geodetic position, depth only")
                 self._passed = horizontal = True
             else:
                 wn, we = local_offset(home, wp.lat_e7, wp.lon_e7)
-                _, sn, se = self._leg_start
+                _, sn, se = leg_start
                 dn, de = wn - north, we - east
                 # Reached within the radius, or past the line through the waypoint square to the leg (as
                 # ArduPlane's finish line): a torpedo that misses the circle does not orbit it.
@@ -196,7 +200,7 @@ class Navigator:
                 if not horizontal:
                     heading = math.atan2(de, dn)
                 self._passed = horizontal
-            self.target = Target(wp.depth, heading, self.target.speed)
+            self.target = Target(wp.depth, heading, target.speed)
             depth, down_speed = vertical
             if not (horizontal and abs(depth - wp.depth) <= DEPTH_BAND_M and abs(down_speed) < SETTLED_SPEED):
                 return False

@@ -23,6 +23,7 @@ import math
 import select
 import sys
 import time
+from typing import Callable
 from collections import deque
 
 from autopilot.core import GCS, SIM, USEC, AutopilotCore
@@ -92,6 +93,7 @@ class AutopilotProcess:
         self.core = core
         self.speedup = float(speedup)   # real time: simulated seconds per wall second
         self.links = {SIM: sim_link, GCS: gcs_link}
+        self.gcs_link = gcs_link     # the same, typed as what it is besides a Link (signing, poll_from)
         self.recorder = recorder
         self.stderr = stderr
         self.stopping = False
@@ -100,14 +102,16 @@ class AutopilotProcess:
         self.last_sim_send = -math.inf
         self.scheduler = SchedulerStats(1.0 / (core.rate_hz * self.speedup))   # wall periods
         self._started = time.monotonic()
-        self.param_lists: dict[tuple, tuple[float, deque]] = {}  # address -> (started, PARAM_VALUEs to send)
+        # address -> (started, PARAM_VALUEs to send, for the owner)
+        self.param_lists: dict[tuple, tuple[float, deque, bool]] = {}
         self.param_lists_dropped = 0   # PARAM_REQUEST_LISTs dropped by the pacing
         self.gcs_budget_exhausted = 0  # real time: ticks whose GCS_SHARE ran out (GCS datagrams left waiting)
         # Refilled at each control period in real time, at each loop pass in lockstep (wall time both).
         self.rx_budget = RxBudget(GCS_SOURCE_RATE, GCS_SOURCE_BURST, GCS_TOTAL_RATE, GCS_TOTAL_BURST)
         gcs_link.rx_budget = self.rx_budget
         self._drops_due = self._started + DROPS_EVERY_S
-        self.on_second = None   # called about once a second from the loop (the signing timestamps' save)
+        # called about once a second from the loop (the signing timestamps' save)
+        self.on_second: Callable[[], None] | None = None
         self.stations = Stations(outs)   # telemetry's destinations besides the owner
 
     # ------------------------------------------------------------------ plumbing
@@ -151,7 +155,7 @@ class AutopilotProcess:
         self._stamp_wall()
         authenticated = owner = True
         if link == GCS:
-            gcs_link = self.links[GCS]
+            gcs_link = self.gcs_link
             authenticated = signed or not gcs_link.signing
             owner = authenticated and self.core.gcs.owner_id(msg)
             if owner:
@@ -229,8 +233,8 @@ class AutopilotProcess:
         in."""
         got_frame = False
         if link == GCS:
-            polled = self.links[GCS].poll_from(timeout_s) if limit is None else \
-                self.links[GCS].poll_from(timeout_s, limit)
+            polled = self.gcs_link.poll_from(timeout_s) if limit is None else \
+                self.gcs_link.poll_from(timeout_s, limit)
             for msg, sender, signed in polled:
                 self._handle(GCS, msg, sender, signed)
         else:

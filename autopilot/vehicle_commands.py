@@ -6,11 +6,18 @@ core's state; `autopilot.protocol.gcs` dispatches to them. Split from the core b
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.protocol.ardusub import AUTO, GLOBAL_FRAMES, LOCAL_FRAMES, MODE_NAMES
 from autopilot.protocol.gcs import SIM
+
+if TYPE_CHECKING:
+    from autopilot.estimation.estimators import Estimator
+    from autopilot.laws.depth_hold import DepthHold
+    from autopilot.parameters.params import ParamTable
+    from autopilot.protocol.mission_protocol import MissionProtocol
 
 AXIS_UNUSED = 32767      # MANUAL_CONTROL: INT16_MAX = axis not provided
 
@@ -25,6 +32,29 @@ def _mode_refusal(base_mode: float, custom_mode: float) -> str | None:
 
 
 class VehicleCommands:
+    # The core's members this part reads and sets (autopilot.core.AutopilotCore makes them): declared, not
+    # made, so that they are typed here.
+    mission: MissionProtocol
+    params: ParamTable
+    estimator: Estimator
+    system_id: int
+    lockstep: bool
+    start_when_armed: bool
+    sim_started: bool
+    mode: int
+    armed: bool
+    depth_ref: float
+    heading_ref: float | None
+    clock_us: int
+    pilot: tuple | None
+    _frames_lost: bool
+    _frames_paused: bool
+    _hold: DepthHold
+    text: Callable[[int, str], list]
+    refusal: Callable[[str], list]
+    _heartbeat: Callable[[], object]
+    _speed_prior: Callable[[float | None], None]
+
     def on_manual_control(self, msg):
         if msg.target not in (0, self.system_id):
             return []

@@ -53,7 +53,7 @@ class PressureZeroing:
     _zeroing: tuple | None
     _p_ref: float
     _rho_g: float
-    _quat: tuple
+    _quat: tuple | None
     atmosphere_pa: float
     zero_s: float
     pressure_sigma_pa: float
@@ -64,6 +64,7 @@ class PressureZeroing:
     def _zero(self, t: int, pressure_pa: float) -> None:
         """One pressure sample of the zeroing window: the reference is the running mean until the window
         ends (then it stays); a first sample from under water ends it at once with the nominal reference."""
+        assert self._zeroing is not None    # called while zeroing only
         t_first, total, n = self._zeroing
         if t_first is None:
             if (pressure_pa - self.atmosphere_pa) / self._rho_g > ZERO_MAX_DEPTH:

@@ -10,7 +10,7 @@ the paper
 """
 from __future__ import annotations
 
-from typing import Mapping, Protocol
+from typing import Any, Mapping, Protocol
 
 from autopilot.estimation.observation import Observation
 from autopilot.estimation.sensor_health import SensorHealth
@@ -60,7 +60,7 @@ def build(name: str, table_values: Mapping[str, float] | None = None, params: Ma
                 raise ValueError(f"estimator 'sensors' parameters refused: {exc}") from None
         if fit not in FITS:
             raise ValueError(f"unknown sensor fit {fit!r} (expected one of {', '.join(FITS)})")
-        kwargs = dict(FITS[fit], start_depth=start_depth)
+        kwargs: dict[str, Any] = dict(FITS[fit], start_depth=start_depth)   # checked by SensorEstimator
         if table_values is not None and "SPD_CRUISE" in table_values:
             kwargs["cruise_speed"] = table_values["SPD_CRUISE"]
         return SensorEstimator(**kwargs)

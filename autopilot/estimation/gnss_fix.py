@@ -52,6 +52,7 @@ class GnssBlend:
         return True
 
     def local(self, lat_e7: int, lon_e7: int) -> tuple[float, float]:
+        assert self.reference is not None     # the first fix set it
         lat0, lon0, n0, e0 = self.reference
         return (n0 + math.radians((lat_e7 - lat0) * 1e-7) * EARTH_RADIUS_M,
                 e0 + math.radians((lon_e7 - lon0) * 1e-7) * EARTH_RADIUS_M * math.cos(math.radians(lat0 * 1e-7)))

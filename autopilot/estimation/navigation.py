@@ -38,7 +38,7 @@ from autopilot.estimation.sensor_fit import (ACCEL_BIAS_SIGMA, ACCEL_NOISE_DENSI
                                   DECLINATION_RAD, DVL_SIGMA_FLOOR, DVL_SIGMA_FRACTION, DVL_TAU, GATE_FLOOR_M,
                                   GATE_MIN_PORT_DEPTH, GATE_SIGMAS, GRAVITY, GYRO_SIGMA, MAG_SIGMA, ACCEL_SIGMA,
                                   PORT_LEVER_ARM, PRESSURE_NOISE_PA, PRESSURE_QUANTUM_PA, PRESSURE_SIGMA_PA,
-                                  SEAWATER_DENSITY, ZERO_S)
+                                  SEAWATER_DENSITY, ZERO_S, Settings)
 from autopilot.estimation.gnss_fix import GAIN as GNSS_GAIN, GnssBlend
 from autopilot.estimation.observation import USEC
 from autopilot.estimation.sim_samples import DvlSample, GnssSample, ImuSample
@@ -67,7 +67,7 @@ MAX_GAP_US = USEC                  # a timestamp jumping further than 1 s is abs
 
 
 
-class SensorEstimator(PressureZeroing):
+class SensorEstimator(PressureZeroing, Settings):
     """Attitude, rates, depth and body velocity from the IMU, DVL and GNSS samples. Parameters as keywords;
     each default and its source are the module constants above."""
     cruise_speed: float   # m/s: the surge prior without a DVL (the core keeps it at SPD_CRUISE)
@@ -80,7 +80,7 @@ class SensorEstimator(PressureZeroing):
                  pressure_sigma_pa: float = PRESSURE_SIGMA_PA, accel_psd: float = ACCEL_PSD,
                  bias_psd: float = BIAS_PSD, accel_bias_sigma: float = ACCEL_BIAS_SIGMA,
                  dvl_sigma_floor: float = DVL_SIGMA_FLOOR, dvl_sigma_fraction: float = DVL_SIGMA_FRACTION,
-                 initial_attitude: tuple[float, float, float] | None = None, zero_s: float = ZERO_S,
+                 initial_attitude: tuple[float, ...] | None = None, zero_s: float = ZERO_S,
                  pressure_noise_pa: float = PRESSURE_NOISE_PA,
                  pressure_quantum_pa: float = PRESSURE_QUANTUM_PA, gyro_sigma: float = GYRO_SIGMA,
                  accel_sigma: float = ACCEL_SIGMA,
@@ -153,7 +153,7 @@ class SensorEstimator(PressureZeroing):
         self._kf: list[float] | None = None  # [depth, down velocity, accel bias]
         self._P: tuple | None = None       # covariance: p00 p01 p02 p11 p12 p22
         self._dvl: tuple[float, float, int] | None = None   # smoothed DVL surge, sway; its time_usec
-        self._dvl_pending: tuple[float, float, float, float] | None = None  # vx, vy, vz, variance
+        self._dvl_pending: tuple[float, float, float, float, int] | None = None  # vx, vy, vz, variance, time
         self._ne = (0.0, 0.0)               # dead-reckoned north, east (pulled to the GNSS fixes)
         self._gnss = GnssBlend(self.gnss_gain)   # the horizontal position's fixes at the surface
         # Surface zeroing: (first sample's time_usec, sum of samples in Pa, count); None once decided.
@@ -242,7 +242,7 @@ class SensorEstimator(PressureZeroing):
         has_gyr = has_gyr and health.screen(sh.GYRO, t, gyr, GYRO_RANGE)
         has_mag = has_mag and health.screen(sh.MAG, t, mag, MAG_RANGE, nonzero=True)
         lo, hi = PRESSURE_RANGE_HPA
-        has_p = has_p and health.screen(sh.PRESSURE, t, (pressure - (lo + hi) / 2,), (hi - lo) / 2)
+        has_p = pressure is not None and health.screen(sh.PRESSURE, t, (pressure - (lo + hi) / 2,), (hi - lo) / 2)
         dt = 0.0 if self._t is None else (t - self._t) / USEC
         if self._quat is None:
             if not has_acc:
@@ -251,7 +251,7 @@ class SensorEstimator(PressureZeroing):
         if self._t0 is None:
             self._t0 = t
         self._gap_t = None
-        if has_gyr:
+        if has_gyr and gyr is not None:     # (has_gyr says it; mypy needs the check)
             gyr_prev, self._gyro = (self._gyro if dt > 0.0 else gyr), gyr
         else:
             gyr_prev = self._gyro
@@ -259,7 +259,7 @@ class SensorEstimator(PressureZeroing):
             self._acc = acc
         u, v = self._dvl[:2] if self._dvl is not None else (self.cruise_speed, 0.0)
         self._attitude_step(dt, t, gyr_prev, acc if has_acc else None, mag if has_mag else None, u, v)
-        if has_p and self._zeroing is not None:
+        if has_p and pressure is not None and self._zeroing is not None:
             self._zero(t, pressure * 100.0)
         self._vertical_step(t, dt, self._acc, pressure if has_p else None)
         self._t = t
@@ -303,10 +303,12 @@ class SensorEstimator(PressureZeroing):
         its height to the barometer after a timeout: an estimate kept away from its only depth sensor
         would drift on the accelerometer alone."""
         port_depth = (pressure_hpa * 100.0 - self._p_ref) / self._rho_g
-        s = self._P[0] + r
+        kf, cov = self._kf, self._P
+        assert kf is not None and cov is not None     # the depth filter has started (_vertical_step)
+        s = cov[0] + r
         aligning = (t - self._t0) / USEC < self.align_s     # the attitude, hence the prediction, not trusted
         if (not self.gate_sigmas or aligning or port_depth < GATE_MIN_PORT_DEPTH
-                or (z - self._kf[0]) ** 2 <= max(self.gate_sigmas ** 2 * s, GATE_FLOOR_M ** 2)):
+                or (z - kf[0]) ** 2 <= max(self.gate_sigmas ** 2 * s, GATE_FLOOR_M ** 2)):
             self._gated_us = None
             return True
         self.health.dropped[sh.PRESSURE] += 1
@@ -315,8 +317,8 @@ class SensorEstimator(PressureZeroing):
         elif t - self._gated_us >= sh.GATE_S * USEC:
             self.health.bad(sh.PRESSURE, t, "inconsistent")
             self._gated_us = None
-            self._kf[0] = z
-            p00, p01, p02, p11, p12, p22 = self._P
+            kf[0] = z
+            p00, p01, p02, p11, p12, p22 = cov
             self._P = (r, 0.0, 0.0, p11, p12, p22)
         return False
 
@@ -329,9 +331,11 @@ class SensorEstimator(PressureZeroing):
         return port_depth - (dx_ * lx + dy_ * ly + dz_ * lz)
 
     def _predict(self, dt, a):
+        assert self._kf is not None and self._P is not None     # the depth filter has started
         self._kf, self._P = depth_filter.predict(self._kf, self._P, dt, a, self.accel_psd, self.bias_psd)
 
     def _measure(self, i, z, r):
+        assert self._kf is not None and self._P is not None     # the depth filter has started
         self._kf, self._P = depth_filter.measure(self._kf, self._P, i, z, r)
 
     def _apply_dvl(self):
@@ -356,9 +360,9 @@ class SensorEstimator(PressureZeroing):
 
     # ------------------------------------------------------------------ output
     def _publish(self, t: int) -> bool:
-        if self._kf is None:
-            return False
         q = self._quat
+        if self._kf is None or q is None:      # (q is None only before the depth filter starts)
+            return False
         dx_, dy_, dz_ = down_row(q)
         u, v = self._dvl[:2] if self._dvl is not None else (self.cruise_speed, 0.0)
         # v_down = R31 u + R32 v + R33 w, solved for w (R33 = cos(phi) cos(theta), kept away from 0).

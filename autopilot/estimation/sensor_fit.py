@@ -92,3 +92,29 @@ FITS = {
               "gate_sigmas": 0.0},
 }
 DEFAULT_FIT = "default"
+
+
+class Settings:
+    """The settings a SensorEstimator keeps, one float each (its __init__ checks the keywords in one loop
+    and sets them by name): declared here, so that they are typed (the pressure zeroing's, in
+    depth_filter.PressureZeroing; cruise_speed, in the estimator)."""
+    density: float
+    gravity: float
+    declination: float
+    kp_acc: float
+    kp_mag: float
+    ki: float
+    kp_align: float
+    align_s: float
+    accel_psd: float
+    bias_psd: float
+    accel_bias_sigma: float
+    dvl_sigma_floor: float
+    dvl_sigma_fraction: float
+    pressure_noise_pa: float
+    pressure_quantum_pa: float
+    gyro_sigma: float
+    accel_sigma: float
+    mag_sigma: float
+    gate_sigmas: float
+    gnss_gain: float

@@ -47,11 +47,11 @@ class _Monitor:
 
     def __init__(self, noisy: bool):
         self.noisy = noisy              # has a stuck check
-        self.last = None                # last good reading
-        self.changed_us = None          # when it last changed
-        self.good_us = None             # last good reading's time
-        self.bad_us = None              # last fault's time (non-finite, range, gate)
-        self.why = None                 # what is wrong now; None: healthy
+        self.last: object = None        # last good reading
+        self.changed_us: int | None = None   # when it last changed
+        self.good_us: int | None = None      # last good reading's time
+        self.bad_us: int | None = None       # last fault's time (non-finite, range, gate)
+        self.why: str | None = None          # what is wrong now; None: healthy
         self.seen = False               # the sensor has ever reported (a DVL-less world is never stale)
 
 
@@ -68,7 +68,7 @@ class SensorHealth:
         self.texts: list[tuple[int, str]] = []     # (severity, text), drained by the core
         self.dropped = {name: 0 for name in STALE_S}   # readings refused, per sensor
         self._fs_acted = False
-        self._next_us: int | None = None   # the next time `update` looks
+        self._next_us: float | None = None   # the next time `update` looks
 
     # ------------------------------------------------------------------ what the estimator tells
     def good(self, name: str, t: int, value) -> None:
@@ -120,7 +120,7 @@ class SensorHealth:
                 why = m.why or "refused"     # a refused reading lately: what was said of it stands
             elif m.good_us is None or t - m.good_us > STALE_S[name] * USEC:
                 why = "stale"
-            elif m.noisy and t - m.changed_us >= STUCK_S * USEC:
+            elif m.noisy and m.changed_us is not None and t - m.changed_us >= STUCK_S * USEC:
                 why = "stuck"
             else:
                 why = None

@@ -65,9 +65,10 @@ class WaveFilter:
         self._side = 0                   # -1 / +1: the last side of the hysteresis the depth swung to
         self._swings: list[int] = []     # time_usec of the last swings
         self._bp = [(0.0, 0.0)] * N_SIGNALS
-        self._mean = None                # each signal's value at the first step (the band-pass starts there)
+        self._mean: list[float] | None = None   # each signal's value at the first step (the band-pass starts there)
         self._wn = DEFAULT_WN            # rad/s, the notch's frequency
-        self._cross, self._up = 0, None  # the zero-crossing side and the last up-crossing's time_usec
+        self._cross = 0                  # the zero-crossing side
+        self._up: int | None = None      # the last up-crossing's time_usec
         self._periods: list[float] = []  # s, the last up-crossing periods
 
     def get_state(self) -> dict:
@@ -103,6 +104,7 @@ class WaveFilter:
         return tuple(out) if self.on else values
 
     def _detect(self, t: int, depth: float, dt: float) -> None:
+        assert self._mean is not None     # step sets it first
         x1, x2 = self._hp
         x1, x2 = _oscillator_step(x1, x2, depth - self._mean[0], DETECT_WN, DETECT_ZETA, dt)
         self._hp = (x1, x2)

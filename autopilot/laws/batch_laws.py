@@ -72,7 +72,8 @@ class BatchDepthHold:
         self.u = zeros.copy()          # twisting's u, super-twisting's u1
         self.prev_sigma = None         # twisting: no previous sample after a reset (all runs step together)
         self.xi, self.cmd = zeros.copy(), zeros.copy()   # the integral variants' xi and previous command
-        self.ref = None                # the depth reference model's (z_r, w_r), set on the first step
+        # the depth reference model's (z_r, w_r), set on the first step
+        self.ref: tuple[np.ndarray, np.ndarray] | None = None
 
     def step(self, w, q, theta, z, psi, r, u, depth, heading=0.0):
         delta_r = heading_command(self.p, psi, r, heading)
@@ -82,7 +83,8 @@ class BatchDepthHold:
         else:
             if self.ref is None:       # DepthHold.reference: starts at the vehicle's depth, at rest
                 self.ref = (np.array(z, dtype=float), np.zeros(self.n))
-            self.ref = reference_step(self.p, self.dt, *self.ref, depth, ARRAY)
+            z_r, w_r = self.ref
+            self.ref = reference_step(self.p, self.dt, z_r, w_r, depth, ARRAY)
             z_r, rate = self.ref
             if isinstance(self.controller, IntegralAction):
                 w, theta, fin = feed_forward_inputs(self.p, w, theta, rate)
@@ -98,11 +100,13 @@ class BatchDepthHold:
             k_theta, k_q = c.pitch_gains()
             zero = np.zeros(self.n)
             if isinstance(c, PIDController):
+                assert fin_max is not None      # an IntegralAction's
                 self.xi = conditional_integral(self.xi, self.cmd, z_err, PID_XI_SIGN, fin_max, self.dt, ARRAY)
                 self.cmd = pid_command(p, k_theta, k_q, q, theta, z_err, self.xi, feed_forward)
                 return self.cmd, zero, zero
             return pd_command(p["PD_G1"], k_theta, k_q, q, theta, z_err), zero, zero
         if isinstance(c, IntegralSliding):
+            assert fin_max is not None          # an IntegralAction's
             self.xi = conditional_integral(self.xi, self.cmd, z_err, integral_xi_sign(p), fin_max, self.dt, ARRAY)
             sigma = integral_sigma(p, w, q, theta, z_err, self.xi)
             nominal = integral_nominal(p, w, q, theta, z_err, self.xi)

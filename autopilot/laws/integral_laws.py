@@ -5,7 +5,7 @@ integration against the fin limit and a feed-forward of the reference's dive rat
 from __future__ import annotations
 
 import math
-from typing import Mapping, Sequence
+from typing import Callable, Mapping, Sequence, cast
 
 from autopilot.laws.paper_laws import (_STEP_INPUTS, FLOAT, SURFACE_PARAMS, ControlOutput, Param, PDController,
                                   SlidingController, SMCTanh, SuperTwisting, Twisting, _any, _as_floats,
@@ -80,6 +80,12 @@ class IntegralAction:
     xi integrates z - z_d unless the previous command was at or beyond +-FIN_MAX and integrating would push
     it further out (xi_sign is the sign of d delta / d xi). A one-sample-old command, so the decision needs
     no second evaluation of the law (whose switching term is itself an integrator)."""
+
+    # What the law it is mixed into has (paper_laws.DepthController and its _law).
+    dt: float
+    _params: dict[str, float]
+    _state: dict[str, float | None]
+    _law: Callable[..., ControlOutput]
 
     def step(self, x: Sequence[float], z_ref: float, z_rate_ref: float = 0.0) -> ControlOutput:
         """As DepthController.step, with the reference's dive rate: the steady dive it needs (w and theta
@@ -166,7 +172,7 @@ class TwistingIntegral(IntegralSliding, Twisting):
 
     def _switching(self, sigma):
         trend = sigma_trend(sigma, self._state["prev_sigma"])
-        u = self._state["u"]
+        u = cast(float, self._state["u"])   # a float: only prev_sigma is ever None
         u += self.dt * twisting_rate(u, sigma, trend, self._params["TW_VM"], self._params["TW_VMAX"],
                                      self.fin_max())
         self._state = {**self._state, "u": u, "prev_sigma": sigma}
@@ -183,7 +189,7 @@ class SuperTwistingIntegral(IntegralSliding, SuperTwisting):
 
     def _switching(self, sigma):
         p = self._params
-        u1 = self._state["u1"]
+        u1 = cast(float, self._state["u1"])   # a float: only prev_sigma is ever None
         u1_dot, u2 = super_twisting_terms(u1, sigma, p["ST_W"], p["ST_LAMBDA"], p["ST_RHO"], p["ST_SIGMA0"],
                                           self.fin_max())
         u1 += self.dt * u1_dot

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Callable, Mapping, NamedTuple, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Sequence, cast
 
 # Paper §IV, corrected as docs/controllers.md ("Decisions the paper left open", 2) says: the printed k is
 # for delta = +k x; with delta = -K x the same numbers become K = -k = [4.905, 1.9838, 0.5528, 0]
@@ -195,7 +195,7 @@ def _as_float(name: str, value: object) -> float:
     return v
 
 
-def _as_floats(names: Sequence[str], values: Sequence[object]) -> tuple[float, ...]:
+def _as_floats(names: Sequence[str], values: Sequence[Any]) -> tuple[float, ...]:
     """`_as_float` of each value, in one pass when all are good (the control step's inputs, every
     step); otherwise the first bad value's error, as `_as_float` words it."""
     try:
@@ -217,7 +217,7 @@ class PDController(DepthController):
     """
 
     NAME = "pd"
-    PARAMS = (
+    PARAMS: tuple[Param, ...] = (
         Param("PD_G1", 2.0, _nonneg, ">= 0", "paper §III, G1"),
         Param("PD_G2", 5.209, _nonneg, ">= 0", "paper §III, G2 (printed on theta)"),
         Param("PD_G3", 12.963, _nonneg, ">= 0", "paper §III, G3 (printed on q)"),
@@ -291,9 +291,9 @@ class SMCSign(SlidingController):
         return -self._params["SMC_ETA"] * sgn(sigma)
 
 
-def twisting_rate(u: float, sigma: float, sigma_trend: float, v_m: float, v_big: float,
-                  u_limit: float = U_LIMIT, ops=FLOAT) -> float:
-    """Levant's twisting u_dot (paper eq. 5.2 with the VM its extracted third line lost).
+def twisting_rate(u, sigma, sigma_trend, v_m: float, v_big: float, u_limit: float = U_LIMIT, ops=FLOAT):
+    """Levant's twisting u_dot (paper eq. 5.2 with the VM its extracted third line lost); u, sigma and
+    sigma_trend floats, or arrays over runs with ops (autopilot.laws.batch_laws).
 
     sigma_trend is sgn(sigma_dot). Moving away from the surface (sigma * sigma_dot > 0) pushes back with
     the large VM, approaching with the small Vm: each half-turn of the (sigma, sigma_dot) spiral shrinks.
@@ -313,7 +313,7 @@ class Twisting(SlidingController):
     """delta_s = -K x + u, u integrated from twisting_rate; sgn(sigma_dot) from successive samples."""
 
     NAME = "twisting"
-    STATE_KEYS = ("u", "prev_sigma")
+    STATE_KEYS: tuple[str, ...] = ("u", "prev_sigma")
     PARAMS = SURFACE_PARAMS + (
         Param("TW_VM", 0.25, _positive, "> 0", "paper §V.A, Vm"),
         Param("TW_VMAX", 0.8, _positive, "> 0", "paper §V.A, VM"),
@@ -326,16 +326,16 @@ class Twisting(SlidingController):
 
     def _switching(self, sigma):
         trend = sigma_trend(sigma, self._state["prev_sigma"])  # first sample: no slope yet, treated as 0
-        u = self._state["u"]
+        u = cast(float, self._state["u"])   # a float: only prev_sigma is ever None
         u += self.dt * twisting_rate(u, sigma, trend, self._params["TW_VM"], self._params["TW_VMAX"])
         self._state = {"u": u, "prev_sigma": sigma}
         return u
 
 
-def super_twisting_terms(u1: float, sigma: float, w: float, lam: float, rho: float, sigma0: float,
+def super_twisting_terms(u1, sigma, w: float, lam: float, rho: float, sigma0: float,
                          u_limit: float = U_LIMIT, ops=FLOAT):
     """(u1_dot, u2) of Levant's super-twisting (paper eq. 5.3, sigma0 saturating the root term); u_limit
-    as in twisting_rate."""
+    as in twisting_rate; u1 and sigma floats, or arrays over runs with ops."""
     s = ops.sgn(sigma)
     u2 = -lam * ops.power(ops.minimum(ops.abs(sigma), sigma0), rho) * s
     u = u1 + u2
@@ -347,7 +347,7 @@ class SuperTwisting(SlidingController):
     """delta_s = -K x + u1 + u2; u1 integrates -W sgn(sigma), u2 = -lambda |sigma|^rho sgn(sigma)."""
 
     NAME = "supertwisting"
-    STATE_KEYS = ("u1",)
+    STATE_KEYS: tuple[str, ...] = ("u1",)
     PARAMS = SURFACE_PARAMS + (
         Param("ST_W", 0.4, _positive, "> 0", "paper §V.A, W"),
         Param("ST_LAMBDA", 1.0, _nonneg, ">= 0", "paper §V.A, lambda"),
@@ -357,7 +357,7 @@ class SuperTwisting(SlidingController):
 
     def _switching(self, sigma):
         p = self._params
-        u1 = self._state["u1"]
+        u1 = cast(float, self._state["u1"])   # a float: only prev_sigma is ever None
         u1_dot, u2 = super_twisting_terms(u1, sigma, p["ST_W"], p["ST_LAMBDA"], p["ST_RHO"], p["ST_SIGMA0"])
         u1 += self.dt * u1_dot
         self._state = {"u1": u1}

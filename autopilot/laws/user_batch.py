@@ -5,6 +5,8 @@ floats, as the autopilot steps one). The heading, speed and reference equations 
 own functions on arrays, as in autopilot.laws.batch_laws."""
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from autopilot.laws.batch_laws import ARRAY, BATCHED, BatchDepthHold
@@ -24,6 +26,8 @@ def batch_hold(hold: DepthHold, n: int):
 class UserBatch:
     def __init__(self, hold: DepthHold, n: int):
         self.hold, self.n = hold, int(n)
+        if not isinstance(hold.controller, UserLaw):
+            raise ValueError(f"controller {hold.controller.NAME!r} is not a user's law")
         self.controller = hold.controller
         self.p = hold.params
         self.dt = self.controller.dt
@@ -32,8 +36,9 @@ class UserBatch:
 
     def reset(self) -> None:
         c = self.controller
-        self.laws = c.fresh() if self.batched else [type(c)(rate_hz=c.rate_hz, **c.params) for _ in range(self.n)]
-        self.ref = None
+        # the user's one instance (batched: step_batch) or N UserLaws
+        self.laws: Any = c.fresh() if self.batched else [type(c)(rate_hz=c.rate_hz, **c.params) for _ in range(self.n)]
+        self.ref: tuple[np.ndarray, np.ndarray] | None = None
 
     def step(self, w, q, theta, z, psi, r, u, depth, heading=0.0):
         delta_r = heading_command(self.p, psi, r, heading)
@@ -42,7 +47,8 @@ class UserBatch:
         if self.hold.reference_on:   # REF_MODE 1: the law tracks the reference's depth (DepthHold.step)
             if self.ref is None:
                 self.ref = (np.array(z, dtype=float), np.zeros(self.n))
-            self.ref = reference_step(self.p, self.dt, *self.ref, depth, ARRAY)
+            z_r, w_r = self.ref
+            self.ref = reference_step(self.p, self.dt, z_r, w_r, depth, ARRAY)
             target = self.ref[0]
         if self.batched:
             delta_s, sigma, switch = self._batched((w, q, theta, z), target)

@@ -22,6 +22,7 @@ import inspect
 import sys
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from autopilot.laws import controllers, depth_hold
 from autopilot.laws.paper_laws import ControlOutput, DepthController, Param, _as_float, _as_floats
@@ -96,6 +97,8 @@ def _import_spec(text: str):
         module = sys.modules.get(module_name)
         if module is None:
             spec = importlib.util.spec_from_file_location(module_name, path)
+            if spec is None or spec.loader is None:     # (a .py file always has its loader)
+                raise ValueError(f"controller {text!r}: {path.name} cannot be imported")
             module = importlib.util.module_from_spec(spec)
             sys.modules[module_name] = module   # before executing it: dataclasses and pickling look it up
             try:
@@ -130,7 +133,8 @@ def _entry_point(name: str):
         cls = ep.load()
     except Exception as exc:   # noqa: BLE001
         raise ValueError(f"controller {name!r}: entry point {ep.value} raised {type(exc).__name__}: {exc}") from None
-    version = ep.dist.version if getattr(ep, "dist", None) is not None else None
+    dist = getattr(ep, "dist", None)
+    version = dist.version if dist is not None else None
     return cls, ep.value, version
 
 
@@ -169,7 +173,8 @@ def _version(cls, declared: str | None) -> str | None:
 
 def _sha256(cls) -> str | None:
     try:
-        return hashlib.sha256(Path(inspect.getsourcefile(cls)).read_bytes()).hexdigest()
+        source = inspect.getsourcefile(cls)
+        return None if source is None else hashlib.sha256(Path(source).read_bytes()).hexdigest()
     except (TypeError, OSError):
         return None
 
@@ -182,7 +187,7 @@ def register(cls: type, source: str, version: str | None = None) -> str:
     if not (0 < len(name) <= NAME_MAX and name.isidentifier()):
         raise ValueError(f"controller {source}: name {name!r} must be an identifier of at most {NAME_MAX} characters")
     if name in controllers.CONTROLLERS:
-        owner = info(name).source if info(name) else "a built-in law"
+        owner = known.source if (known := info(name)) else "a built-in law"
         raise ValueError(f"controller {source}: name {name!r} is taken (by {owner}); give the class another NAME")
     adapter = type(f"User_{name}", (UserLaw,), {"NAME": name, "PARAMS": _declared_params(cls, name), "LAW": cls})
     adapter(rate_hz=50.0)   # the law must build with its defaults, here, not at its first step
@@ -208,7 +213,9 @@ class UserLaw(DepthController):
     LAW: type = object
 
     def __init__(self, rate_hz: float = 50.0, **params: float):
-        self._law = None
+        # the user's instance: any class with step(x, z_ref) (set_params, get_state, set_state and reset are
+        # optional, so looked for)
+        self._user: Any = None
         super().__init__(rate_hz, **params)
 
     def _build(self, params):
@@ -227,34 +234,34 @@ class UserLaw(DepthController):
     def set_params(self, values) -> None:
         before = self._params
         super().set_params(values)   # names and the declared checks: raises with nothing changed
-        if self._law is None:
+        if self._user is None:
             return
         changed = {k: v for k, v in self._params.items() if before.get(k) != v}
         try:
-            if hasattr(self._law, "set_params"):
-                self._law.set_params(changed)
+            if hasattr(self._user, "set_params"):
+                self._user.set_params(changed)
             else:   # rebuilt with the new gains, keeping its state when it can give it
                 law = self._build(self._params)
-                if hasattr(self._law, "get_state") and hasattr(law, "set_state"):
-                    law.set_state(self._law.get_state())
-                self._law = law
+                if hasattr(self._user, "get_state") and hasattr(law, "set_state"):
+                    law.set_state(self._user.get_state())
+                self._user = law
         except ValueError:
             self._params = before
             raise
 
     def reset(self) -> None:
         self._state = {}
-        if self._law is not None and hasattr(self._law, "reset"):
-            self._law.reset()
+        if self._user is not None and hasattr(self._user, "reset"):
+            self._user.reset()
         else:
-            self._law = self._build(self._params)
+            self._user = self._build(self._params)
 
     def get_state(self) -> dict:
-        return dict(self._law.get_state()) if hasattr(self._law, "get_state") else {}
+        return dict(self._user.get_state()) if hasattr(self._user, "get_state") else {}
 
     def set_state(self, state) -> None:
-        if hasattr(self._law, "set_state"):
-            self._law.set_state(dict(state))
+        if hasattr(self._user, "set_state"):
+            self._user.set_state(dict(state))
         elif state:
             raise ValueError(f"{self.NAME}: a state {sorted(state)} for a law without set_state")
 
@@ -263,7 +270,7 @@ class UserLaw(DepthController):
             raise ValueError(f"x must be [w, q, theta, z], got {len(x)} values")
         w, q, theta, z, z_ref = _as_floats(("w", "q", "theta", "z", "z_ref"), (*x, z_ref))
         try:
-            out = self._law.step((w, q, theta, z), z_ref)
+            out = self._user.step((w, q, theta, z), z_ref)
         except Exception as exc:   # noqa: BLE001 - the user's code: a refused step, not a crash
             raise ValueError(f"{self.NAME}.step raised {type(exc).__name__}: {exc}") from None
         return as_output(self.NAME, out)

@@ -28,7 +28,7 @@ def _table_names() -> list[str]:
     return [s.name for s in default_specs()]
 
 
-def read_parm(path: str | Path, known: Iterable[str] | None = None) -> dict[str, float]:
+def read_parm(path: str | os.PathLike, known: Iterable[str] | None = None) -> dict[str, float]:
     """{NAME: value} of a .parm file, in its order; ParmError on the first bad line, an unknown name or
     a name given twice."""
     path = Path(path)
@@ -62,7 +62,7 @@ def read_parm(path: str | Path, known: Iterable[str] | None = None) -> dict[str,
     return values
 
 
-def write_parm(path: str | Path, values: Mapping[str, float], comments: Iterable[str] = ()) -> Path:
+def write_parm(path: str | os.PathLike, values: Mapping[str, float], comments: Iterable[str] = ()) -> Path:
     """Write `values` as a .parm file, each comment line first as `# ...`; floats in their shortest exact
     form, so read_parm gives them back bit for bit. Written to a temporary file and renamed, so a reader
     (or a concurrent writer of the same content) never sees half a file."""

@@ -124,7 +124,7 @@ OWN_PARAMS = (
 GAIN_MAX = 1000.0
 
 
-def _bounded(name: str, default: float, check, rule: str):
+def _bounded(name: str, default: float, check, rule: str) -> tuple[Callable[[float], bool], str]:
     """(check, rule), with |v| <= GAIN_MAX added when `check` accepts values beyond it (an open range)."""
     if not (check(10 * GAIN_MAX) or check(-10 * GAIN_MAX)):
         return check, rule
@@ -290,7 +290,7 @@ class ParamTable:
         self.version += 1
         for listener in self._listeners:
             listener(self)
-        return {n: candidate[self.canonical(n)] for n in changes}
+        return {n: candidate[self._by_upper[n.upper()]] for n in changes}   # each found above
 
     def describe(self) -> str:
         """The table as text (``taipan-autopilot --list-params``)."""

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 import struct
+from typing import Callable
 
 from taipan_link.endpoint.udp import FROM_DATAGRAM
 
@@ -19,7 +20,7 @@ INT_RANGES = {f"{sign}int{bits}_t": ((0, 2 ** bits - 1) if sign == "u" else (-2 
 INT_RANGES["uint8_t_mavlink_version"] = INT_RANGES["uint8_t"]
 FLOAT32_MAX = 3.4028234663852886e38   # struct.pack('<f') refuses finite values beyond it
 
-_checks: dict[type, object] = {}
+_checks: dict[type, Callable[[object], str | None]] = {}
 
 
 def _scalar_misfit(ctype: str, v) -> bool:

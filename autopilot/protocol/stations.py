@@ -42,7 +42,7 @@ class Stations:
         if address not in self.heard:
             self._expire(now)
             if len(self.heard) >= self.max_stations:
-                stalest = min(self.heard, key=self.heard.get)
+                stalest = min(self.heard, key=self.heard.__getitem__)
                 if now - self.heard[stalest] <= STALE_S:
                     self.refused += 1
                     return
