@@ -297,8 +297,7 @@ class McapRecorder:
             raise ValueError(f"metadata name {name!r} is reserved")
         if self._closed or self._failure_here is not None:
             self._report(f"recording to {self.path}: metadata {name!r} not recorded: "
-                         + ("the recorder is closed" if self._closed or self._failure_here is None
-                            else self._failure_here))
+                         + ("the recorder is closed" if self._closed else self._failure_here or ""))
             return
         encoded_name, payload = name.encode(), json.dumps(strings).encode()
         if len(encoded_name) > MAX_NAME_BYTES:
