@@ -196,21 +196,27 @@ def run_profile(gcs: GroundStation, points, clock: str, frame: str, stall_s: flo
     """Send each setpoint when the chosen clock reaches its time (relative to the profile's start)."""
     def now() -> float | None:
         return gcs.telemetry.vehicle_time_s if clock == "vehicle" else gcs.clock()
+
+    def time_s() -> float:
+        t = now()
+        assert t is not None      # the vehicle's time, once it came, stays (its last telemetry's)
+        return t
+
     deadline = gcs.clock() + stall_s
     while now() is None:  # the vehicle's time comes with its telemetry
         if gcs.clock() > deadline:
             raise LinkTimeout(f"no vehicle time (ATTITUDE/LOCAL_POSITION_NED) within {stall_s:g} s")
         gcs.pump(0.05)
-    start, last_seen, last_progress = now(), now(), gcs.clock()
+    start, last_seen, last_progress = time_s(), time_s(), gcs.clock()
     for t, depth in points:
-        while now() - start < t:
+        while time_s() - start < t:
             gcs.pump(0.02)
-            if now() != last_seen:
-                last_seen, last_progress = now(), gcs.clock()
+            if time_s() != last_seen:
+                last_seen, last_progress = time_s(), gcs.clock()
             elif gcs.clock() - last_progress > stall_s:
                 raise LinkTimeout(f"{clock} time stopped advancing for {stall_s:g} s")
         gcs.set_depth(depth, frame=frame)
-        print(f"t {now() - start:8.2f} s  depth setpoint {depth:.2f} m", file=out, flush=True)
+        print(f"t {time_s() - start:8.2f} s  depth setpoint {depth:.2f} m", file=out, flush=True)
 
 
 def keygen(path: str, force: bool, passphrase: str | None = None) -> None:
@@ -276,7 +282,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser().parse_args(argv)
     except SystemExit as exc:   # a usage error (its one line is out) or --help: the code, as a return
-        return exc.code
+        return int(exc.code or 0)
     try:
         if args.command == "keygen":
             keygen(args.file, args.force, args.passphrase)

@@ -187,6 +187,7 @@ class GroundStation(ParamClient, MissionClient):
     def _target(self) -> tuple[int, int]:
         if self.target_system is None:
             self.wait_heartbeat()
+        assert self.target_system is not None    # wait_heartbeat sets it (or raises)
         return self.target_system, self.target_component
 
     # --- commands ----------------------------------------------------------------------------------
