@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         args = build_parser(argv).parse_args(argv)
     except SystemExit as exc:   # a usage error (its one line is out) or --help: the code, as a return
-        return exc.code
+        return int(exc.code or 0)
     try:
         code = int(args.func(args) or 0)
         sys.stdout.flush()   # here, inside the try: a reader that left shows now, not at exit

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import cast
 
 import matplotlib
 
@@ -112,7 +113,8 @@ def chattering_figure(trs: list[Trajectory], path: Path, modes: list[str], windo
         ax.set_xlabel("time t (s)")
         ax.grid(alpha=0.3)
         bars = axes[1, col]
-        values = [max(step_metrics(tr)["chattering_deg_s"], 1e-6) for tr in runs]
+        # cast: chattering_deg_s is always a float (step_metrics: None only for the settling metrics)
+        values = [max(cast(float, step_metrics(tr)["chattering_deg_s"]), 1e-6) for tr in runs]
         bars.bar(range(len(runs)), values, color=[CONTROLLER_COLOR.get(tr.controller, "tab:brown") for tr in runs])
         for i, v in enumerate(values):
             bars.text(i, v, f"{v:.3g}", ha="center", va="bottom", fontsize=8)

@@ -92,6 +92,7 @@ def _run_into(cfg, targets: dict[str, Path], out) -> bool:
             return False
         for kind, target in targets.items():
             os.replace(result.logs[kind], target)
+    assert result.trajectory is not None    # run_sitl returned: the run has its trajectory
     print(f"{name}: final depth {float(result.trajectory.z[-1]):.3f} m, {checks[0].control_steps} control "
           "steps: " + ", ".join(f"{p.name} ({p.stat().st_size / 1e6:.2f} MB)" for p in targets.values()),
           file=out)

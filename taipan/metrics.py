@@ -299,7 +299,7 @@ ESTIMATION_COLUMNS = (
 def metrics_table(rows: list[tuple[str, dict]]) -> str:
     """The Markdown metrics table, one (controller, metrics) row each: `taipan compare`'s and `taipan
     run`'s."""
-    columns = TABLE_COLUMNS
+    columns: tuple[tuple[str, str, str], ...] = TABLE_COLUMNS
     if any(m.get("depth_estimate_rms_m") is not None for _, m in rows):
         columns += ESTIMATION_COLUMNS
     lines = ["| controller | " + " | ".join(h for _, h, _ in columns) + " |",

@@ -40,7 +40,7 @@ class Trajectory:
     estimation_error: dict | None = None   # ESTIMATION_SERIES -> arrays like t; None: ran on the truth
 
     def __post_init__(self):
-        n = None
+        n: int | None = None
         for name in SERIES:
             a = np.asarray(getattr(self, name), dtype=float)
             if a.ndim != 1:
@@ -50,6 +50,7 @@ class Trajectory:
             elif len(a) != n:
                 raise ValueError(f"trajectory series {name} has {len(a)} samples, t has {n}")
             setattr(self, name, a)
+        assert n is not None     # SERIES is not empty
         if self.estimation_error is not None:
             if set(self.estimation_error) != set(ESTIMATION_SERIES):
                 raise ValueError(f"estimation_error needs exactly {ESTIMATION_SERIES}")

@@ -187,7 +187,7 @@ _STEP_INPUTS = ("w", "q", "theta", "z", "z_ref")
 
 def _as_float(name: str, value: object) -> float:
     try:
-        v = float(value)  # type: ignore[arg-type]
+        v = float(value)  # type: ignore[arg-type]  # any value on purpose: a non-number raises, said below
     except (TypeError, ValueError):
         raise ValueError(f"{name} must be a number, got {value!r}") from None
     if not math.isfinite(v):

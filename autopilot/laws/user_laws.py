@@ -58,6 +58,11 @@ def info(name: str) -> LawInfo | None:
     return _LOADED.get(name)
 
 
+def source(name: str) -> str:
+    """Where the registered user law `name` was loaded from (KeyError for any other name)."""
+    return _LOADED[name].source
+
+
 def law_record(name: str | None) -> dict | None:
     """What a log records of the user law `name` (None for a built-in law): its source, version, hash."""
     law = _LOADED.get(name or "")

@@ -51,11 +51,11 @@ def execute(campaign, workers: int, scheduler: str | None = None, chunk_size: in
             progress.update(done)
 
     if scheduler is not None:   # a Dask cluster: the same chunk function, submitted to its scheduler
-        from dask.distributed import Client, as_completed
+        from dask.distributed import Client, as_completed as cluster_completed
 
         with Client(scheduler) as client:
             futures = {client.submit(run_chunk, campaign, list(b), pure=False): i for i, b in enumerate(blocks)}
-            for future in as_completed(futures):
+            for future in cluster_completed(futures):
                 collect(futures[future], future.result())
     elif workers <= 1 or len(blocks) == 1:
         for i, b in enumerate(blocks):

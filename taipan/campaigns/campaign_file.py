@@ -17,6 +17,7 @@ import dataclasses
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import NoReturn
 
 import numpy as np
 
@@ -76,7 +77,7 @@ class Campaign:
     depth_start: float
     setpoints: tuple[tuple[float, float], ...]   # (from time s, depth m), the first at t = 0
     environment: Environment
-    noise_std: tuple[float, float, float, float] | None
+    noise_std: tuple[float, ...] | None   # one per NOISE_CHANNELS
     delay_periods: int
     inputs: tuple[Input, ...]
     correlation: np.ndarray = field(repr=False)  # (len(inputs),) * 2
@@ -148,7 +149,7 @@ def with_gains(campaign: Campaign, gains: dict[str, float]) -> Campaign:
 
 
 def parse_campaign(data: dict, path: Path = Path("<memory>")) -> Campaign:
-    def fail(key: str, reason: str):
+    def fail(key: str, reason: str) -> NoReturn:
         raise CampaignError(f"{path}: '{key}' {reason}")
 
     check_layout(data, path, {k: v for k, v in TOP.items() if v is not None}, CampaignError, optional=OPTIONAL
@@ -177,7 +178,8 @@ def parse_campaign(data: dict, path: Path = Path("<memory>")) -> Campaign:
     if not isinstance(ctrl, dict) or not ctrl:
         fail("controllers", f"must be a table of at least one controller ({', '.join(BATCHED)}) with its "
              "parameter overrides")
-    controllers, laws = {}, []
+    controllers: dict[str, dict[str, float]] = {}
+    sources: list[str] = []
     for key, overrides in ctrl.items():
         cname = key
         if key not in BATCHED:   # your own law: module:Class, file.py:Class (next to this file) or an entry point
@@ -186,7 +188,7 @@ def parse_campaign(data: dict, path: Path = Path("<memory>")) -> Campaign:
             except ValueError as exc:
                 fail(f"controllers.{key}", f"is neither a built-in law ({', '.join(BATCHED)}) nor a law of "
                      f"yours that loads: {exc}")
-            laws.append(source)
+            sources.append(source)
         if not isinstance(overrides, dict):
             fail(f"controllers.{cname}", "must be a table of parameter overrides, e.g. { SMC_ETA = 2.0 }")
         for k, v in overrides.items():
@@ -197,7 +199,7 @@ def parse_campaign(data: dict, path: Path = Path("<memory>")) -> Campaign:
         except ValueError as exc:
             fail(f"controllers.{cname}", f"refused: {exc}")
         controllers[cname] = {k: float(v) for k, v in overrides.items()}
-    laws = tuple(laws)
+    laws = tuple(sources)
     # runs
     runs = data["runs"]
     count = _integer(runs.get("count", 100), "runs.count", fail, 1, 10_000_000)
@@ -254,7 +256,7 @@ def _setpoints(value, duration, depth_start, fail) -> tuple:
     """[[t, depth], ...]: the depth setpoint from each time on; the first at t = 0, times increasing."""
     if not isinstance(value, list) or not value:
         fail("scenario.setpoints", "must be a list of [time s, depth m] pairs, the first at time 0")
-    out = []
+    out: list[tuple[float, float]] = []
     for i, pair in enumerate(value):
         if not (isinstance(pair, list) and len(pair) == 2):
             fail(f"scenario.setpoints[{i}]", f"must be [time s, depth m], got {pair!r}")

@@ -44,7 +44,7 @@ def _toml(name: str, description: str, sections: dict[str, dict[str, dict]]) -> 
 def vehicle_toml(campaign: Campaign, d: Draw) -> str:
     """The base vehicle file with the draw's values, each changed entry's source saying from what."""
     base = tomllib.loads(Path(campaign.vehicle.path).read_text(encoding="utf-8"))
-    sections = {}
+    sections: dict[str, dict[str, dict]] = {}
     for section, entries in base.items():
         if not isinstance(entries, dict):
             continue
@@ -67,7 +67,7 @@ def world_toml(campaign: Campaign, d: Draw) -> str:
     env = d.environment
     units = {"buoyancy_trim": "-", "current_ned": "m/s", "current_shear_ned": "1/s", "external_force_body": "N",
              "external_moment_body": "N m", "surface": "-"}
-    sections = {
+    sections: dict[str, dict[str, dict]] = {
         "environment": {k: {"value": getattr(env, k), "unit": u, "source": why} for k, u in units.items()},
         "sensors": {"suite": {"value": "perfect", "unit": "-", "source": f"{why}: the exact state, as the batch"},
                     "dvl": {"value": False, "unit": "-", "source": f"{why}: no DVL"}},
@@ -111,5 +111,6 @@ def run_member_via_sitl(campaign: Campaign, d: Draw, controller: str, log_dir: P
                     paper=campaign.mode == "paper", params=params, scenario=campaign.name, echo_stderr=False,
                     world=str(world_file), estimator="truth", param_file=str(param_file))
     result = run_sitl(cfg)
+    assert result.trajectory is not None    # run_sitl returned: the run has its trajectory
     return without_final_frame(result.trajectory), {"vehicle": str(vehicle_file), "world": str(world_file),
                                                     "logs": result.logs}

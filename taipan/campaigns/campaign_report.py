@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -51,7 +52,7 @@ def sensitivity(draws: dict[str, list[float]], runs: list[dict]) -> dict[str, li
     for key in METRICS:
         m = _late(runs, key) if key.endswith("_time_s") else _column(runs, key)
         ok = ~np.isnan(m)
-        rows = []
+        rows: list[dict[str, Any]] = []
         for name, values in draws.items():
             x = np.asarray(values)[ok]
             if ok.sum() < 3 or np.ptp(x) == 0.0 or np.unique(m[ok]).size < 2:
@@ -73,7 +74,7 @@ def worst_runs(runs: list[dict], draws: dict[str, list[float]], count: int = WOR
 
 
 def build_report(campaign: Campaign, results: dict[str, list[dict]], draws: dict[str, list[float]]) -> dict:
-    controllers = {}
+    controllers: dict[str, dict[str, Any]] = {}
     for name, runs in results.items():
         n = len(runs)
         controllers[name] = {

@@ -16,6 +16,7 @@ on the command); the plant integrating one period in RK4 substeps with it held.
 from __future__ import annotations
 
 import math
+from typing import cast
 
 import numpy as np
 
@@ -118,7 +119,8 @@ def run_chunk(campaign: Campaign, indices) -> dict:
     delays = np.array([d.delay_periods for d in draws])
     noise = None
     if campaign.noise_std is not None:
-        noise = np.stack([d.noise for d in draws], axis=1)   # (steps, N, 4)
+        # cast: a campaign with noise gives each draw its noise (campaign_draw)
+        noise = np.stack([cast(np.ndarray, d.noise) for d in draws], axis=1)   # (steps, N, 4)
     z_ref = campaign.setpoint_series()
     out, depth = {}, {}
     stride = max(1, int(round(campaign.rate_hz / ENVELOPE_HZ)))

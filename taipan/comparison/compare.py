@@ -12,6 +12,7 @@ from __future__ import annotations
 import dataclasses
 import json
 from pathlib import Path
+from typing import Any, Callable
 
 from autopilot.laws import user_laws
 from autopilot.laws.controllers import INTEGRAL_OF, PDController
@@ -57,7 +58,8 @@ def build_report(trajectories: list[Trajectory]) -> dict:
 
     A printed-order PD run (pd_gain_order) sits beside the default one: the claims about PD are judged
     once with each present, the others once."""
-    runs, by_case, default_order = [], {}, None
+    runs, default_order = [], None
+    by_case: dict[tuple, dict] = {}
     for tr in trajectories:
         m = step_metrics(tr)
         run = {"controller": tr.controller, "mode": tr.mode, "scenario": tr.scenario,
@@ -94,7 +96,7 @@ def delay_sweep(trajectories: list[Trajectory], scenarios: list) -> dict:
     """{"scenario", "mode", "delays_ms", "controllers": {law: [{delay_ms, amplitude_deg, frequency_hz}]}}
     from the sweep's records (each labelled with its sweep scenario's name)."""
     delay_of = {s.name: s.delay_ms for s in scenarios}
-    out = {"scenario": "paper", "mode": SWEEP_MODE, "delays_ms": [s.delay_ms for s in scenarios],
+    out: dict[str, Any] = {"scenario": "paper", "mode": SWEEP_MODE, "delays_ms": [s.delay_ms for s in scenarios],
            "controllers": {}}
     for tr in trajectories:
         m = step_metrics(tr)
@@ -212,7 +214,7 @@ def write_outputs(report: dict, trajectories: list[Trajectory], out_dir: Path,
     trajectories = [tr for tr in trajectories if pd_gain_order(tr) != "printed"]
     # The paper's four and, off the paper, their variants; and any law of the user's.
     shown = FOUR + tuple(INTEGRAL_OF[c] for c in FOUR) + user_laws.user_names()
-    jobs = []   # (draw, its file): counted first, for the progress line
+    jobs: list[tuple[Callable[..., Path], Path]] = []   # (draw, its file): counted first, for the progress line
     for scenario in dict.fromkeys(tr.scenario for tr in trajectories):
         runs = [tr for tr in trajectories if tr.scenario == scenario]
         modes = list(dict.fromkeys(tr.mode for tr in runs))

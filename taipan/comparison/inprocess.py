@@ -11,8 +11,10 @@ of `taipan compare`; the real-process path builds the same Trajectory from recor
 """
 from __future__ import annotations
 
+import functools
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -107,7 +109,8 @@ def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
                      sensor_fit="default" if scenario.sensors not in (None, "perfect") else "exact",
                      start_depth=z0, noise=draw)
     core = peer.core
-    rec = {k: np.empty(n) for k in ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch")}
+    rec: dict[str, Any] = {k: np.empty(n) for k in ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma",
+                                                     "u_switch")}
     err = {k: np.empty(n) for k in ESTIMATION_SERIES} if scenario.estimator == "sensors" else None
     clearance = np.empty(n) if model.water is not None else None   # the hull top below the waves
     # The truth as the records have it, from the frame's ODOMETRY: the autopilot's own estimator when it
@@ -120,14 +123,16 @@ def run_one(plant: Plant, scenario: Scenario, controller: str, mode: str,
             if msg.get_type() == "ODOMETRY" and msg.frame_id == FRAME_LOCAL_NED:
                 truth.update(sample_of(msg))
         obs, out, state = truth.observation, core.command, sitl.sim.state
+        assert obs is not None      # every frame carries the truth's ODOMETRY
         rec["w"][k], rec["q"][k], rec["theta"][k], rec["z"][k] = obs.w, obs.q, obs.pitch, obs.depth
         rec["u"][k] = obs.u
-        if clearance is not None:
+        if clearance is not None and model.water is not None:    # (one with the other)
             clearance[k] = hull_clearance(state.tolist(), sitl.time_usec / 1e6, model.constants, model.water)
         rec["delta_s"][k] = state[mdl.FIN_S]
         rec["delta_s_cmd"][k], rec["sigma"][k], rec["u_switch"][k] = out.delta_s, out.sigma, out.u
         if err is not None:
             seen = core.estimator.observation
+            assert seen is not None     # the core answered the frame from it
             err["z_est_error"][k], err["theta_est_error"][k] = seen.depth - obs.depth, seen.pitch - obs.pitch
             err["w_est_error"][k], err["q_est_error"][k] = seen.w - obs.w, seen.q - obs.q
         k += 1
@@ -169,6 +174,10 @@ def run_case(vehicle: Vehicle, scenario: Scenario, mode: str, controllers,
     return runs
 
 
+def _advance(progress, n: int, detail: str, _future) -> None:
+    progress.advance(n, detail=detail)
+
+
 def load_laws(sources) -> None:
     """A worker's initializer: the user's laws the parent loaded (autopilot.laws.user_laws)."""
     for source in sources:
@@ -189,13 +198,13 @@ def run_in_process(vehicle: Vehicle, scenarios, controllers=None, modes=None,
     if jobs <= 1 or len(cases) == 1:
         results = [run_case(*c, progress=progress, gains=gains) for c in cases]
     else:
-        laws = tuple(user_laws.info(n).source for n in user_laws.user_names())
+        laws = tuple(user_laws.source(n) for n in user_laws.user_names())
         # The user's laws loaded in each worker too, whatever the start method (a fork has them already).
         with ProcessPoolExecutor(max_workers=min(jobs, len(cases)), initializer=load_laws, initargs=(laws,)) as pool:
             futures = [pool.submit(run_case, *c, gains=gains) for c in cases]
             if progress is not None:
                 for future, (_, s, m, names, _) in zip(futures, cases):
                     n, d = len(names), f"{m}/{s.name}"
-                    future.add_done_callback(lambda _, n=n, d=d: progress.advance(n, detail=d))
+                    future.add_done_callback(functools.partial(_advance, progress, n, d))
             results = [future.result() for future in futures]
     return [tr for case in results for tr in case]

@@ -49,6 +49,7 @@ def run_via_config(cfg: RunConfig, progress=None) -> Trajectory:
     if progress is not None:
         progress.advance(detail=f"{cfg.controller}/{'paper' if cfg.paper else 'saturated'}/{cfg.scenario} "
                          f"{result.sim_time_s:g} s in {result.wall_time_s:.1f} s")
+    assert result.trajectory is not None    # run_sitl returned: the run has its trajectory
     tr = without_final_frame(result.trajectory)
     if cfg.estimator == "sensors":
         tr = dataclasses.replace(tr, estimation_error=estimation_rows(result.logs["autopilot"], tr))

@@ -68,8 +68,9 @@ def _states(model: TaipanModel, w, q, theta, speed) -> np.ndarray:
     return s
 
 
-def _sigma_dot(model: TaipanModel, states, u, K, S) -> np.ndarray:
-    """S^T x_dot for x = [w, q, theta, z] with the fin at -K x + u (ideal fins: the fin is the command)."""
+def _sigma_dot(model: TaipanModel, states, u, K, S) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """S^T x_dot for x = [w, q, theta, z] with the fin at -K x + u (ideal fins: the fin is the command); and
+    the derivatives and the commands it is computed from."""
     theta = 2.0 * np.arctan2(states[:, mdl.QUAT_Y], states[:, mdl.QUAT_W])
     x = np.stack([states[:, mdl.VEL_W], states[:, mdl.RATE_Q], theta, np.zeros(len(theta))], axis=1)
     command = np.zeros((len(theta), 3))

@@ -102,9 +102,9 @@ def actuator_response(act: Actuator, amplitude: float, omega: float):
         fin = max(-act.fin_max, min(act.fin_max, fin + max(-max_step, min(max_step, (fin_target - fin) * decay))))
         if k >= (ACTUATOR_PERIODS - 1) * n:
             out[k - (ACTUATOR_PERIODS - 1) * n] = fin
-    t = (np.arange(n) + 1) * h + (ACTUATOR_PERIODS - 1) * period   # out[k]: the fin after step k
+    times = (np.arange(n) + 1) * h + (ACTUATOR_PERIODS - 1) * period   # out[k]: the fin after step k
     # Phasors: x(t) = Im(X e^{jwt}), so the command's is `amplitude` and 2/n sum x e^{-jwt} is -jX.
-    gain = 1j * (2.0 / n) * np.sum((out - out.mean()) * np.exp(-1j * omega * t)) / amplitude
+    gain = 1j * (2.0 / n) * np.sum((out - out.mean()) * np.exp(-1j * omega * times)) / amplitude
     return complex(gain), float(np.ptp(out)) / 2.0
 
 

@@ -178,6 +178,7 @@ class LiveBridge:
 
     async def _wait(self) -> bool:
         """Sleep one poll period; True when asked to stop."""
+        assert self._stop is not None     # _serve made it first
         try:
             await asyncio.wait_for(self._stop.wait(), POLL_S)
         except asyncio.TimeoutError:

@@ -149,7 +149,7 @@ class SceneState:
             self.fins = (stern or 0.0, rudder or 0.0)   # null: a non-finite float (docs/recording.md)
             return [(SCENE_TOPIC, scene(self.hull, self.fins, *self.position, self.setpoint, ns))]
         if msg_name == "DEBUG_FLOAT_ARRAY":
-            z_ref = law_array_values(document.get("name"), document.get("data") or ()).get("z_ref")
+            z_ref = law_array_values(document.get("name", ""), document.get("data") or ()).get("z_ref")
             if z_ref is not None:
                 self.setpoint = z_ref
         elif msg_name == "POSITION_TARGET_LOCAL_NED" and document.get("z") is not None:

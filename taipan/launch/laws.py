@@ -42,7 +42,7 @@ def law_source(controller: str | None) -> str | None:
     if controller is None or controller in CONTROLLER_NAMES:
         return None
     try:
-        return user_laws.info(user_laws.load(controller)).source
+        return user_laws.source(user_laws.load(controller))
     except ValueError as exc:
         raise LaunchError(str(exc)) from None
 
@@ -63,4 +63,4 @@ def load_law_beside(spec: str, folder: Path) -> tuple[str, str]:
     if sep and module.endswith(".py") and not Path(module).is_absolute():
         spec = f"{folder / module}:{cls}"
     name = user_laws.load(spec)
-    return name, user_laws.info(name).source
+    return name, user_laws.source(name)

@@ -66,7 +66,8 @@ PR_SET_PDEATHSIG = 1
 
 def _die_with_parent() -> None:
     """Child side of Popen: get SIGTERM if the launcher itself dies, so no orphan keeps running."""
-    _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
+    if _PRCTL is not None:     # (Popen is given this only where it is not)
+        _PRCTL(PR_SET_PDEATHSIG, signal.SIGTERM)
 
 
 def free_udp_port() -> int:
@@ -181,6 +182,7 @@ class Processes:
             self.logs = {"sitl": self.sitl.read_tag("LOG")}
             if not at_once:
                 self.autopilot = ManagedProcess("taipan-autopilot", autopilot_argv, echo_stderr)
+            assert self.autopilot is not None     # started at once or now
             self.gcs_port = self.autopilot.read_port("GCS_PORT")
             self.logs["autopilot"] = self.autopilot.read_tag("LOG")
         except BaseException:
@@ -188,7 +190,7 @@ class Processes:
             raise
 
     @property
-    def pids(self) -> dict[str, int]:
+    def pids(self) -> dict[str, int | None]:
         return {"sitl": self.sitl.pid, "autopilot": self.autopilot.pid if self.autopilot else None}
 
     def dead(self) -> ManagedProcess | None:

@@ -106,6 +106,7 @@ def run_command(args) -> int:
         return 2 if isinstance(exc, LogDirError) else 1
     from taipan.metrics import metrics_table, step_metrics   # after the run: numpy is not needed before
     from taipan.launch.run_logs import estimation_table
+    assert result.trajectory is not None    # run_sitl returned: the run has its trajectory
     metrics = step_metrics(result.trajectory)
     report = {
         "controller": cfg.controller, "metrics": metrics,
@@ -146,6 +147,7 @@ def write_run_plot(result, output) -> str:
 
     data = read_plot_data(result.logs["autopilot"])
     tr, cfg = result.trajectory, result.config
+    assert tr is not None                   # a finished run's
     data.series[ACTUAL_FIN] = (list(tr.t), list(np.degrees(tr.delta_s)))
     title = (f"taipan run: {cfg.controller}, {cfg.depth_m:g} m, {cfg.world} world, "
              f"{'real time' if cfg.realtime else 'lockstep'} ({Path(result.logs['autopilot']).name})")
@@ -205,6 +207,7 @@ def up_command(args) -> int:
         # as the machine allows while armed; disarmed, the SITL holds the simulation (--pause-disarmed).
         with start_processes(cfg, gcs_target=target, start_when_armed=False, duration=False,
                              initial_depth=args.depth) as procs:
+            assert procs.autopilot is not None  # Processes started both
             print(f"taipan-sitl pid {procs.sitl.pid} (sim port {procs.sim_port}), taipan-autopilot pid "
                   f"{procs.autopilot.pid} (system id {system_id}): telemetry to udp "
                   f"{', '.join(cfg.gcs_outs)}, commands on "

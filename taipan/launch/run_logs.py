@@ -33,6 +33,7 @@ import math
 import multiprocessing
 from concurrent.futures import ProcessPoolExecutor
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
@@ -125,7 +126,7 @@ def read_autopilot_log(path: str | Path) -> dict:
     if len(rows) < 2:
         raise LogError(f"{path}: fewer than 2 answered sim-link frames")
     table = np.array(rows, dtype=float)
-    columns = {key: table[:, i] for i, key in enumerate(
+    columns: dict[str, Any] = {key: table[:, i] for i, key in enumerate(
         ("t", "z", "theta", "q", "w", "u", "stern", "rudder", "propeller", "fin_max_deg", "sigma",
          "u_switch", "z_ref"))}
     columns["t"] = columns["t"] / 1e6

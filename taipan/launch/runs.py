@@ -92,10 +92,10 @@ class RunConfig:
 @dataclass
 class RunResult:
     config: RunConfig
-    trajectory: Trajectory
+    trajectory: Trajectory | None   # None: a run whose recording failed (RecordingFailed)
     sim_time_s: float
     wall_time_s: float
-    pids: dict[str, int]
+    pids: dict[str, int | None]
     logs: dict[str, str]
     exit_codes: dict[str, int]
     reports: dict[str, str]       # each process's closing status line (stderr): frames, ticks, deadlines
@@ -258,6 +258,7 @@ def start_processes(cfg: RunConfig, gcs_target: str = "none", start_when_armed: 
     if cfg.place_pair and not cfg.realtime:
         # Not in real time: a pinned SITL cannot move off a busy CPU when its frame is due (measured:
         # the answer comes sooner, but the frames' period error at p99 doubled, benchmarks/README.md).
+        assert procs.autopilot is not None      # Processes started both
         place_pair(procs.sitl.pid, procs.autopilot.pid)
     return procs
 
@@ -315,6 +316,7 @@ def run_sitl(cfg: RunConfig, progress=None, on_tick=None, sim_relay=None) -> Run
         raise LaunchError(str(exc)) from None
     with start_processes(cfg, sim_relay=sim_relay) as procs, \
             GroundStation.connect(f"udpout:127.0.0.1:{procs.gcs_port}", signing_key=key) as gcs:
+        assert procs.autopilot is not None      # Processes started both
         try:
             configure(gcs, cfg)
         except GcsError as exc:

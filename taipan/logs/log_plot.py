@@ -23,6 +23,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TypeVar
 
 from groundstation.client import ARDUSUB_MODES as MODE_NUMBERS, MODE_NAMES
 from taipan_link.law_telemetry import LAW_ARRAY_NAME, law_array_values
@@ -67,23 +68,26 @@ def time_axis(summary):
     that clock started carries the wall clock and is put at t = 0), else the wall clock since its first
     message. `plot` draws against it and `export` writes it as the `t_s` column."""
     if summary.sim_log_time:   # a lockstep file of format 2: log_time is the simulation clock
-        def seconds(record):
+        def sim_seconds(record):
             return record.log_time / 1e9
-        return "simulation time [s]", seconds
+        return "simulation time [s]", sim_seconds
     if summary.sim_time:
-        def seconds(record):
+        def stamped_seconds(record):
             return 0.0 if record.publish_time == record.log_time else record.publish_time / 1e9
-        return "simulation time [s]", seconds
+        return "simulation time [s]", stamped_seconds
 
-    def seconds(record):
+    def wall_seconds(record):
         return (record.log_time - summary.first_log_time) / 1e9
-    return "wall time since first message [s]", seconds
+    return "wall time since first message [s]", wall_seconds
 
 
 def _pitch_from_quaternion(q) -> float:
     """theta (rad, > 0 nose up) from MAVLink's [w, x, y, z] body-to-NED quaternion (ZYX Euler)."""
     w, x, y, z = q
     return math.asin(max(-1.0, min(1.0, 2.0 * (w * y - z * x))))
+
+
+State = TypeVar("State")     # what a span holds: armed (bool) or the mode's name (str)
 
 
 def _choose_topics(topics, name):
@@ -93,7 +97,7 @@ def _choose_topics(topics, name):
     return (preferred or candidates)[:1]
 
 
-def _spans(samples: list[tuple[float, object]], t_end: float) -> list[tuple[float, float, object]]:
+def _spans(samples: list[tuple[float, State]], t_end: float) -> list[tuple[float, float, State]]:
     """(t, state) samples as (start, end, state) spans: a state holds from the sample that first shows
     it to the next that shows another (the last to t_end)."""
     spans: list[list] = []
@@ -301,9 +305,10 @@ def draw(data: PlotData, output: Path | str, title: str) -> Path:
         prop_ax.plot(*series["propeller"], label="propeller", linewidth=1, color="#7f7f7f")
         prop_ax.set_ylabel("propeller\n[fraction of RPM_MAX]", color="#7f7f7f")
         prop_ax.set_ylim(-0.05, 1.05)
+    no_entries: tuple[list, list] = ([], [])
     handles, labels = (a + b for a, b in zip(fin_ax.get_legend_handles_labels(),
                                              prop_ax.get_legend_handles_labels() if "propeller" in series
-                                             else ([], [])))
+                                             else no_entries))
     if handles:
         _legend_above(fin_ax, handles, labels)
 

@@ -127,8 +127,9 @@ def _info(args) -> int:
         start = datetime.fromtimestamp(summary.first_wall_time / 1e9, tz=timezone.utc)
         print(f"  start     {start.isoformat(timespec='milliseconds')}")
         print(f"  duration  {summary.duration_s:.3f} s wall clock", end="")
-        if summary.sim_time:
-            span = (summary.last_sim_time - summary.first_sim_time) / 1e9
+        first, last = summary.first_sim_time, summary.last_sim_time
+        if summary.sim_time and first is not None and last is not None:    # (set with sim_time)
+            span = (last - first) / 1e9
             print(f", {span:.3f} s simulation time", end="")
         print()
     print(f"  messages  {summary.message_count} on {len(summary.topics)} topics")
@@ -248,7 +249,8 @@ def _export(args) -> int:
 
     summary = summarize(args.file)
     _, seconds = time_axis(summary)
-    files, writers, counts = {}, {}, {}
+    files, counts = {}, {}
+    writers: dict[str, csv.DictWriter] = {}
     try:
         for record in iter_records(args.file):
             row = {"t_s": f"{seconds(record):.6f}", "log_time_ns": record.log_time,

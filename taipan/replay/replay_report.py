@@ -136,7 +136,7 @@ class Comparator:
                              if repr(v) != repr(rep_fields[k])}   # repr: NaN equals NaN
                 if not differing:   # same fields, other header bytes (ids, flags)
                     differing = {"header": {"recorded": rec[:10].hex(), "replayed": rep[:10].hex()}}
-            worst = max(diffs, key=diffs.get, default=None)
+            worst = max(diffs, key=diffs.__getitem__, default=None)
             if worst is not None and diffs[worst] > r.max_difference:
                 r.max_difference, r.max_difference_field = diffs[worst], worst
             if r.first_mismatch is None:
