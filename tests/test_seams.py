@@ -9,7 +9,10 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.estimation import estimators
 from autopilot.core import SIM, AutopilotCore
+from autopilot.protocol.gcs import GcsHost
+from autopilot.protocol.guided import GuidedHost
 from autopilot.protocol.mission_protocol import MissionHost
+from autopilot.protocol.telemetry import Reported
 from autopilot.estimation.sim_samples import DvlSample, GnssSample, ImuSample, OriginSample, TruthSample, sample_of
 
 NAN21 = [math.nan] * 21
@@ -83,3 +86,19 @@ def test_the_core_is_a_mission_host_and_a_copy_reports_its_own_state():
     # The telemetry builders take the core they are called for: the copy's heartbeat says armed.
     assert twin.build("HEARTBEAT")[0].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
     assert not core.build("HEARTBEAT")[0].base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
+
+
+def protocol_members(protocol) -> set[str]:
+    """A Protocol's own members: its annotated attributes, methods and properties."""
+    methods = [name for name, value in vars(protocol).items()
+               if not name.startswith("__") and (callable(value) or isinstance(value, property))]
+    return {*protocol.__annotations__, *methods}
+
+
+@pytest.mark.parametrize("protocol", [GcsHost, GuidedHost, Reported], ids=lambda p: p.__name__)
+def test_the_core_has_every_member_the_gcs_protocol_and_the_telemetry_use(protocol):
+    """What the GCS protocol, a reposition and the telemetry builders are given instead of the whole core;
+    mypy checks the types (autopilot.core passes itself as each), this the names at run time."""
+    core = AutopilotCore()
+    members = protocol_members(protocol)
+    assert len(members) >= 8 and [m for m in sorted(members) if not hasattr(core, m)] == []

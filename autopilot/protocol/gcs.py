@@ -9,12 +9,17 @@ from __future__ import annotations
 
 import math
 import struct
+from typing import TYPE_CHECKING, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.protocol import guided, telemetry
 from autopilot.protocol.ardusub import MANUAL
 from autopilot.protocol.telemetry import ONE_SHOT_IDS, STREAM_IDS
+
+if TYPE_CHECKING:
+    from autopilot.parameters.params import ParamTable
+    from autopilot.protocol.mission_protocol import MissionProtocol
 
 
 SIM, GCS = "sim", "gcs"          # the link of each (link, message) the core returns
@@ -125,11 +130,39 @@ def command_name(command: int) -> str:
     return f"{entry.name.removeprefix('MAV_CMD_')} ({command})"
 
 
+class GcsHost(guided.GuidedHost, Protocol):
+    """What the GCS protocol reads and calls of the autopilot it answers for (autopilot.core.AutopilotCore is
+    one; not imported: the core imports this module): the parameters, ids and clocks, the stream schedule,
+    the mission, the texts and messages it builds, and its handlers of what a ground station commands."""
+    params: ParamTable
+    system_id: int
+    sim_started: bool
+    wall_us: int | None
+    clock_us: int
+    schedule: telemetry.Schedule
+    mission: MissionProtocol
+
+    def text(self, severity: int, text: str) -> list: ...
+
+    def build(self, name: str) -> list: ...
+
+    def on_set_mode(self, msg) -> list: ...
+
+    def on_manual_control(self, msg) -> list: ...
+
+    def on_set_position_target_local_ned(self, msg) -> list: ...
+
+    def on_set_position_target_global_int(self, msg) -> list: ...
+
+    def command_arm(self, p) -> list: ...
+
+    def command_set_mode(self, p) -> list: ...
+
+
 class GcsProtocol:
     """The GCS link's handlers over one core: message type -> handler, command id -> handler."""
 
-    def __init__(self, core):
-        # core: the AutopilotCore this protocol answers for (not imported: core imports this module).
+    def __init__(self, core: GcsHost):
         self.core = core
         self.refused = 0   # commanding messages from a system id that may not command (SYSID_ENFORCE)
         self.refusal_texts = RefusalTexts()

@@ -5,11 +5,31 @@ the depth and heading setpoints, the mode, the pilot's sticks.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from autopilot.protocol.ardusub import GLOBAL_FRAMES, GUIDED
 from autopilot.mission import local_offset
+
+if TYPE_CHECKING:
+    from autopilot.estimation.estimators import Estimator
+
+
+class GuidedHost(Protocol):
+    """What a reposition reads and sets of the autopilot (autopilot.core.AutopilotCore is one; not imported:
+    the core imports this module): the setpoints, the mode, the home and the estimate."""
+    mode: int
+    depth_ref: float
+    heading_ref: float | None
+    home: tuple | None
+    estimator: Estimator
+
+    def refusal(self, text: str) -> list: ...
+
+    def _checked_depth(self, depth: float) -> float: ...
+
+    def _set_mode(self, mode: int) -> list: ...
 
 # ArduSub's RC input channels (ArduSub's RCMAP defaults, 1-based): 1 pitch, 2 roll, 3 throttle (heave),
 # 4 yaw, 5 forward, 6 lateral. On TAIPAN: heave drives the stern planes (down dives, as MANUAL_CONTROL's
@@ -33,7 +53,7 @@ def rc_to_manual_control(msg, target: int):
                                                   axis(YAW, 1000), 0)
 
 
-def reposition(core, msg) -> tuple[int, list]:
+def reposition(core: GuidedHost, msg) -> tuple[int, list]:
     """MAV_CMD_DO_REPOSITION (MAVProxy's `guided [LAT LON] ALT`): depth = -alt; lat = lon = 0 (or NaN in a
     COMMAND_LONG) the depth alone, else the heading is set once to the bearing from the vehicle to that
     point (a torpedo cannot stop there). param2 bit 0 (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE) switches to

@@ -7,12 +7,17 @@ frame), so a stream that is due says nothing rather than something made up.
 from __future__ import annotations
 
 import math
-from typing import Callable
+from typing import TYPE_CHECKING, Callable, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
 from taipan_link.law_telemetry import LAW_ARRAY_NAME, LAW_VALUES
 from autopilot.estimation.observation import USEC
+
+if TYPE_CHECKING:
+    from autopilot.estimation.estimators import Estimator
+    from autopilot.laws.depth_hold import DepthHoldOutput
+    from autopilot.protocol.mission_protocol import MissionProtocol
 
 
 # Fastest stream: 50 Hz, ArduPilot's cap on its stream rates (SRn_* parameters, 0-50 Hz) and the default
@@ -108,9 +113,44 @@ def _unhealthy_bits(health) -> int:
     return 0 if health is None else health.unhealthy_bits
 
 
+class Reported(Protocol):
+    """What the builders read of the autopilot at the call (autopilot.core.AutopilotCore is one; not
+    imported: the core imports this module); read only."""
+    @property
+    def armed(self) -> bool: ...
+    @property
+    def mode(self) -> int: ...
+    @property
+    def clock_us(self) -> int: ...
+    @property
+    def sensor(self) -> object: ...    # the last HIL_SENSOR, None before the first
+    @property
+    def loop_load_permille(self) -> int: ...
+    @property
+    def link_errors(self) -> int: ...
+    @property
+    def law_errors(self) -> int: ...
+    @property
+    def estimator(self) -> Estimator: ...
+    @property
+    def mission(self) -> MissionProtocol: ...
+    @property
+    def command(self) -> DepthHoldOutput: ...
+    @property
+    def controls(self) -> list[float]: ...
+    @property
+    def depth_ref(self) -> float: ...
+    @property
+    def heading_ref(self) -> float | None: ...
+    @property
+    def home(self) -> tuple | None: ...
+
+    def prearm_ok(self) -> bool: ...
+
+
 # Each stream's and one-shot message's builder, given the core at the call (not bound to one when built:
 # a copy of a core reports its own state).
-BUILDERS: dict[str, Callable[..., list]] = {
+BUILDERS: dict[str, Callable[[Reported], list]] = {
     "HEARTBEAT": lambda core: [heartbeat(core.armed, core.mode)],
     "SYS_STATUS": lambda core: sys_status(core.sensor is not None, core.loop_load_permille, core.link_errors,
                                           core.law_errors, core.armed or core.prearm_ok(),
