@@ -27,7 +27,8 @@ import time
 
 from pymavlink.dialects.v20 import common as mavlink
 
-USEC = 1_000_000
+from taipan_sitl.sensing.time_units import USEC   # the simulator's frames, on its clock
+
 DVL_RATE_HZ = 5.0            # taipan_sitl/sensors/default.toml [dvl] rate_hz
 NAN21 = [math.nan] * 21
 STOP_USEC = 2**64 - 1              # a HIL_SENSOR with this time tells the answerer to exit

@@ -15,8 +15,8 @@ from pymavlink.dialects.v20 import common as mavlink
 from taipan_sitl.dynamics import model as m
 from taipan_sitl.sensing.sensor_messages import dvl_message, gps_message, hil_sensor_message
 from taipan_sitl.sensing.sensors import Gnss, SensorSample, SensorSuite, load_sensors
+from taipan_sitl.sensing.time_units import USEC
 
-USEC = 1_000_000
 SYSTEM_ID, COMPONENT_ID = 1, mavlink.MAV_COMP_ID_IMU   # the simulator plays the vehicle's sensors
 
 # Environment (docs/mavlink.md "Sim link"): sea water, standard gravity and atmosphere.

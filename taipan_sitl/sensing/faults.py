@@ -25,8 +25,7 @@ from typing import NamedTuple
 
 # The catalogue (names, units, ranges) is the sim link's: the autopilot hosts the same parameters.
 from taipan_link.sim_faults import FAULTS, FaultError, check_value, param_name  # noqa: F401
-
-USEC = 1_000_000
+from taipan_sitl.sensing.time_units import USEC
 
 
 _SPEC = re.compile(r"^([A-Za-z_0-9]+)(?:=([^@]+))?@([^+]+)(?:\+(.+))?$")

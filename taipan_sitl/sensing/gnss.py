@@ -12,7 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-USEC = 1_000_000
+from taipan_sitl.sensing.time_units import USEC
+
 # Entry kinds as taipan_sitl.sensing.sensor_files.SCHEMA's.
 GNSS_SCHEMA = {"rate_hz": "+", "antenna_lever_arm": "vec3", "horizontal_std": "0+", "reacquire_s": "0+"}
 

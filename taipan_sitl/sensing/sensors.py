@@ -27,8 +27,7 @@ from taipan_sitl.sensing.gnss import Gnss
 # Sensor files load and validate in taipan_sitl.sensing.sensor_files; its names are importable from here too.
 from taipan_sitl.sensing.sensor_files import (DEFAULT_SENSORS, SCHEMA, SENSOR_DIR, SensorConfig, SensorError,
                                       list_sensor_files, load_sensors, parse_sensors, sensors_path)
-
-USEC = 1_000_000
+from taipan_sitl.sensing.time_units import USEC
 
 # HIL_SENSOR fields_updated bits (docs/mavlink.md "Sim link"), as plain integers.
 ACCEL_BITS = 0x007          # xacc, yacc, zacc
