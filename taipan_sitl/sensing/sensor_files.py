@@ -90,7 +90,8 @@ def parse_sensors(data: dict, path: Path = Path("<memory>")) -> SensorConfig:
         if name in data:
             check_layout({"name": "-", "description": "-", name: data[name]}, path, {name: schema}, SensorError)
             sections[name] = schema
-    params, units, sources = {}, {}, {}
+    params: dict[str, dict] = {}
+    units, sources = {}, {}
     for section, keys in sections.items():
         table = data[section]
         params[section] = {}
@@ -127,6 +128,7 @@ def _parse_entry(table: dict, section: str, key: str, kind: str, path: Path):
     if "value" not in entry:
         raise SensorError(f"{where}: 'value' is missing")
     raw = entry["value"]
+    value: bool | float | tuple[float, ...]
     if kind == "bool":
         if not isinstance(raw, bool):
             raise SensorError(f"{where}: value must be true or false, got {type(raw).__name__}")
