@@ -94,7 +94,7 @@ class Sensors(Protocol):
     water_track: bool
 
     def sample(self, time_usec: int, quat, rates, specific_force, depth: float, velocity,
-               altitude: float | None = None, water=None) -> SensorSample: ...
+               altitude: float | None = None, water=None, water_velocity=None) -> SensorSample: ...
 
 
 def frame_messages(model: m.TaipanModel, state: np.ndarray, command: np.ndarray, time_usec: int,
