@@ -67,6 +67,29 @@ def test_defaults_are_the_design_procedures_on_the_vehicle():
     np.testing.assert_allclose(design.steady_dive(A, B), DIVE_PER_RATE, atol=1e-5)
 
 
+def test_supertwisting_i_has_its_own_lambda_and_the_paper_law_keeps_its_own():
+    """STI_LAMBDA (docs/controllers.md "supertwisting_i's own lambda") is supertwisting_i's root-term gain:
+    the paper's ST_LAMBDA = 1 stays the paper law's, and changing it moves supertwisting only."""
+    table = paramdefs.make_param_table()
+    assert table.get("ST_LAMBDA") == 1.0 and table.get("STI_LAMBDA") == pytest.approx(0.46)
+    assert "ST_LAMBDA" not in make_controller("supertwisting_i").params
+    assert "STI_LAMBDA" not in make_controller("supertwisting").params
+    with pytest.raises(ValueError):
+        table.set("STI_LAMBDA", -0.1)
+    x, outs = [0.01, 0.02, 0.03, 2.05], {}
+    for name in ("supertwisting", "supertwisting_i"):
+        for key, lam in (("ST_LAMBDA", 0.3), ("STI_LAMBDA", 0.3)):
+            law = make_controller(name)
+            if key in law.params:
+                law.set_params({key: lam})
+            outs[name, key] = law.step(x, 2.0).delta_s
+    # each law moved by its own parameter only (the other one is not among its parameters)
+    ref_st, ref_sti = make_controller("supertwisting").step(x, 2.0).delta_s, \
+        make_controller("supertwisting_i").step(x, 2.0).delta_s
+    assert outs["supertwisting", "ST_LAMBDA"] != ref_st and outs["supertwisting", "STI_LAMBDA"] == ref_st
+    assert outs["supertwisting_i", "STI_LAMBDA"] != ref_sti and outs["supertwisting_i", "ST_LAMBDA"] == ref_sti
+
+
 def test_names_are_appended_to_ctrl_type_and_in_the_parameter_table():
     assert paramdefs.CONTROLLER_NAMES[:5] == ("pd", "smc", "smc_sign", "twisting", "supertwisting")
     assert paramdefs.CONTROLLER_NAMES[5:] == INTEGRAL

@@ -54,7 +54,48 @@ def test_supertwisting_chattering_predicted_from_its_own_cycle():
     act = lc.Actuator.of(plant.model)
     chattering = []
     for lam in (1.0, 0.5):
-        params = {**make_controller("supertwisting_i", 50.0).params, "ST_LAMBDA": lam}
+        params = {**make_controller("supertwisting_i", 50.0).params, "STI_LAMBDA": lam}
         chattering.append(lc.predict("supertwisting_i", params, lc.Loop.of(vehicle, params, 1, 50.0), act)
                           .chattering_deg_s)
     assert chattering[0] == pytest.approx(33.4, abs=1.0) and chattering[1] == pytest.approx(19.7, abs=1.0)
+
+
+@pytest.mark.slow   # some twenty harmonic balances (~40 s)
+def test_supertwisting_i_lambda_default_is_the_derived_one():
+    """STI_LAMBDA's default is what taipan.design.limit_cycles.derived_sti_lambda computes on taipan2003
+    with the paper's W, rho, sigma0 (docs/controllers.md "supertwisting_i's own lambda"): the paper's
+    lambda = 1 predicts a cycle beyond half the servo's rate, the derived one within it, and a lambda a
+    hundredth larger beyond it (the largest that fits)."""
+    from autopilot.laws.controllers import make_controller
+    from autopilot.laws.integral_laws import STI_LAMBDA_DEFAULT
+
+    vehicle = load_vehicle("taipan2003")
+    params = make_controller("supertwisting_i", 50.0).params
+    lam, cycle = lc.derived_sti_lambda(vehicle, {**params, "ST_LAMBDA": 1.0})
+    assert lam == STI_LAMBDA_DEFAULT == params["STI_LAMBDA"]
+    assert cycle["within"] and cycle["peak_rate_deg_s"] <= 30.0 and cycle["budget_deg_s"] == pytest.approx(30.0)
+    loop, act = lc.design_loop(vehicle, params)
+    assert not lc.design_cycle(vehicle, {**params, "STI_LAMBDA": 1.0}, loop, act)["within"]
+    assert not lc.design_cycle(vehicle, {**params, "STI_LAMBDA": lam + 0.01}, loop, act)["within"]
+    assert cycle["chattering_deg_s"] < 20.0     # the acceptance's 30 deg/s less the noise's few (measured 2-3)
+
+
+def test_balance_above_the_surface_skips_the_stop_to_stop_solution():
+    """With lambda 0.5 and the fin_play scenario's play the unbounded search lands on a 20 deg, 0.07 Hz
+    balance (the fin from stop to stop, which no run shows); sought above the surface's fastest pole
+    (0.11 Hz) the balance is the chattering cycle, 1-2 Hz and a few degrees."""
+    from dataclasses import replace
+
+    from autopilot.laws.controllers import make_controller
+    from taipan.comparison.inprocess import make_plant
+    from taipan.comparison.scenarios import get_scenario
+
+    vehicle = load_vehicle("taipan2003")
+    plant = make_plant(vehicle, replace(get_scenario("fin_play"), sensors=None, estimator="truth"), "saturated")
+    params = {**make_controller("supertwisting_i", 50.0).params, "STI_LAMBDA": 0.5}
+    loop, act = lc.Loop.of(vehicle, params, 1, 50.0), lc.Actuator.of(plant.model)
+    assert lc.surface_hz(loop) == pytest.approx(0.7 / (2.0 * math.pi), rel=1e-3)
+    slow = lc.predict("supertwisting_i", params, loop, act)
+    fast = lc.predict("supertwisting_i", params, loop, act, min_hz=lc.surface_hz(loop))
+    assert slow.frequency_hz < 0.1 and slow.fin_amplitude_deg > 19.0
+    assert 1.0 < fast.frequency_hz < 2.0 and 2.0 < fast.fin_amplitude_deg < 5.0

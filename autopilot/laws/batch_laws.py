@@ -120,7 +120,8 @@ class BatchDepthHold:
             self.prev_sigma = sigma
             u = self.u
         elif isinstance(c, SuperTwisting):
-            u1_dot, u2 = super_twisting_terms(self.u, sigma, p["ST_W"], p["ST_LAMBDA"], p["ST_RHO"],
+            lam = p["STI_LAMBDA"] if isinstance(c, IntegralSliding) else p["ST_LAMBDA"]
+            u1_dot, u2 = super_twisting_terms(self.u, sigma, p["ST_W"], lam, p["ST_RHO"],
                                               p["ST_SIGMA0"], limit, ARRAY)
             self.u = self.u + self.dt * u1_dot
             u = self.u + u2

@@ -26,6 +26,12 @@ DIVE_PER_RATE = (-0.29437, -1.29437, 2.47237)
 
 PID_XI_SIGN = -1.0   # PID_KI >= 0: more xi, less delta
 
+# taipan.design.limit_cycles.derived_sti_lambda on taipan2003 (the paper's W, rho, sigma0, the realistic
+# world's 20 ms and light trim): the largest root-term gain whose predicted limit cycle moves the fin at
+# no more than half the servo's rate limit (docs/controllers.md "Super-Twisting's own lambda";
+# tests/test_limit_cycles.py recomputes it).
+STI_LAMBDA_DEFAULT = 0.46
+
 FIN_MAX_PARAM = Param("FIN_MAX_DEG", 20.0, lambda v: 1.0 <= v <= 60.0, "in [1, 60]",
                       "taipan2003 fins.max_deg (MSS remus100.m +-20 deg, an assumption)")
 
@@ -178,13 +184,17 @@ class SuperTwistingIntegral(IntegralSliding, SuperTwisting):
 
     NAME = "supertwisting_i"
     STATE_KEYS = ("xi", "cmd", "u1")
-    PARAMS = (INTEGRAL_SURFACE_PARAMS + SuperTwisting.PARAMS[len(SURFACE_PARAMS):] + (FIN_MAX_PARAM,)
-              + FEED_FORWARD_PARAMS)
+    # Its own root-term gain (the paper's ST_LAMBDA stays the paper law's): W, rho, sigma0 are shared.
+    PARAMS = (INTEGRAL_SURFACE_PARAMS
+              + tuple(p for p in SuperTwisting.PARAMS[len(SURFACE_PARAMS):] if p.name != "ST_LAMBDA")
+              + (Param("STI_LAMBDA", STI_LAMBDA_DEFAULT, _nonneg, ">= 0",
+                       "taipan.design.limit_cycles.derived_sti_lambda, docs/controllers.md"),
+                 FIN_MAX_PARAM) + FEED_FORWARD_PARAMS)
 
     def _switching(self, sigma):
         p = self._params
         u1 = self._state["u1"]
-        u1_dot, u2 = super_twisting_terms(u1, sigma, p["ST_W"], p["ST_LAMBDA"], p["ST_RHO"], p["ST_SIGMA0"],
+        u1_dot, u2 = super_twisting_terms(u1, sigma, p["ST_W"], p["STI_LAMBDA"], p["ST_RHO"], p["ST_SIGMA0"],
                                           self.fin_max())
         u1 += self.dt * u1_dot
         self._state = {**self._state, "u1": u1}

@@ -70,6 +70,14 @@ def parm_comments(vehicle) -> list[str]:
             "integral variants by autopilot.laws.design (docs/controllers.md \"Designed for any vehicle\")"]
 
 
+def _fmt_cycle(c: dict | None) -> str:
+    if c is None:
+        return "no limit cycle predicted (the shared ST_LAMBDA)"
+    within = "within" if c["within"] else "BEYOND"
+    return (f"predicted cycle {c['fin_deg']:.3g} deg at {c['hz']:.3g} Hz, peak fin rate "
+            f"{c['peak_rate_deg_s']:.3g} deg/s ({within} the budget {c['budget_deg_s']:.3g}: half the servo's rate)")
+
+
 def laws_report(laws: dict) -> str:
     r, p = laws["report"], laws["params"]
     b = r["bounds"]
@@ -91,6 +99,7 @@ def laws_report(laws: dict) -> str:
         f"Levant's conditions {ok(r['twisting_conditions'])}",
         f"  Super-Twisting: W {p['ST_W']:.4g}, lambda {p['ST_LAMBDA']:.4g}, rho {p['ST_RHO']:g}: "
         f"Levant's conditions {ok(r['super_twisting_conditions'])}",
+        f"  supertwisting_i: lambda {p['STI_LAMBDA']:.4g} (STI_LAMBDA): {_fmt_cycle(r['sti_lambda_cycle'])}",
         f"  PID: G1 {p['PID_G1']:.5g}, ki {p['PID_KI']:.5g}; poles {_fmt_poles(r['pid_poles'])}",
         f"  integral surface: K = {_fmt_vec([p[f'SMCI_K{i}'] for i in range(1, 6)])}, S = "
         f"{_fmt_vec([p[f'SMCI_S{i}'] for i in range(1, 6)])}; poles {_fmt_poles(r['smc_i_poles'])}",

@@ -14,7 +14,8 @@ from the vehicle's numerical linearisation and its nonlinear model, never from s
 - Integral variants: autopilot.laws.design's procedures on the same linearisation (integral surface scaled to
   this S^T B; PID's depth and integral gains; the steady-dive feed-forward); the reference model's dive
   rate at 70 % of the steady dive at full fin, as docs/controllers.md chooses it for taipan2003 (and at
-  most 70 % of the one at the envelope's pitch).
+  most 70 % of the one at the envelope's pitch); supertwisting_i's own lambda (STI_LAMBDA) from the limit
+  cycle the describing function predicts with those gains (taipan.design.limit_cycles.derived_sti_lambda).
 
 `designed_params(vehicle)` is what compare, run and campaign fly on a vehicle unless told otherwise: {} on
 the paper's taipan2003, whose printed gains stay the default, the design on any other.
@@ -30,6 +31,7 @@ import numpy as np
 from autopilot.laws import design
 from autopilot.laws.paper_laws import PAPER_S
 from autopilot.parameters.params import OWN_PARAMS
+from taipan.design import limit_cycles
 from taipan_sitl.dynamics import model as mdl
 from taipan_sitl.dynamics.environment import Environment
 from taipan_sitl.dynamics.linearize import depth_plane_model, pitch_model
@@ -147,6 +149,8 @@ def design_laws(vehicle: Vehicle) -> dict:
         "REF_W_MAX": ref_w_max, "REF_A_MAX": ref_w_max / 2.0,
         "FIN_MAX_DEG": p["max_deg"], "RPM_MAX": p["rpm_max"], "RPM_CRUISE": cruise_rpm(p), "SPD_CRUISE": p["u0"],
     }
+    # supertwisting_i's own lambda, from the limit cycle the describing function predicts with these gains
+    params["STI_LAMBDA"], sti_cycle = limit_cycles.derived_sti_lambda(vehicle, params)
     Aa, Ba = design.augment_with_integral(A, B)
     report = {
         "vehicle": vehicle.name, "vehicle_sha256": vehicle.sha256, "A": A.tolist(), "B": B.tolist(),
@@ -160,6 +164,7 @@ def design_laws(vehicle: Vehicle) -> dict:
                                 "speed": list(ENVELOPE.speed), "trims": list(ENVELOPE.trims)}},
         "twisting_conditions": design.twisting_conditions(bounds, v_m, v_big),
         "super_twisting_conditions": design.super_twisting_conditions(bounds, st_w, st_lambda, PAPER_SMC["ST_RHO"]),
+        "sti_lambda_cycle": sti_cycle,
         "paper_surface": {"S": list(PAPER_S)},
     }
     return {"params": params, "report": report}

@@ -40,6 +40,7 @@ from taipan_sitl.files.vehicle import Vehicle
 
 ACTUATOR_STEPS = 400      # integration steps per period of the actuator's describing function
 TRIM_DEPTH = 2.0
+START_TRIES = 8           # grid starts tried when the balance is sought above a frequency
 ACTUATOR_PERIODS = 6      # periods integrated, the last one analysed (the lag's transient gone)
 
 
@@ -164,7 +165,7 @@ def law_df(law: str, params: dict, a: float, omega: float, T: float) -> complex:
     if law == "twisting_i":
         return twisting_df(a, omega, T, params["TW_VM"], params["TW_VMAX"])
     if law == "supertwisting_i":
-        return super_twisting_df(a, omega, T, params["ST_W"], params["ST_LAMBDA"], params["ST_RHO"],
+        return super_twisting_df(a, omega, T, params["ST_W"], params["STI_LAMBDA"], params["ST_RHO"],
                                  params["ST_SIGMA0"])
     raise ValueError(f"no describing function for {law!r} (twisting_i, supertwisting_i)")
 
@@ -184,38 +185,117 @@ class Prediction:
         return 4.0 * self.fin_amplitude_deg * self.frequency_hz
 
 
-def predict(law: str, params: dict, loop: Loop, act: Actuator, iterations: int = 40) -> Prediction:
+def predict(law: str, params: dict, loop: Loop, act: Actuator, iterations: int = 40,
+            min_hz: float | None = None) -> Prediction:
     """Solve 1 + N_law(a, w) G(jw; N_act(A_c, w)) = 0 for (a, w), A_c the command amplitude the solution
     implies, by fixed-point iteration on A_c; the first balance starts from the best point of a grid
-    (sigma amplitudes 1e-4..1, 0.05..10 Hz)."""
+    (sigma amplitudes 1e-4..1, 0.05..10 Hz). ``min_hz``: only balances above it (the grid starts there and
+    the frequency is solved for as min_hz + e^v, so the solver cannot slide below it)."""
     T = 1.0 / loop.rate_hz
+    floor = 0.0 if min_hz is None else 2.0 * math.pi * min_hz
+    to_omega = lambda v: floor + math.exp(v)   # noqa: E731
 
     def residual(la, lw, amp_c):
-        omega = math.exp(lw)
+        omega = to_omega(lw)
         g, _ = loop.transfer(omega, actuator_response(act, amp_c, omega)[0])
         r = 1.0 + law_df(law, params, math.exp(la), omega, T) * g
         return [r.real, r.imag]
 
-    amp_c = math.radians(5.0)
-    grid = [(abs(complex(*residual(la, lw, amp_c))), la, lw)
-            for lw in np.log(2.0 * math.pi * np.geomspace(0.05, 10.0, 40))
-            for la in np.log(np.geomspace(1e-4, 1.0, 25))]
-    _, la, lw = min(grid)
-    for i in range(1, iterations + 1):  # noqa: B007 - i reported after the loop
-        (la, lw), _, ok, msg = optimize.fsolve(lambda v, c=amp_c: residual(v[0], v[1], c), [la, lw],
-                                                  full_output=True, xtol=1e-10)
-        if ok != 1:
-            raise RuntimeError(f"{law}: harmonic balance did not converge ({msg})")
-        a, omega = math.exp(la), math.exp(lw)
-        _, h = loop.transfer(omega, actuator_response(act, amp_c, omega)[0])
-        new_c = abs(h) * abs(law_df(law, params, a, omega, T)) * a
-        done = abs(new_c - amp_c) <= 1e-5 * amp_c
-        amp_c = 0.5 * (amp_c + new_c)
-        if done:
-            break
-    n_act, half_ptp = actuator_response(act, amp_c, omega)
-    return Prediction(a, omega / (2.0 * math.pi), math.degrees(amp_c), math.degrees(half_ptp),
-                      math.degrees(abs(n_act) * amp_c), i)
+    def balance(la, lw):
+        amp_c = math.radians(5.0)
+        for i in range(1, iterations + 1):  # noqa: B007 - i reported after the loop
+            (la, lw), _, ok, msg = optimize.fsolve(lambda v, c=amp_c: residual(v[0], v[1], c), [la, lw],
+                                                      full_output=True, xtol=1e-10)
+            if ok != 1:
+                raise RuntimeError(f"{law}: harmonic balance did not converge ({msg})")
+            a, omega = math.exp(la), to_omega(lw)
+            _, h = loop.transfer(omega, actuator_response(act, amp_c, omega)[0])
+            new_c = abs(h) * abs(law_df(law, params, a, omega, T)) * a
+            done = abs(new_c - amp_c) <= 1e-5 * amp_c
+            amp_c = 0.5 * (amp_c + new_c)
+            if done:
+                break
+        n_act, half_ptp = actuator_response(act, amp_c, omega)
+        return Prediction(a, omega / (2.0 * math.pi), math.degrees(amp_c), math.degrees(half_ptp),
+                          math.degrees(abs(n_act) * amp_c), i)
+
+    grid = sorted((abs(complex(*residual(la, lw, math.radians(5.0)))), la, lw)
+                  for lw in np.log(2.0 * math.pi * np.geomspace(min_hz or 0.05, 10.0, 40) - 0.999 * floor)
+                  for la in np.log(np.geomspace(1e-4, 1.0, 25)))
+    # Unbounded: the best start, as before. Bounded: the next best starts too, the floor repelling some.
+    for k, (_, la, lw) in enumerate(grid[:1 if min_hz is None else START_TRIES]):
+        try:
+            return balance(la, lw)
+        except RuntimeError:
+            if k == (0 if min_hz is None else START_TRIES - 1):
+                raise
+    raise AssertionError("unreachable")
+
+
+# --- the chattering variants' own gains, from the cycle each predicts (docs/controllers.md "Gains of their own") -
+RATE_SHARE = 0.5      # of the servo's rate limit the law's own cycle may take; the rest is the disturbances'
+DESIGN_TRIM = 0.005   # the realistic world's 0.5 % light: the held fin the cycle rides on
+BISECTIONS = 10
+
+
+def surface_hz(loop: Loop) -> float:
+    """The integral surface's fastest closed-loop pole (Hz): a switching law's cycle is faster than the
+    surface it holds, so the balance is sought above it (below lie the fin's stop-to-stop solutions)."""
+    return float(np.max(np.abs(np.linalg.eigvals(loop.A - np.outer(loop.B, loop.K))))) / (2.0 * math.pi)
+
+
+def peak_fin_rate(p: Prediction) -> float:
+    """The fin's peak rate over the predicted cycle (deg/s): its first harmonic's amplitude x w."""
+    return 2.0 * math.pi * p.frequency_hz * p.fin_first_harmonic_deg
+
+
+def design_loop(vehicle: Vehicle, params: dict, delay_periods: int = 1, rate_hz: float = 50.0):
+    """(Loop, Actuator) the gains are derived on: the vehicle's linearisation and fin chain, no play, its
+    fin held at the realistic world's light trim, one control period of delay (its 20 ms at 50 Hz)."""
+    from taipan_sitl.dynamics.environment import Environment
+
+    act = Actuator.of(TaipanModel(vehicle, environment=Environment(buoyancy_trim=DESIGN_TRIM)))
+    return Loop.of(vehicle, params, delay_periods, rate_hz), act
+
+
+def design_cycle(vehicle: Vehicle, params: dict, loop: Loop | None = None, act: Actuator | None = None) -> dict | None:
+    """supertwisting_i's predicted cycle with params' STI_LAMBDA on the design loop, beside the budget
+    (RATE_SHARE of the servo's rate); None when no balance is found above the surface's frequency."""
+    if loop is None or act is None:
+        loop, act = design_loop(vehicle, params)
+    try:
+        p = predict("supertwisting_i", params, loop, act, min_hz=surface_hz(loop))
+    except RuntimeError:
+        return None
+    budget = RATE_SHARE * math.degrees(act.rate_max)
+    return {"lambda": params["STI_LAMBDA"], "fin_deg": p.fin_amplitude_deg, "hz": p.frequency_hz,
+            "chattering_deg_s": p.chattering_deg_s, "peak_rate_deg_s": peak_fin_rate(p), "budget_deg_s": budget,
+            "within": peak_fin_rate(p) <= budget}
+
+
+def derived_sti_lambda(vehicle: Vehicle, params: dict, delay_periods: int = 1,
+                       rate_hz: float = 50.0) -> tuple[float, dict | None]:
+    """(supertwisting_i's root-term gain, its design_cycle): the shared ST_LAMBDA (the paper's, or Levant's
+    on a designed vehicle) if its predicted cycle is within budget or no cycle is predicted, else the
+    largest lambda below it whose cycle is (bisection, BISECTIONS halvings, rounded down to a thousandth).
+    The root term sets the cycle's size (W, rho, sigma0 stay the shared ones); Levant's conditions,
+    written for relative degree 1, do not bound a cycle the servo's lag and rate limit make."""
+    loop, act = design_loop(vehicle, params, delay_periods, rate_hz)
+    cycle = lambda lam: design_cycle(vehicle, {**params, "STI_LAMBDA": lam}, loop, act)  # noqa: E731
+    hi = float(params["ST_LAMBDA"])
+    top = cycle(hi)
+    if top is None or top["within"]:
+        return hi, top
+    lo, best = 0.0, None
+    for _ in range(BISECTIONS):
+        mid = 0.5 * (lo + hi)
+        c = cycle(mid)
+        if c is not None and c["within"]:
+            lo, best = mid, c
+        else:
+            hi = mid
+    lam = math.floor(lo * 1e3) / 1e3    # down to a thousandth: still within the budget
+    return lam, cycle(lam) if best is not None else None
 
 
 # --- the prediction beside the simulated cycle (in process, exact state), for docs and tests --------------
@@ -248,7 +328,7 @@ def compare_case(vehicle: Vehicle, law: str, with_play: bool, delay_ms: float) -
     plant = make_plant(vehicle, scenario, "saturated")
     params = {**make_controller(law, DEFAULT_RATE_HZ).params, **plant.gains}
     loop = Loop.of(vehicle, params, delay_periods(delay_ms, DEFAULT_RATE_HZ), DEFAULT_RATE_HZ)
-    p = predict(law, params, loop, Actuator.of(plant.model))
+    p = predict(law, params, loop, Actuator.of(plant.model), min_hz=surface_hz(loop))
     amplitude, frequency = simulated(run_one(plant, scenario, law, "saturated"))
     return {"law": law, "play": with_play, "delay_ms": delay_ms, "predicted_deg": p.fin_amplitude_deg,
             "predicted_hz": p.frequency_hz, "simulated_deg": amplitude, "simulated_hz": frequency,
