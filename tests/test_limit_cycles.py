@@ -99,3 +99,26 @@ def test_balance_above_the_surface_skips_the_stop_to_stop_solution():
     fast = lc.predict("supertwisting_i", params, loop, act, min_hz=lc.surface_hz(loop))
     assert slow.frequency_hz < 0.1 and slow.fin_amplitude_deg > 19.0
     assert 1.0 < fast.frequency_hz < 2.0 and 2.0 < fast.fin_amplitude_deg < 5.0
+
+
+@pytest.mark.slow   # five in-process runs of 120 simulated seconds
+@pytest.mark.parametrize("law, params, chatters", [("pid", {}, False), ("smc_i", {}, False), ("twisting_i", {}, False),
+                                                   ("supertwisting_i", {}, False),
+                                                   ("supertwisting_i", {"STI_LAMBDA": 1.0}, True)])
+def test_fin_play_holds_two_centimetres_and_chatters_below_thirty_deg_s(law, params, chatters):
+    """docs/controllers.md "Fin play", over the last 30 s of the fin_play scenario (realistic world, 0.5 deg
+    backlash + 0.25 deg deadband), seed 0: truth p95 |z - 2| < 2 cm (measured 2.5-9.5 mm) and chattering
+    below 30 deg/s (measured 3.1-22.6) for every integral variant; supertwisting_i meets the chattering
+    only with its own lambda (the paper's lambda 1: 38.5 deg/s)."""
+    import numpy as np
+
+    from taipan.comparison.inprocess import make_plant, run_one
+    from taipan.comparison.scenarios import get_scenario, with_seed
+    from taipan.comparison.seeds import seed_figures
+
+    scenario = with_seed(get_scenario("fin_play"), 0)
+    tr = run_one(make_plant(load_vehicle("taipan2003"), scenario, "saturated"), scenario, law, "saturated",
+                 params=params or None)
+    last = tr.t >= tr.t[-1] - 30.0
+    assert np.percentile(np.abs(tr.z[last] - 2.0), 95) < 0.02
+    assert (seed_figures(tr)["chattering_deg_s"] > 30.0) == chatters

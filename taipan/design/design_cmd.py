@@ -72,10 +72,11 @@ def parm_comments(vehicle) -> list[str]:
 
 def _fmt_cycle(c: dict | None) -> str:
     if c is None:
-        return "no limit cycle predicted (the shared ST_LAMBDA)"
-    within = "within" if c["within"] else "BEYOND"
+        return "no limit cycle predicted above the surface's frequency (the shared ST_LAMBDA kept)"
+    verdict = (f"within the budget {c['budget_deg_s']:.3g}, half the servo's rate" if c["within"] else
+               f"beyond the budget {c['budget_deg_s']:.3g} at any lambda: the shared ST_LAMBDA kept")
     return (f"predicted cycle {c['fin_deg']:.3g} deg at {c['hz']:.3g} Hz, peak fin rate "
-            f"{c['peak_rate_deg_s']:.3g} deg/s ({within} the budget {c['budget_deg_s']:.3g}: half the servo's rate)")
+            f"{c['peak_rate_deg_s']:.3g} deg/s ({verdict})")
 
 
 def laws_report(laws: dict) -> str:

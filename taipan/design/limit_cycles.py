@@ -277,7 +277,8 @@ def derived_sti_lambda(vehicle: Vehicle, params: dict, delay_periods: int = 1,
                        rate_hz: float = 50.0) -> tuple[float, dict | None]:
     """(supertwisting_i's root-term gain, its design_cycle): the shared ST_LAMBDA (the paper's, or Levant's
     on a designed vehicle) if its predicted cycle is within budget or no cycle is predicted, else the
-    largest lambda below it whose cycle is (bisection, BISECTIONS halvings, rounded down to a thousandth).
+    largest lambda below it whose cycle is (bisection, BISECTIONS halvings, rounded down to a thousandth);
+    the shared one again if none is (the W term's own cycle beyond the budget; design_cycle says so).
     The root term sets the cycle's size (W, rho, sigma0 stay the shared ones); Levant's conditions,
     written for relative degree 1, do not bound a cycle the servo's lag and rate limit make."""
     loop, act = design_loop(vehicle, params, delay_periods, rate_hz)
@@ -294,8 +295,10 @@ def derived_sti_lambda(vehicle: Vehicle, params: dict, delay_periods: int = 1,
             lo, best = mid, c
         else:
             hi = mid
+    if best is None:      # W's own cycle is beyond the budget: lambda cannot help, the shared one kept
+        return float(params["ST_LAMBDA"]), top
     lam = math.floor(lo * 1e3) / 1e3    # down to a thousandth: still within the budget
-    return lam, cycle(lam) if best is not None else None
+    return lam, cycle(lam)
 
 
 # --- the prediction beside the simulated cycle (in process, exact state), for docs and tests --------------
