@@ -99,5 +99,22 @@ def _run_into(cfg, targets: dict[str, Path], out) -> bool:
     return True
 
 
+def main(argv=None) -> int:
+    """`python -m taipan.golden [--controller LAW ...]`: every golden log, or only those of the laws named
+    (a change meant for one law regenerates its logs alone; the others stay byte for byte)."""
+    import argparse
+    known = CONTROLLERS + REALISTIC_CONTROLLERS
+    p = argparse.ArgumentParser(prog="python -m taipan.golden", description=__doc__.split("\n\n")[0])
+    p.add_argument("--controller", action="append", choices=known, metavar="LAW",
+                   help=f"regenerate only this law's golden logs (repeatable; one of {', '.join(known)}; "
+                        f"{REALTIME_CONTROLLER!r} includes the real-time log)")
+    args = p.parse_args(argv)
+    if not args.controller:
+        return regenerate()
+    chosen = set(args.controller)
+    return regenerate(controllers=tuple(c for c in CONTROLLERS if c in chosen), realtime=REALTIME_CONTROLLER in chosen,
+                      realistic_controllers=tuple(c for c in REALISTIC_CONTROLLERS if c in chosen))
+
+
 if __name__ == "__main__":
-    sys.exit(regenerate())
+    sys.exit(main())
