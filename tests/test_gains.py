@@ -47,7 +47,8 @@ def test_pd_and_smc_place_the_paper_poles_on_the_vehicles_own_linearisation(desi
 
 def test_twisting_and_super_twisting_satisfy_levants_conditions_with_the_computed_bounds(designed):
     vehicle, laws = designed
-    p, b = laws["params"], laws["report"]["bounds"]
+    # Levant's gains as designed; the ones flown are bounded by their limit cycle (tests/test_integral_design.py)
+    p, b = {**laws["params"], **laws["report"]["levant_gains"]}, laws["report"]["bounds"]
     gm, gM, phi, s0 = b["gamma_m"], b["gamma_M"], b["phi"], b["s0"]
     assert 0.0 < gm <= gM and phi > 0.0 and s0 > 0.0
     vm, vM = p["TW_VM"], p["TW_VMAX"]

@@ -30,6 +30,7 @@ import numpy as np
 from autopilot.laws import design
 from autopilot.laws.paper_laws import PAPER_S
 from autopilot.parameters.params import OWN_PARAMS
+from taipan.design import integral_design
 from taipan_sitl.dynamics import model as mdl
 from taipan_sitl.dynamics.environment import Environment
 from taipan_sitl.dynamics.linearize import depth_plane_model, pitch_model
@@ -147,6 +148,8 @@ def design_laws(vehicle: Vehicle) -> dict:
         "REF_W_MAX": ref_w_max, "REF_A_MAX": ref_w_max / 2.0,
         "FIN_MAX_DEG": p["max_deg"], "RPM_MAX": p["rpm_max"], "RPM_CRUISE": cruise_rpm(p), "SPD_CRUISE": p["u0"],
     }
+    hold = integral_design.hold_gains(vehicle, params, bounds)     # Levant's switching gains bounded by their cycle
+    params.update(hold["params"])
     Aa, Ba = design.augment_with_integral(A, B)
     report = {
         "vehicle": vehicle.name, "vehicle_sha256": vehicle.sha256, "A": A.tolist(), "B": B.tolist(),
@@ -161,6 +164,8 @@ def design_laws(vehicle: Vehicle) -> dict:
         "twisting_conditions": design.twisting_conditions(bounds, v_m, v_big),
         "super_twisting_conditions": design.super_twisting_conditions(bounds, st_w, st_lambda, PAPER_SMC["ST_RHO"]),
         "paper_surface": {"S": list(PAPER_S)},
+        "levant_gains": {"TW_VM": v_m, "TW_VMAX": v_big, "ST_W": st_w, "ST_LAMBDA": st_lambda},
+        "hold_gains": hold["report"],
     }
     return {"params": params, "report": report}
 

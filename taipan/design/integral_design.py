@@ -1,0 +1,211 @@
+"""The chattering integral variants' switching gains bounded by the limit cycle they make on the vehicle's
+realistic world (docs/controllers.md "Switching gains for the hold"): Levant's gains (taipan.design.gains)
+scaled down by the one factor c <= 1 that keeps the cycle the describing function predicts within a depth
+and a fin-rate budget, with the vehicle's 20 ms sensor-to-fin delay, its servo lag and the 50 Hz sampling.
+
+Why a factor and not new bounds. Twisting's describing function is 4 (r1 + j r2 e^{-jwT/2}) / (pi a) x the
+sampled integrator (taipan.design.limit_cycles): (Vm, VM) -> c (Vm, VM) leaves the cycle's frequency where
+it is and multiplies its amplitude, in sigma, depth and fin alike, by c (the actuator linear: the fin within
+its stops and its rate limit). Super-twisting with W -> c W and lambda -> sqrt(c) lambda does the same while
+|sigma| <= sigma0 (4 W / (pi a) and lambda a^(rho - 1) at rho = 1/2 are then homogeneous of degree -1 in
+(a, c)). Levant's conditions are homogeneous of degree 1 in (gains, Phi) for twisting and, with lambda^2 ~
+W, for super-twisting, so the scaled gains are exactly Levant's for the bound c Phi: they keep the
+finite-time guarantee where |phi| <= c Phi and give up the rest of the envelope, which the dive on the
+reference model with its feed-forward does not need (the integral surface's linear part carries it).
+
+The linear chain (the fin's servo a first-order lag, no play, no limits: the budget keeps the fin inside
+them) from the switching term u to sigma, to the depth error and to the applied command is the one of
+limit_cycles.Loop.transfer with N_act = 1 / (1 + j w tau).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import optimize
+
+from taipan.design.limit_cycles import Loop, root_term_gain, sampled_integrator, super_twisting_df
+from taipan_sitl.files.vehicle import Vehicle
+
+DEPTH_AMPLITUDE_M = 0.002   # the cycle's depth amplitude: a fifth of the 1 cm hold (the sensors' noise widens it)
+RATE_SHARE = 0.5            # of the servo's rate limit the cycle's fin may take (the actuator stays linear)
+DESIGN_DELAY_MS = 20.0      # the realistic world's sensor-to-fin delay (taipan.comparison.scenarios "realistic")
+RATE_HZ = 50.0              # the autopilot's control rate
+SCAN_HZ = (0.02, 20.0, 400)   # where twisting's phase crossing is sought
+ST_REFINE = 4               # super-twisting: re-solves at the scaled gains (sigma0 breaks the homogeneity)
+BALANCE_TOL = 1e-8          # |1 + N G| accepted as a balance
+SHAPES = 24                 # shapes tried per law
+TW_RATIO_MAX = 40.0         # VM / Vm tried up to
+ST_BETA = (0.3, 300.0, SHAPES)   # lambda / sqrt(W) tried
+
+
+@dataclass(frozen=True)
+class Cycle:
+    """A predicted limit cycle with a linear actuator: sigma's amplitude, the depth error's, the fin's
+    first harmonic (deg) and its peak rate (deg/s), at frequency_hz."""
+    frequency_hz: float
+    sigma_amplitude: float
+    depth_amplitude_m: float
+    fin_amplitude_deg: float
+    fin_rate_deg_s: float
+
+
+def chain(loop: Loop, tau: float, omega: float) -> tuple[complex, complex, complex]:
+    """(u -> sigma, u -> depth error, u -> fin) at omega, the servo a linear lag tau."""
+    lag = 1.0 / (1.0 + 1j * omega * tau)
+    g_sigma, g_cmd = loop.transfer(omega, lag)
+    s = 1j * omega
+    P = np.linalg.solve(s * np.eye(len(loop.B)) - loop.A, loop.B.astype(complex))
+    g_depth = complex(P[3] * lag * g_cmd)      # x = P fin, fin = lag c_applied; index 3: z - z_d
+    return g_sigma, g_depth, complex(lag * g_cmd)
+
+
+def _cycle(loop: Loop, tau: float, a: float, omega: float, n_law: complex) -> Cycle:
+    g_sigma, g_depth, g_fin = chain(loop, tau, omega)
+    fin = a * abs(n_law * g_fin)
+    return Cycle(omega / (2.0 * math.pi), a, a * abs(g_depth / g_sigma), math.degrees(fin), math.degrees(fin * omega))
+
+
+def scan(loop: Loop, tau: float) -> tuple[np.ndarray, np.ndarray]:
+    """(omegas, u -> sigma at each) over SCAN_HZ: what twisting's balance needs of the chain, whatever
+    the gains."""
+    omegas = 2.0 * math.pi * np.geomspace(*SCAN_HZ)
+    return omegas, np.array([chain(loop, tau, w)[0] for w in omegas])
+
+
+def twisting_cycle(loop: Loop, tau: float, v_m: float, v_big: float, scanned=None) -> Cycle:
+    """Harmonic balance 1 + N G = 0 for twisting: its phase does not depend on a, so w is where
+    (r1 + j r2 e^{-jwT/2}) I(w) G(w) is real and negative; then a = 4 |that| / pi. The largest cycle if
+    the phase crosses more than once. `scanned`: scan(loop, tau), if already computed."""
+    T = 1.0 / loop.rate_hz
+    r1, r2 = 0.5 * (v_big + v_m), 0.5 * (v_big - v_m)
+    law = lambda w: (r1 + 1j * r2 * np.exp(-0.5j * w * T)) * sampled_integrator(w, T)  # noqa: E731
+    f = lambda w: complex(law(w) * chain(loop, tau, w)[0])  # noqa: E731
+    omegas, g = scan(loop, tau) if scanned is None else scanned
+    values = np.array([law(w) for w in omegas]) * g
+    cycles = []
+    for i in np.flatnonzero(np.diff(np.sign(values.imag)) != 0):
+        if values[i].real < 0.0:
+            w = optimize.brentq(lambda x: f(x).imag, omegas[i], omegas[i + 1], xtol=1e-12)
+            a = 4.0 * abs(f(w)) / math.pi
+            cycles.append(_cycle(loop, tau, a, w, 4.0 / (math.pi * a) * law(w)))
+    if not cycles:
+        raise RuntimeError("twisting: no harmonic balance on the linear chain")
+    return max(cycles, key=lambda c: c.sigma_amplitude)
+
+
+def super_twisting_cycle(loop: Loop, tau: float, w_gain: float, lam: float, rho: float, sigma0: float,
+                         start: Cycle | None = None) -> Cycle:
+    """Harmonic balance for super-twisting in (a, w), from `start`, else from the balance without sigma0's cap
+    (found from the best point of a grid): with the cap the root term fades at large a and a relay-integrator
+    balance far below the law's own cycle appears (10 rad of sigma at 0.06 Hz on taipan2003)."""
+    T = 1.0 / loop.rate_hz
+
+    def residual(v):
+        a, w = math.exp(v[0]), math.exp(v[1])
+        r = 1.0 + super_twisting_df(a, w, T, w_gain, lam, rho, sigma0) * chain(loop, tau, w)[0]
+        return [r.real, r.imag]
+
+    if start is None and sigma0 < math.inf:
+        start = super_twisting_cycle(loop, tau, w_gain, lam, rho, math.inf)
+    if start is not None:
+        la, lw = math.log(start.sigma_amplitude), math.log(2.0 * math.pi * start.frequency_hz)
+    else:
+        la, lw = _grid_start(loop, tau, T, w_gain, lam, rho, sigma0)
+    (la, lw), _, _, msg = optimize.fsolve(residual, [la, lw], full_output=True, xtol=1e-12)
+    if np.hypot(*residual([la, lw])) > BALANCE_TOL:   # fsolve's own flag trips on the quadrature's last digits
+        raise RuntimeError(f"super-twisting: no harmonic balance on the linear chain ({msg})")
+    a, w = math.exp(la), math.exp(lw)
+    return _cycle(loop, tau, a, w, super_twisting_df(a, w, T, w_gain, lam, rho, sigma0))
+
+
+def _grid_start(loop: Loop, tau: float, T: float, w_gain: float, lam: float, rho: float, sigma0: float):
+    """(log a, log w) of the grid point nearest the balance; the chain at each frequency and the root term at
+    each amplitude computed once."""
+    amps, omegas = np.geomspace(1e-6, 1e3, 37), 2.0 * math.pi * np.geomspace(0.05, 20.0, 41)
+    g = np.array([chain(loop, tau, w)[0] for w in omegas])
+    integ = np.array([sampled_integrator(w, T) for w in omegas])
+    root = np.array([root_term_gain(a, lam, rho, sigma0) for a in amps])
+    n = 4.0 * w_gain / (math.pi * amps[:, None]) * integ[None, :] + root[:, None]
+    i, j = np.unravel_index(np.argmin(np.abs(1.0 + n * g[None, :])), n.shape)
+    return math.log(amps[i]), math.log(omegas[j])
+
+
+def _excess(cycle: Cycle, rate_max_deg_s: float) -> float:
+    """How many times the cycle exceeds its budget (<= 1: within)."""
+    return max(cycle.depth_amplitude_m / DEPTH_AMPLITUDE_M, cycle.fin_rate_deg_s / (RATE_SHARE * rate_max_deg_s))
+
+
+def twisting_phi(gamma_m: float, gamma_big: float, v_m: float, v_big: float) -> float:
+    """The largest Phi for which (Vm, VM) meet Levant's conditions Gamma_m Vm > Phi and
+    Gamma_m VM - Phi > Gamma_M Vm + Phi (the s0 condition aside: the bounds hold at any depth error)."""
+    return max(0.0, min(gamma_m * v_m, 0.5 * (gamma_m * v_big - gamma_big * v_m)))
+
+
+def super_twisting_phi(gamma_m: float, gamma_big: float, w: float, lam: float) -> float:
+    """The largest Phi for which (W, lambda) meet W > Phi / Gamma_m, W > Phi and lambda^2 >= 4 Phi Gamma_M
+    (W + Phi) / (Gamma_m^3 (W - Phi)): the positive root of 4 Gamma_M Phi^2 + (4 Gamma_M W + lambda^2
+    Gamma_m^3) Phi - lambda^2 Gamma_m^3 W."""
+    a, b, c = 4.0 * gamma_big, 4.0 * gamma_big * w + lam ** 2 * gamma_m ** 3, -lam ** 2 * gamma_m ** 3 * w
+    root = (-b + math.sqrt(b * b - 4.0 * a * c)) / (2.0 * a)
+    return min(root, gamma_m * w, w)
+
+
+def hold_gains(vehicle: Vehicle, params: dict, bounds) -> dict:
+    """{"params": the switching gains to fly (TW_VM, TW_VMAX, ST_W, ST_LAMBDA), "report": per law the
+    cycle Levant's gains predict, the gains flown, their cycle and the Phi they cover}. `params` holds
+    Levant's gains and the integral surface (SMCI_K*, SMCI_S*) designed for the vehicle, `bounds` the
+    design's Gamma_m, Gamma_M, Phi (design.SurfaceBounds).
+
+    Levant's gains fly if their cycle is within budget. Otherwise, among the gains whose cycle is (each
+    shape VM / Vm, or lambda / sqrt(W), scaled to the budget: the cycle is linear in that scale), the
+    ones that cover the largest Phi: the most of Levant's guarantee the budget leaves."""
+    loop = Loop.of(vehicle, params, round(DESIGN_DELAY_MS * RATE_HZ / 1000.0), RATE_HZ)
+    tau, rate_max = vehicle.params["servo_tau"], vehicle.params["rate_max_deg_s"]
+    gm, gM = bounds.gamma_m, bounds.gamma_M
+    v_m, v_big = params["TW_VM"], params["TW_VMAX"]
+    scanned = scan(loop, tau)
+    tw_levant = twisting_cycle(loop, tau, v_m, v_big, scanned)
+    if _excess(tw_levant, rate_max) <= 1.0:
+        tw_gains = (v_m, v_big)
+    else:
+        options = []
+        for ratio in np.geomspace(1.01 * gM / gm, TW_RATIO_MAX, SHAPES):
+            scale = 1.0 / _excess(twisting_cycle(loop, tau, 1.0, ratio, scanned), rate_max)
+            options.append((twisting_phi(gm, gM, scale, scale * ratio), scale, scale * ratio))
+        tw_gains = max(options)[1:]
+    tw = twisting_cycle(loop, tau, *tw_gains, scanned)
+
+    w_gain, lam, rho, sigma0 = params["ST_W"], params["ST_LAMBDA"], params["ST_RHO"], params["ST_SIGMA0"]
+    try:
+        st_levant: Cycle | None = super_twisting_cycle(loop, tau, w_gain, lam, rho, sigma0)
+    except RuntimeError:     # no cycle found: design on the budget as for one beyond it
+        st_levant = None
+    if st_levant is not None and _excess(st_levant, rate_max) <= 1.0:
+        st_gains, st = (w_gain, lam), st_levant
+    else:
+        options = []
+        for beta in np.geomspace(*ST_BETA):   # lambda / sqrt(W); sigma0 aside the cycle is homogeneous in c
+            try:
+                scale = 1.0 / _excess(super_twisting_cycle(loop, tau, 1.0, beta, rho, math.inf), rate_max)
+            except RuntimeError:      # no cycle found for this shape: not a candidate
+                continue
+            options.append((super_twisting_phi(gm, gM, scale, beta * math.sqrt(scale)), scale, beta))
+        _, c, beta = max(options)
+        st = None
+        for _ in range(ST_REFINE):   # with sigma0: c <- c / excess until within (one step if |sigma| <= sigma0)
+            st = super_twisting_cycle(loop, tau, c, beta * math.sqrt(c), rho, sigma0, start=st)
+            excess = _excess(st, rate_max)
+            if excess <= 1.0 + 1e-6:
+                break
+            c /= excess
+        st_gains = (c, beta * math.sqrt(c))
+    gains = {"TW_VM": tw_gains[0], "TW_VMAX": tw_gains[1], "ST_W": st_gains[0], "ST_LAMBDA": st_gains[1]}
+    report = {"depth_amplitude_m": DEPTH_AMPLITUDE_M, "rate_share": RATE_SHARE, "delay_ms": DESIGN_DELAY_MS,
+              "phi": bounds.phi,
+              "twisting": {"levant": tw_levant.__dict__, "flown": tw.__dict__,
+                           "phi_covered": twisting_phi(gm, gM, *tw_gains)},
+              "super_twisting": {"levant": None if st_levant is None else st_levant.__dict__, "flown": st.__dict__,
+                                 "phi_covered": super_twisting_phi(gm, gM, *st_gains)}}
+    return {"params": {k: float(v) for k, v in gains.items()}, "report": report}
