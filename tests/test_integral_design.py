@@ -89,38 +89,51 @@ def test_levants_gains_cover_the_envelopes_phi_and_the_flown_ones_are_within_bud
     assert idg.twisting_phi(b["gamma_m"], b["gamma_M"], levant["TW_VM"], levant["TW_VMAX"]) > b["phi"]
     assert idg.super_twisting_phi(b["gamma_m"], b["gamma_M"], levant["ST_W"], levant["ST_LAMBDA"]) > b["phi"]
     rate_budget = idg.RATE_SHARE * vehicle.params["rate_max_deg_s"]
-    for law in ("twisting", "super_twisting"):
-        assert hold[law]["levant"] is None or (hold[law]["levant"]["depth_amplitude_m"] > idg.DEPTH_AMPLITUDE_M
-                                               or hold[law]["levant"]["fin_rate_deg_s"] > rate_budget)
-        flown = hold[law]["flown"]
-        assert flown["depth_amplitude_m"] <= idg.DEPTH_AMPLITUDE_M * (1 + 1e-6)
-        assert flown["fin_rate_deg_s"] <= rate_budget * (1 + 1e-6)
-        assert max(flown["depth_amplitude_m"] / idg.DEPTH_AMPLITUDE_M, flown["fin_rate_deg_s"] / rate_budget) \
-            == pytest.approx(1.0, abs=1e-3)                        # on the budget: no gain left unused
-        assert 0.0 < hold[law]["phi_covered"] < b["phi"]
-    assert p["TW_VM"] < levant["TW_VM"] and p["TW_VMAX"] < levant["TW_VMAX"]
+    excess = lambda c: max(c["depth_amplitude_m"] / idg.DEPTH_AMPLITUDE_M, c["fin_rate_deg_s"] / rate_budget)  # noqa: E731
+    st = hold["super_twisting"]
+    assert st["levant"] is None or excess(st["levant"]) > 1.0
+    assert excess(st["flown"]) == pytest.approx(1.0, abs=1e-3)    # on the budget: no gain left unused
+    assert 0.0 < st["phi_covered"] < b["phi"]
     assert p["ST_W"] < levant["ST_W"] and p["ST_LAMBDA"] < levant["ST_LAMBDA"]
-    assert hold["twisting"]["phi_covered"] == pytest.approx(
-        idg.twisting_phi(b["gamma_m"], b["gamma_M"], p["TW_VM"], p["TW_VMAX"]))
+    # twisting: with the noise no gains meet the budget (docs); the flown cycle is the smallest found,
+    # smaller than Levant's, at gains below Levant's
+    tw = hold["twisting"]
+    assert tw["levant_with_noise"] is None or excess(tw["flown"]) < excess(tw["levant_with_noise"])
+    assert 1.0 < excess(tw["flown"]) < 3.0
+    assert p["TW_VM"] < levant["TW_VM"] and p["TW_VMAX"] < levant["TW_VMAX"]
+    assert tw["phi_covered"] == pytest.approx(idg.twisting_phi(b["gamma_m"], b["gamma_M"], p["TW_VM"], p["TW_VMAX"]))
 
 
-def test_the_flown_shape_covers_the_most_phi_the_budget_leaves():
-    """Other shapes scaled to the same budget cover less: VM / Vm x 0.7 and x 1.4, lambda / sqrt(W) the same."""
+def test_the_flown_gains_are_the_best_of_their_neighbours():
+    """Super-twisting: other shapes lambda / sqrt(W) (x 0.7, x 1.4) scaled to the same budget cover less Phi.
+    Twisting: with the noise, half the gains or a shape VM / Vm 0.7 times as large predict a larger cycle."""
     vehicle = load_vehicle("remus100")
     laws = gains.design_laws(vehicle)
     p, b = laws["params"], laws["report"]["bounds"]
     gm, gM = b["gamma_m"], b["gamma_M"]
     loop, tau = lc.Loop.of(vehicle, {**_paper_params(), **p}, 1, 50.0), vehicle.params["servo_tau"]
     rate = vehicle.params["rate_max_deg_s"]
-    best_tw = idg.twisting_phi(gm, gM, p["TW_VM"], p["TW_VMAX"])
     best_st = idg.super_twisting_phi(gm, gM, p["ST_W"], p["ST_LAMBDA"])
     beta = p["ST_LAMBDA"] / math.sqrt(p["ST_W"])
     for k in (0.7, 1.4):
-        ratio = k * p["TW_VMAX"] / p["TW_VM"]
-        scale = 1.0 / idg._excess(idg.twisting_cycle(loop, tau, 1.0, ratio), rate)
-        assert idg.twisting_phi(gm, gM, scale, scale * ratio) < best_tw
         scale = 1.0 / idg._excess(idg.super_twisting_cycle(loop, tau, 1.0, k * beta, 0.5, math.inf), rate)
         assert idg.super_twisting_phi(gm, gM, scale, k * beta * math.sqrt(scale)) < best_st
+    noise = idg.estimator_noise(loop.S)
+    flown = idg._excess(idg.noisy_twisting_cycle(loop, tau, p["TW_VM"], p["TW_VMAX"], noise), rate)
+    for vm, vM in ((p["TW_VM"] / 2, p["TW_VMAX"] / 2), (p["TW_VM"], 0.7 * p["TW_VMAX"])):
+        assert idg._excess(idg.noisy_twisting_cycle(loop, tau, vm, vM, noise), rate) > flown
+
+
+def test_the_noise_widens_and_slows_the_twisting_cycle():
+    """The random-input describing function: 4 / (pi A) without noise, sqrt(2 / pi) / n in the noise; the
+    noisy cycle of the flown gains is larger and slower than the noise-free one."""
+    assert idg.noisy_relay_gain(0.3, 0.0) == pytest.approx(4.0 / (math.pi * 0.3))
+    assert idg.noisy_relay_gain(0.3, 1e-6) == pytest.approx(4.0 / (math.pi * 0.3), rel=1e-4)
+    assert idg.noisy_relay_gain(1e-4, 1.0) == pytest.approx(math.sqrt(2.0 / math.pi), rel=1e-4)
+    hold = gains.design_laws(load_vehicle("remus100"))["report"]["hold_gains"]["twisting"]
+    noisy, clean = hold["flown"], hold["flown_without_noise"]
+    assert noisy["sigma_amplitude"] > 1.5 * clean["sigma_amplitude"]
+    assert noisy["frequency_hz"] < clean["frequency_hz"]
 
 
 HOLD_SEEDS = {"pid": 0, "smc_i": 1, "twisting_i": 2, "supertwisting_i": 3}   # one seed per law (docs: 0-3 each)
@@ -139,3 +152,25 @@ def test_the_integral_variants_hold_two_metres_within_a_centimetre_in_the_realis
     tr = run_one(make_plant(load_vehicle(vehicle_name), scenario, "saturated"), scenario, law, "saturated")
     tail = tr.t >= tr.t[-1] - 30.0
     assert np.abs(tr.z[tail] - 2.0).mean() < 0.01
+
+
+@pytest.mark.slow
+def test_the_noisy_prediction_is_the_realistic_worlds_twisting_cycle_and_its_noise_the_estimators():
+    """remus100, realistic world, seed 1, 90 s, designed gains: the fin's first harmonic (sqrt 2 x its std
+    over the last 30 s) and dominant frequency against the noisy prediction (measured 6.1 against 7.3 deg,
+    0.67 against 0.65 Hz; taipan-physical 8.0 against 7.4 deg, 0.50 against 0.56 Hz), and the estimator's
+    errors against NOISE_STD and NOISE_DIFF_STD (measured within 26 %; the sample differences within 8 %)."""
+    from taipan.comparison.inprocess import make_plant, run_one
+
+    vehicle = load_vehicle("remus100")
+    scenario = dataclasses.replace(SCENARIOS["realistic"], duration_s=90.0, seed=1)
+    tr = run_one(make_plant(vehicle, scenario, "saturated"), scenario, "twisting_i", "saturated")
+    predicted = gains.design_laws(vehicle)["report"]["hold_gains"]["twisting"]["flown"]
+    _, hz = lc.simulated(tr)
+    fin = np.degrees(tr.delta_s[tr.t >= tr.t[-1] - 30.0])
+    assert math.sqrt(2.0) * fin.std() == pytest.approx(predicted["fin_amplitude_deg"], rel=0.25)
+    assert hz == pytest.approx(predicted["frequency_hz"], rel=0.15)
+    e, after = tr.estimation_error, tr.t > 40.0
+    errors = np.stack([e["w_est_error"], e["q_est_error"], e["theta_est_error"], e["z_est_error"]], axis=1)[after]
+    assert errors.std(axis=0) == pytest.approx(idg.NOISE_STD, rel=0.35)
+    assert np.diff(errors, axis=0).std(axis=0) == pytest.approx(idg.NOISE_DIFF_STD, rel=0.15)

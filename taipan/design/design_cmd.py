@@ -87,16 +87,31 @@ def laws_report(laws: dict) -> str:
         f"poles {_fmt_poles(r['smc_poles'])}",
         f"  bounds on the envelope: Gamma_m {b['gamma_m']:.4g}, Gamma_M {b['gamma_M']:.4g}, "
         f"Phi {b['phi']:.4g}, s0 {b['s0']:.4g}",
-        f"  Twisting: Vm {p['TW_VM']:.4g}, VM {p['TW_VMAX']:.4g}: "
-        f"Levant's conditions {ok(r['twisting_conditions'])}",
-        f"  Super-Twisting: W {p['ST_W']:.4g}, lambda {p['ST_LAMBDA']:.4g}, rho {p['ST_RHO']:g}: "
-        f"Levant's conditions {ok(r['super_twisting_conditions'])}",
+        f"  Twisting: Levant's Vm {r['levant_gains']['TW_VM']:.4g}, VM {r['levant_gains']['TW_VMAX']:.4g}: "
+        f"conditions {ok(r['twisting_conditions'])}",
+        f"  Super-Twisting: Levant's W {r['levant_gains']['ST_W']:.4g}, lambda {r['levant_gains']['ST_LAMBDA']:.4g}, "
+        f"rho {p['ST_RHO']:g}: conditions {ok(r['super_twisting_conditions'])}",
+        *_hold_lines(p, r["hold_gains"]),
         f"  PID: G1 {p['PID_G1']:.5g}, ki {p['PID_KI']:.5g}; poles {_fmt_poles(r['pid_poles'])}",
         f"  integral surface: K = {_fmt_vec([p[f'SMCI_K{i}'] for i in range(1, 6)])}, S = "
         f"{_fmt_vec([p[f'SMCI_S{i}'] for i in range(1, 6)])}; poles {_fmt_poles(r['smc_i_poles'])}",
         f"  feed-forward per m/s of dive: w {p['FF_W']:.5g}, theta {p['FF_THETA']:.5g}, "
         f"fin {p['FF_FIN']:.5g}; reference dive rate {p['REF_W_MAX']:.4g} m/s",
     ])
+
+
+def _hold_lines(p: dict, hold: dict) -> list[str]:
+    """The switching gains flown (taipan.design.integral_design) and the cycle each predicts."""
+    budget = f"{1000 * hold['depth_amplitude_m']:g} mm of depth, {100 * hold['rate_share']:g} % of the fin rate"
+    lines = [f"  flown, the predicted cycle within {budget} ({hold['delay_ms']:g} ms, the servo lag; "
+             f"Phi {hold['phi']:.4g} on the envelope):"]
+    for law, gains in (("twisting", f"Vm {p['TW_VM']:.4g}, VM {p['TW_VMAX']:.4g}"),
+                       ("super_twisting", f"W {p['ST_W']:.4g}, lambda {p['ST_LAMBDA']:.4g}")):
+        c = hold[law]["flown"]
+        lines.append(f"    {law.replace('_', '-')}: {gains}: {1000 * c['depth_amplitude_m']:.2g} mm, fin "
+                     f"{c['fin_amplitude_deg']:.3g} deg at {c['frequency_hz']:.3g} Hz; covers Phi "
+                     f"{hold[law]['phi_covered']:.3g}")
+    return lines
 
 
 def compute(model) -> dict:

@@ -23,7 +23,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import optimize
+from scipy import integrate, optimize
 
 from taipan.design.limit_cycles import Loop, root_term_gain, sampled_integrator, super_twisting_df
 from taipan_sitl.files.vehicle import Vehicle
@@ -35,9 +35,24 @@ RATE_HZ = 50.0              # the autopilot's control rate
 SCAN_HZ = (0.02, 20.0, 400)   # where twisting's phase crossing is sought
 ST_REFINE = 4               # super-twisting: re-solves at the scaled gains (sigma0 breaks the homogeneity)
 BALANCE_TOL = 1e-8          # |1 + N G| accepted as a balance
+# The realistic world's estimator noise (the default sensor suite through SensorEstimator at 50 Hz, 20 ms):
+# std of the estimate minus the truth of w (m/s), q (rad/s), theta (rad), z (m), and of its difference
+# between successive samples, measured on remus100's and taipan-physical's hold (seed 0, the larger of the
+# two; tests/test_integral_design.py measures them again). The gyro's white noise sets the difference.
+NOISE_STD = np.array([3.14e-3, 1.73e-3, 5.82e-4, 1.02e-3])
+NOISE_DIFF_STD = np.array([4.09e-4, 2.43e-3, 3.30e-5, 2.25e-4])
+TW_SHAPES = 12
+TW_SCALES = 2.0 ** -np.arange(6)   # of the noise-free budget's k: the noise grows the cycle as k falls
 SHAPES = 24                 # shapes tried per law
 TW_RATIO_MAX = 40.0         # VM / Vm tried up to
 ST_BETA = (0.3, 300.0, SHAPES)   # lambda / sqrt(W) tried
+
+
+@dataclass(frozen=True)
+class Noise:
+    """The estimator's noise on sigma and on sigma's difference between successive samples (std)."""
+    sigma: float
+    delta: float
 
 
 @dataclass(frozen=True)
@@ -93,6 +108,50 @@ def twisting_cycle(loop: Loop, tau: float, v_m: float, v_big: float, scanned=Non
     if not cycles:
         raise RuntimeError("twisting: no harmonic balance on the linear chain")
     return max(cycles, key=lambda c: c.sigma_amplitude)
+
+
+def noisy_relay_gain(amplitude: float, noise: float) -> float:
+    """First harmonic per amplitude of E[sgn(A sin(theta) + v)], v Gaussian of std `noise`: the relay's
+    random-input describing function (Gelb and Vander Velde 1968), (2 / (pi A)) int_0^pi erf(A sin / (sqrt 2
+    n)) sin; 4 / (pi A) without noise, sqrt(2 / pi) / n where the noise dominates."""
+    if noise <= 0.0:
+        return 4.0 / (math.pi * amplitude)
+    if amplitude < 1e-6 * noise:      # the linear limit (the quadrature's quotient would lose every digit)
+        return math.sqrt(2.0 / math.pi) / noise
+    value, _ = integrate.quad(lambda th: math.erf(amplitude * math.sin(th) / (math.sqrt(2.0) * noise)) * math.sin(th),
+                              0.0, math.pi)
+    return 2.0 * value / (math.pi * amplitude)
+
+
+def noisy_twisting_df(a: float, omega: float, T: float, v_m: float, v_big: float, noise: Noise) -> complex:
+    """u_dot = -r1 sgn(sigma) - r2 sgn(sigma_k - sigma_{k-1}) on the estimate, each sign's input a sinusoid plus
+    the estimator's noise (its std on sigma, on sigma's sample difference): the trend term's input is
+    a (1 - e^{-jwT}), so N = I(w) [r1 g(a; n_sigma) + r2 g(a |1 - e^{-jwT}|; n_delta) (1 - e^{-jwT})]."""
+    r1, r2 = 0.5 * (v_big + v_m), 0.5 * (v_big - v_m)
+    diff = 1.0 - np.exp(-1j * omega * T)
+    return complex(sampled_integrator(omega, T) * (r1 * noisy_relay_gain(a, noise.sigma)
+                                                   + r2 * noisy_relay_gain(a * abs(diff), noise.delta) * diff))
+
+
+def noisy_twisting_cycle(loop: Loop, tau: float, v_m: float, v_big: float, noise: Noise,
+                         start: Cycle | None = None) -> Cycle:
+    """Twisting's balance with the estimator's noise in both signs: a and w both unknown now (the noise sets a
+    scale), from `start`, else from the noise-free cycle."""
+    T = 1.0 / loop.rate_hz
+    start = twisting_cycle(loop, tau, v_m, v_big) if start is None else start
+
+    def residual(v):
+        a, w = math.exp(min(v[0], 10.0)), math.exp(min(v[1], 10.0))
+        r = 1.0 + noisy_twisting_df(a, w, T, v_m, v_big, noise) * chain(loop, tau, w)[0]
+        return [r.real, r.imag]
+
+    (la, lw), _, _, msg = optimize.fsolve(residual, [math.log(start.sigma_amplitude),
+                                                     math.log(2.0 * math.pi * start.frequency_hz)],
+                                          full_output=True, xtol=1e-12)
+    if np.hypot(*residual([la, lw])) > BALANCE_TOL:
+        raise RuntimeError(f"twisting with noise: no harmonic balance on the linear chain ({msg})")
+    a, w = math.exp(la), math.exp(lw)
+    return _cycle(loop, tau, a, w, noisy_twisting_df(a, w, T, v_m, v_big, noise))
 
 
 def super_twisting_cycle(loop: Loop, tau: float, w_gain: float, lam: float, rho: float, sigma0: float,
@@ -152,6 +211,25 @@ def super_twisting_phi(gamma_m: float, gamma_big: float, w: float, lam: float) -
     return min(root, gamma_m * w, w)
 
 
+def estimator_noise(S) -> Noise:
+    """The realistic world's estimator noise through the surface S (w, q, theta, z, xi): the channels taken
+    as independent (their sum matches the measured sigma's within 2 %, tests)."""
+    S = np.asarray(S, dtype=float)[:4]
+    return Noise(float(np.hypot.reduce(S * NOISE_STD)), float(np.hypot.reduce(S * NOISE_DIFF_STD)))
+
+
+def _noisy_or_none(loop: Loop, tau: float, v_m: float, v_big: float, noise: Noise, start: Cycle) -> Cycle | None:
+    try:
+        return noisy_twisting_cycle(loop, tau, v_m, v_big, noise, start)
+    except RuntimeError:     # no cycle found (gains far beyond the budget): not a candidate
+        return None
+
+
+def _budget_scale(loop: Loop, tau: float, ratio: float, rate_max: float, scanned) -> float:
+    """The k that puts the noise-free (k, k ratio) cycle on its budget (the cycle is linear in k)."""
+    return 1.0 / _excess(twisting_cycle(loop, tau, 1.0, ratio, scanned), rate_max)
+
+
 def hold_gains(vehicle: Vehicle, params: dict, bounds) -> dict:
     """{"params": the switching gains to fly (TW_VM, TW_VMAX, ST_W, ST_LAMBDA), "report": per law the
     cycle Levant's gains predict, the gains flown, their cycle and the Phi they cover}. `params` holds
@@ -167,14 +245,17 @@ def hold_gains(vehicle: Vehicle, params: dict, bounds) -> dict:
     v_m, v_big = params["TW_VM"], params["TW_VMAX"]
     scanned = scan(loop, tau)
     tw_levant = twisting_cycle(loop, tau, v_m, v_big, scanned)
-    if _excess(tw_levant, rate_max) <= 1.0:
-        tw_gains = (v_m, v_big)
-    else:
-        options = []
-        for ratio in np.geomspace(1.01 * gM / gm, TW_RATIO_MAX, SHAPES):
-            scale = 1.0 / _excess(twisting_cycle(loop, tau, 1.0, ratio, scanned), rate_max)
-            options.append((twisting_phi(gm, gM, scale, scale * ratio), scale, scale * ratio))
-        tw_gains = max(options)[1:]
+    noise = estimator_noise(loop.S)
+    candidates = [(v_m, v_big)] + [(k, k * ratio) for ratio in np.geomspace(1.01 * gM / gm, TW_RATIO_MAX, TW_SHAPES)
+                                   for k in _budget_scale(loop, tau, ratio, rate_max, scanned) * TW_SCALES]
+    found = []
+    for gains_ in candidates:
+        cycle = _noisy_or_none(loop, tau, *gains_, noise, twisting_cycle(loop, tau, *gains_, scanned))
+        if cycle is not None:
+            found.append((_excess(cycle, rate_max), twisting_phi(gm, gM, *gains_), gains_, cycle))
+    within = [f for f in found if f[0] <= 1.0]
+    # within budget: the most Phi covered; none: the smallest cycle
+    _, _, tw_gains, tw_noisy = max(within, key=lambda f: f[1]) if within else min(found, key=lambda f: f[0])
     tw = twisting_cycle(loop, tau, *tw_gains, scanned)
 
     w_gain, lam, rho, sigma0 = params["ST_W"], params["ST_LAMBDA"], params["ST_RHO"], params["ST_SIGMA0"]
@@ -204,7 +285,10 @@ def hold_gains(vehicle: Vehicle, params: dict, bounds) -> dict:
     gains = {"TW_VM": tw_gains[0], "TW_VMAX": tw_gains[1], "ST_W": st_gains[0], "ST_LAMBDA": st_gains[1]}
     report = {"depth_amplitude_m": DEPTH_AMPLITUDE_M, "rate_share": RATE_SHARE, "delay_ms": DESIGN_DELAY_MS,
               "phi": bounds.phi,
-              "twisting": {"levant": tw_levant.__dict__, "flown": tw.__dict__,
+              "noise": noise.__dict__,
+              "twisting": {"levant": tw_levant.__dict__, "levant_with_noise": None if not found or found[0][2] != (v_m, v_big)
+                           else found[0][3].__dict__,
+                           "flown": tw_noisy.__dict__, "flown_without_noise": tw.__dict__,
                            "phi_covered": twisting_phi(gm, gM, *tw_gains)},
               "super_twisting": {"levant": None if st_levant is None else st_levant.__dict__, "flown": st.__dict__,
                                  "phi_covered": super_twisting_phi(gm, gM, *st_gains)}}
