@@ -102,6 +102,8 @@ def laws_report(laws: dict) -> str:
 
 def _hold_lines(p: dict, hold: dict) -> list[str]:
     """The switching gains flown (taipan.design.integral_design) and the cycle each predicts."""
+    if "error" in hold:
+        return [f"  flown: Levant's ({hold['error']})"]
     budget = f"{1000 * hold['depth_amplitude_m']:g} mm of depth, {100 * hold['rate_share']:g} % of the fin rate"
     lines = [f"  flown, the predicted cycle within {budget} ({hold['delay_ms']:g} ms, the servo lag; "
              f"Phi {hold['phi']:.4g} on the envelope):"]

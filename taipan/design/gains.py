@@ -148,7 +148,7 @@ def design_laws(vehicle: Vehicle) -> dict:
         "REF_W_MAX": ref_w_max, "REF_A_MAX": ref_w_max / 2.0,
         "FIN_MAX_DEG": p["max_deg"], "RPM_MAX": p["rpm_max"], "RPM_CRUISE": cruise_rpm(p), "SPD_CRUISE": p["u0"],
     }
-    hold = integral_design.hold_gains(vehicle, params, bounds)     # Levant's switching gains bounded by their cycle
+    hold = integral_design.bounded_gains(vehicle, params, bounds)     # Levant's switching gains bounded by their cycle
     params.update(hold["params"])
     Aa, Ba = design.augment_with_integral(A, B)
     report = {

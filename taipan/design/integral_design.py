@@ -1,20 +1,22 @@
-"""The chattering integral variants' switching gains bounded by the limit cycle they make on the vehicle's
-realistic world (docs/controllers.md "Switching gains for the hold"): Levant's gains (taipan.design.gains)
-scaled down by the one factor c <= 1 that keeps the cycle the describing function predicts within a depth
-and a fin-rate budget, with the vehicle's 20 ms sensor-to-fin delay, its servo lag and the 50 Hz sampling.
+"""The 2-sliding laws' switching gains bounded by the limit cycle they make on the vehicle's realistic world
+(docs/controllers.md "Switching gains for the hold"), predicted by harmonic balance with the vehicle's 20 ms
+sensor-to-fin delay, its servo lag and the 50 Hz sampling: Levant's gains (taipan.design.gains) if their
+cycle is within a depth and a fin-rate budget, else other gains of the same laws.
 
-Why a factor and not new bounds. Twisting's describing function is 4 (r1 + j r2 e^{-jwT/2}) / (pi a) x the
-sampled integrator (taipan.design.limit_cycles): (Vm, VM) -> c (Vm, VM) leaves the cycle's frequency where
-it is and multiplies its amplitude, in sigma, depth and fin alike, by c (the actuator linear: the fin within
-its stops and its rate limit). Super-twisting with W -> c W and lambda -> sqrt(c) lambda does the same while
-|sigma| <= sigma0 (4 W / (pi a) and lambda a^(rho - 1) at rho = 1/2 are then homogeneous of degree -1 in
-(a, c)). Levant's conditions are homogeneous of degree 1 in (gains, Phi) for twisting and, with lambda^2 ~
-W, for super-twisting, so the scaled gains are exactly Levant's for the bound c Phi: they keep the
-finite-time guarantee where |phi| <= c Phi and give up the rest of the envelope, which the dive on the
-reference model with its feed-forward does not need (the integral surface's linear part carries it).
+Super-twisting: each shape lambda / sqrt(W) is scaled onto the budget. (W, lambda) -> (c W, sqrt(c) lambda)
+multiplies every amplitude of the cycle by c and keeps its frequency while |sigma| <= sigma0 (4 W / (pi a)
+and lambda a^(rho - 1) at rho = 1/2 are homogeneous of degree -1 in (a, c)). The shape kept is the one
+whose gains cover the largest Phi: Levant's conditions are homogeneous of degree 1 in (gains, Phi), so c
+times Levant's gains are exactly Levant's for c Phi.
 
-The linear chain (the fin's servo a first-order lag, no play, no limits: the budget keeps the fin inside
-them) from the switching term u to sigma, to the depth error and to the applied command is the one of
+Twisting: the sign of sigma's slope, from successive samples of the estimate, is mostly the estimator's
+noise in the realistic world, so its balance uses the relay's random-input describing function
+(`noisy_twisting_df`). The cycle then no longer scales with the gains and no gains tried meet the budget
+on the shipped vehicles. The rule keeps the gains of the largest Phi among those within budget, else the
+gains of the smallest cycle.
+
+The linear chain runs from the switching term u to sigma, to the depth error and to the applied command,
+with the fin's servo a first-order lag and no play or limits (the budget keeps the fin inside them). It is
 limit_cycles.Loop.transfer with N_act = 1 / (1 + j w tau).
 """
 from __future__ import annotations
@@ -218,6 +220,13 @@ def estimator_noise(S) -> Noise:
     return Noise(float(np.hypot.reduce(S * NOISE_STD)), float(np.hypot.reduce(S * NOISE_DIFF_STD)))
 
 
+def _clean_or_none(loop: Loop, tau: float, v_m: float, v_big: float, scanned) -> Cycle | None:
+    try:
+        return twisting_cycle(loop, tau, v_m, v_big, scanned)
+    except RuntimeError:     # the phase never crosses -pi on the scan: no cycle for these gains
+        return None
+
+
 def _noisy_or_none(loop: Loop, tau: float, v_m: float, v_big: float, noise: Noise, start: Cycle) -> Cycle | None:
     try:
         return noisy_twisting_cycle(loop, tau, v_m, v_big, noise, start)
@@ -234,26 +243,26 @@ def hold_gains(vehicle: Vehicle, params: dict, bounds) -> dict:
     """{"params": the switching gains to fly (TW_VM, TW_VMAX, ST_W, ST_LAMBDA), "report": per law the
     cycle Levant's gains predict, the gains flown, their cycle and the Phi they cover}. `params` holds
     Levant's gains and the integral surface (SMCI_K*, SMCI_S*) designed for the vehicle, `bounds` the
-    design's Gamma_m, Gamma_M, Phi (design.SurfaceBounds).
-
-    Levant's gains fly if their cycle is within budget. Otherwise, among the gains whose cycle is (each
-    shape VM / Vm, or lambda / sqrt(W), scaled to the budget: the cycle is linear in that scale), the
-    ones that cover the largest Phi: the most of Levant's guarantee the budget leaves."""
+    design's Gamma_m, Gamma_M, Phi (design.SurfaceBounds). The module's docstring gives the rule."""
     loop = Loop.of(vehicle, params, round(DESIGN_DELAY_MS * RATE_HZ / 1000.0), RATE_HZ)
     tau, rate_max = vehicle.params["servo_tau"], vehicle.params["rate_max_deg_s"]
     gm, gM = bounds.gamma_m, bounds.gamma_M
     v_m, v_big = params["TW_VM"], params["TW_VMAX"]
     scanned = scan(loop, tau)
-    tw_levant = twisting_cycle(loop, tau, v_m, v_big, scanned)
+    tw_levant = _clean_or_none(loop, tau, v_m, v_big, scanned)
     noise = estimator_noise(loop.S)
     candidates = [(v_m, v_big)] + [(k, k * ratio) for ratio in np.geomspace(1.01 * gM / gm, TW_RATIO_MAX, TW_SHAPES)
                                    for k in _budget_scale(loop, tau, ratio, rate_max, scanned) * TW_SCALES]
     found = []
     for gains_ in candidates:
-        cycle = _noisy_or_none(loop, tau, *gains_, noise, twisting_cycle(loop, tau, *gains_, scanned))
+        clean = _clean_or_none(loop, tau, *gains_, scanned)
+        cycle = None if clean is None else _noisy_or_none(loop, tau, *gains_, noise, clean)
         if cycle is not None:
             found.append((_excess(cycle, rate_max), twisting_phi(gm, gM, *gains_), gains_, cycle))
+    levant_noisy = found[0][3].__dict__ if found and found[0][2] == (v_m, v_big) else None
     within = [f for f in found if f[0] <= 1.0]
+    if not found:
+        raise RuntimeError(f"{vehicle.name}: no twisting limit cycle predicted for any gains tried")
     # within budget: the most Phi covered; none: the smallest cycle
     _, _, tw_gains, tw_noisy = max(within, key=lambda f: f[1]) if within else min(found, key=lambda f: f[0])
     tw = twisting_cycle(loop, tau, *tw_gains, scanned)
@@ -273,6 +282,8 @@ def hold_gains(vehicle: Vehicle, params: dict, bounds) -> dict:
             except RuntimeError:      # no cycle found for this shape: not a candidate
                 continue
             options.append((super_twisting_phi(gm, gM, scale, beta * math.sqrt(scale)), scale, beta))
+        if not options:
+            raise RuntimeError(f"{vehicle.name}: no super-twisting limit cycle predicted for any shape tried")
         _, c, beta = max(options)
         st = None
         for _ in range(ST_REFINE):   # with sigma0: c <- c / excess until within (one step if |sigma| <= sigma0)
@@ -286,10 +297,19 @@ def hold_gains(vehicle: Vehicle, params: dict, bounds) -> dict:
     report = {"depth_amplitude_m": DEPTH_AMPLITUDE_M, "rate_share": RATE_SHARE, "delay_ms": DESIGN_DELAY_MS,
               "phi": bounds.phi,
               "noise": noise.__dict__,
-              "twisting": {"levant": tw_levant.__dict__, "levant_with_noise": None if not found or found[0][2] != (v_m, v_big)
-                           else found[0][3].__dict__,
+              "twisting": {"levant": None if tw_levant is None else tw_levant.__dict__,
+                           "levant_with_noise": levant_noisy,
                            "flown": tw_noisy.__dict__, "flown_without_noise": tw.__dict__,
                            "phi_covered": twisting_phi(gm, gM, *tw_gains)},
               "super_twisting": {"levant": None if st_levant is None else st_levant.__dict__, "flown": st.__dict__,
                                  "phi_covered": super_twisting_phi(gm, gM, *st_gains)}}
     return {"params": {k: float(v) for k, v in gains.items()}, "report": report}
+
+
+def bounded_gains(vehicle: Vehicle, params: dict, bounds) -> dict:
+    """hold_gains, or Levant's gains left as they are ({"params": {}}) with the reason when no cycle is
+    predicted: a vehicle's design never fails on its prediction."""
+    try:
+        return hold_gains(vehicle, params, bounds)
+    except RuntimeError as exc:
+        return {"params": {}, "report": {"error": str(exc)}}
