@@ -104,15 +104,18 @@ def _hold_lines(p: dict, hold: dict) -> list[str]:
     """The switching gains flown (taipan.design.integral_design) and the cycle each predicts."""
     if "error" in hold:
         return [f"  flown: Levant's ({hold['error']})"]
-    budget = f"{1000 * hold['depth_amplitude_m']:g} mm of depth, {100 * hold['rate_share']:g} % of the fin rate"
-    lines = [f"  flown, the predicted cycle within {budget} ({hold['delay_ms']:g} ms, the servo lag; "
-             f"Phi {hold['phi']:.4g} on the envelope):"]
-    for law, gains in (("twisting", f"Vm {p['TW_VM']:.4g}, VM {p['TW_VMAX']:.4g}"),
-                       ("super_twisting", f"W {p['ST_W']:.4g}, lambda {p['ST_LAMBDA']:.4g}")):
+    budget = f"{1000 * hold['depth_amplitude_m']:g} mm of depth, {hold['rate_budget_deg_s']:g} deg/s of fin"
+    lines = [f"  flown (cycle budget {budget}; {hold['delay_ms']:g} ms, the servo lag; Phi {hold['phi']:.4g} "
+             "on the envelope):"]
+    for law, gains, noise in (("twisting", f"Vm {p['TW_VM']:.4g}, VM {p['TW_VMAX']:.4g}", " with the sensors' noise"),
+                              ("super_twisting", f"W {p['ST_W']:.4g}, lambda {p['ST_LAMBDA']:.4g}", "")):
         c = hold[law]["flown"]
-        lines.append(f"    {law.replace('_', '-')}: {gains}: {1000 * c['depth_amplitude_m']:.2g} mm, fin "
-                     f"{c['fin_amplitude_deg']:.3g} deg at {c['frequency_hz']:.3g} Hz; covers Phi "
-                     f"{hold[law]['phi_covered']:.3g}")
+        within = (c["depth_amplitude_m"] <= hold["depth_amplitude_m"] * (1 + 1e-6)
+                  and c["fin_rate_deg_s"] <= hold["rate_budget_deg_s"] * (1 + 1e-6))
+        lines.append(f"    {law.replace('_', '-')}: {gains}: cycle{noise} {1000 * c['depth_amplitude_m']:.2g} mm, fin "
+                     f"{c['fin_amplitude_deg']:.3g} deg at {c['frequency_hz']:.3g} Hz "
+                     f"({'within the budget' if within else 'BEYOND the budget: the smallest found'}); "
+                     f"covers Phi {hold[law]['phi_covered']:.3g}")
     return lines
 
 

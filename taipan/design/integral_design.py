@@ -295,8 +295,7 @@ def hold_gains(vehicle: Vehicle, params: dict, bounds) -> dict:
         st_gains = (c, beta * math.sqrt(c))
     gains = {"TW_VM": tw_gains[0], "TW_VMAX": tw_gains[1], "ST_W": st_gains[0], "ST_LAMBDA": st_gains[1]}
     report = {"depth_amplitude_m": DEPTH_AMPLITUDE_M, "rate_share": RATE_SHARE, "delay_ms": DESIGN_DELAY_MS,
-              "phi": bounds.phi,
-              "noise": noise.__dict__,
+              "rate_budget_deg_s": RATE_SHARE * rate_max, "phi": bounds.phi, "noise": noise.__dict__,
               "twisting": {"levant": None if tw_levant is None else tw_levant.__dict__,
                            "levant_with_noise": levant_noisy,
                            "flown": tw_noisy.__dict__, "flown_without_noise": tw.__dict__,
