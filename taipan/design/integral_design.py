@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy import integrate, optimize
 
-from taipan.design.limit_cycles import Loop, root_term_gain, sampled_integrator, super_twisting_df
+from taipan.design.harmonic import Loop, root_term_gain, sampled_integrator, super_twisting_df
 from taipan_sitl.files.vehicle import Vehicle
 
 DEPTH_AMPLITUDE_M = 0.002   # the cycle's depth amplitude: a fifth of the 1 cm hold (the sensors' noise widens it)

@@ -30,9 +30,9 @@ from dataclasses import dataclass
 from functools import lru_cache
 
 import numpy as np
-from scipy import integrate, optimize
+from scipy import optimize
 
-from autopilot.laws.design import augment_with_integral
+from taipan.design.harmonic import Loop, super_twisting_df, twisting_df
 from taipan_sitl.dynamics.actuators import play
 from taipan_sitl.dynamics.linearize import depth_plane_model
 from taipan_sitl.dynamics.model import TaipanModel
@@ -106,58 +106,6 @@ def actuator_response(act: Actuator, amplitude: float, omega: float):
     # Phasors: x(t) = Im(X e^{jwt}), so the command's is `amplitude` and 2/n sum x e^{-jwt} is -jX.
     gain = 1j * (2.0 / n) * np.sum((out - out.mean()) * np.exp(-1j * omega * t)) / amplitude
     return complex(gain), float(np.ptp(out)) / 2.0
-
-
-@dataclass(frozen=True)
-class Loop:
-    """The linear part: the augmented depth-plane model and the law's surface, the delay, the rate."""
-    A: np.ndarray
-    B: np.ndarray
-    K: np.ndarray
-    S: np.ndarray
-    delay_periods: int
-    rate_hz: float
-
-    @classmethod
-    def of(cls, vehicle: Vehicle | TaipanModel, params: dict, delay_periods: int, rate_hz: float) -> Loop:
-        model = vehicle if isinstance(vehicle, TaipanModel) else TaipanModel(vehicle, ideal_fins=True)
-        A, B = augment_with_integral(*depth_plane_model(model))
-        K = np.array([params[f"SMCI_K{i}"] for i in range(1, 6)])
-        S = np.array([params[f"SMCI_S{i}"] for i in range(1, 6)])
-        return cls(A, B, K, S, delay_periods, rate_hz)
-
-    def transfer(self, omega: float, n_act: complex) -> tuple[complex, complex]:
-        """(G: u -> sigma, H: u -> the applied command c_applied), with the actuator's gain n_act."""
-        T = 1.0 / self.rate_hz
-        s = 1j * omega
-        zoh = (1.0 - np.exp(-s * T)) / (s * T)
-        d = np.exp(-s * self.delay_periods * T) * zoh
-        P = np.linalg.solve(s * np.eye(len(self.B)) - self.A, self.B.astype(complex))
-        loop = 1.0 + (self.K @ P) * n_act * d
-        return complex(self.S @ P * n_act * d / loop), complex(d / loop)
-
-
-def sampled_integrator(omega: float, T: float) -> complex:
-    """T z / (z - 1) at z = e^{jwT}: u_k = u_{k-1} + T v_k."""
-    x = 0.5 * omega * T
-    return complex(np.exp(1j * x) / (1j * omega * (math.sin(x) / x)))
-
-
-def twisting_df(a: float, omega: float, T: float, v_m: float, v_big: float) -> complex:
-    r1, r2 = 0.5 * (v_big + v_m), 0.5 * (v_big - v_m)
-    slope = 1j * np.exp(-0.5j * omega * T)      # sgn of the sampled slope: a quarter period ahead, T/2 late
-    return complex(4.0 / (math.pi * a) * (r1 + r2 * slope) * sampled_integrator(omega, T))
-
-
-def root_term_gain(a: float, lam: float, rho: float, sigma0: float) -> float:
-    """First harmonic of lambda min(|sigma|, sigma0)^rho sgn(sigma) over sigma = a sin(theta), per a."""
-    value, _ = integrate.quad(lambda th: min(a * math.sin(th), sigma0) ** rho * math.sin(th), 0.0, math.pi,
-                              points=[math.asin(sigma0 / a)] if a > sigma0 else None)
-    return 2.0 * lam * value / (math.pi * a)
-
-
-def super_twisting_df(a: float, omega: float, T: float, w: float, lam: float, rho: float, sigma0: float) -> complex:
-    return complex(4.0 * w / (math.pi * a) * sampled_integrator(omega, T) + root_term_gain(a, lam, rho, sigma0))
 
 
 def law_df(law: str, params: dict, a: float, omega: float, T: float) -> complex:
