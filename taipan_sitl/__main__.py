@@ -12,6 +12,7 @@ import sys
 
 from taipan_link.recording.recorder import DEFAULT_LOG_DIR, RecordingError, open_process_log, software_metadata
 from taipan_link.endpoint.udp import LinkError, MavlinkUdpLink
+from taipan_sitl.batch.compiled_step import AUTO_MIN_PERIODS as COMPILED_AUTO_MIN_PERIODS
 from taipan_sitl.sensing.faults import FaultError, Faults, parse_schedule
 from taipan_sitl.dynamics.model import TaipanModel
 from taipan_link.cli_args import home_position
@@ -120,6 +121,11 @@ def parse_args(argv):
                    "(repeatable; names and units: docs/faults.md), e.g. baro_freeze@50, fin_stuck=1@30+10")
     w.add_argument("--hydro-scale", type=float, default=1.0, metavar="S",
                    help="every hydrodynamic derivative of the plant times S (default %(default)s)")
+    p.add_argument("--compiled", choices=("auto", "on", "off"), default="auto",
+                   help="step the vehicle with numba's compiled form of the same step, the same bits "
+                   "(docs/model.md §7): on (compiling it in the background the first time, switched in "
+                   "when ready), off, or auto (the default): on for lockstep runs of --duration x --rate >= "
+                   f"{COMPILED_AUTO_MIN_PERIODS} periods once the cache holds it")
     p.add_argument("--log-dir", default=DEFAULT_LOG_DIR, help="MCAP log directory (default %(default)s)")
     p.add_argument("--no-log", action="store_true", help="do not record")
     args = p.parse_args(argv)
@@ -187,6 +193,33 @@ def resolve_world(args, vehicle: Vehicle) -> tuple[WorldRecord, Vehicle]:
     return record, vehicle
 
 
+def compiled_wanted(args) -> str | None:
+    """What --compiled asks of this run: None (the Python step), "cached" (the compiled step if the cache
+    holds it) or "compile" (compiled in the background if the cache does not hold it)."""
+    if args.compiled == "on":
+        return "compile"
+    if args.compiled == "auto" and not args.realtime and args.duration is not None \
+            and args.duration * args.rate >= COMPILED_AUTO_MIN_PERIODS:
+        return "cached"
+    return None
+
+
+def start_compiled(args, model: TaipanModel) -> None:
+    """Start loading the compiled step (in a thread: the process goes on at once) when --compiled asks."""
+    wanted = compiled_wanted(args)
+    if wanted is not None and model.water is None:
+        model.use_compiled(compile_missing=wanted == "compile")
+
+
+def compiled_report(model: TaipanModel, periods: int) -> str | None:
+    step = model.compiled
+    if step is None:
+        return None
+    if step.periods:
+        return f"taipan-sitl: compiled step: {step.periods} periods integrated with it, {periods} simulated"
+    return f"taipan-sitl: compiled step not used: {step.error or 'not loaded before the end'}"
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(sys.argv[1:] if argv is None else argv)
     try:
@@ -195,6 +228,7 @@ def main(argv: list[str] | None = None) -> int:
     except (VehicleError, WorldError, SensorError, OSError, ValueError) as exc:
         print(f"taipan-sitl: {exc}", file=sys.stderr)
         return EXIT_USAGE
+    start_compiled(args, model)   # first: numba's import overlaps the wait for the autopilot
     recorder = None
     if not args.no_log:
         record = SitlRunRecord(rate_hz=args.rate, lockstep=not args.realtime, paper=args.paper,
@@ -243,6 +277,9 @@ def main(argv: list[str] | None = None) -> int:
         if recorder:
             recorder.close()
     s = sitl.stats
+    line = compiled_report(model, sitl.sim.periods)
+    if line:
+        print(line, file=sys.stderr, flush=True)
     print(f"taipan-sitl: t={sitl.time_usec / 1e6:.3f} s, {s.frames} frames, {s.rejected_commands} commands "
           f"rejected, {s.stale_answers} stale answers, {s.late_frames} late frames, "
           f"{link.stats.bad_datagrams} bad datagrams, {link.stats.rx_foreign} foreign datagrams",

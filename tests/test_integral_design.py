@@ -36,18 +36,18 @@ def test_the_design_delay_is_the_realistic_worlds():
 
 
 def test_the_linear_chain_gives_the_actuator_describing_functions_cycle_where_nothing_limits_the_fin():
-    """taipan2003, the paper's Vm 0.25, VM 0.8 and W, lambda, 20 ms, no play: the full actuator chain's
-    balance (limit_cycles.predict: 8.1 deg at 0.74 Hz, 3.6 deg at 2.3 Hz, rate limit not reached) and the
-    linear lag's agree."""
+    """taipan2003, the paper's Vm 0.25, VM 0.8 and W, supertwisting_i's STI_LAMBDA, 20 ms, no play: the full
+    actuator chain's balance (limit_cycles.predict: 8.1 deg at 0.74 Hz for twisting, rate limit not
+    reached) and the linear lag's agree."""
     vehicle, params = load_vehicle("taipan2003"), _paper_params()
     loop = lc.Loop.of(vehicle, params, 1, 50.0)
     act = lc.Actuator.of(TaipanModel(vehicle, environment=Environment(buoyancy_trim=0.005)))
     tau = vehicle.params["servo_tau"]
     linear = {"twisting_i": idg.twisting_cycle(loop, tau, params["TW_VM"], params["TW_VMAX"]),
-              "supertwisting_i": idg.super_twisting_cycle(loop, tau, params["ST_W"], params["ST_LAMBDA"],
+              "supertwisting_i": idg.super_twisting_cycle(loop, tau, params["ST_W"], params["STI_LAMBDA"],
                                                           params["ST_RHO"], params["ST_SIGMA0"])}
     for law, cycle in linear.items():
-        full = lc.predict(law, params, loop, act)
+        full = lc.predict(law, params, loop, act, min_hz=lc.surface_hz(loop))   # the law's own cycle, above the surface
         assert cycle.frequency_hz == pytest.approx(full.frequency_hz, rel=0.01)
         assert cycle.sigma_amplitude == pytest.approx(full.sigma_amplitude, rel=0.02)
         assert cycle.fin_amplitude_deg == pytest.approx(full.fin_first_harmonic_deg, rel=0.02)
