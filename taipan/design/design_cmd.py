@@ -96,10 +96,11 @@ def laws_report(laws: dict) -> str:
         f"poles {_fmt_poles(r['smc_poles'])}",
         f"  bounds on the envelope: Gamma_m {b['gamma_m']:.4g}, Gamma_M {b['gamma_M']:.4g}, "
         f"Phi {b['phi']:.4g}, s0 {b['s0']:.4g}",
-        f"  Twisting: Vm {p['TW_VM']:.4g}, VM {p['TW_VMAX']:.4g}: "
-        f"Levant's conditions {ok(r['twisting_conditions'])}",
-        f"  Super-Twisting: W {p['ST_W']:.4g}, lambda {p['ST_LAMBDA']:.4g}, rho {p['ST_RHO']:g}: "
-        f"Levant's conditions {ok(r['super_twisting_conditions'])}",
+        f"  Twisting: Levant's Vm {r['levant_gains']['TW_VM']:.4g}, VM {r['levant_gains']['TW_VMAX']:.4g}: "
+        f"conditions {ok(r['twisting_conditions'])}",
+        f"  Super-Twisting: Levant's W {r['levant_gains']['ST_W']:.4g}, lambda {r['levant_gains']['ST_LAMBDA']:.4g}, "
+        f"rho {p['ST_RHO']:g}: conditions {ok(r['super_twisting_conditions'])}",
+        *_hold_lines(p, r["hold_gains"]),
         f"  supertwisting_i: lambda {p['STI_LAMBDA']:.4g} (STI_LAMBDA): {_fmt_cycle(r['sti_lambda_cycle'])}",
         f"  PID: G1 {p['PID_G1']:.5g}, ki {p['PID_KI']:.5g}; poles {_fmt_poles(r['pid_poles'])}",
         f"  integral surface: K = {_fmt_vec([p[f'SMCI_K{i}'] for i in range(1, 6)])}, S = "
@@ -107,6 +108,25 @@ def laws_report(laws: dict) -> str:
         f"  feed-forward per m/s of dive: w {p['FF_W']:.5g}, theta {p['FF_THETA']:.5g}, "
         f"fin {p['FF_FIN']:.5g}; reference dive rate {p['REF_W_MAX']:.4g} m/s",
     ])
+
+
+def _hold_lines(p: dict, hold: dict) -> list[str]:
+    """The switching gains flown (taipan.design.integral_design) and the cycle each predicts."""
+    if "error" in hold:
+        return [f"  flown: Levant's ({hold['error']})"]
+    budget = f"{1000 * hold['depth_amplitude_m']:g} mm of depth, {hold['rate_budget_deg_s']:g} deg/s of fin"
+    lines = [f"  flown (cycle budget {budget}; {hold['delay_ms']:g} ms, the servo lag; Phi {hold['phi']:.4g} "
+             "on the envelope):"]
+    for law, gains, noise in (("twisting", f"Vm {p['TW_VM']:.4g}, VM {p['TW_VMAX']:.4g}", " with the sensors' noise"),
+                              ("super_twisting", f"W {p['ST_W']:.4g}, lambda {p['ST_LAMBDA']:.4g}", "")):
+        c = hold[law]["flown"]
+        within = (c["depth_amplitude_m"] <= hold["depth_amplitude_m"] * (1 + 1e-6)
+                  and c["fin_rate_deg_s"] <= hold["rate_budget_deg_s"] * (1 + 1e-6))
+        lines.append(f"    {law.replace('_', '-')}: {gains}: cycle{noise} {1000 * c['depth_amplitude_m']:.2g} mm, fin "
+                     f"{c['fin_amplitude_deg']:.3g} deg at {c['frequency_hz']:.3g} Hz "
+                     f"({'within the budget' if within else 'BEYOND the budget: the smallest found'}); "
+                     f"covers Phi {hold[law]['phi_covered']:.3g}")
+    return lines
 
 
 def compute(model) -> dict:

@@ -31,6 +31,7 @@ import numpy as np
 from autopilot.laws import design
 from autopilot.laws.paper_laws import PAPER_S
 from autopilot.parameters.params import OWN_PARAMS
+from taipan.design import integral_design
 from taipan.design import limit_cycles
 from taipan_sitl.dynamics import model as mdl
 from taipan_sitl.dynamics.environment import Environment
@@ -150,6 +151,8 @@ def design_laws(vehicle: Vehicle) -> dict:
         "REF_W_MAX": ref_w_max, "REF_A_MAX": ref_w_max / 2.0,
         "FIN_MAX_DEG": p["max_deg"], "RPM_MAX": p["rpm_max"], "RPM_CRUISE": cruise_rpm(p), "SPD_CRUISE": p["u0"],
     }
+    hold = integral_design.bounded_gains(vehicle, params, bounds)     # Levant's switching gains bounded by their cycle
+    params.update(hold["params"])
     # supertwisting_i's own lambda, from the limit cycle the describing function predicts with these gains
     params["STI_LAMBDA"], sti_cycle = limit_cycles.derived_sti_lambda(vehicle, params)
     Aa, Ba = design.augment_with_integral(A, B)
@@ -167,6 +170,8 @@ def design_laws(vehicle: Vehicle) -> dict:
         "super_twisting_conditions": design.super_twisting_conditions(bounds, st_w, st_lambda, PAPER_SMC["ST_RHO"]),
         "sti_lambda_cycle": sti_cycle,
         "paper_surface": {"S": list(PAPER_S)},
+        "levant_gains": {"TW_VM": v_m, "TW_VMAX": v_big, "ST_W": st_w, "ST_LAMBDA": st_lambda},
+        "hold_gains": hold["report"],
     }
     return {"params": params, "report": report}
 
