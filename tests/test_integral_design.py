@@ -13,6 +13,7 @@ from autopilot.laws.controllers import make_controller
 from taipan.comparison.scenarios import SCENARIOS
 from taipan.design import gains
 from taipan.design import integral_design as idg
+from taipan.design import limit_cycle_check as lcc
 from taipan.design import limit_cycles as lc
 from taipan_sitl.dynamics.environment import Environment
 from taipan_sitl.dynamics.model import TaipanModel
@@ -166,7 +167,7 @@ def test_the_noisy_prediction_is_the_realistic_worlds_twisting_cycle_and_its_noi
     scenario = dataclasses.replace(SCENARIOS["realistic"], duration_s=90.0, seed=1)
     tr = run_one(make_plant(vehicle, scenario, "saturated"), scenario, "twisting_i", "saturated")
     predicted = gains.design_laws(vehicle)["report"]["hold_gains"]["twisting"]["flown"]
-    _, hz = lc.simulated(tr)
+    _, hz = lcc.simulated(tr)
     fin = np.degrees(tr.delta_s[tr.t >= tr.t[-1] - 30.0])
     assert math.sqrt(2.0) * fin.std() == pytest.approx(predicted["fin_amplitude_deg"], rel=0.25)
     assert hz == pytest.approx(predicted["frequency_hz"], rel=0.15)

@@ -4,6 +4,7 @@ import math
 
 import pytest
 
+from taipan.design import limit_cycle_check as lcc
 from taipan.design import limit_cycles as lc
 from taipan_sitl.files.vehicle import load_vehicle
 
@@ -35,7 +36,7 @@ def test_predicted_limit_cycle_matches_the_simulated_one(law, with_play, delay_m
     """The acceptance's 20 % on the fin's amplitude (half peak-to-peak over the last 30 s of 90 s, exact
     state, 0.5 % light, the fin_play scenario's play or none); the frequency within 15 % (measured
     -12..+5 % on six cases, docs/controllers.md)."""
-    r = lc.compare_case(load_vehicle("taipan2003"), law, with_play, delay_ms)
+    r = lcc.compare_case(load_vehicle("taipan2003"), law, with_play, delay_ms)
     assert r["simulated_deg"] > 1.0            # a cycle to predict
     assert r["predicted_deg"] == pytest.approx(r["simulated_deg"], rel=0.20)
     assert r["predicted_hz"] == pytest.approx(r["simulated_hz"], rel=0.15)
