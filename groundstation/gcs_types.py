@@ -6,8 +6,12 @@ import math
 import struct
 import time
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Callable
 
 from pymavlink.dialects.v20 import common as mavlink
+
+if TYPE_CHECKING:
+    from taipan_link import MavlinkUdpLink
 
 # ArduSub's flight-mode numbers (ArduSub/mode.h), the `custom_mode` of HEARTBEAT and MAV_CMD_DO_SET_MODE,
 # so MAVProxy and QGroundControl show the same names (docs/mavlink.md, "Modes").
@@ -144,3 +148,14 @@ class MissionItem:
     z: float = 0.0
     current: int = 0
     autocontinue: int = 1
+
+
+class StationPart:
+    """A part of `groundstation.client.GroundStation` (ParamClient, MissionClient): the station's members
+    every part uses, declared, not made (groundstation.client makes them), so that they are typed in each."""
+    link: MavlinkUdpLink
+    clock: Callable[[], float]
+    telemetry: Telemetry
+    _arrivals: dict[str, int]
+    wait_for: Callable[..., object]
+    _target: Callable[[], tuple[int, int]]

@@ -3,26 +3,12 @@ download and clear a vehicle's mission (MAVLink's mission protocol, MISSION_ITEM
 (`self` is the GroundStation)."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Callable
-
 from pymavlink.dialects.v20 import common as mavlink
 
-from groundstation.gcs_types import GCS_SYSTEM_ID, CommandDenied, LinkTimeout, MissionItem, Telemetry
-
-if TYPE_CHECKING:
-    from taipan_link import MavlinkUdpLink
+from groundstation.gcs_types import GCS_SYSTEM_ID, CommandDenied, LinkTimeout, MissionItem, StationPart
 
 
-class MissionClient:
-    # The GroundStation's members this part uses (groundstation.client makes them): declared, not made, so
-    # that they are typed here.
-    link: MavlinkUdpLink
-    clock: Callable[[], float]
-    telemetry: Telemetry
-    _arrivals: dict[str, int]
-    wait_for: Callable[..., object]
-    _target: Callable[[], tuple[int, int]]
-
+class MissionClient(StationPart):
     def _mission_wait(self, kinds: tuple[str, ...], timeout_s: float, what: str):
         """The next mission message of ``kinds`` for us (a MISSION_ACK always ends the wait)."""
         def accept(msg) -> bool:

@@ -2,26 +2,16 @@
 set and list a vehicle's parameters over a lossy link, with retries (`self` is the GroundStation)."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Callable
+from typing import Callable
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from groundstation.gcs_types import (CommandDenied, LinkTimeout, Telemetry, UnknownParameter, _finite, _float32,
+from groundstation.gcs_types import (CommandDenied, LinkTimeout, StationPart, UnknownParameter, _finite, _float32,
                                      _param_name)
 
-if TYPE_CHECKING:
-    from taipan_link import MavlinkUdpLink
 
-
-class ParamClient:
-    # The GroundStation's members this part uses (groundstation.client makes them): declared, not made, so
-    # that they are typed here.
-    link: MavlinkUdpLink
-    clock: Callable[[], float]
-    telemetry: Telemetry
-    _arrivals: dict[str, int]
-    wait_for: Callable[..., object]
-    _target: Callable[[], tuple[int, int]]
+class ParamClient(StationPart):
+    # Members of the GroundStation only this part uses (beside StationPart's).
     link_alive: Callable[[], bool]
     pump: Callable[[float], list]
 
