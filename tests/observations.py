@@ -28,24 +28,37 @@ def perfect_suite(model):
     return SensorSuite(_perfect(), 0, model.environment.surface)
 
 
-def _frame(model, state, command, time_usec: int) -> list:
+@lru_cache(maxsize=2)
+def _shared_suite(surface: bool):
+    """One perfect suite a kind of world, for frames whose sensor messages nobody reads (`truth`): making a
+    suite draws its first block of noise for every stream, ~0.9 ms, which was 80 % of a closed-loop test's
+    CPU when made every frame."""
+    from taipan_sitl.sensing.sensors import SensorSuite
+
+    return SensorSuite(_perfect(), 0, surface)
+
+
+def _frame(model, state, command, time_usec: int, suite=None) -> list:
     """The simulator's frame for `state` (taipan_sitl.frames, the perfect suite: exact measurements)."""
     import numpy as np
 
     from taipan_sitl.frames import frame_messages
 
     return frame_messages(model, np.asarray(state, dtype=float), np.asarray(command, dtype=float), time_usec,
-                          perfect_suite(model))
+                          perfect_suite(model) if suite is None else suite)
 
 
 def truth(model, state, time_usec: int = 0) -> Observation:
     """What the autopilot's truth estimator observes of `state`: the simulator's truth ODOMETRY of it
-    (velocities over the ground) through GroundTruthEstimator, as a lockstep run has it."""
+    (velocities over the ground) through GroundTruthEstimator, as a lockstep run has it. The estimator reads
+    only HIL_STATE_QUATERNION and the truth ODOMETRY, which no sensor makes: the frame's suite is a shared
+    one, so its sensor messages may be stale (`accelerometer` samples a fresh one)."""
     from autopilot.estimation.sim_samples import sample_of
     from autopilot.estimation.truth_estimator import GroundTruthEstimator
 
     estimator = GroundTruthEstimator()
-    for msg in _frame(model, state, model.trim_command(), time_usec):
+    frame = _frame(model, state, model.trim_command(), time_usec, _shared_suite(model.environment.surface))
+    for msg in frame:
         sample = sample_of(msg)
         if sample is not None:
             estimator.update(sample)

@@ -9,6 +9,7 @@ from autopilot.laws import design
 from autopilot.laws.controllers import CONTROLLERS, PAPER_K, PAPER_S
 from autopilot.parameters.param_file import read_parm, write_parm
 from autopilot.parameters.params import make_param_table
+from designs import design_of
 from taipan.design import gains
 from taipan_sitl.dynamics.linearize import depth_plane_model, pitch_model
 from taipan_sitl.dynamics.model import TaipanModel
@@ -20,7 +21,7 @@ VEHICLES = [v for v in ("taipan2003", "taipan-physical", "remus100") if v in lis
 @pytest.fixture(scope="module", params=VEHICLES)
 def designed(request):
     vehicle = load_vehicle(request.param)
-    return vehicle, gains.design_laws(vehicle)
+    return vehicle, design_of(vehicle)
 
 
 def test_pd_and_smc_place_the_paper_poles_on_the_vehicles_own_linearisation(designed):
@@ -66,7 +67,7 @@ def test_the_bounds_come_from_the_model_not_the_linear_part():
     """On the linear model phi is 0 (S^T (A - B K) = 0); the nonlinear model's cross-flow, Munk and
     speed terms and the trims make it > 0, and the fin force ~ u^2 spreads gamma over the speed band."""
     vehicle = load_vehicle("taipan-physical")
-    laws = gains.design_laws(vehicle)
+    laws = design_of(vehicle)
     K = [laws["params"][f"SMC_K{i}"] for i in range(1, 5)]
     S = [laws["params"][f"SMC_S{i}"] for i in range(1, 5)]
     narrow = gains.surface_bounds(vehicle, K, S, gains.Envelope(w=1e-3, q=1e-3, theta=1e-3, speed=(1.0,),
@@ -79,7 +80,7 @@ def test_the_bounds_come_from_the_model_not_the_linear_part():
 def test_taipan2003_keeps_the_paper_gains_and_designs_them_back():
     vehicle = load_vehicle("taipan2003")
     assert gains.designed_params(vehicle) == {}
-    p = gains.design_laws(vehicle)["params"]
+    p = design_of(vehicle)["params"]
     # measured K 8.3e-6, S 1.13e-5: the printed digits' own rounding (half a unit of 2.4572's last digit is
     # 2e-5 of it)
     assert design.relative_error([p[f"SMC_K{i}"] for i in range(1, 5)], PAPER_K) < 1e-5

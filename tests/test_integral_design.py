@@ -11,6 +11,7 @@ import pytest
 
 from autopilot.laws.controllers import make_controller
 from taipan.comparison.scenarios import SCENARIOS
+from designs import design_of
 from taipan.design import gains
 from taipan.design import integral_design as idg
 from taipan.design import limit_cycle_check as lcc
@@ -29,7 +30,7 @@ def _paper_params() -> dict:
 @pytest.fixture(scope="module", params=DESIGNED)
 def design(request):
     vehicle = load_vehicle(request.param)
-    return vehicle, gains.design_laws(vehicle)
+    return vehicle, design_of(vehicle)
 
 
 def test_the_design_delay_is_the_realistic_worlds():
@@ -59,7 +60,7 @@ def test_the_cycle_scales_with_the_gains_and_keeps_its_frequency():
     """The homogeneity the rule rests on: twisting (c Vm, c VM), super-twisting (c W, sqrt(c) lambda) with
     no sigma0 cap: every amplitude times c, the frequency unchanged."""
     vehicle, params = load_vehicle("remus100"), _paper_params()
-    params.update(gains.design_laws(vehicle)["params"])
+    params.update(design_of(vehicle)["params"])
     loop, tau = lc.Loop.of(vehicle, params, 1, 50.0), vehicle.params["servo_tau"]
     for c in (0.1, 3.0):
         pairs = [(idg.twisting_cycle(loop, tau, 0.2, 0.9), idg.twisting_cycle(loop, tau, 0.2 * c, 0.9 * c)),
@@ -109,7 +110,7 @@ def test_the_flown_gains_are_the_best_of_their_neighbours():
     """Super-twisting: other shapes lambda / sqrt(W) (x 0.7, x 1.4) scaled to the same budget cover less Phi.
     Twisting: with the noise, half the gains or a shape VM / Vm 0.7 times as large predict a larger cycle."""
     vehicle = load_vehicle("remus100")
-    laws = gains.design_laws(vehicle)
+    laws = design_of(vehicle)
     p, b = laws["params"], laws["report"]["bounds"]
     gm, gM = b["gamma_m"], b["gamma_M"]
     loop, tau = lc.Loop.of(vehicle, {**_paper_params(), **p}, 1, 50.0), vehicle.params["servo_tau"]
@@ -131,7 +132,7 @@ def test_the_noise_widens_and_slows_the_twisting_cycle():
     assert idg.noisy_relay_gain(0.3, 0.0) == pytest.approx(4.0 / (math.pi * 0.3))
     assert idg.noisy_relay_gain(0.3, 1e-6) == pytest.approx(4.0 / (math.pi * 0.3), rel=1e-4)
     assert idg.noisy_relay_gain(1e-4, 1.0) == pytest.approx(math.sqrt(2.0 / math.pi), rel=1e-4)
-    hold = gains.design_laws(load_vehicle("remus100"))["report"]["hold_gains"]["twisting"]
+    hold = design_of(load_vehicle("remus100"))["report"]["hold_gains"]["twisting"]
     noisy, clean = hold["flown"], hold["flown_without_noise"]
     assert noisy["sigma_amplitude"] > 1.5 * clean["sigma_amplitude"]
     assert noisy["frequency_hz"] < clean["frequency_hz"]
@@ -166,7 +167,7 @@ def test_the_noisy_prediction_is_the_realistic_worlds_twisting_cycle_and_its_noi
     vehicle = load_vehicle("remus100")
     scenario = dataclasses.replace(SCENARIOS["realistic"], duration_s=90.0, seed=1)
     tr = run_one(make_plant(vehicle, scenario, "saturated"), scenario, "twisting_i", "saturated")
-    predicted = gains.design_laws(vehicle)["report"]["hold_gains"]["twisting"]["flown"]
+    predicted = design_of(vehicle)["report"]["hold_gains"]["twisting"]["flown"]
     _, hz = lcc.simulated(tr)
     fin = np.degrees(tr.delta_s[tr.t >= tr.t[-1] - 30.0])
     assert math.sqrt(2.0) * fin.std() == pytest.approx(predicted["fin_amplitude_deg"], rel=0.25)

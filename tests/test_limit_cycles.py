@@ -124,3 +124,20 @@ def test_fin_play_holds_two_centimetres_and_chatters_below_thirty_deg_s(law, par
     last = tr.t >= tr.t[-1] - 30.0
     assert np.percentile(np.abs(tr.z[last] - 2.0), 95) < 0.02
     assert (seed_figures(tr)["chattering_deg_s"] > 30.0) == chatters
+
+
+@pytest.mark.parametrize("rho", [0.5, 0.3, 0.9])
+@pytest.mark.parametrize("sigma0", [math.inf, 0.02, 1e-4])
+def test_the_root_terms_closed_form_first_harmonic_is_the_quadrature(rho, sigma0):
+    """harmonic.root_term_gain (an incomplete beta function) against the integral it stands for, taken by
+    quadrature to 1e-13 on each side of the saturation's kinks; the amplitudes span the flat top's cases."""
+    from scipy import integrate
+
+    from taipan.design.harmonic import root_term_gain
+
+    for a in (1e-5, 3e-3, 0.02, 0.5, 7.0):
+        kinks = [math.asin(sigma0 / a), math.pi - math.asin(sigma0 / a)] if a > sigma0 else []
+        edges = [0.0, *kinks, math.pi]
+        integral = sum(integrate.quad(lambda th: min(a * math.sin(th), sigma0) ** rho * math.sin(th), lo, hi,
+                                      epsabs=0.0, epsrel=1e-13, limit=200)[0] for lo, hi in zip(edges, edges[1:]))
+        assert root_term_gain(a, 1.3, rho, sigma0) == pytest.approx(2.0 * 1.3 * integral / (math.pi * a), rel=1e-11)

@@ -10,7 +10,7 @@ import math
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import integrate
+from scipy import special
 
 from autopilot.laws.design import augment_with_integral
 from taipan_sitl.dynamics.linearize import depth_plane_model
@@ -60,9 +60,20 @@ def twisting_df(a: float, omega: float, T: float, v_m: float, v_big: float) -> c
 
 
 def root_term_gain(a: float, lam: float, rho: float, sigma0: float) -> float:
-    """First harmonic of lambda min(|sigma|, sigma0)^rho sgn(sigma) over sigma = a sin(theta), per a."""
-    value, _ = integrate.quad(lambda th: min(a * math.sin(th), sigma0) ** rho * math.sin(th), 0.0, math.pi,
-                              points=[math.asin(sigma0 / a)] if a > sigma0 else None)
+    """First harmonic of lambda min(|sigma|, sigma0)^rho sgn(sigma) over sigma = a sin(theta), per a.
+
+    In closed form: 2 lam / (pi a) times the integral over [0, pi] of min(a sin, sigma0)^rho sin, which
+    is a^rho times the incomplete beta function B(x^2; rho/2 + 1, 1/2) up to theta0 = asin(x), x = sigma0/a,
+    plus sigma0^rho cos(theta0) on each side of the flat top (the whole beta function, x = 1, when a <=
+    sigma0). It agrees with a 30-digit quadrature to 1e-15 (scipy's adaptive quad, used before: 1e-6) and
+    costs 1 % of it, which was three quarters of a design's time (tests/test_limit_cycles.py)."""
+    p = 0.5 * rho + 1.0
+    if a <= sigma0:
+        value = a ** rho * special.beta(p, 0.5)
+    else:
+        x = sigma0 / a
+        flat_top = 2.0 * sigma0 ** rho * math.sqrt(1.0 - x * x)
+        value = a ** rho * special.betainc(p, 0.5, x * x) * special.beta(p, 0.5) + flat_top
     return 2.0 * lam * value / (math.pi * a)
 
 

@@ -92,17 +92,27 @@ def actuator_response(act: Actuator, amplitude: float, omega: float):
     n = ACTUATOR_STEPS
     h = period / n
     servo = fin_target = fin = act.bias
-    out = np.empty(n)
-    decay, max_step = 1.0 - math.exp(-h / act.tau), act.rate_max * h
+    decay, max_step, fin_max = 1.0 - math.exp(-h / act.tau), act.rate_max * h, act.fin_max
+    bias, deadband, backlash, sin = act.bias, act.deadband, act.backlash, math.sin
+    last = (ACTUATOR_PERIODS - 1) * n
+    out = [0.0] * n
+    # Comparisons written out rather than min/max (the same values, NaN and signed zeros included:
+    # min(a, y) is a unless y < a): this loop is most of a design's time.
     for k in range(ACTUATOR_PERIODS * n):
         t = k * h
-        c = act.bias + amplitude * math.sin(omega * (t + 0.5 * h))   # the step's midpoint
-        servo = play(servo, c, act.deadband) if act.deadband > 0.0 else c
-        fin_target = play(fin_target, servo, act.backlash) if act.backlash > 0.0 else servo
+        c = bias + amplitude * sin(omega * (t + 0.5 * h))   # the step's midpoint
+        servo = play(servo, c, deadband) if deadband > 0.0 else c
+        fin_target = play(fin_target, servo, backlash) if backlash > 0.0 else servo
         # the lag's exact step, its move held within the rate limit
-        fin = max(-act.fin_max, min(act.fin_max, fin + max(-max_step, min(max_step, (fin_target - fin) * decay))))
-        if k >= (ACTUATOR_PERIODS - 1) * n:
-            out[k - (ACTUATOR_PERIODS - 1) * n] = fin
+        move = (fin_target - fin) * decay
+        move = move if move < max_step else max_step
+        move = move if move > -max_step else -max_step
+        fin = fin + move
+        fin = fin if fin < fin_max else fin_max
+        fin = fin if fin > -fin_max else -fin_max
+        if k >= last:
+            out[k - last] = fin
+    out = np.array(out)
     times = (np.arange(n) + 1) * h + (ACTUATOR_PERIODS - 1) * period   # out[k]: the fin after step k
     # Phasors: x(t) = Im(X e^{jwt}), so the command's is `amplitude` and 2/n sum x e^{-jwt} is -jX.
     gain = 1j * (2.0 / n) * np.sum((out - out.mean()) * np.exp(-1j * omega * times)) / amplitude
