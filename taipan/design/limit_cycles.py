@@ -95,7 +95,7 @@ def actuator_response(act: Actuator, amplitude: float, omega: float):
     decay, max_step, fin_max = 1.0 - math.exp(-h / act.tau), act.rate_max * h, act.fin_max
     bias, deadband, backlash, sin = act.bias, act.deadband, act.backlash, math.sin
     last = (ACTUATOR_PERIODS - 1) * n
-    out = [0.0] * n
+    fins = [0.0] * n
     # Comparisons written out rather than min/max (the same values, NaN and signed zeros included:
     # min(a, y) is a unless y < a): this loop is most of a design's time.
     for k in range(ACTUATOR_PERIODS * n):
@@ -111,8 +111,8 @@ def actuator_response(act: Actuator, amplitude: float, omega: float):
         fin = fin if fin < fin_max else fin_max
         fin = fin if fin > -fin_max else -fin_max
         if k >= last:
-            out[k - last] = fin
-    out = np.array(out)
+            fins[k - last] = fin
+    out = np.array(fins)
     times = (np.arange(n) + 1) * h + (ACTUATOR_PERIODS - 1) * period   # out[k]: the fin after step k
     # Phasors: x(t) = Im(X e^{jwt}), so the command's is `amplitude` and 2/n sum x e^{-jwt} is -jX.
     gain = 1j * (2.0 / n) * np.sum((out - out.mean()) * np.exp(-1j * omega * times)) / amplitude
