@@ -31,6 +31,15 @@ def chunk_messages(index) -> int:
     return (index.message_index_length - 15 * len(index.message_index_offsets)) // 16
 
 
+# Chunks damaged together in one file, this many apart: never neighbours, so a chunk lost beside a damaged
+# one shows in the count. Every chunk is damaged in one of STRIDE files (a file per chunk cost 200 s of CPU
+# over the three goldens; this, 11 s).
+STRIDE = 8
+# Fields whose zeroing leaves the chunk itself readable: its times (only an index reads them) and its CRC
+# (0 is "not written", MCAP).
+READABLE_WHEN_ZEROED = ("times", "crc")
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("field", HEADER_FIELDS)   # a case a field: the workers share the 21 cases
 @pytest.mark.parametrize("golden", GOLDENS)
@@ -39,20 +48,27 @@ def test_zeroed_chunk_header_bytes_lose_that_chunk_only(golden, field, tmp_path)
     data = path.read_bytes()
     summary = read_summary(path)
     total = summary.statistics.message_count
-    worst = 1.0
     offset, size = HEADER_FIELDS[field]
-    for k, index in enumerate(summary.chunk_indexes):
-        intact = total - chunk_messages(index)
-        at = index.chunk_start_offset + offset
-        if data[at:at + size] == bytes(size):
-            continue   # already zero (a lockstep file's first chunk starts at simulation time 0): no damage
-        damaged = tmp_path / f"chunk{k}-{field.replace(' ', '_')}.mcap"
-        damaged.write_bytes(data[:at] + bytes(size) + data[at + size:])
-        info = summarize(damaged)
-        assert not info.ok or field == "crc", (k, field)   # a CRC of 0 is "not written" (MCAP)
-        worst = min(worst, info.message_count / intact)
-        assert info.message_count >= 0.99 * intact, (golden, k, field, info.message_count, intact, info.lost)
-    print(f"{golden}, {field}: at worst {100 * worst:.2f} % of the intact chunks' messages read")
+    damaged_chunks = already_zero = 0
+    for residue in range(STRIDE):
+        damaged, lost = bytearray(data), 0
+        for k, index in enumerate(summary.chunk_indexes[residue::STRIDE]):
+            at = index.chunk_start_offset + offset
+            if data[at:at + size] == bytes(size):
+                already_zero += 1   # a lockstep file's first chunks start and end at simulation time 0: no damage
+                continue
+            damaged[at:at + size] = bytes(size)
+            lost += chunk_messages(index)
+            damaged_chunks += 1
+        file = tmp_path / f"every{STRIDE}th-from-{residue}.mcap"
+        file.write_bytes(damaged)
+        info = summarize(file)
+        assert not info.ok or field == "crc", (residue, field)   # a CRC of 0 is "not written" (MCAP)
+        # Exactly the damaged chunks' messages lost, every other chunk's read (none where the chunk stays readable).
+        kept = total if field in READABLE_WHEN_ZEROED else total - lost
+        assert info.message_count == kept, (golden, field, residue, info.message_count, kept, info.lost)
+    assert damaged_chunks + already_zero == len(summary.chunk_indexes) and already_zero < 0.05 * damaged_chunks
+    print(f"{golden}, {field}: {damaged_chunks} chunks damaged, {STRIDE} apart, only their messages lost")
 
 
 def crafted(tmp_path: Path) -> dict[str, Path]:
