@@ -389,7 +389,8 @@ def _cli(argv):
 
 @pytest.mark.process
 def test_taipan_compare_runs_as_a_process_and_prints_json(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "taipan", "compare", "--scenario", "pitch_moment",
+    # One plant: the verdicts across plants are tests/test_designed_runs.py's.
+    proc = subprocess.run([sys.executable, "-m", "taipan", "compare", "--scenario", "pitch_moment", "--plants", "paper",
                            "--duration", "12", "--no-figures", "--json", "--out", str(tmp_path)],
                           capture_output=True, text=True, timeout=300)
     assert proc.returncode == 0, proc.stderr
