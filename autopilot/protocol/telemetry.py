@@ -11,8 +11,9 @@ from typing import TYPE_CHECKING, Callable, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
-from taipan_link.law_telemetry import LAW_ARRAY_NAME, LAW_VALUES
+from taipan_link.law_telemetry import ESTIMATE_ARRAY_ID, ESTIMATE_ARRAY_NAME, LAW_ARRAY_NAME, LAW_VALUES
 from autopilot.estimation.observation import USEC
+from autopilot.estimation.truth_estimator import GroundTruthEstimator
 
 if TYPE_CHECKING:
     from autopilot.estimation.estimators import Estimator
@@ -163,7 +164,8 @@ BUILDERS: dict[str, Callable[[Reported], list]] = {
     "VFR_HUD": lambda core: vfr_hud(core.estimator.observation, core.controls),
     "SERVO_OUTPUT_RAW": lambda core: servo_output_raw(core.clock_us, core.controls),
     "NAMED_VALUE_FLOAT": lambda core: named_value_float(core.clock_us, core.command, core.depth_ref),
-    "DEBUG_FLOAT_ARRAY": lambda core: law_array(core.clock_us, core.command, core.depth_ref),
+    "DEBUG_FLOAT_ARRAY": lambda core: law_array(core.clock_us, core.command, core.depth_ref)
+    + estimate_array(core.clock_us, core.estimator),
     "POSITION_TARGET_LOCAL_NED": lambda core: position_target_local_ned(core.clock_us, core.depth_ref,
                                                                         core.heading_ref),
     "AUTOPILOT_VERSION": lambda core: autopilot_version(),
@@ -280,6 +282,19 @@ def law_array(clock_us: int, command, depth_ref: float) -> list:
     """The same values as `named_value_float`, in one DEBUG_FLOAT_ARRAY (data[i] is LAW_VALUES[i])."""
     values = law_values(command, depth_ref)
     return [mavlink.MAVLink_debug_float_array_message(clock_us, LAW_ARRAY_NAME.encode(), 0,
+                                                      [*values, *_ARRAY_ZEROS[len(values):]])]
+
+
+def estimate_array(clock_us: int, estimator: Estimator) -> list:
+    """The estimate the law was given (ESTIMATE_VALUES), in the DEBUG_FLOAT_ARRAY `estimate`: a log of
+    every tick then holds it at every frame, which its reader compares with the truth instead of
+    replaying the estimator. Nothing before the first estimate, nor from the truth estimator (its
+    estimate is the truth ODOMETRY on the sim link: the log has it already)."""
+    obs = estimator.observation
+    if obs is None or isinstance(estimator, GroundTruthEstimator):
+        return []
+    values = (obs.depth, obs.pitch, obs.w, obs.q)
+    return [mavlink.MAVLink_debug_float_array_message(clock_us, ESTIMATE_ARRAY_NAME.encode(), ESTIMATE_ARRAY_ID,
                                                       [*values, *_ARRAY_ZEROS[len(values):]])]
 
 

@@ -14,16 +14,19 @@ its float32
   or one a ground station asked for them); a lower rate is held between samples, as the autopilot holds
   its command.
 
-The fin angle the stern planes actually had is the simulator's internal state and is on no MAVLink
-message, so it is recovered by replaying the simulator (`taipan_sitl.core`, on the vehicle as
+The fin angle the stern planes actually had is the simulator's: it reports it with every frame
+(ACTUATOR_OUTPUT_STATUS), which the autopilot's log holds (`taipan.launch.recorded_run`). A log without
+it (recording format 1) has it recovered by replaying the simulator (`taipan_sitl.core`, on the vehicle as
 recorded in the SITL's log) on the commands it received: in lockstep the answer to each frame; in real
 time the commands in the order the SITL's own log has them, the last good one before the next frame
 being the one it integrated. The replay must reproduce the recorded depth to float32 precision, or the
 lockstep log is refused; in real time delta_s then falls back to the commanded angle, and
 meta["delta_s_source"] says which it is (`taipan run` prints it when it is not the fin's).
 
-What the control law observed is the estimate of the estimator the autopilot's run record names:
-`estimation_error` replays the autopilot (`taipan.replay.replay_autopilot`, so the estimator is the recorded
+What the control law observed is the estimate of the estimator the autopilot's run record names: the
+autopilot records it at every lockstep frame (its `estimate` array; with the truth estimator it is the
+truth ODOMETRY), which `read_autopilot_log` compares with the truth in the same walk; for a log without
+it, `estimation_error` replays the autopilot (`taipan.replay.replay_autopilot`, so the estimator is the recorded
 one with its recorded parameters, fed exactly what the autopilot fed it) and compares the estimate with
 the truth at every frame.
 """
@@ -43,12 +46,14 @@ from autopilot.estimation.sim_samples import sample_of
 from autopilot.estimation.truth_estimator import GroundTruthEstimator
 from autopilot.run_record import AutopilotRunRecord
 from taipan.closed_loop import RecordedAnswers, lockstep
+from taipan.launch.recorded_run import RECORDED_FIN_SOURCE, FrameRecords
 from taipan.replay.replay_autopilot import ANSWERS, INPUT_LINKS
 from taipan.replay.replay_log import decoded, read_frames
 from taipan.replay.replay_report import ReplayError
 from taipan.replay.replay_restore import restore_autopilot
 from taipan.trajectory import Trajectory
 from taipan_link import iter_records, read_metadata
+from taipan_link.reading.mcap_scan import LinearScan
 from taipan_link.reading.reader import iter_mixed
 from taipan_link.law_telemetry import law_array_values
 from taipan_link.recording.schema import decode_frame
@@ -62,8 +67,8 @@ from taipan_sitl.run_record import SitlRunRecord
 # near 2 m is 2.4e-7 m; 1e-5 m leaves room for that and nothing else (a wrong vehicle is off by cm).
 REPLAY_TOLERANCE_M = 1e-5
 MAV_FRAME_LOCAL_NED = 1   # the truth ODOMETRY's frame_id (the DVL's is MAV_FRAME_BODY_FRD)
-RAW_TOPICS = ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR")   # read as frames (`read_autopilot_log`)
-SIM_TOPICS = ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_CONTROLS",
+RAW_TOPICS = ("/sim/in/ODOMETRY", "/sim/in/HIL_SENSOR", "/sim/in/ACTUATOR_OUTPUT_STATUS")   # read as frames
+SIM_TOPICS = (*RAW_TOPICS, "/sim/out/HIL_ACTUATOR_CONTROLS",
               "/gcs/out/DEBUG_FLOAT_ARRAY", "/gcs/out/NAMED_VALUE_FLOAT", "/gcs/out/PARAM_VALUE")
 
 
@@ -73,8 +78,10 @@ class LogError(ValueError):
 
 def read_autopilot_log(path: str | Path) -> dict:
     """Per-frame arrays from an autopilot log: t (s), z, theta, q, w, u, controls (3 channels), sigma,
-    u_switch, z_ref, delta_s_cmd, plus the autopilot's parameters as they were at the end of the run
-    and its control rate.
+    u_switch, z_ref, delta_s_cmd, fin_status (the fin's angle the SITL reported with the frame, NaN
+    where it did not: `taipan.launch.recorded_run`), plus the autopilot's parameters as they were at the
+    end of the run, its control rate, its estimator and "estimation", the estimation error from what
+    the autopilot recorded (`FrameRecords.estimation`: None if the log does not say, or is damaged).
 
     Row k is the frame received at t_k with the last command and internals sent before the next frame
     arrived: in lockstep exactly the answer to t_k (checked by its time_usec); in real time what the
@@ -87,8 +94,10 @@ def read_autopilot_log(path: str | Path) -> dict:
     params = {name: float(value) for name, value in run.params.items()}
     lockstep = run.lockstep
     truth = GroundTruthEstimator()   # the LOCAL_NED ODOMETRY only: the DVL's is in BODY_FRD
+    records = FrameRecords(run.estimator, lockstep)
+    scan = LinearScan()
     rows: list[tuple] = []
-    frame = None   # (t_us, z, theta, q, w, u) of the frame being answered
+    frame = None   # (t_us, z, theta, q, w, u, fin) of the frame being answered
     latest: dict = {}
 
     def close_frame() -> None:
@@ -101,23 +110,28 @@ def read_autopilot_log(path: str | Path) -> dict:
 
     # The truth and the frames' times from the frames (decode_frame), without parsing their JSON (most
     # of the log's bytes); the values the trajectory keeps from their recorded documents, as before.
-    for record in iter_mixed(path, SIM_TOPICS, RAW_TOPICS):
+    for record in iter_mixed(path, SIM_TOPICS, RAW_TOPICS, scan):
         name = record.topic.rpartition("/")[2]
         if name == "ODOMETRY":
             truth.update(sample_of(decode_frame(record.raw)))
+        elif name == "ACTUATOR_OUTPUT_STATUS":
+            records.actuators(decode_frame(record.raw))
         elif name == "HIL_SENSOR":
             time_usec = decode_frame(record.raw).time_usec
+            obs = truth.observation
+            records.frame(time_usec, obs)
             if frame is not None and time_usec == frame[0]:
                 continue  # the SITL re-sent a frame: the autopilot answered it again, identically
             close_frame()
-            obs = truth.observation
-            frame = None if obs is None else (time_usec, obs.depth, obs.pitch, obs.q, obs.w, obs.u)
+            frame = None if obs is None else (time_usec, obs.depth, obs.pitch, obs.q, obs.w, obs.u,
+                                              records.fin_at(time_usec))
         elif name == "HIL_ACTUATOR_CONTROLS":
             data = record.data
             latest.update(controls=data["controls"][:3], answered=data["time_usec"],
                           fin_max_deg=params["FIN_MAX_DEG"])
         elif name == "DEBUG_FLOAT_ARRAY":
             latest.update(law_array_values(record.data["name"], record.data["data"]))
+            records.array(record.data)
         elif name == "NAMED_VALUE_FLOAT":
             latest[record.data["name"]] = record.data["value"]
         elif name == "PARAM_VALUE":
@@ -127,13 +141,14 @@ def read_autopilot_log(path: str | Path) -> dict:
         raise LogError(f"{path}: fewer than 2 answered sim-link frames")
     table = np.array(rows, dtype=float)
     columns: dict[str, Any] = {key: table[:, i] for i, key in enumerate(
-        ("t", "z", "theta", "q", "w", "u", "stern", "rudder", "propeller", "fin_max_deg", "sigma",
-         "u_switch", "z_ref"))}
+        ("t", "z", "theta", "q", "w", "u", "fin_status", "stern", "rudder", "propeller", "fin_max_deg",
+         "sigma", "u_switch", "z_ref"))}
     columns["t"] = columns["t"] / 1e6
     columns["delta_s_cmd"] = columns["stern"] * np.radians(columns.pop("fin_max_deg"))
     columns["params"] = params
     columns["rate_hz"] = run.rate_hz
     columns["estimator"] = run.estimator
+    columns["estimation"] = None if scan.damaged else records.estimation()
     return columns
 
 
@@ -190,7 +205,11 @@ def estimation_series(autopilot_log: str | Path, progress=None) -> tuple[str, di
 def estimation_error(autopilot_log: str | Path, progress=None) -> dict:
     """`estimation_series` summed up: {"estimator": name, "frames": n, "frames_without_estimate": m,
     "depth" | "pitch" | "w" | "q": {"rms", "max" (largest |error|), "mean"}}."""
-    estimator, errors, missing = estimation_series(autopilot_log, progress)
+    return estimation_summary(*estimation_series(autopilot_log, progress))
+
+
+def estimation_summary(estimator: str, errors: dict[int, tuple], missing: int) -> dict:
+    """`estimation_error`'s dict of a series, replayed or recorded (`read_autopilot_log`'s "estimation")."""
     out = {"estimator": estimator, "frames": len(errors), "frames_without_estimate": missing}
     if errors:
         table = np.array(list(errors.values()))
@@ -302,13 +321,21 @@ def replay_fins_realtime(sitl_log: str | Path, run: SitlRunRecord) -> tuple[dict
 
 def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, controller: str,
                          scenario: str) -> Trajectory:
-    """The Trajectory of one run from its two logs (the SITL's gives the vehicle, mode and clock)."""
+    """The Trajectory of one run from its two logs (the SITL's gives the vehicle, mode and clock). The fin's
+    angle and the estimation error are what the processes recorded (`taipan.launch.recorded_run`), read
+    in the one walk through the autopilot's log that gives the rows; a log without them is replayed."""
+    cols = read_autopilot_log(autopilot_log)
+    estimator, recorded = cols["estimator"], cols.pop("estimation")
+    if recorded is not None:
+        trajectory = _trajectory(cols, autopilot_log, sitl_log, controller, scenario)
+        trajectory.meta["estimation_error"] = estimation_summary(estimator, *recorded)
+        return trajectory
     # The estimation error replays the whole autopilot: in a process of its own (forked, so nothing is
-    # imported again), on the other core, while this one reads the rows and replays the simulator.
+    # imported again), on the other core, while this one gets the fin's angle (replayed, in an old log).
     with ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("fork")) as pool:
         estimation = pool.submit(estimation_error, autopilot_log)
         try:
-            trajectory = _trajectory(autopilot_log, sitl_log, controller, scenario)
+            trajectory = _trajectory(cols, autopilot_log, sitl_log, controller, scenario)
         except BaseException:
             estimation.cancel()
             raise
@@ -316,20 +343,24 @@ def trajectory_from_logs(autopilot_log: str | Path, sitl_log: str | Path, contro
     return trajectory
 
 
-def _trajectory(autopilot_log: str | Path, sitl_log: str | Path, controller: str, scenario: str) -> Trajectory:
-    cols = read_autopilot_log(autopilot_log)
+def _trajectory(cols: dict, autopilot_log: str | Path, sitl_log: str | Path, controller: str,
+                scenario: str) -> Trajectory:
     params = cols.pop("params")
     controls = np.column_stack([cols.pop(key) for key in ("stern", "rudder", "propeller")])
+    fin_status = cols.pop("fin_status")
     try:
         sitl_run = SitlRunRecord.from_metadata(read_metadata(sitl_log))
     except ValueError as exc:
         raise LogError(f"{sitl_log}: {exc}") from exc
     paper = sitl_run.paper
     meta = {"rate_hz": float(cols.pop("rate_hz")), "params": params, "estimator": cols.pop("estimator"),
-            "estimation_error": None,   # trajectory_from_logs's, from its other process
+            "estimation_error": None,   # trajectory_from_logs's
             "fin_max_deg": None if paper else params["FIN_MAX_DEG"],
             "logs": {"autopilot": str(autopilot_log), "sitl": str(sitl_log)}}
-    if not sitl_run.lockstep:
+    if not np.isnan(fin_status).any():   # every frame came with the SITL's report of its fins
+        cols["delta_s"] = fin_status
+        meta["delta_s_source"] = RECORDED_FIN_SOURCE
+    elif not sitl_run.lockstep:
         try:
             fins, meta["replay_max_depth_error_m"] = replay_fins_realtime(sitl_log, sitl_run)
             missing = [t for t in cols["t"] if int(round(t * 1e6)) not in fins]

@@ -286,10 +286,11 @@ def iter_records(path: Path | str, topics: Iterable[str] | None = None) -> Itera
         yield LogRecord(message.topic, message.log_time, message.publish_time, decode_data(message.data))
 
 
-def iter_mixed(path: Path | str, topics: Iterable[str] | None, raw_topics: Iterable[str]) -> Iterator:
+def iter_mixed(path: Path | str, topics: Iterable[str] | None, raw_topics: Iterable[str],
+               scan: LinearScan | None = None) -> Iterator:
     """One walk in recording order: the `Frame` (unparsed) of a message on one of `raw_topics`, the
-    `LogRecord` (its JSON parsed) of the others."""
-    for message in _iter_messages(path, topics, frames=frozenset(raw_topics)):
+    `LogRecord` (its JSON parsed) of the others; `scan` gets what was damaged and lost."""
+    for message in _iter_messages(path, topics, scan=scan, frames=frozenset(raw_topics)):
         yield message if message.__class__ is Frame else LogRecord(
             message.topic, message.log_time, message.publish_time, decode_data(message.data))
 
