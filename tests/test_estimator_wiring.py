@@ -237,11 +237,15 @@ def test_a_process_run_records_its_estimator_replays_bit_exact_and_reports_its_e
         assert record.estimator == name and bool(record.estimator_params) == (name == "sensors")
         report = replay_autopilot(log)
         assert report.ok and report.compared == 151, report.summary()
-        err = result.trajectory.meta["estimation_error"]
+        # The trajectory's error is what the autopilot recorded of its estimate (taipan.launch.recorded_run);
+        # the replay's (estimation_error) is checked here against the estimator fed by hand, and the
+        # recorded one against the replay: exactly (the truth), or to the float32 of the estimate.
+        recorded, err = result.trajectory.meta["estimation_error"], estimation_error(log)
         assert result.trajectory.meta["estimator"] == name and err["estimator"] == name
         assert err["frames"] == 151 and err["frames_without_estimate"] == 0
         if name == "truth":   # it observes the truth: no error at all
             assert all(err[k] == {"rms": 0.0, "max": 0.0, "mean": 0.0} for k in ("depth", "pitch", "w", "q"))
+            assert recorded == err
             continue
         # The replayed core's estimate is the recorded estimator's, fed the recorded sim inputs in order.
         est = estimators.build(name, params=record.estimator_params)
@@ -256,4 +260,12 @@ def test_a_process_run_records_its_estimator_replays_bit_exact_and_reports_its_e
         assert err["depth"]["rms"] == pytest.approx(rms(depth_errors), rel=1e-12)
         assert err["depth"]["max"] == pytest.approx(np.max(np.abs(depth_errors)), rel=1e-12)
         assert 0.0 < err["depth"]["rms"] <= err["depth"]["max"] < 0.2
-        assert estimation_error(log) == err
+        estimates = np.array([r.data["data"][:4] for r in iter_records(log, ["/gcs/out/DEBUG_FLOAT_ARRAY"])
+                              if r.data["name"] == "estimate"])
+        assert len(estimates) == 151
+        # Each frame's error moves by at most float32's half step of its estimate; so do rms, max and mean.
+        bound = 2.0 ** -24 * np.abs(estimates).max(axis=0) * (1 + 1e-6) + 1e-15
+        assert recorded["frames"] == err["frames"] and recorded["frames_without_estimate"] == 0
+        for i, key in enumerate(("depth", "pitch", "w", "q")):
+            for stat in ("rms", "max", "mean"):
+                assert abs(recorded[key][stat] - err[key][stat]) <= bound[i], (key, stat)

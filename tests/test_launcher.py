@@ -31,6 +31,7 @@ from taipan.launch.processes import WRITER_NICENESS, LaunchError
 from taipan.progress import Progress
 from taipan.launch.run_logs import (LogError, read_autopilot_log, replay_fins, replay_fins_realtime,
                              trajectory_from_logs)
+from taipan.launch.recorded_run import RECORDED_FIN_SOURCE
 from taipan.launch.runs import KEPT_STREAMS, QUIET_STREAMS, RunConfig, run_sitl
 from taipan.comparison.scenarios import get_scenario
 from taipan_link import iter_records, read_metadata
@@ -108,7 +109,7 @@ def test_lockstep_run_reaches_2m_and_matches_the_in_process_run(controller, tmp_
         a, b = getattr(process_run, key)[:n], getattr(reference, key)[:n]
         assert np.max(np.abs(a - b)) < tol, key
     assert np.max(np.abs(process_run.delta_s[:n] - reference.delta_s[:n])) < FIN_TOL_RAD[controller]
-    assert process_run.meta["replay_max_depth_error_m"] < 1e-6
+    assert process_run.meta["delta_s_source"] == RECORDED_FIN_SOURCE   # the SITL's own, not replayed
 
 
 def _run(tmp_path, controller="smc", duration=12.0, world="ideal", **kw):
@@ -384,12 +385,16 @@ def test_realtime_run_is_paced_by_the_wall_clock(tmp_path):
     tr = trajectory_from_logs(report["logs"]["autopilot"], report["logs"]["sitl"], "smc", "paper")
     assert tr.t[-1] == 3.0 and np.all(np.diff(tr.t) > 0)
     assert tr.z[-1] > 0.05  # diving towards 2 m
-    # The fin metrics come from the fin's angle, replayed from the SITL's log as in lockstep (same
-    # units, degrees): it moves at most 60 deg/s (the servo's limit, docs/model.md), where the command
-    # jumps; the replay gives the recorded depths to float32 precision.
-    assert report["delta_s_source"] == tr.meta["delta_s_source"]
-    assert tr.meta["delta_s_source"].startswith("simulator replay")
-    assert tr.meta["replay_max_depth_error_m"] < 1e-5
+    # The fin metrics come from the fin's angle, as the SITL reported it with each frame, as in lockstep
+    # (same units, degrees): it moves at most 60 deg/s (the servo's limit, docs/model.md), where the
+    # command jumps. Replaying the simulator on the commands in its log's order gives the same angles
+    # (to float32: the report's) and the recorded depths to float32 precision.
+    assert report["delta_s_source"] == tr.meta["delta_s_source"] == RECORDED_FIN_SOURCE
+    sitl_run = SitlRunRecord.from_metadata(read_metadata(report["logs"]["sitl"]))
+    replayed, depth_error = replay_fins_realtime(report["logs"]["sitl"], sitl_run)
+    assert depth_error < 1e-5
+    replayed_fins = np.array([replayed[int(round(t * 1e6))] for t in tr.t])
+    assert np.all(np.abs(tr.delta_s - replayed_fins) <= np.spacing(np.abs(replayed_fins).astype(np.float32)) + 1e-10)
     rate = np.abs(np.diff(np.degrees(tr.delta_s))) / np.diff(tr.t)
     assert rate.max() <= 60.0 * (1 + 1e-6)
     fin, command = np.degrees(tr.delta_s), np.degrees(tr.delta_s_cmd)
@@ -398,6 +403,5 @@ def test_realtime_run_is_paced_by_the_wall_clock(tmp_path):
     assert command.max() == pytest.approx(20.0) and fin[0] < 1.0 and np.abs(command - fin).max() > 1.2
     assert tr.t[np.argmax(fin > 19.9)] >= (19.9 - fin[0]) / 60.0 - 0.02
     assert report["metrics"]["fin_travel_deg"] == pytest.approx(np.abs(np.diff(np.degrees(tr.delta_s))).sum())
-    sitl_run = SitlRunRecord.from_metadata(read_metadata(report["logs"]["sitl"]))
     with pytest.raises(LogError, match="misses the recorded depth"):   # not this run's start: refused
         replay_fins_realtime(report["logs"]["sitl"], dataclasses.replace(sitl_run, initial_depth=0.5))

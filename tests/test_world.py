@@ -10,6 +10,7 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from taipan.replay.replay_log import is_input, read_frames
 from taipan.replay.replay_sitl import replay_sitl
+from taipan.launch.run_logs import read_autopilot_log, replay_fins
 from taipan.launch.runs import RunConfig, run_sitl, sitl_argv
 from taipan_link import read_metadata
 from taipan_link.endpoint.identity import frame_identity
@@ -203,8 +204,13 @@ def test_a_realistic_run_replays_bit_for_bit(realistic):
     report = replay_sitl(sitl_log)
     assert report.ok and report.mismatches == 0, report.summary()
     assert report.compared > 300
-    # replay_fins ran the same plant with the delay: it met the recorded depth.
-    assert realistic.trajectory.meta["replay_max_depth_error_m"] < 1e-5
+    # replay_fins runs the same plant with the delay: it meets the recorded depth, and the fins the SITL
+    # reported (the trajectory's) to float32.
+    cols = read_autopilot_log(realistic.logs["autopilot"])
+    controls = np.column_stack([cols["stern"], cols["rudder"], cols["propeller"]])
+    fins, depth_error = replay_fins(sitl_log, record, controls, cols["z"])
+    assert depth_error < 1e-5 and np.array_equal(realistic.trajectory.delta_s, cols["fin_status"])
+    assert np.all(np.abs(cols["fin_status"] - fins) <= np.spacing(np.abs(fins).astype(np.float32)) + 1e-10)
     kinds = [mavlink.MAVLink_odometry_message if frame_header(r)[0] == mavlink.MAVLINK_MSG_ID_ODOMETRY else None
              for d, r in sitl_stream(sitl_log) if d == "out"]
     # truth every frame, the DVL's bottom track and its water track at 5 Hz
