@@ -1,5 +1,6 @@
 """`taipan run`'s reading of its result back from the two logs: `taipan.launch.run_logs.trajectory_from_logs`
-(the autopilot log's rows, the estimation error replayed, the simulator replayed for the fins' angle).
+(the autopilot log's rows, with the fins' angle and the estimation error as the processes recorded them;
+a log without those records replays the autopilot and the simulator for them).
 
     python benchmarks/bench_readback.py [--duration 120] [--repeats 3] [--logs DIR] [--json]
 
