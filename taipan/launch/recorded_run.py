@@ -53,8 +53,10 @@ class FrameRecords:
         """A HIL_SENSOR at time_usec, with the truth observation as it stands then (a re-sent frame once)."""
         if self.frames and self.frames[-1][0] == time_usec:
             return
-        same = truth is not None and truth.time_usec == time_usec
-        self.frames.append((time_usec, (truth.depth, truth.pitch, truth.w, truth.q) if same else None))
+        if truth is None or truth.time_usec != time_usec:   # no truth of this frame
+            self.frames.append((time_usec, None))
+        else:
+            self.frames.append((time_usec, (truth.depth, truth.pitch, truth.w, truth.q)))
 
     def array(self, document: dict) -> None:
         """A recorded /gcs/out/DEBUG_FLOAT_ARRAY document."""
