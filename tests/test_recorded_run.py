@@ -84,7 +84,7 @@ def test_an_estimate_is_read_only_where_every_frame_had_its_telemetry():
     estimate the log does not show: the log does not say, so it is replayed (None)."""
     class Truth:   # what a GroundTruthEstimator's observation gives FrameRecords
         def __init__(self, t):
-            self.time_usec, self.depth, self.pitch, self.w, self.q = t, 1.0, 0.1, 0.2, 0.3
+            self.time_usec, self.depth, self.pitch, self.w, self.q = t, 1.0, 0.125, 0.25, 0.375
 
     def records(law_at, estimate_at):
         r = FrameRecords("sensors", lockstep=True)
@@ -94,14 +94,14 @@ def test_an_estimate_is_read_only_where_every_frame_had_its_telemetry():
             if t in law_at:
                 r.array({"name": "depth_law", "time_usec": t, "data": [0.0] * 58})
             if t in estimate_at:
-                r.array({"name": "estimate", "time_usec": t, "data": [1.5, 0.1, 0.2, 0.25] + [0.0] * 54})
+                r.array({"name": "estimate", "time_usec": t, "data": [1.5, 0.125, 0.25, 0.3125] + [0.0] * 54})
         return r
 
     assert records({0, 40_000}, {0, 20_000, 40_000}).estimation() is None
     assert records({0, 20_000, 40_000}, set()).estimation() is None   # a log from before the array
     errors, missing = records({0, 20_000, 40_000}, {20_000, 40_000}).estimation()
     assert missing == 1 and list(errors) == [20_000, 40_000]   # no estimate yet at t = 0
-    assert errors[20_000] == pytest.approx((0.5, 0.0, 0.0, -0.05), abs=1e-15)
+    assert errors[20_000] == errors[40_000] == (0.5, 0.0, 0.0, -0.0625)   # values exact in float32
 
 
 @pytest.mark.process
@@ -112,7 +112,8 @@ def test_a_sensor_estimator_run_reads_back_its_recorded_estimate(tmp_path):
     log = result.logs["autopilot"]
     arrays = [r.data for r in iter_records(log, ["/gcs/out/DEBUG_FLOAT_ARRAY"])]
     law = [a["time_usec"] for a in arrays if a["name"] == "depth_law"]
-    estimates = {a["time_usec"]: a["data"][:len(ESTIMATE_VALUES)] for a in arrays if a["name"] == "estimate"}
+    estimates = {a["time_usec"]: np.float32(a["data"][:len(ESTIMATE_VALUES)]) for a in arrays
+                 if a["name"] == "estimate"}
     assert len(law) == 301 and sorted(estimates) == law   # every frame, both arrays
     cols = read_autopilot_log(log)
     _check_fins(cols["fin_status"], _replayed_fins(result.logs, cols))

@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from autopilot.estimation.estimators import TRUTH
 from autopilot.estimation.observation import Observation
 from taipan_link.law_telemetry import LAW_ARRAY_NAME, estimate_array_values
@@ -65,8 +67,8 @@ class FrameRecords:
             self.answered.add(t)
         else:
             values = estimate_array_values(name, document["data"])
-            if values is not None:
-                self.estimates[t] = values
+            if values is not None:   # the float32 sent (its 9 digits identify it), null a non-finite one
+                self.estimates[t] = tuple(math.nan if v is None else float(np.float32(v)) for v in values)
 
     def estimation(self) -> tuple[Errors, int] | None:
         """({frame time_usec: estimate - truth}, frames without an estimate), as
