@@ -1,7 +1,8 @@
 """`taipan run`'s read-back from what the processes recorded (taipan.launch.recorded_run) against the
 replays it replaces: the fin's angle from the SITL's ACTUATOR_OUTPUT_STATUS is the float32 of the fin
 replay's, the estimation error from the autopilot's `estimate` array is the replayed autopilot's to
-float32, the truth estimator's exactly; a log without them is still replayed, to the same result."""
+float32 (the realistic golden logs and a fresh run), the truth estimator's exactly; a log without them is
+still replayed, to the same result."""
 from __future__ import annotations
 
 import numpy as np
@@ -51,8 +52,54 @@ def test_a_golden_logs_fins_and_estimate_from_its_records_are_the_replays(contro
         assert estimator == "truth" and cols["estimation"] == (errors, missing)
         assert errors and all(e == (0.0, 0.0, 0.0, 0.0) for e in errors.values())
         _check_trajectory(logs, controller, cols)
-    else:   # the sensor estimator's golden logs are older than its `estimate` array: replayed
-        assert estimator == "sensors" and cols["estimation"] is None
+    else:   # the sensor estimator: its `estimate` array, the replayed autopilot's to float32
+        assert estimator == "sensors"
+        _check_recorded_estimate(logs["autopilot"], cols)
+
+
+def _check_recorded_estimate(log: str, cols: dict) -> dict:
+    """The recorded estimation error (from the `estimate` array at every frame) against the replayed
+    autopilot's, frame by frame, within float32's half step of the estimate; the bound per value."""
+    arrays = [r.data for r in iter_records(log, ["/gcs/out/DEBUG_FLOAT_ARRAY"])]
+    law = [a["time_usec"] for a in arrays if a["name"] == "depth_law"]
+    estimates = {a["time_usec"]: np.float32(a["data"][:len(ESTIMATE_VALUES)]) for a in arrays
+                 if a["name"] == "estimate"}
+    assert law and sorted(estimates) == law   # every frame, both arrays
+    estimator, replayed, missing = estimation_series(log)
+    recorded, recorded_missing = cols["estimation"]
+    assert estimator == "sensors" and recorded_missing == missing == 0 and list(recorded) == list(replayed)
+    rec, rep = np.array(list(recorded.values())), np.array(list(replayed.values()))
+    bound = FLOAT32_HALF_ULP * np.abs(np.array([estimates[t] for t in recorded])) * (1 + 1e-6) + 1e-15
+    assert np.all(np.abs(rec - rep) <= bound)
+    assert np.any(rec != rep) and np.all(np.abs(rep).max(axis=0) > 1e-4)   # float32 vs float64; real errors
+    return {"recorded": recorded, "bound": bound}
+
+
+def _without_estimate_arrays(log: str, out) -> str:
+    """A copy of an autopilot log without its `estimate` arrays: a log from before them."""
+    from mcap.reader import make_reader
+
+    from taipan_link.recording.mcap_writer import McapWriter
+
+    with open(log, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert summary is not None
+        metadata = list(reader.iter_metadata())
+        messages = [(c, m) for _, c, m in reader.iter_messages(log_time_order=False)
+                    if not (c.topic == "/gcs/out/DEBUG_FLOAT_ARRAY" and b'"name": "estimate"' in m.data)]
+    with open(out, "wb") as f:
+        writer = McapWriter(f)
+        writer.start(profile="", library="test_recorded_run")
+        for m in metadata:
+            writer.add_metadata(m.name, dict(m.metadata))
+        schemas = {k: writer.register_schema(v.name, v.encoding, v.data) for k, v in summary.schemas.items()}
+        channels = {k: writer.register_channel(v.topic, v.message_encoding, schemas[v.schema_id], dict(v.metadata))
+                    for k, v in summary.channels.items()}
+        for c, m in messages:
+            writer.add_message(channels[c.id], m.log_time, m.data, m.publish_time, m.sequence)
+        writer.finish()
+    return str(out)
 
 
 def _check_trajectory(logs: dict, controller: str, cols: dict) -> None:
@@ -64,11 +111,15 @@ def _check_trajectory(logs: dict, controller: str, cols: dict) -> None:
 
 @pytest.mark.process
 @pytest.mark.parametrize("controller", REALISTIC_CONTROLLERS)
-def test_a_log_without_the_estimate_array_has_its_estimate_replayed(controller):
-    """The realistic golden logs (sensor estimator, before the array): the estimation replayed in its
-    forked process, as before, to the same dict as `estimation_error`; the fins still from the records."""
+def test_a_log_without_the_estimate_array_has_its_estimate_replayed(controller, tmp_path):
+    """A realistic golden log without its `estimate` arrays (as logs from before them are): the estimation
+    replayed in its forked process, as before, to the same dict as `estimation_error`; the fins still from
+    the records."""
     logs = {kind: str(path) for kind, path in golden_logs(controller, world="realistic").items()}
-    _check_trajectory(logs, controller, read_autopilot_log(logs["autopilot"]))
+    logs["autopilot"] = _without_estimate_arrays(logs["autopilot"], tmp_path / "autopilot.mcap")
+    cols = read_autopilot_log(logs["autopilot"])
+    assert cols["estimation"] is None
+    _check_trajectory(logs, controller, cols)
 
 
 def test_a_real_time_log_has_its_fins_but_its_estimate_is_replayed():
@@ -110,20 +161,11 @@ def test_a_sensor_estimator_run_reads_back_its_recorded_estimate(tmp_path):
     error come from the records, and match the replays to float32 frame by frame."""
     result = run_sitl(RunConfig(controller="smc_i", duration_s=6.0, log_dir=str(tmp_path), echo_stderr=False))
     log = result.logs["autopilot"]
-    arrays = [r.data for r in iter_records(log, ["/gcs/out/DEBUG_FLOAT_ARRAY"])]
-    law = [a["time_usec"] for a in arrays if a["name"] == "depth_law"]
-    estimates = {a["time_usec"]: np.float32(a["data"][:len(ESTIMATE_VALUES)]) for a in arrays
-                 if a["name"] == "estimate"}
-    assert len(law) == 301 and sorted(estimates) == law   # every frame, both arrays
     cols = read_autopilot_log(log)
     _check_fins(cols["fin_status"], _replayed_fins(result.logs, cols))
-    estimator, replayed, missing = estimation_series(log)
-    recorded, recorded_missing = cols["estimation"]
-    assert estimator == "sensors" and recorded_missing == missing == 0 and list(recorded) == list(replayed)
-    rec, rep = np.array(list(recorded.values())), np.array(list(replayed.values()))
-    bound = FLOAT32_HALF_ULP * np.abs(np.array([estimates[t] for t in recorded])) * (1 + 1e-6) + 1e-15
-    assert np.all(np.abs(rec - rep) <= bound)
-    assert np.any(rec != rep) and np.all(np.abs(rep).max(axis=0) > 1e-4)   # float32 vs float64; real errors
+    checked = _check_recorded_estimate(log, cols)
+    recorded, bound = checked["recorded"], checked["bound"]
+    assert len(recorded) == 301
     err = result.trajectory.meta["estimation_error"]
     assert err == estimation_summary("sensors", recorded, 0)
     summary_bound = bound.max(axis=0)   # rms, max |e| and mean move by at most the frames' largest change
