@@ -95,7 +95,7 @@ def test_a_client_gets_the_log_as_it_grows_decoded_with_the_vehicle_for_the_3d_p
             for end in starts[1:] + [len(data)]:   # the writer's chunks, one by one
                 with open(growing, "ab") as f:
                     f.write(data[growing.stat().st_size:end])
-                await client.pump(0.4)
+                await client.pump(0.1)   # two of the bridge's polls (POLL_S): it sees the file grow chunk by chunk
             deadline = time.monotonic() + 30       # a loaded machine: until the bridge has read it all
             while bridge.published < len(records) and time.monotonic() < deadline:
                 await client.pump(0.2)
