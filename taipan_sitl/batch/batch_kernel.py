@@ -38,7 +38,7 @@ except ImportError as error:
                       "pip install 'numba>=0.60'") from error
 
 from taipan_sitl.batch.batch_step import _as_tuple, rk4_slope, stage
-from taipan_sitl.dynamics.equations import FLAT_BOUNDS, clipped_targets, finish_step, rates, step
+from taipan_sitl.dynamics.equations import FLAT_BOUNDS, SURFACE, clipped_targets, finish_step, rates, step
 from taipan_sitl.dynamics.forces import clip, forces, rotation
 from taipan_sitl.dynamics.hull import accelerations, blend9, emerged, solve3, surface_forces
 
@@ -55,13 +55,64 @@ def _views(row, bounds):
     return row[r0:r1], row[f0:f1], (row[h0:h1], row[d0:d1], row[w0:w1], row[g0:g1])
 
 
-# Every Python function the kernel runs. register_jitable leaves them as they are for the one-vehicle path
+def _surface_step(s, targets, h, k, ideal_fins):
+    """`step` of a run whose free surface is on, out of line: the 16-slice code, even untaken, slows the
+    loop body every submerged run shares (equations.rates, free_surface)."""
+    return step(s, targets, h, k, ideal_fins, True)
+
+
+def _run_step(s, targets, h, k, ideal_fins):
+    """One run's step, by its surface flag: the submerged one inlined, the surface one a call."""
+    return _surface_step(s, targets, h, k, ideal_fins) if k[0][SURFACE] else step(s, targets, h, k, ideal_fins,
+                                                                                   False)
+
+
+def _step_rows(states, commands, row, index, table, h, ideal_fins, out):
+    """The loop of _step_all, into `out`; `row` is the buffer it rewrites."""
+    k = _views(row, FLAT_BOUNDS)
+    for i in range(states.shape[0]):
+        for j in range(index.shape[0]):
+            row[index[j]] = table[i, j]
+        targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
+        new = _run_step(_as_tuple(states[i]), targets, h, k, ideal_fins)
+        for j in range(16):
+            out[i, j] = new[j]
+
+
+def _period_into(state, targets, row, h, substeps, ideal_fins, out):
+    """The loop of _period_one, into `out`."""
+    k = _views(row, FLAT_BOUNDS)
+    s = _as_tuple(state)
+    for _ in range(substeps):
+        s = _run_step(s, targets, h, k, ideal_fins)
+    for j in range(16):
+        out[j] = s[j]
+
+
+def _rates_into(state, targets, row, ideal_fins, out):
+    """The derivative of _rates_one, into `out`."""
+    new = rates(_as_tuple(state), targets, _views(row, FLAT_BOUNDS), ideal_fins)
+    for j in range(16):
+        out[j] = new[j]
+
+
+# Every Python function the kernels run. register_jitable leaves them as they are for the one-vehicle path
 # and lets numba compile them where compiled code calls them; a function missing here fails to compile,
 # so this list is complete, and the cache key below hashes their files and code.
 COMPILED = (rotation, clip, _as_tuple, stage, rk4_slope, blend9, solve3, forces, emerged, surface_forces,
-            accelerations, clipped_targets, rates, finish_step, step, _views)
+            accelerations, clipped_targets, rates, finish_step, step, _views, _surface_step, _run_step,
+            _step_rows, _period_into, _rates_into)
+# How they are compiled (docs/model.md §7, "Inlined, without reference counts"). forceinline marks the
+# LLVM function alwaysinline: LLVM's inliner, not numba's (whose inline="always" re-types the whole body
+# at every call site and took minutes), so a step is one loop body reading its parameters from the row
+# buffer (LLVM's own threshold left `rates` and `forces` out of line, each call unpacking its views).
+# The free-surface path stays a call. _nrt=False: no reference counting in them; every view's incref
+# and decref (an atomic add, ~60 a step, all on the row buffer's one counter) cost more than the
+# physics. They only read and write the arrays a kernel allocated and holds, and return no array (a
+# kernel would release a reference they never took), so none is needed.
+OUT_OF_LINE = (surface_forces, accelerations, _surface_step)
 for _function in COMPILED:
-    numba.extending.register_jitable(_function)
+    numba.extending.register_jitable(forceinline=_function not in OUT_OF_LINE, _nrt=False)(_function)
 
 
 def _step_all(states, commands, base, index, table, h, ideal_fins):
@@ -71,38 +122,22 @@ def _step_all(states, commands, base, index, table, h, ideal_fins):
     buffer, rewritten only at those indices, is read through the views (_views), so a run's step reads
     its varying numbers (contiguous) from memory instead of its whole row."""
     out = np.empty_like(states)
-    row = base.copy()
-    k = _views(row, FLAT_BOUNDS)
-    for i in range(states.shape[0]):
-        for j in range(index.shape[0]):
-            row[index[j]] = table[i, j]
-        targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
-        new = step(_as_tuple(states[i]), targets, h, k, ideal_fins)
-        for j in range(out.shape[1]):
-            out[i, j] = new[j]
+    _step_rows(states, commands, base.copy(), index, table, h, ideal_fins, out)
     return out
 
 
 def _period_one(state, ts, tr, trpm, row, h, substeps, ideal_fins):
     """`substeps` RK4 steps of one vehicle towards the actuator targets (ts, tr, trpm), held: the loop of
     Simulation.integrate, compiled (taipan_sitl.batch.compiled_step). The bounds are the module's constant."""
-    k = _views(row, FLAT_BOUNDS)
-    targets = (ts, tr, trpm)
-    s = _as_tuple(state)
-    for _ in range(substeps):
-        s = step(s, targets, h, k, ideal_fins)
     out = np.empty(16)
-    for j in range(16):
-        out[j] = s[j]
+    _period_into(state, (ts, tr, trpm), row, h, substeps, ideal_fins, out)
     return out
 
 
 def _rates_one(state, ts, tr, trpm, row, ideal_fins):
     """One vehicle's derivative (equations.rates), compiled: the accelerometer's once per frame."""
-    new = rates(_as_tuple(state), (ts, tr, trpm), _views(row, FLAT_BOUNDS), ideal_fins)
     out = np.empty(16)
-    for j in range(16):
-        out[j] = new[j]
+    _rates_into(state, (ts, tr, trpm), row, ideal_fins, out)
     return out
 
 
