@@ -1,7 +1,7 @@
 """Physics benchmark: RK4 steps per second for one vehicle, and vehicle-steps per second when the same
 model steps N vehicles at once (state (N, N_STATES)); and what the batch path's first call costs.
 
-    python benchmarks/bench_physics.py [--vehicles 1000] [--repeats 7] [--skip-first-call]
+    python benchmarks/bench_physics.py [--vehicles 1000] [--repeats 7] [--skip-first-call] [--cpu-time]
 
 Targets: one vehicle <= 50 us per RK4 step; >= 1e6 vehicle-steps/s at N = 1000. The per-run-parameters
 case steps N vehicles that differ (BatchStepper, rows of 50 distinct perturbed vehicles and environments,
@@ -9,7 +9,9 @@ split once into PerRunParams as a campaign chunk does), at N and 10 N, and times
 converts every draw with it). The one-vehicle figures are given for the Python path and, once loaded, for
 the compiled one (TaipanModel.use_compiled: what the SITL steps with).
 Each figure is the median over repeats of a timed block (the machine is shared: the median resists
-another process stealing a core for a moment). The batch path is the one-vehicle step compiled by numba
+another process stealing a core for a moment); --cpu-time times the blocks in this process's CPU time
+(time.process_time) instead of the wall clock, which on a loaded machine counts the other processes too.
+The batch path is the one-vehicle step compiled by numba
 on first use; its first-call cost is measured in fresh processes with an empty and then a filled numba
 cache (NUMBA_CACHE_DIR in a temporary directory, so the repository's cache is not touched)."""
 from __future__ import annotations
@@ -31,13 +33,17 @@ from taipan_sitl.dynamics.simulation import DEFAULT_PHYSICS_DT, Simulation
 from taipan_sitl.files.vehicle import scale_hydrodynamics
 
 
+CLOCK = [time.perf_counter]          # time.process_time with --cpu-time
+
+
 def median_seconds(block, repeats: int) -> float:
     block()                                      # warm up (first-call allocations, caches)
+    clock = CLOCK[0]
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = clock()
         block()
-        times.append(time.perf_counter() - start)
+        times.append(clock() - start)
     return statistics.median(times)
 
 
@@ -71,7 +77,10 @@ def main(argv=None) -> int:
     parser.add_argument("--repeats", type=int, default=7)
     parser.add_argument("--skip-first-call", action="store_true",
                         help="do not measure the batch path's first call (compile, cache load)")
+    parser.add_argument("--cpu-time", action="store_true",
+                        help="time the blocks in CPU time (time.process_time), not the wall clock")
     args = parser.parse_args(argv)
+    CLOCK[0] = time.process_time if args.cpu_time else time.perf_counter
     model, dt = TaipanModel(), DEFAULT_PHYSICS_DT
     state = model.trim_state()
     state[QUAT] = quaternion_from_euler(0.02, 0.05, 0.3)      # off trim, so every term is exercised
@@ -124,7 +133,8 @@ def main(argv=None) -> int:
                 s = stepper.step(s, c, p, dt)
         t_runs[size] = median_seconds(run_batch, args.repeats) / max(20, 200000 // size)
 
-    print(f"physics step dt = {dt * 1e3:g} ms, vehicle {model.vehicle.name}, median of {args.repeats}")
+    print(f"physics step dt = {dt * 1e3:g} ms, vehicle {model.vehicle.name}, median of {args.repeats}"
+          f"{' (CPU time)' if args.cpu_time else ''}")
     print(f"one vehicle:   {t_single * 1e6:8.1f} us per RK4 step   ({1 / t_single:,.0f} steps/s; "
           f"target <= 50 us: {'met' if t_single <= 50e-6 else 'MISSED'})")
     print(f"               {t_period * 1e6:8.1f} us per 50 Hz control period ({sim.substeps} substeps, "

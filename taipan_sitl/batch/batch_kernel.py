@@ -38,7 +38,7 @@ except ImportError as error:
                       "pip install 'numba>=0.60'") from error
 
 from taipan_sitl.batch.batch_step import _as_tuple, rk4_slope, stage
-from taipan_sitl.dynamics.equations import FLAT_BOUNDS, SURFACE, clipped_targets, finish_step, rates, step
+from taipan_sitl.dynamics.equations import FLAT_BOUNDS, clipped_targets, finish_step, rates, step
 from taipan_sitl.dynamics.forces import clip, forces, rotation
 from taipan_sitl.dynamics.hull import accelerations, blend9, emerged, solve3, surface_forces
 
@@ -48,23 +48,11 @@ _NUMBA_CONFIG: Any = numba.config
 
 def _views(row, bounds):
     """A parameter row cut into views nested like TaipanModel.constants (nested tuples of floats in Python,
-    the same nesting of array views here: the compiled functions are not inlined, and a view passes a
-    pointer where a tuple would pass every number on the stack at each call). bounds: the blocks'
+    the same nesting of array views here: a view passes a pointer where a tuple would pass every number
+    on the stack at each call that stays out of line, the surface's). bounds: the blocks'
     (start, stop) in a row, flattened (equations.FLAT_BOUNDS)."""
     r0, r1, f0, f1, h0, h1, d0, d1, w0, w1, g0, g1 = bounds
     return row[r0:r1], row[f0:f1], (row[h0:h1], row[d0:d1], row[w0:w1], row[g0:g1])
-
-
-def _surface_step(s, targets, h, k, ideal_fins):
-    """`step` of a run whose free surface is on, out of line: the 16-slice code, even untaken, slows the
-    loop body every submerged run shares (equations.rates, free_surface)."""
-    return step(s, targets, h, k, ideal_fins, True)
-
-
-def _run_step(s, targets, h, k, ideal_fins):
-    """One run's step, by its surface flag: the submerged one inlined, the surface one a call."""
-    return _surface_step(s, targets, h, k, ideal_fins) if k[0][SURFACE] else step(s, targets, h, k, ideal_fins,
-                                                                                   False)
 
 
 def _step_rows(states, commands, row, index, table, h, ideal_fins, out):
@@ -74,7 +62,7 @@ def _step_rows(states, commands, row, index, table, h, ideal_fins, out):
         for j in range(index.shape[0]):
             row[index[j]] = table[i, j]
         targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
-        new = _run_step(_as_tuple(states[i]), targets, h, k, ideal_fins)
+        new = step(_as_tuple(states[i]), targets, h, k, ideal_fins)
         for j in range(16):
             out[i, j] = new[j]
 
@@ -84,7 +72,7 @@ def _period_into(state, targets, row, h, substeps, ideal_fins, out):
     k = _views(row, FLAT_BOUNDS)
     s = _as_tuple(state)
     for _ in range(substeps):
-        s = _run_step(s, targets, h, k, ideal_fins)
+        s = step(s, targets, h, k, ideal_fins)
     for j in range(16):
         out[j] = s[j]
 
@@ -100,8 +88,8 @@ def _rates_into(state, targets, row, ideal_fins, out):
 # and lets numba compile them where compiled code calls them; a function missing here fails to compile,
 # so this list is complete, and the cache key below hashes their files and code.
 COMPILED = (rotation, clip, _as_tuple, stage, rk4_slope, blend9, solve3, forces, emerged, surface_forces,
-            accelerations, clipped_targets, rates, finish_step, step, _views, _surface_step, _run_step,
-            _step_rows, _period_into, _rates_into)
+            accelerations, clipped_targets, rates, finish_step, step, _views, _step_rows, _period_into,
+            _rates_into)
 # How they are compiled (docs/model.md §7, "Inlined, without reference counts"). forceinline marks the
 # LLVM function alwaysinline: LLVM's inliner, not numba's (whose inline="always" re-types the whole body
 # at every call site and took minutes), so a step is one loop body reading its parameters from the row
@@ -110,7 +98,7 @@ COMPILED = (rotation, clip, _as_tuple, stage, rk4_slope, blend9, solve3, forces,
 # and decref (an atomic add, ~60 a step, all on the row buffer's one counter) cost more than the
 # physics. They only read and write the arrays a kernel allocated and holds, and return no array (a
 # kernel would release a reference they never took), so none is needed.
-OUT_OF_LINE = (surface_forces, accelerations, _surface_step)
+OUT_OF_LINE = (surface_forces, accelerations)
 for _function in COMPILED:
     numba.extending.register_jitable(forceinline=_function not in OUT_OF_LINE, _nrt=False)(_function)
 
