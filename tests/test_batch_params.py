@@ -131,5 +131,6 @@ def test_the_cache_key_covers_everything_the_kernel_compiles():
                 continue                                 # an attribute, a builtin (abs) or a method name
             value = f.__globals__[name]
             assert (value in compiled if isinstance(value, types.FunctionType)
-                    else isinstance(value, (types.ModuleType, bool, int, float, str, tuple, type(np.empty))))\
+                    else value in batch_kernel.INTRINSICS     # LLVM IR of their own, their code in the key
+                    or isinstance(value, (types.ModuleType, bool, int, float, str, tuple, type(np.empty))))\
                 , f"{f.__qualname__} reads {name} = {value!r}, which the cache key does not cover"

@@ -30,6 +30,8 @@ import numpy as np
 
 try:
     import llvmlite
+    import llvmlite.binding
+    import llvmlite.ir
     import numba
     import numba.extending
     from numba.core.caching import CompileResultCacheImpl, FunctionCache, _CacheLocator
@@ -38,7 +40,8 @@ except ImportError as error:
                       "pip install 'numba>=0.60'") from error
 
 from taipan_sitl.batch.batch_step import _as_tuple, rk4_slope, stage
-from taipan_sitl.dynamics.equations import FLAT_BOUNDS, clipped_targets, finish_step, rates, step
+from taipan_sitl.dynamics.equations import (BOUNDS, FLAT_BOUNDS, N_PARAMS, SURFACE, clipped_targets, finish_step, rates,
+                                            step)
 from taipan_sitl.dynamics.forces import clip, forces, rotation
 from taipan_sitl.dynamics.hull import accelerations, blend9, emerged, solve3, surface_forces
 
@@ -55,16 +58,87 @@ def _views(row, bounds):
     return row[r0:r1], row[f0:f1], (row[h0:h1], row[d0:d1], row[w0:w1], row[g0:g1])
 
 
+# Runs side by side (docs/model.md §7, "Runs in SIMD lanes"): the submerged step of a block of BLOCK runs,
+# one run a column, is a loop LLVM vectorises, four runs to an AVX2 instruction. Its checks that the
+# block's arrays do not overlap exceed LLVM's default limits (8 pairs; the parameters are 296 rows), so
+# they are raised, for this process (the values are in this file, which the cache key hashes).
+BLOCK = 64
+LLVM_OPTIONS = ("-runtime-memory-check-threshold=100000", "-vectorize-memory-check-threshold=100000")
+for _option in LLVM_OPTIONS:
+    llvmlite.binding.set_option("taipan", _option)
+
+
+def _put(block, b, s):
+    """The 16 states into column b of a block (written out: a tuple indexed by a variable is a switch)."""
+    block[0, b], block[1, b], block[2, b], block[3, b], block[4, b], block[5, b], block[6, b], block[7, b], \
+        block[8, b], block[9, b], block[10, b], block[11, b], block[12, b], block[13, b], block[14, b], \
+        block[15, b] = s
+
+
+@numba.extending.intrinsic
+def _column(typingctx, array, b, start, length):
+    """The tuple (array[start, b], ..., array[start + length - 1, b]) of a 2-D float array, start and
+    length constants: straight loads, where unpacking a view checks its length (an exit that stops LLVM
+    vectorising the loop) and numba's to_fixed_tuple copies the tuple at each element."""
+    if not isinstance(start, numba.types.IntegerLiteral) or not isinstance(length, numba.types.IntegerLiteral):
+        raise numba.core.errors.RequireLiteralValue("start and length must be constants")
+    first, n = start.literal_value, length.literal_value
+    result = numba.types.UniTuple(numba.types.float64, n)
+
+    def codegen(context, builder, signature, args):
+        values = context.make_array(signature.args[0])(context, builder, args[0])
+        row_stride = builder.extract_value(values.strides, 0)
+        pointer = builder.gep(values.data, [args[1]])            # column b of row 0
+        out = context.get_constant_undef(result)
+        for j in range(n):
+            offset = builder.mul(row_stride, context.get_constant(numba.types.intp, first + j))
+            element = builder.bitcast(builder.gep(builder.bitcast(pointer, _BYTE_POINTER), [offset]),
+                                      pointer.type)
+            out = builder.insert_value(out, builder.load(element), j)
+        return out
+    return result(array, b, start, length), codegen
+
+
+_BYTE_POINTER = llvmlite.ir.IntType(8).as_pointer()
+
+
+def _column_constants(params, b):
+    """Column b of a block's parameters as equation_constants' nested tuples. _column takes its bounds as
+    literals (numba does not see a global tuple's items as constants): COLUMNS, checked below."""
+    return (_column(params, b, 0, 31), _column(params, b, 31, 55),
+            (_column(params, b, 86, 45), _column(params, b, 131, 55), _column(params, b, 186, 55),
+             _column(params, b, 241, 55)))
+
+
+COLUMNS = ((0, 31), (31, 55), (86, 45), (131, 55), (186, 55), (241, 55))     # _column_constants' literals
+if COLUMNS != tuple((start, stop - start) for start, stop in BOUNDS):
+    raise ImportError(f"batch_kernel._column_constants reads the blocks {COLUMNS}; equations.BOUNDS is {BOUNDS}")
+
+
+def _step_block(states, commands, params, m, out, h, ideal_fins):
+    """The submerged step of the first m runs of a block, one run a column: states (16, BLOCK), commands
+    (3, BLOCK), params (N_PARAMS, BLOCK), into out (16, BLOCK). The loop LLVM vectorises."""
+    for b in range(m):
+        k = _column_constants(params, b)
+        targets = clipped_targets(commands[0, b], commands[1, b], commands[2, b], k[0], ideal_fins)
+        s = (states[0, b], states[1, b], states[2, b], states[3, b], states[4, b], states[5, b], states[6, b],
+             states[7, b], states[8, b], states[9, b], states[10, b], states[11, b], states[12, b],
+             states[13, b], states[14, b], states[15, b])
+        _put(out, b, step(s, targets, h, k, ideal_fins, False))
+
+
 def _step_rows(states, commands, row, index, table, h, ideal_fins, out):
-    """The loop of _step_all, into `out`; `row` is the buffer it rewrites."""
+    """The full step (free surface included) of the runs whose surface flag is on, one after the other,
+    into `out`; `row` is the buffer it rewrites."""
     k = _views(row, FLAT_BOUNDS)
     for i in range(states.shape[0]):
         for j in range(index.shape[0]):
-            row[index[j]] = table[i, j]
-        targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
-        new = step(_as_tuple(states[i]), targets, h, k, ideal_fins)
-        for j in range(16):
-            out[i, j] = new[j]
+            row[index[j]] = table[j, i]
+        if row[SURFACE]:
+            targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
+            new = step(_as_tuple(states[i]), targets, h, k, ideal_fins)
+            for j in range(16):
+                out[i, j] = new[j]
 
 
 def _period_into(state, targets, row, h, substeps, ideal_fins, out):
@@ -88,8 +162,8 @@ def _rates_into(state, targets, row, ideal_fins, out):
 # and lets numba compile them where compiled code calls them; a function missing here fails to compile,
 # so this list is complete, and the cache key below hashes their files and code.
 COMPILED = (rotation, clip, _as_tuple, stage, rk4_slope, blend9, solve3, forces, emerged, surface_forces,
-            accelerations, clipped_targets, rates, finish_step, step, _views, _step_rows, _period_into,
-            _rates_into)
+            accelerations, clipped_targets, rates, finish_step, step, _views, _put, _column_constants,
+            _step_block, _step_rows, _period_into, _rates_into)
 # How they are compiled (docs/model.md §7, "Inlined, without reference counts"). forceinline marks the
 # LLVM function alwaysinline: LLVM's inliner, not numba's (whose inline="always" re-types the whole body
 # at every call site and took minutes), so a step is one loop body reading its parameters from the row
@@ -97,20 +171,47 @@ COMPILED = (rotation, clip, _as_tuple, stage, rk4_slope, blend9, solve3, forces,
 # The free-surface path stays a call. _nrt=False: no reference counting in them; every view's incref
 # and decref (an atomic add, ~60 a step, all on the row buffer's one counter) cost more than the
 # physics. They only read and write the arrays a kernel allocated and holds, and return no array (a
-# kernel would release a reference they never took), so none is needed.
+# kernel would release a reference they never took), so none is needed. boundscheck: the index checks
+# tell LLVM the block's bounds, without which it cannot check the arrays apart and does not vectorise
+# (in the loop the checks fold away: the blocks' shapes are constants). error_model="numpy": a division
+# by zero gives inf or nan (IEEE) instead of an exception, whose exit would stop the vectoriser; only a
+# zero quaternion or a degenerate hull divides by zero.
 OUT_OF_LINE = (surface_forces, accelerations)
 for _function in COMPILED:
-    numba.extending.register_jitable(forceinline=_function not in OUT_OF_LINE, _nrt=False)(_function)
+    numba.extending.register_jitable(forceinline=_function not in OUT_OF_LINE, _nrt=False, error_model="numpy",
+                                     boundscheck=True)(_function)
 
 
 def _step_all(states, commands, base, index, table, h, ideal_fins):
     """One RK4 step of each run with its own parameters, its command clipped as the one-vehicle path clips
     it. The parameters come split by what varies (batch_params.PerRunParams): `base` holds the numbers all
-    runs share, row i of `table` (N, n_varying) run i's values of the parameters at `index`; one row
-    buffer, rewritten only at those indices, is read through the views (_views), so a run's step reads
-    its varying numbers (contiguous) from memory instead of its whole row."""
+    runs share, column i of `table` (n_varying, N) run i's values of the parameters at `index`. Runs go
+    BLOCK at a time through _step_block, their parameters as the columns of one block whose shared rows
+    are written once and whose varying rows are copied from `table` for each block; the runs whose free
+    surface is on are then stepped again, one at a time, with the surface (_step_rows)."""
+    n = states.shape[0]
     out = np.empty_like(states)
-    _step_rows(states, commands, base.copy(), index, table, h, ideal_fins, out)
+    params, st, ct, ot = np.empty((N_PARAMS, BLOCK)), np.empty((16, BLOCK)), np.empty((3, BLOCK)), \
+        np.empty((16, BLOCK))
+    for p in range(N_PARAMS):               # the shared parameters' rows, once
+        params[p, :] = base[p]
+    for c0 in range(0, n, BLOCK):
+        m = min(BLOCK, n - c0)
+        for j in range(index.shape[0]):
+            p = index[j]
+            for b in range(m):
+                params[p, b] = table[j, c0 + b]
+        for b in range(m):
+            for j in range(16):
+                st[j, b] = states[c0 + b, j]
+            for j in range(3):
+                ct[j, b] = commands[c0 + b, j]
+        _step_block(st, ct, params, m, ot, h, ideal_fins)
+        for b in range(m):
+            for j in range(16):
+                out[c0 + b, j] = ot[j, b]
+    if base[SURFACE] or (index == SURFACE).any():
+        _step_rows(states, commands, base.copy(), index, table, h, ideal_fins, out)
     return out
 
 
@@ -129,8 +230,10 @@ def _rates_one(state, ts, tr, trpm, row, ideal_fins):
     return out
 
 
-# The compiled entry points (numba.njit); the functions above them are registered jitable.
+# The compiled entry points (numba.njit); the functions above them are registered jitable, and
+# INTRINSICS generate their LLVM IR themselves (their code is hashed into the cache key as well).
 KERNELS = (_step_all, _period_one, _rates_one)
+INTRINSICS = (_column,)
 
 
 def _code_names(code: types.CodeType):
@@ -176,7 +279,7 @@ def source_digest() -> str:
     for path in compiled_sources():
         add(path.name)
         add(path.read_bytes())
-    for f in (*COMPILED, *KERNELS):
+    for f in (*COMPILED, *KERNELS, *(i._defn for i in INTRINSICS)):
         add(marshal.dumps(f.__code__.replace(co_filename=f.__module__)))
     for constant in compiled_constants():
         add(constant)
@@ -224,7 +327,7 @@ class _SourceKeyedCache(FunctionCache):
 def compiled(py_func):
     """The numba dispatcher of one of KERNELS, one per process. Its machine code is loaded from the
     source-keyed cache when there (no fastmath: bit for bit the one-vehicle path's operations)."""
-    dispatcher = numba.njit(py_func)
+    dispatcher = numba.njit(py_func, error_model="numpy", boundscheck=True)      # as COMPILED, for the same reasons
     # NUMBA_CACHE_LOCATOR_CLASSES would replace our locator inside numba; then compile in memory only.
     if not _NUMBA_CONFIG.CACHE_LOCATOR_CLASSES:
         try:

@@ -36,7 +36,8 @@ def param_vector(vehicle: Vehicle, environment: Environment | None = None) -> np
 
 class PerRunParams:
     """N parameter rows split by what varies between them: `base`, the first row;
-    `index`, the parameters whose bits differ in some row; `table` (N, len(index)), their values per run.
+    `index`, the parameters whose bits differ in some row; `table` (len(index), N), their values per run
+    (a row per parameter: the kernel copies each into a block of runs in one contiguous sweep).
     A campaign's draws perturb some of the N_PARAMS numbers (116 of 296 in campaigns/robustness.toml), so
     a run's step reads those and no more; N copies of one row have nothing in `table`. Split once and step
     many times."""
@@ -47,7 +48,7 @@ class PerRunParams:
         self.n = params.shape[0]
         self.base = params[0].copy()
         self.index = np.flatnonzero((bits != bits[0]).any(axis=0)).astype(np.int64)
-        self.table = np.ascontiguousarray(params[:, self.index])
+        self.table = np.ascontiguousarray(params[:, self.index].T)
 
 
 class BatchStepper:

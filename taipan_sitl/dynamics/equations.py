@@ -22,7 +22,7 @@ from taipan_sitl.dynamics.hull import (HULL_NAMES, SURFACE_PARTS, accelerations,
 RATES_NAMES = (*(f"lon_inv{i}" for i in range(9)), *(f"lat_inv{i}" for i in range(9)), "inv_servo",
                "inv_motor", "rate_max", "fin_max", "rpm_max", "has_current", "current_n", "current_e",
                "current_d", "shear_n", "shear_e", "shear_d", "surface")
-FIN_MAX, RPM_MAX = RATES_NAMES.index("fin_max"), RATES_NAMES.index("rpm_max")
+FIN_MAX, RPM_MAX, SURFACE = (RATES_NAMES.index(name) for name in ("fin_max", "rpm_max", "surface"))
 
 
 def body_constants(p: dict[str, float], mm: np.ndarray, lift: dict[str, float], env: Environment):
@@ -64,9 +64,11 @@ def clipped_targets(ds, dr, rpm, rates_k, ideal_fins):
     return ds, dr, clip(rpm, rates_k[RPM_MAX])
 
 
-def rates(s, targets, k, ideal_fins):
+def rates(s, targets, k, ideal_fins, free_surface=True):
     """The state's derivative for actuator targets (clipped_targets) and constants k
-    (equation_constants); floats, numpy columns or compiled."""
+    (equation_constants); floats, numpy columns or compiled. free_surface=False: the caller has checked
+    that k's surface flag is off, so the compiled batch step, where it is a constant, leaves the surface
+    code out (its call would stop LLVM from vectorising the step across runs, docs/model.md §7)."""
     _, _, d, e0, e1, e2, e3, u, v, w, pr, q, r, fs, fr, rpm = s
     ts, tr, trpm = targets
     rates_k, force_k, surface_k = k
@@ -80,7 +82,7 @@ def rates(s, targets, k, ideal_fins):
         fin_s, fin_r = fs, fr
         dfs = clip((ts - fs) * inv_servo, rate_max)
         dfr = clip((tr - fr) * inv_servo, rate_max)
-    if surface and emerged(d, r31, r32, r33, surface_k):
+    if free_surface and surface and emerged(d, r31, r32, r33, surface_k):
         au, av, aw, ap, aq, ar = accelerations(surface_forces(s, fin_s, fin_r, r31, r32, r33, surface_k),
                                                surface_k)
     else:
@@ -104,15 +106,15 @@ def rates(s, targets, k, ideal_fins):
             dfs, dfr, (trpm - rpm) * inv_motor)
 
 
-def step(s, targets, h, k, ideal_fins):
+def step(s, targets, h, k, ideal_fins, free_surface=True):
     """One classical RK4 step of one vehicle (16 floats in a sequence; returns a tuple): quaternion
     renormalised (a projection, which keeps the step fourth-order), fin angles held inside their end
-    stops, or in paper mode where they were commanded."""
+    stops, or in paper mode where they were commanded. free_surface: as `rates`."""
     h2 = 0.5 * h
-    k1 = rates(s, targets, k, ideal_fins)
-    k2 = rates(stage(s, h2, k1), targets, k, ideal_fins)
-    k3 = rates(stage(s, h2, k2), targets, k, ideal_fins)
-    k4 = rates(stage(s, h, k3), targets, k, ideal_fins)
+    k1 = rates(s, targets, k, ideal_fins, free_surface)
+    k2 = rates(stage(s, h2, k1), targets, k, ideal_fins, free_surface)
+    k3 = rates(stage(s, h2, k2), targets, k, ideal_fins, free_surface)
+    k4 = rates(stage(s, h, k3), targets, k, ideal_fins, free_surface)
     return finish_step(s, rk4_slope(k1, k2, k3, k4), h, targets, k, ideal_fins)
 
 

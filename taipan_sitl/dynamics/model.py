@@ -280,7 +280,7 @@ class TaipanModel:
             from taipan_sitl.batch.batch_kernel import kernel       # imports numba: only the batch path pays it
             self._batch = kernel(), flatten_constants(self.constants)
         compiled, row = self._batch     # the per-run batch step (batch_params) with nothing varying
-        return compiled(np.ascontiguousarray(state), commands, row, _NO_INDEX, np.empty((n, 0)), float(dt),
+        return compiled(np.ascontiguousarray(state), commands, row, _NO_INDEX, np.empty((0, n)), float(dt),
                         self.ideal_fins)
 
     def _rk4_single(self, s, command, dt: float, t: float = 0.0) -> tuple:
