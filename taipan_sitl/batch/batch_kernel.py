@@ -75,8 +75,7 @@ def _put(block, b, s):
         block[15, b] = s
 
 
-@numba.extending.intrinsic
-def _column(typingctx, array, b, start, length):
+def _column_typing(typingctx, array, b, start, length):
     """The tuple (array[start, b], ..., array[start + length - 1, b]) of a 2-D float array, start and
     length constants: straight loads, where unpacking a view checks its length (an exit that stops LLVM
     vectorising the loop) and numba's to_fixed_tuple copies the tuple at each element."""
@@ -99,6 +98,8 @@ def _column(typingctx, array, b, start, length):
     return result(array, b, start, length), codegen
 
 
+# Any: mypy would check calls against the typing function's signature (typingctx first).
+_column: Any = numba.extending.intrinsic(_column_typing)
 _BYTE_POINTER = llvmlite.ir.IntType(8).as_pointer()
 
 
