@@ -328,7 +328,7 @@ class _SourceKeyedCache(FunctionCache):
 def compiled(py_func):
     """The numba dispatcher of one of KERNELS, one per process. Its machine code is loaded from the
     source-keyed cache when there (no fastmath: bit for bit the one-vehicle path's operations)."""
-    dispatcher = numba.njit(py_func, error_model="numpy", boundscheck=True)      # as COMPILED, for the same reasons
+    dispatcher = numba.njit(py_func, error_model="numpy")      # as COMPILED, no exception exits
     # NUMBA_CACHE_LOCATOR_CLASSES would replace our locator inside numba; then compile in memory only.
     if not _NUMBA_CONFIG.CACHE_LOCATOR_CLASSES:
         try:
