@@ -47,7 +47,9 @@ from bench_exchange import exchange  # noqa: E402
 from taipan.launch.runs import RunConfig, run_sitl  # noqa: E402
 
 CLOCK_TICK_S = 1.0 / os.sysconf("SC_CLK_TCK")
-TARGET_RATIO = {50.0: 0.7, 200.0: 0.6}   # run rate / bare exchange rate (the lockstep issue's targets)
+# Run rate / bare exchange rate at 50 Hz (issue 26's targets): the realistic world, whose frame of delay lets
+# the SITL compute the next frame while the autopilot works, and the ideal one, where the two take turns.
+TARGET_RATIO_50HZ = {"realistic": 0.6, "ideal": 0.5}
 TARGET_REALTIME_50HZ = 70.0
 
 
@@ -168,7 +170,7 @@ def main(argv=None) -> int:
             "ratios": ratios, "ratio_median": statistics.median(ratios),
             "run_realtime_factor": 1e6 / statistics.median(closed_us) / rate,
             "exchange_realtime_factor": 1e6 / statistics.median(ex) / rate,
-            "cpu_us_per_step": cpu, "target_ratio": TARGET_RATIO.get(rate),
+            "cpu_us_per_step": cpu, "target_ratio": TARGET_RATIO_50HZ.get(args.world) if rate == 50.0 else None,
             "whole_wall_s": [r["whole_wall_s"] for r in runs],
             "whole_cpu_us_per_step": [r["whole_cpu_us_per_step"] for r in runs],
             "compiled": [r["compiled"] for r in runs],
