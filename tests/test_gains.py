@@ -15,6 +15,9 @@ from taipan_sitl.dynamics.linearize import depth_plane_model, pitch_model
 from taipan_sitl.dynamics.model import TaipanModel
 from taipan_sitl.files.vehicle import list_vehicles, load_vehicle
 
+# One worker designs the three vehicles once for both modules (tests/designs.py): ~2 s a vehicle a worker.
+pytestmark = pytest.mark.xdist_group("design")
+
 VEHICLES = [v for v in ("taipan2003", "taipan-physical", "remus100") if v in list_vehicles()]
 
 

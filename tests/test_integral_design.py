@@ -12,13 +12,15 @@ import pytest
 from autopilot.laws.controllers import make_controller
 from taipan.comparison.scenarios import SCENARIOS
 from designs import design_of
-from taipan.design import gains
 from taipan.design import integral_design as idg
 from taipan.design import limit_cycle_check as lcc
 from taipan.design import limit_cycles as lc
 from taipan_sitl.dynamics.environment import Environment
 from taipan_sitl.dynamics.model import TaipanModel
 from taipan_sitl.files.vehicle import load_vehicle
+
+# One worker designs the three vehicles once for both modules (tests/designs.py): ~2 s a vehicle a worker.
+pytestmark = pytest.mark.xdist_group("design")
 
 DESIGNED = ("remus100", "taipan-physical")
 

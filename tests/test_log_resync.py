@@ -52,7 +52,7 @@ def test_zeroed_chunk_header_bytes_lose_that_chunk_only(golden, field, tmp_path)
     damaged_chunks = already_zero = 0
     for residue in range(STRIDE):
         damaged, lost = bytearray(data), 0
-        for k, index in enumerate(summary.chunk_indexes[residue::STRIDE]):
+        for index in summary.chunk_indexes[residue::STRIDE]:
             at = index.chunk_start_offset + offset
             if data[at:at + size] == bytes(size):
                 already_zero += 1   # a lockstep file's first chunks start and end at simulation time 0: no damage
