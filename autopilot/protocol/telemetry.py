@@ -278,11 +278,15 @@ def named_value_float(clock_us: int, command, depth_ref: float) -> list:
 _ARRAY_ZEROS = [0.0] * 58   # DEBUG_FLOAT_ARRAY.data holds 58 floats; MAVLink 2 trims the zeros off the wire
 
 
+def _float_array(clock_us: int, name: str, array_id: int, values) -> list:
+    """One DEBUG_FLOAT_ARRAY: `values` first, zeros after (trimmed off the wire)."""
+    return [mavlink.MAVLink_debug_float_array_message(clock_us, name.encode(), array_id,
+                                                      [*values, *_ARRAY_ZEROS[len(values):]])]
+
+
 def law_array(clock_us: int, command, depth_ref: float) -> list:
     """The same values as `named_value_float`, in one DEBUG_FLOAT_ARRAY (data[i] is LAW_VALUES[i])."""
-    values = law_values(command, depth_ref)
-    return [mavlink.MAVLink_debug_float_array_message(clock_us, LAW_ARRAY_NAME.encode(), 0,
-                                                      [*values, *_ARRAY_ZEROS[len(values):]])]
+    return _float_array(clock_us, LAW_ARRAY_NAME, 0, law_values(command, depth_ref))
 
 
 def estimate_array(clock_us: int, estimator: Estimator) -> list:
@@ -293,9 +297,7 @@ def estimate_array(clock_us: int, estimator: Estimator) -> list:
     obs = estimator.observation
     if obs is None or isinstance(estimator, GroundTruthEstimator):
         return []
-    values = (obs.depth, obs.pitch, obs.w, obs.q)
-    return [mavlink.MAVLink_debug_float_array_message(clock_us, ESTIMATE_ARRAY_NAME.encode(), ESTIMATE_ARRAY_ID,
-                                                      [*values, *_ARRAY_ZEROS[len(values):]])]
+    return _float_array(clock_us, ESTIMATE_ARRAY_NAME, ESTIMATE_ARRAY_ID, (obs.depth, obs.pitch, obs.w, obs.q))
 
 
 def position_target_local_ned(clock_us: int, depth_ref: float, heading_ref: float | None) -> list:
