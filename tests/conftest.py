@@ -10,11 +10,32 @@ from __future__ import annotations
 import _posixsubprocess
 import os
 import subprocess
+import sys
+from pathlib import Path
 
 import pytest
 
 MARKER = "process"
 pytest_plugins = ["cpu_times"]   # `--cpu-times=N`: the N tests that cost the most CPU (tests/cpu_times.py)
+
+
+def _bytecode_kept_outside_the_tree() -> None:
+    """With PYTHONDONTWRITEBYTECODE set (as some machines' images do) every child process a test starts
+    compiled the packages from source again (0.17 s of its ~0.5 s start, measured), and every worker
+    rewrote every test module's asserts (2.5 s of its collection). So the suite keeps the bytecode, its
+    own and its children's, in .pytest_cache/pycache (PYTHONPYCACHEPREFIX): still none beside the
+    sources, which is what the setting keeps clean. A prefix the user chose is kept."""
+    if not sys.dont_write_bytecode:
+        return
+    prefix = os.environ.get("PYTHONPYCACHEPREFIX") or str(Path(__file__).resolve().parents[1] / ".pytest_cache"
+                                                          / "pycache")
+    os.environ.pop("PYTHONDONTWRITEBYTECODE", None)   # for the workers and every child process
+    os.environ["PYTHONPYCACHEPREFIX"] = prefix
+    sys.pycache_prefix = prefix
+    sys.dont_write_bytecode = False
+
+
+_bytecode_kept_outside_the_tree()
 
 
 class ProcessWithoutMarker(RuntimeError):
@@ -51,6 +72,17 @@ def pytest_addoption(parser, pluginmanager):
         group = parser.getgroup("xdist")
         group._addoption("-n", "--numprocesses", dest="numprocesses", default=None)   # pytest's own call
         group._addoption("--dist", dest="dist", default="no")
+
+
+def pytest_xdist_auto_num_workers(config):
+    """`-n auto`: a worker more than the CPUs. A fifth of the suite's wall time was tests waiting (a peer
+    process, a timeout, real time: `--cpu-times` lists them); a third worker computes meanwhile (2 CPUs:
+    6 min 3 s with two workers, 5 min 23 s with three, the same CPU time). Not on one CPU, where a
+    real-time test would then share it; PYTEST_XDIST_AUTO_NUM_WORKERS, if set, decides (pytest-xdist's own)."""
+    if os.environ.get("PYTEST_XDIST_AUTO_NUM_WORKERS"):
+        return None
+    cpus = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    return cpus + 1 if cpus >= 2 else cpus
 
 
 def pytest_configure(config):
