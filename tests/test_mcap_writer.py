@@ -1,12 +1,14 @@
-"""taipan_link.recording.mcap_writer writes the same file, byte for byte, as the mcap library's Writer."""
+"""taipan_link.recording.mcap_writer writes the same file, byte for byte, as the mcap library's Writer (whose chunks
+are compressed here at the recorder's zstd level, ZSTD_LEVEL, rather than zstandard's default)."""
 import io
 
 import pytest
+import zstandard
 from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from taipan_link.recording.mcap_writer import CHUNK_SIZE, McapWriter
+from taipan_link.recording.mcap_writer import CHUNK_SIZE, ZSTD_LEVEL, McapWriter
 
 
 def write_sample(writer, messages):
@@ -30,7 +32,8 @@ def write_sample(writer, messages):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("messages", [0, 5, 1000, 60_000])
-def test_same_bytes_as_the_mcap_library_writer(messages):
+def test_same_bytes_as_the_mcap_library_writer(messages, monkeypatch):
+    monkeypatch.setattr(zstandard, "compress", zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress)   # mcap's call
     ours, theirs = io.BytesIO(), io.BytesIO()
     write_sample(McapWriter(ours), messages)
     write_sample(Writer(theirs, compression=CompressionType.ZSTD, chunk_size=CHUNK_SIZE), messages)

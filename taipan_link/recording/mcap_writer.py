@@ -8,9 +8,9 @@ record classes, in the order mcap's `Writer` writes them, so readers see the sam
 mcap library's readers and `taipan_link.reading.reader` read it (tests/test_recorder.py), and so does
 Foxglove.
 
-Only what the recorder uses is here: zstd chunks of about 16 KiB (or ended by `flush`), chunk, message
-and metadata indexes, statistics and summary offsets; no attachments, no data-section CRC (mcap's
-default: DataEnd's CRC is 0).
+Only what the recorder uses is here: zstd chunks (level ZSTD_LEVEL) of about 16 KiB (or ended by
+`flush`), chunk, message and metadata indexes, statistics and summary offsets; no attachments, no
+data-section CRC (mcap's default: DataEnd's CRC is 0).
 """
 from __future__ import annotations
 
@@ -35,6 +35,11 @@ from mcap.writer import MCAP0_MAGIC
 # the largest that keeps such damage under 1 %. mcap's and Foxglove's readers read any chunk size; a
 # chunk of independent zstd frames would lose less, but mcap's reader decompresses only the first.
 CHUNK_SIZE = 16 * 1024
+# zstd's level 1, not mcap's (zstandard's default, 3): on the recorder's 16 KiB chunks of JSON it compresses
+# as much (4.84 against 4.82 times, the 939 chunks of a 300 s realistic autopilot log) in half the time
+# (30 against 64 us a chunk, 1.0 against 2.0 us a frame, in the writers that compete with the lockstep pair
+# for the CPUs); levels below 1 lose a fifth of the ratio for 0.2 us more. Readers need no setting.
+ZSTD_LEVEL = 1
 # opcode, record length, channel id, sequence, log time, publish time; then the data
 _MESSAGE = struct.Struct("<BQHIQQ")
 _MESSAGE_FIELDS_SIZE = _MESSAGE.size - 9
@@ -67,11 +72,8 @@ class McapWriter:
         self._message_counts: dict[int, int] = {}
         self._message_count = 0
         self._first_log_time = self._last_log_time = 0
-        # One compressor for every chunk (a context set up once; `zstandard.compress` makes one a call),
-        # at zstandard's default level, as mcap's Writer: the same bytes (tests/test_mcap_writer.py). Level 1
-        # compresses the recorder's 16 KiB chunks as well (5.25 against 5.19 times on a golden autopilot
-        # log) in two thirds of the time (35 against 53 us a chunk, ~0.6 us a frame), not taken for that.
-        self._compressor = zstandard.ZstdCompressor()
+        # One compressor for every chunk (a context set up once; `zstandard.compress` makes one a call).
+        self._compressor = zstandard.ZstdCompressor(level=ZSTD_LEVEL)
         self._new_chunk()
 
     def _new_chunk(self) -> None:
