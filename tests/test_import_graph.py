@@ -4,6 +4,7 @@ and hiding a cycle inside a function does not remove it). No cycle anywhere; and
 docs/ARCHITECTURE.md: the autopilot and the simulator never import each other, the link knows neither,
 the tool layer is imported by nobody."""
 import ast
+from collections.abc import Iterator, Mapping
 from pathlib import Path
 
 import pytest
@@ -44,10 +45,30 @@ def imported_modules(name: str, path: Path) -> set[str]:
     return found
 
 
-GRAPH = {name: imported_modules(name, path) for name, path in MODULES.items()}
+class _ImportGraph(Mapping):
+    """Module -> the project modules it imports, each module's source read when it is first asked for:
+    collecting the suite asks for a few (test_architecture_doc's parameters), so a worker that runs none
+    of the tests of the whole graph does not parse every module (0.5 s of each worker's collection)."""
+
+    def __init__(self):
+        self._read: dict[str, set[str]] = {}
+
+    def __getitem__(self, name: str) -> set[str]:
+        if name not in self._read:
+            self._read[name] = imported_modules(name, MODULES[name])
+        return self._read[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(MODULES)
+
+    def __len__(self) -> int:
+        return len(MODULES)
 
 
-def find_cycle(graph: dict[str, set[str]]) -> list[str] | None:
+GRAPH = _ImportGraph()
+
+
+def find_cycle(graph: Mapping[str, set[str]]) -> list[str] | None:
     """One cycle of `graph` as the list of its modules (first repeated last), or None."""
     state: dict[str, str] = {}
     stack: list[str] = []
