@@ -11,7 +11,7 @@ either way). Reported: median of the repeats for each, the overhead with/without
 median of the per-repeat ratios (each repeat runs both back to back); also the
 CPU seconds the two processes used in all (start-up included; `getrusage` of the reaped children), which
 says what recording costs when the wall time is blurred by other load on a shared machine.
-Target: overhead under 25 %.
+Target (issue 26): overhead at most 20 %.
 """
 from __future__ import annotations
 
@@ -27,7 +27,7 @@ from groundstation.client import GroundStation
 from taipan.launch.processes import ManagedProcess, place_pair
 from taipan.launch.runs import RunConfig, autopilot_argv, configure, sitl_argv
 
-TARGET_OVERHEAD = 0.25
+TARGET_OVERHEAD = 0.20   # issue 26
 
 
 def children_cpu_s() -> float:
