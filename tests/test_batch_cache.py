@@ -1,7 +1,9 @@
-"""The batch step's on-disk cache across processes: several Python processes in sequence share one cache
-folder, with different vehicles and environments, both fin modes, and an edit to a compiled helper's
-source in between; each checks batch == single step, and the cache is reused exactly when nothing that
-the machine code depends on changed (numba's own hit and miss counters, the cache files untouched)."""
+"""The batch step's on-disk cache across processes: Python processes share one cache folder, with different
+vehicles and environments, both fin modes, and an edit to a compiled helper's source in between; each
+checks batch == single step, and the cache is reused exactly when nothing that the machine code depends
+on changed (numba's own hit and miss counters, the cache files untouched). Two processes that start
+together on an empty folder compile once: one compiles, the other waits for it and loads
+(batch_kernel.compile_lock)."""
 from __future__ import annotations
 
 import json
@@ -59,17 +61,28 @@ def test_processes_sharing_a_cache_folder_step_batch_equal_single_through_vehicl
     cache = tmp_path / "numba-cache"
     env = dict(os.environ, PYTHONPATH=str(source), NUMBA_CACHE_DIR=str(cache))
 
-    def run(vehicle: str) -> dict:
-        done = subprocess.run([sys.executable, "-c", RUN, vehicle], env=env, capture_output=True, text=True,
-                              timeout=300, cwd=tmp_path)
-        assert done.returncode == 0, done.stderr
-        result = json.loads(done.stdout)
+    def start(vehicle: str) -> subprocess.Popen:
+        return subprocess.Popen([sys.executable, "-c", RUN, vehicle], env=env, stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True, cwd=tmp_path)
+
+    def result(process: subprocess.Popen, vehicle: str) -> dict:
+        out, err = process.communicate(timeout=300)
+        assert process.returncode == 0, err
+        result = json.loads(out)
         assert Path(result["package"]).is_relative_to(source)           # the copy runs, not the checkout
         assert result["equal"] == [True, True], f"batch != single with {vehicle}"
         return result
 
-    first = run("taipan2003")                                   # an empty cache: compiles once
-    assert (first["hits"], first["misses"]) == (0, 1)
+    def run(vehicle: str) -> dict:
+        return result(start(vehicle), vehicle)
+
+    # An empty cache and two processes at once (two vehicles, the same sources): one compiles, the other
+    # waits for it and loads what it wrote.
+    together = {vehicle: start(vehicle) for vehicle in ("taipan2003", "taipan-physical")}
+    counts = sorted((r["hits"], r["misses"]) for r in (result(p, v) for v, p in together.items()))
+    assert counts == [(0, 1), (1, 0)]
+    first = run("taipan2003")                                   # compiled by one of them: loads
+    assert (first["hits"], first["misses"]) == (1, 0)
     files = cache_files(cache)
     assert any(name.endswith(".nbc") for name in files)
     second = run("taipan-physical")                             # other vehicle, same sources: loads

@@ -16,6 +16,8 @@ code: the vehicle's numbers are arguments, not compile-time constants.
 """
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import functools
 import hashlib
 import inspect
@@ -341,3 +343,23 @@ def compiled(py_func):
 def kernel():
     """The compiled batch step: (states, commands, base, index, table, h, ideal_fins) -> states."""
     return compiled(_step_all)
+
+
+@contextlib.contextmanager
+def compile_lock(dispatcher):
+    """Held around a kernel's first call in a process: a process that finds its cache empty compiles while
+    the others wait, then load what it wrote, where each would have compiled the same machine code (a
+    campaign's workers, the suite's: 14-20 s of CPU each for the batch kernel). An flock on a file in the
+    kernel's cache folder: released when its holder exits, whatever the way; nothing held without a cache."""
+    folder = getattr(getattr(dispatcher, "_cache", None), "cache_path", None)
+    if folder is None:
+        yield
+        return
+    try:
+        lock = open(os.path.join(folder, "compile.lock"), "a")
+    except OSError:      # a read-only cache folder: numba compiles in memory, with nothing to share
+        yield
+        return
+    with lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
