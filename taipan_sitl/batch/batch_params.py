@@ -11,7 +11,8 @@ here in Python by the very code the one-vehicle model runs, so row i of a batch 
 from __future__ import annotations
 
 import math
-from typing import Any
+from contextlib import AbstractContextManager
+from typing import Callable
 
 import numpy as np
 
@@ -62,7 +63,8 @@ class BatchStepper:
         from taipan_sitl.batch.batch_kernel import compile_lock, kernel   # imports numba: only the batch path
         self.ideal_fins = bool(ideal_fins)
         self._kernel = kernel()
-        self._first_call: Any = compile_lock   # until the kernel has run once here (compiled, or loaded)
+        # Until the kernel has run once here (compiled, or loaded): the lock to take around that call.
+        self._first_call: Callable[..., AbstractContextManager] | None = compile_lock
 
     def step(self, states, commands, params, dt) -> np.ndarray:
         """One RK4 step of every vehicle with its command held: states (N, 16), commands (N, 3)

@@ -14,7 +14,6 @@ goes on) instead of spending the ~30 s of a compilation (taipan-sitl's `--compil
 """
 from __future__ import annotations
 
-import contextlib
 import os
 import subprocess
 import sys
@@ -96,19 +95,19 @@ class CompiledStep:
             period, rates = bk.compiled(bk._period_one), bk.compiled(bk._rates_one)
             self.cache_warm = compile_here or all(_cached(d) for d in (period, rates))
             self._known.set()
-            if not self.cache_warm and not compile_missing:
-                self.error = "no compiled step in the cache yet (taipan-sitl --compiled on compiles it)"
-                return
-            # One process compiles while the others wait for its cache (batch_kernel.compile_lock); the
-            # child compiling for this process is let through (its parent holds the lock for it).
-            with contextlib.nullcontext() if compile_here else bk.compile_lock(period):
-                if not self.cache_warm and not all(_cached(d) for d in (period, rates)):
-                    _compile_in_child()
-                state = np.ascontiguousarray(self.model.trim_state())
-                targets = tuple(self.model.actuator_targets(self.model.trim_command()))
-                # The first calls load (or, if the child could not write the cache, compile) the machine code.
-                period(state, *targets, self.row, 0.01, 1, self.ideal_fins)
-                rates(state, *targets, self.row, self.ideal_fins)
+            if not self.cache_warm:
+                if not compile_missing:
+                    self.error = "no compiled step in the cache yet (taipan-sitl --compiled on compiles it)"
+                    return
+                # One process compiles while the others wait for its cache (batch_kernel.compile_lock).
+                with bk.compile_lock(period):
+                    if not all(_cached(d) for d in (period, rates)):
+                        _compile_in_child()
+            state = np.ascontiguousarray(self.model.trim_state())
+            targets = tuple(self.model.actuator_targets(self.model.trim_command()))
+            # The first calls load (or, if the child could not write the cache, compile) the machine code.
+            period(state, *targets, self.row, 0.01, 1, self.ideal_fins)
+            rates(state, *targets, self.row, self.ideal_fins)
             self._period = period
             self._rates = rates          # last: `ready` reads it
         except Exception as error:       # no numba, no compiler: the Python path goes on
