@@ -79,7 +79,13 @@ def test_processes_sharing_a_cache_folder_step_batch_equal_single_through_vehicl
     # An empty cache and two processes at once (two vehicles, the same sources): one compiles, the other
     # waits for it and loads what it wrote.
     together = {vehicle: start(vehicle) for vehicle in ("taipan2003", "taipan-physical")}
-    counts = sorted((r["hits"], r["misses"]) for r in (result(p, v) for v, p in together.items()))
+    try:
+        counts = sorted((r["hits"], r["misses"]) for r in [result(p, v) for v, p in together.items()])
+    finally:   # a failed check leaves no process behind
+        for process in together.values():
+            if process.poll() is None:
+                process.kill()
+                process.wait()
     assert counts == [(0, 1), (1, 0)]
     first = run("taipan2003")                                   # compiled by one of them: loads
     assert (first["hits"], first["misses"]) == (1, 0)
