@@ -364,3 +364,9 @@ def compile_lock(dispatcher):
     with lock:
         fcntl.flock(lock, fcntl.LOCK_EX)
         yield
+
+
+def first_call(dispatcher, *args):
+    """A kernel's first call by its caller (BatchStepper, TaipanModel.rk4_step), under compile_lock."""
+    with compile_lock(dispatcher):
+        return dispatcher(*args)

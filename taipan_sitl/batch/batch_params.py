@@ -11,7 +11,6 @@ here in Python by the very code the one-vehicle model runs, so row i of a batch 
 from __future__ import annotations
 
 import math
-from contextlib import AbstractContextManager
 from typing import Callable
 
 import numpy as np
@@ -60,11 +59,10 @@ class BatchStepper:
     from the on-disk cache, taipan_sitl.batch.batch_kernel) serves every vehicle and both fin modes."""
 
     def __init__(self, ideal_fins: bool = False):
-        from taipan_sitl.batch.batch_kernel import compile_lock, kernel   # imports numba: only the batch path
+        from taipan_sitl.batch.batch_kernel import first_call, kernel   # imports numba: only the batch path
         self.ideal_fins = bool(ideal_fins)
         self._kernel = kernel()
-        # Until the kernel has run once here (compiled, or loaded): the lock to take around that call.
-        self._first_call: Callable[..., AbstractContextManager] | None = compile_lock
+        self._first_call: Callable | None = first_call   # until the kernel has run once here (compiled or loaded)
 
     def step(self, states, commands, params, dt) -> np.ndarray:
         """One RK4 step of every vehicle with its command held: states (N, 16), commands (N, 3)
@@ -85,8 +83,7 @@ class BatchStepper:
         args = (states, commands, params.base, params.index, params.table, float(dt), self.ideal_fins)
         if self._first_call is None:
             return self._kernel(*args)
-        with self._first_call(self._kernel):
-            out = self._kernel(*args)
+        out = self._first_call(self._kernel, *args)
         self._first_call = None
         return out
 

@@ -276,12 +276,16 @@ class TaipanModel:
         n = state.shape[0]
         self._batch_targets(command, n)                     # the same checks as the one-vehicle path
         commands = np.ascontiguousarray(np.broadcast_to(np.asarray(command, dtype=float), (n, N_COMMANDS)))
+        first = self._batch is None
         if self._batch is None:
             from taipan_sitl.batch.batch_kernel import kernel       # imports numba: only the batch path pays it
             self._batch = kernel(), flatten_constants(self.constants)
         compiled, row = self._batch     # the per-run batch step (batch_params) with nothing varying
-        return compiled(np.ascontiguousarray(state), commands, row, _NO_INDEX, np.empty((0, n)), float(dt),
-                        self.ideal_fins)
+        args = (np.ascontiguousarray(state), commands, row, _NO_INDEX, np.empty((0, n)), float(dt), self.ideal_fins)
+        if first:   # one process compiles, the others wait for its cache and load (batch_kernel.compile_lock)
+            from taipan_sitl.batch.batch_kernel import first_call
+            return first_call(compiled, *args)
+        return compiled(*args)
 
     def _rk4_single(self, s, command, dt: float, t: float = 0.0) -> tuple:
         """The one-vehicle path on Python floats: a numpy call's fixed cost exceeds the physics it would do
