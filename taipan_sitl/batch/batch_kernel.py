@@ -366,7 +366,10 @@ def compile_lock(dispatcher):
         yield
 
 
-def first_call(dispatcher, *args):
-    """A kernel's first call by its caller (BatchStepper, TaipanModel.rk4_step), under compile_lock."""
+def call(dispatcher, *args):
+    """A kernel's call (BatchStepper, TaipanModel.rk4_step): under compile_lock while this process has no
+    machine code for it yet (its dispatcher's overloads empty: nothing compiled or loaded), plain after."""
+    if dispatcher.overloads:
+        return dispatcher(*args)
     with compile_lock(dispatcher):
         return dispatcher(*args)

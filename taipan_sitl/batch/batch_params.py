@@ -11,7 +11,6 @@ here in Python by the very code the one-vehicle model runs, so row i of a batch 
 from __future__ import annotations
 
 import math
-from typing import Callable
 
 import numpy as np
 
@@ -59,10 +58,10 @@ class BatchStepper:
     from the on-disk cache, taipan_sitl.batch.batch_kernel) serves every vehicle and both fin modes."""
 
     def __init__(self, ideal_fins: bool = False):
-        from taipan_sitl.batch.batch_kernel import first_call, kernel   # imports numba: only the batch path
+        from taipan_sitl.batch import batch_kernel      # imports numba: only the batch path pays it
         self.ideal_fins = bool(ideal_fins)
-        self._kernel = kernel()
-        self._first_call: Callable | None = first_call   # until the kernel has run once here (compiled or loaded)
+        self._kernel = batch_kernel.kernel()
+        self._call = batch_kernel.call
 
     def step(self, states, commands, params, dt) -> np.ndarray:
         """One RK4 step of every vehicle with its command held: states (N, 16), commands (N, 3)
@@ -80,12 +79,8 @@ class BatchStepper:
             raise ValueError("commands must be finite")
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0.0 < dt < math.inf:
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
-        args = (states, commands, params.base, params.index, params.table, float(dt), self.ideal_fins)
-        if self._first_call is None:
-            return self._kernel(*args)
-        out = self._first_call(self._kernel, *args)
-        self._first_call = None
-        return out
+        return self._call(self._kernel, states, commands, params.base, params.index, params.table, float(dt),
+                          self.ideal_fins)
 
 
 def _checked(name: str, array, width: int, rows: int | None = None) -> np.ndarray:

@@ -26,6 +26,7 @@ the nose to port (r < 0), Prestero's and MSS remus100's convention, the mirror i
 """
 from __future__ import annotations
 
+import functools
 import math
 from typing import TYPE_CHECKING
 
@@ -87,7 +88,7 @@ class TaipanModel:
         self.lift = self._calibrate_lift()
         self.constants = equation_constants(p, self.mass_matrix, self.lift, self.environment,
                                             vehicle.geometry)
-        self._batch: tuple | None = None  # (compiled step, params of N rows): numba's import and JIT cost seconds
+        self._batch: tuple | None = None  # (compiled step, its parameter row): numba's import and JIT cost seconds
         # Waves or a Gauss-Markov current (taipan_sitl.dynamics.sea): the methods that take a time t use it;
         # None leaves every operation as it was (the time is then ignored).
         self.water = water_of(self.environment)
@@ -276,16 +277,12 @@ class TaipanModel:
         n = state.shape[0]
         self._batch_targets(command, n)                     # the same checks as the one-vehicle path
         commands = np.ascontiguousarray(np.broadcast_to(np.asarray(command, dtype=float), (n, N_COMMANDS)))
-        first = self._batch is None
         if self._batch is None:
-            from taipan_sitl.batch.batch_kernel import kernel       # imports numba: only the batch path pays it
-            self._batch = kernel(), flatten_constants(self.constants)
-        compiled, row = self._batch     # the per-run batch step (batch_params) with nothing varying
-        args = (np.ascontiguousarray(state), commands, row, _NO_INDEX, np.empty((0, n)), float(dt), self.ideal_fins)
-        if first:   # one process compiles, the others wait for its cache and load (batch_kernel.compile_lock)
-            from taipan_sitl.batch.batch_kernel import first_call
-            return first_call(compiled, *args)
-        return compiled(*args)
+            from taipan_sitl.batch.batch_kernel import call, kernel   # imports numba: only the batch path pays it
+            self._batch = functools.partial(call, kernel()), flatten_constants(self.constants)
+        batch_step, row = self._batch     # the per-run batch step (batch_params) with nothing varying
+        return batch_step(np.ascontiguousarray(state), commands, row, _NO_INDEX, np.empty((0, n)), float(dt),
+                          self.ideal_fins)
 
     def _rk4_single(self, s, command, dt: float, t: float = 0.0) -> tuple:
         """The one-vehicle path on Python floats: a numpy call's fixed cost exceeds the physics it would do
