@@ -43,6 +43,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from bench_exchange import exchange  # noqa: E402
+from bench_realtime import answer_latency  # noqa: E402
 
 from taipan.launch.runs import RunConfig, run_sitl  # noqa: E402
 
@@ -118,6 +119,8 @@ def run_once(cfg: RunConfig) -> dict:
     return {"us_per_step": wall_per_step * 1e6, "closed_us_per_step": (closed - t0) / steps_after_first * 1e6,
             "cpu_us_per_step": cpu, "sim_time_s": result.sim_time_s, "whole_wall_s": result.wall_time_s,
             "whole_cpu_us_per_step": total_cpu_s / steps * 1e6,
+            # The autopilot's share of a step: its HIL_SENSOR's receipt to its answer's sending.
+            "answer_ms": answer_latency(result.logs["autopilot"], lockstep=True).get("median_ms"),
             "compiled": next((line.split(": ", 1)[1] for line in said if "compiled step" in line), "")}
 
 
@@ -174,6 +177,7 @@ def main(argv=None) -> int:
             "whole_wall_s": [r["whole_wall_s"] for r in runs],
             "whole_cpu_us_per_step": [r["whole_cpu_us_per_step"] for r in runs],
             "compiled": [r["compiled"] for r in runs],
+            "answer_us": [None if r["answer_ms"] is None else r["answer_ms"] * 1e3 for r in runs],
             "cpu_us_per_step_runs": [r["cpu_us_per_step"] for r in runs]}
     if args.json:
         print(json.dumps(report, indent=2))
@@ -195,6 +199,10 @@ def main(argv=None) -> int:
               + f"; total {sum(r['cpu_us_per_step'].values()):.0f}; whole run, start-up included: "
               + f"{statistics.median(r['whole_cpu_us_per_step']):.0f} ({spread(r['whole_cpu_us_per_step'])}), "
               + f"wall {statistics.median(r['whole_wall_s']):.1f} s")
+        answers = [a for a in r["answer_us"] if a is not None]
+        if answers:
+            print(f"        autopilot, HIL_SENSOR received -> answer sent: median {statistics.median(answers):.0f} us "
+                  f"a step ({spread(answers)})")
         if any(r["compiled"]):
             print(f"        {r['compiled'][0]}")
     return 0

@@ -27,16 +27,18 @@ from taipan.launch.runs import RunConfig, autopilot_argv, configure, sitl_argv
 from taipan_link.reading.reader import iter_records
 
 
-def answer_latency(autopilot_log: str) -> dict:
+def answer_latency(autopilot_log: str, lockstep: bool = False) -> dict:
     """From the autopilot's log: each HIL_SENSOR's receipt to the sending of the HIL_ACTUATOR_CONTROLS
-    that echoes its time_usec (both log_time, the autopilot's wall clock), in ms."""
+    that echoes its time_usec, on the autopilot's wall clock (log_time; a lockstep log keeps it in
+    publish_time, docs/recording.md "Two clocks"), in ms."""
     received, latency = {}, []
     for record in iter_records(autopilot_log, ["/sim/in/HIL_SENSOR", "/sim/out/HIL_ACTUATOR_CONTROLS"]):
         t = record.data["time_usec"]
+        wall = record.publish_time if lockstep else record.log_time
         if record.topic.endswith("HIL_SENSOR"):
-            received[t] = record.log_time
+            received[t] = wall
         elif t in received:
-            latency.append((record.log_time - received.pop(t)) / 1e6)
+            latency.append((wall - received.pop(t)) / 1e6)
     latency.sort()
     if not latency:
         return {"answers": 0}
