@@ -20,26 +20,33 @@ SLIDING_CONTROLLERS = ("smc", "smc_sign", "twisting", "supertwisting")
 DEG = math.degrees(1.0)
 
 
-def _first_crossing(t: np.ndarray, progress: np.ndarray, level: float) -> float | None:
-    """First time progress reaches level, linearly interpolated between samples."""
-    idx = np.nonzero(progress >= level)[0]
-    if len(idx) == 0:
-        return None
-    k = idx[0]
-    if k == 0:
-        return float(t[0])
-    p0, p1 = progress[k - 1], progress[k]
-    return float(t[k - 1] + (level - p0) / (p1 - p0) * (t[k] - t[k - 1]))
+def first_crossings(t: np.ndarray, progress: np.ndarray, level: float) -> np.ndarray:
+    """Per row of progress (N, T): the first time it reaches level, linearly interpolated between
+    samples; NaN where it never does."""
+    reached = progress >= level
+    k = reached.argmax(axis=1)
+    after = np.maximum(k, 1)[:, None]
+    p0 = np.take_along_axis(progress, after - 1, axis=1)[:, 0]
+    p1 = np.take_along_axis(progress, after, axis=1)[:, 0]
+    t0, t1 = t[after[:, 0] - 1], t[after[:, 0]]
+    with np.errstate(divide="ignore", invalid="ignore"):   # rows crossed at k == 0 or never: not used
+        between = t0 + (level - p0) / (p1 - p0) * (t1 - t0)
+    return np.where(reached.any(axis=1), np.where(k == 0, t[0], between), math.nan)
+
+
+def times_inside(t: np.ndarray, error: np.ndarray, band) -> np.ndarray:
+    """Per row of error (N, T): the first time after which |error| <= band (a number or (N, 1)) until the
+    end; NaN where the last sample is outside."""
+    outside = ~(np.abs(error) <= band)  # NaN counts as outside
+    last = error.shape[1] - 1 - outside[:, ::-1].argmax(axis=1)
+    inside_from = np.where(outside.any(axis=1), t[np.minimum(last + 1, len(t) - 1)], t[0])
+    return np.where(outside[:, -1], math.nan, inside_from)
 
 
 def time_inside(t: np.ndarray, error: np.ndarray, band: float) -> float | None:
     """First time after which |error| <= band until the end; None if the last sample is outside."""
-    outside = np.nonzero(~(np.abs(error) <= band))[0]  # NaN counts as outside
-    if len(outside) == 0:
-        return float(t[0])
-    if outside[-1] == len(t) - 1:
-        return None
-    return float(t[outside[-1] + 1])
+    inside_from = float(times_inside(t, error[None], band)[0])
+    return None if math.isnan(inside_from) else inside_from
 
 
 def step_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
@@ -58,38 +65,66 @@ def step_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
     }
 
 
+def row_sums(x: np.ndarray) -> np.ndarray:
+    """Each row's sum, added as numpy adds a 1-D array (pairwise): its sum over axis 1 of the 2-D array
+    adds column by column, in another order, which moves the last bits of a run's metrics."""
+    return np.array([row.sum() for row in x], dtype=float)
+
+
+def depth_response(t: np.ndarray, z: np.ndarray, zd: float, delta_s: np.ndarray,
+                   theta: np.ndarray) -> dict[str, np.ndarray]:
+    """The depth, fin and pitch metrics of response_metrics for N runs at once, one run a row of the
+    (N, T) records z, delta_s and theta (rad) on the common times t, towards the final setpoint zd: what
+    a Monte Carlo campaign computes for each of its runs. NaN where a metric does not exist (never rose,
+    never settled); `rose`: whether the run reached 90 % of its step (a rise time)."""
+    z0 = z[:, :1]
+    step = zd - z0
+    if np.any(step == 0.0):
+        raise ValueError(f"no depth step (z[0] == z_ref[-1] = {zd})")
+    progress = (z - z0) / step  # 0 at the start, 1 at the setpoint, whatever the step's direction
+    tail = t >= t[-1] - TAIL_S
+    delta_deg = np.degrees(delta_s)
+    tail_span = t[tail][-1] - t[tail][0]
+    tail_travel = row_sums(np.abs(np.diff(delta_deg[:, tail], axis=1)))
+    overshoot = np.nanmax(progress, axis=1) - 1.0
+    return {
+        "rise_time_s": first_crossings(t, progress, 0.9) - first_crossings(t, progress, 0.1),
+        "rose": (progress >= 0.9).any(axis=1),
+        "settling_time_s": times_inside(t, z - zd, SETTLE_BAND * np.abs(step)),
+        "overshoot_pct": np.where(overshoot > 0.0, overshoot, 0.0) * 100.0,   # NaN (never finite) as 0
+        "steady_state_error_m": row_sums(np.abs(z[:, tail] - zd)) / np.count_nonzero(tail),   # np.mean's
+        "final_depth_m": z[:, -1],
+        "peak_delta_s_deg": np.max(np.abs(delta_deg), axis=1),
+        "peak_theta_deg": np.max(np.abs(np.degrees(theta)), axis=1),
+        "fin_travel_deg": row_sums(np.abs(np.diff(delta_deg, axis=1))),
+        "chattering_deg_s": tail_travel / tail_span if tail_span > 0 else np.full(len(z), math.nan),
+    }
+
+
 def response_metrics(tr: Trajectory) -> dict[str, float | bool | None]:
     """The step response's metrics (the first part of step_metrics, without the oscillation counts, the
-    limit cycle and the estimation error): what a Monte Carlo campaign computes for each of its runs."""
-    t, z = tr.t, tr.z
-    z0, zd = float(z[0]), float(tr.z_ref[-1])
-    step = zd - z0
-    if step == 0.0:
-        raise ValueError(f"{tr.label}: no depth step (z[0] == z_ref[-1] = {zd})")
-    progress = (z - z0) / step  # 0 at the start, 1 at the setpoint, whatever the step's direction
-    t10, t90 = _first_crossing(t, progress, 0.1), _first_crossing(t, progress, 0.9)
-    settle = time_inside(t, z - zd, SETTLE_BAND * abs(step))
-    tail = t >= t[-1] - TAIL_S
+    limit cycle and the estimation error)."""
+    try:
+        m = {k: v[0] for k, v in depth_response(tr.t, tr.z[None], float(tr.z_ref[-1]), tr.delta_s[None],
+                                                  tr.theta[None]).items()}
+    except ValueError as error:
+        raise ValueError(f"{tr.label}: {error}") from None
+    t, tail = tr.t, tr.t >= tr.t[-1] - TAIL_S
+    settle = None if math.isnan(m["settling_time_s"]) else float(m["settling_time_s"])
     delta_deg = np.degrees(tr.delta_s)
-    travel = np.abs(np.diff(delta_deg))
-    tail_travel = np.abs(np.diff(delta_deg[tail])).sum()
-    tail_span = t[tail][-1] - t[tail][0]
     sliding = tr.controller in SLIDING_CONTROLLERS
     return {
-        "rise_time_s": None if t10 is None or t90 is None else t90 - t10,
+        "rise_time_s": float(m["rise_time_s"]) if m["rose"] else None,
         "settling_time_s": settle,
         "settled": settle is not None,
-        "overshoot_pct": max(0.0, float(np.nanmax(progress)) - 1.0) * 100.0,
-        "steady_state_error_m": float(np.mean(np.abs(z[tail] - zd))),
-        "final_depth_m": float(z[-1]),
-        "peak_delta_s_deg": float(np.max(np.abs(delta_deg))),
+        **{k: float(m[k]) for k in ("overshoot_pct", "steady_state_error_m", "final_depth_m", "peak_delta_s_deg")},
         "peak_delta_s_cmd_deg": float(np.max(np.abs(np.degrees(tr.delta_s_cmd)))),
-        "peak_theta_deg": float(np.max(np.abs(np.degrees(tr.theta)))),
+        "peak_theta_deg": float(m["peak_theta_deg"]),
         "peak_q_deg_s": float(np.max(np.abs(np.degrees(tr.q)))),
         "theta_settling_time_s": time_inside(t, np.degrees(tr.theta), THETA_BAND_DEG),
         "q_settling_time_s": time_inside(t, np.degrees(tr.q), Q_BAND_DEG_S),
-        "fin_travel_deg": float(travel.sum()),
-        "chattering_deg_s": float(tail_travel / tail_span) if tail_span > 0 else math.nan,
+        "fin_travel_deg": float(m["fin_travel_deg"]),
+        "chattering_deg_s": float(m["chattering_deg_s"]),
         "sigma_reach_time_s": time_inside(t, tr.sigma, SIGMA_BAND) if sliding else None,
         "tail_max_abs_sigma": float(np.max(np.abs(tr.sigma[tail]))) if sliding else None,
         "fin_rms_deg": float(np.sqrt(np.mean(delta_deg ** 2))),

@@ -2,8 +2,8 @@
 
 `run_chunk(campaign, indices)` draws each member (taipan.campaigns.campaign_draw.draw), steps all of them
 together (the batched law autopilot.laws.batch_laws over numpy arrays, the vehicles through `_step_chunk`) and
-returns each member's metrics, computed by taipan.metrics.response_metrics from its Trajectory exactly as
-`taipan compare` computes them. `run_member` is one member through the real autopilot and simulator cores:
+returns each member's metrics, computed for all of them at once by taipan.metrics.depth_response, the code of
+`taipan compare`'s response_metrics. `run_member` is one member through the real autopilot and simulator cores:
 taipan.comparison.inprocess.run_one with the member's plant, start, noise and delay; the batched member equals
 it to 1e-12 of each metric, the last bits apart (tests/test_campaign.py).
 
@@ -28,13 +28,13 @@ from autopilot.parameters.params import OWN_PARAMS
 from taipan.campaigns.campaign_draw import draw
 from taipan.campaigns.campaign_file import Campaign, Draw
 from taipan.comparison.inprocess import Plant, run_one, scales
-from taipan.metrics import response_metrics
+from taipan.metrics import depth_response
 from taipan.comparison.scenarios import Scenario
 from taipan.trajectory import Trajectory
 from taipan_sitl.dynamics import model as mdl
 from taipan_sitl.dynamics.forces import rotation
 from taipan_sitl.batch.batch_params import BatchStepper, PerRunParams, param_vector
-from taipan_sitl.dynamics.model import TaipanModel, euler_angles, quaternion_from_euler
+from taipan_sitl.dynamics.model import TaipanModel, pitch_heading, quaternion_from_euler
 from taipan_sitl.dynamics.simulation import DEFAULT_PHYSICS_DT, substeps_per_period
 from taipan_sitl.files.vehicle import cruise_rpm
 
@@ -44,7 +44,7 @@ DEPTH_MAX = next(p.default for p in OWN_PARAMS if p.name == "DEPTH_MAX")
 METRICS = ("settling_time_s", "overshoot_pct", "steady_state_error_m", "peak_delta_s_deg", "fin_travel_deg",
            "chattering_deg_s", "rise_time_s", "peak_theta_deg")
 ENVELOPE_HZ = 2.0   # the depth each member keeps for the campaign's envelope: 120 samples of a 60 s run
-SERIES = ("z", "theta", "q", "w", "u", "delta_s_cmd", "delta_s", "sigma", "u_switch")   # recorded per member
+SERIES = ("z", "theta", "delta_s")   # recorded per member: what its metrics and the envelope read
 
 
 def initial_state(campaign: Campaign, d: Draw) -> np.ndarray:
@@ -94,13 +94,14 @@ class _Plants:
             states = self.stepper.step(states, commands, self.params, self.dt)
         return states
 
-    def over_ground(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """TaipanModel.velocity_over_ground's surge and heave, per member: (u, w) + R^T v_c, the same
-        operations (what the simulator's truth ODOMETRY sends and the autopilot holds speed on)."""
-        u, w = states[:, mdl.VEL_U], states[:, mdl.VEL_W]
+    def over_ground(self, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """TaipanModel.velocity_over_ground's surge and heave, per member, from the states' (16, N) columns:
+        (u, w) + R^T v_c, the same operations (what the simulator's truth ODOMETRY sends and the autopilot
+        holds speed on)."""
+        u, w = columns[mdl.VEL_U], columns[mdl.VEL_W]
         if not self.any_current:
             return u, w
-        r = rotation(*(states[:, i] for i in range(mdl.QUAT_W, mdl.QUAT_Z + 1)))
+        r = rotation(*columns[mdl.QUAT_W:mdl.QUAT_Z + 1])
         cn, ce, cd = self.current
         return (np.where(self.has_current, u + (r[0] * cn + r[3] * ce + r[6] * cd), u),
                 np.where(self.has_current, w + (r[2] * cn + r[5] * ce + r[8] * cd), w))
@@ -126,14 +127,14 @@ def run_chunk(campaign: Campaign, indices) -> dict:
     stride = max(1, int(round(campaign.rate_hz / ENVELOPE_HZ)))
     for controller in campaign.controllers:
         series = simulate(campaign, controller, plants, start, trim, delays, noise, z_ref)
-        out[controller] = [member_metrics(campaign, controller, {k: v[:, i] for k, v in series.items()}, z_ref)
-                           for i in range(len(indices))]
-        depth[controller] = series["z"][::stride].T.tolist()   # each member's depth at ENVELOPE_HZ
+        out[controller] = members_metrics(campaign, series, z_ref)
+        depth[controller] = series["z"][:, ::stride].tolist()   # each member's depth at ENVELOPE_HZ
     return {"metrics": out, "draws": [d.values for d in draws], "depth": depth}
 
 
 def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) -> dict[str, np.ndarray]:
-    """The recorded series (steps, N) of every member under one controller."""
+    """The recorded SERIES of every member under one controller, (N, steps) each: a member's a contiguous
+    row, which the metrics reduce as they reduce one member's record alone (numpy sums a row pairwise)."""
     n, steps = start.shape[0], campaign.steps
     batch = batch_hold(nominal_hold(campaign, controller), n)
     rec = {k: np.empty((steps, n)) for k in SERIES}
@@ -141,16 +142,15 @@ def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) ->
     members = np.arange(n)
     states = start.copy()
     for k in range(steps):
-        _, theta, psi = euler_angles(states)
-        (u, w), q, z = plants.over_ground(states), states[:, mdl.RATE_Q], states[:, mdl.POS_D]
+        columns = states.T.copy()      # the observation's arithmetic on contiguous columns, not strided ones
+        theta, psi = pitch_heading(*columns[mdl.QUAT_W:mdl.QUAT_Z + 1])
+        (u, w), q, z = plants.over_ground(columns), columns[mdl.RATE_Q], columns[mdl.POS_D]
         seen = (w, q, theta, z)
         if noise is not None:
             nk = noise[k]
             seen = (w + nk[:, 0], q + nk[:, 1], theta + nk[:, 2], z + nk[:, 3])
-        delta_s, delta_r, rpm, sigma, switch = batch.step(*seen, psi, states[:, mdl.RATE_R], u, z_ref[k], 0.0)
-        rec["z"][k], rec["theta"][k], rec["q"][k], rec["w"][k], rec["u"][k] = z, theta, q, w, u
-        rec["delta_s"][k] = states[:, mdl.FIN_S]
-        rec["delta_s_cmd"][k], rec["sigma"][k], rec["u_switch"][k] = delta_s, sigma, switch
+        delta_s, delta_r, rpm, _, _ = batch.step(*seen, psi, columns[mdl.RATE_R], u, z_ref[k], 0.0)
+        rec["z"][k], rec["theta"][k], rec["delta_s"][k] = z, theta, columns[mdl.FIN_S]
         commands[k, :, 0], commands[k, :, 1], commands[k, :, 2] = delta_s, delta_r, rpm
         past = k - delays
         applied = np.where((past >= 0)[:, None], commands[np.maximum(past, 0), members], trim)
@@ -158,26 +158,34 @@ def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) ->
         # goes on with the trim command, its record non-finite, and is reported diverged; the others run on.
         applied = np.where(np.isfinite(applied), applied, trim)
         states = plants.advance(states, applied)
-    return rec
-
-
-def trajectory(campaign: Campaign, controller: str, series: dict, z_ref: np.ndarray) -> Trajectory:
-    return Trajectory(controller=controller, mode=campaign.mode, scenario=campaign.name,
-                      t=np.arange(campaign.steps) / campaign.rate_hz, z_ref=z_ref, **series)
+    return {key: np.ascontiguousarray(v.T) for key, v in rec.items()}
 
 
 def member_metrics(campaign: Campaign, controller: str, series: dict, z_ref: np.ndarray) -> dict:
-    """taipan.metrics.response_metrics' METRICS of one member, its deepest depth and whether it succeeded:
-    settled within the 2 % band and never deeper than DEPTH_MAX."""
-    if not np.all(np.isfinite(series["z"])):
-        return {**dict.fromkeys(METRICS), "max_depth_m": None, "settled": False, "success": False,
-                "diverged": True}
-    m = response_metrics(trajectory(campaign, controller, series, z_ref))
-    max_depth = float(np.max(series["z"]))
-    out = {k: m[k] for k in METRICS}
-    out.update(max_depth_m=max_depth, settled=m["settled"], success=bool(m["settled"] and max_depth <= DEPTH_MAX),
-               diverged=False)
-    return {k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in out.items()}
+    """members_metrics of one member, its SERIES 1-D (the controller is the record's, not a metric's)."""
+    return members_metrics(campaign, {k: np.asarray(series[k], dtype=float)[None] for k in SERIES}, z_ref)[0]
+
+
+def members_metrics(campaign: Campaign, series: dict, z_ref: np.ndarray) -> list[dict]:
+    """Each member's METRICS (taipan.metrics.depth_response, on SERIES (N, steps)), its deepest depth and
+    whether it succeeded: settled within the 2 % band and never deeper than DEPTH_MAX. A member whose
+    depth is not finite diverged and has none."""
+    finite = np.isfinite(series["z"]).all(axis=1)
+    rows = series if finite.all() else {k: series[k][finite] for k in SERIES}
+    m = depth_response(np.arange(campaign.steps) / campaign.rate_hz, rows["z"], float(z_ref[-1]),
+                       rows["delta_s"], rows["theta"])
+    values = {k: m[k].tolist() for k in METRICS}
+    max_depth = np.max(rows["z"], axis=1).tolist()
+    out = []
+    for i in range(int(finite.sum())):
+        member = {k: values[k][i] for k in METRICS}
+        settled = math.isfinite(member["settling_time_s"])
+        member.update(max_depth_m=max_depth[i], settled=settled, success=settled and max_depth[i] <= DEPTH_MAX,
+                      diverged=False)
+        out.append({k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in member.items()})
+    results = iter(out)
+    diverged = {**dict.fromkeys(METRICS), "max_depth_m": None, "settled": False, "success": False, "diverged": True}
+    return [next(results) if ok else dict(diverged) for ok in finite.tolist()]
 
 
 def member_scenario(campaign: Campaign, d: Draw) -> Scenario:

@@ -356,11 +356,18 @@ def euler_angles(state):
     state = np.asarray(state, dtype=float)
     e0, e1, e2, e3 = (state[..., i] for i in range(QUAT_W, QUAT_Z + 1))
     phi = np.arctan2(2.0 * (e0 * e1 + e2 * e3), 1.0 - 2.0 * (e1 * e1 + e2 * e2))
-    theta = np.arcsin(np.clip(2.0 * (e0 * e2 - e3 * e1), -1.0, 1.0))
-    psi = np.arctan2(2.0 * (e0 * e3 + e1 * e2), 1.0 - 2.0 * (e2 * e2 + e3 * e3))
+    theta, psi = pitch_heading(e0, e1, e2, e3)
     if state.ndim == 1:
         return float(phi), float(theta), float(psi)
     return phi, theta, psi
+
+
+def pitch_heading(e0, e1, e2, e3):
+    """euler_angles' (theta, psi) from the quaternion's components (floats or arrays): what a campaign's
+    laws observe, without the roll they do not."""
+    theta = np.arcsin(np.clip(2.0 * (e0 * e2 - e3 * e1), -1.0, 1.0))
+    psi = np.arctan2(2.0 * (e0 * e3 + e1 * e2), 1.0 - 2.0 * (e2 * e2 + e3 * e3))
+    return theta, psi
 
 
 def depth_plane_state(state) -> np.ndarray:
