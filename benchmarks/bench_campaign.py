@@ -38,9 +38,9 @@ def loop_rate(campaign, members: int, repeats: int = 3) -> tuple[float, float]:
     draws = [draw(campaign, i) for i in range(members)]
     plants = _Plants(campaign, draws)
     start = np.array([initial_state(campaign, d) for d in draws])
-    trim = np.array([[0.0, 0.0, s[mdl.PROP_RPM]] for s in start])
+    trim = np.array([np.zeros(members), np.zeros(members), start[:, mdl.PROP_RPM]])
     delays = np.array([d.delay_periods for d in draws])
-    noise = None if campaign.noise_std is None else np.stack([d.noise for d in draws], axis=1)
+    noise = None if campaign.noise_std is None else np.stack([d.noise for d in draws], axis=2)
     z_ref = campaign.setpoint_series()
     args = (campaign, "supertwisting", plants, start, trim, delays, noise, z_ref)
     simulate(*args)    # warm up: numba compiles (or loads its cache) here

@@ -88,11 +88,12 @@ class _Plants:
             if d.environment.current_shear_ned != (0.0, 0.0, 0.0):
                 raise ValueError("campaign worlds have no current shear")
 
-    def advance(self, states: np.ndarray, commands: np.ndarray) -> np.ndarray:
-        """One control period: the RK4 substeps with the commands held."""
+    def advance(self, columns: np.ndarray, commands: np.ndarray) -> np.ndarray:
+        """One control period of the states' (16, N) columns: the RK4 substeps with the (3, N) commands
+        held."""
         for _ in range(self.substeps):
-            states = self.stepper.step(states, commands, self.params, self.dt)
-        return states
+            columns = self.stepper.step_columns(columns, commands, self.params, self.dt)
+        return columns
 
     def over_ground(self, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """TaipanModel.velocity_over_ground's surge and heave, per member, from the states' (16, N) columns:
@@ -116,12 +117,12 @@ def run_chunk(campaign: Campaign, indices) -> dict:
     draws = [draw(campaign, i) for i in indices]
     plants = _Plants(campaign, draws)
     start = np.array([initial_state(campaign, d) for d in draws])
-    trim = np.array([[0.0, 0.0, s[mdl.PROP_RPM]] for s in start])
+    trim = np.array([np.zeros(len(draws)), np.zeros(len(draws)), start[:, mdl.PROP_RPM]])   # (3, N)
     delays = np.array([d.delay_periods for d in draws])
     noise = None
     if campaign.noise_std is not None:
         # cast: a campaign with noise gives each draw its noise (campaign_draw)
-        noise = np.stack([cast(np.ndarray, d.noise) for d in draws], axis=1)   # (steps, N, 4)
+        noise = np.stack([cast(np.ndarray, d.noise) for d in draws], axis=2)   # (steps, 4, N)
     z_ref = campaign.setpoint_series()
     out, depth = {}, {}
     stride = max(1, int(round(campaign.rate_hz / ENVELOPE_HZ)))
@@ -138,26 +139,25 @@ def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) ->
     n, steps = start.shape[0], campaign.steps
     batch = batch_hold(nominal_hold(campaign, controller), n)
     rec = {k: np.empty((steps, n)) for k in SERIES}
-    commands = np.empty((steps, n, 3))
+    commands = np.empty((3, steps, n))
     members = np.arange(n)
-    states = start.copy()
+    columns = start.T.copy()      # the states (16, N), the compiled step's layout: each state contiguous
     for k in range(steps):
-        columns = states.T.copy()      # the observation's arithmetic on contiguous columns, not strided ones
         theta, psi = pitch_heading(*columns[mdl.QUAT_W:mdl.QUAT_Z + 1])
         (u, w), q, z = plants.over_ground(columns), columns[mdl.RATE_Q], columns[mdl.POS_D]
         seen = (w, q, theta, z)
         if noise is not None:
             nk = noise[k]
-            seen = (w + nk[:, 0], q + nk[:, 1], theta + nk[:, 2], z + nk[:, 3])
+            seen = (w + nk[0], q + nk[1], theta + nk[2], z + nk[3])
         delta_s, delta_r, rpm, _, _ = batch.step(*seen, psi, columns[mdl.RATE_R], u, z_ref[k], 0.0)
         rec["z"][k], rec["theta"][k], rec["delta_s"][k] = z, theta, columns[mdl.FIN_S]
-        commands[k, :, 0], commands[k, :, 1], commands[k, :, 2] = delta_s, delta_r, rpm
+        commands[0, k], commands[1, k], commands[2, k] = delta_s, delta_r, rpm
         past = k - delays
-        applied = np.where((past >= 0)[:, None], commands[np.maximum(past, 0), members], trim)
+        applied = np.where(past >= 0, commands[:, np.maximum(past, 0), members], trim)
         # A member whose state blew up (not seen in the shipped campaigns) gives non-finite commands: it
         # goes on with the trim command, its record non-finite, and is reported diverged; the others run on.
         applied = np.where(np.isfinite(applied), applied, trim)
-        states = plants.advance(states, applied)
+        columns = plants.advance(columns, applied)
     return {key: np.ascontiguousarray(v.T) for key, v in rec.items()}
 
 

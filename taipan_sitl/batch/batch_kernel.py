@@ -134,14 +134,14 @@ def _step_rows(states, commands, row, index, table, h, ideal_fins, out):
     """The full step (free surface included) of the runs whose surface flag is on, one after the other,
     into `out`; `row` is the buffer it rewrites."""
     k = _views(row, FLAT_BOUNDS)
-    for i in range(states.shape[0]):
+    for i in range(states.shape[1]):
         for j in range(index.shape[0]):
             row[index[j]] = table[j, i]
         if row[SURFACE]:
-            targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
-            new = step(_as_tuple(states[i]), targets, h, k, ideal_fins)
+            targets = clipped_targets(commands[0, i], commands[1, i], commands[2, i], k[0], ideal_fins)
+            new = step(_as_tuple(states[:, i]), targets, h, k, ideal_fins)
             for j in range(16):
-                out[i, j] = new[j]
+                out[j, i] = new[j]
 
 
 def _period_into(state, targets, row, h, substeps, ideal_fins, out):
@@ -187,12 +187,14 @@ for _function in COMPILED:
 
 def _step_all(states, commands, base, index, table, h, ideal_fins):
     """One RK4 step of each run with its own parameters, its command clipped as the one-vehicle path clips
-    it. The parameters come split by what varies (batch_params.PerRunParams): `base` holds the numbers all
-    runs share, column i of `table` (n_varying, N) run i's values of the parameters at `index`. Runs go
-    BLOCK at a time through _step_block, their parameters as the columns of one block whose shared rows
-    are written once and whose varying rows are copied from `table` for each block; the runs whose free
-    surface is on are then stepped again, one at a time, with the surface (_step_rows)."""
-    n = states.shape[0]
+    it: states (16, N) and commands (3, N), one run a column, as the blocks have them (so that copying a
+    block in and out is a contiguous sweep per state, not a transposition). The parameters come split by
+    what varies (batch_params.PerRunParams): `base` holds the numbers all runs share, column i of `table`
+    (n_varying, N) run i's values of the parameters at `index`. Runs go BLOCK at a time through
+    _step_block, their parameters as the columns of one block whose shared rows are written once and
+    whose varying rows are copied from `table` for each block. Submerged: the runs whose free surface is
+    on are stepped again by _step_surface (batch_step)."""
+    n = states.shape[1]
     out = np.empty_like(states)
     params, st, ct, ot = np.empty((N_PARAMS, BLOCK)), np.empty((16, BLOCK)), np.empty((3, BLOCK)), \
         np.empty((16, BLOCK))
@@ -204,18 +206,23 @@ def _step_all(states, commands, base, index, table, h, ideal_fins):
             p = index[j]
             for b in range(m):
                 params[p, b] = table[j, c0 + b]
-        for b in range(m):
-            for j in range(16):
-                st[j, b] = states[c0 + b, j]
-            for j in range(3):
-                ct[j, b] = commands[c0 + b, j]
+        for j in range(16):
+            for b in range(m):
+                st[j, b] = states[j, c0 + b]
+        for j in range(3):
+            for b in range(m):
+                ct[j, b] = commands[j, c0 + b]
         _step_block(st, ct, params, m, ot, h, ideal_fins)
-        for b in range(m):
-            for j in range(16):
-                out[c0 + b, j] = ot[j, b]
-    if base[SURFACE] or (index == SURFACE).any():
-        _step_rows(states, commands, base.copy(), index, table, h, ideal_fins, out)
+        for j in range(16):
+            for b in range(m):
+                out[j, c0 + b] = ot[j, b]
     return out
+
+
+def _step_surface(states, commands, base, index, table, h, ideal_fins, out):
+    """The full step (free surface included) of the runs whose surface flag is on, one after the other,
+    into `out`, _step_all's result for the same arguments."""
+    _step_rows(states, commands, base.copy(), index, table, h, ideal_fins, out)
 
 
 def _period_one(state, ts, tr, trpm, row, h, substeps, ideal_fins):
@@ -235,7 +242,7 @@ def _rates_one(state, ts, tr, trpm, row, ideal_fins):
 
 # The compiled entry points (numba.njit); the functions above them are registered jitable, and
 # INTRINSICS generate their LLVM IR themselves (their code is hashed into the cache key as well).
-KERNELS = (_step_all, _period_one, _rates_one)
+KERNELS = (_step_all, _step_surface, _period_one, _rates_one)
 INTRINSICS = (_column,)
 
 
@@ -341,8 +348,19 @@ def compiled(py_func):
 
 
 def kernel():
-    """The compiled batch step: (states, commands, base, index, table, h, ideal_fins) -> states."""
+    """The compiled submerged batch step: (states (16, N), commands (3, N), base, index, table, h, ideal_fins)
+    -> states."""
     return compiled(_step_all)
+
+
+def batch_step(states, commands, base, index, table, h, ideal_fins):
+    """The batch step (BatchStepper, TaipanModel.rk4_step): _step_all, then, if some run has its free
+    surface on, _step_surface over its result. Two kernels, so that a batch without the surface (a
+    campaign's) neither compiles nor loads the surface's, which took as long to compile as the rest."""
+    out = call(kernel(), states, commands, base, index, table, h, ideal_fins)
+    if base[SURFACE] or (index == SURFACE).any():
+        call(compiled(_step_surface), states, commands, base, index, table, h, ideal_fins, out)
+    return out
 
 
 @contextlib.contextmanager

@@ -43,7 +43,7 @@ class PerRunParams:
     many times."""
 
     def __init__(self, params):
-        params = _checked("params", params, N_PARAMS)
+        params = np.ascontiguousarray(_checked("params", params, N_PARAMS))
         bits = params.view(np.int64)            # bits, not values: -0.0 and 0.0 are different parameters
         self.n = params.shape[0]
         self.base = params[0].copy()
@@ -60,17 +60,24 @@ class BatchStepper:
     def __init__(self, ideal_fins: bool = False):
         from taipan_sitl.batch import batch_kernel      # imports numba: only the batch path pays it
         self.ideal_fins = bool(ideal_fins)
-        self._kernel = batch_kernel.kernel()
-        self._call = batch_kernel.call
+        self._step = batch_kernel.batch_step
 
     def step(self, states, commands, params, dt) -> np.ndarray:
         """One RK4 step of every vehicle with its command held: states (N, 16), commands (N, 3)
         [delta_s_cmd rad, delta_r_cmd rad, rpm_cmd], params (N, N_PARAMS) or their PerRunParams (split
         once: what a loop of steps should pass), dt in s. Rows are independent; returns the new (N, 16)
-        states (quaternions renormalised, fins inside their stops)."""
+        states (quaternions renormalised, fins inside their stops), the transpose of step_columns'."""
         states = _checked("states", states, N_STATES)
-        n = states.shape[0]
-        commands = _checked("commands", commands, N_COMMANDS, n)
+        commands = _checked("commands", commands, N_COMMANDS, states.shape[0])
+        return self.step_columns(states.T, commands.T, params, dt).T
+
+    def step_columns(self, states, commands, params, dt) -> np.ndarray:
+        """`step` on the transposed arrays, one run a column: states (16, N), commands (3, N), returning the
+        new (16, N). The compiled step's own layout: a loop of steps that keeps its states so transposes
+        none."""
+        states = _checked("states.T", np.asarray(states, dtype=np.float64).T, N_STATES).T
+        n = states.shape[1]
+        commands = _checked("commands.T", np.asarray(commands, dtype=np.float64).T, N_COMMANDS, n).T
         if not isinstance(params, PerRunParams):
             params = PerRunParams(_checked("params", params, N_PARAMS, n))
         elif params.n != n:
@@ -79,8 +86,8 @@ class BatchStepper:
             raise ValueError("commands must be finite")
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0.0 < dt < math.inf:
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
-        return self._call(self._kernel, states, commands, params.base, params.index, params.table, float(dt),
-                          self.ideal_fins)
+        return self._step(np.ascontiguousarray(states), np.ascontiguousarray(commands), params.base, params.index,
+                          params.table, float(dt), self.ideal_fins)
 
 
 def _checked(name: str, array, width: int, rows: int | None = None) -> np.ndarray:
@@ -88,4 +95,4 @@ def _checked(name: str, array, width: int, rows: int | None = None) -> np.ndarra
     if array.ndim != 2 or array.shape[1] != width or (rows is not None and array.shape[0] != rows):
         want = f"({rows if rows is not None else 'N'}, {width})"
         raise ValueError(f"{name} must have shape {want}, got {array.shape}")
-    return np.ascontiguousarray(array)
+    return array

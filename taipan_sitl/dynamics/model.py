@@ -26,7 +26,6 @@ the nose to port (r < 0), Prestero's and MSS remus100's convention, the mirror i
 """
 from __future__ import annotations
 
-import functools
 import math
 from typing import TYPE_CHECKING
 
@@ -276,13 +275,13 @@ class TaipanModel:
                              "vehicle at a time (state (16,)) in moving water")
         n = state.shape[0]
         self._batch_targets(command, n)                     # the same checks as the one-vehicle path
-        commands = np.ascontiguousarray(np.broadcast_to(np.asarray(command, dtype=float), (n, N_COMMANDS)))
+        commands = np.ascontiguousarray(np.broadcast_to(np.asarray(command, dtype=float), (n, N_COMMANDS)).T)
         if self._batch is None:
-            from taipan_sitl.batch.batch_kernel import call, kernel   # imports numba: only the batch path pays it
-            self._batch = functools.partial(call, kernel()), flatten_constants(self.constants)
+            from taipan_sitl.batch.batch_kernel import batch_step   # imports numba: only the batch path pays it
+            self._batch = batch_step, flatten_constants(self.constants)
         batch_step, row = self._batch     # the per-run batch step (batch_params) with nothing varying
-        return batch_step(np.ascontiguousarray(state), commands, row, _NO_INDEX, np.empty((0, n)), float(dt),
-                          self.ideal_fins)
+        return batch_step(np.ascontiguousarray(state.T), commands, row, _NO_INDEX, np.empty((0, n)), float(dt),
+                          self.ideal_fins).T            # the kernel's (16, N) columns
 
     def _rk4_single(self, s, command, dt: float, t: float = 0.0) -> tuple:
         """The one-vehicle path on Python floats: a numpy call's fixed cost exceeds the physics it would do
