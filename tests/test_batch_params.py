@@ -79,6 +79,22 @@ def test_every_row_steps_bit_for_bit_as_its_own_model(draws, ideal):
                           stepper.step(rows, np.tile(commands[1], (4, 1)), np.tile(params[1], (4, 1)), DT))
 
 
+@pytest.mark.bitexact
+def test_substeps_on_columns_are_the_steps_one_call_each(draws):
+    """step_columns' substeps (a campaign's control period in one call, each block stepped in place) are
+    `step` called that many times, the surface runs included."""
+    runs, states, commands = draws
+    params = np.stack([param_vector(v, e) for v, e in runs])
+    stepper = BatchStepper()
+    one_by_one = states
+    for _ in range(3):
+        one_by_one = stepper.step(one_by_one, commands, params, DT)
+    columns = stepper.step_columns(states.T.copy(), commands.T.copy(), params, DT, 3)
+    assert columns.shape == (mdl.N_STATES, RUNS) and np.array_equal(columns.T, one_by_one)
+    with pytest.raises(ValueError, match="substeps must be"):
+        stepper.step_columns(states.T, commands.T, params, DT, 0)
+
+
 def test_the_row_holds_the_derived_numbers_by_name():
     vehicle = load_vehicle()
     p = vehicle.params

@@ -91,9 +91,7 @@ class _Plants:
     def advance(self, columns: np.ndarray, commands: np.ndarray) -> np.ndarray:
         """One control period of the states' (16, N) columns: the RK4 substeps with the (3, N) commands
         held."""
-        for _ in range(self.substeps):
-            columns = self.stepper.step_columns(columns, commands, self.params, self.dt)
-        return columns
+        return self.stepper.step_columns(columns, commands, self.params, self.dt, self.substeps)
 
     def over_ground(self, columns: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """TaipanModel.velocity_over_ground's surge and heave, per member, from the states' (16, N) columns:

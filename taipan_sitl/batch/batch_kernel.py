@@ -130,8 +130,8 @@ def _step_block(states, commands, params, m, out, h, ideal_fins):
         _put(out, b, step(s, targets, h, k, ideal_fins, False))
 
 
-def _step_rows(states, commands, row, index, table, h, ideal_fins, out):
-    """The full step (free surface included) of the runs whose surface flag is on, one after the other,
+def _step_rows(states, commands, row, index, table, h, ideal_fins, substeps, out):
+    """The full steps (free surface included) of the runs whose surface flag is on, one after the other,
     into `out`; `row` is the buffer it rewrites."""
     k = _views(row, FLAT_BOUNDS)
     for i in range(states.shape[1]):
@@ -139,9 +139,11 @@ def _step_rows(states, commands, row, index, table, h, ideal_fins, out):
             row[index[j]] = table[j, i]
         if row[SURFACE]:
             targets = clipped_targets(commands[0, i], commands[1, i], commands[2, i], k[0], ideal_fins)
-            new = step(_as_tuple(states[:, i]), targets, h, k, ideal_fins)
+            s = _as_tuple(states[:, i])
+            for _ in range(substeps):
+                s = step(s, targets, h, k, ideal_fins)
             for j in range(16):
-                out[j, i] = new[j]
+                out[j, i] = s[j]
 
 
 def _period_into(state, targets, row, h, substeps, ideal_fins, out):
@@ -185,15 +187,16 @@ for _function in COMPILED:
                                      boundscheck=True)(_function)
 
 
-def _step_all(states, commands, base, index, table, h, ideal_fins):
-    """One RK4 step of each run with its own parameters, its command clipped as the one-vehicle path clips
-    it: states (16, N) and commands (3, N), one run a column, as the blocks have them (so that copying a
-    block in and out is a contiguous sweep per state, not a transposition). The parameters come split by
-    what varies (batch_params.PerRunParams): `base` holds the numbers all runs share, column i of `table`
+def _step_all(states, commands, base, index, table, h, ideal_fins, substeps):
+    """`substeps` RK4 steps of each run with its own parameters, its command held and clipped as the
+    one-vehicle path clips it: states (16, N) and commands (3, N), one run a column as in the blocks (a
+    block's copy is a contiguous sweep per state, not a transposition). The parameters come split by what
+    varies (batch_params.PerRunParams): `base` the numbers all runs share, column i of `table`
     (n_varying, N) run i's values of the parameters at `index`. Runs go BLOCK at a time through
-    _step_block, their parameters as the columns of one block whose shared rows are written once and
-    whose varying rows are copied from `table` for each block. Submerged: the runs whose free surface is
-    on are stepped again by _step_surface (batch_step)."""
+    _step_block, their parameters the columns of one block whose shared rows are written once and whose
+    varying rows are copied from `table` for each block, which takes all its substeps (a campaign's
+    control period) before it is copied out. Submerged: the runs whose free surface is on are stepped
+    again by _step_surface (batch_step)."""
     n = states.shape[1]
     out = np.empty_like(states)
     params, st, ct, ot = np.empty((N_PARAMS, BLOCK)), np.empty((16, BLOCK)), np.empty((3, BLOCK)), \
@@ -212,17 +215,19 @@ def _step_all(states, commands, base, index, table, h, ideal_fins):
         for j in range(3):
             for b in range(m):
                 ct[j, b] = commands[j, c0 + b]
-        _step_block(st, ct, params, m, ot, h, ideal_fins)
+        for _ in range(substeps):
+            _step_block(st, ct, params, m, ot, h, ideal_fins)
+            st, ot = ot, st
         for j in range(16):
             for b in range(m):
-                out[j, c0 + b] = ot[j, b]
+                out[j, c0 + b] = st[j, b]
     return out
 
 
-def _step_surface(states, commands, base, index, table, h, ideal_fins, out):
-    """The full step (free surface included) of the runs whose surface flag is on, one after the other,
+def _step_surface(states, commands, base, index, table, h, ideal_fins, substeps, out):
+    """The full steps (free surface included) of the runs whose surface flag is on, one after the other,
     into `out`, _step_all's result for the same arguments."""
-    _step_rows(states, commands, base.copy(), index, table, h, ideal_fins, out)
+    _step_rows(states, commands, base.copy(), index, table, h, ideal_fins, substeps, out)
 
 
 def _period_one(state, ts, tr, trpm, row, h, substeps, ideal_fins):
@@ -348,18 +353,18 @@ def compiled(py_func):
 
 
 def kernel():
-    """The compiled submerged batch step: (states (16, N), commands (3, N), base, index, table, h, ideal_fins)
-    -> states."""
+    """The compiled submerged batch step: (states (16, N), commands (3, N), base, index, table, h, ideal_fins,
+    substeps) -> states."""
     return compiled(_step_all)
 
 
-def batch_step(states, commands, base, index, table, h, ideal_fins):
-    """The batch step (BatchStepper, TaipanModel.rk4_step): _step_all, then, if some run has its free
+def batch_step(states, commands, base, index, table, h, ideal_fins, substeps=1):
+    """The batch steps (BatchStepper, TaipanModel.rk4_step): _step_all, then, if some run has its free
     surface on, _step_surface over its result. Two kernels, so that a batch without the surface (a
     campaign's) neither compiles nor loads the surface's, which took as long to compile as the rest."""
-    out = call(kernel(), states, commands, base, index, table, h, ideal_fins)
+    out = call(kernel(), states, commands, base, index, table, h, ideal_fins, substeps)
     if base[SURFACE] or (index == SURFACE).any():
-        call(compiled(_step_surface), states, commands, base, index, table, h, ideal_fins, out)
+        call(compiled(_step_surface), states, commands, base, index, table, h, ideal_fins, substeps, out)
     return out
 
 

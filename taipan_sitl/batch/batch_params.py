@@ -71,10 +71,10 @@ class BatchStepper:
         commands = _checked("commands", commands, N_COMMANDS, states.shape[0])
         return self.step_columns(states.T, commands.T, params, dt).T
 
-    def step_columns(self, states, commands, params, dt) -> np.ndarray:
+    def step_columns(self, states, commands, params, dt, substeps: int = 1) -> np.ndarray:
         """`step` on the transposed arrays, one run a column: states (16, N), commands (3, N), returning the
-        new (16, N). The compiled step's own layout: a loop of steps that keeps its states so transposes
-        none."""
+        new (16, N) after `substeps` steps of dt with the commands held (a control period in one call).
+        The compiled step's own layout: a loop of steps that keeps its states so transposes none."""
         states = _checked("states.T", np.asarray(states, dtype=np.float64).T, N_STATES).T
         n = states.shape[1]
         commands = _checked("commands.T", np.asarray(commands, dtype=np.float64).T, N_COMMANDS, n).T
@@ -86,8 +86,10 @@ class BatchStepper:
             raise ValueError("commands must be finite")
         if isinstance(dt, bool) or not isinstance(dt, (int, float)) or not 0.0 < dt < math.inf:
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
+        if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
+            raise ValueError(f"substeps must be a whole number >= 1, got {substeps!r}")
         return self._step(np.ascontiguousarray(states), np.ascontiguousarray(commands), params.base, params.index,
-                          params.table, float(dt), self.ideal_fins)
+                          params.table, float(dt), self.ideal_fins, substeps)
 
 
 def _checked(name: str, array, width: int, rows: int | None = None) -> np.ndarray:
