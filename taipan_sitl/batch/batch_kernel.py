@@ -215,12 +215,15 @@ def _step_all(states, commands, base, index, table, h, ideal_fins, substeps):
         for j in range(3):
             for b in range(m):
                 ct[j, b] = commands[j, c0 + b]
-        for _ in range(substeps):
+        for i in range(substeps):
+            if i > 0:         # the last substep's result in, by loops: swapped buffers or a slice copy slowed it
+                for j in range(16):
+                    for b in range(m):
+                        st[j, b] = ot[j, b]
             _step_block(st, ct, params, m, ot, h, ideal_fins)
-            st, ot = ot, st
         for j in range(16):
             for b in range(m):
-                out[j, c0 + b] = st[j, b]
+                out[j, c0 + b] = ot[j, b]
     return out
 
 
