@@ -375,7 +375,7 @@ def batch_step(states, commands, base, index, table, h, ideal_fins, substeps=1):
 def compile_lock(dispatcher):
     """Held around a kernel's first call in a process: a process that finds its cache empty compiles while
     the others wait, then load what it wrote, where each would have compiled the same machine code (a
-    campaign's workers, the suite's: 14-20 s of CPU each for the batch kernel). An flock on a file in the
+    campaign's workers, the suite's: 10-20 s of CPU each for the batch kernel). An flock on a file in the
     kernel's cache folder, one a kernel (so that one's compile does not hold up another's load): released
     when its holder exits, whatever the way; nothing held without a cache."""
     folder = getattr(getattr(dispatcher, "_cache", None), "cache_path", None)
