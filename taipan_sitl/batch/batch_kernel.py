@@ -189,14 +189,12 @@ for _function in COMPILED:
 
 def _step_all(states, commands, base, index, table, h, ideal_fins, substeps):
     """`substeps` RK4 steps of each run with its own parameters, its command held and clipped as the
-    one-vehicle path clips it: states (16, N) and commands (3, N), one run a column as in the blocks (a
-    block's copy is a contiguous sweep per state, not a transposition). The parameters come split by what
-    varies (batch_params.PerRunParams): `base` the numbers all runs share, column i of `table`
-    (n_varying, N) run i's values of the parameters at `index`. Runs go BLOCK at a time through
-    _step_block, their parameters the columns of one block whose shared rows are written once and whose
-    varying rows are copied from `table` for each block, which takes all its substeps (a campaign's
-    control period) before it is copied out. Submerged: the runs whose free surface is on are stepped
-    again by _step_surface (batch_step)."""
+    one-vehicle path clips it: states (16, N), commands (3, N), one run a column as in the blocks (a
+    block's copy is a sweep per state). The parameters come split by what varies (PerRunParams): `base`
+    the numbers all runs share, column i of `table` (n_varying, N) run i's values of those at `index`.
+    Runs go BLOCK at a time through _step_block, the block's shared rows written once, its varying rows
+    copied from `table`, then all its substeps (a control period) before it is copied out. Submerged: the
+    runs whose free surface is on are stepped again by _step_surface (batch_step)."""
     n = states.shape[1]
     out = np.empty_like(states)
     params, st, ct, ot = np.empty((N_PARAMS, BLOCK)), np.empty((16, BLOCK)), np.empty((3, BLOCK)), \
@@ -356,8 +354,7 @@ def compiled(py_func):
 
 
 def kernel():
-    """The compiled submerged batch step: (states (16, N), commands (3, N), base, index, table, h, ideal_fins,
-    substeps) -> states."""
+    """The compiled submerged batch step (_step_all's arguments) -> states."""
     return compiled(_step_all)
 
 
