@@ -130,18 +130,20 @@ def _step_block(states, commands, params, m, out, h, ideal_fins):
         _put(out, b, step(s, targets, h, k, ideal_fins, False))
 
 
-def _step_rows(states, commands, row, index, table, h, ideal_fins, out):
-    """The full step (free surface included) of the runs whose surface flag is on, one after the other,
+def _step_rows(states, commands, row, index, table, h, ideal_fins, substeps, out):
+    """The full steps (free surface included) of the runs whose surface flag is on, one after the other,
     into `out`; `row` is the buffer it rewrites."""
     k = _views(row, FLAT_BOUNDS)
-    for i in range(states.shape[0]):
+    for i in range(states.shape[1]):
         for j in range(index.shape[0]):
             row[index[j]] = table[j, i]
         if row[SURFACE]:
-            targets = clipped_targets(commands[i, 0], commands[i, 1], commands[i, 2], k[0], ideal_fins)
-            new = step(_as_tuple(states[i]), targets, h, k, ideal_fins)
+            targets = clipped_targets(commands[0, i], commands[1, i], commands[2, i], k[0], ideal_fins)
+            s = _as_tuple(states[:, i])
+            for _ in range(substeps):
+                s = step(s, targets, h, k, ideal_fins)
             for j in range(16):
-                out[i, j] = new[j]
+                out[j, i] = s[j]
 
 
 def _period_into(state, targets, row, h, substeps, ideal_fins, out):
@@ -185,14 +187,15 @@ for _function in COMPILED:
                                      boundscheck=True)(_function)
 
 
-def _step_all(states, commands, base, index, table, h, ideal_fins):
-    """One RK4 step of each run with its own parameters, its command clipped as the one-vehicle path clips
-    it. The parameters come split by what varies (batch_params.PerRunParams): `base` holds the numbers all
-    runs share, column i of `table` (n_varying, N) run i's values of the parameters at `index`. Runs go
-    BLOCK at a time through _step_block, their parameters as the columns of one block whose shared rows
-    are written once and whose varying rows are copied from `table` for each block; the runs whose free
-    surface is on are then stepped again, one at a time, with the surface (_step_rows)."""
-    n = states.shape[0]
+def _step_all(states, commands, base, index, table, h, ideal_fins, substeps):
+    """`substeps` RK4 steps of each run with its own parameters, its command held and clipped as the
+    one-vehicle path clips it: states (16, N), commands (3, N), one run a column as in the blocks (a
+    block's copy is a sweep per state). The parameters come split by what varies (PerRunParams): `base`
+    the numbers all runs share, column i of `table` (n_varying, N) run i's values of those at `index`.
+    Runs go BLOCK at a time through _step_block, the block's shared rows written once, its varying rows
+    copied from `table`, then all its substeps (a control period) before it is copied out. Submerged: the
+    runs whose free surface is on are stepped again by _step_surface (batch_step)."""
+    n = states.shape[1]
     out = np.empty_like(states)
     params, st, ct, ot = np.empty((N_PARAMS, BLOCK)), np.empty((16, BLOCK)), np.empty((3, BLOCK)), \
         np.empty((16, BLOCK))
@@ -204,18 +207,28 @@ def _step_all(states, commands, base, index, table, h, ideal_fins):
             p = index[j]
             for b in range(m):
                 params[p, b] = table[j, c0 + b]
-        for b in range(m):
-            for j in range(16):
-                st[j, b] = states[c0 + b, j]
-            for j in range(3):
-                ct[j, b] = commands[c0 + b, j]
-        _step_block(st, ct, params, m, ot, h, ideal_fins)
-        for b in range(m):
-            for j in range(16):
-                out[c0 + b, j] = ot[j, b]
-    if base[SURFACE] or (index == SURFACE).any():
-        _step_rows(states, commands, base.copy(), index, table, h, ideal_fins, out)
+        for j in range(16):
+            for b in range(m):
+                st[j, b] = states[j, c0 + b]
+        for j in range(3):
+            for b in range(m):
+                ct[j, b] = commands[j, c0 + b]
+        for i in range(substeps):
+            if i > 0:         # the last substep's result in, by loops: swapped buffers or a slice copy slowed it
+                for j in range(16):
+                    for b in range(m):
+                        st[j, b] = ot[j, b]
+            _step_block(st, ct, params, m, ot, h, ideal_fins)
+        for j in range(16):
+            for b in range(m):
+                out[j, c0 + b] = ot[j, b]
     return out
+
+
+def _step_surface(states, commands, base, index, table, h, ideal_fins, substeps, out):
+    """The full steps (free surface included) of the runs whose surface flag is on, one after the other,
+    into `out`, _step_all's result for the same arguments."""
+    _step_rows(states, commands, base.copy(), index, table, h, ideal_fins, substeps, out)
 
 
 def _period_one(state, ts, tr, trpm, row, h, substeps, ideal_fins):
@@ -235,7 +248,7 @@ def _rates_one(state, ts, tr, trpm, row, ideal_fins):
 
 # The compiled entry points (numba.njit); the functions above them are registered jitable, and
 # INTRINSICS generate their LLVM IR themselves (their code is hashed into the cache key as well).
-KERNELS = (_step_all, _period_one, _rates_one)
+KERNELS = (_step_all, _step_surface, _period_one, _rates_one)
 INTRINSICS = (_column,)
 
 
@@ -341,15 +354,25 @@ def compiled(py_func):
 
 
 def kernel():
-    """The compiled batch step: (states, commands, base, index, table, h, ideal_fins) -> states."""
+    """The compiled submerged batch step (_step_all's arguments) -> states."""
     return compiled(_step_all)
+
+
+def batch_step(states, commands, base, index, table, h, ideal_fins, substeps=1):
+    """The batch steps (BatchStepper, TaipanModel.rk4_step): _step_all, then, if some run has its free
+    surface on, _step_surface over its result. Two kernels, so that a batch without the surface (a
+    campaign's) neither compiles nor loads the surface's, which took as long to compile as the rest."""
+    out = call(kernel(), states, commands, base, index, table, h, ideal_fins, substeps)
+    if base[SURFACE] or (index == SURFACE).any():
+        call(compiled(_step_surface), states, commands, base, index, table, h, ideal_fins, substeps, out)
+    return out
 
 
 @contextlib.contextmanager
 def compile_lock(dispatcher):
     """Held around a kernel's first call in a process: a process that finds its cache empty compiles while
     the others wait, then load what it wrote, where each would have compiled the same machine code (a
-    campaign's workers, the suite's: 14-20 s of CPU each for the batch kernel). An flock on a file in the
+    campaign's workers, the suite's: 10-20 s of CPU each for the batch kernel). An flock on a file in the
     kernel's cache folder, one a kernel (so that one's compile does not hold up another's load): released
     when its holder exits, whatever the way; nothing held without a cache."""
     folder = getattr(getattr(dispatcher, "_cache", None), "cache_path", None)
