@@ -125,10 +125,7 @@ class TaipanModel:
         """What the actuators move towards: the command, clipped to the limits (fins only when not
         ideal). A (3,) command gives floats, an (N, 3) one arrays."""
         if isinstance(command, np.ndarray) and command.ndim == 2:
-            if command.shape[1] != N_COMMANDS:
-                raise ValueError(f"command must have {N_COMMANDS} components, got shape {command.shape}")
-            if not np.isfinite(command).all():
-                raise ValueError("command must be finite")
+            _check_commands(command)
             return clipped_targets(command[:, 0], command[:, 1], command[:, 2], self.constants[0],
                                    self.ideal_fins)
         values = command.tolist() if isinstance(command, np.ndarray) else list(command)
@@ -141,13 +138,7 @@ class TaipanModel:
 
     def _batch_targets(self, command, n: int):
         """Targets for N vehicles; one (3,) command is shared by all of them."""
-        command = np.asarray(command, dtype=float)
-        if command.ndim == 1:
-            command = np.broadcast_to(command, (n, command.shape[0]))
-        if command.shape[0] != n:
-            raise ValueError(f"command must have shape ({n}, {N_COMMANDS}) for {n} vehicles, "
-                             f"got {command.shape}")
-        return self.actuator_targets(command)
+        return self.actuator_targets(_batch_commands(command, n))
 
     def generalized_forces(self, state, command) -> np.ndarray:
         """tau - C(nu) nu - D(nu) nu - g(eta): the right side of M nu_dot = f, body frame, [X Y Z K M N].
@@ -274,8 +265,8 @@ class TaipanModel:
             raise ValueError("the compiled batch step has no waves or Gauss-Markov current: step one "
                              "vehicle at a time (state (16,)) in moving water")
         n = state.shape[0]
-        self._batch_targets(command, n)                     # the same checks as the one-vehicle path
-        commands = np.ascontiguousarray(np.broadcast_to(np.asarray(command, dtype=float), (n, N_COMMANDS)).T)
+        # The checks of actuator_targets, not its clip: the kernel clips (~30 us a call at N = 1,000).
+        commands = np.ascontiguousarray(_check_commands(_batch_commands(command, n)).T)
         if self._batch is None:
             from taipan_sitl.batch.batch_kernel import batch_step   # imports numba: only the batch path pays it
             self._batch = batch_step, flatten_constants(self.constants)
@@ -348,6 +339,26 @@ def quaternion_from_euler(phi: float, theta: float, psi: float) -> np.ndarray:
     cy, sy = math.cos(psi / 2), math.sin(psi / 2)
     return np.array([cr * cp * cy + sr * sp * sy, sr * cp * cy - cr * sp * sy,
                      cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy])
+
+
+def _batch_commands(command, n: int) -> np.ndarray:
+    """N vehicles' commands as (N, 3) (one (3,) command shared by all of them), or ValueError for a shape
+    that does not fit n."""
+    command = np.asarray(command, dtype=float)
+    if command.ndim == 1:
+        command = np.broadcast_to(command, (n, command.shape[0]))
+    if command.shape[0] != n:
+        raise ValueError(f"command must have shape ({n}, {N_COMMANDS}) for {n} vehicles, got {command.shape}")
+    return command
+
+
+def _check_commands(command: np.ndarray) -> np.ndarray:
+    """`command` (N, ...) if it is N finite 3-component commands, else ValueError."""
+    if command.shape[1] != N_COMMANDS:
+        raise ValueError(f"command must have {N_COMMANDS} components, got shape {command.shape}")
+    if not np.isfinite(command).all():
+        raise ValueError("command must be finite")
+    return command
 
 
 def euler_angles(state):
