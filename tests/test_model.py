@@ -330,6 +330,11 @@ def test_bad_state_or_command_is_refused_and_changes_nothing(model):
         model.rk4_step(model.trim_state(), [0.0, math.inf, 0.0], DT)
     with pytest.raises(ValueError, match="command must be finite"):
         model.rk4_step(np.tile(model.trim_state(), (2, 1)), [[0.0, 0.0, 0.0], [math.nan, 0, 0]], DT)
+    # The batch path checks its commands as actuator_targets does, without its clip (the kernel clips).
+    for bad, why in ((np.zeros((2, 3, 1)), "command must have shape"), (1.0, "command must have shape"),
+                     (np.zeros((3, 3)), "command must have shape"), (np.zeros((2, 2)), "3 components")):
+        with pytest.raises(ValueError, match=why):
+            model.rk4_step(np.tile(model.trim_state(), (2, 1)), bad, DT)
     with pytest.raises(ValueError, match="dt must be"):
         model.rk4_step(model.trim_state(), model.trim_command(), math.nan)
     sim = Simulation(model, 50.0)

@@ -347,14 +347,14 @@ def _batch_commands(command, n: int) -> np.ndarray:
     command = np.asarray(command, dtype=float)
     if command.ndim == 1:
         command = np.broadcast_to(command, (n, command.shape[0]))
-    if command.shape[0] != n:
+    if command.ndim != 2 or command.shape[0] != n:
         raise ValueError(f"command must have shape ({n}, {N_COMMANDS}) for {n} vehicles, got {command.shape}")
     return command
 
 
 def _check_commands(command: np.ndarray) -> np.ndarray:
-    """`command` (N, ...) if it is N finite 3-component commands, else ValueError."""
-    if command.shape[1] != N_COMMANDS:
+    """`command` (N, 3) if it is N finite 3-component commands, else ValueError."""
+    if command.ndim != 2 or command.shape[1] != N_COMMANDS:
         raise ValueError(f"command must have {N_COMMANDS} components, got shape {command.shape}")
     if not np.isfinite(command).all():
         raise ValueError("command must be finite")
