@@ -420,7 +420,7 @@ def test_cli_unknown_vehicle_is_a_clear_error(tmp_path, capsys):
 
 
 # --- heading hold on the nonlinear model: the rudder sign ---------------------------------------------
-def _heading_run(vehicle, rudder_sign, duration=20.0):
+def _heading_run(vehicle, rudder_sign, duration=20.0, heading_gains=None):
     from autopilot.laws.controllers import make_controller
     from autopilot.laws.depth_hold import DepthHold, Setpoint
     from taipan_sitl.dynamics.simulation import Simulation
@@ -428,6 +428,8 @@ def _heading_run(vehicle, rudder_sign, duration=20.0):
     model = TaipanModel(vehicle)
     sim = Simulation(model, 50.0, state=model.trim_state(depth=1.0, heading=math.radians(20.0)))
     hold = DepthHold(make_controller("smc"), model.cruise_rpm, model.u0)
+    if heading_gains is not None:
+        hold.set_params(heading_gains)
     psi_log = []
     for _ in range(int(duration * 50)):
         obs = observe(model, sim.state)
@@ -446,6 +448,25 @@ def test_heading_hold_turns_towards_the_setpoint_on_the_model(vehicle):
     assert psi.min() > -2.0
     reversed_psi = _heading_run(vehicle, -1.0)  # the opposite rudder convention turns away
     assert np.abs(reversed_psi[-250:]).max() > 20.0
+
+
+@pytest.mark.slow   # 2 runs of 40 s of remus100 on the nonlinear model
+def test_remus100_heading_gains_are_its_own():
+    """taipan2003's heading gains leave remus100's sway-yaw loop unstable (a 0.25 Hz cycle the fin limits
+    hold); its designed ones (the same poles on its own yaw model) settle from 20 deg. Where they settle is
+    0.9 deg off: remus100 rolls ~5.6 deg on its propeller's torque, and its stern planes, at ~-9 deg to hold
+    its 7 N of lift, then push sideways as -0.9 deg of rudder would, which the PD hold answers with its
+    own -0.9 deg (a steady error of that over HDG_KP, ~1)."""
+    from taipan.design.gains import designed_params
+
+    remus = load_vehicle("remus100")
+    gains = designed_params(remus)
+    designed = _heading_run(remus, +1.0, duration=40.0, heading_gains={k: gains[k] for k in ("HDG_KP", "HDG_KD")})
+    assert np.ptp(designed[-1000:]) < 0.1             # settled: the last 20 s within 0.1 deg
+    assert np.abs(designed[-1000:]).max() < 1.5       # the rolled stern planes' offset, ~0.9 deg
+    assert designed.min() > -2.0                      # at most 2 deg past the setpoint
+    borrowed = _heading_run(remus, +1.0, duration=40.0, heading_gains={"HDG_KP": 2.0, "HDG_KD": 0.2})
+    assert np.ptp(borrowed[-1000:]) > 2.0             # still swinging +-4 deg, 20 s on
 
 
 @pytest.mark.process

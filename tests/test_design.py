@@ -44,6 +44,23 @@ def test_pd_gain_vector_matches_the_law():
     assert -K @ x == pytest.approx(-2.0 * 1.5 + 5.0 * -0.1 + 12.0 * 0.2)
 
 
+def test_heading_gains_place_the_poles_and_give_back_the_defaults_on_taipan2003():
+    A2, B2 = np.array([[-2.706, 0.0], [1.0, 0.0]]), np.array([-0.885, 0.0])   # docs/controllers.md
+    kp, kd = design.heading_gains(A2, B2)
+    assert np.sort(design.heading_closed_loop_poles(A2, B2, kp, kd).real) == pytest.approx([-2.0, -0.89])
+    # the defaults HDG_KP 2, HDG_KD 0.2 are these poles' gains, rounded
+    assert kp == pytest.approx(2.0, rel=0.01) and kd == pytest.approx(0.2, rel=0.05)
+
+
+def test_heading_gains_hold_kd_at_its_floor_and_refuse_a_reversed_rudder():
+    damped = np.array([[-4.0, 0.0], [1.0, 0.0]])     # more yaw damping than the poles' sum, 2.89
+    kp, kd = design.heading_gains(damped, np.array([-1.0, 0.0]))
+    assert kd == 0.0 and kp == pytest.approx(1.78)
+    assert np.all(design.heading_closed_loop_poles(damped, np.array([-1.0, 0.0]), kp, kd).real < 0.0)
+    with pytest.raises(ValueError, match="negative"):
+        design.heading_gains(damped, np.array([0.5, 0.0]))
+
+
 def test_relative_error_handles_the_zero_entry():
     assert design.relative_error([4.905, 1.9838, 0.5528, 0.0], PAPER_K) == 0.0
     assert design.relative_error([4.905, 1.9838, 0.5528, 0.049], PAPER_K) == pytest.approx(0.049 / 4.905)

@@ -73,7 +73,8 @@ def test_a_campaign_on_another_vehicle_takes_its_design_under_the_files_override
     p = gains.designed_params(campaign.vehicle)
     assert designed.controllers["twisting"]["TW_VM"] == p["TW_VM"]
     assert designed.controllers["smc"]["SMC_S1"] == 1.0 and "TW_VM" not in designed.controllers["smc"]
-    assert designed.hold == {"REF_W_MAX": p["REF_W_MAX"], "REF_A_MAX": p["REF_A_MAX"]}
+    assert designed.hold == {"REF_W_MAX": p["REF_W_MAX"], "REF_A_MAX": p["REF_A_MAX"],
+                             "HDG_KP": p["HDG_KP"], "HDG_KD": p["HDG_KD"]}
     paper = load_campaign("nominal")
     assert with_gains(paper, gains.designed_params(paper.vehicle)).controllers == paper.controllers
 
@@ -107,14 +108,16 @@ def test_taipan_run_refuses_a_bad_param_file_before_starting_anything(tmp_path, 
 def test_remus100_as_published_holds_the_offsets_its_linearisation_predicts():
     """Prestero's REMUS is 7 N light: without integral action each paper law holds a depth error, which
     the linear model with that drift predicts (autopilot.laws.design.steady_offsets). Measured, 120 s,
-    saturated: PD -8.23 cm (linear -8.34), SMC +42.9 (+44.5), Super-Twisting +66.7 (+68.3); Twisting's limit
-    cycle (Levant's gains there are Vm 19.7, VM 74.8) keeps it off; the integral variants hold 2 m."""
+    saturated, with its own heading gains: PD -8.07 cm (linear -8.34), SMC +41.5 (+44.5), Super-Twisting
+    +62.6 (+68.3), 3-8 % short: the linearisation is level, and remus100 holds ~5.6 deg of roll on its
+    propeller's torque. Twisting's limit cycle (Levant's gains there are Vm 19.7, VM 74.8) keeps it off;
+    the integral variants hold 2 m."""
     vehicle = load_vehicle("remus100")
     params = gains.designed_params(vehicle)
     predicted = gains.predicted_offsets(vehicle, params)
     plant = make_plant(vehicle, SCENARIOS["paper"], "saturated")
     long = dataclasses.replace(SCENARIOS["paper"], duration_s=120.0)
-    for law, rel in (("pd", 0.05), ("smc", 0.08), ("supertwisting", 0.08)):
+    for law, rel in (("pd", 0.05), ("smc", 0.10), ("supertwisting", 0.12)):
         tr = run_one(plant, long, law, "saturated")
         held = float(np.mean(tr.z[tr.t >= 110.0] - 2.0))
         assert held == pytest.approx(predicted[law], rel=rel), law

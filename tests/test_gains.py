@@ -11,7 +11,7 @@ from autopilot.parameters.param_file import read_parm, write_parm
 from autopilot.parameters.params import make_param_table
 from designs import design_of
 from taipan.design import gains
-from taipan_sitl.dynamics.linearize import depth_plane_model, pitch_model
+from taipan_sitl.dynamics.linearize import depth_plane_model, lateral_model, pitch_model
 from taipan_sitl.dynamics.model import TaipanModel
 from taipan_sitl.files.vehicle import list_vehicles, load_vehicle
 
@@ -89,6 +89,21 @@ def test_taipan2003_keeps_the_paper_gains_and_designs_them_back():
     assert design.relative_error([p[f"SMC_K{i}"] for i in range(1, 5)], PAPER_K) < 1e-5
     assert design.relative_error([p[f"SMC_S{i}"] for i in range(1, 5)], PAPER_S) < 2e-5
     assert gains.designed_params(load_vehicle("taipan-physical"))["SMC_S1"] == 1.0
+
+
+def test_the_heading_gains_hold_the_sway_yaw_loop_that_taipan2003s_gains_leave_unstable(designed):
+    vehicle, laws = designed
+    p, report = laws["params"], laws["report"]
+    assert np.sort([re for re, _ in report["heading_poles"]]) == pytest.approx([-2.0, -0.89])
+    A, B = lateral_model(TaipanModel(vehicle))
+    poles = design.heading_closed_loop_poles(A, B, p["HDG_KP"], p["HDG_KD"])
+    assert poles.real.max() < -0.3                   # the yaw model's poles, moved by sway but all stable
+    np.testing.assert_allclose([[z.real, z.imag] for z in poles], report["heading_lateral_poles"], atol=1e-9)
+    borrowed = design.heading_closed_loop_poles(A, B, 2.0, 0.2).real.max()
+    if vehicle.name == "remus100":
+        assert borrowed > 0.2                        # 0.24 +- 1.58j: the 0.25 Hz cycle the fins limit
+    else:
+        assert borrowed < 0.0
 
 
 def test_the_parm_file_of_a_design_loads_into_the_autopilot_and_every_law(tmp_path, designed):

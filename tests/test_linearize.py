@@ -2,7 +2,8 @@
 import numpy as np
 import pytest
 
-from taipan_sitl.dynamics.linearize import depth_plane_model, longitudinal_model, pitch_model
+from taipan_sitl.dynamics.linearize import (depth_plane_model, lateral_model, longitudinal_model, pitch_model,
+                                            yaw_model)
 from taipan_sitl.dynamics.model import TaipanModel
 from taipan_sitl.files.vehicle import load_vehicle, parse_vehicle
 
@@ -111,6 +112,31 @@ def test_reduced_pitch_model_is_equation_3_1():
     np.testing.assert_allclose(A3, [[p["Mq"] / inertia, -p["weight"] * p["zg"] / inertia, 0.0],
                                     [1.0, 0.0, 0.0], [0.0, -p["u0"], 0.0]], **NUMERIC)
     np.testing.assert_allclose(B3, [p["Muu_delta"] / inertia, 0.0, 0.0], **NUMERIC)
+
+
+def test_yaw_model_mirrors_the_pitch_equation_without_its_restoring_term():
+    # docs/controllers.md "Heading and speed hold": r_dot = -2.706 r - 0.885 delta_r on taipan2003.
+    model = TaipanModel()
+    p = model.vehicle.params
+    A2, B2 = yaw_model(model)
+    inertia = p["Iz"] - p["Mqdot"]      # Nrdot = Mqdot, Nr = Mq, N_delta = M_delta by the hull's symmetry
+    np.testing.assert_allclose(A2, [[p["Mq"] / inertia, 0.0], [1.0, 0.0]], **NUMERIC)
+    np.testing.assert_allclose(B2, [p["Muu_delta"] * p["u0"] ** 2 / inertia, 0.0], **NUMERIC)
+    assert A2[0, 0] == pytest.approx(-2.706, abs=5e-4) and B2[0] == pytest.approx(-0.885, abs=5e-4)
+
+
+@pytest.mark.parametrize("name", ["taipan2003", "taipan-physical"])
+def test_lateral_model_is_the_depth_planes_mirror(name):
+    """Sway-yaw is heave-pitch seen in a mirror on a vehicle whose lateral derivatives mirror the vertical
+    ones: the cross terms change sign (a nose-up q heaves up, a nose-right r sways right), the rest do not."""
+    model = TaipanModel(load_vehicle(name))
+    A, B = lateral_model(model)
+    A4, B4 = depth_plane_model(model)
+    mirror = np.array([[1.0, -1.0], [-1.0, 1.0]])
+    np.testing.assert_allclose(A[:2, :2], mirror * A4[:2, :2], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(B[:2], [-B4[0], B4[1]], rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(A[2], [0.0, 1.0, 0.0], atol=1e-6)    # psi_dot = r, level
+    assert np.all(A[:, 2] == 0.0) and B[2] == 0.0                    # the heading enters no force
 
 
 def _vehicle_data():

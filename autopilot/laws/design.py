@@ -5,6 +5,8 @@
   printed. Then S^T Ac = 0, so on the linear model sigma_dot = (S^T B) * (switching term).
 - PD (paper §III, Bjorn's NDRE law delta = -G1 (z - zd) + G2 theta + G3 q): G2, G3 place the poles of
   the reduced pitch model (3.1) at -3 +- 2j.
+- Heading hold (not in the paper): HDG_KP, HDG_KD place the poles of the yaw model (the pitch model's
+  mirror) at HEADING_POLES.
 """
 from __future__ import annotations
 
@@ -19,6 +21,11 @@ from autopilot.laws.controllers import PAPER_K, PAPER_S, PDController
 SMC_POLES = (0.0, -0.5, -0.6, -0.7)           # paper §IV
 PD_PITCH_POLES = (-3.0 + 2.0j, -3.0 - 2.0j)   # paper §III
 PAPER_PD = {p.name: p.default for p in PDController.PARAMS}   # G1 = 2.0, G2 = 5.209, G3 = 12.963
+# The heading hold's poles: those of its default gains (HDG_KP 2, HDG_KD 0.2) on taipan2003's yaw model
+# (docs/controllers.md "Heading and speed hold"), well damped and slower than the depth loop's fastest.
+# Every other vehicle's gains place the same poles on its own yaw model: taipan2003's gains on remus100,
+# whose rudder is twice as strong and yaw damping a seventh, leave its sway-yaw loop unstable.
+HEADING_POLES = (-0.89, -2.0)
 
 
 @dataclass(frozen=True)
@@ -48,6 +55,29 @@ def pd_pitch_gains(A3, B3, poles=PD_PITCH_POLES) -> tuple[float, float]:
     a, b, c = A3[0][0], A3[0][1], np.asarray(B3).reshape(-1)[0]
     _, c1, c0 = np.real(np.poly(poles))          # s^2 + c1 s + c0
     return float((-c0 - b) / c), float((-c1 - a) / c)
+
+
+def heading_gains(A2, B2, poles=HEADING_POLES) -> tuple[float, float]:
+    """(HDG_KP, HDG_KD) for the yaw model x = [r, psi] (taipan_sitl.dynamics.linearize.yaw_model).
+
+    With r_dot = a r + b delta_r and delta_r = KP (psi - psi_ref) + KD r the characteristic polynomial is
+    s^2 - (a + b KD) s - b KP; matched to prod(s - pole). KD stays at 0, its parameter's floor, on a
+    vehicle whose own yaw damping is already past the poles' sum (the poles then faster than asked)."""
+    a, b = float(np.asarray(A2)[0][0]), float(np.asarray(B2).reshape(-1)[0])
+    if not b < 0.0:
+        raise ValueError(f"the rudder's yaw effect is {b:.3g} per rad: the heading hold's convention (delta_r > 0 "
+                         "turns the nose to port) needs it negative")
+    _, c1, c0 = np.real(np.poly(poles))          # s^2 + c1 s + c0
+    return float(-c0 / b), max(0.0, float((-c1 - a) / b))
+
+
+def heading_closed_loop_poles(A, B, kp: float, kd: float) -> np.ndarray:
+    """Poles of a model whose last two states are (r, psi) (the yaw model, or the lateral one with sway
+    first) under delta_r = kp psi + kd r."""
+    A, B = np.asarray(A, dtype=float), np.asarray(B, dtype=float).reshape(-1)
+    gain = np.zeros(len(B))
+    gain[-2:] = kd, kp
+    return sort_poles(np.linalg.eigvals(A + np.outer(B, gain)))
 
 
 def pd_gain_vector(G1: float, theta_gain: float, q_gain: float) -> np.ndarray:

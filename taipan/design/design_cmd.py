@@ -107,6 +107,8 @@ def laws_report(laws: dict) -> str:
         f"{_fmt_vec([p[f'SMCI_S{i}'] for i in range(1, 6)])}; poles {_fmt_poles(r['smc_i_poles'])}",
         f"  feed-forward per m/s of dive: w {p['FF_W']:.5g}, theta {p['FF_THETA']:.5g}, "
         f"fin {p['FF_FIN']:.5g}; reference dive rate {p['REF_W_MAX']:.4g} m/s",
+        f"  heading hold: HDG_KP {p['HDG_KP']:.4g}, HDG_KD {p['HDG_KD']:.4g}; "
+        f"yaw poles {_fmt_poles(r['heading_poles'])}; with sway {_fmt_poles(r['heading_lateral_poles'])}",
     ])
 
 

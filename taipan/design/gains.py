@@ -4,6 +4,8 @@ from the vehicle's numerical linearisation and its nonlinear model, never from s
 
 - PD: pitch gains for the paper's poles -3 +- 2j on the reduced pitch model (3.1), in the order the
   paper intends (gain on theta, gain on q: PD_SWAP_G23 = 0); G1 the paper's 2.
+- Heading hold: HDG_KP, HDG_KD for taipan2003's heading poles (-0.89, -2.0) on the vehicle's yaw model,
+  checked on its sway-yaw model (the report's heading_lateral_poles).
 - SMC: pole placement for [0, -0.5, -0.6, -0.7] on the depth plane (K); S the left null vector of
   A - B K, oriented so that S^T B > 0 (autopilot.laws.design.oriented); the paper's eta and phi.
 - Twisting, Super-Twisting: Levant's sufficient conditions with Gamma_m, Gamma_M, Phi computed on the
@@ -35,7 +37,7 @@ from taipan.design import integral_design
 from taipan.design import limit_cycles
 from taipan_sitl.dynamics import model as mdl
 from taipan_sitl.dynamics.environment import Environment
-from taipan_sitl.dynamics.linearize import depth_plane_model, pitch_model
+from taipan_sitl.dynamics.linearize import depth_plane_model, lateral_model, pitch_model, yaw_model
 from taipan_sitl.dynamics.model import TaipanModel
 from taipan_sitl.files.vehicle import DEFAULT_VEHICLE, Vehicle, cruise_rpm
 
@@ -132,6 +134,9 @@ def design_laws(vehicle: Vehicle) -> dict:
     integral_S = integral.S * (smc.StB / integral.StB)        # the integral surface at this S^T B, > 0
     pid_g1, pid_ki = design.pid_integral_gains(A, B, theta_gain, q_gain)
     ff_w, ff_theta, ff_fin = design.steady_dive(A, B)
+    yaw_A, yaw_B = yaw_model(model)
+    hdg_kp, hdg_kd = design.heading_gains(yaw_A, yaw_B)
+    lateral_A, lateral_B = lateral_model(model)
     p = vehicle.params
     fin_max = math.radians(p["max_deg"])
     # 70 % of the steady dive rate at full fin, and of the one at the envelope's pitch (a plant with little
@@ -149,6 +154,7 @@ def design_laws(vehicle: Vehicle) -> dict:
         **{f"SMCI_S{i + 1}": float(s) for i, s in enumerate(integral_S)},
         "FF_W": ff_w, "FF_THETA": ff_theta, "FF_FIN": ff_fin,
         "REF_W_MAX": ref_w_max, "REF_A_MAX": ref_w_max / 2.0,
+        "HDG_KP": hdg_kp, "HDG_KD": hdg_kd,
         "FIN_MAX_DEG": p["max_deg"], "RPM_MAX": p["rpm_max"], "RPM_CRUISE": cruise_rpm(p), "SPD_CRUISE": p["u0"],
     }
     hold = integral_design.bounded_gains(vehicle, params, bounds)     # Levant's switching gains bounded by their cycle
@@ -163,6 +169,9 @@ def design_laws(vehicle: Vehicle) -> dict:
         "pd_depth_poles": _pairs(design.closed_loop_poles(A, B, design.pd_gain_vector(PAPER_G1, theta_gain, q_gain))),
         "smc_i_poles": _pairs(design.closed_loop_poles(Aa, Ba, integral.K)),
         "pid_poles": _pairs(design.pid_closed_loop_poles(A, B, pid_g1, theta_gain, q_gain, pid_ki)),
+        # the yaw model the heading gains place, and the sway-yaw model they are checked on
+        "heading_poles": _pairs(design.heading_closed_loop_poles(yaw_A, yaw_B, hdg_kp, hdg_kd)),
+        "heading_lateral_poles": _pairs(design.heading_closed_loop_poles(lateral_A, lateral_B, hdg_kp, hdg_kd)),
         "bounds": {"gamma_m": bounds.gamma_m, "gamma_M": bounds.gamma_M, "phi": bounds.phi, "s0": bounds.s0,
                    "envelope": {"w": ENVELOPE.w, "q": ENVELOPE.q, "theta": ENVELOPE.theta,
                                 "speed": list(ENVELOPE.speed), "trims": list(ENVELOPE.trims)}},

@@ -39,10 +39,12 @@ ST_REFINE = 4               # super-twisting: re-solves at the scaled gains (sig
 BALANCE_TOL = 1e-8          # |1 + N G| accepted as a balance
 # The realistic world's estimator noise (the default sensor suite through SensorEstimator at 50 Hz, 20 ms):
 # std of the estimate minus the truth of w (m/s), q (rad/s), theta (rad), z (m), and of its difference
-# between successive samples, measured on remus100's and taipan-physical's hold (seed 0, the larger of the
-# two; tests/test_integral_design.py measures them again). The gyro's white noise sets the difference.
-NOISE_STD = np.array([3.14e-3, 1.73e-3, 5.82e-4, 1.02e-3])
-NOISE_DIFF_STD = np.array([4.09e-4, 2.43e-3, 3.30e-5, 2.25e-4])
+# between successive samples, measured on remus100's and taipan-physical's twisting_i hold (realistic, 90 s,
+# after 40 s, seed 0, the larger of the two: remus100's; tests/test_integral_design.py measures them again).
+# The gyro's white noise sets the difference. Measured again once remus100 flew its own heading gains:
+# taipan2003's had kept its heading swinging at 0.25 Hz, which had put 3.14e-3 on w and 5.82e-4 on theta.
+NOISE_STD = np.array([1.83e-3, 1.74e-3, 3.98e-4, 0.99e-3])
+NOISE_DIFF_STD = np.array([3.74e-4, 2.44e-3, 2.95e-5, 2.15e-4])
 TW_SHAPES = 12
 TW_SCALES = 2.0 ** -np.arange(6)   # of the noise-free budget's k: the noise grows the cycle as k falls
 SHAPES = 24                 # shapes tried per law

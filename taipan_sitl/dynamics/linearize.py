@@ -7,6 +7,10 @@
 - `longitudinal_model`: the same with surge free, x = [u, w, q, theta, z], the full (u, w, q) mass block
   (so the m*zg surge-pitch inertia coupling the paper neglects is in).
 - `pitch_model`: the reduced pitch model (3.1), x = [q, theta, z]: the pitch equation alone, w dropped.
+- `yaw_model`: its mirror in the horizontal plane, x = [r, psi], input delta_r: the yaw equation alone,
+  sway dropped (what the heading hold is designed on).
+- `lateral_model`: x = [v, r, psi] with the (v, r) mass block: the sway-yaw coupling the yaw model drops
+  (the Munk moment N_v v), on which a heading design is checked.
 
 Nothing here is stored: every matrix comes from the model's equations.
 """
@@ -14,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from taipan_sitl.dynamics.model import (CMD_STERN, POS_D, QUAT, RATE_Q, VEL_U, VEL_W, TaipanModel,
-                               euler_angles, quaternion_from_euler)
+from taipan_sitl.dynamics.model import (CMD_RUDDER, CMD_STERN, POS_D, QUAT, RATE_Q, RATE_R, VEL_U, VEL_V, VEL_W,
+                                        TaipanModel, euler_angles, quaternion_from_euler)
 
 # Central-difference step. The cross-flow terms w|w| have zero slope at trim but a central difference of
 # h, so the bias is |Zww| h / |Zw| ~ 1e-7 relative; rounding error is ~1e-16 * |force terms| / h ~ 1e-7.
@@ -24,6 +28,8 @@ STEP = 1e-7
 DEPTH_STATES = ("w", "q", "theta", "z")
 LONGITUDINAL_STATES = ("u", "w", "q", "theta", "z")
 PITCH_STATES = ("q", "theta", "z")
+YAW_STATES = ("r", "psi")
+LATERAL_STATES = ("v", "r", "psi")
 
 
 def _paper_mode(model: TaipanModel) -> TaipanModel:
@@ -100,3 +106,37 @@ def pitch_model(model: TaipanModel) -> tuple[np.ndarray, np.ndarray]:
         return np.array([pitch_moment / model.mass_matrix[4, 4], *_kinematics(model, s, cmd)])
 
     return _jacobians(rates, np.zeros(3))
+
+
+def _lateral_rates(model: TaipanModel, v: float, r: float, delta_r: float, sway: bool) -> np.ndarray:
+    """(v_dot,) r_dot, psi_dot at level trim with sway v and yaw rate r, the rudder at delta_r (heading 0:
+    psi enters no force, so its column is zero). sway False: the yaw equation alone, r_dot = N / (Iz - N_rdot)."""
+    s = model.trim_state()
+    s[VEL_V], s[RATE_R] = v, r
+    command = model.trim_command()
+    command[CMD_RUDDER] = delta_r
+    f = model.generalized_forces(s, command)
+    mm = model.mass_matrix
+    if sway:
+        accelerations = np.linalg.solve(mm[np.ix_([1, 5], [1, 5])], f[[1, 5]])
+    else:
+        accelerations = np.array([f[5] / mm[5, 5]])
+    ds = model.derivatives(s, command)
+    ahead, behind = s.copy(), s.copy()
+    ahead[QUAT] += STEP * ds[QUAT]
+    behind[QUAT] -= STEP * ds[QUAT]
+    psi_dot = (euler_angles(ahead)[2] - euler_angles(behind)[2]) / (2.0 * STEP)
+    return np.concatenate([accelerations, [psi_dot]])
+
+
+def yaw_model(model: TaipanModel) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B) of x_dot = A x + B delta_r, x = [r, psi]: (Iz - Nrdot) r_dot = Nr r + Ndelta delta_r,
+    psi_dot = r; sway and the N_v coupling dropped, as pitch_model drops heave."""
+    model = _paper_mode(model)
+    return _jacobians(lambda x, d: _lateral_rates(model, 0.0, x[0], d, sway=False), np.zeros(2))
+
+
+def lateral_model(model: TaipanModel) -> tuple[np.ndarray, np.ndarray]:
+    """(A, B), x = [v, r, psi]: sway and yaw with the (v, r) mass block, at level trim."""
+    model = _paper_mode(model)
+    return _jacobians(lambda x, d: _lateral_rates(model, x[0], x[1], d, sway=True), np.zeros(3))
