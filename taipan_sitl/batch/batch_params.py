@@ -60,7 +60,7 @@ class BatchStepper:
     def __init__(self, ideal_fins: bool = False):
         from taipan_sitl.batch import batch_kernel      # imports numba: only the batch path pays it
         self.ideal_fins = bool(ideal_fins)
-        self._step = batch_kernel.batch_step
+        self._kernel = batch_kernel.batch_step
 
     def step(self, states, commands, params, dt) -> np.ndarray:
         """One RK4 step of every vehicle with its command held: states (N, 16), commands (N, 3)
@@ -69,15 +69,20 @@ class BatchStepper:
         states (quaternions renormalised, fins inside their stops), the transpose of step_columns'."""
         states = _checked("states", states, N_STATES)
         commands = _checked("commands", commands, N_COMMANDS, states.shape[0])
-        return self.step_columns(states.T, commands.T, params, dt).T
+        return self._step(states.T, commands.T, params, dt, 1).T
 
     def step_columns(self, states, commands, params, dt, substeps: int = 1) -> np.ndarray:
         """`step` on the transposed arrays, one run a column: states (16, N), commands (3, N), returning the
         new (16, N) after `substeps` steps of dt with the commands held (a control period in one call).
         The compiled step's own layout: a loop of steps that keeps its states so transposes none."""
         states = _checked("states.T", np.asarray(states, dtype=np.float64).T, N_STATES).T
+        commands = _checked("commands.T", np.asarray(commands, dtype=np.float64).T, N_COMMANDS, states.shape[1]).T
+        return self._step(states, commands, params, dt, substeps)
+
+    def _step(self, states: np.ndarray, commands: np.ndarray, params, dt, substeps) -> np.ndarray:
+        """The kernel on (16, N) states and (3, N) commands whose shapes are checked (by step or
+        step_columns, each naming the arrays as its caller passed them); the rest checked here."""
         n = states.shape[1]
-        commands = _checked("commands.T", np.asarray(commands, dtype=np.float64).T, N_COMMANDS, n).T
         if not isinstance(params, PerRunParams):
             params = PerRunParams(_checked("params", params, N_PARAMS, n))
         elif params.n != n:
@@ -88,8 +93,8 @@ class BatchStepper:
             raise ValueError(f"dt must be a positive finite number of seconds, got {dt!r}")
         if isinstance(substeps, bool) or not isinstance(substeps, int) or substeps < 1:
             raise ValueError(f"substeps must be a whole number >= 1, got {substeps!r}")
-        return self._step(np.ascontiguousarray(states), np.ascontiguousarray(commands), params.base, params.index,
-                          params.table, float(dt), self.ideal_fins, substeps)
+        return self._kernel(np.ascontiguousarray(states), np.ascontiguousarray(commands), params.base, params.index,
+                            params.table, float(dt), self.ideal_fins, substeps)
 
 
 def _checked(name: str, array, width: int, rows: int | None = None) -> np.ndarray:
