@@ -20,29 +20,22 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
-
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
 from taipan.campaigns.campaign import execute  # noqa: E402
 from taipan.campaigns.campaign_draw import draw  # noqa: E402
 from taipan.campaigns.campaign_file import load_campaign  # noqa: E402
-from taipan.campaigns.campaign_sim import _Plants, initial_state, simulate  # noqa: E402
-from taipan_sitl.dynamics import model as mdl  # noqa: E402
+from taipan.campaigns.campaign_sim import chunk_inputs, simulate  # noqa: E402
 
 
-def loop_rate(campaign, members: int, repeats: int = 3) -> tuple[float, float]:
-    """(member control steps / s, vehicle RK4 steps / s) of `simulate` over one chunk, median of repeats."""
+def loop_rate(campaign, members: int, repeats: int = 3) -> tuple[float, float, float]:
+    """(member control steps / s, vehicle RK4 steps / s by the wall clock and by CPU time) of `simulate` over
+    one chunk, median of repeats."""
     campaign = dataclasses.replace(campaign, duration_s=10.0, controllers={"supertwisting": {}})
-    draws = [draw(campaign, i) for i in range(members)]
-    plants = _Plants(campaign, draws)
-    start = np.array([initial_state(campaign, d) for d in draws])
-    trim = np.array([np.zeros(members), np.zeros(members), start[:, mdl.PROP_RPM]])
-    delays = np.array([d.delay_periods for d in draws])
-    noise = None if campaign.noise_std is None else np.stack([d.noise for d in draws], axis=2)
-    z_ref = campaign.setpoint_series()
-    args = (campaign, "supertwisting", plants, start, trim, delays, noise, z_ref)
+    chunk = chunk_inputs(campaign, [draw(campaign, i) for i in range(members)])
+    plants = chunk[0]
+    args = (campaign, "supertwisting", *chunk, campaign.setpoint_series())
     simulate(*args)    # warm up: numba compiles (or loads its cache) here
     times, cpu = [], []
     for _ in range(repeats):

@@ -113,22 +113,30 @@ def run_chunk(campaign: Campaign, indices) -> dict:
     for source in campaign.laws:   # the user's laws, in whichever process runs the chunk
         user_laws.load(source)
     draws = [draw(campaign, i) for i in indices]
-    plants = _Plants(campaign, draws)
-    start = np.array([initial_state(campaign, d) for d in draws])
-    trim = np.array([np.zeros(len(draws)), np.zeros(len(draws)), start[:, mdl.PROP_RPM]])   # (3, N)
-    delays = np.array([d.delay_periods for d in draws])
-    noise = None
-    if campaign.noise_std is not None:
-        # cast: a campaign with noise gives each draw its noise (campaign_draw)
-        noise = np.stack([cast(np.ndarray, d.noise) for d in draws], axis=2)   # (steps, 4, N)
+    chunk = chunk_inputs(campaign, draws)
     z_ref = campaign.setpoint_series()
     out, depth = {}, {}
     stride = max(1, int(round(campaign.rate_hz / ENVELOPE_HZ)))
     for controller in campaign.controllers:
-        series = simulate(campaign, controller, plants, start, trim, delays, noise, z_ref)
+        series = simulate(campaign, controller, *chunk, z_ref)
         out[controller] = members_metrics(campaign, series, z_ref)
         depth[controller] = series["z"][:, ::stride].tolist()   # each member's depth at ENVELOPE_HZ
     return {"metrics": out, "draws": [d.values for d in draws], "depth": depth}
+
+
+def chunk_inputs(campaign: Campaign, draws: list[Draw]
+                 ) -> tuple["_Plants", np.ndarray, np.ndarray, np.ndarray, np.ndarray | None]:
+    """What `simulate` takes of a chunk's draws, the same under every controller: (plants, start states
+    (N, 16), trim commands (3, N), delays in periods (N,), noise (steps, 4, N) or None)."""
+    plants = _Plants(campaign, draws)
+    start = np.array([initial_state(campaign, d) for d in draws])
+    trim = np.array([np.zeros(len(draws)), np.zeros(len(draws)), start[:, mdl.PROP_RPM]])
+    delays = np.array([d.delay_periods for d in draws])
+    noise = None
+    if campaign.noise_std is not None:
+        # cast: a campaign with noise gives each draw its noise (campaign_draw)
+        noise = np.stack([cast(np.ndarray, d.noise) for d in draws], axis=2)
+    return plants, start, trim, delays, noise
 
 
 def simulate(campaign, controller, plants, start, trim, delays, noise, z_ref) -> dict[str, np.ndarray]:
