@@ -44,15 +44,20 @@ def _state(model: TaipanModel, u: float, w: float, q: float, theta: float, z: fl
     return s
 
 
-def _kinematics(model: TaipanModel, s: np.ndarray, command: np.ndarray) -> tuple[float, float]:
-    """(theta_dot, z_dot) of the nonlinear model: z_dot from its NED rate, theta_dot by differentiating
-    theta(quaternion) along the quaternion rate."""
+def _euler_rates(model: TaipanModel, s: np.ndarray, command: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The nonlinear model's derivative of `s`, and (phi_dot, theta_dot, psi_dot) by differentiating the
+    Euler angles of its quaternion along the quaternion rate."""
     ds = model.derivatives(s, command)
     ahead, behind = s.copy(), s.copy()
     ahead[QUAT] += STEP * ds[QUAT]
     behind[QUAT] -= STEP * ds[QUAT]
-    theta_dot = (euler_angles(ahead)[1] - euler_angles(behind)[1]) / (2.0 * STEP)
-    return theta_dot, ds[POS_D]
+    return ds, (np.asarray(euler_angles(ahead)) - np.asarray(euler_angles(behind))) / (2.0 * STEP)
+
+
+def _kinematics(model: TaipanModel, s: np.ndarray, command: np.ndarray) -> tuple[float, float]:
+    """(theta_dot, z_dot) of the nonlinear model: z_dot from its NED rate, theta_dot from its quaternion's."""
+    ds, angle_rates = _euler_rates(model, s, command)
+    return angle_rates[1], ds[POS_D]
 
 
 def _rates(model: TaipanModel, x: np.ndarray, delta_s: float, surge_free: bool) -> np.ndarray:
@@ -121,12 +126,7 @@ def _lateral_rates(model: TaipanModel, v: float, r: float, delta_r: float, sway:
         accelerations = np.linalg.solve(mm[np.ix_([1, 5], [1, 5])], f[[1, 5]])
     else:
         accelerations = np.array([f[5] / mm[5, 5]])
-    ds = model.derivatives(s, command)
-    ahead, behind = s.copy(), s.copy()
-    ahead[QUAT] += STEP * ds[QUAT]
-    behind[QUAT] -= STEP * ds[QUAT]
-    psi_dot = (euler_angles(ahead)[2] - euler_angles(behind)[2]) / (2.0 * STEP)
-    return np.concatenate([accelerations, [psi_dot]])
+    return np.concatenate([accelerations, [_euler_rates(model, s, command)[1][2]]])
 
 
 def yaw_model(model: TaipanModel) -> tuple[np.ndarray, np.ndarray]:
