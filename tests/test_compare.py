@@ -469,6 +469,22 @@ def test_remus100_heading_gains_are_its_own():
     assert np.ptp(borrowed[-1000:]) > 2.0             # still swinging +-4 deg, 20 s on
 
 
+@pytest.mark.slow   # 2 runs of 40 s of taipan-physical on the nonlinear model
+def test_taipan_physical_heading_gains_settle_without_taipan2003s_overshoot():
+    """taipan2003's gains are stable on taipan-physical's sway-yaw model (-0.33 +- 1.26j) but swing 8 deg past
+    the setpoint from a 20 deg error; its own settle with 0.26 deg and hold the heading exactly (no
+    propeller torque, so no roll)."""
+    from taipan.design.gains import designed_params
+
+    physical = load_vehicle("taipan-physical")
+    gains = designed_params(physical)
+    designed = _heading_run(physical, +1.0, duration=40.0,
+                            heading_gains={k: gains[k] for k in ("HDG_KP", "HDG_KD")})
+    assert np.abs(designed[-1000:]).max() < 0.01 and designed.min() > -0.5
+    borrowed = _heading_run(physical, +1.0, duration=40.0, heading_gains={"HDG_KP": 2.0, "HDG_KD": 0.2})
+    assert borrowed.min() < -5.0
+
+
 @pytest.mark.process
 def test_worker_processes_give_the_same_runs(vehicle):
     cases = [dataclasses.replace(SCENARIOS[n], duration_s=12.0) for n in ("paper", "noise")]
