@@ -11,6 +11,7 @@ import pytest
 
 from taipan.comparison import compare
 from taipan.cli import build_parser
+from designs import DEFAULT_HEADING
 from observations import truth as observe
 from taipan.comparison.inprocess import MODES, make_plant, run_in_process, run_one
 from taipan.metrics import TIE_MARGIN, less_margin, paper_claims, step_metrics, swings, verdict
@@ -465,7 +466,7 @@ def test_remus100_heading_gains_are_its_own():
     assert np.ptp(designed[-1000:]) < 0.1             # settled: the last 20 s within 0.1 deg
     assert np.abs(designed[-1000:]).max() < 1.5       # the rolled stern planes' offset, ~0.9 deg
     assert designed.min() > -2.0                      # at most 2 deg past the setpoint
-    borrowed = _heading_run(remus, +1.0, duration=40.0, heading_gains={"HDG_KP": 2.0, "HDG_KD": 0.2})
+    borrowed = _heading_run(remus, +1.0, duration=40.0, heading_gains=DEFAULT_HEADING)
     assert np.ptp(borrowed[-1000:]) > 2.0             # still swinging +-4 deg, 20 s on
 
 
@@ -481,7 +482,7 @@ def test_taipan_physical_heading_gains_settle_without_taipan2003s_overshoot():
     designed = _heading_run(physical, +1.0, duration=40.0,
                             heading_gains={k: gains[k] for k in ("HDG_KP", "HDG_KD")})
     assert np.abs(designed[-1000:]).max() < 0.01 and designed.min() > -0.5
-    borrowed = _heading_run(physical, +1.0, duration=40.0, heading_gains={"HDG_KP": 2.0, "HDG_KD": 0.2})
+    borrowed = _heading_run(physical, +1.0, duration=40.0, heading_gains=DEFAULT_HEADING)
     assert borrowed.min() < -5.0
 
 

@@ -8,6 +8,7 @@ import pytest
 
 from autopilot.laws import design
 from autopilot.laws.controllers import PAPER_K, PAPER_S
+from designs import DEFAULT_HEADING
 
 # docs/model.md §6's linearisation of the paper-calibrated vehicle (4-5 significant digits).
 A = np.array([[-1.9191, -0.2941, 0.0155, 0.0],
@@ -49,7 +50,8 @@ def test_heading_gains_place_the_poles_and_give_back_the_defaults_on_taipan2003(
     kp, kd = design.heading_gains(A2, B2)
     assert np.sort(design.heading_closed_loop_poles(A2, B2, kp, kd).real) == pytest.approx([-2.0, -0.89])
     # the defaults HDG_KP 2, HDG_KD 0.2 are these poles' gains, rounded
-    assert kp == pytest.approx(2.0, rel=0.01) and kd == pytest.approx(0.2, rel=0.05)
+    assert kp == pytest.approx(DEFAULT_HEADING["HDG_KP"], rel=0.01)
+    assert kd == pytest.approx(DEFAULT_HEADING["HDG_KD"], rel=0.05)
 
 
 def test_heading_gains_hold_kd_at_its_floor_and_refuse_a_reversed_rudder():

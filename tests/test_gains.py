@@ -9,7 +9,7 @@ from autopilot.laws import design
 from autopilot.laws.controllers import CONTROLLERS, PAPER_K, PAPER_S
 from autopilot.parameters.param_file import read_parm, write_parm
 from autopilot.parameters.params import make_param_table
-from designs import design_of
+from designs import DEFAULT_HEADING, design_of
 from taipan.design import gains
 from taipan_sitl.dynamics.linearize import depth_plane_model, lateral_model, pitch_model
 from taipan_sitl.dynamics.model import TaipanModel
@@ -99,7 +99,7 @@ def test_the_heading_gains_hold_the_sway_yaw_loop_that_taipan2003s_gains_leave_u
     poles = design.heading_closed_loop_poles(A, B, p["HDG_KP"], p["HDG_KD"])
     assert poles.real.max() < -0.3                   # the yaw model's poles, moved by sway but all stable
     np.testing.assert_allclose([[z.real, z.imag] for z in poles], report["heading_lateral_poles"], atol=1e-9)
-    borrowed = design.heading_closed_loop_poles(A, B, 2.0, 0.2).real.max()
+    borrowed = design.heading_closed_loop_poles(A, B, DEFAULT_HEADING["HDG_KP"], DEFAULT_HEADING["HDG_KD"]).real.max()
     if vehicle.name == "remus100":
         assert borrowed > 0.2                        # 0.24 +- 1.58j: the 0.25 Hz cycle the fins limit
     else:
